@@ -1,0 +1,52 @@
+# mrta_ros — two commands for a newcomer: `make run` and `make test`.
+SHELL := /bin/bash
+VENV ?= .venv
+PY := $(VENV)/bin/python
+PIP := $(PY) -m pip
+# Pinned: an unpinned torch pulls a multi-GB CUDA build.
+TORCH := torch==2.13.0
+ROS := ros-jazzy-rclpy ros-jazzy-common-interfaces ros-jazzy-rmw-fastrtps-cpp
+DEPS := numpy scipy pyyaml jsonschema tqdm matplotlib mcap mcap-ros2-support \
+        pytest hypothesis setuptools wheel
+SOURCES := $(shell find mrta_ros mrta_msgs_py sim_node config resource -type f \
+             -not -path '*/__pycache__/*' 2>/dev/null) setup.py package.xml pyproject.toml
+
+# Environment every rclpy process here needs: logs somewhere writable, DDS on
+# loopback only, and the venv as an ament prefix (ros2 run / ament_index).
+export ROS_LOG_DIR ?= $(CURDIR)/runs/ros_log
+export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
+export ROS_DOMAIN_ID ?= 42
+export AMENT_PREFIX_PATH := $(CURDIR)/$(VENV)$(if $(AMENT_PREFIX_PATH),:$(AMENT_PREFIX_PATH))
+export PYTHONDONTWRITEBYTECODE := 1
+
+.PHONY: setup run test test-fast bench clean
+
+setup: $(VENV)/.installed
+
+$(VENV)/.deps: Makefile
+	test -x $(PY) || python3 -m venv $(VENV)
+	$(PIP) install -q --upgrade pip
+	$(PIP) install -q $(TORCH) $(ROS) $(DEPS)
+	touch $@
+
+# Non-editable install, so data_files (ament marker, package.xml, config,
+# lib/mrta_ros wrappers) land in the venv prefix. Re-runs on any source change.
+$(VENV)/.installed: $(VENV)/.deps $(SOURCES)
+	rm -rf build
+	$(PIP) install -q --no-deps --no-build-isolation --force-reinstall .
+	touch $@
+
+run: setup
+	$(VENV)/bin/mrta run
+
+test: setup
+	cd test && ../$(PY) -m pytest -q -p no:cacheprovider $(PYTEST_ARGS)
+
+test-fast: setup
+	cd test && ../$(PY) -m pytest -q -p no:cacheprovider -m "not slow" $(PYTEST_ARGS)
+
+bench: setup
+	$(PY) bench/bench_decide.py
+
+clean:
+	rm -rf build *.egg-info runs

@@ -1,0 +1,200 @@
+"""The ``mrta`` command line: a thin layer over mrta_ros.core (a stable contract).
+
+    mrta scenario --dist {gaussian,uniform} --tasks N --robots M --seed S -o FILE.json
+    mrta evaluate --scenario FILE [FILE|DIR ...] --policy {fifo,bfo,matching,mrtagent}
+                  [--checkpoint PATH] [--motion {kinematic,lqr_apf}] [--json]
+    mrta run      the main job (see README)
+
+All output goes through :func:`emit`; errors are one clear line on stderr and
+exit status 2, never a traceback.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from importlib import resources
+
+from .core.config import ConfigError, load_generator_config, load_model_config
+from .core.scenario import ScenarioError, generate_scenario, load_scenario
+
+DEFAULT_SCENARIO = "default_scenario.json"
+
+
+class CLIError(Exception):
+    """A user error: printed as one line, exit status 2."""
+
+
+def emit(text: str = "", *, stream=None) -> None:
+    """The one place CLI output is written."""
+    (stream or sys.stdout).write(text + "\n")
+    (stream or sys.stdout).flush()
+
+
+def default_scenario_path() -> str:
+    """The scenario embedded in the package (gaussian, 505 tasks, 10 robots)."""
+    return str(resources.files("mrta_ros") / "data" / DEFAULT_SCENARIO)
+
+
+def _scenario_files(paths: list) -> list:
+    files = []
+    for p in paths:
+        if os.path.isdir(p):
+            found = sorted(os.path.join(p, f) for f in os.listdir(p) if f.endswith(".json"))
+            if not found:
+                raise CLIError(f"{p}: directory holds no .json scenario files")
+            files.extend(found)
+        else:
+            files.append(p)
+    return files
+
+
+# --- scenario ------------------------------------------------------------------------
+def cmd_scenario(args) -> int:
+    gen = load_generator_config(args.generator_config)
+    tasks = gen.n_tasks if args.tasks is None else args.tasks
+    robots = gen.n_robots if args.robots is None else args.robots
+    dist = args.dist or gen.dist
+    sc = generate_scenario(dist=dist, n_tasks=tasks, n_robots=robots, seed=args.seed, gen=gen)
+    if args.output == "-":
+        emit(sc.to_json())
+    else:
+        sc.save(args.output)
+        emit(f"wrote {args.output}: {dist}, {tasks} tasks, {robots} robots, seed {args.seed}",
+             stream=sys.stderr)
+    return 0
+
+
+# --- evaluate ------------------------------------------------------------------------
+def _fmt_row(name: str, r: dict) -> str:
+    return (f"{name:<28} {r['cost'] / 1e3:9.2f} {r['trto'] / 1e3:8.2f} {r['ttgt'] / 1e3:8.2f} "
+            f"{r['delivered']:6.0f} {r['makespan']:9.1f} {r['wait_mean']:8.1f} {r['wait_p95']:8.1f} "
+            f"{r['charges']:5.0f}")
+
+
+def print_table(rows: list, names: list, *, policy: str, motion: str) -> None:
+    emit(f"policy {policy}, motion {motion}; cost = sum TRTO + alpha * sum TTGT, "
+         f"shown x 10^3 as in the paper")
+    emit(f"{'scenario':<28} {'cost':>9} {'TRTO':>8} {'TTGT':>8} {'deliv':>6} {'makespan':>9} "
+         f"{'wait':>8} {'wait95':>8} {'chg':>5}")
+    for name, r in zip(names, rows):
+        emit(_fmt_row(os.path.basename(name)[:28], r))
+    if len(rows) > 1:
+        from .core.evaluate import mean_row
+
+        emit(_fmt_row("mean", mean_row(rows)))
+    extra = rows[0]
+    if "collisions" in extra:
+        emit(f"safety: collisions {sum(r['collisions'] for r in rows)}, min separation "
+             f"{min(r['min_separation'] for r in rows):.3f} m, max speed "
+             f"{max(r['max_speed'] for r in rows):.3f} m/s")
+    emit(f"decisions {sum(r['decisions'] for r in rows)}, time in policy "
+         f"{sum(r['decide_seconds'] for r in rows):.3f} s")
+
+
+def evaluate_files(files: list, *, policy: str, checkpoint, motion: str, model_config,
+                   inject=None, show_progress: bool = True) -> list:
+    from .core.evaluate import run_episode
+    from .core.policies import make_policy
+
+    cfg = load_model_config(model_config)
+    rows = []
+    for path in files:
+        sc = load_scenario(path)
+        pol = make_policy(policy, checkpoint=checkpoint)
+        bar = None
+        if show_progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=sc.n_tasks, desc=os.path.basename(path)[:24], unit="task",
+                       file=sys.stderr, disable=None, leave=False)
+        row = run_episode(sc, pol, cfg, motion=motion,
+                          progress=(lambda n: bar.update(n - bar.n)) if bar else None)
+        if bar:
+            bar.close()
+        row.pop("assignments", None)
+        rows.append(row)
+    return rows
+
+
+def cmd_evaluate(args) -> int:
+    files = _scenario_files(args.scenario or [default_scenario_path()])
+    rows = evaluate_files(files, policy=args.policy, checkpoint=args.checkpoint,
+                          motion=args.motion, model_config=args.model_config)
+    if args.json:
+        from .core.evaluate import mean_row
+
+        out = rows[0] if len(rows) == 1 else {**mean_row(rows), "rows": rows}
+        out.setdefault("policy", args.policy)
+        emit(json.dumps(out, sort_keys=True))
+    else:
+        print_table(rows, files, policy=args.policy, motion=args.motion)
+    return 0
+
+
+# --- run -----------------------------------------------------------------------------
+def cmd_run(args) -> int:
+    """The main job. Offline evaluation of the default scenario until the ROS graph is used."""
+    try:
+        from .nodes.dispatcher import main as dispatcher_main  # noqa: F401
+    except ImportError:
+        dispatcher_main = None
+    if dispatcher_main is not None and not args.offline:
+        return dispatcher_main(["--lockstep", "--record", "runs/latest"] + args.rest)
+    path = default_scenario_path()
+    emit(f"offline evaluation of the embedded default scenario ({path})")
+    for policy in ("fifo", "bfo", "matching"):
+        rows = evaluate_files([path], policy=policy, checkpoint=None, motion="kinematic",
+                              model_config=None)
+        print_table(rows, [path], policy=policy, motion="kinematic")
+        emit()
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="mrta", description="MRTAgent dispatch: scenarios, "
+                                "evaluation, training, the ROS 2 graph.")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    s = sub.add_parser("scenario", help="generate a scenario file")
+    s.add_argument("--dist", choices=["gaussian", "uniform"], default=None)
+    s.add_argument("--tasks", type=int, default=None, help="number of tasks [505]")
+    s.add_argument("--robots", type=int, default=None, help="number of robots [10]")
+    s.add_argument("--seed", type=int, required=True)
+    s.add_argument("-o", "--output", required=True, help="output file, or - for stdout")
+    s.add_argument("--generator-config", default=None, help="YAML (default: config/scenario.yaml)")
+    s.set_defaults(func=cmd_scenario)
+
+    e = sub.add_parser("evaluate", help="run a policy on scenario files")
+    e.add_argument("--scenario", nargs="+", default=None,
+                   help="scenario files or directories (default: the embedded scenario)")
+    e.add_argument("--policy", default="bfo",
+                   choices=["fifo", "bfo", "matching", "mrtagent", "mrtagent-paper"])
+    e.add_argument("--checkpoint", default=None)
+    e.add_argument("--motion", choices=["kinematic", "lqr_apf"], default="kinematic")
+    e.add_argument("--model-config", default=None, help="YAML (default: config/model.yaml)")
+    e.add_argument("--json", action="store_true", help="stdout: exactly one JSON object")
+    e.set_defaults(func=cmd_evaluate)
+
+    r = sub.add_parser("run", help="the main job: dispatch the embedded default scenario")
+    r.add_argument("--offline", action="store_true", help="offline evaluation, no ROS graph")
+    r.add_argument("rest", nargs=argparse.REMAINDER, help="extra dispatcher flags")
+    r.set_defaults(func=cmd_run)
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args) or 0
+    except (CLIError, ScenarioError, ConfigError) as exc:
+        emit(f"mrta {args.command}: error: {exc}", stream=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        emit("interrupted", stream=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,391 @@
+"""The discrete-event dispatch environment (SPEC.md "Queues and decisions").
+
+Arrived, unassigned tasks wait in the *buffer* in arrival order; the
+*look-ahead* (LA) is its first L entries and a task's LA-entry time is the
+moment it first enters the LA. A *decision epoch* is any moment at which the
+LA is non-empty, some robot is idle and some (task, robot) pair is feasible.
+At an epoch the policy picks an LA slot, then a robot eligible for it; the
+pair is committed, the LA refilled at once, and this repeats at the same
+instant while the three conditions hold. Between epochs time advances to the
+next task arrival or the next moment a robot becomes idle or eligible.
+
+Observation (:class:`Observation`), at an epoch
+    LA tasks (L, 6): origin x, y; destination x, y; origin-destination
+    distance [m]; wait since LA entry [s]. Slots past the real ones repeat
+    slot 0 (the longest-waiting task, as the paper pads) and are masked.
+    Robots (N, 4): position at the time it will be free [m], time until free
+    [s], SOC at that time. Pair matrices (L, N): feasibility, estimated
+    pick-up time, TRTO and TTGT if that pair were committed.
+Action
+    ``step(slot, robot)``: an LA slot with ``task_mask`` set and a robot with
+    ``elig[slot, robot]`` set. Anything else raises :class:`InvalidAction`.
+Reward
+    -(TRTO + alpha * TTGT) of the committed pair, from the decision-time
+    (kinematic) estimate. Under the kinematic model it is exact.
+Termination
+    When every task of the scenario has been committed; ``summary()`` then
+    holds the episode's figures (realised ones under the lqr_apf model).
+
+The fleet that executes commitments is pluggable: :class:`KinematicFleet`
+(analytic, exact) here, ``sim_node.fleet.SimFleet`` (LQR + APF) for realised
+runs. Both expose the attributes and methods documented on KinematicFleet.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .config import ModelConfig
+from .kinematics import (charge_rate_per_s, choose_dock, distance, nearest_dock_distance,
+                         travel_time)
+from .scenario import Scenario
+
+
+class InvalidAction(ValueError):
+    """A policy chose a masked slot or an ineligible robot."""
+
+
+class DeadlockError(RuntimeError):
+    """No task can ever be served again (e.g. no robot has the battery for it)."""
+
+
+@dataclass
+class Observation:
+    """What a policy sees at a decision epoch (raw units; see the module docstring)."""
+
+    now: float
+    la_tasks: np.ndarray  # (L,) int: task index per slot (padded slots repeat slot 0)
+    tasks: np.ndarray  # (L, 6)
+    task_real: np.ndarray  # (L,) bool
+    task_mask: np.ndarray  # (L,) bool: real and some robot feasible
+    la_entry: np.ndarray  # (L,) [s]
+    robots: np.ndarray  # (N, 4)
+    robot_ok: np.ndarray  # (N,) bool: fewer than Q unstarted commitments and not failed
+    idle: np.ndarray  # (N,) bool
+    elig: np.ndarray  # (L, N) bool
+    exec_start: np.ndarray  # (N,) [s] absolute: when a new commitment would start
+    pickup_at: np.ndarray  # (L, N) [s] absolute estimated pick-up time
+    pickup_s: np.ndarray  # (L, N) [s] relative to now
+    trto_m: np.ndarray  # (L, N)
+    ttgt_s: np.ndarray  # (L, N)
+    floor: np.ndarray  # (2,)
+    alpha: float
+
+    @property
+    def n_slots(self) -> int:
+        return len(self.la_tasks)
+
+    @property
+    def n_robots(self) -> int:
+        return len(self.robots)
+
+
+def robot_limits(scenario: Scenario, cfg: ModelConfig):
+    """Per-robot (v_max, a_max, radius), scenario values over model defaults."""
+    def pick(arr, default):
+        return np.where(np.isnan(arr), default, arr).astype(float)
+
+    return (pick(scenario.robot_v_max, cfg.v_max_mps), pick(scenario.robot_a_max, cfg.a_max_mps2),
+            pick(scenario.robot_radius, cfg.robot_radius_m))
+
+
+class KinematicFleet:
+    """Executes commitments under the kinematic model, analytically.
+
+    Per robot (arrays of length N): ``free_time`` [s] when it is free of all
+    commitments, charging included; ``free_pos`` [m] and ``free_soc`` then;
+    ``n_pending`` unstarted commitments; ``failed``. Per task (length M),
+    realised: ``exec_start``, ``start_pos``, ``pickup_time``, ``delivery_time``.
+    Totals: ``charges``, ``distance_m``, ``empty_m``, ``task_time_s`` (N,).
+    """
+
+    def __init__(self, scenario: Scenario, cfg: ModelConfig):
+        self.cfg = cfg
+        n, m = scenario.n_robots, scenario.n_tasks
+        self.v_max, self.a_max, self.radius = robot_limits(scenario, cfg)
+        self.free_time = np.zeros(n)
+        self.free_pos = scenario.robot_xy.astype(float).copy()
+        self.free_soc = scenario.robot_soc.astype(float).copy()
+        self.pending: list = [[] for _ in range(n)]  # exec starts of unstarted commitments
+        self.n_pending = np.zeros(n, dtype=int)
+        self.next_start = np.full(n, np.inf)
+        self.failed = np.zeros(n, dtype=bool)
+        self.dock_xy = scenario.dock_xy.astype(float)
+        self.dock_free = np.zeros(len(self.dock_xy))
+        self.charges = 0
+        self.charge_log: list = []  # (robot, dock, arrive, start, end)
+        self.distance_m = np.zeros(n)
+        self.empty_m = np.zeros(n)
+        self.task_time_s = np.zeros(n)
+        self.exec_start = np.full(m, np.nan)
+        self.start_pos = np.full((m, 2), np.nan)
+        self.pickup_time = np.full(m, np.nan)
+        self.delivery_time = np.full(m, np.nan)
+        self.now = 0.0
+
+    # --- the interface the environment uses -------------------------------------------
+    def idle(self, now: float) -> np.ndarray:
+        return (self.free_time <= now) & ~self.failed
+
+    def start(self, now: float) -> None:
+        """Plan the charging stops of robots that begin below the threshold (index order)."""
+        for j in np.flatnonzero(self.free_soc < self.cfg.charge_threshold):
+            self.plan_charge(int(j), now)
+
+    def commit(self, j: int, task: int, origin, dest, now: float):
+        """Commit ``task`` to robot ``j``; returns (exec_start, start_pos, trto)."""
+        self.now = now
+        exec_start = max(now, float(self.free_time[j]))
+        start_pos = self.free_pos[j].copy()
+        d1 = float(distance(start_pos, origin))
+        d2 = float(distance(origin, dest))
+        t1 = float(travel_time(d1, self.v_max[j], self.a_max[j]))
+        t2 = float(travel_time(d2, self.v_max[j], self.a_max[j]))
+        pickup = exec_start + t1 + self.cfg.pickup_s
+        delivery = pickup + t2 + self.cfg.dropoff_s
+        self.exec_start[task] = exec_start
+        self.start_pos[task] = start_pos
+        self.pickup_time[task] = pickup
+        self.delivery_time[task] = delivery
+        self.distance_m[j] += d1 + d2
+        self.empty_m[j] += d1
+        self.task_time_s[j] += delivery - exec_start
+        if exec_start > now:
+            self.pending[j].append(exec_start)
+            self._sync_pending(j)
+        self.free_time[j] = delivery
+        self.free_pos[j] = np.asarray(dest, dtype=float)
+        self.free_soc[j] -= (d1 + d2) / self.cfg.battery_capacity_m
+        if self.free_soc[j] < self.cfg.charge_threshold:
+            self.plan_charge(j, delivery)
+        return exec_start, start_pos, d1
+
+    def plan_charge(self, j: int, ready_s: float) -> None:
+        """Reserve the dock where robot ``j`` (free at ``ready_s``) starts charging earliest."""
+        if not len(self.dock_xy):
+            return
+        k, arrive, start, d = choose_dock(self.free_pos[j], ready_s, self.dock_xy, self.dock_free,
+                                          self.v_max[j], self.a_max[j])
+        soc_arrive = self.free_soc[j] - d / self.cfg.battery_capacity_m
+        end = start + (1.0 - soc_arrive) / float(charge_rate_per_s(self.cfg, self.v_max[j]))
+        self.dock_free[k] = end
+        self.charges += 1
+        self.charge_log.append((j, k, arrive, start, end))
+        self.distance_m[j] += d
+        self.empty_m[j] += d
+        self.free_time[j] = end
+        self.free_pos[j] = self.dock_xy[k]
+        self.free_soc[j] = 1.0
+
+    def next_event_after(self, now: float) -> float:
+        """The next moment > now at which a robot becomes idle or eligible."""
+        times = np.concatenate([self.free_time[self.free_time > now],
+                                self.next_start[self.next_start > now]])
+        return float(times.min()) if len(times) else np.inf
+
+    def advance(self, now: float, until: float) -> float:
+        """Move time to ``until``; commitments whose start has passed are started."""
+        self.now = until
+        for j in np.flatnonzero(self.next_start <= until):
+            self._sync_pending(int(j))
+        return until
+
+    def finish(self) -> None:
+        """Run out all remaining work (nothing to do analytically)."""
+
+    # --- helpers ---------------------------------------------------------------------
+    def _sync_pending(self, j: int) -> None:
+        self.pending[j] = [t for t in self.pending[j] if t > self.now]
+        self.n_pending[j] = len(self.pending[j])
+        self.next_start[j] = min(self.pending[j]) if self.pending[j] else np.inf
+
+
+class DispatchEnv:
+    """The dispatch problem as an environment (see the module docstring)."""
+
+    def __init__(self, scenario: Scenario, cfg: ModelConfig | None = None, *,
+                 motion: str = "kinematic", fleet=None, sim_options: dict | None = None):
+        self.scenario = scenario
+        self.cfg = cfg or ModelConfig()
+        self.motion = motion
+        self._fleet_arg = fleet
+        self._sim_options = sim_options or {}
+        self.reset_state()
+
+    def _make_fleet(self):
+        if self._fleet_arg is not None:
+            return self._fleet_arg(self.scenario, self.cfg)
+        if self.motion == "kinematic":
+            return KinematicFleet(self.scenario, self.cfg)
+        if self.motion == "lqr_apf":
+            from sim_node.fleet import SimFleet  # numpy + scipy only
+
+            return SimFleet(self.scenario, self.cfg, **self._sim_options)
+        raise ValueError(f"unknown motion model {self.motion!r} (kinematic | lqr_apf)")
+
+    def reset_state(self) -> None:
+        s = self.scenario
+        m = s.n_tasks
+        self.fleet = self._make_fleet()
+        self.now = 0.0
+        self.next_arrival = 0
+        self.buffer: list = []
+        self.la_entry = np.full(m, np.nan)
+        self.commit_time = np.full(m, np.nan)
+        self.robot_of = np.full(m, -1, dtype=int)
+        self.est_trto = np.full(m, np.nan)
+        self.est_ttgt = np.full(m, np.nan)
+        self.assignments: list = []  # (task_id, robot_id, commit_time) in commit order
+        self.decisions = 0
+        self.done = False
+        self._obs = None
+        self._near_dock = nearest_dock_distance(s.task_dest, s.dock_xy) if m else np.zeros(0)
+        self._od = distance(s.task_origin, s.task_dest) if m else np.zeros(0)
+
+    def reset(self) -> Observation | None:
+        """Start the episode; returns the first epoch's observation (None if none)."""
+        self.reset_state()
+        self.fleet.start(0.0)
+        self._obs = self._advance_to_epoch()
+        return self._obs
+
+    # --- queue -----------------------------------------------------------------------
+    def _admit(self) -> None:
+        arr = self.scenario.task_arrival
+        while self.next_arrival < len(arr) and arr[self.next_arrival] <= self.now:
+            self.buffer.append(self.next_arrival)
+            self.next_arrival += 1
+        for i in self.buffer[:self.cfg.la_length]:
+            if np.isnan(self.la_entry[i]):
+                self.la_entry[i] = self.now
+
+    def _all_committed(self) -> bool:
+        return self.next_arrival >= self.scenario.n_tasks and not self.buffer
+
+    def _advance_to_epoch(self) -> Observation | None:
+        while True:
+            self._admit()
+            if self._all_committed():
+                self.fleet.finish()
+                self.done = True
+                return None
+            obs = self._try_epoch()
+            if obs is not None:
+                return obs
+            arr = self.scenario.task_arrival
+            t_arrival = arr[self.next_arrival] if self.next_arrival < len(arr) else np.inf
+            t_next = min(t_arrival, self.fleet.next_event_after(self.now))
+            if not np.isfinite(t_next):
+                la = [self.scenario.task_ids[i] for i in self.buffer[:self.cfg.la_length]]
+                raise DeadlockError(f"at t={self.now:.3f} s no robot can ever serve the look-ahead "
+                                    f"tasks {la} (battery reserve rule or failed robots)")
+            self.now = self.fleet.advance(self.now, t_next)
+
+    def _try_epoch(self) -> Observation | None:
+        if not self.buffer:
+            return None
+        idle = self.fleet.idle(self.now)
+        if not idle.any():
+            return None
+        obs = self._observe(idle)
+        if obs.task_mask.any():
+            return obs
+        # An idle robot that can serve no LA task for lack of charge goes charging, so
+        # that the episode always progresses.
+        stuck = idle & ~obs.elig[obs.task_real].any(axis=0) & (self.fleet.free_soc < 1.0)
+        for j in np.flatnonzero(stuck):
+            self.fleet.plan_charge(int(j), self.now)
+        return None
+
+    def _observe(self, idle: np.ndarray) -> Observation:
+        s, cfg, f, now = self.scenario, self.cfg, self.fleet, self.now
+        la = self.buffer[:cfg.la_length]
+        n_real = len(la)
+        slots = np.array(la + [la[0]] * (cfg.la_length - n_real), dtype=int)
+        real = np.arange(cfg.la_length) < n_real
+        origin, dest = s.task_origin[slots], s.task_dest[slots]
+        la_entry = self.la_entry[slots]
+        od = self._od[slots]
+        exec_start = np.maximum(now, f.free_time)
+        d1 = distance(f.free_pos[None, :, :], origin[:, None, :])  # (L, N)
+        pickup_at = exec_start[None, :] + travel_time(d1, f.v_max[None, :], f.a_max[None, :])
+        soc_need = (d1 + (od + self._near_dock[slots])[:, None]) / cfg.battery_capacity_m
+        robot_ok = (f.n_pending < cfg.max_unstarted) & ~f.failed
+        elig = robot_ok[None, :] & (f.free_soc[None, :] - soc_need >= cfg.reserve_soc)
+        tasks = np.column_stack([origin, dest, od, now - la_entry])
+        robots = np.column_stack([f.free_pos, np.maximum(0.0, f.free_time - now), f.free_soc])
+        return Observation(
+            now=now, la_tasks=slots, tasks=tasks, task_real=real,
+            task_mask=real & elig.any(axis=1), la_entry=la_entry, robots=robots,
+            robot_ok=robot_ok, idle=idle, elig=elig, exec_start=exec_start, pickup_at=pickup_at,
+            pickup_s=pickup_at - now, trto_m=d1, ttgt_s=exec_start[None, :] - la_entry[:, None],
+            floor=np.asarray(s.floor, dtype=float), alpha=cfg.alpha)
+
+    # --- acting ----------------------------------------------------------------------
+    def step(self, slot: int, robot: int):
+        """Commit (LA slot, robot); returns (next observation or None, reward, info)."""
+        obs = self._obs
+        if obs is None:
+            raise InvalidAction("the episode is over (or reset() was not called)")
+        if not (0 <= slot < obs.n_slots) or not obs.task_mask[slot]:
+            raise InvalidAction(f"LA slot {slot} is not a valid choice (valid: "
+                                f"{np.flatnonzero(obs.task_mask).tolist()})")
+        if not (0 <= robot < obs.n_robots) or not obs.elig[slot, robot]:
+            raise InvalidAction(f"robot {robot} is not eligible for LA slot {slot} (eligible: "
+                                f"{np.flatnonzero(obs.elig[slot]).tolist()})")
+        task = int(obs.la_tasks[slot])
+        s = self.scenario
+        exec_start, _, trto = self.fleet.commit(robot, task, s.task_origin[task],
+                                                s.task_dest[task], self.now)
+        ttgt = exec_start - self.la_entry[task]
+        self.commit_time[task] = self.now
+        self.robot_of[task] = robot
+        self.est_trto[task] = trto
+        self.est_ttgt[task] = ttgt
+        self.assignments.append((s.task_ids[task], s.robot_ids[robot], self.now))
+        self.decisions += 1
+        self.buffer.remove(task)
+        reward = -(trto + self.cfg.alpha * ttgt)
+        info = {"task": task, "robot": robot, "trto": trto, "ttgt": ttgt, "exec_start": exec_start}
+        self._obs = self._advance_to_epoch()
+        return self._obs, reward, info
+
+    # --- figures ---------------------------------------------------------------------
+    def task_table(self) -> dict:
+        """Per-task realised figures (arrays of length M, NaN where not reached)."""
+        s, f = self.scenario, self.fleet
+        trto = distance(f.start_pos, s.task_origin)
+        return {"arrival": s.task_arrival, "la_entry": self.la_entry, "commit": self.commit_time,
+                "robot": self.robot_of, "exec_start": f.exec_start, "trto": trto,
+                "ttgt": f.exec_start - self.la_entry, "pickup": f.pickup_time,
+                "delivery": f.delivery_time}
+
+    def summary(self) -> dict:
+        """The episode's figures (SPEC.md "Cost"), realised under the fleet's motion model."""
+        s, f, cfg = self.scenario, self.fleet, self.cfg
+        t = self.task_table()
+        done = np.isfinite(t["exec_start"])
+        delivered = np.isfinite(t["delivery"])
+        trto = float(np.sum(t["trto"][done]))
+        ttgt = float(np.sum(t["ttgt"][done]))
+        wait = (t["exec_start"] - s.task_arrival)[done]
+        dwait = (t["delivery"] - s.task_arrival)[delivered]
+        makespan = float(np.max(t["delivery"][delivered])) if delivered.any() else 0.0
+
+        def stat(x, fn):
+            return float(fn(x)) if len(x) else 0.0
+
+        return {
+            "scenario": s.name, "motion": self.motion, "tasks": s.n_tasks, "robots": s.n_robots,
+            "cost": trto + cfg.alpha * ttgt, "trto": trto, "ttgt": ttgt,
+            "assigned": int(np.sum(self.robot_of >= 0)), "delivered": int(delivered.sum()),
+            "makespan": makespan,
+            "wait_mean": stat(wait, np.mean), "wait_p95": stat(wait, lambda x: np.percentile(x, 95)),
+            "delivery_wait_mean": stat(dwait, np.mean),
+            "delivery_wait_p95": stat(dwait, lambda x: np.percentile(x, 95)),
+            "charges": int(f.charges), "distance": float(np.sum(f.distance_m)),
+            "empty_distance": float(np.sum(f.empty_m)),
+            "utilisation": float(np.sum(f.task_time_s) / (s.n_robots * makespan)) if makespan else 0.0,
+            "decisions": int(self.decisions),
+        }

@@ -1,0 +1,50 @@
+"""Running a policy over scenarios: one episode, many, and their mean."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .config import ModelConfig
+from .env import DispatchEnv
+from .scenario import Scenario
+
+SUMMARY_KEYS = ("cost", "trto", "ttgt", "assigned", "delivered", "makespan", "wait_mean",
+                "wait_p95", "delivery_wait_mean", "delivery_wait_p95", "charges", "distance",
+                "empty_distance", "utilisation", "decisions", "decide_seconds")
+
+
+def run_episode(scenario: Scenario, policy, cfg: ModelConfig | None = None, *,
+                motion: str = "kinematic", sim_options: dict | None = None,
+                env: DispatchEnv | None = None, progress=None) -> dict:
+    """Run ``policy`` on ``scenario`` to the end; returns the summary dict.
+
+    ``decide_seconds`` is the wall time spent inside the policy's two calls.
+    ``progress``, if given, is called with the number of committed tasks.
+    """
+    env = env or DispatchEnv(scenario, cfg, motion=motion, sim_options=sim_options)
+    obs = env.reset()
+    decide_s = 0.0
+    while obs is not None:
+        t0 = time.perf_counter()
+        slot = policy.choose_task(obs)
+        robot = policy.choose_robot(obs, slot)
+        decide_s += time.perf_counter() - t0
+        obs, _, _ = env.step(slot, robot)
+        if progress is not None:
+            progress(env.decisions)
+    summary = env.summary()
+    summary["policy"] = getattr(policy, "name", type(policy).__name__)
+    summary["decide_seconds"] = decide_s
+    summary["assignments"] = env.assignments
+    return summary
+
+
+def mean_row(rows: list) -> dict:
+    """Mean over rows of every numeric summary field."""
+    out: dict = {}
+    for key in rows[0]:
+        values = [r[key] for r in rows]
+        if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
+            out[key] = float(np.mean(values))
+    return out
