@@ -1,0 +1,418 @@
+"""JSON records on std_msgs/String topics: parse, validate, dump.
+
+Records that no common_interfaces type fits (task requests, the look-ahead,
+selections, assignments, task events, fleet state, ...) travel as one JSON
+document per std_msgs/String message, validated against a JSON Schema
+(draft 2020-12) shipped in ``mrta_msgs_py/schemas/<kind>.json``; shared
+building blocks (ids, points, SOC, stamps) live in ``schemas/common.json``.
+
+Decoding is defensive, in this order, and every failure is a ``WireError``
+naming the record kind, the JSON path and what is wrong:
+
+1. the payload is a ``str`` of at most ``MAX_PAYLOAD_BYTES`` UTF-8 bytes
+   (checked before parsing);
+2. it parses as JSON with every number finite: the literals ``NaN``,
+   ``Infinity``, ``-Infinity`` and overflowing literals such as ``1e400``
+   (which Python would read as ``inf``) are rejected, and so are duplicate
+   object keys and nesting too deep for the parser;
+3. it validates against the kind's schema, where a JSON integer must be an
+   integer literal (``1.0`` is not an integer here, so a slot or epoch
+   arrives as a Python ``int``) and a ``$`` in a pattern means end of string
+   (ECMA-262 semantics; Python's ``$`` would also accept a trailing newline);
+4. checks a schema cannot express (distinct ids in a batch, the ``elig``
+   matrix shape of a look-ahead, ...) pass.
+
+Encoding validates the same way and dumps compact JSON with sorted keys, so
+``decode(kind, encode(kind, obj)) == obj`` for every valid ``obj`` made of
+JSON types. Numpy scalars and arrays are accepted by ``encode`` and become
+plain Python numbers and lists.
+
+This module needs no ROS installation except for ``to_string_msg`` /
+``from_string_msg``, which import std_msgs lazily.
+"""
+from __future__ import annotations
+
+import functools
+import json
+import math
+import re
+from importlib import resources
+from typing import Any, Callable, Dict, List, Optional
+
+import jsonschema
+from jsonschema import Draft202012Validator
+from jsonschema import validators as _validators
+from jsonschema.exceptions import best_match
+from referencing import Registry, Resource
+from referencing.jsonschema import DRAFT202012
+
+__all__ = [
+    "WireError",
+    "KINDS",
+    "MAX_PAYLOAD_BYTES",
+    "MAX_ERROR_INPUT_CHARS",
+    "SCHEMA_BASE_URI",
+    "decode",
+    "encode",
+    "validate",
+    "schema",
+    "to_string_msg",
+    "from_string_msg",
+    "task_request_tasks",
+    "error_record",
+]
+
+#: Largest accepted payload [bytes of UTF-8]. A maximal valid task batch
+#: (10000 tasks, 64-character ids, 17-digit coordinates) is about 2.5 MB,
+#: so every valid record fits; anything bigger is rejected before parsing.
+MAX_PAYLOAD_BYTES = 4 * 1024 * 1024
+
+#: The ``input`` field of an ``error`` record holds at most this many characters.
+MAX_ERROR_INPUT_CHARS = 1024
+
+#: Longest reason text kept in a WireError message [characters].
+_MAX_REASON_CHARS = 300
+
+#: ``$id`` prefix of the shipped schemas.
+SCHEMA_BASE_URI = "https://mrta-ros.local/schemas/"
+
+#: Every record kind, in the order docs/topics.md lists them.
+KINDS = (
+    "task_request",
+    "lookahead",
+    "selection",
+    "assignment",
+    "task_event",
+    "fleet_state",
+    "fleet_command",
+    "cancel",
+    "error",
+    "step_done",
+    "summary",
+)
+
+
+class WireError(ValueError):
+    """A record on the wire is malformed.
+
+    ``str(err)`` reads ``"<kind>: at <json path>: <what is wrong>"``, e.g.
+    ``"task_request: at $.tasks[3].origin: [1] is too short"``. The parts are
+    also attributes: ``kind``, ``path`` (JSONPath, ``$`` is the whole
+    document) and ``reason``.
+    """
+
+    def __init__(self, kind: str, path: str, reason: str):
+        self.kind = kind
+        self.path = path
+        self.reason = reason
+        super().__init__(f"{kind}: at {path}: {reason}")
+
+
+# --------------------------------------------------------------------------
+# schemas and validators
+# --------------------------------------------------------------------------
+
+def _load_schema_file(stem: str) -> dict:
+    text = resources.files(__package__).joinpath("schemas", stem + ".json").read_text("utf-8")
+    return json.loads(text)
+
+
+@functools.lru_cache(maxsize=None)
+def _registry() -> Registry:
+    resources_ = []
+    for stem in ("common",) + KINDS:
+        doc = _load_schema_file(stem)
+        if doc.get("$id") != SCHEMA_BASE_URI + stem + ".json":
+            raise RuntimeError(f"schema {stem}.json has $id {doc.get('$id')!r}, "
+                               f"expected {SCHEMA_BASE_URI + stem + '.json'!r}")
+        resources_.append((doc["$id"], Resource.from_contents(doc, default_specification=DRAFT202012)))
+    return Registry().with_resources(resources_)
+
+
+def _is_strict_integer(checker, instance) -> bool:
+    """JSON integer = an integer literal; ``True`` and ``1.0`` are not integers."""
+    return isinstance(instance, int) and not isinstance(instance, bool)
+
+
+@functools.lru_cache(maxsize=None)
+def _ecma_pattern(pattern: str) -> "re.Pattern[str]":
+    """Compile a schema pattern so that a final ``$`` means end of string.
+
+    ECMA-262 (the regex dialect JSON Schema specifies) has ``$`` match only
+    at the end without the multiline flag; Python's ``$`` also matches
+    before a trailing newline, which would let ``"r0\\n"`` pass as a robot id.
+    """
+    if pattern.endswith("$") and not pattern.endswith("\\$"):
+        pattern = pattern[:-1] + r"\Z"
+    return re.compile(pattern)
+
+
+def _pattern_keyword(validator, patrn, instance, schema_):
+    if validator.is_type(instance, "string") and not _ecma_pattern(patrn).search(instance):
+        yield jsonschema.ValidationError(f"{instance!r} does not match {patrn!r}")
+
+
+_Validator = _validators.extend(
+    Draft202012Validator,
+    validators={"pattern": _pattern_keyword},
+    type_checker=Draft202012Validator.TYPE_CHECKER.redefine("integer", _is_strict_integer),
+)
+
+
+def _check_kind(kind: str) -> None:
+    if kind not in KINDS:
+        raise ValueError(f"unknown record kind {kind!r}; known kinds: {', '.join(KINDS)}")
+
+
+@functools.lru_cache(maxsize=None)
+def _validator(kind: str):
+    _check_kind(kind)
+    doc = _registry().contents(SCHEMA_BASE_URI + kind + ".json")
+    _Validator.check_schema(doc)
+    return _Validator(doc, registry=_registry())
+
+
+def schema(kind: str) -> dict:
+    """The JSON Schema (a dict, draft 2020-12) of record ``kind``."""
+    _check_kind(kind)
+    return _load_schema_file(kind)
+
+
+# --------------------------------------------------------------------------
+# checks a JSON Schema cannot express
+# --------------------------------------------------------------------------
+
+def _distinct(kind: str, items: List[dict], key: str, path: str) -> None:
+    seen: Dict[Any, int] = {}
+    for i, item in enumerate(items):
+        value = item[key]
+        if value in seen:
+            raise WireError(kind, f"{path}[{i}].{key}",
+                            f"duplicate {key} {value!r} (first at {path}[{seen[value]}])")
+        seen[value] = i
+
+
+def _check_task_request(obj: dict) -> None:
+    if "tasks" in obj:
+        _distinct("task_request", obj["tasks"], "id", "$.tasks")
+
+
+def _check_lookahead(obj: dict) -> None:
+    tasks, robots, elig = obj["tasks"], obj["robots"], obj["elig"]
+    if len(tasks) > obj["padded_to"]:
+        raise WireError("lookahead", "$.tasks",
+                        f"{len(tasks)} tasks exceed padded_to = {obj['padded_to']} (the LA length)")
+    _distinct("lookahead", tasks, "id", "$.tasks")
+    _distinct("lookahead", robots, "id", "$.robots")
+    for i, task in enumerate(tasks):
+        if task["la_entry"] < task["arrival"]:
+            raise WireError("lookahead", f"$.tasks[{i}].la_entry",
+                            f"la_entry {task['la_entry']!r} is before arrival {task['arrival']!r}")
+    if len(elig) != len(tasks):
+        raise WireError("lookahead", "$.elig",
+                        f"elig has {len(elig)} rows, expected one per LA task ({len(tasks)})")
+    may_take = [r["eligible"] and not r["failed"] for r in robots]
+    for i, row in enumerate(elig):
+        if len(row) != len(robots):
+            raise WireError("lookahead", f"$.elig[{i}]",
+                            f"row has {len(row)} entries, expected one per robot ({len(robots)})")
+        for j, ok in enumerate(row):
+            if ok and not may_take[j]:
+                raise WireError("lookahead", f"$.elig[{i}][{j}]",
+                                f"pair marked feasible but robot {robots[j]['id']!r} is "
+                                + ("failed" if robots[j]["failed"] else "not eligible"))
+
+
+def _check_fleet_state(obj: dict) -> None:
+    _distinct("fleet_state", obj["robots"], "id", "$.robots")
+
+
+_SEMANTIC_CHECKS: Dict[str, Callable[[dict], None]] = {
+    "task_request": _check_task_request,
+    "lookahead": _check_lookahead,
+    "fleet_state": _check_fleet_state,
+}
+
+
+# --------------------------------------------------------------------------
+# parse / validate / dump
+# --------------------------------------------------------------------------
+
+def _shorten(text: str, limit: int = _MAX_REASON_CHARS) -> str:
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+class _ParseFault(Exception):
+    """Internal: carries a reason out of the json hooks."""
+
+
+def _reject_constant(name: str):
+    raise _ParseFault(f"non-finite number {name} is not allowed")
+
+
+def _finite_float(literal: str) -> float:
+    value = float(literal)
+    if not math.isfinite(value):
+        raise _ParseFault(f"number {_shorten(literal, 40)} overflows a 64-bit float")
+    return value
+
+
+def _no_duplicate_keys(pairs):
+    obj = {}
+    for key, value in pairs:
+        if key in obj:
+            raise _ParseFault(f"duplicate key {_shorten(repr(key), 80)}")
+        obj[key] = value
+    return obj
+
+
+def _check_size(kind: str, text: str) -> None:
+    # len(text) <= bytes <= 4 * len(text): encode only when it can matter.
+    if len(text) > MAX_PAYLOAD_BYTES or (
+            4 * len(text) > MAX_PAYLOAD_BYTES
+            and len(text.encode("utf-8", "surrogatepass")) > MAX_PAYLOAD_BYTES):
+        raise WireError(kind, "$", f"payload larger than {MAX_PAYLOAD_BYTES} bytes")
+
+
+def _parse(kind: str, text: str) -> Any:
+    try:
+        return json.loads(text, parse_constant=_reject_constant, parse_float=_finite_float,
+                          object_pairs_hook=_no_duplicate_keys)
+    except _ParseFault as err:
+        raise WireError(kind, "$", f"invalid JSON: {err}") from None
+    except json.JSONDecodeError as err:
+        raise WireError(kind, "$", f"invalid JSON: {err.msg} at line {err.lineno} "
+                                   f"column {err.colno}") from None
+    except RecursionError:
+        raise WireError(kind, "$", "invalid JSON: nested too deeply") from None
+    except ValueError as err:  # e.g. an integer literal longer than Python's 4300-digit limit
+        raise WireError(kind, "$", f"invalid JSON: {_shorten(str(err), 120)}") from None
+
+
+#: A JSON escape of a UTF-16 surrogate; only then can a parsed str be invalid Unicode.
+_SURROGATE_ESCAPE = re.compile(r"\\u[dD][89a-fA-F]")
+
+
+def _check_utf8(kind: str, obj: Any) -> None:
+    """Reject lone surrogates (``"\\ud800"``): they cannot be sent as UTF-8 again."""
+    try:
+        json.dumps(obj, ensure_ascii=False).encode("utf-8")
+    except UnicodeEncodeError:
+        raise WireError(kind, "$", "string with a lone UTF-16 surrogate escape is not valid Unicode") from None
+
+
+def _validate_parsed(kind: str, obj: Any) -> None:
+    error = best_match(_validator(kind).iter_errors(obj))
+    if error is not None:
+        raise WireError(kind, error.json_path, _shorten(error.message))
+    check = _SEMANTIC_CHECKS.get(kind)
+    if check is not None:
+        check(obj)
+
+
+def validate(kind: str, obj: Any) -> None:
+    """Raise ``WireError`` unless ``obj`` (already plain JSON types) is a valid ``kind`` record."""
+    _check_kind(kind)
+    _validate_parsed(kind, obj)
+
+
+def decode(kind: str, text: str) -> dict:
+    """Parse and validate one ``kind`` record from JSON ``text``.
+
+    Returns the record as a dict of plain JSON types (str, int, float, bool,
+    list, dict). Raises ``WireError`` for any bad input (never another
+    exception for any ``str``), ``ValueError`` for an unknown ``kind``.
+    """
+    _check_kind(kind)
+    if not isinstance(text, str):
+        raise WireError(kind, "$", f"payload must be a str, got {type(text).__name__}")
+    _check_size(kind, text)
+    obj = _parse(kind, text)
+    if _SURROGATE_ESCAPE.search(text):
+        _check_utf8(kind, obj)
+    _validate_parsed(kind, obj)
+    return obj
+
+
+def _plain(kind: str, value: Any, path: str) -> Any:
+    """Copy ``value`` into plain JSON types (numpy scalars/arrays, tuples allowed)."""
+    if value is None or isinstance(value, (str, bool, int)):
+        return value
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            raise WireError(kind, path, f"non-finite number {value!r} is not allowed")
+        return float(value)  # also turns numpy.float64 (a float subclass) into float
+    if isinstance(value, dict):
+        out = {}
+        for key, item in value.items():
+            if not isinstance(key, str):
+                raise WireError(kind, path, f"object key {key!r} is not a str")
+            out[key] = _plain(kind, item, f"{path}.{key}")
+        return out
+    if isinstance(value, (list, tuple)):
+        return [_plain(kind, item, f"{path}[{i}]") for i, item in enumerate(value)]
+    tolist = getattr(value, "tolist", None)  # numpy arrays and scalars, without importing numpy
+    if callable(tolist) and type(value).__module__ == "numpy":
+        return _plain(kind, tolist(), path)
+    raise WireError(kind, path, f"{type(value).__name__} is not a JSON type")
+
+
+def encode(kind: str, obj: dict) -> str:
+    """Validate ``obj`` as a ``kind`` record and dump it as compact JSON, sorted keys.
+
+    Raises ``WireError`` if ``obj`` is not a valid record (including
+    non-finite numbers, or a result over ``MAX_PAYLOAD_BYTES``).
+    """
+    _check_kind(kind)
+    plain = _plain(kind, obj, "$")
+    _validate_parsed(kind, plain)
+    text = json.dumps(plain, sort_keys=True, separators=(",", ":"), ensure_ascii=False,
+                      allow_nan=False)
+    try:
+        n_bytes = len(text.encode("utf-8"))
+    except UnicodeEncodeError:
+        raise WireError(kind, "$", "string with a lone UTF-16 surrogate is not valid Unicode") from None
+    if n_bytes > MAX_PAYLOAD_BYTES:
+        raise WireError(kind, "$", f"encoded record is {n_bytes} bytes, larger than {MAX_PAYLOAD_BYTES}")
+    return text
+
+
+def to_string_msg(kind: str, obj: dict):
+    """``encode`` into a ``std_msgs.msg.String``."""
+    from std_msgs.msg import String
+
+    return String(data=encode(kind, obj))
+
+
+def from_string_msg(kind: str, msg) -> dict:
+    """``decode`` the ``data`` of a ``std_msgs.msg.String`` (anything with ``.data``)."""
+    data = getattr(msg, "data", None)
+    if data is None:
+        raise WireError(kind, "$", f"expected a std_msgs/String, got {type(msg).__name__}")
+    return decode(kind, data)
+
+
+# --------------------------------------------------------------------------
+# small helpers for nodes
+# --------------------------------------------------------------------------
+
+def task_request_tasks(obj: dict, *, default_arrival_s: float) -> List[dict]:
+    """The tasks of a decoded ``task_request`` (single or batch) as a list.
+
+    Each is a new dict ``{"id", "origin", "destination", "arrival"}`` with
+    ``arrival`` [s] filled in as ``default_arrival_s`` (the time the request
+    was received) where the request left it out.
+    """
+    if not math.isfinite(default_arrival_s) or default_arrival_s < 0:
+        raise ValueError(f"default_arrival_s must be finite and >= 0, got {default_arrival_s!r}")
+    tasks = obj["tasks"] if "tasks" in obj else [obj]
+    return [{"id": t["id"], "origin": list(t["origin"]), "destination": list(t["destination"]),
+             "arrival": t.get("arrival", default_arrival_s)} for t in tasks]
+
+
+def error_record(source: str, reason: str, input_text: Any, stamp_s: float) -> dict:
+    """An ``error`` record: ``input_text`` (coerced with ``str``) truncated to
+    ``MAX_ERROR_INPUT_CHARS``, ``reason`` to 4096 characters; ``stamp_s`` [s]."""
+    text = input_text if isinstance(input_text, str) else repr(input_text)
+    return {"source": source, "reason": _shorten(reason or "unknown", 4096),
+            "input": _shorten(text, MAX_ERROR_INPUT_CHARS), "stamp": float(stamp_s)}

@@ -1,0 +1,233 @@
+"""Every topic of the mrta_ros graph: name, message type, QoS, record kind.
+
+Nodes never spell a topic name: they use the constants here (``POSES``,
+``TASK_REQUESTS``, ...) or the per-robot functions ``odom_topic(robot_id)``
+and ``battery_topic(robot_id)``. ``TOPICS`` maps each name (per-robot topics
+as the templates ``/fleet/{robot_id}/odom`` and ``/fleet/{robot_id}/battery``)
+to a ``TopicSpec``; docs/topics.md and the recorder iterate over it.
+
+Names are absolute, so a node's namespace does not move them.
+"""
+from __future__ import annotations
+
+import importlib
+import re
+from typing import Dict, Iterable, NamedTuple, Optional, Tuple
+
+from rclpy.qos import QoSProfile
+
+from . import qos as _qos
+from .records import KINDS
+
+__all__ = [
+    "TopicSpec",
+    "TOPICS",
+    "CLOCK",
+    "POSES",
+    "ODOM_TEMPLATE",
+    "BATTERY_TEMPLATE",
+    "METRICS",
+    "FLEET_STATE",
+    "TASK_REQUESTS",
+    "LOOKAHEAD",
+    "SELECTION",
+    "ASSIGNMENTS",
+    "TASK_EVENTS",
+    "FLEET_COMMANDS",
+    "CANCEL",
+    "ERRORS",
+    "STEP_DONE",
+    "SUMMARY",
+    "NODES",
+    "odom_topic",
+    "battery_topic",
+    "robot_topics",
+    "expand",
+    "spec_for",
+    "msg_class",
+    "check_robot_id",
+]
+
+#: The nodes of the graph (publisher / subscriber names in ``TopicSpec``).
+NODES = ("task_buffer", "planner", "executor", "fleet_sim", "recorder", "dispatcher")
+
+
+class TopicSpec(NamedTuple):
+    """One topic. ``msg_type`` is the ROS type name (``geometry_msgs/msg/PoseArray``,
+    what rosbag2/MCAP record); ``kind`` the JSON record kind for std_msgs/String
+    topics, else None; ``publishers``/``subscribers`` are node names from ``NODES``
+    (``external`` = operator tools, RViz, other programs)."""
+
+    name: str
+    msg_type: str
+    qos: QoSProfile
+    kind: Optional[str]
+    description: str
+    publishers: Tuple[str, ...]
+    subscribers: Tuple[str, ...]
+
+    @property
+    def msg_class(self) -> type:
+        """The Python message class (imported on first use)."""
+        return msg_class(self.msg_type)
+
+    @property
+    def per_robot(self) -> bool:
+        return "{robot_id}" in self.name
+
+
+CLOCK = "/clock"
+POSES = "/fleet/poses"
+ODOM_TEMPLATE = "/fleet/{robot_id}/odom"
+BATTERY_TEMPLATE = "/fleet/{robot_id}/battery"
+METRICS = "/mrta/metrics"
+FLEET_STATE = "/mrta/fleet_state"
+TASK_REQUESTS = "/mrta/task_requests"
+LOOKAHEAD = "/mrta/lookahead"
+SELECTION = "/mrta/selection"
+ASSIGNMENTS = "/mrta/assignments"
+TASK_EVENTS = "/mrta/task_events"
+FLEET_COMMANDS = "/mrta/fleet_commands"
+CANCEL = "/mrta/cancel"
+ERRORS = "/mrta/errors"
+STEP_DONE = "/mrta/step_done"
+SUMMARY = "/mrta/summary"
+
+_STRING = "std_msgs/msg/String"
+
+
+def _spec(name, msg_type, qos, kind, description, publishers, subscribers) -> TopicSpec:
+    return TopicSpec(name, msg_type, qos, kind, description, tuple(publishers), tuple(subscribers))
+
+
+TOPICS: Dict[str, TopicSpec] = {s.name: s for s in (
+    _spec(CLOCK, "rosgraph_msgs/msg/Clock", _qos.CLOCK, None,
+          "Simulation time; every node runs with use_sim_time.",
+          ["fleet_sim"], ["task_buffer", "planner", "executor", "recorder", "dispatcher"]),
+    _spec(POSES, "geometry_msgs/msg/PoseArray", _qos.STATE, None,
+          "All robot poses in frame map, poses[i] = robot i (index order of the scenario).",
+          ["fleet_sim"], ["recorder", "external"]),
+    _spec(ODOM_TEMPLATE, "nav_msgs/msg/Odometry", _qos.STATE, None,
+          "One robot's pose in map and velocity in <robot_id>/base_link.",
+          ["fleet_sim"], ["recorder", "external"]),
+    _spec(BATTERY_TEMPLATE, "sensor_msgs/msg/BatteryState", _qos.STATE, None,
+          "One robot's battery: percentage = SOC in [0, 1], status charging/discharging.",
+          ["fleet_sim"], ["recorder", "external"]),
+    _spec(METRICS, "diagnostic_msgs/msg/DiagnosticArray", _qos.STATE, None,
+          "Running figures as key/value strings: cost, sum_trto_m, sum_ttgt_s, queue lengths, "
+          "utilisation, delivered.",
+          ["recorder"], ["dispatcher", "external"]),
+    _spec(FLEET_STATE, _STRING, _qos.EVENTS, "fleet_state",
+          "Each robot's realised state and predicted free-state, for building epochs.",
+          ["fleet_sim"], ["task_buffer", "recorder"]),
+    _spec(TASK_REQUESTS, _STRING, _qos.EVENTS, "task_request",
+          "New tasks, one or a batch (the dispatcher replays a scenario; any client may publish).",
+          ["dispatcher", "external"], ["task_buffer", "recorder"]),
+    _spec(LOOKAHEAD, _STRING, _qos.EVENTS, "lookahead",
+          "A decision epoch: LA tasks, robot free-states, pair feasibility.",
+          ["task_buffer"], ["planner", "executor", "recorder"]),
+    _spec(SELECTION, _STRING, _qos.EVENTS, "selection",
+          "The planner's LA task for an epoch.",
+          ["planner"], ["executor", "recorder"]),
+    _spec(ASSIGNMENTS, _STRING, _qos.EVENTS, "assignment",
+          "A committed (task, robot) pair.",
+          ["executor"], ["task_buffer", "fleet_sim", "recorder"]),
+    _spec(TASK_EVENTS, _STRING, _qos.EVENTS, "task_event",
+          "Task life-cycle events with TRTO/TTGT/execution start/delivery when known.",
+          ["task_buffer", "fleet_sim"], ["recorder", "dispatcher"]),
+    _spec(FLEET_COMMANDS, _STRING, _qos.EVENTS, "fleet_command",
+          "Fail, recover, add or remove a robot.",
+          ["dispatcher", "external"], ["fleet_sim", "recorder"]),
+    _spec(CANCEL, _STRING, _qos.EVENTS, "cancel",
+          "Cancel a task by id (unassigned: dropped; assigned: abandoned).",
+          ["dispatcher", "external"], ["task_buffer", "fleet_sim", "recorder"]),
+    _spec(ERRORS, _STRING, _qos.ERRORS, "error",
+          "Rejected input: which node, why, the input truncated.",
+          list(NODES), ["recorder", "dispatcher"]),
+    _spec(STEP_DONE, _STRING, _qos.EVENTS, "step_done",
+          "Lockstep handshake: a node has finished its work at a sim time.",
+          ["task_buffer", "planner", "executor"], ["fleet_sim", "recorder"]),
+    _spec(SUMMARY, _STRING, _qos.LATCHED, "summary",
+          "End-of-run figures (latched: transient local, depth 1).",
+          ["recorder"], ["dispatcher", "external"]),
+)}
+
+_MSG_CLASSES: Dict[str, type] = {}
+
+
+def msg_class(msg_type: str) -> type:
+    """Import ``pkg/msg/Name`` and return the class, e.g. ``msg_class("std_msgs/msg/String")``."""
+    cls = _MSG_CLASSES.get(msg_type)
+    if cls is None:
+        parts = msg_type.split("/")
+        if len(parts) != 3 or parts[1] != "msg":
+            raise ValueError(f"message type must look like 'pkg/msg/Name', got {msg_type!r}")
+        cls = getattr(importlib.import_module(f"{parts[0]}.msg"), parts[2])
+        _MSG_CLASSES[msg_type] = cls
+    return cls
+
+
+_ROBOT_TOKEN = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,63}\Z")
+
+
+def check_robot_id(robot_id: str) -> str:
+    """Return ``robot_id`` if it is a valid ROS name token of <= 64 characters
+    (the same rule as the JSON schemas' robot_id), else raise ``ValueError``."""
+    if not isinstance(robot_id, str) or not _ROBOT_TOKEN.match(robot_id):
+        raise ValueError(f"robot id {robot_id!r} is not a ROS name token "
+                         "(a letter, then up to 63 letters, digits or underscores)")
+    return robot_id
+
+
+def odom_topic(robot_id: str) -> str:
+    """``/fleet/<robot_id>/odom``."""
+    return ODOM_TEMPLATE.format(robot_id=check_robot_id(robot_id))
+
+
+def battery_topic(robot_id: str) -> str:
+    """``/fleet/<robot_id>/battery``."""
+    return BATTERY_TEMPLATE.format(robot_id=check_robot_id(robot_id))
+
+
+def robot_topics(robot_id: str) -> Dict[str, TopicSpec]:
+    """The concrete per-robot topics of ``robot_id``: name -> TopicSpec (with the concrete name)."""
+    check_robot_id(robot_id)
+    return {spec.name.format(robot_id=robot_id): spec._replace(name=spec.name.format(robot_id=robot_id))
+            for spec in TOPICS.values() if spec.per_robot}
+
+
+def expand(robot_ids: Iterable[str]) -> Dict[str, TopicSpec]:
+    """All concrete topics for a fleet: the fixed ones, then each robot's, in order."""
+    out = {name: spec for name, spec in TOPICS.items() if not spec.per_robot}
+    for robot_id in robot_ids:
+        out.update(robot_topics(robot_id))
+    return out
+
+
+_PER_ROBOT = re.compile(r"/fleet/(?P<robot_id>[^/]+)/(?P<leaf>odom|battery)\Z")
+
+
+def spec_for(name: str) -> TopicSpec:
+    """The TopicSpec of a concrete topic name (``/fleet/r3/odom`` resolves to the
+    odom template, with the concrete name). ``KeyError`` for unknown names."""
+    spec = TOPICS.get(name)
+    if spec is not None and not spec.per_robot:
+        return spec
+    match = _PER_ROBOT.match(name)
+    if match and _ROBOT_TOKEN.match(match["robot_id"]):
+        template = ODOM_TEMPLATE if match["leaf"] == "odom" else BATTERY_TEMPLATE
+        return TOPICS[template]._replace(name=name)
+    raise KeyError(f"{name!r} is not an mrta_ros topic")
+
+
+def _self_check() -> None:
+    kinds = [s.kind for s in TOPICS.values() if s.kind is not None]
+    if sorted(kinds) != sorted(KINDS):
+        raise RuntimeError(f"topic kinds {sorted(kinds)} do not match record kinds {sorted(KINDS)}")
+    for spec in TOPICS.values():
+        unknown = set(spec.publishers + spec.subscribers) - set(NODES) - {"external"}
+        if unknown:
+            raise RuntimeError(f"{spec.name}: unknown node names {sorted(unknown)}")
+
+
+_self_check()
