@@ -1,0 +1,337 @@
+"""Observation -> network input features for the MRTAgent planner and executor.
+
+The environment (``mrta_ros.core.env``) hands the policy one observation per
+decision epoch in raw units (see SPEC.md "The learned dispatcher")::
+
+    obs.now        float          [s]
+    obs.tasks      (L, 6)         origin x, y, dest x, dest y [m], origin-dest distance [m],
+                                  wait = now - la_entry [s]  (padded slots repeat slot 0)
+    obs.task_real  (L,)  bool     slot holds a real task (not a padded copy)
+    obs.task_mask  (L,)  bool     real AND some robot feasible -> valid planner actions
+    obs.robots     (N, 4)         x, y at free time [m], time until free [s], SOC at free [-]
+    obs.elig       (L, N) bool    robot j may take task i -> valid executor actions
+    obs.pickup_s   (L, N)         estimated pick-up time relative to now [s]
+    obs.trto_m     (L, N)         distance free position -> origin [m]
+    obs.ttgt_s     (L, N)         execution start - LA entry [s]
+    obs.floor      (2,)           floor W, H [m]
+    obs.robot_active (N,) bool    OPTIONAL: robot not failed / withdrawn
+
+Normalisation (recorded in :class:`FeatureSpec`, stored in every checkpoint)::
+
+    x / W, y / H                          positions                 -> [0, 1]
+    d / D,  D = sqrt(W^2 + H^2)           distances                 -> [0, 1]
+    t / time_scale_s                      times (default 100 s)
+    soc                                   as is                     -> [0, 1]
+
+and every normalised value is clipped to [-clip, clip] (default 10) so that a
+non-finite or huge raw value (e.g. a failed robot whose time-until-free is set
+to 1e9, the paper's trick) cannot blow up the network.
+
+Layouts
+-------
+``"paper"``  exactly the paper's features: 6 per task, 4 per robot (planner
+             and executor alike).
+``"pair"``   the paper's features plus per-pair information the environment
+             already computes:
+
+             planner task + [min_j pickup_s[i, j] / T, min_j trto_m[i, j] / D]
+                            (minimum over robots eligible for task i; over
+                            all robots when none is eligible)
+             executor robot + [pickup_s[i, j] / T, trto_m[i, j] / D,
+                               ttgt_s[i, j] / T, rank_j]
+                            for the chosen task i, where rank_j is the rank of
+                            robot j's pick-up time among the eligible robots
+                            divided by max(1, n_eligible - 1) (0 = earliest,
+                            1 = latest; ineligible robots get 1).
+
+Masks
+-----
+Planner: candidates = ``obs.task_mask``; task pooling over the same slots
+(padded copies are never pooled twice); robot pooling over robots that are
+active and eligible for at least one LA task (all active robots if none is).
+Executor: candidates = pooled robots = ``obs.elig[task_slot] & active``.
+
+Batched versions (:func:`planner_batch`, :func:`executor_batch`,
+:func:`collate`) stack B observations into padded tensors with boolean masks
+(padding entries are zero features and False masks), the keyword arguments
+that :class:`~mrta_ros.core.rl.networks.PlannerNet` and
+:class:`~mrta_ros.core.rl.networks.ExecutorNet` take.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any, Dict, Iterator, List, Sequence
+
+import numpy as np
+
+FEATURE_VERSION = 1
+LAYOUTS = ("paper", "pair")
+
+_PAPER_TASK = ("origin_x", "origin_y", "dest_x", "dest_y", "od_dist", "wait")
+_PAPER_ROBOT = ("free_x", "free_y", "time_until_free", "soc")
+_PAIR_TASK_EXTRA = ("best_pickup", "best_trto")
+_PAIR_ROBOT_EXTRA = ("pickup", "trto", "ttgt", "pickup_rank")
+
+
+@dataclass(frozen=True)
+class FeatureSpec:
+    """How raw observations become network inputs; serialisable with :meth:`to_dict`.
+
+    Attributes:
+        layout: ``"paper"`` or ``"pair"`` (see module docstring).
+        time_scale_s: divisor for every time feature [s].
+        clip: normalised features are clipped to [-clip, clip].
+        version: feature code version; a checkpoint with another version is refused.
+    """
+
+    layout: str = "paper"
+    time_scale_s: float = 100.0
+    clip: float = 10.0
+    version: int = FEATURE_VERSION
+    task_names: tuple = field(init=False)
+    robot_names: tuple = field(init=False)
+    executor_robot_names: tuple = field(init=False)
+
+    def __post_init__(self):
+        if self.layout not in LAYOUTS:
+            raise ValueError(f"FeatureSpec.layout must be one of {LAYOUTS}, got {self.layout!r}")
+        if not (np.isfinite(self.time_scale_s) and self.time_scale_s > 0):
+            raise ValueError(f"FeatureSpec.time_scale_s must be a positive number [s], got {self.time_scale_s!r}")
+        if not (np.isfinite(self.clip) and self.clip > 0):
+            raise ValueError(f"FeatureSpec.clip must be positive, got {self.clip!r}")
+        if self.version != FEATURE_VERSION:
+            raise ValueError(f"FeatureSpec version {self.version} is not supported (this code: {FEATURE_VERSION})")
+        pair = self.layout == "pair"
+        object.__setattr__(self, "task_names", _PAPER_TASK + (_PAIR_TASK_EXTRA if pair else ()))
+        object.__setattr__(self, "robot_names", _PAPER_ROBOT)
+        object.__setattr__(self, "executor_robot_names", _PAPER_ROBOT + (_PAIR_ROBOT_EXTRA if pair else ()))
+
+    @property
+    def task_dim(self) -> int:
+        """Features per task (planner candidates and the executor's chosen task)."""
+        return len(self.task_names)
+
+    @property
+    def robot_dim(self) -> int:
+        """Features per robot in the planner."""
+        return len(self.robot_names)
+
+    @property
+    def executor_robot_dim(self) -> int:
+        """Features per robot in the executor."""
+        return len(self.executor_robot_names)
+
+    def to_dict(self) -> Dict[str, Any]:
+        """Plain-type dict (stored in checkpoints); names included for the reader."""
+        d = asdict(self)
+        for k in ("task_names", "robot_names", "executor_robot_names"):
+            d[k] = list(d[k])
+        return d
+
+    @classmethod
+    def from_dict(cls, d: Dict[str, Any]) -> "FeatureSpec":
+        """Inverse of :meth:`to_dict`; the derived name lists are checked, not trusted."""
+        try:
+            spec = cls(layout=d["layout"], time_scale_s=float(d["time_scale_s"]),
+                       clip=float(d["clip"]), version=int(d["version"]))
+        except KeyError as e:
+            raise ValueError(f"feature spec dict lacks key {e.args[0]!r}") from None
+        for k in ("task_names", "robot_names", "executor_robot_names"):
+            if k in d and tuple(d[k]) != getattr(spec, k):
+                raise ValueError(f"feature spec {k} {list(d[k])} does not match layout "
+                                 f"{spec.layout!r} of version {spec.version}: {list(getattr(spec, k))}")
+        return spec
+
+
+# --------------------------------------------------------------------------- single observation
+
+def _scales(obs, spec: FeatureSpec):
+    W, H = (float(v) for v in np.asarray(obs.floor, dtype=np.float64)[:2])
+    if not (W > 0 and H > 0):
+        raise ValueError(f"obs.floor must be two positive sizes [m], got {obs.floor!r}")
+    return W, H, float(np.hypot(W, H)), spec.time_scale_s
+
+
+def _finish(x: np.ndarray, spec: FeatureSpec) -> np.ndarray:
+    x = np.nan_to_num(x, nan=0.0, posinf=spec.clip, neginf=-spec.clip)
+    return np.clip(x, -spec.clip, spec.clip).astype(np.float32)
+
+
+def _active(obs, n: int) -> np.ndarray:
+    act = getattr(obs, "robot_active", None)
+    return np.ones(n, dtype=bool) if act is None else np.asarray(act, dtype=bool)
+
+
+def _task_paper(obs, W, H, D, T) -> np.ndarray:
+    t = np.asarray(obs.tasks, dtype=np.float64)
+    if t.ndim != 2 or t.shape[1] != 6:
+        raise ValueError(f"obs.tasks must have shape (L, 6), got {t.shape}")
+    return t / np.array([W, H, W, H, D, T])
+
+
+def _robot_paper(obs, W, H, T) -> np.ndarray:
+    r = np.asarray(obs.robots, dtype=np.float64)
+    if r.ndim != 2 or r.shape[1] != 4:
+        raise ValueError(f"obs.robots must have shape (N, 4), got {r.shape}")
+    return r / np.array([W, H, T, 1.0])
+
+
+def _masked_min(x: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Row-wise min of x (L, N) over mask; rows with no True use all columns."""
+    use = np.where(mask.any(axis=1, keepdims=True), mask, True)
+    return np.where(use, x, np.inf).min(axis=1)
+
+
+@dataclass
+class PlannerInputs:
+    """Planner inputs of one observation. Iterating yields ``(task_feats, robot_feats, task_mask)``.
+
+    Attributes:
+        task_feats: (L, Ft) float32
+        robot_feats: (N, Fr) float32
+        task_mask: (L,) bool, valid candidate tasks (also the task pooling mask)
+        robot_mask: (N,) bool, robots pooled
+    """
+
+    task_feats: np.ndarray
+    robot_feats: np.ndarray
+    task_mask: np.ndarray
+    robot_mask: np.ndarray
+
+    def __iter__(self) -> Iterator[np.ndarray]:
+        return iter((self.task_feats, self.robot_feats, self.task_mask))
+
+    def as_dict(self) -> Dict[str, np.ndarray]:
+        """Keyword arguments of ``PlannerNet.forward`` (unbatched numpy)."""
+        return {"task_feats": self.task_feats, "task_mask": self.task_mask,
+                "robot_feats": self.robot_feats, "robot_mask": self.robot_mask}
+
+
+@dataclass
+class ExecutorInputs:
+    """Executor inputs of one observation and chosen task slot.
+
+    Iterating yields ``(task_feats, chosen_task_feat, robot_feats, robot_mask)``.
+
+    Attributes:
+        task_feats: (L, Ft) float32, all LA tasks (not used by ExecutorNet; kept for analysis)
+        chosen_task_feat: (Ft,) float32
+        robot_feats: (N, Fr') float32
+        robot_mask: (N,) bool, valid candidate robots (= pooled robots)
+    """
+
+    task_feats: np.ndarray
+    chosen_task_feat: np.ndarray
+    robot_feats: np.ndarray
+    robot_mask: np.ndarray
+
+    def __iter__(self) -> Iterator[np.ndarray]:
+        return iter((self.task_feats, self.chosen_task_feat, self.robot_feats, self.robot_mask))
+
+    def as_dict(self) -> Dict[str, np.ndarray]:
+        """Keyword arguments of ``ExecutorNet.forward`` (unbatched numpy)."""
+        return {"chosen_task_feat": self.chosen_task_feat, "robot_feats": self.robot_feats,
+                "robot_mask": self.robot_mask}
+
+
+def planner_inputs(obs, spec: FeatureSpec) -> PlannerInputs:
+    """Planner features of one observation (see module docstring for the layout)."""
+    W, H, D, T = _scales(obs, spec)
+    tf = _task_paper(obs, W, H, D, T)
+    rf = _robot_paper(obs, W, H, T)
+    L, N = tf.shape[0], rf.shape[0]
+    elig = np.asarray(obs.elig, dtype=bool)
+    if elig.shape != (L, N):
+        raise ValueError(f"obs.elig must have shape (L, N) = {(L, N)}, got {elig.shape}")
+    active = _active(obs, N)
+    task_mask = np.asarray(obs.task_mask, dtype=bool)
+    if task_mask.shape != (L,):
+        raise ValueError(f"obs.task_mask must have shape ({L},), got {task_mask.shape}")
+    if spec.layout == "pair":
+        e = elig & active[None, :]
+        best_pick = _masked_min(np.asarray(obs.pickup_s, dtype=np.float64), e) / T
+        best_trto = _masked_min(np.asarray(obs.trto_m, dtype=np.float64), e) / D
+        tf = np.concatenate([tf, best_pick[:, None], best_trto[:, None]], axis=1)
+    robot_mask = active & elig[task_mask].any(axis=0)
+    if not robot_mask.any():
+        robot_mask = active if active.any() else np.ones(N, dtype=bool)
+    return PlannerInputs(_finish(tf, spec), _finish(rf, spec), task_mask.copy(), robot_mask)
+
+
+def executor_inputs(obs, task_slot: int, spec: FeatureSpec) -> ExecutorInputs:
+    """Executor features of one observation given the planner's chosen LA slot."""
+    W, H, D, T = _scales(obs, spec)
+    tf = _task_paper(obs, W, H, D, T)
+    L = tf.shape[0]
+    if not (0 <= int(task_slot) < L):
+        raise ValueError(f"task_slot {task_slot} outside the look-ahead of length {L}")
+    i = int(task_slot)
+    rf = _robot_paper(obs, W, H, T)
+    N = rf.shape[0]
+    elig = np.asarray(obs.elig, dtype=bool)
+    if elig.shape != (L, N):
+        raise ValueError(f"obs.elig must have shape (L, N) = {(L, N)}, got {elig.shape}")
+    mask = elig[i] & _active(obs, N)
+    if spec.layout == "pair":
+        pick_raw = np.asarray(obs.pickup_s, dtype=np.float64)
+        pick = pick_raw[i]
+        e = elig & _active(obs, N)[None, :]
+        best_pick = _masked_min(pick_raw, e) / T
+        best_trto = _masked_min(np.asarray(obs.trto_m, dtype=np.float64), e) / D
+        tf = np.concatenate([tf, best_pick[:, None], best_trto[:, None]], axis=1)
+        # rank among eligible robots: stable argsort, ineligible pushed to the end
+        n_e = int(mask.sum())
+        order = np.argsort(np.where(mask, pick, np.inf), kind="stable")
+        rank = np.empty(N, dtype=np.float64)
+        rank[order] = np.arange(N, dtype=np.float64)
+        rank = np.where(mask, rank / max(1, n_e - 1), 1.0)
+        extra = np.stack([pick / T, np.asarray(obs.trto_m, dtype=np.float64)[i] / D,
+                          np.asarray(obs.ttgt_s, dtype=np.float64)[i] / T, rank], axis=1)
+        rf = np.concatenate([rf, extra], axis=1)
+    tf = _finish(tf, spec)
+    return ExecutorInputs(tf, tf[i].copy(), _finish(rf, spec), mask)
+
+
+# --------------------------------------------------------------------------- batching
+
+def collate(items: Sequence[Dict[str, np.ndarray]]):
+    """Stack unbatched input dicts into padded torch tensors.
+
+    Arrays with a leading entity axis (``*_feats`` of ndim 2, ``*_mask`` of ndim 1)
+    are padded along it to the longest in the batch with zeros / False; other
+    arrays (``chosen_task_feat``) are stacked. Returns a dict of tensors
+    (float32 features, bool masks) with a leading batch axis B.
+    """
+    import torch
+
+    if len(items) == 0:
+        raise ValueError("collate needs at least one item")
+    out = {}
+    for key in items[0]:
+        arrs = [np.asarray(it[key]) for it in items]
+        if arrs[0].ndim == 0 or key == "chosen_task_feat":
+            stacked = np.stack(arrs)
+        else:
+            n_max = max(a.shape[0] for a in arrs)
+            shape = (len(arrs), n_max) + arrs[0].shape[1:]
+            stacked = np.zeros(shape, dtype=arrs[0].dtype)
+            for b, a in enumerate(arrs):
+                stacked[b, : a.shape[0]] = a
+        out[key] = torch.from_numpy(stacked)
+    return out
+
+
+def planner_batch(observations: Sequence[Any], spec: FeatureSpec):
+    """Padded planner tensors for B observations (keyword args of ``PlannerNet``)."""
+    return collate([planner_inputs(o, spec).as_dict() for o in observations])
+
+
+def executor_batch(observations: Sequence[Any], task_slots: Sequence[int], spec: FeatureSpec):
+    """Padded executor tensors for B (observation, chosen slot) pairs (kwargs of ``ExecutorNet``)."""
+    if len(observations) != len(task_slots):
+        raise ValueError(f"{len(observations)} observations but {len(task_slots)} task slots")
+    return collate([executor_inputs(o, s, spec).as_dict() for o, s in zip(observations, task_slots)])
+
+
+__all__: List[str] = ["FeatureSpec", "FEATURE_VERSION", "LAYOUTS", "PlannerInputs", "ExecutorInputs",
+                      "planner_inputs", "executor_inputs", "collate", "planner_batch", "executor_batch"]
