@@ -1,0 +1,60 @@
+"""The `mrta` command line contract, run as a user would (installed console script)."""
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+BIN = os.path.dirname(sys.executable)
+KEYS = {"cost", "trto", "ttgt", "assigned", "delivered", "makespan", "wait_mean", "wait_p95",
+        "charges", "distance", "empty_distance", "decisions", "decide_seconds"}
+
+
+def mrta(*args, check=True):
+    exe = os.path.join(BIN, "mrta")
+    cmd = [exe] if os.path.exists(exe) else [sys.executable, "-m", "mrta_ros.cli"]
+    p = subprocess.run(cmd + list(args), capture_output=True, text=True, timeout=300)
+    if check:
+        assert p.returncode == 0, p.stderr
+    return p
+
+
+def test_scenario_then_evaluate_json(tmp_path):
+    out = tmp_path / "s.json"
+    mrta("scenario", "--dist", "uniform", "--tasks", "40", "--robots", "3", "--seed", "5", "-o", str(out))
+    doc = json.loads(out.read_text())
+    assert len(doc["tasks"]) == 40 and len(doc["robots"]) == 3
+    for policy in ("fifo", "bfo", "matching"):
+        p = mrta("evaluate", "--scenario", str(out), "--policy", policy, "--json")
+        lines = p.stdout.strip().splitlines()
+        assert len(lines) == 1, "stdout must be exactly one JSON object"
+        row = json.loads(lines[0])
+        assert KEYS <= set(row)
+        assert row["delivered"] == row["assigned"] == 40
+        assert row["cost"] == pytest.approx(row["trto"] + row["ttgt"])
+
+
+def test_evaluate_directory_gives_rows_and_mean(tmp_path):
+    for seed in (1, 2):
+        mrta("scenario", "--dist", "gaussian", "--tasks", "30", "--robots", "4", "--seed", str(seed),
+             "-o", str(tmp_path / f"s{seed}.json"))
+    row = json.loads(mrta("evaluate", "--scenario", str(tmp_path), "--policy", "bfo", "--json").stdout)
+    assert len(row["rows"]) == 2
+    assert row["cost"] == pytest.approx((row["rows"][0]["cost"] + row["rows"][1]["cost"]) / 2)
+    text = mrta("evaluate", "--scenario", str(tmp_path), "--policy", "fifo").stdout
+    assert "s1.json" in text and "s2.json" in text and "mean" in text and "x 10^3" in text
+
+
+def test_bad_scenario_is_one_clear_line(tmp_path):
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"floor": [64, 64], "robots": [], "docks": [], "tasks": []}')
+    p = mrta("evaluate", "--scenario", str(bad), "--policy", "bfo", check=False)
+    assert p.returncode == 2
+    assert p.stderr.strip() == f"mrta evaluate: error: {bad}: robots: must not be empty"
+    assert "Traceback" not in p.stderr
+
+
+def test_scenario_to_stdout_is_the_generator():
+    a = json.loads(mrta("scenario", "--dist", "gaussian", "--seed", "3", "-o", "-").stdout)
+    assert len(a["tasks"]) == 505 and len(a["robots"]) == 10

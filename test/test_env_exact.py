@@ -1,0 +1,102 @@
+"""Hand-computed episodes: FIFO and BFO costs asserted exactly (SPEC.md arithmetic).
+
+Model for all episodes here: v_max = 1 m/s, a_max = 1 m/s^2, so v^2/a = 1 m and
+t(d) = d + 1 for d >= 1, 2 sqrt(d) below. Capacity 20 m, threshold 0.5,
+charge rate factor 1 (0.05 SOC/s), reserve 0.05, L = 5, Q = 1, alpha = 1.
+"""
+import math
+
+import pytest
+
+from conftest import scenario_doc
+from mrta_ros.core.config import ModelConfig
+from mrta_ros.core.evaluate import run_episode
+from mrta_ros.core.policies import BFOPolicy, FIFOPolicy, MatchingPolicy
+from mrta_ros.core.scenario import scenario_from_dict
+
+CFG = ModelConfig(v_max_mps=1.0, a_max_mps2=1.0, battery_capacity_m=20.0, charge_threshold=0.5,
+                  charge_rate_factor=1.0, reserve_soc=0.05)
+S17 = math.sqrt(17.0)
+T = 25.0 + 2.0 * S17  # r0's charge at d0 ends: 13 + (sqrt17 + 1) + (0.55 + sqrt17/20) / 0.05
+
+
+def charging_episode():
+    """Two robots, one dock, four tasks.
+
+    t=0: t0 -> r0 (pickup 2 vs 4), t1 -> r1; both deliver at 13 with SOC 0.45 < 0.5
+    and charge at the only dock d0 (6, 0): r0 arrives 13 + sqrt17 + 1, charges
+    until T = 25 + 2 sqrt17; r1 arrives at 19 but the dock is reserved until T
+    (contention), so it charges T .. T + 16. t2 (arrival 20) and t3 (arrival 21)
+    wait: no robot is idle until T.
+    """
+    return scenario_from_dict(scenario_doc(
+        robots=[(0, 0), (0, 4)],
+        docks=[(6, 0)],
+        tasks=[(0.0, (0, 1), (10, 1)), (0.0, (0, 3), (10, 3)),
+               (20.0, (6, 8), (6, 7)), (21.0, (6, 2), (6, 6))]))
+
+
+def test_fifo_charging_episode():
+    """FIFO at T gives t2 to r0 (trto 8, ttgt T - 20); delivered at T + 11 with SOC 0.55.
+
+    At T + 11 r0 is idle but the reserve rule forbids t3 for it (0.55 - (5 + 4 + 6)/20 < 0.05),
+    so t3 goes to the busy r1: it starts at r1's charge end T + 16 (trto 2, ttgt T + 16 - 21).
+    """
+    r = run_episode(charging_episode(), FIFOPolicy(), CFG)
+    assert r["assignments"] == [("t0", "r0", 0.0), ("t1", "r1", 0.0), ("t2", "r0", T),
+                                ("t3", "r1", pytest.approx(T + 11))]
+    assert r["trto"] == pytest.approx(1 + 1 + 8 + 2, abs=1e-12)
+    assert r["ttgt"] == pytest.approx((T - 20) + (T + 16 - 21), abs=1e-12)
+    assert r["cost"] == pytest.approx(37 + 4 * S17, abs=1e-12)
+    assert r["charges"] == 2
+    assert r["delivered"] == 4
+    assert r["makespan"] == pytest.approx(T + 24, abs=1e-12)  # t3: T+16 + t(2)=3 + t(4)=5
+
+
+def test_bfo_charging_episode():
+    """BFO at T: pairs pick up at t2/r0 T+9, t2/r1 T+25, t3/r0 T+3, t3/r1 T+19 -> (t3, r0).
+
+    r0 delivers t3 at T + 8 (SOC 0.7), then takes t2 (pickup T + 11 < r1's T + 25).
+    """
+    r = run_episode(charging_episode(), BFOPolicy(), CFG)
+    assert r["assignments"] == [("t0", "r0", 0.0), ("t1", "r1", 0.0), ("t3", "r0", T),
+                                ("t2", "r0", pytest.approx(T + 8))]
+    assert r["trto"] == pytest.approx(1 + 1 + 2 + 2, abs=1e-12)
+    assert r["ttgt"] == pytest.approx((T - 21) + (T + 8 - 20), abs=1e-12)
+    assert r["cost"] == pytest.approx(23 + 4 * S17, abs=1e-12)
+    assert r["makespan"] == pytest.approx(T + 13, abs=1e-12)
+    assert r["charges"] == 2
+
+
+def test_bfo_tie_goes_to_earlier_slot_then_lower_robot():
+    """Two mirror-image tasks and robots: all four pick-ups tie pairwise; BFO takes slot 0, r0."""
+    sc = scenario_from_dict(scenario_doc(
+        robots=[(2, 5), (2, 5)], docks=[(6, 0)],
+        tasks=[(0.0, (4, 5), (4, 8)), (0.0, (0, 5), (0, 8))]))
+    r = run_episode(sc, BFOPolicy(), CFG)
+    # t0 -> r0 (tie with t1/r0, t0/r1, t1/r1); then t1: r1 idle picks up at t(2)=3, r0 later.
+    assert r["assignments"][:2] == [("t0", "r0", 0.0), ("t1", "r1", 0.0)]
+    assert r["cost"] == pytest.approx(4.0)
+
+
+def test_busy_robot_can_be_chosen_when_sooner():
+    """r1 is busy until 4 but next to the new task; the idle r0 is 9 m away.
+
+    t0 (arrival 0) goes to r1 (pickup t(1)=2 vs t(9)=10); delivered at 2 + t(2)=3 -> 5.
+    t1 arrives at 1 with origin at t0's destination; r0 is idle: FIFO compares
+    r0: 1 + t(sqrt(81+4))... and r1: 5 + 0 = 5, and takes the busy r1.
+    """
+    sc = scenario_from_dict(scenario_doc(
+        robots=[(0, 0), (10, 0)], docks=[(6, 0)],
+        tasks=[(0.0, (9, 0), (9, 2)), (1.0, (9, 2), (9, 4))]))
+    r = run_episode(sc, FIFOPolicy(), CFG)
+    assert [a[:2] for a in r["assignments"]] == [("t0", "r1"), ("t1", "r1")]
+    assert r["assignments"][1][2] == 1.0  # committed on arrival, while r1 is busy
+    assert r["ttgt"] == pytest.approx(0.0 + (5.0 - 1.0))
+    assert r["trto"] == pytest.approx(1.0 + 0.0)
+
+
+def test_matching_commits_earliest_matched_pair():
+    r = run_episode(charging_episode(), MatchingPolicy(), CFG)
+    assert r["delivered"] == 4
+    assert r["cost"] <= run_episode(charging_episode(), FIFOPolicy(), CFG)["cost"] + 1e-9
