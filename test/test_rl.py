@@ -465,16 +465,40 @@ def test_checkpoint_refuses_non_plain_config(tmp_path):
                         config={"bad": object()}, meta={})
 
 
+@pytest.mark.parametrize("engine", ["numpy", "torch"])
 @pytest.mark.parametrize("deterministic", [True, False])
-def test_policy_choices_valid(tmp_path, deterministic):
+def test_policy_choices_valid(tmp_path, deterministic, engine):
     path, _, _ = _save(tmp_path)
-    pol = MRTAgentPolicy.from_checkpoint(path, deterministic=deterministic, seed=1)
+    pol = MRTAgentPolicy.from_checkpoint(path, deterministic=deterministic, seed=1, engine=engine)
     for s in range(40):
         obs = fake_obs(int(1 + s % 8), int(5 + s), seed=500 + s)
         slot = pol.choose_task(obs)
         assert isinstance(slot, int) and obs.task_mask[slot]
         robot = pol.choose_robot(obs, slot)
         assert isinstance(robot, int) and obs.elig[slot, robot]
+
+
+@pytest.mark.parametrize("spec", SPECS, ids=lambda s: s.layout)
+@pytest.mark.parametrize("pool", ["sum", "mean"])
+def test_numpy_engine_matches_torch(spec, pool):
+    planner, executor = nets_for(spec, seed=31, pool=pool)
+    np_pol = MRTAgentPolicy(planner, executor, spec, engine="numpy")
+    th_pol = MRTAgentPolicy(planner, executor, spec, engine="torch")
+    for s in range(30):
+        obs = fake_obs(int(1 + s % 8), int(3 + 7 * s), seed=900 + s)
+        slot0 = int(np.flatnonzero(obs.task_mask)[0])
+        for kind, net, inp in (("planner", planner, planner_inputs(obs, spec).as_dict()),
+                               ("executor", executor, executor_inputs(obs, slot0, spec).as_dict())):
+            logits, value = np_pol._np[kind].logits_value(inp)
+            probs = np.exp(logits.astype(np.float64) - logits.max())
+            probs /= probs.sum()
+            with torch.no_grad():
+                dist, v = net(**{k: torch.from_numpy(x)[None] for k, x in inp.items()})
+            np.testing.assert_allclose(probs, dist.probs[0].numpy(), rtol=1e-4, atol=1e-6)
+            assert value == pytest.approx(float(v[0]), rel=1e-4, abs=1e-5)
+        slot = np_pol.choose_task(obs)
+        assert slot == th_pol.choose_task(obs)
+        assert np_pol.choose_robot(obs, slot) == th_pol.choose_robot(obs, slot)
 
 
 def test_policy_rejects_mismatched_spec():

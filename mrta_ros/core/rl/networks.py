@@ -39,6 +39,7 @@ from __future__ import annotations
 
 from typing import Dict, Optional, Tuple
 
+import numpy as np
 import torch
 from torch import nn
 from torch.distributions import Categorical
@@ -220,24 +221,95 @@ def build_networks(spec, embed_dim: int = 16, head_hidden: int = 8, value_hidden
     return planner, executor
 
 
+class NumpyNet:
+    """A frozen numpy copy of a PlannerNet / ExecutorNet for fast single-observation inference.
+
+    Computes exactly the same equations as the torch module (float32), without
+    torch's per-operator overhead (~10 us per op on a small CPU): a decision at
+    N = 10 takes tens of microseconds instead of hundreds. ``logits_value``
+    takes the unbatched input dict (``PlannerInputs.as_dict()`` /
+    ``ExecutorInputs.as_dict()``) and returns (masked logits (K,), value).
+    The weights are copied at construction: rebuild after further training.
+    """
+
+    def __init__(self, net: _MRTAgentNet):
+        sd = {k: v.detach().cpu().numpy().astype(np.float32) for k, v in net.state_dict().items()}
+        self.kind = "planner" if isinstance(net, PlannerNet) else "executor"
+        self.mode = net.arch["pool"]
+        self._w = sd
+        # layer name -> (W^T contiguous, b), resolved once
+        self._layers = {k[: -len(".weight")]: (np.ascontiguousarray(v.T), sd[k[: -len(".weight")] + ".bias"])
+                        for k, v in sd.items() if k.endswith(".weight")}
+
+    def _lin(self, x, name):
+        wt, b = self._layers[name]
+        return x @ wt + b
+
+    def _enc(self, x, prefix):
+        return self._lin(np.maximum(self._lin(x, prefix + ".net.0"), 0.0), prefix + ".net.2")
+
+    def _pool(self, emb, mask, prefix):
+        z = self._lin(np.tanh(self._lin(emb, prefix + ".score.0")), prefix + ".score.2")[:, 0]
+        w = (1.0 / (1.0 + np.exp(-z))) * mask
+        pooled = w.astype(np.float32) @ emb
+        if self.mode == "mean":
+            pooled = pooled / max(1.0, float(mask.sum()))
+        return pooled
+
+    def logits_value(self, inputs: Dict[str, np.ndarray]) -> Tuple[np.ndarray, float]:
+        """(logits with invalid candidates at MASKED_LOGIT, value) for one observation."""
+        if self.kind == "planner":
+            cand_mask = np.asarray(inputs["task_mask"], dtype=bool)
+            cand = self._enc(inputs["task_feats"], "task_enc")
+            pooled_t = self._pool(cand, cand_mask, "task_pool")
+            e_r = self._enc(inputs["robot_feats"], "robot_enc")
+            pooled_r = self._pool(e_r, np.asarray(inputs["robot_mask"], dtype=bool), "robot_pool")
+        else:
+            cand_mask = np.asarray(inputs["robot_mask"], dtype=bool)
+            pooled_t = self._enc(inputs["chosen_task_feat"], "task_enc")
+            cand = self._enc(inputs["robot_feats"], "robot_enc")
+            pooled_r = self._pool(cand, cand_mask, "robot_pool")
+        if not cand_mask.any():
+            raise ValueError(f"no valid candidate for the {self.kind}: its mask is all False")
+        ctx = np.concatenate([pooled_r, pooled_t])
+        D = ctx.shape[0]
+        # W1 [ctx, E_c] = W1[:, :2D] ctx + W1[:, 2D:] E_c : the context part is computed once
+        W1, b1 = self._w["policy_head.0.weight"], self._w["policy_head.0.bias"]
+        h = np.maximum(cand @ W1[:, D:].T + (W1[:, :D] @ ctx + b1), 0.0)
+        logits = self._lin(h, "policy_head.2")[:, 0]
+        logits = np.where(cand_mask, logits, np.float32(MASKED_LOGIT))
+        value = self._lin(np.maximum(self._lin(ctx, "value_head.0"), 0.0), "value_head.2")[0]
+        return logits, float(value)
+
+
 class MRTAgentPolicy:
     """The learned dispatcher behind the decision interface every policy implements.
 
     ``choose_task(obs) -> int`` returns an LA slot with ``obs.task_mask`` True;
     ``choose_robot(obs, task_slot) -> int`` returns a robot index with
     ``obs.elig[task_slot]`` True. ``deterministic=True`` takes the most probable
-    candidate (ties to the lowest index); otherwise actions are sampled from a
-    torch.Generator seeded with ``seed``. Inference runs under
-    ``torch.inference_mode`` in the current thread's torch thread count (set
-    ``torch.set_num_threads(1)`` in latency-sensitive processes).
+    candidate (ties to the lowest index); otherwise actions are sampled, from a
+    numpy Generator (engine "numpy") or torch.Generator (engine "torch")
+    seeded with ``seed``.
+
+    engine: "numpy" (default) runs frozen numpy copies of the networks
+    (:class:`NumpyNet`, same equations, ~10x faster for one observation);
+    "torch" runs the modules under ``torch.inference_mode`` in the current
+    torch thread count (``torch.set_num_threads(1)`` for latency). The numpy
+    copies are taken at construction; call :meth:`refresh` after training
+    the modules further.
     """
 
+    ENGINES = ("numpy", "torch")
+
     def __init__(self, planner: PlannerNet, executor: ExecutorNet, feature_spec, deterministic: bool = True,
-                 seed: int = 0):
+                 seed: int = 0, engine: str = "numpy"):
         from .features import FeatureSpec
 
         if not isinstance(feature_spec, FeatureSpec):
             raise TypeError(f"feature_spec must be a FeatureSpec, got {type(feature_spec).__name__}")
+        if engine not in self.ENGINES:
+            raise ValueError(f"engine must be one of {self.ENGINES}, got {engine!r}")
         if planner.arch["task_dim"] != feature_spec.task_dim or planner.arch["robot_dim"] != feature_spec.robot_dim:
             raise ValueError(f"planner expects task/robot dims {planner.arch['task_dim']}/{planner.arch['robot_dim']}"
                              f" but the feature spec gives {feature_spec.task_dim}/{feature_spec.robot_dim}")
@@ -250,34 +322,49 @@ class MRTAgentPolicy:
         self.executor = executor.eval()
         self.feature_spec = feature_spec
         self.deterministic = bool(deterministic)
+        self.engine = engine
         self.generator = torch.Generator().manual_seed(int(seed))
+        self.rng = np.random.default_rng(int(seed))
+        self.refresh()
+
+    def refresh(self) -> None:
+        """Re-copy the torch weights into the numpy engine."""
+        self._np = {"planner": NumpyNet(self.planner), "executor": NumpyNet(self.executor)}
 
     @classmethod
-    def from_checkpoint(cls, path, deterministic: bool = True, seed: int = 0) -> "MRTAgentPolicy":
+    def from_checkpoint(cls, path, deterministic: bool = True, seed: int = 0,
+                        engine: str = "numpy") -> "MRTAgentPolicy":
         """Load planner, executor and feature spec from a checkpoint (raises CheckpointError)."""
         from .checkpoint import load_checkpoint
 
         planner, executor, spec, _config, _meta = load_checkpoint(path)
-        return cls(planner, executor, spec, deterministic=deterministic, seed=seed)
+        return cls(planner, executor, spec, deterministic=deterministic, seed=seed, engine=engine)
 
-    def _pick(self, net: _MRTAgentNet, inputs: Dict[str, object]) -> int:
+    def _pick(self, kind: str, inputs: Dict[str, np.ndarray]) -> int:
+        if self.engine == "numpy":
+            logits, _ = self._np[kind].logits_value(inputs)
+            if self.deterministic:
+                return int(np.argmax(logits))
+            p = np.exp(logits.astype(np.float64) - logits.max())
+            p[logits <= 0.5 * MASKED_LOGIT] = 0.0  # invalid candidates: probability exactly 0
+            return int(self.rng.choice(p.shape[0], p=p / p.sum()))
+        net = self.planner if kind == "planner" else self.executor
         with torch.inference_mode():
-            t = {k: torch.from_numpy(v).unsqueeze(0) for k, v in inputs.items()}
-            dist, _ = net(**t)
+            dist, _ = net(**{k: torch.from_numpy(v).unsqueeze(0) for k, v in inputs.items()})
             return int(sample(dist, self.deterministic, self.generator)[0])
 
     def choose_task(self, obs) -> int:
         """LA slot for the planner (always a valid one: ``obs.task_mask[slot]`` is True)."""
         from .features import planner_inputs
 
-        return self._pick(self.planner, planner_inputs(obs, self.feature_spec).as_dict())
+        return self._pick("planner", planner_inputs(obs, self.feature_spec).as_dict())
 
     def choose_robot(self, obs, task_slot: int) -> int:
         """Robot index for the chosen slot (always eligible: ``obs.elig[task_slot, j]`` is True)."""
         from .features import executor_inputs
 
-        return self._pick(self.executor, executor_inputs(obs, task_slot, self.feature_spec).as_dict())
+        return self._pick("executor", executor_inputs(obs, task_slot, self.feature_spec).as_dict())
 
 
-__all__ = ["PlannerNet", "ExecutorNet", "EntityEncoder", "AttentionPool", "MRTAgentPolicy", "build_networks",
-           "sample", "MASKED_LOGIT", "POOL_MODES"]
+__all__ = ["PlannerNet", "ExecutorNet", "EntityEncoder", "AttentionPool", "MRTAgentPolicy", "NumpyNet",
+           "build_networks", "sample", "MASKED_LOGIT", "POOL_MODES"]
