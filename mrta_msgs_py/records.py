@@ -239,7 +239,17 @@ _SEMANTIC_CHECKS: Dict[str, Callable[[dict], None]] = {
 # --------------------------------------------------------------------------
 
 def _shorten(text: str, limit: int = _MAX_REASON_CHARS) -> str:
+    """Keep ``text`` within ``limit`` characters by cutting the end ("...")."""
     return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _shorten_middle(text: str, limit: int = _MAX_REASON_CHARS) -> str:
+    """Keep head and tail of ``text``: jsonschema messages start with the
+    offending value and end with the complaint (``[...] is too long``)."""
+    if len(text) <= limit:
+        return text
+    tail = limit // 3
+    return text[: limit - tail - 5] + " ... " + text[-tail:]
 
 
 class _ParseFault(Exception):
@@ -304,7 +314,7 @@ def _check_utf8(kind: str, obj: Any) -> None:
 def _validate_parsed(kind: str, obj: Any) -> None:
     error = best_match(_validator(kind).iter_errors(obj))
     if error is not None:
-        raise WireError(kind, error.json_path, _shorten(error.message))
+        raise WireError(kind, error.json_path, _shorten_middle(error.message))
     check = _SEMANTIC_CHECKS.get(kind)
     if check is not None:
         check(obj)
