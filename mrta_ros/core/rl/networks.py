@@ -300,6 +300,7 @@ class MRTAgentPolicy:
     the modules further.
     """
 
+    name = "mrtagent"
     ENGINES = ("numpy", "torch")
 
     def __init__(self, planner: PlannerNet, executor: ExecutorNet, feature_spec, deterministic: bool = True,
