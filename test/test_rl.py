@@ -189,7 +189,9 @@ def test_masking_never_selects_invalid(K, seed, scale):
     rng = np.random.default_rng(seed)
     mask = rng.random(K) < rng.uniform(0.05, 0.95)
     mask[rng.integers(K)] = True
-    net = ExecutorNet(task_dim=6, robot_dim=4)
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        net = ExecutorNet(task_dim=6, robot_dim=4)
     feats = torch.from_numpy(rng.normal(0, scale, (1, K, 4)).astype(np.float32))
     inputs = dict(chosen_task_feat=torch.from_numpy(rng.normal(0, 1, (1, 6)).astype(np.float32)),
                   robot_feats=feats.expand(256, K, 4), robot_mask=torch.from_numpy(mask)[None].expand(256, K))
