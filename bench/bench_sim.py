@@ -1,0 +1,103 @@
+"""Real-time factor of the LQR + APF fleet dynamics (sim_node/dynamics.py).
+
+Robots drive to uniform random goals on a square floor scaled with the fleet so the
+density stays that of 10 robots on 64 x 64 m (side = 64 sqrt(N / 10) m); a robot that
+reaches its goal gets a new one. Reports simulated seconds per wall second (real-time
+factor, RTF), the share of step time spent in neighbour search (pair finding), and the
+safety figures. Baseline, measured in the same run: the same step loop with no
+interactions (robots far apart, one per 1000 m cell), so the ratio shows what the
+neighbour terms cost.
+
+    OMP_NUM_THREADS=1 python bench/bench_sim.py [--sim-s 60] [--sizes 10 30 100 1000]
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import numpy as np  # noqa: E402
+
+from sim_node.dynamics import DynamicsParams, FleetDynamics  # noqa: E402
+
+
+def _spread_start(rng, n, side_m, min_gap_m=2.0):
+    """Uniform start positions at least min_gap_m apart (rejection, vectorised in rounds)."""
+    pts = np.zeros((0, 2))
+    while pts.shape[0] < n:
+        cand = rng.uniform(1.0, side_m - 1.0, size=(2 * n, 2))
+        for c in cand:
+            if pts.shape[0] == n:
+                break
+            if pts.shape[0] == 0 or np.min(np.sum((pts - c) ** 2, axis=1)) >= min_gap_m**2:
+                pts = np.vstack([pts, c])
+    return pts
+
+
+def run(n, sim_s, seed, *, sparse=False):
+    rng = np.random.default_rng(seed)
+    side = 64.0 * np.sqrt(n / 10.0) if not sparse else 1000.0 * np.sqrt(n)
+    p0 = _spread_start(rng, n, side) if not sparse else rng.uniform(0, side, size=(n, 2))
+    fleet = FleetDynamics(p0, params=DynamicsParams())
+    fleet.set_goals(np.arange(n), rng.uniform(1.0, side - 1.0, size=(n, 2))
+                    if not sparse else p0 + rng.uniform(-20, 20, size=(n, 2)))
+    search_s = [0.0]
+    orig = fleet._neighbour_pairs
+
+    def timed():
+        t0 = time.perf_counter()
+        out = orig()
+        search_s[0] += time.perf_counter() - t0
+        return out
+
+    fleet._neighbour_pairs = timed
+    steps = int(round(sim_s / fleet.params.dt_s))
+    delivered = 0
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        fleet.step()
+        done = ~fleet.en_route
+        if done.any():
+            k = np.flatnonzero(done)
+            delivered += k.size
+            new = (rng.uniform(1.0, side - 1.0, size=(k.size, 2)) if not sparse
+                   else fleet.state[k, :2] + rng.uniform(-20, 20, size=(k.size, 2)))
+            fleet.set_goals(k, new)
+    wall = time.perf_counter() - t0
+    return dict(n=n, rtf=sim_s / wall, us_per_step=1e6 * wall / steps,
+                search_share=search_s[0] / wall, delivered=delivered,
+                collisions=fleet.collisions, min_sep=fleet.min_separation_m,
+                max_speed=fleet.max_speed_mps, max_accel=fleet.max_accel_mps2)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--sim-s", type=float, default=60.0, help="simulated seconds per size")
+    ap.add_argument("--sizes", type=int, nargs="+", default=[10, 30, 100, 1000])
+    ap.add_argument("--seed", type=int, default=0)
+    a = ap.parse_args(argv)
+    rows = []
+    for n in a.sizes:
+        base = run(n, a.sim_s, a.seed, sparse=True)
+        r = run(n, a.sim_s, a.seed)
+        r["vs_free"] = r["rtf"] / base["rtf"]
+        r["rtf_free"] = base["rtf"]
+        rows.append(r)
+    hdr = (f"{'N':>5} {'RTF':>9} {'RTF free':>9} {'ratio':>6} {'us/step':>8} {'search':>7} "
+           f"{'goals':>6} {'coll':>5} {'min sep m':>9} {'v max':>6} {'a max':>6}")
+    print(f"sim {a.sim_s:.0f} s per size, dt 0.05 s, OMP_NUM_THREADS="
+          f"{os.environ.get('OMP_NUM_THREADS')}, density 10 robots / 64x64 m")
+    print(hdr)
+    for r in rows:
+        print(f"{r['n']:>5} {r['rtf']:>9.0f} {r['rtf_free']:>9.0f} {r['vs_free']:>6.2f} "
+              f"{r['us_per_step']:>8.0f} {100 * r['search_share']:>6.1f}% {r['delivered']:>6d} "
+              f"{r['collisions']:>5d} {r['min_sep']:>9.3f} {r['max_speed']:>6.3f} "
+              f"{r['max_accel']:>6.3f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,324 @@
+"""Tests of the LQR + APF fleet dynamics (sim_node/dynamics.py).
+
+Layers: exact answers (LQR closed form, integrator against a per-robot reference loop),
+finite differences (APF gradient), agreement of the two neighbour searches (hypothesis),
+and scenario runs that must end with every goal reached, no collision and every limit held.
+"""
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from sim_node.dynamics import (DynamicsParams, FleetDynamics, lqr_gain, repulsion_gradient,
+                               repulsion_potential)
+
+EPS = 1e-9
+
+
+# ---------------------------------------------------------------------------- helpers
+def run_until_reached(fleet, max_steps):
+    """Step until no robot is en route; returns the steps taken (fails if max reached)."""
+    for k in range(max_steps):
+        fleet.step()
+        if not fleet.en_route.any():
+            return k + 1
+    pytest.fail(f"not all goals reached in {max_steps} steps: en_route={fleet.en_route}, "
+                f"dist={np.linalg.norm(fleet.state[:, :2] - fleet.goals, axis=1)}")
+
+
+def assert_safe(fleet):
+    assert fleet.collisions == 0, f"collisions={fleet.collisions}, min sep {fleet.min_separation_m}"
+    assert np.all(fleet.peak_speed_mps <= fleet.v_max_mps + EPS)
+    assert np.all(fleet.peak_accel_mps2 <= fleet.a_max_mps2 + EPS)
+
+
+def spaced_points(rng, n, side_m, gap_m, lo_m=0.0):
+    pts = []
+    while len(pts) < n:
+        c = rng.uniform(lo_m, side_m, 2)
+        if all(np.hypot(*(c - q)) >= gap_m for q in pts):
+            pts.append(c)
+    return np.array(pts)
+
+
+def trapezoid_s(d_m, v_mps, a_mps2):
+    if d_m >= v_mps**2 / a_mps2:
+        return d_m / v_mps + v_mps / a_mps2
+    return 2.0 * math.sqrt(d_m / a_mps2)
+
+
+# ---------------------------------------------------------------------------- LQR
+@pytest.mark.parametrize("qp,qv,r", [(4.0, 0.0, 1.0), (1.0, 1.0, 1.0), (10.0, 3.0, 0.5),
+                                     (0.2, 5.0, 2.0)])
+def test_lqr_gain_matches_double_integrator_closed_form(qp, qv, r):
+    K = lqr_gain(qp, qv, r)
+    k1 = math.sqrt(qp / r)
+    k2 = math.sqrt((qv + 2.0 * math.sqrt(qp * r)) / r)
+    expect = np.array([[k1, 0.0, k2, 0.0], [0.0, k1, 0.0, k2]])
+    np.testing.assert_allclose(K, expect, rtol=1e-9, atol=1e-12)
+
+
+def test_default_gain():
+    prm = DynamicsParams()
+    K = lqr_gain(prm.q_pos, prm.q_vel, prm.r)
+    np.testing.assert_allclose(K[0, [0, 2]], [2.0, math.sqrt(6.0)], rtol=1e-9)
+
+
+@pytest.mark.parametrize("args", [(0.0, 0.0, 1.0), (1.0, -1.0, 1.0), (1.0, 0.0, 0.0)])
+def test_lqr_gain_rejects_bad_weights(args):
+    with pytest.raises(ValueError):
+        lqr_gain(*args)
+
+
+# ---------------------------------------------------------------------------- APF
+def test_repulsion_gradient_matches_finite_differences():
+    rng = np.random.default_rng(3)
+    p = spaced_points(rng, 12, 8.0, 0.8)        # dense: many pairs inside d_min
+    kw = dict(k_rep=2.0, d_min_m=3.0)
+    g = repulsion_gradient(p, **kw)
+    h = 1e-6
+    fd = np.zeros_like(p)
+    for i in range(p.shape[0]):
+        for a in range(2):
+            pp, pm = p.copy(), p.copy()
+            pp[i, a] += h
+            pm[i, a] -= h
+            fd[i, a] = (repulsion_potential(pp, **kw) - repulsion_potential(pm, **kw)) / (2 * h)
+    assert np.abs(g).max() > 0.1                  # the configuration does interact
+    np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-6)
+
+
+def test_repulsion_two_points_exact():
+    p = np.array([[0.0, 0.0], [2.0, 0.0]])
+    g = repulsion_gradient(p, k_rep=2.0, d_min_m=3.0)
+    mag = 2.0 * (1 / 2 - 1 / 3) / 4.0            # k (1/d - 1/d_min) / d^2
+    np.testing.assert_allclose(g, [[mag, 0.0], [-mag, 0.0]], rtol=1e-12)
+    # beyond d_min nothing
+    assert not repulsion_gradient(np.array([[0, 0], [3.5, 0]]), k_rep=2.0, d_min_m=3.0).any()
+
+
+def test_repulsion_rejects_coincident_points_and_bad_method():
+    with pytest.raises(ValueError, match="coincide"):
+        repulsion_gradient(np.zeros((2, 2)), k_rep=1.0, d_min_m=3.0)
+    with pytest.raises(ValueError, match="method"):
+        repulsion_gradient(np.zeros((1, 2)), k_rep=1.0, d_min_m=3.0, method="grid")
+
+
+@settings(max_examples=60, deadline=None)
+@given(n=st.integers(0, 40), side=st.floats(2.0, 40.0), seed=st.integers(0, 2**31 - 1),
+       d_min=st.floats(0.5, 6.0))
+def test_pairs_and_kdtree_repulsion_agree(n, side, seed, d_min):
+    p = np.random.default_rng(seed).uniform(0.0, side, size=(n, 2))
+    if n >= 2:
+        dd = np.linalg.norm(p[:, None] - p[None], axis=2) + np.eye(n) * 1e9
+        if dd.min() < 1e-3:
+            return                                 # near-coincident: both raise or blow up
+    a = repulsion_gradient(p, k_rep=2.0, d_min_m=d_min, method="pairs")
+    b = repulsion_gradient(p, k_rep=2.0, d_min_m=d_min, method="kdtree")
+    np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-10)
+
+
+# ---------------------------------------------------------------------------- integrator
+def test_batched_step_equals_per_robot_reference_without_interactions():
+    """Far-apart heterogeneous robots: step() == the documented per-robot equations."""
+    rng = np.random.default_rng(7)
+    n = 6
+    p0 = np.c_[np.arange(n) * 200.0, np.zeros(n)]
+    goals = p0 + rng.uniform(-30, 30, size=(n, 2))
+    vmax = rng.uniform(0.5, 2.5, n)
+    amax = rng.uniform(0.3, 1.5, n)
+    prm = DynamicsParams()
+    fleet = FleetDynamics(p0, params=prm, v_max_mps=vmax, a_max_mps2=amax, radius_m=0.5)
+    fleet.set_goals(np.arange(n), goals)
+    s = prm.gain_time_scale_s * amax / vmax           # documented gain scheduling
+    gains = [lqr_gain(prm.q_pos * s[i] ** 4, prm.q_vel * s[i] ** 2, prm.r)[0, [0, 2]]
+             for i in range(n)]
+    ref = [(p0[i].copy(), np.zeros(2)) for i in range(n)]
+    dt = prm.dt_s
+    for _ in range(400):
+        fleet.step()
+        for i in range(n):
+            p, v = ref[i]
+            kp, kv = gains[i]
+            u = kp * (goals[i] - p) - kv * v
+            if np.linalg.norm(u) > amax[i]:
+                u = u * amax[i] / np.linalg.norm(u)
+            v = v + u * dt
+            if np.linalg.norm(v) > vmax[i]:
+                v = v * vmax[i] / np.linalg.norm(v)
+            p = p + v * dt
+            ref[i] = (p, v)
+    np.testing.assert_allclose(fleet.state[:, :2], [r[0] for r in ref], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(fleet.state[:, 2:], [r[1] for r in ref], rtol=0, atol=1e-9)
+    assert fleet.min_separation_m == np.inf and fleet.collisions == 0
+
+
+def test_single_robot_30m_close_to_trapezoid(record_property):
+    fleet = FleetDynamics(np.array([[0.0, 0.0]]))
+    fleet.set_goal(0, [30.0, 0.0])
+    steps = run_until_reached(fleet, 2000)
+    t = steps * fleet.params.dt_s
+    ratio = t / trapezoid_s(30.0, 2.0, 1.0)
+    record_property("lqr_over_trapezoid_30m", ratio)
+    assert 1.0 <= ratio <= 1.10, f"LQR took {t:.2f} s, {ratio:.3f} x the trapezoid"
+    assert abs(fleet.distance_m[0] - 30.0) < 0.2
+    assert fleet.max_speed_mps == pytest.approx(2.0)
+    assert_safe(fleet)
+
+
+def test_heterogeneous_fleet_respects_each_robots_limits():
+    vmax = np.array([0.5, 1.0, 2.0, 3.0])
+    amax = np.array([0.25, 0.5, 1.0, 2.0])
+    p0 = np.c_[np.zeros(4), np.arange(4) * 50.0]
+    fleet = FleetDynamics(p0, v_max_mps=vmax, a_max_mps2=amax)
+    fleet.set_goals(np.arange(4), p0 + [40.0, 0.0])
+    run_until_reached(fleet, 5000)
+    assert_safe(fleet)
+    np.testing.assert_allclose(fleet.peak_speed_mps, vmax, rtol=1e-6)   # each hits its own cap
+    np.testing.assert_allclose(fleet.peak_accel_mps2, amax, rtol=1e-6)
+
+
+def test_validation_errors():
+    with pytest.raises(ValueError, match="shape"):
+        FleetDynamics(np.zeros((3, 3)))
+    with pytest.raises(ValueError, match="v_max_mps"):
+        FleetDynamics(np.zeros((2, 2)), v_max_mps=[1.0, 2.0, 3.0])
+    with pytest.raises(ValueError, match="a_max_mps2"):
+        FleetDynamics(np.zeros((1, 2)), a_max_mps2=0.0)
+    with pytest.raises(ValueError, match="brake_frac"):
+        DynamicsParams(brake_frac=1.0)
+    f = FleetDynamics(np.zeros((1, 2)))
+    with pytest.raises(IndexError):
+        f.set_goal(1, [0, 0])
+    with pytest.raises(ValueError):
+        f.set_goals([0], [[0, 0], [1, 1]])
+
+
+# ---------------------------------------------------------------------------- interactions
+@pytest.mark.parametrize("offset_m", [0.0, 0.3, -0.3])
+def test_head_on_pair_swaps_without_collision(offset_m):
+    p0 = np.array([[0.0, 0.0], [20.0, offset_m]])
+    fleet = FleetDynamics(p0)
+    fleet.set_goals([0, 1], p0[::-1])
+    run_until_reached(fleet, 1200)
+    assert_safe(fleet)
+    assert fleet.reached().all()
+    assert fleet.min_separation_m >= 1.0
+
+
+def test_robot_crosses_a_parked_robot():
+    fleet = FleetDynamics(np.array([[0.0, 0.0], [10.0, 0.0]]))
+    fleet.set_goal(0, [20.0, 0.0])                 # robot 1 is parked exactly in the way
+    run_until_reached(fleet, 1200)
+    assert_safe(fleet)
+    # the parked robot is back on its spot
+    assert np.linalg.norm(fleet.state[1, :2] - [10.0, 0.0]) <= fleet.params.reach_tol_m
+    for _ in range(400):
+        fleet.step()
+    assert fleet.reached().all()
+
+
+def test_crowded_corner_grid():
+    """Eight robots from afar to a 2 x 4 grid of goals 1.5 m apart in a corner."""
+    rng = np.random.default_rng(0)
+    goals = np.array([[x, y] for x in (1.0, 2.5, 4.0, 5.5) for y in (1.0, 2.5)])
+    fleet = FleetDynamics(spaced_points(rng, 8, 40.0, 2.0, lo_m=10.0))
+    fleet.set_goals(np.arange(8), goals)
+    run_until_reached(fleet, 4000)
+    for _ in range(200):              # neighbours nudged by the last arrival settle back
+        fleet.step()
+    assert_safe(fleet)
+    assert fleet.reached().all()
+
+
+def test_ring_swap_through_the_centre():
+    """Eight robots on a circle, each to the antipode: all meet in the middle."""
+    ang = np.arange(8) * 2 * np.pi / 8
+    p0 = 10.0 * np.c_[np.cos(ang), np.sin(ang)]
+    fleet = FleetDynamics(p0)
+    fleet.set_goals(np.arange(8), -p0)
+    run_until_reached(fleet, 3000)
+    assert_safe(fleet)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_random_crowded_swaps_all_reach(seed):
+    rng = np.random.default_rng(seed)
+    fleet = FleetDynamics(spaced_points(rng, 8, 20.0, 2.0))
+    fleet.set_goals(np.arange(8), spaced_points(rng, 8, 20.0, 2.0))
+    run_until_reached(fleet, 3000)
+    assert_safe(fleet)
+
+
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), n=st.integers(2, 7))
+def test_no_collision_and_limits_hold_property(seed, n):
+    rng = np.random.default_rng(seed)
+    fleet = FleetDynamics(spaced_points(rng, n, 15.0, 1.5),
+                          v_max_mps=rng.uniform(0.5, 2.5, n), a_max_mps2=rng.uniform(0.5, 1.5, n))
+    fleet.set_goals(np.arange(n), spaced_points(rng, n, 15.0, 1.5))
+    for _ in range(300):
+        fleet.step()
+    assert_safe(fleet)
+
+
+def test_frozen_robot_stops_and_is_avoided():
+    fleet = FleetDynamics(np.array([[0.0, 0.0], [-15.0, 0.0]]))
+    fleet.set_goal(0, [30.0, 0.0])
+    for _ in range(100):
+        fleet.step()
+    fleet.set_frozen(0, True)                      # fails at speed: brakes at a_max
+    for _ in range(100):
+        fleet.step()
+    assert np.linalg.norm(fleet.state[0, 2:]) == 0.0
+    assert fleet.peak_accel_mps2[0] <= 1.0 + EPS
+    stop = fleet.state[0, :2].copy()
+    fleet.set_goal(1, stop + [10.0, 0.0])          # straight through the failed robot
+    for _ in range(2000):
+        fleet.step()
+        if not fleet.en_route[1]:
+            break
+    assert not fleet.en_route[1]
+    np.testing.assert_array_equal(fleet.state[0, :2], stop)
+    assert_safe(fleet)
+    fleet.set_frozen(0, False)
+    np.testing.assert_array_equal(fleet.goals[0], stop)
+
+
+def test_neighbour_search_methods_give_the_same_motion():
+    rng = np.random.default_rng(11)
+    p0 = spaced_points(rng, 12, 20.0, 2.0)
+    goals = spaced_points(rng, 12, 20.0, 2.0)
+    fleets = [FleetDynamics(p0, params=DynamicsParams(neighbour_search_above=k)) for k in (64, 1)]
+    assert not fleets[0]._use_kdtree and fleets[1]._use_kdtree
+    for f in fleets:
+        f.set_goals(np.arange(12), goals)
+        for _ in range(300):
+            f.step()
+    np.testing.assert_allclose(fleets[0].state, fleets[1].state, rtol=0, atol=1e-8)
+
+
+def test_add_robot_grows_the_fleet():
+    fleet = FleetDynamics(np.array([[0.0, 0.0]]))
+    i = fleet.add_robot([10.0, 0.0], v_max_mps=1.0, a_max_mps2=0.5, radius_m=0.4)
+    assert i == 1 and fleet.n == 2 and fleet.state.shape == (2, 4)
+    fleet.set_goal(i, [10.0, 8.0])
+    fleet.set_goal(0, [20.0, 0.0])
+    run_until_reached(fleet, 2000)
+    assert fleet.peak_speed_mps[1] <= 1.0 + EPS
+    assert_safe(fleet)
+
+
+def test_collisions_are_counted_per_contact():
+    fleet = FleetDynamics(np.array([[0.0, 0.0], [0.8, 0.0]]))   # overlapping from the start
+    assert fleet.collisions == 1 and fleet.min_separation_m == pytest.approx(0.8)
+    for _ in range(5):
+        fleet.step()
+    assert fleet.collisions == 1                   # the same contact, not one per step
+    fleet.state[1, :2] = [5.0, 0.0]
+    fleet.step()
+    assert fleet.collisions == 1
+    fleet.state[1, :2] = [0.9, 0.0]                # a new contact
+    fleet.step()
+    assert fleet.collisions == 2
