@@ -11,6 +11,7 @@ exit status 2, never a traceback.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import os
 import sys
@@ -133,6 +134,26 @@ def cmd_evaluate(args) -> int:
     return 0
 
 
+# --- plot ----------------------------------------------------------------------------
+def cmd_plot(args) -> int:
+    if args.what and args.what[0] == "training":
+        if len(args.what) < 2:
+            raise CLIError("plot training needs at least one run directory")
+        from .core.rl.plots import plot_training
+
+        plot_training(args.what[1:], args.output)
+    elif args.what:
+        raise CLIError(f"unknown plot {args.what[0]!r} (use 'training' or --scenario)")
+    else:
+        from .core.plots import plot_episode
+
+        path = args.scenario or default_scenario_path()
+        plot_episode(load_scenario(path), policy=args.policy, checkpoint=args.checkpoint,
+                     motion=args.motion, out_png=args.output, window=args.window)
+    emit(f"wrote {args.output}", stream=sys.stderr)
+    return 0
+
+
 # --- run -----------------------------------------------------------------------------
 def cmd_run(args) -> int:
     """The main job. Offline evaluation of the default scenario until the ROS graph is used."""
@@ -181,6 +202,24 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--offline", action="store_true", help="offline evaluation, no ROS graph")
     r.add_argument("rest", nargs=argparse.REMAINDER, help="extra dispatcher flags")
     r.set_defaults(func=cmd_run)
+
+    pl = sub.add_parser("plot", help="plots: trajectories of an episode, or training curves",
+                        description="mrta plot --scenario FILE --policy P -o PNG  |  "
+                                    "mrta plot training RUN_DIR [RUN_DIR ...] -o PNG")
+    pl.add_argument("what", nargs="*", help="'training' followed by run directories")
+    pl.add_argument("--scenario", default=None)
+    pl.add_argument("--policy", default="bfo")
+    pl.add_argument("--checkpoint", default=None)
+    pl.add_argument("--motion", choices=["kinematic", "lqr_apf"], default="lqr_apf")
+    pl.add_argument("--window", type=float, nargs=2, default=None, metavar=("T0", "T1"),
+                    help="time window [s] of the trajectories to draw")
+    pl.add_argument("-o", "--output", required=True)
+    pl.set_defaults(func=cmd_plot)
+
+    if importlib.util.find_spec("mrta_ros.rl_commands") is not None:
+        from . import rl_commands
+
+        rl_commands.register(sub)
     return p
 
 

@@ -153,3 +153,24 @@ def test_paper_scale_episode_sanity():
     assert fifo["delivered"] == bfo["delivered"] == 505
     assert bfo["cost"] < fifo["cost"]
     assert math.isfinite(bfo["makespan"]) and bfo["charges"] > 0
+
+
+def test_tasks_added_while_running_match_a_scenario_that_had_them():
+    """add_task after reset (the task_buffer's requests) gives the same episode as the full file."""
+    full = generate_scenario(dist="uniform", n_tasks=40, n_robots=3, seed=11)
+    doc = full.to_dict()
+    env = DispatchEnv(scenario_from_dict(dict(doc, tasks=doc["tasks"][:1])), CFG)
+    pol = BFOPolicy()
+    obs = env.reset()  # first epoch at t0's arrival, before any other task has arrived
+    for t in doc["tasks"][1:]:
+        assert t["arrival"] >= env.now
+        env.add_task(t["id"], t["origin"], t["destination"], t["arrival"])
+    while obs is not None:
+        slot = pol.choose_task(obs)
+        obs, _, _ = env.step(slot, pol.choose_robot(obs, slot))
+    assert env.scenario.task_ids == full.task_ids
+    ref = run_episode(scenario_from_dict(doc), BFOPolicy(), CFG)
+    assert env.assignments == ref["assignments"]
+    assert env.summary()["cost"] == ref["cost"]
+    with pytest.raises(ValueError, match="duplicate task id 't3'"):
+        env.add_task("t3", (1, 1), (2, 2), 0.0)

@@ -90,6 +90,46 @@ def robot_limits(scenario: Scenario, cfg: ModelConfig):
             pick(scenario.robot_radius, cfg.robot_radius_m))
 
 
+def build_observation(*, now: float, cfg: ModelConfig, floor, la_tasks, origin, dest, la_entry,
+                      near_dock_m, free_pos, free_time, free_soc, n_pending, failed, idle,
+                      v_max, a_max) -> Observation:
+    """The observation at an epoch, from the real LA tasks (n <= L) and the fleet's free-state.
+
+    Pure: the offline environment and the planner / executor nodes (which get
+    these inputs over the wire) both call it, so they see identical numbers.
+    The LA is padded to L by repeating slot 0 (the longest-waiting task).
+    """
+    n_real = len(la_tasks)
+    pad = [0] * (cfg.la_length - n_real)
+    idx = np.r_[np.arange(n_real), np.array(pad, dtype=int)].astype(int)
+    slots = np.asarray(la_tasks, dtype=int)[idx] if n_real else np.zeros(cfg.la_length, dtype=int)
+    real = np.arange(cfg.la_length) < n_real
+    origin = np.asarray(origin, dtype=float).reshape(-1, 2)[idx]
+    dest = np.asarray(dest, dtype=float).reshape(-1, 2)[idx]
+    la_entry = np.asarray(la_entry, dtype=float)[idx]
+    near = np.asarray(near_dock_m, dtype=float)[idx]
+    free_pos = np.asarray(free_pos, dtype=float).reshape(-1, 2)
+    free_time = np.asarray(free_time, dtype=float)
+    free_soc = np.asarray(free_soc, dtype=float)
+    od = distance(origin, dest)
+    exec_start = np.maximum(now, free_time)
+    d1 = distance(free_pos[None, :, :], origin[:, None, :])  # (L, N)
+    pickup_at = exec_start[None, :] + travel_time(d1, np.asarray(v_max)[None, :],
+                                                  np.asarray(a_max)[None, :])
+    soc_need = (d1 + (od + near)[:, None]) / cfg.battery_capacity_m
+    robot_ok = (np.asarray(n_pending) < cfg.max_unstarted) & ~np.asarray(failed, dtype=bool)
+    elig = robot_ok[None, :] & (free_soc[None, :] - soc_need >= cfg.reserve_soc)
+    tasks = np.column_stack([origin, dest, od, now - la_entry])
+    robots = np.column_stack([free_pos, np.maximum(0.0, free_time - now), free_soc])
+    return Observation(
+        now=now, la_tasks=slots, tasks=tasks, task_real=real,
+        task_mask=real & elig.any(axis=1), la_entry=la_entry, robots=robots,
+        robot_ok=robot_ok, idle=np.asarray(idle, dtype=bool), elig=elig, exec_start=exec_start,
+        pickup_at=pickup_at, pickup_s=pickup_at - now, trto_m=d1,
+        ttgt_s=exec_start[None, :] - la_entry[:, None],
+        floor=np.asarray(floor, dtype=float), alpha=cfg.alpha)
+
+
 class KinematicFleet:
     """Executes commitments under the kinematic model, analytically.
 
@@ -209,6 +249,7 @@ class DispatchEnv:
         self.scenario = scenario
         self.cfg = cfg or ModelConfig()
         self.motion = motion
+        self.open_ended = False  # True in the task_buffer node: more tasks may be requested
         self._fleet_arg = fleet
         self._sim_options = sim_options or {}
         self.reset_state()
@@ -242,6 +283,7 @@ class DispatchEnv:
         self._obs = None
         self._near_dock = nearest_dock_distance(s.task_dest, s.dock_xy) if m else np.zeros(0)
         self._od = distance(s.task_origin, s.task_dest) if m else np.zeros(0)
+        self._task_index = {tid: i for i, tid in enumerate(s.task_ids)}
 
     def reset(self) -> Observation | None:
         """Start the episode; returns the first epoch's observation (None if none)."""
@@ -263,24 +305,41 @@ class DispatchEnv:
     def _all_committed(self) -> bool:
         return self.next_arrival >= self.scenario.n_tasks and not self.buffer
 
+    def poll(self):
+        """One turn of the event loop at the current time, without moving time.
+
+        Returns an :class:`Observation` (a decision epoch), a float (the time to
+        advance the fleet to: the next arrival or the fleet's next event), or None
+        when every task has been committed. Drives both the offline loop below and
+        the task_buffer node, whose fleet lives in another process.
+        """
+        self._admit()
+        if self._all_committed():
+            return None
+        obs = self._try_epoch()
+        if obs is not None:
+            self._obs = obs
+            return obs
+        arr = self.scenario.task_arrival
+        t_arrival = arr[self.next_arrival] if self.next_arrival < len(arr) else np.inf
+        t_next = min(t_arrival, self.fleet.next_event_after(self.now))
+        if not np.isfinite(t_next) and not self.open_ended:
+            la = [self.scenario.task_ids[i] for i in self.buffer[:self.cfg.la_length]]
+            raise DeadlockError(f"at t={self.now:.3f} s no robot can ever serve the look-ahead "
+                                f"tasks {la} (battery reserve rule or failed robots)")
+        return float(t_next)
+
     def _advance_to_epoch(self) -> Observation | None:
         while True:
-            self._admit()
-            if self._all_committed():
+            r = self.poll()
+            if r is None:
                 self.fleet.finish()
                 self.done = True
+                self._obs = None
                 return None
-            obs = self._try_epoch()
-            if obs is not None:
-                return obs
-            arr = self.scenario.task_arrival
-            t_arrival = arr[self.next_arrival] if self.next_arrival < len(arr) else np.inf
-            t_next = min(t_arrival, self.fleet.next_event_after(self.now))
-            if not np.isfinite(t_next):
-                la = [self.scenario.task_ids[i] for i in self.buffer[:self.cfg.la_length]]
-                raise DeadlockError(f"at t={self.now:.3f} s no robot can ever serve the look-ahead "
-                                    f"tasks {la} (battery reserve rule or failed robots)")
-            self.now = self.fleet.advance(self.now, t_next)
+            if isinstance(r, Observation):
+                return r
+            self.now = self.fleet.advance(self.now, r)
 
     def _try_epoch(self) -> Observation | None:
         if not self.buffer:
@@ -299,35 +358,53 @@ class DispatchEnv:
         return None
 
     def _observe(self, idle: np.ndarray) -> Observation:
-        s, cfg, f, now = self.scenario, self.cfg, self.fleet, self.now
-        la = self.buffer[:cfg.la_length]
-        n_real = len(la)
-        slots = np.array(la + [la[0]] * (cfg.la_length - n_real), dtype=int)
-        real = np.arange(cfg.la_length) < n_real
-        origin, dest = s.task_origin[slots], s.task_dest[slots]
-        la_entry = self.la_entry[slots]
-        od = self._od[slots]
-        exec_start = np.maximum(now, f.free_time)
-        d1 = distance(f.free_pos[None, :, :], origin[:, None, :])  # (L, N)
-        pickup_at = exec_start[None, :] + travel_time(d1, f.v_max[None, :], f.a_max[None, :])
-        soc_need = (d1 + (od + self._near_dock[slots])[:, None]) / cfg.battery_capacity_m
-        robot_ok = (f.n_pending < cfg.max_unstarted) & ~f.failed
-        elig = robot_ok[None, :] & (f.free_soc[None, :] - soc_need >= cfg.reserve_soc)
-        tasks = np.column_stack([origin, dest, od, now - la_entry])
-        robots = np.column_stack([f.free_pos, np.maximum(0.0, f.free_time - now), f.free_soc])
-        return Observation(
-            now=now, la_tasks=slots, tasks=tasks, task_real=real,
-            task_mask=real & elig.any(axis=1), la_entry=la_entry, robots=robots,
-            robot_ok=robot_ok, idle=idle, elig=elig, exec_start=exec_start, pickup_at=pickup_at,
-            pickup_s=pickup_at - now, trto_m=d1, ttgt_s=exec_start[None, :] - la_entry[:, None],
-            floor=np.asarray(s.floor, dtype=float), alpha=cfg.alpha)
+        s, f = self.scenario, self.fleet
+        la = self.buffer[:self.cfg.la_length]
+        return build_observation(
+            now=self.now, cfg=self.cfg, floor=s.floor, la_tasks=la,
+            origin=s.task_origin[la], dest=s.task_dest[la], la_entry=self.la_entry[la],
+            near_dock_m=self._near_dock[la], free_pos=f.free_pos, free_time=f.free_time,
+            free_soc=f.free_soc, n_pending=f.n_pending, failed=f.failed, idle=idle,
+            v_max=f.v_max, a_max=f.a_max)
+
+    def add_task(self, task_id: str, origin, dest, arrival: float) -> int:
+        """Add a task while running (the task_buffer's requests); returns its index.
+
+        The task is inserted in arrival order among the tasks that have not yet
+        arrived (ties after existing ones). An arrival earlier than the current
+        time is taken as now: the buffer cannot serve the past.
+        """
+        s = self.scenario
+        if task_id in self._task_index:
+            raise ValueError(f"duplicate task id {task_id!r}")
+        arrival = max(float(arrival), self.now)
+        pos = self.next_arrival + int(np.searchsorted(s.task_arrival[self.next_arrival:], arrival,
+                                                      side="right"))
+        s.task_ids.insert(pos, task_id)
+        s.task_arrival = np.insert(s.task_arrival, pos, arrival)
+        s.task_origin = np.insert(s.task_origin, pos, np.asarray(origin, float), axis=0)
+        s.task_dest = np.insert(s.task_dest, pos, np.asarray(dest, float), axis=0)
+        for name, value in (("la_entry", np.nan), ("commit_time", np.nan), ("robot_of", -1),
+                            ("est_trto", np.nan), ("est_ttgt", np.nan)):
+            setattr(self, name, np.insert(getattr(self, name), pos, value))
+        self._near_dock = np.insert(self._near_dock, pos,
+                                    nearest_dock_distance(np.asarray(dest, float), s.dock_xy))
+        self._od = np.insert(self._od, pos, distance(np.asarray(origin, float), np.asarray(dest, float)))
+        for name in ("exec_start", "pickup_time", "delivery_time"):
+            setattr(self.fleet, name, np.insert(getattr(self.fleet, name), pos, np.nan))
+        self.fleet.start_pos = np.insert(self.fleet.start_pos, pos, np.nan, axis=0)
+        self._task_index = {tid: i for i, tid in enumerate(s.task_ids)}
+        return pos
+
+    def task_index(self, task_id: str) -> int:
+        return self._task_index[task_id]
 
     # --- acting ----------------------------------------------------------------------
-    def step(self, slot: int, robot: int):
-        """Commit (LA slot, robot); returns (next observation or None, reward, info)."""
+    def commit(self, slot: int, robot: int) -> dict:
+        """Commit (LA slot, robot) at the current epoch, without moving time."""
         obs = self._obs
         if obs is None:
-            raise InvalidAction("the episode is over (or reset() was not called)")
+            raise InvalidAction("no decision epoch is open (episode over, or reset() not called)")
         if not (0 <= slot < obs.n_slots) or not obs.task_mask[slot]:
             raise InvalidAction(f"LA slot {slot} is not a valid choice (valid: "
                                 f"{np.flatnonzero(obs.task_mask).tolist()})")
@@ -346,10 +423,16 @@ class DispatchEnv:
         self.assignments.append((s.task_ids[task], s.robot_ids[robot], self.now))
         self.decisions += 1
         self.buffer.remove(task)
+        self._obs = None
         reward = -(trto + self.cfg.alpha * ttgt)
-        info = {"task": task, "robot": robot, "trto": trto, "ttgt": ttgt, "exec_start": exec_start}
+        return {"task": task, "robot": robot, "trto": trto, "ttgt": ttgt,
+                "exec_start": exec_start, "reward": reward}
+
+    def step(self, slot: int, robot: int):
+        """Commit (LA slot, robot); returns (next observation or None, reward, info)."""
+        info = self.commit(slot, robot)
         self._obs = self._advance_to_epoch()
-        return self._obs, reward, info
+        return self._obs, info["reward"], info
 
     # --- figures ---------------------------------------------------------------------
     def task_table(self) -> dict:
@@ -388,4 +471,5 @@ class DispatchEnv:
             "empty_distance": float(np.sum(f.empty_m)),
             "utilisation": float(np.sum(f.task_time_s) / (s.n_robots * makespan)) if makespan else 0.0,
             "decisions": int(self.decisions),
+            **(f.extra_summary() if hasattr(f, "extra_summary") else {}),
         }
