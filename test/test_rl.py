@@ -341,11 +341,10 @@ def test_rollout_buffer_and_ppo_update_learn_a_bandit():
     before = p_best()
     for _it in range(15):
         buf = RolloutBuffer()
-        for o in obs_pool:
-            inp = planner_inputs(o, spec).as_dict()
-            a, logp, v = planner.act(False, gen, **inp)
+        acts, logps, vals = planner.act(False, gen, **planner_batch(obs_pool, spec))
+        for o, a, logp, v in zip(obs_pool, acts, logps, vals):
             reward = 1.0 if int(a) == int(np.argmax(o.tasks[:, 5])) else 0.0
-            buf.add(inp, int(a), float(logp), float(v), reward, True)
+            buf.add(planner_inputs(o, spec).as_dict(), int(a), float(logp), float(v), reward, True)
         buf.finish(0.0, cfg)
         assert len(buf) == 64
         stats = ppo_update(planner, opt, buf, cfg, rng)
