@@ -82,10 +82,10 @@ def s_to_time(stamp_s: float) -> Time:
 def time_to_s(stamp: Time) -> float:
     """builtin_interfaces/Time -> seconds [s]: (sec 1e9 + nanosec) / 1e9, one rounding.
 
-    Exact inverse of ``s_to_time`` on the nanosecond grid while a float can
-    hold every nanosecond: ``s_to_time(time_to_s(t)) == t`` for every t below
-    2^53 ns (about 104 days of sim time); later the float's own resolution
-    (~2^-52 relative) is the limit.
+    Exact inverse of ``s_to_time`` on the nanosecond grid while the float's
+    spacing is below 1 ns: ``s_to_time(time_to_s(t)) == t`` for every t
+    below 2^23 s (8388608 s, about 97 days of sim time); later the float's
+    own resolution (2^-52 relative) is the limit.
     """
     return (int(stamp.sec) * _NS_PER_S + int(stamp.nanosec)) / _NS_PER_S
 

@@ -557,7 +557,9 @@ def test_time_exact_values():
             convert.s_to_time(bad)
 
 
-@given(ns=st.integers(0, 2**53))  # beyond 2^53 ns (~104 days) a float cannot hold every ns
+@given(ns=st.one_of(st.integers(0, 2**23 * 1_000_000_000 - 1),
+                    st.integers(2**23 * 1_000_000_000 - 10**6, 2**23 * 1_000_000_000 - 1)))
+# below 2^23 s the float spacing is < 1 ns; above it a float of seconds cannot hold every ns
 def test_property_time_seconds_time_is_exact(ns):
     t = Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
     assert convert.s_to_time(convert.time_to_s(t)) == t
