@@ -15,7 +15,8 @@ naming the record kind, the JSON path and what is wrong:
    ``Infinity``, ``-Infinity`` and overflowing literals such as ``1e400``
    (which Python would read as ``inf``) are rejected, and so are duplicate
    object keys and nesting too deep for the parser;
-3. it validates against the kind's schema, where a JSON integer must be an
+3. it validates against the kind's schema (a compiled yes/no check,
+   ``_fastcheck``, answers first; jsonschema explains a rejection), where a JSON integer must be an
    integer literal (``1.0`` is not an integer here, so a slot or epoch
    arrives as a Python ``int``) and a ``$`` in a pattern means end of string
    (ECMA-262 semantics; Python's ``$`` would also accept a trailing newline);
@@ -45,6 +46,8 @@ from jsonschema import validators as _validators
 from jsonschema.exceptions import best_match
 from referencing import Registry, Resource
 from referencing.jsonschema import DRAFT202012
+
+from . import _fastcheck
 
 __all__ = [
     "WireError",
@@ -170,6 +173,22 @@ def _validator(kind: str):
     doc = _registry().contents(SCHEMA_BASE_URI + kind + ".json")
     _Validator.check_schema(doc)
     return _Validator(doc, registry=_registry())
+
+
+def _resolve(ref: str, base_doc: dict):
+    """``$ref`` -> (subschema, its document), for the compiled fast check."""
+    doc_part, _, pointer = ref.partition("#")
+    doc = base_doc if not doc_part else _registry().contents(SCHEMA_BASE_URI + doc_part)
+    node = doc
+    for part in filter(None, pointer.split("/")):
+        node = node[part]
+    return node, doc
+
+
+@functools.lru_cache(maxsize=None)
+def _fast_check(kind: str):
+    return _fastcheck.compile_schema(_registry().contents(SCHEMA_BASE_URI + kind + ".json"),
+                                     _resolve, _ecma_pattern)
 
 
 def schema(kind: str) -> dict:
@@ -312,9 +331,11 @@ def _check_utf8(kind: str, obj: Any) -> None:
 
 
 def _validate_parsed(kind: str, obj: Any) -> None:
-    error = best_match(_validator(kind).iter_errors(obj))
-    if error is not None:
-        raise WireError(kind, error.json_path, _shorten_middle(error.message))
+    # Fast compiled yes/no first; jsonschema (the reference) explains a "no".
+    if not _fast_check(kind)(obj):
+        error = best_match(_validator(kind).iter_errors(obj))
+        if error is not None:
+            raise WireError(kind, error.json_path, _shorten_middle(error.message))
     check = _SEMANTIC_CHECKS.get(kind)
     if check is not None:
         check(obj)

@@ -771,3 +771,76 @@ def test_docs_echo_examples_are_valid_records():
             decode(kind, data.group(1).replace("''", "'"))
             seen.add(kind)
     assert seen == set(KINDS)
+
+
+# --------------------------------------------------------------------------
+# the compiled fast check agrees with jsonschema (the reference)
+# --------------------------------------------------------------------------
+
+def _paths(obj, prefix=()):
+    yield prefix
+    if isinstance(obj, dict):
+        for key, value in obj.items():
+            yield from _paths(value, prefix + (key,))
+    elif isinstance(obj, list):
+        for i, value in enumerate(obj):
+            yield from _paths(value, prefix + (i,))
+
+
+_edge_values = st.sampled_from([None, True, False, 0, -1, 1.0, 1.5, -0.0, 2**63, "", "r0", "r0\n", "a" * 65,
+                                "é", [], [1], [1, 2], [1, 2, 3], {}, {"id": "x"}, 256, 10001])
+
+
+def _agree(kind, obj):
+    fast = records._fast_check(kind)(obj)
+    reference = records._validator(kind).is_valid(obj)
+    assert fast == reference, (kind, obj)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(data=st.data())
+def test_property_fast_check_agrees_with_jsonschema(kind, data):
+    obj = data.draw(VALID[kind])
+    _agree(kind, obj)
+    paths = list(_paths(obj))
+    path = data.draw(st.sampled_from(paths))
+    if path and data.draw(st.booleans()) and isinstance(_get(obj, path[:-1]), dict):
+        mutated = copy.deepcopy(obj)
+        del _get(mutated, path[:-1])[path[-1]]  # drop a key
+    else:
+        value = data.draw(st.one_of(_edge_values, _json_value))
+        mutated = _set(obj, path, value) if path else value
+    _agree(kind, mutated)
+    _agree(kind, data.draw(_json_value))
+
+
+def test_fast_check_refuses_unknown_keywords():
+    from mrta_msgs_py import _fastcheck
+
+    with pytest.raises(ValueError, match=r"does not support keywords \['oneOf'\]"):
+        _fastcheck.compile_schema({"oneOf": [{"type": "string"}]}, records._resolve, records._ecma_pattern)
+
+
+_EDGE_LIST = [None, True, 0, -1, 1.5, 2**63, "", "r0\n", "a" * 65, [], [1, 2, 3], {}, 256, 10001]
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_fast_check_agrees_on_every_single_edit_of_the_example(kind):
+    """Exhaustive: each path of the example replaced by each edge value, or deleted."""
+    example = EXAMPLES[kind]
+    for path in _paths(example):
+        if not path:
+            continue
+        parent = _get(example, path[:-1])
+        if isinstance(parent, dict):
+            smaller = copy.deepcopy(example)
+            del _get(smaller, path[:-1])[path[-1]]
+            _agree(kind, smaller)
+        for value in _EDGE_LIST:
+            _agree(kind, _set(example, path, value))
+    # arrays one past their bounds
+    if kind == "task_request":
+        _agree(kind, {"tasks": [_task(i) for i in range(10001)]})
+    if kind == "lookahead":
+        _agree(kind, dict(example, robots=example["robots"] * 513))
