@@ -8,7 +8,7 @@ as a baseline in the same run a numpy BFO-like decision: the masked argmin of
 the (L, N) pick-up time matrix. Prints p50 / p99 [us] and the ratio to the
 baseline. Not a test: nothing is asserted.
 
-    PYTHONPATH=. python bench/bench_policy.py [--reps 2000] [--la 5] [--layout paper|pair]
+    PYTHONPATH=. python bench/bench_policy.py [--reps 2000] [--la 5] [--layout paper|pair] [--clock wall|cpu]
 """
 from __future__ import annotations
 
@@ -46,13 +46,14 @@ def bfo_like(obs) -> tuple:
     return divmod(k, cost.shape[1])
 
 
-def timed(fn, observations, reps: int) -> np.ndarray:
+def timed(fn, observations, reps: int, clock) -> np.ndarray:
+    """Per-call durations [us] measured with ``clock`` (a *_ns function)."""
     out = np.empty(reps)
     for r in range(reps):
         obs = observations[r % len(observations)]
-        t0 = time.perf_counter_ns()
+        t0 = clock()
         fn(obs)
-        out[r] = (time.perf_counter_ns() - t0) / 1e3
+        out[r] = (clock() - t0) / 1e3
     return out
 
 
@@ -62,6 +63,9 @@ def main(argv=None) -> int:
     ap.add_argument("--la", type=int, default=5)
     ap.add_argument("--layout", choices=["paper", "pair"], default="paper")
     ap.add_argument("--robots", type=int, nargs="+", default=[10, 100, 1000])
+    ap.add_argument("--clock", choices=["wall", "cpu"], default="wall",
+                    help="wall = perf_counter (what a caller sees); cpu = this thread's CPU time "
+                         "(excludes time the OS gave to other processes: use on a busy machine)")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     spec = FeatureSpec(args.layout)
@@ -69,6 +73,7 @@ def main(argv=None) -> int:
     policies = {e: MRTAgentPolicy(planner, executor, spec, deterministic=True, engine=e)
                 for e in MRTAgentPolicy.ENGINES}
     rng = np.random.default_rng(0)
+    clock = time.perf_counter_ns if args.clock == "wall" else time.thread_time_ns
 
     def decider(policy):
         def decide(obs):
@@ -77,18 +82,18 @@ def main(argv=None) -> int:
         return decide
 
     lines = [f"torch {torch.__version__}, threads {torch.get_num_threads()}, layout {args.layout}, "
-             f"L {args.la}, reps {args.reps}",
+             f"L {args.la}, reps {args.reps}, clock {args.clock}",
              f"{'N':>6} {'engine':>7} {'policy p50':>11} {'p99':>9} {'bfo p50':>9} {'p99':>8} {'p50 ratio':>10} "
              f"{'p99 ratio':>10}   [us]"]
     for N in args.robots:
         observations = [make_obs(args.la, N, rng) for _ in range(50)]
-        base = timed(bfo_like, observations, args.reps)
+        base = timed(bfo_like, observations, args.reps, clock)
         bp50, bp99 = np.percentile(base, [50, 99])
         for engine, policy in policies.items():
             decide = decider(policy)
             for o in observations[:20]:          # warm-up
                 decide(o)
-            pol = timed(decide, observations, args.reps)
+            pol = timed(decide, observations, args.reps, clock)
             pp50, pp99 = np.percentile(pol, [50, 99])
             lines.append(f"{N:>6} {engine:>7} {pp50:>11.1f} {pp99:>9.1f} {bp50:>9.1f} {bp99:>8.1f} "
                          f"{pp50 / bp50:>10.1f} {pp99 / bp99:>10.1f}")
