@@ -16,10 +16,11 @@ naming the record kind, the JSON path and what is wrong:
    (which Python would read as ``inf``) are rejected, and so are duplicate
    object keys and nesting too deep for the parser;
 3. it validates against the kind's schema (a compiled yes/no check,
-   ``_fastcheck``, answers first; jsonschema explains a rejection), where a JSON integer must be an
-   integer literal (``1.0`` is not an integer here, so a slot or epoch
-   arrives as a Python ``int``) and a ``$`` in a pattern means end of string
-   (ECMA-262 semantics; Python's ``$`` would also accept a trailing newline);
+   ``_fastcheck``, answers first; jsonschema explains a rejection), where a
+   JSON integer must be an integer literal (``1.0`` is not an integer here,
+   so a slot or epoch arrives as a Python ``int``) and a ``$`` in a pattern
+   means end of string (ECMA-262 semantics; Python's ``$`` would also
+   accept a trailing newline);
 4. checks a schema cannot express (distinct ids in a batch, the ``elig``
    matrix shape of a look-ahead, ...) pass.
 
