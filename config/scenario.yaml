@@ -11,5 +11,6 @@
     uniform_low_s: 0.0
     uniform_high_s: 1000.0
     initial_soc: 1.0
+    min_robot_separation_m: 1.5    # robots start at least this far apart (centres)
     dock_x_m: [8.0, 24.0, 40.0, 56.0]
     dock_y_m: [0.0, 0.0, 0.0, 0.0]

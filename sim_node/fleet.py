@@ -66,7 +66,7 @@ class SimFleet:
     """Executes commitments on simulated LQR + APF trajectories (see the module docstring)."""
 
     def __init__(self, scenario, cfg, *, params: DynamicsParams | None = None,
-                 max_sim_s: float = 200_000.0):
+                 max_sim_s: float = 200_000.0, trace_every_s: float = 0.0):
         self.cfg = cfg
         self.scenario = scenario
         self.params = params or DynamicsParams()
@@ -104,6 +104,9 @@ class SimFleet:
         self.sim_wall_s = 0.0
         self._event = False
         self._last_dist = np.zeros(n)
+        # optional trajectory trace for plots: (time [s], positions (N, 2), SOC (N,), phase (N,))
+        self.trace: list = []
+        self._trace_steps = int(round(trace_every_s / self.dt)) if trace_every_s > 0 else 0
         self.refresh()
 
     # --- the interface DispatchEnv uses --------------------------------------------------
@@ -315,6 +318,8 @@ class SimFleet:
             | (self.phase == WAIT_DOCK))
         for j in todo:
             self._on_waypoint(int(j), t, bool(reached[j]))
+        if self._trace_steps and d.steps % self._trace_steps == 0:
+            self.trace.append((t, self.positions.copy(), self.soc.copy(), self.phase.copy()))
 
     def _on_waypoint(self, j: int, t: float, reached: bool) -> None:
         ph = self.phase[j]

@@ -69,12 +69,14 @@ def test_bfo_charging_episode():
 
 
 def test_bfo_tie_goes_to_earlier_slot_then_lower_robot():
-    """Two mirror-image tasks and robots: all four pick-ups tie pairwise; BFO takes slot 0, r0."""
+    """Robots 2 m either side of a shared origin: all four pick-ups tie at t(2) = 3 s.
+
+    BFO takes slot 0 and r0; then t1 goes to the idle r1 (r0 is busy until 7 s).
+    """
     sc = scenario_from_dict(scenario_doc(
-        robots=[(2, 5), (2, 5)], docks=[(6, 0)],
-        tasks=[(0.0, (4, 5), (4, 8)), (0.0, (0, 5), (0, 8))]))
+        robots=[(2, 5), (6, 5)], docks=[(6, 0)],
+        tasks=[(0.0, (4, 5), (4, 8)), (0.0, (4, 5), (4, 2))]))
     r = run_episode(sc, BFOPolicy(), CFG)
-    # t0 -> r0 (tie with t1/r0, t0/r1, t1/r1); then t1: r1 idle picks up at t(2)=3, r0 later.
     assert r["assignments"][:2] == [("t0", "r0", 0.0), ("t1", "r1", 0.0)]
     assert r["cost"] == pytest.approx(4.0)
 

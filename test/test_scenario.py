@@ -51,6 +51,7 @@ def test_good_document_loads():
     (lambda d: d["robots"][0].update(speed=3), "robots[0]: unknown key(s) ['speed']"),
     (lambda d: d["robots"][0].update(v_max=0), "robots[0].v_max: must be positive"),
     (lambda d: d["tasks"][0].update(id=""), "tasks[0].id: id must be 1..64 characters"),
+    (lambda d: d["robots"][1].update(x=1.5, y=1.2), "robots[1]: overlaps robots[0]"),
 ])
 def test_each_defect_has_its_own_error(mutate, expected):
     message = bad(mutate)
@@ -112,6 +113,10 @@ def test_generator_is_seeded_and_follows_the_distributions():
     assert 0 <= u.task_arrival.min() and u.task_arrival.max() <= 1000
     assert abs(u.task_arrival.mean() - 500) < 25
     assert np.all(u.robot_soc == 1.0) and len(u.dock_ids) == 4
+    from scipy.spatial.distance import pdist
+
+    crowded = generate_scenario(dist="uniform", n_tasks=1, n_robots=100, seed=3)
+    assert pdist(crowded.robot_xy).min() >= 1.5
     assert u.dock_xy.tolist() == [[8, 0], [24, 0], [40, 0], [56, 0]]
 
 

@@ -159,6 +159,7 @@ class GeneratorConfig:
     uniform_low_s: float = 0.0
     uniform_high_s: float = 1000.0
     initial_soc: float = 1.0
+    min_robot_separation_m: float = 1.5
     dock_x_m: tuple = field(default=(8.0, 24.0, 40.0, 56.0))
     dock_y_m: tuple = field(default=(0.0, 0.0, 0.0, 0.0))
 

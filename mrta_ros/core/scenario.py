@@ -25,6 +25,7 @@ import numpy as np
 from .config import GeneratorConfig
 
 MAX_ID_LEN = 64
+DEFAULT_RADIUS_M = 0.5  # SPEC default robot radius, for the overlap check
 
 
 class ScenarioError(ValueError):
@@ -226,6 +227,19 @@ def scenario_from_dict(doc: Any, *, source: str = "scenario") -> Scenario:
                     c.fail(f"{where}.{key}", f"must be positive, got {value}")
                 arr[i] = value
 
+    if n > 1:  # robots are discs (radius: per robot, else the SPEC default 0.5 m)
+        from scipy.spatial import cKDTree
+
+        rad = np.where(np.isnan(limits["radius"]), DEFAULT_RADIUS_M, limits["radius"])
+        pairs = cKDTree(r_xy).query_pairs(2.0 * rad.max(), output_type="ndarray")
+        if len(pairs):
+            gap = np.hypot(*(r_xy[pairs[:, 0]] - r_xy[pairs[:, 1]]).T) - rad[pairs].sum(axis=1)
+            bad = np.flatnonzero(gap < 0)
+            if len(bad):
+                i, j = sorted(pairs[bad[0]])
+                c.fail(f"robots[{j}]", f"overlaps robots[{i}] ({r_ids[j]!r} and {r_ids[i]!r} start "
+                       f"{np.hypot(*(r_xy[i] - r_xy[j])):.3f} m apart, closer than their radii)")
+
     docks = c.entries(doc, "docks", allow_empty=True)
     d_xy = np.zeros((len(docks), 2))
     d_ids = []
@@ -283,6 +297,18 @@ def generate_scenario(*, dist: str, n_tasks: int, n_robots: int, seed: int,
     rng = np.random.default_rng(seed)
     floor = np.array([gen.floor_w_m, gen.floor_h_m])
     robot_xy = rng.uniform(0.0, 1.0, (n_robots, 2)) * floor
+    # Robots are discs: one closer than min_robot_separation_m to an earlier robot is
+    # redrawn (uniformly, in index order) until clear, so that no two start overlapping.
+    sep2 = gen.min_robot_separation_m ** 2
+    for j in range(1, n_robots):
+        for _ in range(10_000):
+            d2 = np.sum((robot_xy[:j] - robot_xy[j]) ** 2, axis=1)
+            if d2.min() >= sep2:
+                break
+            robot_xy[j] = rng.uniform(0.0, 1.0, 2) * floor
+        else:
+            raise ScenarioError(f"cannot place {n_robots} robots {gen.min_robot_separation_m} m "
+                                f"apart on a {floor[0]} x {floor[1]} m floor")
     origin = rng.uniform(0.0, 1.0, (n_tasks, 2)) * floor
     dest = rng.uniform(0.0, 1.0, (n_tasks, 2)) * floor
     if dist == "gaussian":

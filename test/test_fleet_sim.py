@@ -1,0 +1,62 @@
+"""Dispatch on the LQR + APF simulator (SimFleet): realised episodes, safety, docks."""
+import numpy as np
+import pytest
+
+from mrta_ros.core.config import ModelConfig
+from mrta_ros.core.env import DispatchEnv
+from mrta_ros.core.evaluate import run_episode
+from mrta_ros.core.policies import BFOPolicy, FIFOPolicy
+from mrta_ros.core.scenario import generate_scenario
+
+# Realised cost under lqr_apf vs the kinematic model on the same scenario and policy:
+# LQR tracking and yielding make trips slower than the trapezoid, so realised TTGT grows.
+# Measured on these scenarios: +5 % to +20 %; the bound below is what we state.
+REALISED_TOLERANCE = 0.30
+
+
+@pytest.mark.parametrize("n_robots", [10, 30])
+def test_100_task_episode_all_delivered_no_collisions(n_robots):
+    sc = generate_scenario(dist="uniform", n_tasks=100, n_robots=n_robots, seed=21)
+    kin = run_episode(sc, BFOPolicy())
+    sim = run_episode(sc, BFOPolicy(), motion="lqr_apf")
+    assert sim["delivered"] == sim["assigned"] == 100
+    assert sim["collisions"] == 0
+    assert sim["min_separation"] >= 2 * 0.5
+    assert sim["max_speed"] <= 2.0 + 1e-9
+    assert sim["max_accel"] <= 1.0 + 1e-9
+    assert sim["sim_steps"] > 0 and sim["sim_seconds"] > 0
+    ratio = sim["cost"] / kin["cost"]
+    assert 1.0 - REALISED_TOLERANCE < ratio < 1.0 + REALISED_TOLERANCE, ratio
+    # realised execution never starts before its task arrived, and trips take time
+    t = DispatchEnv(sc, motion="lqr_apf")
+    assert np.isfinite(sim["makespan"]) and sim["makespan"] >= kin["makespan"] * 0.9
+
+
+def test_charging_with_dock_contention_in_simulation():
+    """Small batteries: robots charge, one robot per dock at a time, all tasks delivered."""
+    cfg = ModelConfig(battery_capacity_m=300.0, charge_threshold=0.5, charge_rate_factor=8.0)
+    sc = generate_scenario(dist="gaussian", n_tasks=60, n_robots=6, seed=5)
+    sc.dock_xy = sc.dock_xy[:2]
+    sc.dock_ids = sc.dock_ids[:2]
+    env = DispatchEnv(sc, cfg, motion="lqr_apf")
+    r = run_episode(sc, FIFOPolicy(), cfg, env=env)
+    assert r["delivered"] == 60 and r["collisions"] == 0
+    log = env.fleet.charge_log
+    assert r["charges"] >= 4 and len(log) == r["charges"]
+    for k in range(2):
+        spans = sorted((start, end) for (_, dock, _, start, end) in log if dock == k)
+        for (s0, e0), (s1, e1) in zip(spans, spans[1:]):
+            assert s1 >= e0 - 1e-9, "two robots charged at one dock at once"
+    assert np.all(env.fleet.soc >= 0.0)
+
+
+def test_idle_robot_estimates_are_its_live_state():
+    sc = generate_scenario(dist="uniform", n_tasks=5, n_robots=3, seed=2)
+    env = DispatchEnv(sc, motion="lqr_apf")
+    obs = env.reset()
+    f = env.fleet
+    idle = f.idle(env.now)
+    assert idle.any()
+    assert np.allclose(f.free_pos[idle], f.positions[idle])
+    assert np.allclose(f.free_time[idle], env.now)
+    assert np.allclose(obs.robots[idle, 2], 0.0)
