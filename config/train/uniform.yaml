@@ -1,0 +1,43 @@
+# MRTAgent, our recipe ("mrtagent"; docs/training.md has the ablation that chose it):
+# the paper's schedule (24 alternating blocks of 40 episodes, 505 tasks, 10 robots, LA 5)
+# with three changes measured to help:
+#   * "pair" features (the executor sees each robot's pick-up time for the chosen task,
+#     the planner each task's best pick-up), time features in units of 20 s;
+#   * a behaviour-cloning warm start from the Hungarian "matching" baseline;
+#   * PPO fine-tuning with a smaller lr and a larger value coefficient, keeping the weights
+#     that validate best (validation scenarios 20000.., disjoint from the held-out set).
+# Train:  mrta train --config config/train/uniform.yaml --out runs/uniform-s0 --seed 0
+/**:
+  ros__parameters:
+    dist: uniform
+    n_tasks: 505
+    n_robots: 10
+    la_length: 5
+    n_blocks: 24
+    block_episodes: 40
+    first_agent: executor
+    train_agents: both
+    frozen_greedy: true
+    layout: pair
+    time_scale_s: 20.0
+    embed_dim: 16
+    pool: sum
+    lr: 0.0001
+    gamma: 0.99
+    gae_lambda: 0.95
+    ent_coef: 0.001
+    vf_coef: 0.05
+    minibatch_size: 32
+    clip: 0.2
+    update_epochs: 4
+    max_grad_norm: 0.5
+    norm_adv: true
+    reward_scale: 0.01
+    bc_teacher: matching
+    bc_episodes: 20
+    bc_epochs: 30
+    bc_lr: 0.003
+    bc_minibatch: 256
+    bc_value_coef: 0.5
+    val_episodes: 4
+    keep: best

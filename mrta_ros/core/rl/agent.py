@@ -1,0 +1,101 @@
+"""The learned dispatcher as a policy (``make_policy("mrtagent")``) and the shipped checkpoints.
+
+Shipped checkpoints live in the package (``mrta_ros/data/checkpoints/*.pt``)::
+
+    mrtagent-gaussian-10.pt        "mrtagent": pair features, BC warm start + PPO (docs/training.md)
+    mrtagent-uniform-10.pt         the same recipe on uniform arrivals
+    mrtagent-gaussian-30.pt        executor retrained for 30 robots, planner frozen
+    mrtagent-paper-gaussian-10.pt  "mrtagent-paper": the paper's recipe (paper features, PPO only)
+    mrtagent-paper-uniform-10.pt
+
+``load_policy(name, checkpoint=None)`` takes the default file for ``name`` or
+``checkpoint``: a path, or the file name / stem of a shipped checkpoint
+(``"mrtagent-uniform-10"``). A missing, damaged or mismatched file raises
+:class:`~mrta_ros.core.rl.checkpoint.CheckpointError`.
+"""
+from __future__ import annotations
+
+import os
+from importlib import resources
+from typing import List, Optional
+
+from .checkpoint import CheckpointError, load_checkpoint
+from .networks import MRTAgentPolicy
+
+DEFAULT_CHECKPOINTS = {"mrtagent": "mrtagent-gaussian-10.pt", "mrtagent-paper": "mrtagent-paper-gaussian-10.pt"}
+CHECKPOINT_DIR = ("data", "checkpoints")
+
+
+def checkpoint_dir() -> str:
+    """Absolute path of the package's shipped-checkpoint folder (``mrta_ros/data/checkpoints``)."""
+    return str(resources.files("mrta_ros").joinpath(*CHECKPOINT_DIR))
+
+
+def shipped_checkpoints() -> List[str]:
+    """Absolute paths of the shipped ``*.pt`` checkpoints, sorted by name."""
+    folder = resources.files("mrta_ros").joinpath(*CHECKPOINT_DIR)
+    if not folder.is_dir():
+        return []
+    return sorted(str(p) for p in folder.iterdir() if p.name.endswith(".pt") and p.is_file())
+
+
+def resolve_checkpoint(name: str, checkpoint: Optional[str] = None) -> str:
+    """The checkpoint file for policy ``name``: ``checkpoint`` (path or shipped name) or the default."""
+    if checkpoint is None:
+        if name not in DEFAULT_CHECKPOINTS:
+            raise ValueError(f"unknown learned policy {name!r} (choose from {sorted(DEFAULT_CHECKPOINTS)})")
+        checkpoint = DEFAULT_CHECKPOINTS[name]
+        path = os.path.join(checkpoint_dir(), checkpoint)
+        if not os.path.isfile(path):
+            raise CheckpointError(f"checkpoint {path}: the default checkpoint of {name!r} is not shipped "
+                                  f"(shipped: {[os.path.basename(p) for p in shipped_checkpoints()]})")
+        return path
+    checkpoint = os.fspath(checkpoint)
+    if os.path.exists(checkpoint):
+        return checkpoint
+    shipped = {os.path.basename(p): p for p in shipped_checkpoints()}
+    for key in (checkpoint, checkpoint + ".pt"):
+        if key in shipped:
+            return shipped[key]
+    return checkpoint  # load_checkpoint reports "no such file" with the path given
+
+
+class LearnedPolicy:
+    """MRTAgent behind the policy interface: ``name``, ``choose_task(obs)``, ``choose_robot(obs, slot)``.
+
+    Greedy by default (the most probable LA slot, then the most probable
+    eligible robot); ``deterministic=False`` samples from ``seed``.
+    Attributes: ``checkpoint`` (path), ``meta`` and ``config`` from the file, ``feature_spec``.
+    """
+
+    def __init__(self, name: str, checkpoint: str, deterministic: bool = True, seed: int = 0):
+        planner, executor, spec, config, meta = load_checkpoint(checkpoint)
+        try:
+            self._policy = MRTAgentPolicy(planner, executor, spec, deterministic=deterministic, seed=seed)
+        except ValueError as e:
+            raise CheckpointError(f"checkpoint {checkpoint}: {e}") from None
+        self.name = name
+        self.checkpoint = os.path.abspath(checkpoint)
+        self.feature_spec = spec
+        self.config = config
+        self.meta = meta
+
+    def choose_task(self, obs) -> int:
+        """An LA slot with ``obs.task_mask`` True."""
+        return self._policy.choose_task(obs)
+
+    def choose_robot(self, obs, slot: int) -> int:
+        """A robot with ``obs.elig[slot]`` True."""
+        return self._policy.choose_robot(obs, slot)
+
+
+def load_policy(name: str = "mrtagent", checkpoint: Optional[str] = None, *, deterministic: bool = True,
+                seed: int = 0) -> LearnedPolicy:
+    """The learned policy ``name`` ("mrtagent" | "mrtagent-paper") from ``checkpoint`` or the shipped default."""
+    if name not in DEFAULT_CHECKPOINTS:
+        raise ValueError(f"unknown learned policy {name!r} (choose from {sorted(DEFAULT_CHECKPOINTS)})")
+    return LearnedPolicy(name, resolve_checkpoint(name, checkpoint), deterministic=deterministic, seed=seed)
+
+
+__all__ = ["load_policy", "LearnedPolicy", "shipped_checkpoints", "checkpoint_dir", "resolve_checkpoint",
+           "DEFAULT_CHECKPOINTS", "CheckpointError"]

@@ -1,0 +1,248 @@
+"""MRTAgent training, shipped checkpoints and the training CLI (mrta_ros.core.rl.train / agent / plots)."""
+import argparse
+import csv
+import dataclasses
+import json
+import math
+import os
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+torch = pytest.importorskip("torch")
+
+from mrta_ros import rl_commands  # noqa: E402
+from mrta_ros.core.config import ConfigError  # noqa: E402
+from mrta_ros.core.env import DispatchEnv  # noqa: E402
+from mrta_ros.core.evaluate import run_episode  # noqa: E402
+from mrta_ros.core.rl import agent  # noqa: E402
+from mrta_ros.core.rl.checkpoint import CheckpointError, load_checkpoint  # noqa: E402
+from mrta_ros.core.rl.features import FeatureSpec  # noqa: E402
+from mrta_ros.core.rl.networks import MASKED_LOGIT, NumpyNet, build_networks  # noqa: E402
+from mrta_ros.core.rl.plots import plot_training  # noqa: E402
+from mrta_ros.core.rl.train import (LOG_KEYS, TrainConfig, behaviour_clone, choose, evaluate_greedy,  # noqa: E402
+                                    load_train_config, schedule, scenario_seed, train)
+from mrta_ros.core.scenario import generate_scenario  # noqa: E402
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+TRAIN_DIR = os.path.join(REPO, "config", "train")
+REQUIRED = ["mrtagent-gaussian-10.pt", "mrtagent-uniform-10.pt", "mrtagent-gaussian-30.pt",
+            "mrtagent-paper-gaussian-10.pt", "mrtagent-paper-uniform-10.pt"]
+# small problems for fast tests
+SMALL = dict(n_tasks=40, n_robots=4, val_episodes=0, progress=False)
+
+
+# --------------------------------------------------------------------------- config
+
+def test_paper_yaml_equals_dataclass_defaults():
+    cfg = load_train_config(os.path.join(TRAIN_DIR, "gaussian-paper.yaml"))
+    assert cfg == TrainConfig()
+    uni = load_train_config(os.path.join(TRAIN_DIR, "uniform-paper.yaml"))
+    assert uni == dataclasses.replace(TrainConfig(), dist="uniform")
+    assert cfg.episodes == 960 and cfg.n_tasks == 505 and cfg.n_robots == 10 and cfg.la_length == 5
+    p = cfg.ppo()
+    assert (p.lr, p.gamma, p.gae_lambda, p.ent_coef, p.vf_coef, p.minibatch_size) == (3e-4, 0.99, 0.95, 0.001,
+                                                                                     0.0002, 32)
+
+
+def test_our_yamls_differ_only_where_documented():
+    g = load_train_config(os.path.join(TRAIN_DIR, "gaussian.yaml"))
+    u = load_train_config(os.path.join(TRAIN_DIR, "uniform.yaml"))
+    assert dataclasses.replace(u, dist="gaussian") == g
+    # the schedule and the problem stay the paper's
+    for k in ("n_tasks", "n_robots", "la_length", "n_blocks", "block_episodes", "gamma", "gae_lambda",
+              "minibatch_size"):
+        assert getattr(g, k) == getattr(TrainConfig(), k), k
+    assert g.layout == "pair" and g.bc_teacher == "matching"
+    r = load_train_config(os.path.join(TRAIN_DIR, "gaussian-30.yaml"))
+    assert r.n_robots == 30 and r.train_agents == "executor"
+
+
+def test_config_errors_name_the_key(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("/**:\n  ros__parameters:\n    layuot: pair\n")
+    with pytest.raises(ConfigError, match="layuot"):
+        load_train_config(str(bad))
+    with pytest.raises(ConfigError, match="first_agent"):
+        TrainConfig(first_agent="both")
+    with pytest.raises(ConfigError, match="bc_episodes"):
+        TrainConfig(bc_teacher="bfo", bc_episodes=0)
+
+
+def test_schedule_and_scenario_seeds():
+    assert schedule(TrainConfig(n_blocks=4)) == ["executor", "planner", "executor", "planner"]
+    assert schedule(TrainConfig(n_blocks=3, first_agent="planner")) == ["planner", "executor", "planner"]
+    assert schedule(TrainConfig(n_blocks=3, train_agents="executor", init_checkpoint="x.pt")) == ["executor"] * 3
+    assert scenario_seed(0, 0) == 1_000_000 and scenario_seed(3, 959) == 1_030_959
+    # training scenarios never meet the held-out set 10_000..10_009 nor the validation seeds
+    seeds = {scenario_seed(s, k) for s in range(5) for k in range(960)}
+    assert not seeds & set(range(10_000, 30_000))
+    with pytest.raises(ValueError):
+        scenario_seed(0, 10_000)
+
+
+# --------------------------------------------------------------------------- acting
+
+def test_choose_exact_logp_and_greedy():
+    logits = np.array([1.0, MASKED_LOGIT, 0.0, 2.0], dtype=np.float32)
+    a, lp = choose(logits, True, np.random.default_rng(0))
+    z = np.array([1.0, 0.0, 2.0])
+    assert a == 3 and lp == pytest.approx(2.0 - math.log(np.exp(z).sum()), abs=1e-12)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.floats(-20, 20), min_size=1, max_size=12), st.integers(0, 2**31 - 1), st.data())
+def test_choose_sampling_never_masked(values, seed, data):
+    logits = np.array(values, dtype=np.float32)
+    mask = np.array(data.draw(st.lists(st.booleans(), min_size=len(values), max_size=len(values))))
+    mask[data.draw(st.integers(0, len(values) - 1))] = True
+    logits = np.where(mask, logits, np.float32(MASKED_LOGIT))
+    rng = np.random.default_rng(seed)
+    for _ in range(20):
+        a, lp = choose(logits, False, rng)
+        assert mask[a] and lp <= 1e-12
+
+
+def test_choose_sampling_frequencies():
+    logits = np.log(np.array([0.2, 0.5, 0.3], dtype=np.float32))
+    rng = np.random.default_rng(1)
+    counts = np.bincount([choose(logits, False, rng)[0] for _ in range(20_000)], minlength=3) / 20_000
+    np.testing.assert_allclose(counts, [0.2, 0.5, 0.3], atol=0.015)
+
+
+# --------------------------------------------------------------------------- training
+
+def _small_cost(planner, executor, spec, seeds=range(40_000, 40_006)):
+    cfg = TrainConfig(**SMALL)
+    nets = {"planner": NumpyNet(planner), "executor": NumpyNet(executor)}
+    return evaluate_greedy(nets, spec, cfg, cfg.model(), seeds)
+
+
+def test_behaviour_cloning_beats_untrained_net():
+    """BC of BFO on small scenarios: the cloned net's cost is far below the untrained one's."""
+    torch.set_num_threads(1)
+    spec = FeatureSpec(layout="pair", time_scale_s=20.0)
+    planner, executor = build_networks(spec, seed=0)
+    before = _small_cost(planner, executor, spec)
+    cfg = TrainConfig(layout="pair", time_scale_s=20.0, bc_teacher="bfo", bc_episodes=10, bc_epochs=30, bc_minibatch=32,
+                      bc_lr=3e-3, **SMALL)
+    stats = behaviour_clone(planner, executor, spec, cfg, cfg.model(), np.random.default_rng(0))
+    after = _small_cost(planner, executor, spec)
+    from mrta_ros.core.policies import BFOPolicy
+
+    bfo = np.mean([run_episode(generate_scenario(dist="gaussian", n_tasks=40, n_robots=4, seed=s), BFOPolicy())["cost"]
+                   for s in range(40_000, 40_006)])
+    assert stats["bc/executor_agreement"] > 0.9
+    assert after < 0.85 * before, (before, after)
+    assert after < 1.1 * bfo, (before, after, bfo)
+
+
+def test_short_training_run_writes_everything(tmp_path):
+    cfg = TrainConfig(n_blocks=2, block_episodes=2, **SMALL)
+    path = train(cfg, str(tmp_path / "run"), seed=3)
+    run = tmp_path / "run"
+    assert path == str(run / "model.pt")
+    with open(run / "log.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert list(rows[0]) == list(LOG_KEYS)
+    assert [r["agent"] for r in rows] == ["executor", "executor", "planner", "planner"]
+    assert [int(r["scenario_seed"]) for r in rows] == [scenario_seed(3, k) for k in range(4)]
+    assert all(math.isfinite(float(r["losses/pg_loss"])) and float(r["charts/episode_cost"]) > 0 for r in rows)
+    doc = json.loads((run / "config.json").read_text())
+    assert doc["train"]["seed"] == 3 and doc["ppo"]["lr"] == 3e-4
+    planner, executor, spec, config, meta = load_checkpoint(path)
+    assert meta["seed"] == 3 and meta["episodes"] == 4 and meta["schedule"] == ["executor", "planner"]
+    assert config["train"]["n_tasks"] == 40
+    out = tmp_path / "curve.png"
+    plot_training([str(run), str(run)], str(out))
+    assert out.stat().st_size > 10_000
+
+
+def test_training_is_reproducible(tmp_path):
+    cfg = TrainConfig(n_blocks=1, block_episodes=2, **SMALL)
+    a = load_checkpoint(train(cfg, str(tmp_path / "a"), seed=5))
+    b = load_checkpoint(train(cfg, str(tmp_path / "b"), seed=5))
+    for net_a, net_b in ((a[0], b[0]), (a[1], b[1])):
+        for (k, va), vb in zip(net_a.state_dict().items(), net_b.state_dict().values()):
+            assert torch.equal(va, vb), k
+
+
+def test_executor_retraining_keeps_planner_frozen(tmp_path):
+    base = train(TrainConfig(n_blocks=1, block_episodes=1, layout="pair", **SMALL), str(tmp_path / "base"))
+    cfg = TrainConfig(n_blocks=2, block_episodes=1, train_agents="executor", init_checkpoint=base,
+                      **dict(SMALL, n_robots=7))
+    new = train(cfg, str(tmp_path / "retrain"))
+    p0, e0, spec0, _, _ = load_checkpoint(base)
+    p1, e1, spec1, config, meta = load_checkpoint(new)
+    assert spec1 == spec0 and meta["n_robots"] == 7 and meta["schedule"] == ["executor", "executor"]
+    for k, v in p0.state_dict().items():
+        assert torch.equal(v, p1.state_dict()[k]), k
+    assert any(not torch.equal(v, e1.state_dict()[k]) for k, v in e0.state_dict().items())
+
+
+# --------------------------------------------------------------------------- CLI and shipped checkpoints
+
+def _parser():
+    p = argparse.ArgumentParser(prog="mrta")
+    rl_commands.register(p.add_subparsers(dest="command"))
+    return p
+
+
+def test_checkpoints_command_lists_existing_files(capsys):
+    args = _parser().parse_args(["checkpoints"])
+    assert args.func(args) == 0
+    lines = capsys.readouterr().out.split()
+    assert lines and all(os.path.isabs(p) and os.path.isfile(p) for p in lines)
+    assert sorted(os.path.basename(p) for p in lines) == sorted(os.path.basename(p)
+                                                                for p in agent.shipped_checkpoints())
+    for name in REQUIRED:
+        assert name in {os.path.basename(p) for p in lines}, name
+
+
+def test_train_command(tmp_path, capsys):
+    cfg = tmp_path / "t.yaml"
+    cfg.write_text("/**:\n  ros__parameters:\n    n_tasks: 30\n    n_robots: 3\n    val_episodes: 0\n")
+    args = _parser().parse_args(["train", "--config", str(cfg), "--out", str(tmp_path / "r"), "--seed", "1",
+                                 "--episodes", "2", "--no-progress"])
+    assert args.func(args) == 0
+    assert capsys.readouterr().out.strip() == str(tmp_path / "r" / "model.pt")
+    bad = _parser().parse_args(["train", "--config", str(cfg), "--out", str(tmp_path / "r2"),
+                                "--train", "executor", "--no-progress"])
+    assert bad.func(bad) == 2
+    assert "--init" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("path", agent.shipped_checkpoints(), ids=os.path.basename)
+def test_shipped_checkpoint_loads_and_acts_validly(path):
+    name = "mrtagent-paper" if os.path.basename(path).startswith("mrtagent-paper") else "mrtagent"
+    policy = agent.load_policy(name, checkpoint=path)
+    assert policy.name == name and policy.meta["episodes"] >= 1
+    n_robots = 30 if "-30" in os.path.basename(path) else 10
+    sc = generate_scenario(dist="uniform", n_tasks=120, n_robots=n_robots, seed=77)
+    env = DispatchEnv(sc)
+    obs = env.reset()
+    while obs is not None:  # check each choice here (the env would raise InvalidAction too)
+        slot = policy.choose_task(obs)
+        robot = policy.choose_robot(obs, slot)
+        assert obs.task_mask[slot] and obs.elig[slot, robot]
+        obs, _, _ = env.step(slot, robot)
+    assert env.summary()["assigned"] == 120
+
+
+def test_default_checkpoints_and_errors(tmp_path):
+    from mrta_ros.core.policies import make_policy
+
+    for name, fname in agent.DEFAULT_CHECKPOINTS.items():
+        pol = make_policy(name)
+        assert pol.name == name and os.path.basename(pol.checkpoint) == fname
+    assert agent.load_policy("mrtagent", checkpoint="mrtagent-uniform-10").checkpoint.endswith("uniform-10.pt")
+    damaged = tmp_path / "damaged.pt"
+    damaged.write_bytes(open(agent.shipped_checkpoints()[0], "rb").read()[:500])
+    with pytest.raises(CheckpointError, match="damaged.pt"):
+        agent.load_policy("mrtagent", checkpoint=str(damaged))
+    with pytest.raises(CheckpointError, match="no such file"):
+        agent.load_policy("mrtagent", checkpoint=str(tmp_path / "missing.pt"))
+    with pytest.raises(ValueError, match="unknown learned policy"):
+        agent.load_policy("mrtagnet")
