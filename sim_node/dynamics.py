@@ -60,6 +60,8 @@ import numpy as np
 import scipy.linalg
 from scipy.spatial import cKDTree
 
+from . import _kernels
+
 __all__ = [
     "lqr_gain",
     "DynamicsParams",
@@ -302,11 +304,23 @@ class FleetDynamics:
         peak_speed_mps, peak_accel_mps2: (N,) per-robot peaks;
         steps: steps taken; time_s = steps * dt_s;
         distance_m: (N,) path length driven per robot [m].
+    Back end (``backend=``): "numba" runs each step as one compiled kernel
+    (sim_node/_kernels.py, same equations and evaluation order), "numpy" the vectorised
+    reference below; None picks numba when it is importable and MRTA_NO_NUMBA is not set.
+    Both give the same trajectories up to rounding (tested to 1e-9); ``backend`` holds the
+    one in use.
     """
 
     def __init__(self, positions_m, *, params: DynamicsParams | None = None,
-                 v_max_mps=2.0, a_max_mps2=1.0, radius_m=0.5):
+                 v_max_mps=2.0, a_max_mps2=1.0, radius_m=0.5, backend: str | None = None):
         self.params = params if params is not None else DynamicsParams()
+        if backend is None:
+            backend = "numba" if _kernels.NUMBA_OK else "numpy"
+        if backend not in ("numpy", "numba"):
+            raise ValueError(f"FleetDynamics: backend must be 'numpy', 'numba' or None, got {backend!r}")
+        if backend == "numba" and not _kernels.NUMBA_OK:
+            raise ValueError(f"FleetDynamics: backend 'numba' unavailable ({_kernels.NUMBA_ERROR})")
+        self.backend = backend
         p0 = _check_points(positions_m)
         if not np.all(np.isfinite(p0)):
             raise ValueError("positions_m must be finite")
@@ -341,6 +355,7 @@ class FleetDynamics:
         self._configure()
         self._pairs = self._neighbour_pairs()
         self._record_pairs(self._pairs)
+        self._load_pair_buffers()
 
     # ------------------------------------------------------------------ configuration
     def _configure(self) -> None:
@@ -377,6 +392,19 @@ class FleetDynamics:
             self._triu = np.triu_indices(n, k=1)
         else:
             self._triu = None
+        if self.backend == "numba":
+            # per-robot constants for the kernel: v_max, a_max, radius, b_i, kp, kv,
+            # stall time, a_max^2, v_max^2
+            self._rob = np.ascontiguousarray(np.stack(
+                [self.v_max_mps, self.a_max_mps2, self.radius_m, self._brake_mps2, kp, kv,
+                 self._stall_time_s, self._a2, self._v2], axis=1).reshape(n, 9))
+            self._prm_vec = _kernels.pack_params(prm, self.interaction_radius_m)
+            m = max(1, n * (n - 1) // 2) if not self._use_kdtree else 1
+            self._pI = np.zeros(m, dtype=np.intp)
+            self._pJ = np.zeros(m, dtype=np.intp)
+            self._pnh = np.zeros((m, 2))
+            self._pd = np.zeros(m)
+            self._npairs = 0
 
     @property
     def n(self) -> int:
@@ -451,6 +479,7 @@ class FleetDynamics:
         self._configure()
         self._pairs = self._neighbour_pairs()
         self._record_pairs(self._pairs)
+        self._load_pair_buffers()
         return self.n - 1
 
     def _check_index(self, i) -> None:
@@ -509,8 +538,58 @@ class FleetDynamics:
             self._contacts = self._contacts[:0]
 
     # ------------------------------------------------------------------ step
+    def _load_pair_buffers(self) -> None:
+        """Copy the current pairs (self._pairs) into the kernel's pair buffers."""
+        if self.backend != "numba":
+            return
+        self._contacts = np.sort(self._contacts)
+        if self._use_kdtree:
+            return
+        pr = self._pairs
+        m = 0 if pr is None else pr[0].size
+        if m:
+            self._pI[:m], self._pJ[:m], self._pnh[:m], self._pd[:m] = pr
+        self._npairs = m
+
     def step(self) -> None:
-        """Advance every robot by dt_s (vectorised; see the module docstring)."""
+        """Advance every robot by dt_s (see the module docstring)."""
+        if self.backend == "numba":
+            self._step_numba()
+        else:
+            self._step_numpy()
+
+    def _step_numba(self) -> None:
+        """One step as one compiled kernel call (sim_node/_kernels.py)."""
+        if self._use_kdtree:
+            pr = self._pairs
+            if pr is None:
+                I, J, nh, d = self._pI, self._pJ, self._pnh, self._pd
+                m = 0
+            else:
+                I, J, nh, d = pr
+                m = I.size
+        else:
+            I, J, nh, d, m = self._pI, self._pJ, self._pnh, self._pd, self._npairs
+        m_new, dmin, new, keys, issued = _kernels.step_kernel(
+            self.state, self.goals, self._rob, self.frozen, self.en_route, self._sub_active,
+            self._sub_xy, self._sub_deadline_s, self._best_dist_m, self._best_time_s,
+            self._stall_count, self.peak_speed_mps, self.peak_accel_mps2, self.distance_m,
+            I, J, nh, d, m, self._contacts, self._prm_vec, self.steps,
+            self._stall_check_steps, not self._use_kdtree)
+        self.steps += 1
+        self.stalls += issued
+        if self._use_kdtree:
+            self._pairs = self._neighbour_pairs()
+            self._record_pairs(self._pairs)
+        else:
+            self._npairs = m_new
+            if m_new:
+                self.min_separation_m = min(self.min_separation_m, dmin)
+            self.collisions += new
+            self._contacts = keys
+
+    def _step_numpy(self) -> None:
+        """Advance every robot by dt_s (vectorised numpy reference)."""
         prm = self.params
         dt = prm.dt_s
         p = self.state[:, :2]
