@@ -399,6 +399,10 @@ def train(cfg: TrainConfig, out_dir: str, seed: Optional[int] = None) -> str:
             return float("nan")
         cost = evaluate_greedy(np_nets, spec, cfg, model, val_seeds)
         val_rows.append({"block": block, "agent": agent, "episode": episode, "val_cost": cost})
+        with open(os.path.join(out_dir, "val.csv"), "w", newline="", encoding="utf-8") as vf:
+            w = csv.DictWriter(vf, fieldnames=["block", "agent", "episode", "val_cost"])
+            w.writeheader()
+            w.writerows(val_rows)
         if writer is not None:
             writer.add_scalar("charts/val_cost", cost, episode)
         if cost < best["cost"]:
@@ -461,11 +465,6 @@ def train(cfg: TrainConfig, out_dir: str, seed: Optional[int] = None) -> str:
     bar.close()
     if writer is not None:
         writer.close()
-    with open(os.path.join(out_dir, "val.csv"), "w", newline="", encoding="utf-8") as f:
-        w = csv.DictWriter(f, fieldnames=["block", "agent", "episode", "val_cost"])
-        w.writeheader()
-        w.writerows(val_rows)
-
     meta_last = _meta(cfg, init_meta, val_rows, curve, best, t_start, "last", bc_stats)
     last_path = os.path.join(out_dir, "last.pt")
     _save(last_path, nets, spec, config_doc, meta_last)
