@@ -8,7 +8,15 @@ safety figures. Baseline, measured in the same run: the same step loop with no
 interactions (robots far apart, one per 1000 m cell), so the ratio shows what the
 neighbour terms cost.
 
+Back ends (--backend numpy numba, default both, in the same run): the vectorised numpy
+reference and the compiled numba kernel (sim_node/_kernels.py); the "x numpy" column is
+the kernel's RTF over the numpy RTF at the same size. The kernel is compiled (or loaded
+from its cache) by a short warm-up before timing. With the numba back end the neighbour
+search runs inside the kernel for N <= neighbour_search_above (64), so "search" is only
+measured above that (cKDTree).
+
     OMP_NUM_THREADS=1 python bench/bench_sim.py [--sim-s 60] [--sizes 10 30 100 1000]
+                                                [--backend numpy numba]
 """
 from __future__ import annotations
 
@@ -38,11 +46,11 @@ def _spread_start(rng, n, side_m, min_gap_m=2.0):
     return pts
 
 
-def run(n, sim_s, seed, *, sparse=False):
+def run(n, sim_s, seed, *, sparse=False, backend="numpy"):
     rng = np.random.default_rng(seed)
     side = 64.0 * np.sqrt(n / 10.0) if not sparse else 1000.0 * np.sqrt(n)
     p0 = _spread_start(rng, n, side) if not sparse else rng.uniform(0, side, size=(n, 2))
-    fleet = FleetDynamics(p0, params=DynamicsParams())
+    fleet = FleetDynamics(p0, params=DynamicsParams(), backend=backend)
     fleet.set_goals(np.arange(n), rng.uniform(1.0, side - 1.0, size=(n, 2))
                     if not sparse else p0 + rng.uniform(-20, 20, size=(n, 2)))
     search_s = [0.0]
@@ -79,21 +87,33 @@ def main(argv=None):
     ap.add_argument("--sim-s", type=float, default=60.0, help="simulated seconds per size")
     ap.add_argument("--sizes", type=int, nargs="+", default=[10, 30, 100, 1000])
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--backend", nargs="+", choices=["numpy", "numba"],
+                    default=["numpy", "numba"], help="back ends to measure (same run)")
     a = ap.parse_args(argv)
+    if "numba" in a.backend:        # compile / load the kernel cache outside the timing
+        for kd in (False, True):
+            run(2 if not kd else 70, 0.5, a.seed, backend="numba")
     rows = []
     for n in a.sizes:
-        base = run(n, a.sim_s, a.seed, sparse=True)
-        r = run(n, a.sim_s, a.seed)
-        r["vs_free"] = r["rtf"] / base["rtf"]
-        r["rtf_free"] = base["rtf"]
-        rows.append(r)
-    hdr = (f"{'N':>5} {'RTF':>9} {'RTF free':>9} {'ratio':>6} {'us/step':>8} {'search':>7} "
+        ref = None
+        for be in a.backend:
+            base = run(n, a.sim_s, a.seed, sparse=True, backend=be)
+            r = run(n, a.sim_s, a.seed, backend=be)
+            r["backend"] = be
+            r["vs_free"] = r["rtf"] / base["rtf"]
+            r["rtf_free"] = base["rtf"]
+            ref = r["rtf"] if ref is None else ref
+            r["vs_first"] = r["rtf"] / ref
+            rows.append(r)
+    hdr = (f"{'N':>5} {'backend':>7} {'RTF':>9} {'x ' + a.backend[0]:>8} {'RTF free':>9} "
+           f"{'ratio':>6} {'us/step':>8} {'search':>7} "
            f"{'goals':>6} {'coll':>5} {'min sep m':>9} {'v max':>6} {'a max':>6}")
     print(f"sim {a.sim_s:.0f} s per size, dt 0.05 s, OMP_NUM_THREADS="
           f"{os.environ.get('OMP_NUM_THREADS')}, density 10 robots / 64x64 m")
     print(hdr)
     for r in rows:
-        print(f"{r['n']:>5} {r['rtf']:>9.0f} {r['rtf_free']:>9.0f} {r['vs_free']:>6.2f} "
+        print(f"{r['n']:>5} {r['backend']:>7} {r['rtf']:>9.0f} {r['vs_first']:>8.2f} "
+              f"{r['rtf_free']:>9.0f} {r['vs_free']:>6.2f} "
               f"{r['us_per_step']:>8.0f} {100 * r['search_share']:>6.1f}% {r['delivered']:>6d} "
               f"{r['collisions']:>5d} {r['min_sep']:>9.3f} {r['max_speed']:>6.3f} "
               f"{r['max_accel']:>6.3f}")

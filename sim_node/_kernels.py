@@ -4,8 +4,8 @@ One call advances the whole fleet by dt: LQR input, the two norm clips, the pair
 (APF repulsion, rotational push, parked yielding, fade near the target), the braking-
 distance safety filter, the frozen-robot brake, semi-implicit Euler with the speed clip,
 the figures (peaks, distance driven), the neighbour search for the next step (all pairs by
-a double loop, for N up to DynamicsParams.neighbour_search_above), min separation and
-contact counting, the reached latch and the stall detector. The equations are those of the
+a double loop up to DynamicsParams.neighbour_search_above robots, a cell list above; the
+same pairs in the same order either way), min separation and contact counting, the reached latch and the stall detector. The equations are those of the
 numpy reference in sim_node/dynamics.py (its module docstring and docs/simulator.md); the
 kernel evaluates them in the same order, pair by pair in the same pair order, with the same
 accumulation order as the reference's np.add.at / np.minimum.at, so both back ends give the
@@ -113,39 +113,102 @@ def _jit(fn):
 
 
 # ---------------------------------------------------------------------------- kernels
-def _find_pairs(p, radius, R, pI, pJ, pnh, pd, contacts):
-    """All pairs i < j with |p_j - p_i| < R (row-major i, j order = np.triu_indices).
+def _emit(p, i, j, m, pI, pJ, pnh, pd):
+    """Write pair (i, j) at slot m if it fits; returns d = |p_j - p_i|."""
+    dx = p[j, 0] - p[i, 0]
+    dy = p[j, 1] - p[i, 1]
+    d = np.sqrt(dx * dx + dy * dy)
+    if m < pI.shape[0]:
+        dd = max(d, 1e-12)
+        pI[m] = i
+        pJ[m] = j
+        pnh[m, 0] = dx / dd
+        pnh[m, 1] = dy / dd
+        pd[m] = d
+    return d
 
-    Writes I, J, n_hat = (p_j - p_i) / max(d, 1e-12), d into the buffers and returns
-    (npairs, min d (inf if none), new contacts, sorted contact keys i * 2^32 + j).
-    A contact is a pair with d < r_i + r_j whose key is not in ``contacts`` (the previous
-    step's sorted keys).
+
+def _find_pairs(p, radius, R, pI, pJ, pnh, pd, grid):
+    """All pairs i < j with |p_j - p_i|^2 < R^2, in row-major (i, j) order (= np.triu_indices
+    order, the numpy reference's "pairs" search).
+
+    grid=False: double loop over all N(N-1)/2 pairs. grid=True: uniform cell list with cell
+    side R (1 + 1e-6) (so a pair closer than R lies in the same or an adjacent cell despite
+    rounding); cells are keys cx * W + cy + 1 sorted once, each robot scans its 3 x 3 cells
+    by binary search, and its partners j > i are sorted, so the output is the same list in
+    the same order as the double loop, O(N log N).
+
+    Writes I, J, n_hat = (p_j - p_i) / max(d, 1e-12), d into the buffers (as many as fit)
+    and returns (npairs found, min d (inf if none), pairs with d < r_i + r_j). npairs larger
+    than the buffers means they must grow and the search be repeated.
     """
     n = p.shape[0]
     R2 = R * R
     m = 0
     dmin = np.inf
     ntouch = 0
+    if not grid:
+        for i in range(n):
+            xi = p[i, 0]
+            yi = p[i, 1]
+            for j in range(i + 1, n):
+                dx = p[j, 0] - xi
+                dy = p[j, 1] - yi
+                if dx * dx + dy * dy < R2:
+                    d = _emit(p, i, j, m, pI, pJ, pnh, pd)
+                    if d < dmin:
+                        dmin = d
+                    if d < radius[i] + radius[j]:
+                        ntouch += 1
+                    m += 1
+        return m, dmin, ntouch
+    if n < 2:
+        return 0, dmin, 0
+    cell = R * (1.0 + 1e-6)
+    xmin = p[0, 0]
+    ymin = p[0, 1]
+    ymax = p[0, 1]
+    for i in range(1, n):
+        xmin = min(xmin, p[i, 0])
+        ymin = min(ymin, p[i, 1])
+        ymax = max(ymax, p[i, 1])
+    W = np.int64((ymax - ymin) / cell) + 3
+    keys = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        keys[i] = (np.int64((p[i, 0] - xmin) / cell) * W
+                   + np.int64((p[i, 1] - ymin) / cell) + 1)
+    order = np.argsort(keys)
+    sk = keys[order]
+    cand = np.empty(n, dtype=np.int64)
     for i in range(n):
         xi = p[i, 0]
         yi = p[i, 1]
-        for j in range(i + 1, n):
-            dx = p[j, 0] - xi
-            dy = p[j, 1] - yi
-            d2 = dx * dx + dy * dy
-            if d2 < R2:
-                d = np.sqrt(d2)
-                dd = max(d, 1e-12)
-                pI[m] = i
-                pJ[m] = j
-                pnh[m, 0] = dx / dd
-                pnh[m, 1] = dy / dd
-                pd[m] = d
-                if d < dmin:
-                    dmin = d
-                if d < radius[i] + radius[j]:
-                    ntouch += 1
-                m += 1
+        c = 0
+        for ox in range(-1, 2):
+            for oy in range(-1, 2):
+                kk = keys[i] + ox * W + oy
+                t = np.searchsorted(sk, kk)
+                while t < n and sk[t] == kk:
+                    j = order[t]
+                    t += 1
+                    if j <= i:
+                        continue
+                    dx = p[j, 0] - xi
+                    dy = p[j, 1] - yi
+                    if dx * dx + dy * dy < R2:
+                        cand[c] = j
+                        c += 1
+        if c == 0:
+            continue
+        cs = np.sort(cand[:c])
+        for t in range(c):
+            j = cs[t]
+            d = _emit(p, i, j, m, pI, pJ, pnh, pd)
+            if d < dmin:
+                dmin = d
+            if d < radius[i] + radius[j]:
+                ntouch += 1
+            m += 1
     return m, dmin, ntouch
 
 
@@ -171,15 +234,15 @@ def _record_contacts(m, ntouch, pI, pJ, pd, radius, contacts):
 
 def _step(state, goals, rob, frozen, en_route, sub_active, sub_xy, sub_deadline, best_dist,
           best_time, stall_count, peak_speed, peak_accel, distance, pI, pJ, pnh, pd, npairs,
-          contacts, prm, steps, check_steps, search):
+          contacts, prm, steps, check_steps, grid):
     """One step of the fleet (see module docstring); mutates the state arrays in place.
 
     rob: (N, 9) per-robot constants [v_max, a_max, radius, brake b_i, kp, kv, stall_time,
     a_max^2, v_max^2]. pI, pJ, pnh, pd, npairs: the pairs found after the previous step.
-    search: find the next step's pairs here (True) or leave that to the caller (False,
-    cKDTree for large N; then npairs_new is -1).
+    grid: neighbour search by cell list (True) or double loop (False); same result.
     Returns (npairs_new, min separation of the new pairs, new contacts, contact keys,
-    sub-goals issued).
+    sub-goals issued). If npairs_new exceeds the buffers, contacts are not recorded (0,
+    the old keys): the caller grows the buffers and calls find_pairs_kernel.
     """
     n = state.shape[0]
     dt = prm[_DT]
@@ -386,12 +449,11 @@ def _step(state, goals, rob, frozen, en_route, sub_active, sub_xy, sub_deadline,
     steps += 1
 
     # ---------------------------------------------------------------- pairs for next step
-    m_new = -1
     new_contacts = 0
     keys = contacts
-    if search:
-        m_new, dmin_new, ntouch = _find_pairs(state[:, :2], rob[:, 2], prm[_R], pI, pJ, pnh,
-                                              pd, contacts)
+    m_new, dmin_new, ntouch = _find_pairs(state[:, :2], rob[:, 2], prm[_R], pI, pJ, pnh, pd,
+                                          grid)
+    if m_new <= pI.shape[0]:
         new_contacts, keys = _record_contacts(m_new, ntouch, pI, pJ, pd, rob[:, 2], contacts)
 
     # ---------------------------------------------------------------- latch + stalls
@@ -568,14 +630,21 @@ def _safety_filter(state, u, rob, frozen, pI, pJ, pnh, pd, m, dt, margin):
         u[k, 1] = along * h1 + perp1
 
 
-def _find_pairs_entry(p, radius, R, pI, pJ, pnh, pd, contacts):
-    """Neighbour search + contact record (used at construction / add_robot)."""
-    m, dmin, ntouch = _find_pairs(p, radius, R, pI, pJ, pnh, pd, contacts)
+def _find_pairs_entry(p, radius, R, pI, pJ, pnh, pd, contacts, grid):
+    """Neighbour search + contact record (after the pair buffers had to grow).
+
+    Returns (npairs, min d, new contacts, sorted contact keys); npairs > buffer size means
+    the buffers are still too small (nothing recorded).
+    """
+    m, dmin, ntouch = _find_pairs(p, radius, R, pI, pJ, pnh, pd, grid)
+    if m > pI.shape[0]:
+        return m, dmin, 0, contacts
     new, keys = _record_contacts(m, ntouch, pI, pJ, pd, radius, contacts)
     return m, dmin, new, keys
 
 
 # compile: helpers first so the entry points call the compiled versions
+_emit = _jit(_emit)
 _find_pairs = _jit(_find_pairs)
 _record_contacts = _jit(_record_contacts)
 _safety_filter = _jit(_safety_filter)

@@ -399,11 +399,10 @@ class FleetDynamics:
                 [self.v_max_mps, self.a_max_mps2, self.radius_m, self._brake_mps2, kp, kv,
                  self._stall_time_s, self._a2, self._v2], axis=1).reshape(n, 9))
             self._prm_vec = _kernels.pack_params(prm, self.interaction_radius_m)
-            m = max(1, n * (n - 1) // 2) if not self._use_kdtree else 1
-            self._pI = np.zeros(m, dtype=np.intp)
-            self._pJ = np.zeros(m, dtype=np.intp)
-            self._pnh = np.zeros((m, 2))
-            self._pd = np.zeros(m)
+            # the kernel's own neighbour search: all pairs up to neighbour_search_above
+            # robots, a cell list above (same pairs, same order); buffers grow on demand
+            self._grid = self._use_kdtree
+            self._grow_pair_buffers(n * (n - 1) // 2 if not self._grid else 16 * n)
             self._npairs = 0
 
     @property
@@ -538,17 +537,28 @@ class FleetDynamics:
             self._contacts = self._contacts[:0]
 
     # ------------------------------------------------------------------ step
+    def _grow_pair_buffers(self, m: int) -> None:
+        """(Re)allocate the kernel's pair buffers for at least m pairs."""
+        m = max(1, int(m))
+        self._pI = np.zeros(m, dtype=np.intp)
+        self._pJ = np.zeros(m, dtype=np.intp)
+        self._pnh = np.zeros((m, 2))
+        self._pd = np.zeros(m)
+
     def _load_pair_buffers(self) -> None:
-        """Copy the current pairs (self._pairs) into the kernel's pair buffers."""
+        """Copy the current pairs (self._pairs, from the numpy search) into the kernel's
+        buffers, in the kernel's (row-major i < j) order."""
         if self.backend != "numba":
             return
         self._contacts = np.sort(self._contacts)
-        if self._use_kdtree:
-            return
         pr = self._pairs
         m = 0 if pr is None else pr[0].size
         if m:
-            self._pI[:m], self._pJ[:m], self._pnh[:m], self._pd[:m] = pr
+            I, J, nh, d = pr
+            o = np.lexsort((J, I))
+            if m > self._pI.size:
+                self._grow_pair_buffers(2 * m)
+            self._pI[:m], self._pJ[:m], self._pnh[:m], self._pd[:m] = I[o], J[o], nh[o], d[o]
         self._npairs = m
 
     def step(self) -> None:
@@ -560,33 +570,24 @@ class FleetDynamics:
 
     def _step_numba(self) -> None:
         """One step as one compiled kernel call (sim_node/_kernels.py)."""
-        if self._use_kdtree:
-            pr = self._pairs
-            if pr is None:
-                I, J, nh, d = self._pI, self._pJ, self._pnh, self._pd
-                m = 0
-            else:
-                I, J, nh, d = pr
-                m = I.size
-        else:
-            I, J, nh, d, m = self._pI, self._pJ, self._pnh, self._pd, self._npairs
-        m_new, dmin, new, keys, issued = _kernels.step_kernel(
+        m, dmin, new, keys, issued = _kernels.step_kernel(
             self.state, self.goals, self._rob, self.frozen, self.en_route, self._sub_active,
             self._sub_xy, self._sub_deadline_s, self._best_dist_m, self._best_time_s,
             self._stall_count, self.peak_speed_mps, self.peak_accel_mps2, self.distance_m,
-            I, J, nh, d, m, self._contacts, self._prm_vec, self.steps,
-            self._stall_check_steps, not self._use_kdtree)
+            self._pI, self._pJ, self._pnh, self._pd, self._npairs, self._contacts,
+            self._prm_vec, self.steps, self._stall_check_steps, self._grid)
         self.steps += 1
         self.stalls += issued
-        if self._use_kdtree:
-            self._pairs = self._neighbour_pairs()
-            self._record_pairs(self._pairs)
-        else:
-            self._npairs = m_new
-            if m_new:
-                self.min_separation_m = min(self.min_separation_m, dmin)
-            self.collisions += new
-            self._contacts = keys
+        while m > self._pI.size:        # more pairs than buffer: grow, search again
+            self._grow_pair_buffers(2 * m)
+            m, dmin, new, keys = _kernels.find_pairs_kernel(
+                self.state[:, :2], self._rob[:, 2], self._prm_vec[_kernels.P["radius"]],
+                self._pI, self._pJ, self._pnh, self._pd, self._contacts, self._grid)
+        self._npairs = m
+        if m:
+            self.min_separation_m = min(self.min_separation_m, dmin)
+        self.collisions += new
+        self._contacts = keys
 
     def _step_numpy(self) -> None:
         """Advance every robot by dt_s (vectorised numpy reference)."""
