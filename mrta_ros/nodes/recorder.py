@@ -303,6 +303,10 @@ class BagWriter:
         if not topic.type_description_hash:
             topic.type_description_hash = type_description_hash
 
+    def msg_type(self, name: str) -> str:
+        """The ROS type of declared topic ``name`` (``KeyError`` if undeclared)."""
+        return self._topics[name].msg_type
+
     def has_channel(self, name: str) -> bool:
         """True once ``name`` has had its first message (schema and channel are in the file)."""
         topic = self._topics.get(name)
@@ -540,7 +544,7 @@ class Recorder(Node):
             return
         hashes = [str(e.topic_type_hash) for e in endpoints
                   if getattr(e, "topic_type_hash", None) is not None]
-        self.bag.add_topic(name, self.bag._topics[name].msg_type,
+        self.bag.add_topic(name, self.bag.msg_type(name),
                            offered_qos_profiles=qos_profiles_yaml([e.qos_profile for e in endpoints]),
                            type_description_hash=hashes[0] if hashes else "")
 
