@@ -96,6 +96,7 @@ def print_table(rows: list, names: list, *, policy: str, motion: str) -> None:
 
 def evaluate_files(files: list, *, policy: str, checkpoint, motion: str, model_config,
                    inject=None, show_progress: bool = True) -> list:
+    from .core.env import DispatchEnv
     from .core.evaluate import run_episode
     from .core.policies import make_policy
 
@@ -110,7 +111,8 @@ def evaluate_files(files: list, *, policy: str, checkpoint, motion: str, model_c
 
             bar = tqdm(total=sc.n_tasks, desc=os.path.basename(path)[:24], unit="task",
                        file=sys.stderr, disable=None, leave=False)
-        row = run_episode(sc, pol, cfg, motion=motion,
+        env = DispatchEnv(sc, cfg, motion=motion, faults=inject)
+        row = run_episode(sc, pol, cfg, env=env,
                           progress=(lambda n: bar.update(n - bar.n)) if bar else None)
         if bar:
             bar.close()
@@ -121,8 +123,16 @@ def evaluate_files(files: list, *, policy: str, checkpoint, motion: str, model_c
 
 def cmd_evaluate(args) -> int:
     files = _scenario_files(args.scenario or [default_scenario_path()])
+    inject = None
+    if args.inject:
+        from .core.env import parse_faults
+
+        try:
+            inject = parse_faults(args.inject)
+        except ValueError as exc:
+            raise CLIError(f"--inject: {exc}") from None
     rows = evaluate_files(files, policy=args.policy, checkpoint=args.checkpoint,
-                          motion=args.motion, model_config=args.model_config)
+                          motion=args.motion, model_config=args.model_config, inject=inject)
     if args.json:
         from .core.evaluate import mean_row
 
@@ -195,6 +205,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--checkpoint", default=None)
     e.add_argument("--motion", choices=["kinematic", "lqr_apf"], default="kinematic")
     e.add_argument("--model-config", default=None, help="YAML (default: config/model.yaml)")
+    e.add_argument("--inject", default=None, metavar="FAULTS",
+                   help="faults in sim seconds, e.g. fail:r3@400,recover:r3@700,add:r10@500,"
+                        "remove:r4@800,cancel:t7@300 (add:ID@T/X/Y places the new robot)")
     e.add_argument("--json", action="store_true", help="stdout: exactly one JSON object")
     e.set_defaults(func=cmd_evaluate)
 

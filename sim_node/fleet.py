@@ -83,6 +83,7 @@ class SimFleet:
         self.phase = np.zeros(n, dtype=int)
         self.dwell_until = np.zeros(n)
         self.failed = np.zeros(n, dtype=bool)
+        self.removed = np.zeros(n, dtype=bool)
         self.dock_xy = scenario.dock_xy.astype(float)
         k = len(self.dock_xy)
         self.dock_queue = [[] for _ in range(k)]
@@ -115,7 +116,7 @@ class SimFleet:
         return self.dyn.state[:, :2]
 
     def idle(self, now: float) -> np.ndarray:
-        return np.array([not q for q in self.jobs]) & ~self.failed
+        return np.array([not q for q in self.jobs], dtype=bool) & ~self.failed
 
     def start(self, now: float) -> None:
         for j in np.flatnonzero(self.soc < self.cfg.charge_threshold):
@@ -183,6 +184,99 @@ class SimFleet:
 
     def state_names(self) -> list:
         return ["failed" if self.failed[j] else PHASE_NAMES[self.phase[j]] for j in range(len(self.phase))]
+
+    # --- faults, a changing fleet, cancellation (same contract as KinematicFleet) ---------
+    def fail(self, j: int, t: float) -> list:
+        """Robot j stops where it is (it brakes, then stays an obstacle); its work is returned."""
+        affected = self._drop_jobs(j, t, keep_head=False)
+        self.dyn.set_frozen(j, True)
+        self.failed[j] = True
+        self.events.append((t, "failed", j, -1))
+        self.refresh()
+        return affected
+
+    def recover(self, j: int, t: float) -> None:
+        self.dyn.set_frozen(j, False)
+        if not self.removed[j]:
+            self.failed[j] = False
+        self.refresh()
+
+    def remove(self, j: int, t: float) -> list:
+        """Robot j finishes its task under way, then takes nothing new."""
+        affected = self._drop_jobs(j, t, keep_head=True)
+        self.failed[j] = self.removed[j] = True
+        self.refresh()
+        return affected
+
+    def withdraw(self, task: int, t: float):
+        """Cancel a committed task: a queued one is dropped; one under way stops the robot."""
+        for j, q in enumerate(self.jobs):
+            for idx, job in enumerate(q):
+                if job.kind != "task" or job.task != task:
+                    continue
+                state = "withdrawn"
+                if idx == 0 and self.phase[j] in (TO_ORIGIN, DWELL_PICK, TO_DEST, DWELL_DROP):
+                    state = "stopped"
+                    self.task_time_s[j] += t - self.exec_start[task]
+                    self.dyn.set_goal(j, self.positions[j].copy())
+                del q[idx]
+                self.exec_start[task] = self.pickup_time[task] = np.nan
+                self.start_pos[task] = np.nan
+                if idx == 0:
+                    self._start_head(j, t)
+                self.refresh()
+                return j, state, []
+        return None
+
+    def add_robot(self, xy, soc: float, t: float, *, v_max: float, a_max: float, radius: float) -> int:
+        j = self.dyn.add_robot(xy, v_max_mps=v_max, a_max_mps2=a_max, radius_m=radius)
+        grow = {"soc": soc, "phase": IDLE, "dwell_until": 0.0, "failed": False, "removed": False,
+                "_charge_arrive": 0.0, "_charge_start": 0.0, "distance_m": 0.0, "empty_m": 0.0,
+                "task_time_s": 0.0, "_last_dist": 0.0, "v_max": v_max, "a_max": a_max,
+                "radius": radius}
+        for name, value in grow.items():
+            setattr(self, name, np.append(getattr(self, name), value))
+        self.rate = charge_rate_per_s(self.cfg, self.v_max)
+        self.jobs.append(deque())
+        self.refresh()
+        return j
+
+    def _drop_jobs(self, j: int, t: float, *, keep_head: bool) -> list:
+        """Take robot j's work away (all, or all but a task under way); returns it."""
+        affected, keep = [], deque()
+        pos = self.positions[j].copy()
+        for idx, job in enumerate(self.jobs[j]):
+            head = idx == 0
+            if job.kind == "charge":
+                if head and keep_head and keep:
+                    keep.append(job)
+                    continue
+                k = job.dock
+                if j in self.dock_queue[k]:
+                    self.dock_queue[k].remove(j)
+                if self.dock_occupant[k] == j:
+                    self.dock_occupant[k] = -1
+                    self.charge_log.append((j, k, self._charge_start[j], self._charge_start[j], t))
+                else:
+                    self.charges -= 1  # a stop that will not happen
+                continue
+            started = head and self.phase[j] in (TO_ORIGIN, DWELL_PICK, TO_DEST, DWELL_DROP)
+            if started and keep_head:
+                keep.append(job)
+                continue
+            if started:
+                state = "before_pickup" if self.phase[j] in (TO_ORIGIN, DWELL_PICK) else "after_pickup"
+                affected.append((job.task, state, pos.copy()))
+                self.task_time_s[j] += t - self.exec_start[job.task]
+            else:
+                affected.append((job.task, "unstarted", None))
+            self.exec_start[job.task] = self.pickup_time[job.task] = np.nan
+            self.start_pos[job.task] = np.nan
+        self.jobs[j] = keep
+        if not keep:
+            self.phase[j] = IDLE
+            self.dyn.set_goal(j, pos)
+        return affected
 
     # --- estimates (decision-time, kinematic from the live state) ------------------------
     def refresh(self) -> None:

@@ -42,6 +42,45 @@ from .kinematics import (charge_rate_per_s, choose_dock, distance, nearest_dock_
 from .scenario import Scenario
 
 
+FAULT_KINDS = ("fail", "recover", "add", "remove", "cancel")
+
+
+@dataclass(frozen=True)
+class Fault:
+    """A scheduled fault or cancellation: ``kind`` on ``target`` (robot or task id) at ``time``."""
+
+    time: float
+    kind: str
+    target: str
+    xy: tuple | None = None  # add: where the robot joins (default: a free spot near the centre)
+
+
+def parse_faults(spec: str) -> list:
+    """Parse ``fail:r3@400,recover:r3@700,add:r10@500,add:r11@600/12.5/40,remove:r4@800,
+    cancel:t7@300`` (times in sim seconds) into sorted :class:`Fault` records."""
+    out = []
+    for i, item in enumerate(x.strip() for x in spec.split(",") if x.strip()):
+        try:
+            kind, rest = item.split(":", 1)
+            target, when = rest.split("@", 1)
+            parts = when.split("/")
+            time_s = float(parts[0])
+            xy = (float(parts[1]), float(parts[2])) if len(parts) == 3 else None
+            if len(parts) not in (1, 3):
+                raise ValueError
+        except ValueError:
+            raise ValueError(f"fault #{i + 1} {item!r}: expected KIND:ID@TIME "
+                             f"(or add:ID@TIME/X/Y), KIND one of {', '.join(FAULT_KINDS)}") from None
+        if kind not in FAULT_KINDS:
+            raise ValueError(f"fault #{i + 1} {item!r}: unknown kind {kind!r} "
+                             f"(one of {', '.join(FAULT_KINDS)})")
+        if not np.isfinite(time_s) or time_s < 0 or not target:
+            raise ValueError(f"fault #{i + 1} {item!r}: time must be a finite number >= 0 and the id "
+                             "non-empty")
+        out.append(Fault(time_s, kind, target, xy))
+    return sorted(out, key=lambda f: f.time)
+
+
 class InvalidAction(ValueError):
     """A policy chose a masked slot or an ineligible robot."""
 
@@ -88,6 +127,27 @@ def robot_limits(scenario: Scenario, cfg: ModelConfig):
 
     return (pick(scenario.robot_v_max, cfg.v_max_mps), pick(scenario.robot_a_max, cfg.a_max_mps2),
             pick(scenario.robot_radius, cfg.robot_radius_m))
+
+
+def _trapezoid_fraction(d: float, tau: float, v: float, a: float) -> float:
+    """Share of a rest-to-rest trip of length d covered after tau seconds (trapezoid)."""
+    if d <= 0:
+        return 1.0
+    total = float(travel_time(d, v, a))
+    tau = min(max(tau, 0.0), total)
+    if d >= v * v / a:
+        ta = v / a
+        if tau <= ta:
+            s = 0.5 * a * tau * tau
+        elif tau <= total - ta:
+            s = 0.5 * v * ta + v * (tau - ta)
+        else:
+            r = total - tau
+            s = d - 0.5 * a * r * r
+    else:
+        half = total / 2
+        s = 0.5 * a * tau * tau if tau <= half else d - 0.5 * a * (total - tau) ** 2
+    return min(1.0, max(0.0, s / d))
 
 
 def build_observation(*, now: float, cfg: ModelConfig, floor, la_tasks, origin, dest, la_entry,
@@ -163,6 +223,12 @@ class KinematicFleet:
         self.pickup_time = np.full(m, np.nan)
         self.delivery_time = np.full(m, np.nan)
         self.now = 0.0
+        # The plan, for faults and cancellations: per robot its legs
+        # (t0, t1, p0, p1, soc0, soc1, kind, task) in time order, and its commitments
+        # [task, exec_start, pickup, delivery, snapshot of the free-state before it].
+        self.legs: list = [[] for _ in range(n)]
+        self.commitments: list = [[] for _ in range(n)]
+        self.removed = np.zeros(n, dtype=bool)
 
     # --- the interface the environment uses -------------------------------------------
     def idle(self, now: float) -> np.ndarray:
@@ -184,6 +250,14 @@ class KinematicFleet:
         t2 = float(travel_time(d2, self.v_max[j], self.a_max[j]))
         pickup = exec_start + t1 + self.cfg.pickup_s
         delivery = pickup + t2 + self.cfg.dropoff_s
+        self.commitments[j].append([task, exec_start, pickup, delivery])
+        soc0 = float(self.free_soc[j])
+        soc1 = soc0 - d1 / self.cfg.battery_capacity_m
+        soc2 = soc1 - d2 / self.cfg.battery_capacity_m
+        self.legs[j] += [(exec_start, exec_start + t1, start_pos, np.asarray(origin, float), soc0, soc1,
+                          "to_origin", task),
+                         (pickup, pickup + t2, np.asarray(origin, float), np.asarray(dest, float), soc1,
+                          soc2, "to_destination", task)]
         self.exec_start[task] = exec_start
         self.start_pos[task] = start_pos
         self.pickup_time[task] = pickup
@@ -212,6 +286,11 @@ class KinematicFleet:
         self.dock_free[k] = end
         self.charges += 1
         self.charge_log.append((j, k, arrive, start, end))
+        soc0 = float(self.free_soc[j])
+        self.legs[j] += [(ready_s, arrive, self.free_pos[j].copy(), self.dock_xy[k].copy(), soc0,
+                          soc_arrive, "to_dock", -1),
+                         (start, end, self.dock_xy[k].copy(), self.dock_xy[k].copy(), soc_arrive, 1.0,
+                          "charging", -1)]
         self.distance_m[j] += d
         self.empty_m[j] += d
         self.free_time[j] = end
@@ -234,6 +313,131 @@ class KinematicFleet:
     def finish(self) -> None:
         """Run out all remaining work (nothing to do analytically)."""
 
+    # --- faults and cancellations ---------------------------------------------------------
+    def position_at(self, j: int, t: float):
+        """Where robot j is at time t, and its SOC, on its planned (trapezoidal) legs."""
+        pos, soc = None, None
+        for (t0, t1, p0, p1, s0, s1, kind, _) in self.legs[j]:
+            if t < t0:
+                break
+            pos, soc = p1, s1
+            if t < t1:
+                if kind == "charging":
+                    return p0.copy(), s0 + (s1 - s0) * (t - t0) / (t1 - t0)
+                frac = _trapezoid_fraction(float(distance(p0, p1)), t - t0,
+                                           self.v_max[j], self.a_max[j])
+                return p0 + frac * (p1 - p0), s0 + frac * (s1 - s0)
+        if pos is None:  # nothing has started yet: where it was when free of the past
+            return self.free_pos[j].copy() if not self.legs[j] else self.legs[j][0][2].copy(), \
+                float(self.free_soc[j]) if not self.legs[j] else self.legs[j][0][4]
+        return np.asarray(pos, float).copy(), float(soc)
+
+    def truncate(self, j: int, t: float, *, keep_task_under_way: bool = False) -> list:
+        """Drop robot j's plan after time t; returns the tasks it no longer does.
+
+        Each entry is (task, state, position): state "unstarted" (its execution had not
+        begun at t), "before_pickup" or "after_pickup" (under way at t; position = where
+        the robot stopped). With keep_task_under_way the task under way is finished first.
+        """
+        cut = t
+        if keep_task_under_way:
+            for task, start, pickup, delivery in self.commitments[j]:
+                if start <= t < delivery:
+                    cut = delivery
+        pos, soc = self.position_at(j, cut)
+        affected, kept = [], []
+        for c in self.commitments[j]:
+            task, start, pickup, delivery = c
+            if delivery <= cut:
+                kept.append(c)
+            elif start >= cut:
+                affected.append((task, "unstarted", None))
+            else:
+                affected.append((task, "before_pickup" if cut < pickup else "after_pickup", pos.copy()))
+        self.commitments[j] = kept
+        legs = []
+        for leg in self.legs[j]:
+            t0, t1, p0, p1, s0, s1, kind, task = leg
+            d = float(distance(p0, p1))
+            if t0 >= cut:
+                self.distance_m[j] -= d
+                if kind in ("to_origin", "to_dock"):
+                    self.empty_m[j] -= d
+                if kind == "charging":
+                    self.charges -= 1
+                continue
+            if t1 > cut:
+                p_cut, s_cut = self.position_at(j, cut)
+                done = float(distance(p0, p_cut))
+                self.distance_m[j] -= d - done
+                if kind in ("to_origin", "to_dock"):
+                    self.empty_m[j] -= d - done
+                leg = (t0, cut, p0, p_cut, s0, s_cut, kind, task)
+            legs.append(leg)
+        self.legs[j] = legs
+        self.charge_log = [c for c in self.charge_log if not (c[0] == j and c[3] >= cut)]
+        for task, state, _ in affected:
+            start = self.exec_start[task]
+            if np.isfinite(start) and start < cut:
+                self.task_time_s[j] -= self.delivery_time[task] - start
+                self.task_time_s[j] += cut - start
+            self.exec_start[task] = self.pickup_time[task] = self.delivery_time[task] = np.nan
+            self.start_pos[task] = np.nan
+        self.free_time[j] = max(cut, self.now)
+        self.free_pos[j] = pos
+        self.free_soc[j] = soc
+        self.pending[j] = []
+        self._sync_pending(j)
+        return affected
+
+    def fail(self, j: int, t: float) -> list:
+        """Robot j stops where it is at time t and takes nothing until it recovers."""
+        affected = self.truncate(j, t)
+        self.failed[j] = True
+        return affected
+
+    def recover(self, j: int, t: float) -> None:
+        if not self.removed[j]:
+            self.failed[j] = False
+        self.free_time[j] = max(self.free_time[j], t)
+
+    def remove(self, j: int, t: float) -> list:
+        """Robot j finishes the task under way, then leaves: its unstarted work is returned."""
+        affected = self.truncate(j, t, keep_task_under_way=True)
+        self.failed[j] = self.removed[j] = True
+        return affected
+
+    def withdraw(self, task: int, t: float):
+        """Cancel a committed task: unstarted -> withdrawn; under way -> the robot stops.
+
+        Returns (robot, state, other affected tasks) or None if no robot holds it.
+        """
+        for j, commitments in enumerate(self.commitments):
+            for c_task, start, pickup, delivery in commitments:
+                if c_task != task or delivery <= t:
+                    continue
+                if start > t:  # unstarted: cut the plan where this commitment would start
+                    affected = self.truncate(j, start)
+                    state = "withdrawn"
+                else:
+                    affected = self.truncate(j, t)
+                    state = "stopped"
+                return j, state, [a for a in affected if a[0] != task]
+        return None
+
+    def add_robot(self, xy, soc: float, t: float, *, v_max: float, a_max: float, radius: float) -> int:
+        """A robot joins at time t at xy; returns its index."""
+        grow = {"free_time": t, "free_soc": soc, "n_pending": 0, "next_start": np.inf,
+                "failed": False, "removed": False, "distance_m": 0.0, "empty_m": 0.0,
+                "task_time_s": 0.0, "v_max": v_max, "a_max": a_max, "radius": radius}
+        for name, value in grow.items():
+            setattr(self, name, np.append(getattr(self, name), value))
+        self.free_pos = np.vstack([self.free_pos, np.asarray(xy, float)[None]])
+        self.pending.append([])
+        self.legs.append([])
+        self.commitments.append([])
+        return len(self.free_time) - 1
+
     # --- helpers ---------------------------------------------------------------------
     def _sync_pending(self, j: int) -> None:
         self.pending[j] = [t for t in self.pending[j] if t > self.now]
@@ -245,11 +449,13 @@ class DispatchEnv:
     """The dispatch problem as an environment (see the module docstring)."""
 
     def __init__(self, scenario: Scenario, cfg: ModelConfig | None = None, *,
-                 motion: str = "kinematic", fleet=None, sim_options: dict | None = None):
+                 motion: str = "kinematic", fleet=None, sim_options: dict | None = None,
+                 faults: list | None = None):
         self.scenario = scenario
         self.cfg = cfg or ModelConfig()
         self.motion = motion
         self.open_ended = False  # True in the task_buffer node: more tasks may be requested
+        self._fault_plan = sorted(faults or [], key=lambda f: f.time)
         self._fleet_arg = fleet
         self._sim_options = sim_options or {}
         self.reset_state()
@@ -281,6 +487,11 @@ class DispatchEnv:
         self.decisions = 0
         self.done = False
         self._obs = None
+        self.cancelled = np.zeros(m, dtype=bool)
+        self.faults: list = list(self._fault_plan)
+        self.events: list = []  # (time, event, task id or "", robot id or "", detail)
+        self.counters = {"failed_robots": 0, "reassigned": 0, "cancelled": 0, "rejected_inputs": 0,
+                         "restarts": 0}
         self._near_dock = nearest_dock_distance(s.task_dest, s.dock_xy) if m else np.zeros(0)
         self._od = distance(s.task_origin, s.task_dest) if m else np.zeros(0)
         self._task_index = {tid: i for i, tid in enumerate(s.task_ids)}
@@ -296,7 +507,8 @@ class DispatchEnv:
     def _admit(self) -> None:
         arr = self.scenario.task_arrival
         while self.next_arrival < len(arr) and arr[self.next_arrival] <= self.now:
-            self.buffer.append(self.next_arrival)
+            if not self.cancelled[self.next_arrival]:
+                self.buffer.append(self.next_arrival)
             self.next_arrival += 1
         for i in self.buffer[:self.cfg.la_length]:
             if np.isnan(self.la_entry[i]):
@@ -313,8 +525,9 @@ class DispatchEnv:
         when every task has been committed. Drives both the offline loop below and
         the task_buffer node, whose fleet lives in another process.
         """
+        self._apply_due_faults()
         self._admit()
-        if self._all_committed():
+        if self._all_committed() and not self.faults:
             return None
         obs = self._try_epoch()
         if obs is not None:
@@ -322,7 +535,8 @@ class DispatchEnv:
             return obs
         arr = self.scenario.task_arrival
         t_arrival = arr[self.next_arrival] if self.next_arrival < len(arr) else np.inf
-        t_next = min(t_arrival, self.fleet.next_event_after(self.now))
+        t_fault = self.faults[0].time if self.faults else np.inf
+        t_next = min(t_arrival, self.fleet.next_event_after(self.now), t_fault)
         if not np.isfinite(t_next) and not self.open_ended:
             la = [self.scenario.task_ids[i] for i in self.buffer[:self.cfg.la_length]]
             raise DeadlockError(f"at t={self.now:.3f} s no robot can ever serve the look-ahead "
@@ -385,7 +599,7 @@ class DispatchEnv:
         s.task_origin = np.insert(s.task_origin, pos, np.asarray(origin, float), axis=0)
         s.task_dest = np.insert(s.task_dest, pos, np.asarray(dest, float), axis=0)
         for name, value in (("la_entry", np.nan), ("commit_time", np.nan), ("robot_of", -1),
-                            ("est_trto", np.nan), ("est_ttgt", np.nan)):
+                            ("est_trto", np.nan), ("est_ttgt", np.nan), ("cancelled", False)):
             setattr(self, name, np.insert(getattr(self, name), pos, value))
         self._near_dock = np.insert(self._near_dock, pos,
                                     nearest_dock_distance(np.asarray(dest, float), s.dock_xy))
@@ -398,6 +612,124 @@ class DispatchEnv:
 
     def task_index(self, task_id: str) -> int:
         return self._task_index[task_id]
+
+    # --- faults, a changing fleet, cancellation ------------------------------------------
+    def _apply_due_faults(self) -> None:
+        while self.faults and self.faults[0].time <= self.now:
+            f = self.faults.pop(0)
+            try:
+                self.apply_fault(f.kind, f.target, xy=f.xy)
+            except ValueError as exc:
+                self.counters["rejected_inputs"] += 1
+                self._event("rejected", task=f.target if f.kind == "cancel" else "",
+                            robot=f.target if f.kind != "cancel" else "", detail=str(exc))
+
+    def _event(self, event: str, *, task: str = "", robot: str = "", detail: str = "") -> None:
+        self.events.append((self.now, event, task, robot, detail))
+
+    def _robot(self, robot_id: str) -> int:
+        try:
+            return self.scenario.robot_ids.index(robot_id)
+        except ValueError:
+            raise ValueError(f"unknown robot {robot_id!r}") from None
+
+    def apply_fault(self, kind: str, target: str, *, xy=None) -> None:
+        """Apply a fault now: fail / recover / add / remove a robot, or cancel a task.
+
+        Rules (docs/model.md "Faults"): a failed robot stops where it is; its unstarted
+        commitments return to the front of the buffer and its task under way is re-dispatched,
+        from the original origin before pick-up, or as a recovery task from where the robot
+        stopped after pick-up. A removed robot finishes its task under way and takes nothing
+        new. Raises ValueError (nothing changed) for an unknown id or an impossible command.
+        """
+        f, s = self.fleet, self.scenario
+        if kind == "cancel":
+            self.cancel(target)
+            return
+        if kind == "add":
+            if target in s.robot_ids:
+                raise ValueError(f"robot {target!r} already exists")
+            xy = np.asarray(xy if xy is not None else self._free_spot(), dtype=float)
+            if not (0 <= xy[0] <= s.floor[0] and 0 <= xy[1] <= s.floor[1]):
+                raise ValueError(f"robot {target!r}: ({xy[0]}, {xy[1]}) is off the floor")
+            f.add_robot(xy, 1.0, self.now, v_max=self.cfg.v_max_mps, a_max=self.cfg.a_max_mps2,
+                        radius=self.cfg.robot_radius_m)
+            s.robot_ids.append(target)
+            s.robot_xy = np.vstack([s.robot_xy, xy[None]])
+            for name, value in (("robot_soc", 1.0), ("robot_v_max", np.nan),
+                                ("robot_a_max", np.nan), ("robot_radius", np.nan)):
+                setattr(s, name, np.append(getattr(s, name), value))
+            self._event("added", robot=target)
+            return
+        j = self._robot(target)
+        if f.removed[j]:
+            raise ValueError(f"robot {target!r} has been removed")
+        if kind == "fail":
+            if f.failed[j]:
+                raise ValueError(f"robot {target!r} has already failed")
+            self._requeue(f.fail(j, self.now), target)
+            self.counters["failed_robots"] += 1
+            self._event("failed", robot=target)
+        elif kind == "recover":
+            if not f.failed[j]:
+                raise ValueError(f"robot {target!r} has not failed")
+            f.recover(j, self.now)
+            self._event("recovered", robot=target)
+        elif kind == "remove":
+            self._requeue(f.remove(j, self.now), target)
+            self._event("removed", robot=target)
+        else:
+            raise ValueError(f"unknown fault kind {kind!r}")
+
+    def cancel(self, task_id: str) -> str:
+        """Cancel a task; returns what happened (dropped | withdrawn | stopped)."""
+        i = self._task_index.get(task_id)
+        if i is None:
+            raise ValueError(f"unknown task {task_id!r}")
+        if self.cancelled[i]:
+            raise ValueError(f"task {task_id!r} is already cancelled")
+        d = self.fleet.delivery_time[i]
+        if self.robot_of[i] >= 0 and np.isfinite(d) and d <= self.now:
+            raise ValueError(f"task {task_id!r} was already delivered at {d:.3f} s")
+        if i in self.buffer or i >= self.next_arrival:
+            if i in self.buffer:
+                self.buffer.remove(i)
+            outcome = "dropped"  # a task that has not arrived yet never will (see _admit)
+        else:
+            held = self.fleet.withdraw(i, self.now)
+            if held is None:
+                raise ValueError(f"task {task_id!r} is in no robot's plan")
+            j, outcome, others = held
+            self._requeue(others, self.scenario.robot_ids[j])
+            self.robot_of[i] = -1
+        self.cancelled[i] = True
+        self.counters["cancelled"] += 1
+        self._event("cancelled", task=task_id, detail=outcome)
+        return outcome
+
+    def _requeue(self, affected: list, robot_id: str) -> None:
+        """Tasks a robot will not do go back to the front of the buffer, in order."""
+        s = self.scenario
+        for task, state, pos in reversed(affected):
+            if state == "after_pickup":
+                s.task_origin[task] = pos  # recovery task: the load is where the robot stopped
+                self._od[task] = distance(pos, s.task_dest[task])
+            self.robot_of[task] = -1
+            self.commit_time[task] = self.est_trto[task] = self.est_ttgt[task] = np.nan
+            if task not in self.buffer:
+                self.buffer.insert(0, task)
+            self.counters["reassigned"] += 1
+            self._event("reassigned", task=s.task_ids[task], robot=robot_id, detail=state)
+
+    def _free_spot(self):
+        """The free point nearest the floor centre (2 m grid, >= 2 m from every robot)."""
+        s, f = self.scenario, self.fleet
+        pos = f.positions if hasattr(f, "positions") else f.free_pos
+        W, H = s.floor
+        grid = np.stack(np.meshgrid(np.arange(1.0, W, 2.0), np.arange(1.0, H, 2.0)), -1).reshape(-1, 2)
+        grid = grid[np.argsort(distance(grid, (W / 2, H / 2)), kind="stable")]
+        clear = distance(grid[:, None, :], np.asarray(pos)[None, :, :]).min(axis=1) >= 2.0
+        return grid[np.argmax(clear)] if clear.any() else np.array([W / 2, H / 2])
 
     # --- acting ----------------------------------------------------------------------
     def commit(self, slot: int, robot: int) -> dict:
@@ -448,8 +780,9 @@ class DispatchEnv:
         """The episode's figures (SPEC.md "Cost"), realised under the fleet's motion model."""
         s, f, cfg = self.scenario, self.fleet, self.cfg
         t = self.task_table()
-        done = np.isfinite(t["exec_start"])
-        delivered = np.isfinite(t["delivery"])
+        live = ~self.cancelled
+        done = np.isfinite(t["exec_start"]) & live
+        delivered = np.isfinite(t["delivery"]) & live
         trto = float(np.sum(t["trto"][done]))
         ttgt = float(np.sum(t["ttgt"][done]))
         wait = (t["exec_start"] - s.task_arrival)[done]
@@ -462,7 +795,7 @@ class DispatchEnv:
         return {
             "scenario": s.name, "motion": self.motion, "tasks": s.n_tasks, "robots": s.n_robots,
             "cost": trto + cfg.alpha * ttgt, "trto": trto, "ttgt": ttgt,
-            "assigned": int(np.sum(self.robot_of >= 0)), "delivered": int(delivered.sum()),
+            "assigned": int(np.sum((self.robot_of >= 0) & live)), "delivered": int(delivered.sum()),
             "makespan": makespan,
             "wait_mean": stat(wait, np.mean), "wait_p95": stat(wait, lambda x: np.percentile(x, 95)),
             "delivery_wait_mean": stat(dwait, np.mean),
@@ -471,5 +804,6 @@ class DispatchEnv:
             "empty_distance": float(np.sum(f.empty_m)),
             "utilisation": float(np.sum(f.task_time_s) / (s.n_robots * makespan)) if makespan else 0.0,
             "decisions": int(self.decisions),
+            **self.counters,
             **(f.extra_summary() if hasattr(f, "extra_summary") else {}),
         }

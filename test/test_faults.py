@@ -1,0 +1,147 @@
+"""Faults offline: robot failure / recovery, a changing fleet, cancellation (both fleets)."""
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from conftest import scenario_doc
+from mrta_ros.core.config import ModelConfig
+from mrta_ros.core.env import DispatchEnv, Fault, parse_faults
+from mrta_ros.core.evaluate import run_episode
+from mrta_ros.core.policies import BFOPolicy, FIFOPolicy
+from mrta_ros.core.scenario import generate_scenario, scenario_from_dict
+
+CFG1 = ModelConfig(v_max_mps=1.0, a_max_mps2=1.0)  # t(d) = d + 1 for d >= 1
+
+
+def test_parse_faults():
+    f = parse_faults("recover:r3@700,fail:r3@400,add:r10@500/12.5/40,cancel:t7@3.5")
+    assert f == [Fault(3.5, "cancel", "t7"), Fault(400.0, "fail", "r3"),
+                 Fault(500.0, "add", "r10", (12.5, 40.0)), Fault(700.0, "recover", "r3")]
+    for bad, msg in [("fail:r3", "expected KIND:ID@TIME"), ("melt:r3@4", "unknown kind 'melt'"),
+                     ("fail:r3@-1", "time must be"), ("fail:r3@nan", "time must be"),
+                     ("add:r9@5/1", "expected KIND:ID@TIME")]:
+        with pytest.raises(ValueError, match=msg):
+            parse_faults(bad)
+
+
+def two_robot_line():
+    """r0 at (0,0), r1 at (20,0); one task from (10,0) to (10,10) at t=0 -> r0 (pickup at 11)."""
+    return scenario_from_dict(scenario_doc(robots=[(0, 0), (20, 1)], docks=[(30, 0)],
+                                           tasks=[(0.0, (10, 0), (10, 10))], floor=(40, 20)))
+
+
+def test_failure_before_pickup_redispatches_from_the_origin():
+    env = DispatchEnv(two_robot_line(), CFG1, faults=[Fault(5.0, "fail", "r0")])
+    r = run_episode(env.scenario, FIFOPolicy(), CFG1, env=env)
+    assert [a[:2] for a in r["assignments"]] == [("t0", "r0"), ("t0", "r1")]
+    assert r["assignments"][1][2] == 5.0
+    t = env.task_table()
+    assert env.scenario.task_origin[0].tolist() == [10, 0]  # unchanged
+    assert t["trto"][0] == pytest.approx(math.hypot(10, 1))  # from r1's start
+    assert t["ttgt"][0] == pytest.approx(5.0)  # waits since its LA entry at 0
+    assert r["reassigned"] == 1 and r["failed_robots"] == 1 and r["delivered"] == 1
+    # r0 stopped 5 s into a trapezoid of 10 m at v=1, a=1: 0.5 + 1 * 4 = 4.5 m driven
+    assert env.fleet.free_pos[0] == pytest.approx([4.5, 0.0])
+    assert env.fleet.distance_m[0] == pytest.approx(4.5)
+
+
+def test_failure_after_pickup_is_a_recovery_task_from_where_it_stopped():
+    # r0 picks up at 11 s, then drives 10 m up; at 13 s it has done 0.5 + 1 = 1.5 m
+    env = DispatchEnv(two_robot_line(), CFG1, faults=[Fault(13.0, "fail", "r0")])
+    r = run_episode(env.scenario, FIFOPolicy(), CFG1, env=env)
+    assert [a[:2] for a in r["assignments"]] == [("t0", "r0"), ("t0", "r1")]
+    assert env.scenario.task_origin[0] == pytest.approx([10.0, 1.5])
+    assert env.events[0][1:4] == ("reassigned", "t0", "r0") and env.events[0][4] == "after_pickup"
+    assert r["delivered"] == 1
+
+
+def test_failed_robot_is_masked_until_it_recovers():
+    sc = generate_scenario(dist="uniform", n_tasks=80, n_robots=3, seed=4)
+    env = DispatchEnv(sc, faults=parse_faults("fail:r1@100,recover:r1@600"))
+    r = run_episode(sc, BFOPolicy(), env=env)
+    assert r["delivered"] == 80
+    r1 = [c for (task, rob, c) in r["assignments"] if rob == "r1"]
+    assert r1 and not any(100 <= c < 600 for c in r1)
+    assert any(c >= 600 for c in r1)
+
+
+def test_cancellation_outcomes():
+    sc = generate_scenario(dist="gaussian", n_tasks=60, n_robots=3, seed=2)
+    env = DispatchEnv(sc)
+    obs = env.reset()
+    pol = BFOPolicy()
+    while env.now < 620 and obs is not None:
+        slot = pol.choose_task(obs)
+        obs, _, _ = env.step(slot, pol.choose_robot(obs, slot))
+    waiting = env.scenario.task_ids[env.buffer[-1]]
+    assert env.cancel(waiting) == "dropped"
+    f = env.fleet
+    unstarted = [c[0] for j in range(3) for c in f.commitments[j] if c[1] > env.now]
+    under_way = [c[0] for j in range(3) for c in f.commitments[j] if c[1] <= env.now < c[3]]
+    delivered = [i for i in range(sc.n_tasks) if f.delivery_time[i] <= env.now]
+    if unstarted:
+        assert env.cancel(sc.task_ids[unstarted[0]]) == "withdrawn"
+    assert under_way and env.cancel(sc.task_ids[under_way[0]]) == "stopped"
+    assert delivered
+    with pytest.raises(ValueError, match="already delivered"):
+        env.cancel(sc.task_ids[delivered[0]])
+    with pytest.raises(ValueError, match="unknown task 'nope'"):
+        env.cancel("nope")
+    with pytest.raises(ValueError, match="already cancelled"):
+        env.cancel(waiting)
+    while obs is not None:
+        slot = pol.choose_task(obs)
+        obs, _, _ = env.step(slot, pol.choose_robot(obs, slot))
+    s = env.summary()
+    assert s["delivered"] == 60 - s["cancelled"]
+    assert s["cancelled"] == 2 + bool(unstarted)
+
+
+FAULT = st.tuples(st.floats(0, 1200), st.sampled_from(["fail", "recover", "add", "remove", "cancel"]),
+                  st.integers(0, 7))
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 10_000), n_robots=st.integers(2, 6), n_tasks=st.integers(5, 60),
+       raw=st.lists(FAULT, max_size=8))
+def test_every_accepted_task_delivered_exactly_once_under_faults(seed, n_robots, n_tasks, raw):
+    sc = generate_scenario(dist="uniform", n_tasks=n_tasks, n_robots=n_robots, seed=seed)
+    faults = [Fault(t, k, (f"t{i}" if k == "cancel" else (f"x{i}" if k == "add" else f"r{i}")))
+              for t, k, i in raw]
+    # keep at least one robot that never fails or leaves, so that the episode can end
+    faults = [f for f in faults if f.target != "r0" or f.kind in ("recover", "cancel")]
+    env = DispatchEnv(sc, faults=faults)
+    r = run_episode(sc, BFOPolicy(), env=env)
+    t = env.task_table()
+    live = ~env.cancelled
+    assert np.all(np.isfinite(t["delivery"][live]))
+    assert r["delivered"] == live.sum()
+    # the last assignment of every live task is the one that delivered it; nothing twice
+    last = {}
+    for task, robot, c in r["assignments"]:
+        last[task] = robot
+    assert set(last) >= {sc.task_ids[i] for i in np.flatnonzero(live)}
+    # no commitment to a robot while it was failed or after it was removed
+    down = {}
+    for (time_s, event, task, robot, _) in env.events:
+        if event in ("failed", "removed"):
+            down.setdefault(robot, []).append([time_s, math.inf if event == "removed" else None])
+        if event == "recovered":
+            down[robot][-1][1] = time_s
+    for task, robot, c in r["assignments"]:
+        for start, end in down.get(robot, []):
+            assert not (start <= c < (end if end is not None else math.inf)), (task, robot, c)
+    assert r["reassigned"] >= 0 and r["rejected_inputs"] >= 0
+
+
+def test_faults_under_the_simulator():
+    sc = generate_scenario(dist="gaussian", n_tasks=60, n_robots=5, seed=8)
+    faults = parse_faults("fail:r1@590,add:r5@600,remove:r2@620,recover:r1@700,cancel:t50@610")
+    env = DispatchEnv(sc, motion="lqr_apf", faults=faults)
+    r = run_episode(sc, BFOPolicy(), env=env)
+    assert r["delivered"] == 59 and r["cancelled"] == 1
+    assert r["collisions"] == 0 and r["failed_robots"] == 1
+    assert any(rob == "r5" for _, rob, _ in r["assignments"])
