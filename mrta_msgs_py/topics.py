@@ -116,9 +116,10 @@ TOPICS: Dict[str, TopicSpec] = {s.name: s for s in (
     _spec(METRICS, "diagnostic_msgs/msg/DiagnosticArray", _qos.STATE, None,
           "Running figures as key/value strings: cost, sum_trto_m, sum_ttgt_s, queue lengths, "
           "utilisation, delivered.",
-          ["recorder"], ["dispatcher", "external"]),
+          ["task_buffer", "recorder"], ["dispatcher", "external"]),
     _spec(FLEET_STATE, _STRING, _qos.EVENTS, "fleet_state",
-          "Each robot's realised state and predicted free-state, for building epochs.",
+          "Each robot's realised state and predicted free-state, for building epochs; with "
+          "seq/applied numbers, task events and totals it is the task buffer's proxy of the fleet.",
           ["fleet_sim"], ["task_buffer", "recorder"]),
     _spec(TASK_REQUESTS, _STRING, _qos.EVENTS, "task_request",
           "New tasks, one or a batch (the dispatcher replays a scenario; any client may publish).",
@@ -127,17 +128,19 @@ TOPICS: Dict[str, TopicSpec] = {s.name: s for s in (
           "A decision epoch: LA tasks, robot free-states, pair feasibility.",
           ["task_buffer"], ["planner", "executor", "recorder"]),
     _spec(SELECTION, _STRING, _qos.EVENTS, "selection",
-          "The planner's LA task for an epoch.",
-          ["planner"], ["executor", "recorder"]),
+          "An epoch's decision in two halves: the planner's LA task, then the executor's "
+          "task + robot (the assignment request the task buffer validates and commits).",
+          ["planner", "executor"], ["executor", "task_buffer", "recorder"]),
     _spec(ASSIGNMENTS, _STRING, _qos.EVENTS, "assignment",
-          "A committed (task, robot) pair.",
-          ["executor"], ["task_buffer", "fleet_sim", "recorder"]),
+          "A committed (task, robot) pair with its order seq, from the task buffer (the single "
+          "owner of task state) to the fleet.",
+          ["task_buffer"], ["fleet_sim", "recorder"]),
     _spec(TASK_EVENTS, _STRING, _qos.EVENTS, "task_event",
           "Task life-cycle events with TRTO/TTGT/execution start/delivery when known.",
           ["task_buffer", "fleet_sim"], ["recorder", "dispatcher"]),
     _spec(FLEET_COMMANDS, _STRING, _qos.EVENTS, "fleet_command",
-          "Fail, recover, add or remove a robot.",
-          ["dispatcher", "external"], ["fleet_sim", "recorder"]),
+          "Fail, recover, add or remove a robot; charge (from the task buffer, with seq).",
+          ["task_buffer", "dispatcher", "external"], ["fleet_sim", "recorder"]),
     _spec(CANCEL, _STRING, _qos.EVENTS, "cancel",
           "Cancel a task by id (unassigned: dropped; assigned: abandoned).",
           ["dispatcher", "external"], ["task_buffer", "fleet_sim", "recorder"]),
@@ -145,11 +148,12 @@ TOPICS: Dict[str, TopicSpec] = {s.name: s for s in (
           "Rejected input: which node, why, the input truncated.",
           list(NODES), ["recorder", "dispatcher"]),
     _spec(STEP_DONE, _STRING, _qos.EVENTS, "step_done",
-          "Lockstep handshake: a node has finished its work at a sim time.",
+          "Lockstep handshake: a node has finished its work at a sim time; from the task "
+          "buffer, the advance / finish / send-state request to the fleet simulator.",
           ["task_buffer", "planner", "executor"], ["fleet_sim", "recorder"]),
     _spec(SUMMARY, _STRING, _qos.LATCHED, "summary",
           "End-of-run figures (latched: transient local, depth 1).",
-          ["recorder"], ["dispatcher", "external"]),
+          ["task_buffer", "recorder"], ["dispatcher", "external"]),
 )}
 
 _MSG_CLASSES: Dict[str, type] = {}

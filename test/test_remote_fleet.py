@@ -1,0 +1,190 @@
+"""RemoteFleet and the two protocol state machines, without ROS (no rclpy.init).
+
+The distributed loop run in one process, every record through the wire codec
+(encode -> JSON text -> decode), must make exactly the offline
+``run_episode(..., motion="lqr_apf")`` assignments and cost.
+"""
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from mrta_msgs_py.records import decode, encode
+from mrta_ros.core.config import ModelConfig
+from mrta_ros.core.env import DispatchEnv, Observation
+from mrta_ros.core.evaluate import run_episode
+from mrta_ros.core.policies import make_policy
+from mrta_ros.core.scenario import generate_scenario, scenario_from_dict
+from mrta_ros.nodes.remote_fleet import (BufferSession, RemoteFleet, SimSession, fleet_state_record,
+                                         lookahead_record, observation_from_lookahead,
+                                         scenario_from_fleet_state)
+from sim_node.fleet import SimFleet
+
+OBS_FIELDS = ("tasks", "task_real", "task_mask", "la_entry", "robots", "robot_ok", "idle", "elig",
+              "exec_start", "pickup_at", "pickup_s", "trto_m", "ttgt_s", "floor")
+
+
+def wire(kind, rec):
+    return decode(kind, encode(kind, rec))
+
+
+def assert_same_obs(a: Observation, b: Observation):
+    assert a.now == b.now and a.alpha == b.alpha
+    for name in OBS_FIELDS:
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+
+
+def run_distributed(sc, policy_name, cfg, *, check_obs=None):
+    """The graph's loop in one process: BufferSession <-> SimSession, policy via lookahead."""
+    import copy
+
+    sim_sc = copy.deepcopy(sc)
+    sim = SimSession(SimFleet(sim_sc, cfg), sim_sc.robot_ids, sim_sc.task_ids, lockstep=True)
+    env = DispatchEnv(copy.deepcopy(sc), cfg, fleet=RemoteFleet)
+    buf = BufferSession(env, lockstep=True)
+    planner, executor = make_policy(policy_name), make_policy(policy_name)
+    queue = [("fleet_state", sim.state())]
+    summary = None
+    steps = 0
+    while queue:
+        kind, rec = queue.pop(0)
+        rec = wire(kind, rec)
+        steps += 1
+        if kind == "fleet_state":
+            out = buf.on_fleet_state(rec)
+        elif kind == "step_done":
+            out = [("fleet_state", sim.on_step(rec))]
+        elif kind == "assignment":
+            out = [("fleet_state", sim.on_assignment(rec))]
+        elif kind == "fleet_command":
+            out = [("fleet_state", sim.on_command(rec))]
+        elif kind == "lookahead":
+            obs = observation_from_lookahead(rec, cfg)
+            if check_obs:
+                check_obs(env._obs, obs)
+            slot = planner.choose_task(obs)
+            robot = executor.choose_robot(obs, slot)
+            sel = {"epoch": rec["epoch"], "slot": slot, "task_id": rec["tasks"][int(obs.la_tasks[slot])]["id"],
+                   "robot_id": rec["robots"][robot]["id"], "policy": policy_name}
+            out = buf.on_selection(wire("selection", sel))
+        elif kind == "summary":
+            summary = rec
+            out = []
+        else:
+            out = []
+        assert kind != "error", rec
+        queue.extend(out)
+    return summary, env
+
+
+@pytest.fixture(scope="module")
+def small():
+    return generate_scenario(dist="gaussian", n_tasks=30, n_robots=4, seed=7)
+
+
+@pytest.mark.parametrize("policy", ["fifo", "bfo", "matching"])
+def test_distributed_loop_equals_offline_lqr_apf(small, policy):
+    cfg = ModelConfig()
+    offline = run_episode(small, make_policy(policy), cfg, motion="lqr_apf")
+    summary, _ = run_distributed(small, policy, cfg, check_obs=assert_same_obs)
+    assert summary is not None and summary["final"]
+    assert [tuple(a) for a in summary["assignments"]] == [tuple(a) for a in offline["assignments"]]
+    for key in ("cost", "trto", "ttgt", "delivered", "makespan", "charges", "distance", "wait_mean"):
+        assert summary[key] == offline[key], key
+
+
+def test_charging_stops_go_through_orders():
+    """Low-SOC robots: plan_charge inside poll becomes a charge order, still exact."""
+    doc = {"floor": [30, 30],
+           "robots": [{"id": "r0", "x": 1, "y": 1, "soc": 0.31}, {"id": "r1", "x": 25, "y": 25, "soc": 0.06}],
+           "docks": [{"id": "d0", "x": 0, "y": 0}, {"id": "d1", "x": 30, "y": 0}],
+           "tasks": [{"id": f"t{i}", "arrival": 5.0 * i, "origin": [3 + i, 20 - i], "destination": [25 - i, 4 + i]}
+                     for i in range(8)]}
+    sc = scenario_from_dict(doc)
+    cfg = ModelConfig(battery_capacity_m=120.0)
+    offline = run_episode(scenario_from_dict(doc), make_policy("bfo"), cfg, motion="lqr_apf")
+    summary, _ = run_distributed(sc, "bfo", cfg, check_obs=assert_same_obs)
+    assert offline["charges"] >= 1
+    assert [tuple(a) for a in summary["assignments"]] == [tuple(a) for a in offline["assignments"]]
+    assert summary["cost"] == offline["cost"] and summary["charges"] == offline["charges"]
+
+
+def test_remote_fleet_mirrors_sim_fleet(small):
+    """After each commit the proxy, loaded from a record through the wire, holds SimFleet's free-state."""
+    cfg = ModelConfig()
+    sim = SimFleet(small, cfg)
+    sim.start(0.0)
+    remote = RemoteFleet(small, cfg)
+    now = 0.0
+    for k in range(6):
+        j = k % small.n_robots
+        sim.commit(j, k, small.task_origin[k], small.task_dest[k], now)
+        now = sim.advance(now, now + 7.3)
+        rec = wire("fleet_state", fleet_state_record(sim, robot_ids=small.robot_ids, task_ids=small.task_ids,
+                                                     stamp=now, seq=k, applied=k))
+        remote.update(rec)
+        for name in ("free_time", "free_pos", "free_soc", "n_pending", "failed", "v_max", "a_max"):
+            np.testing.assert_array_equal(getattr(remote, name), getattr(sim, name), err_msg=name)
+        np.testing.assert_array_equal(remote.idle(now), sim.idle(now))
+        assert remote.next_event_after(now) == sim.next_event_after(now)
+        assert remote.commit(0, 9, [1.0, 2.0], [3.0, 4.0], now)[0] == max(now, sim.free_time[0])
+        remote.pop_orders()
+
+
+def test_requests_only_scenario_from_fleet_state(small):
+    sim = SimFleet(small, ModelConfig())
+    rec = wire("fleet_state", fleet_state_record(sim, robot_ids=small.robot_ids, task_ids=small.task_ids,
+                                                 stamp=0.0, seq=0, applied=-1))
+    sc = scenario_from_fleet_state(rec)
+    assert sc.robot_ids == small.robot_ids and sc.n_tasks == 0
+    np.testing.assert_array_equal(sc.robot_xy, small.robot_xy)
+    np.testing.assert_array_equal(sc.dock_xy, small.dock_xy)
+
+
+def test_stale_and_wrong_selections_are_refused(small):
+    cfg = ModelConfig()
+    sim = SimSession(SimFleet(small, cfg), small.robot_ids, small.task_ids, lockstep=True)
+    env = DispatchEnv(small, cfg, fleet=RemoteFleet)
+    buf = BufferSession(env, lockstep=True)
+    out = buf.on_fleet_state(wire("fleet_state", sim.state()))
+    while not any(k == "lookahead" for k, _ in out):
+        (kind, rec), = [o for o in out if o[0] == "step_done"]
+        out = buf.on_fleet_state(wire("fleet_state", sim.on_step(rec)))
+    la = [r for k, r in out if k == "lookahead"][0]
+    stale = buf.on_selection({"epoch": la["epoch"] - 1, "slot": 0, "task_id": la["tasks"][0]["id"],
+                              "robot_id": "r0", "policy": "x"})
+    assert [k for k, _ in stale] == ["error"] and "stale" in stale[0][1]["reason"]
+    wrong = buf.on_selection({"epoch": la["epoch"], "slot": 0, "task_id": "nope", "robot_id": "r0", "policy": "x"})
+    assert [k for k, _ in wrong] == ["error", "lookahead"] and buf.open_epoch == la["epoch"]
+    ghost = buf.on_selection({"epoch": la["epoch"], "slot": 0, "task_id": la["tasks"][0]["id"],
+                              "robot_id": "r99", "policy": "x"})
+    assert ghost[0][0] == "error" and "unknown robot" in ghost[0][1]["reason"]
+    assert env.decisions == 0
+
+
+def test_requests_are_validated_and_nothing_bad_is_added():
+    doc = {"floor": [20, 20], "robots": [{"id": "r0", "x": 1, "y": 1, "soc": 1.0}], "docks": [], "tasks": []}
+    env = DispatchEnv(scenario_from_dict(doc), ModelConfig(), fleet=RemoteFleet)
+    buf = BufferSession(env, lockstep=True, expect_requests=True)
+    buf.waiting_state = False
+    out = buf.on_tasks([{"id": "a", "origin": [1, 2], "destination": [3, 4], "arrival": 0.0},
+                        {"id": "b", "origin": [1, 200], "destination": [3, 4], "arrival": 0.0}])
+    kinds = [(k, r.get("event")) for k, r in out]
+    assert ("task_event", "accepted") in kinds and ("task_event", "rejected") in kinds
+    assert env.scenario.task_ids == ["a"]
+    dup = buf.on_tasks([{"id": "a", "origin": [1, 2], "destination": [3, 4], "arrival": 0.0}])
+    assert dup[0][0] == "error" and "already known" in dup[0][1]["reason"] and env.scenario.task_ids == ["a"]
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 10_000), n_robots=st.integers(1, 4))
+def test_property_lookahead_round_trip_gives_the_env_observation(seed, n_robots):
+    sc = generate_scenario(dist="uniform", n_tasks=12, n_robots=n_robots, seed=seed)
+    env = DispatchEnv(sc, ModelConfig(), motion="kinematic")
+    obs = env.reset()
+    pol = make_policy("bfo")
+    while obs is not None:
+        rebuilt = observation_from_lookahead(wire("lookahead", lookahead_record(env, obs, epoch=1)), env.cfg)
+        assert_same_obs(obs, rebuilt)
+        slot = pol.choose_task(obs)
+        obs, _, _ = env.step(slot, pol.choose_robot(obs, slot))
