@@ -31,7 +31,8 @@ import tempfile
 
 import numpy as np
 
-__all__ = ["NUMBA_OK", "NUMBA_ERROR", "P", "pack_params", "step_kernel", "find_pairs_kernel"]
+__all__ = ["NUMBA_OK", "NUMBA_ERROR", "P", "pack_params", "pick_cache_dir", "step_kernel",
+           "find_pairs_kernel"]
 
 # indices into the float parameter vector (pack_params)
 P = dict(dt=0, d_min=1, k_rep=2, d_tan=3, k_tan=4, d_yield=5, k_yield=6, margin=7,
@@ -73,18 +74,32 @@ def _writable(path: str) -> bool:
         return False
 
 
-def _ensure_cache_dir() -> None:
-    """Point NUMBA_CACHE_DIR at a writable directory if the in-tree cache is not writable."""
-    if os.environ.get("NUMBA_CACHE_DIR") or "numba" in sys.modules:
-        return
-    here = os.path.join(os.path.dirname(os.path.abspath(__file__)), "__pycache__")
-    if _writable(here):
-        return
+def pick_cache_dir(module_dir: str, environ, writable=None) -> str | None:
+    """The NUMBA_CACHE_DIR to set, or None to leave numba's default.
+
+    None when NUMBA_CACHE_DIR is already set or module_dir/__pycache__ is writable (numba
+    caches next to the module); else the first writable of ~/.cache/mrta_ros/numba and
+    <tmp>/mrta_ros_numba_<uid>; None if neither is (the kernels then compile uncached).
+    """
+    writable = _writable if writable is None else writable
+    if environ.get("NUMBA_CACHE_DIR"):
+        return None
+    if writable(os.path.join(module_dir, "__pycache__")):
+        return None
     for cand in (os.path.join(os.path.expanduser("~"), ".cache", "mrta_ros", "numba"),
                  os.path.join(tempfile.gettempdir(), f"mrta_ros_numba_{os.getuid()}")):
-        if _writable(cand):
-            os.environ["NUMBA_CACHE_DIR"] = cand
-            return
+        if writable(cand):
+            return cand
+    return None
+
+
+def _ensure_cache_dir() -> None:
+    """Set NUMBA_CACHE_DIR (before numba is imported) if the in-tree cache is not writable."""
+    if "numba" in sys.modules:
+        return
+    d = pick_cache_dir(os.path.dirname(os.path.abspath(__file__)), os.environ)
+    if d is not None:
+        os.environ["NUMBA_CACHE_DIR"] = d
 
 
 NUMBA_ERROR = ""

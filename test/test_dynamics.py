@@ -5,6 +5,8 @@ finite differences (APF gradient), agreement of the two neighbour searches (hypo
 and scenario runs that must end with every goal reached, no collision and every limit held.
 """
 import math
+import os
+import tempfile
 
 import numpy as np
 import pytest
@@ -322,3 +324,190 @@ def test_collisions_are_counted_per_contact():
     fleet.state[1, :2] = [0.9, 0.0]                # a new contact
     fleet.step()
     assert fleet.collisions == 2
+
+
+# ---------------------------------------------------------------------------- back ends
+# The numba kernel (sim_node/_kernels.py) must reproduce the numpy reference. Its neighbour
+# search always yields the row-major all-pairs order, so above neighbour_search_above it is
+# compared with the numpy all-pairs search (neighbour_search_above raised), whose rounding
+# it shares; the numpy cKDTree order differs from both by rounding only.
+from sim_node import _kernels  # noqa: E402
+
+needs_numba = pytest.mark.skipif(not _kernels.NUMBA_OK, reason=_kernels.NUMBA_ERROR or "numba")
+FIGURES = ("state", "goals", "en_route", "frozen", "peak_speed_mps", "peak_accel_mps2",
+           "distance_m", "_sub_active", "_sub_xy", "_stall_count")
+
+
+def twin(p0, *, params=None, numpy_params=None, **kw):
+    """(numpy fleet, numba fleet) from the same start."""
+    a = FleetDynamics(p0, params=numpy_params or params, backend="numpy", **kw)
+    b = FleetDynamics(p0, params=params, backend="numba", **kw)
+    return a, b
+
+
+def assert_same(a, b, tol=1e-9, where=""):
+    for name in FIGURES:
+        x, y = getattr(a, name), getattr(b, name)
+        if x.dtype == bool:
+            np.testing.assert_array_equal(x, y, err_msg=f"{name} {where}")
+        else:
+            np.testing.assert_allclose(x, y, rtol=0, atol=tol, err_msg=f"{name} {where}")
+    assert (a.collisions, a.stalls, a.steps) == (b.collisions, b.stalls, b.steps), where
+    assert a.min_separation_m == pytest.approx(b.min_separation_m, abs=tol), where
+
+
+def run_twin(fleets, steps, events=None):
+    """Step both fleets, apply events {step: fn(fleet)} to both, compare after every step."""
+    events = events or {}
+    for k in range(steps):
+        if k in events:
+            for f in fleets:
+                events[k](f)
+        for f in fleets:
+            f.step()
+        assert_same(*fleets, where=f"after step {k + 1}")
+
+
+def test_backend_selection_and_errors():
+    assert FleetDynamics(np.zeros((1, 2)), backend="numpy").backend == "numpy"
+    with pytest.raises(ValueError, match="backend"):
+        FleetDynamics(np.zeros((1, 2)), backend="cuda")
+    expect = "numba" if _kernels.NUMBA_OK else "numpy"
+    assert FleetDynamics(np.zeros((1, 2))).backend == expect
+
+
+def test_mrta_no_numba_forces_the_numpy_fallback():
+    import os
+    import subprocess
+    import sys
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    code = ("from sim_node import _kernels; from sim_node.dynamics import FleetDynamics\n"
+            "import numpy as np\n"
+            "assert not _kernels.NUMBA_OK and 'MRTA_NO_NUMBA' in _kernels.NUMBA_ERROR\n"
+            "f = FleetDynamics(np.zeros((2, 2)) + [[0, 0], [5, 0]]); f.step()\n"
+            "assert f.backend == 'numpy'\n"
+            "try:\n    FleetDynamics(np.zeros((1, 2)), backend='numba')\n"
+            "except ValueError as e:\n    assert 'unavailable' in str(e)\n"
+            "else:\n    raise SystemExit('backend=numba accepted without numba')\n")
+    env = dict(os.environ, MRTA_NO_NUMBA="1", PYTHONPATH=root)
+    r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr
+
+
+def test_cache_dir_choice():
+    home_cache = os.path.join(os.path.expanduser("~"), ".cache", "mrta_ros", "numba")
+    assert _kernels.pick_cache_dir("/m", {"NUMBA_CACHE_DIR": "/x"}, lambda p: False) is None
+    assert _kernels.pick_cache_dir("/m", {}, lambda p: p == "/m/__pycache__") is None
+    assert _kernels.pick_cache_dir("/m", {}, lambda p: p == home_cache) == home_cache
+    tmp = _kernels.pick_cache_dir("/m", {}, lambda p: p.startswith(tempfile.gettempdir()))
+    assert tmp is not None and tmp.startswith(tempfile.gettempdir()) and "mrta_ros_numba" in tmp
+    assert _kernels.pick_cache_dir("/m", {}, lambda p: False) is None
+
+
+@needs_numba
+@pytest.mark.parametrize("offset_m", [0.0, 0.3])
+def test_backends_agree_head_on(offset_m):
+    fleets = twin(np.array([[0.0, 0.0], [20.0, offset_m]]))
+    for f in fleets:
+        f.set_goals([0, 1], [[20.0, 0.0], [0.0, offset_m]])
+    run_twin(fleets, 320)
+    assert not fleets[1].en_route.any()
+
+
+@needs_numba
+def test_backends_agree_through_parked_robot_and_frozen_robot():
+    fleets = twin(np.array([[0.0, 0.0], [10.0, 0.1], [14.0, -0.4]]))
+    for f in fleets:
+        f.set_goal(0, [20.0, 0.0])
+    run_twin(fleets, 500, events={
+        60: lambda f: f.set_frozen(2, True),      # a robot fails in the way ...
+        300: lambda f: f.set_frozen(2, False),    # ... and recovers
+        320: lambda f: f.set_goal(2, [0.0, 0.0])})
+    assert fleets[1].collisions == 0
+
+
+@needs_numba
+def test_backends_agree_crowded_corner_with_stalls():
+    rng = np.random.default_rng(4)
+    p0 = spaced_points(rng, 8, 20.0, 2.5, lo_m=4.0)
+    xs, ys = np.meshgrid(np.arange(4) * 1.5, np.arange(2) * 1.5)
+    goals = np.c_[xs.ravel(), ys.ravel()]
+    fleets = twin(p0)
+    for f in fleets:
+        f.set_goals(np.arange(8), goals)
+    run_twin(fleets, 1100)
+    assert fleets[1].stalls > 0                      # the sub-goal path was exercised
+
+
+@needs_numba
+def test_backends_agree_heterogeneous_limits_and_add_robot():
+    rng = np.random.default_rng(8)
+    p0 = spaced_points(rng, 6, 16.0, 2.5)
+    kw = dict(v_max_mps=rng.uniform(0.5, 2.5, 6), a_max_mps2=rng.uniform(0.3, 1.5, 6),
+              radius_m=rng.uniform(0.3, 0.6, 6))
+    fleets = twin(p0, **kw)
+    goals = spaced_points(rng, 6, 16.0, 2.5)
+    for f in fleets:
+        f.set_goals(np.arange(6), goals)
+    run_twin(fleets, 600, events={
+        100: lambda f: f.add_robot([8.0, 8.0], v_max_mps=1.2, a_max_mps2=0.6, radius_m=0.4),
+        101: lambda f: f.set_goal(6, [0.0, 16.0])})
+
+
+@needs_numba
+def test_backends_agree_on_contacts():
+    fleets = twin(np.array([[0.0, 0.0], [0.8, 0.0], [30.0, 0.0]]))   # 0 and 1 overlap
+    assert fleets[1].collisions == 1
+    def teleport(xy):
+        def ev(f):
+            f.state[1, :2] = xy
+        return ev
+    run_twin(fleets, 12, events={5: teleport([5.0, 0.0]), 8: teleport([0.9, 0.0])})
+    assert fleets[1].collisions == 2
+
+
+@needs_numba
+def test_backends_agree_above_the_search_threshold_with_buffer_growth():
+    """100 robots in a dense block: the kernel's cell list (and its pair buffer growing past
+    16 N) against the numpy all-pairs search."""
+    xs, ys = np.meshgrid(np.arange(10) * 1.3, np.arange(10) * 1.3)
+    p0 = np.c_[xs.ravel(), ys.ravel()]
+    rng = np.random.default_rng(2)
+    goals = p0[rng.permutation(100)] + [25.0, 5.0]
+    fleets = twin(p0, numpy_params=DynamicsParams(neighbour_search_above=10_000))
+    assert fleets[1]._grid and not fleets[0]._use_kdtree
+    for f in fleets:
+        f.set_goals(np.arange(100), goals)
+    run_twin(fleets, 150)
+    assert fleets[1]._pI.size > 16 * 100
+    # and the numpy cKDTree path stays within rounding for a short horizon
+    kd = FleetDynamics(p0, backend="numpy")
+    kd.set_goals(np.arange(100), goals)
+    for _ in range(20):
+        kd.step()
+    ref = FleetDynamics(p0, backend="numba")
+    ref.set_goals(np.arange(100), goals)
+    for _ in range(20):
+        ref.step()
+    np.testing.assert_allclose(kd.state, ref.state, rtol=0, atol=1e-8)
+
+
+@needs_numba
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), n=st.integers(1, 12),
+       side=st.floats(6.0, 40.0), kd=st.sampled_from([64, 1]))
+def test_backends_agree_property(seed, n, side, kd):
+    """Random fleets (limits, radii, start, goals, a frozen robot) follow the same path in
+    both back ends; kd=1 exercises the kernel's cell list against the numpy all-pairs."""
+    rng = np.random.default_rng(seed)
+    p0 = spaced_points(rng, n, side, 1.5)
+    kw = dict(v_max_mps=rng.uniform(0.5, 2.5, n), a_max_mps2=rng.uniform(0.3, 1.5, n),
+              radius_m=rng.uniform(0.3, 0.6, n))
+    fleets = twin(p0, params=DynamicsParams(neighbour_search_above=kd),
+                  numpy_params=DynamicsParams(neighbour_search_above=64), **kw)
+    goals = rng.uniform(0.0, side, size=(n, 2))
+    for f in fleets:
+        f.set_goals(np.arange(n), goals)
+    fz = int(rng.integers(0, n))
+    run_twin(fleets, 200, events={40: lambda f: f.set_frozen(fz, True)})
