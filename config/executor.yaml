@@ -1,0 +1,7 @@
+# executor node (mrta_ros.nodes.executor): picks the robot for the planner's task at each decision epoch.
+/**:
+  ros__parameters:
+    policy: mrtagent          # mrtagent | fifo | bfo | matching
+    checkpoint: ""            # "" = the shipped checkpoint of a learned policy
+    fallback_policy: bfo      # used (and logged) if the policy cannot be loaded
+    model_config: ""

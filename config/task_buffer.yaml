@@ -1,0 +1,11 @@
+# task_buffer node (mrta_ros.nodes.task_buffer). The dispatcher passes this file with
+# --params-file and sets scenario / lockstep / model_config from its own flags.
+/**:
+  ros__parameters:
+    scenario: ""              # replayed on sim time; "" = requests only (robots from the fleet state)
+    model_config: ""          # "" = the shipped config/model.yaml (la_length etc.)
+    lockstep: true            # time moves only when the buffer asks (exact offline equivalence)
+    expect_requests: false    # keep running after the replay (lockstep: step idle_advance_s while busy)
+    idle_advance_s: 1.0       # [s sim] lockstep step while waiting for work to finish
+    retry_s: 2.0              # [s wall] repeat an unanswered request / look-ahead after this
+    metrics_period_s: 0.25    # [s wall] /mrta/metrics period (only when a figure changed)

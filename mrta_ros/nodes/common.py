@@ -1,0 +1,146 @@
+"""What every mrta_ros node shares: record publishers/subscribers, timers, policy loading, main().
+
+- :class:`RecordPublisher`: a std_msgs/String publisher of one JSON record kind,
+  held back until ``min_subscribers`` are matched (messages published before
+  discovery completes are dropped by DDS), then flushed in order.
+- :func:`record_subscription`: decode + validate on receipt; a bad record is
+  answered with an ``error`` record on /mrta/errors and the callback never sees it.
+- :func:`steady_timer`: a wall-clock timer (nodes run with use_sim_time, and a
+  sim-time timer would not fire while the lockstep simulator waits).
+- :func:`load_policy`: ``make_policy`` with a logged fallback.
+- :func:`run_node`: the Jazzy ``main()``.
+"""
+from __future__ import annotations
+
+import os
+import sys
+from collections import deque
+
+import rclpy
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.parameter import Parameter
+from std_msgs.msg import String
+
+from mrta_msgs_py import topics
+from mrta_msgs_py.records import WireError, decode, encode, error_record
+
+__all__ = ["RecordPublisher", "record_subscription", "steady_timer", "load_policy", "run_node",
+           "declare", "use_sim_time", "ErrorReporter", "STEADY"]
+
+STEADY = Clock(clock_type=ClockType.STEADY_TIME)
+
+
+def declare(node, name: str, default):
+    """Declare parameter ``name`` with ``default`` and return its value."""
+    return node.declare_parameter(name, default).value
+
+
+def use_sim_time(node) -> None:
+    """Switch the node to /clock time unless the parameter was set on the command line."""
+    if not node.has_parameter("use_sim_time"):
+        node.declare_parameter("use_sim_time", True)
+    elif not node.get_parameter("use_sim_time").value:
+        node.set_parameters([Parameter("use_sim_time", Parameter.Type.BOOL, True)])
+
+
+def steady_timer(node, period_s: float, callback):
+    return node.create_timer(period_s, callback, clock=STEADY)
+
+
+class RecordPublisher:
+    """Publishes ``kind`` records on ``topic`` once ``min_subscribers`` have matched."""
+
+    def __init__(self, node, topic: str, *, min_subscribers: int = 0, retry_s: float = 0.005):
+        spec = topics.TOPICS[topic]
+        self.kind = spec.kind
+        self.topic = topic
+        self.node = node
+        self.pub = node.create_publisher(String, topic, spec.qos)
+        self.min_subscribers = int(min_subscribers)
+        self._queue: deque = deque()
+        self._matched = self.min_subscribers <= 0
+        self._timer = steady_timer(node, retry_s, self._flush) if not self._matched else None
+
+    @property
+    def matched(self) -> bool:
+        if not self._matched and self.pub.get_subscription_count() >= self.min_subscribers:
+            self._matched = True
+        return self._matched
+
+    def publish(self, record: dict) -> None:
+        text = encode(self.kind, record)
+        if self._queue or not self.matched:
+            self._queue.append(text)
+            return
+        self.pub.publish(String(data=text))
+
+    def _flush(self) -> None:
+        if not self.matched:
+            return
+        while self._queue:
+            self.pub.publish(String(data=self._queue.popleft()))
+        if self._timer is not None:
+            self._timer.cancel()
+            self.node.destroy_timer(self._timer)
+            self._timer = None
+
+
+class ErrorReporter:
+    """Publishes ``error`` records on /mrta/errors and logs them."""
+
+    def __init__(self, node, source: str):
+        self.node = node
+        self.source = source
+        self.pub = RecordPublisher(node, topics.ERRORS)
+
+    def __call__(self, reason: str, input_text: str = "", stamp_s: float = 0.0) -> None:
+        self.node.get_logger().warning(f"[{self.source}] {reason}")
+        self.pub.publish(error_record(self.source, reason, input_text, max(0.0, float(stamp_s))))
+
+
+def record_subscription(node, topic: str, callback, errors: ErrorReporter, *, stamp=lambda: 0.0):
+    """Subscribe to a JSON record topic; ``callback(record, text)`` gets valid records only."""
+    spec = topics.TOPICS[topic]
+
+    def on_msg(msg):
+        try:
+            rec = decode(spec.kind, msg.data)
+        except WireError as exc:
+            errors(str(exc), msg.data, stamp())
+            return
+        callback(rec, msg.data)
+
+    return node.create_subscription(String, topic, on_msg, spec.qos)
+
+
+def load_policy(node, name: str, checkpoint: str, fallback: str):
+    """``make_policy(name, checkpoint=)``; on failure log why and use ``fallback``."""
+    from mrta_ros.core.policies import make_policy
+
+    try:
+        policy = make_policy(name, checkpoint=checkpoint or None)
+        node.get_logger().info(f"policy {getattr(policy, 'name', name)}"
+                               + (f" from {getattr(policy, 'checkpoint', '')}" if hasattr(policy, "checkpoint") else ""))
+        return policy
+    except Exception as exc:  # noqa: BLE001 - any load failure: report it and fall back
+        node.get_logger().error(f"cannot load policy {name!r} ({type(exc).__name__}: {exc}); "
+                                f"using fallback_policy {fallback!r} instead")
+        return make_policy(fallback)
+
+
+def run_node(make_node, argv=None) -> int:
+    """The Jazzy main(): init, spin, clean shutdown on Ctrl-C or external shutdown."""
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    rclpy.init(args=sys.argv if argv is None else [sys.argv[0]] + list(argv))
+    node = None
+    try:
+        node = make_node()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0

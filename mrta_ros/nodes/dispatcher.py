@@ -1,0 +1,336 @@
+"""dispatcher: brings the mrta_ros graph up as processes (what a launch file would do).
+
+    mrta-dispatcher [--scenario FILE] [--policy {mrtagent,fifo,bfo,matching}] [--checkpoint PATH]
+                    [--record DIR] [--rtf X|max] [--lockstep] [--json] [--summary-file FILE]
+                    [--model-config FILE] [--timeout-s S] [--expect-requests]
+
+Starts fleet_sim, task_buffer, planner and executor (and, with ``--record``,
+the recorder first, waiting until it subscribes), each as
+``python -m <module> --ros-args --params-file config/<node>.yaml -p ...``,
+forwarding the flags as parameters. It then follows the run over ROS
+(/mrta/metrics for the progress bar, /mrta/errors, /mrta/summary), prints the
+summary table (``mrta_ros.cli.print_table``) and with ``--json`` one JSON
+object as the last line of stdout: the keys of ``mrta evaluate --json`` plus
+``latency_p50_ms`` / ``latency_p99_ms``.
+
+A child that exits early is reported with its exit code and the tail of its
+log, and the run fails (exit status 1); nothing is restarted. At the end or on
+Ctrl-C every child gets SIGINT, then SIGTERM, then SIGKILL (``stop_timeout_s``
+each); only if one had to be killed are stale Fast DDS shared-memory files
+cleaned (``fastdds shm clean``). ROS_DOMAIN_ID is taken from the environment
+(default 0, like ROS).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+
+from mrta_ros.cli import default_scenario_path, emit, print_table
+from mrta_ros.core.config import ConfigError, config_dir, read_ros_parameters
+
+POLICIES = ("mrtagent", "fifo", "bfo", "matching")
+NODES = {  # name -> module
+    "fleet_sim": "sim_node.node",
+    "task_buffer": "mrta_ros.nodes.task_buffer",
+    "planner": "mrta_ros.nodes.planner",
+    "executor": "mrta_ros.nodes.executor",
+}
+JSON_DROP = ("assignments", "final", "lockstep")
+
+
+class DispatchError(RuntimeError):
+    """The graph failed (a child died, or no answer in time)."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="mrta-dispatcher", description="Run the mrta_ros graph on a scenario.")
+    p.add_argument("--scenario", default=None, help="scenario JSON (default: the embedded one)")
+    p.add_argument("--policy", choices=POLICIES, default=None, help="default: config/dispatcher.yaml (mrtagent)")
+    p.add_argument("--checkpoint", default="", help="learned policy checkpoint (default: shipped)")
+    p.add_argument("--record", default=None, metavar="DIR", help="record the run (MCAP) into DIR")
+    p.add_argument("--rtf", default=None, help="real time factor X, or 'max' (real-time mode only)")
+    p.add_argument("--lockstep", action="store_true", help="exact lockstep with the simulator")
+    p.add_argument("--json", action="store_true", help="last stdout line: one JSON object")
+    p.add_argument("--summary-file", default=None, help="write the full summary (with assignments) here")
+    p.add_argument("--model-config", default="", help="model YAML (default: config/model.yaml)")
+    p.add_argument("--expect-requests", action="store_true", help="keep serving task requests after the replay")
+    p.add_argument("--timeout-s", type=float, default=0.0, help="fail if the run takes longer [s wall]; 0 = none")
+    return p
+
+
+def _ros_env() -> dict:
+    env = dict(os.environ)
+    env.setdefault("ROS_DOMAIN_ID", "0")
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env.setdefault("ROS_LOG_DIR", os.path.join(tempfile.gettempdir(), "mrta_ros_log"))
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def _resolve_policy(policy: str, checkpoint: str) -> tuple:
+    """(policy, checkpoint, note): a learned policy without a loadable checkpoint -> bfo."""
+    if policy != "mrtagent":
+        return policy, checkpoint, ""
+    try:
+        from mrta_ros.core.rl.agent import resolve_checkpoint
+
+        path = resolve_checkpoint(policy, checkpoint or None)
+    except Exception as exc:  # noqa: BLE001 - any failure to find it means: fall back
+        return "bfo", "", f"no mrtagent checkpoint ({exc}); falling back to bfo"
+    if not os.path.isfile(path):
+        return "bfo", "", f"no mrtagent checkpoint at {path}; falling back to bfo"
+    return policy, path, ""
+
+
+class Child:
+    def __init__(self, name: str, cmd: list, env: dict, log_dir: str):
+        self.name = name
+        self.log_path = os.path.join(log_dir, f"{name}.log")
+        self.log = open(self.log_path, "wb")
+        self.proc = subprocess.Popen(cmd, env=env, stdout=self.log, stderr=subprocess.STDOUT,
+                                     stdin=subprocess.DEVNULL, start_new_session=True)
+
+    def tail(self, n: int = 15) -> str:
+        try:
+            with open(self.log_path, "rb") as f:
+                lines = f.read().decode("utf-8", "replace").splitlines()
+        except OSError:
+            return ""
+        return "\n".join("    " + line for line in lines[-n:])
+
+
+def _stop(children: list, timeout_s: float) -> bool:
+    """SIGINT, then SIGTERM, then SIGKILL; returns True if one had to be killed."""
+    killed = False
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+        alive = [c for c in children if c.proc.poll() is None]
+        if not alive:
+            break
+        for c in alive:
+            try:
+                c.proc.send_signal(sig)
+            except ProcessLookupError:
+                pass
+        killed = killed or sig == signal.SIGKILL
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and any(c.proc.poll() is None for c in alive):
+            time.sleep(0.05)
+    for c in children:
+        c.log.close()
+    return killed
+
+
+def _clean_shm() -> None:
+    tool = shutil.which("fastdds") or os.path.join(os.path.dirname(sys.executable), "fastdds")
+    if os.path.exists(tool):
+        subprocess.run([tool, "shm", "clean"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                       timeout=30, check=False)
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return _run(args)
+    except (DispatchError, ConfigError) as exc:
+        emit(f"mrta-dispatcher: error: {exc}", stream=sys.stderr)
+        return 1
+
+
+def _run(args) -> int:
+    from mrta_ros.core.scenario import load_scenario
+
+    cfg_dir = config_dir()
+    own_path = os.path.join(cfg_dir, "dispatcher.yaml")
+    own = read_ros_parameters(own_path) if os.path.isfile(own_path) else {}
+    scenario = os.path.abspath(args.scenario or default_scenario_path())
+    sc = load_scenario(scenario)
+    policy, checkpoint, note = _resolve_policy(args.policy or own.get("policy", "mrtagent"), args.checkpoint)
+    if note:
+        emit(f"mrta-dispatcher: {note}", stream=sys.stderr)
+    rtf = args.rtf if args.rtf is not None else str(own.get("rtf", 1.0))
+    rtf = 0.0 if rtf == "max" else float(rtf)
+    lockstep = bool(args.lockstep)
+    model_config = os.path.abspath(args.model_config) if args.model_config else ""
+    env = _ros_env()
+    log_dir = (os.path.join(args.record, "logs") if args.record
+               else tempfile.mkdtemp(prefix="mrta_dispatch_", dir=env["ROS_LOG_DIR"] if os.path.isdir(env["ROS_LOG_DIR"]) else None))
+    os.makedirs(log_dir, exist_ok=True)
+    os.makedirs(env["ROS_LOG_DIR"], exist_ok=True)
+    b = lambda v: "true" if v else "false"  # noqa: E731
+    common = ["-p", f"model_config:={model_config}"] if model_config else []
+    params = {
+        "fleet_sim": ["-p", f"scenario:={scenario}", "-p", f"lockstep:={b(lockstep)}", "-p", f"rtf:={rtf}"],
+        "task_buffer": ["-p", f"scenario:={scenario}", "-p", f"lockstep:={b(lockstep)}",
+                        "-p", f"expect_requests:={b(args.expect_requests)}"],
+        "planner": ["-p", f"policy:={policy}"] + (["-p", f"checkpoint:={checkpoint}"] if checkpoint else []),
+        "executor": ["-p", f"policy:={policy}"] + (["-p", f"checkpoint:={checkpoint}"] if checkpoint else []),
+    }
+
+    def cmd(name, module):
+        files = os.path.join(cfg_dir, f"{name}.yaml")
+        extra = ["--params-file", files] if os.path.isfile(files) else []
+        return [sys.executable, "-m", module, "--ros-args"] + extra + common + params.get(name, [])
+
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.signals import SignalHandlerOptions
+
+    rclpy.init(args=["mrta-dispatcher"], signal_handler_options=SignalHandlerOptions.NO)
+    node = _Monitor()
+    children: list = []
+    killed = False
+    try:
+        if args.record:
+            os.makedirs(args.record, exist_ok=True)
+            robots = "[" + ",".join(sc.robot_ids) + "]"
+            children.append(Child("recorder", [sys.executable, "-m", "mrta_ros.nodes.recorder", "--ros-args",
+                                               "-p", f"output_dir:={os.path.abspath(args.record)}",
+                                               "-p", f"robot_ids:={robots}"], env, log_dir))
+            node.wait_for(lambda: node.count_subscribers("/mrta/fleet_state") >= 1, children,
+                          float(own.get("recorder_wait_s", 15.0)), what="the recorder to subscribe")
+        for name, module in NODES.items():
+            children.append(Child(name, cmd(name, module), env, log_dir))
+        summary = node.follow(children, n_tasks=sc.n_tasks, timeout_s=args.timeout_s,
+                              startup_s=float(own.get("startup_timeout_s", 60.0)))
+    except KeyboardInterrupt:
+        emit("interrupted: stopping the graph", stream=sys.stderr)
+        killed = _stop(children, float(own.get("stop_timeout_s", 10.0)))
+        if killed:
+            _clean_shm()
+        return 130
+    except (ExternalShutdownException, DispatchError):
+        killed = _stop(children, float(own.get("stop_timeout_s", 10.0)))
+        if killed:
+            _clean_shm()
+        raise
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    killed = _stop(children, float(own.get("stop_timeout_s", 10.0)))
+    if killed:
+        _clean_shm()
+        emit("mrta-dispatcher: a node had to be killed; cleaned Fast DDS shared memory", stream=sys.stderr)
+    if args.summary_file:
+        with open(args.summary_file, "w", encoding="utf-8") as f:
+            json.dump(summary, f, sort_keys=True)
+    row = {k: v for k, v in summary.items() if k not in JSON_DROP}
+    row.setdefault("min_separation", float("nan"))
+    print_table([row], [os.path.basename(scenario)], policy=row.get("policy", policy),
+                motion="lqr_apf" + (" (lockstep)" if lockstep else f" (real time, rtf {rtf or 'max'})"))
+    emit(f"latency request/admission -> commit: p50 {row['latency_p50_ms']:.2f} ms, "
+         f"p99 {row['latency_p99_ms']:.2f} ms; epoch round trip p50 {row.get('epoch_rtt_p50_ms', 0):.2f} ms")
+    if args.json:
+        row = {k: v for k, v in row.items() if not (isinstance(v, float) and v != v)}
+        emit(json.dumps(row, sort_keys=True))
+    return 0
+
+
+def _make_monitor_class():
+    from rclpy.node import Node
+    from std_msgs.msg import String
+
+    from mrta_msgs_py import topics
+    from mrta_msgs_py.convert import metrics_values
+    from mrta_msgs_py.records import WireError, decode
+
+    class Monitor(Node):
+        """Follows the run: summary, metrics (progress), errors."""
+
+        def __init__(self):
+            super().__init__("dispatcher")
+            self.summary = None
+            self.metrics = {}
+            self.errors = []
+            spec = topics.TOPICS
+            self.create_subscription(String, topics.SUMMARY, self._on_summary, spec[topics.SUMMARY].qos)
+            self.create_subscription(String, topics.ERRORS, self._on_error, spec[topics.ERRORS].qos)
+            self.create_subscription(topics.msg_class(spec[topics.METRICS].msg_type), topics.METRICS,
+                                     self._on_metrics, spec[topics.METRICS].qos)
+            self._metrics_values = metrics_values
+            self._decode, self._wire_error = decode, WireError
+
+        def _on_summary(self, msg):
+            try:
+                rec = self._decode("summary", msg.data)
+            except self._wire_error:
+                return
+            if rec.get("final"):
+                self.summary = rec
+
+        def _on_error(self, msg):
+            try:
+                rec = self._decode("error", msg.data)
+            except self._wire_error:
+                return
+            self.errors.append(rec)
+            self.get_logger().warning(f"[{rec['source']}] {rec['reason']}")
+
+        def _on_metrics(self, msg):
+            try:
+                self.metrics = self._metrics_values(msg, "mrta")
+            except KeyError:
+                pass
+
+        def _check(self, children):
+            for c in children:
+                code = c.proc.poll()
+                if code is not None:
+                    raise DispatchError(f"node {c.name} exited with code {code} (log {c.log_path}):\n{c.tail()}")
+
+        def wait_for(self, cond, children, timeout_s, *, what):
+            import rclpy
+
+            deadline = time.monotonic() + timeout_s
+            while not cond():
+                self._check(children)
+                if time.monotonic() > deadline:
+                    self.get_logger().warning(f"gave up waiting for {what} after {timeout_s:.0f} s")
+                    return False
+                rclpy.spin_once(self, timeout_sec=0.05)
+            return True
+
+        def follow(self, children, *, n_tasks, timeout_s, startup_s):
+            import rclpy
+            from tqdm import tqdm
+
+            t0 = time.monotonic()
+            bar = tqdm(total=n_tasks or None, desc="delivered", unit="task", file=sys.stderr, disable=None,
+                       leave=False)
+            try:
+                while self.summary is None:
+                    rclpy.spin_once(self, timeout_sec=0.1)
+                    self._check(children)
+                    elapsed = time.monotonic() - t0
+                    if timeout_s and elapsed > timeout_s:
+                        raise DispatchError(f"the run did not finish within {timeout_s:.0f} s")
+                    if not self.metrics and elapsed > startup_s:
+                        raise DispatchError(f"no metrics from the task_buffer within {startup_s:.0f} s "
+                                            "(is discovery working? ROS_DOMAIN_ID, ROS_AUTOMATIC_DISCOVERY_RANGE)")
+                    m = self.metrics
+                    if m:
+                        if m.get("tasks") and bar.total != m["tasks"]:
+                            bar.total = m["tasks"]
+                        bar.n = int(m.get("delivered", 0))
+                        bar.set_postfix_str(f"cost {m.get('cost', 0.0) / 1e3:.2f}e3, t {m.get('now_s', 0.0):.0f} s",
+                                            refresh=False)
+                        bar.refresh()
+            finally:
+                bar.close()
+            return self.summary
+
+    return Monitor
+
+
+def _Monitor():
+    return _make_monitor_class()()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,81 @@
+"""executor node: at each decision epoch, the robot for the planner's task (the paper's executor).
+
+Caches /mrta/lookahead by epoch; on the planner's half of a /mrta/selection
+(no robot_id) for a cached epoch it asks ``policy.choose_robot(obs, slot)``
+and publishes the complete selection ``{epoch, slot, task_id, robot_id,
+policy}``: the assignment request the task_buffer validates and commits.
+A selection that arrives before its lookahead waits for it.
+
+Parameters: policy, checkpoint, fallback_policy, model_config (as the planner).
+"""
+from __future__ import annotations
+
+from collections import OrderedDict
+
+from rclpy.node import Node
+
+from mrta_msgs_py import topics
+from mrta_ros.core.config import load_model_config
+
+from .common import ErrorReporter, RecordPublisher, declare, load_policy, record_subscription, run_node
+from .remote_fleet import observation_from_lookahead
+
+CACHE_EPOCHS = 16  # lookaheads kept: an epoch is decided within a few messages
+
+
+class ExecutorNode(Node):
+    def __init__(self):
+        super().__init__("executor")
+        self.policy_name = declare(self, "policy", "bfo")
+        checkpoint = declare(self, "checkpoint", "")
+        fallback = declare(self, "fallback_policy", "bfo")
+        self.cfg = load_model_config(declare(self, "model_config", "") or None)
+        self.policy = load_policy(self, self.policy_name, checkpoint, fallback)
+        self.errors = ErrorReporter(self, "executor")
+        self.cache: OrderedDict = OrderedDict()  # epoch -> (record, Observation)
+        self.waiting: dict = {}  # epoch -> planner selection that came before its lookahead
+        # itself (it listens to the topic too) + task_buffer
+        self.selection_pub = RecordPublisher(self, topics.SELECTION, min_subscribers=2)
+        self.la_sub = record_subscription(self, topics.LOOKAHEAD, self.on_lookahead, self.errors)
+        self.sel_sub = record_subscription(self, topics.SELECTION, self.on_selection, self.errors)
+
+    def on_lookahead(self, rec: dict, text: str) -> None:
+        try:
+            obs = observation_from_lookahead(rec, self.cfg)
+        except ValueError as exc:
+            self.errors(f"lookahead epoch {rec['epoch']}: {exc}", text, rec["stamp"])
+            return
+        self.cache[rec["epoch"]] = (rec, obs)
+        while len(self.cache) > CACHE_EPOCHS:
+            self.cache.popitem(last=False)
+        early = self.waiting.pop(rec["epoch"], None)
+        if early is not None:
+            self.on_selection(early, "")
+
+    def on_selection(self, rec: dict, text: str) -> None:
+        if "robot_id" in rec:
+            return  # a complete selection (ours): for the task_buffer
+        cached = self.cache.get(rec["epoch"])
+        if cached is None:
+            self.waiting[rec["epoch"]] = rec
+            for old in [e for e in self.waiting if e < rec["epoch"] - CACHE_EPOCHS]:
+                del self.waiting[old]
+            return
+        la, obs = cached
+        slot = rec["slot"]
+        if slot >= obs.n_slots or not obs.task_mask[slot]:
+            self.errors(f"planner chose LA slot {slot} at epoch {rec['epoch']}, not a valid slot", text,
+                        la["stamp"])
+            return
+        robot = int(self.policy.choose_robot(obs, slot))
+        self.selection_pub.publish({"epoch": rec["epoch"], "slot": slot, "task_id": rec["task_id"],
+                                    "robot_id": la["robots"][robot]["id"],
+                                    "policy": getattr(self.policy, "name", self.policy_name)})
+
+
+def main(argv=None) -> int:
+    return run_node(ExecutorNode, argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,53 @@
+"""planner node: at each decision epoch, the LA task (the paper's planner agent).
+
+Subscribes /mrta/lookahead, rebuilds the exact Observation
+(``remote_fleet.observation_from_lookahead``), asks ``policy.choose_task(obs)``
+and publishes the planner's half of the decision on /mrta/selection:
+``{epoch, slot, task_id, policy}`` (no robot_id; the executor completes it).
+
+Parameters: policy (mrtagent | fifo | bfo | matching), checkpoint ('' = the
+shipped one), fallback_policy (used, and logged, when the policy cannot be
+loaded), model_config ('' = the shipped model.yaml).
+"""
+from __future__ import annotations
+
+from rclpy.node import Node
+
+from mrta_msgs_py import topics
+from mrta_ros.core.config import load_model_config
+
+from .common import ErrorReporter, RecordPublisher, declare, load_policy, record_subscription, run_node
+from .remote_fleet import observation_from_lookahead
+
+
+class PlannerNode(Node):
+    def __init__(self):
+        super().__init__("planner")
+        self.policy_name = declare(self, "policy", "bfo")
+        checkpoint = declare(self, "checkpoint", "")
+        fallback = declare(self, "fallback_policy", "bfo")
+        self.cfg = load_model_config(declare(self, "model_config", "") or None)
+        self.policy = load_policy(self, self.policy_name, checkpoint, fallback)
+        self.errors = ErrorReporter(self, "planner")
+        # executor + task_buffer must hear every selection
+        self.selection_pub = RecordPublisher(self, topics.SELECTION, min_subscribers=2)
+        self.sub = record_subscription(self, topics.LOOKAHEAD, self.on_lookahead, self.errors)
+
+    def on_lookahead(self, rec: dict, text: str) -> None:
+        try:
+            obs = observation_from_lookahead(rec, self.cfg)
+        except ValueError as exc:
+            self.errors(f"lookahead epoch {rec['epoch']}: {exc}", text, rec["stamp"])
+            return
+        slot = int(self.policy.choose_task(obs))
+        task_id = rec["tasks"][int(obs.la_tasks[slot])]["id"]
+        self.selection_pub.publish({"epoch": rec["epoch"], "slot": slot, "task_id": task_id,
+                                    "policy": getattr(self.policy, "name", self.policy_name)})
+
+
+def main(argv=None) -> int:
+    return run_node(PlannerNode, argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

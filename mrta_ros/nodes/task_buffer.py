@@ -1,0 +1,160 @@
+"""task_buffer node: the single owner of task state (buffer, look-ahead, epochs, commits).
+
+Hosts a ``DispatchEnv`` (open-ended) whose fleet is a ``RemoteFleet`` built
+from the fleet_sim's /mrta/fleet_state, and runs ``remote_fleet.BufferSession``,
+the handshake of docs/architecture.md:
+
+- fleet_state (answering what was asked) -> ``env.poll()``: an epoch ->
+  /mrta/lookahead; a time -> (lockstep) /mrta/step_done ``until``; nothing
+  left -> ``finish``; the done state -> /mrta/summary (latched);
+- the executor's complete /mrta/selection -> validated, ``env.commit`` ->
+  /mrta/assignments ``{seq, ...}``; a charging stop -> /mrta/fleet_commands ``charge``;
+- /mrta/task_requests -> schema, finite, on the floor, new id -> accepted
+  (``env.add_task``) or an error record and a ``rejected`` event;
+- task life-cycle events on /mrta/task_events, running figures on /mrta/metrics.
+
+Parameters: scenario (path; '' = requests only, robots taken from the first
+fleet state), model_config ('' = shipped), lockstep, expect_requests,
+idle_advance_s, retry_s, metrics_period_s.
+"""
+from __future__ import annotations
+
+from rclpy.node import Node
+
+from mrta_msgs_py import topics
+from mrta_msgs_py.convert import metrics_array
+from mrta_msgs_py.qos import STATE
+from mrta_msgs_py.records import task_request_tasks
+from mrta_ros.core.config import load_model_config
+from mrta_ros.core.env import DispatchEnv
+from mrta_ros.core.scenario import load_scenario
+
+from .common import (ErrorReporter, RecordPublisher, declare, record_subscription, run_node,
+                     steady_timer, use_sim_time)
+from .remote_fleet import BufferSession, RemoteFleet, scenario_from_fleet_state
+
+_EXPECTS_REPLY = ("lookahead", "assignment", "fleet_command", "step_done")
+
+
+class TaskBufferNode(Node):
+    def __init__(self):
+        super().__init__("task_buffer")
+        use_sim_time(self)
+        self.scenario_path = declare(self, "scenario", "")
+        self.cfg = load_model_config(declare(self, "model_config", "") or None)
+        self.lockstep = declare(self, "lockstep", True)
+        self.expect_requests = declare(self, "expect_requests", False)
+        self.idle_advance_s = declare(self, "idle_advance_s", 1.0)
+        self.retry_s = declare(self, "retry_s", 2.0)
+        metrics_period_s = declare(self, "metrics_period_s", 0.25)
+        self.errors = ErrorReporter(self, "task_buffer")
+        self.pubs = {
+            "lookahead": RecordPublisher(self, topics.LOOKAHEAD, min_subscribers=2),  # planner, executor
+            "assignment": RecordPublisher(self, topics.ASSIGNMENTS, min_subscribers=1),  # fleet_sim
+            "fleet_command": RecordPublisher(self, topics.FLEET_COMMANDS, min_subscribers=1),
+            "step_done": RecordPublisher(self, topics.STEP_DONE, min_subscribers=1),
+            "task_event": RecordPublisher(self, topics.TASK_EVENTS),
+            "summary": RecordPublisher(self, topics.SUMMARY),
+            "error": self.errors.pub,
+        }
+        self.metrics_pub = self.create_publisher(topics.msg_class(topics.TOPICS[topics.METRICS].msg_type),
+                                                 topics.METRICS, STATE)
+        self.session = None
+        self._last_reply = []
+        self._last_reply_wall = 0.0
+        self._pending_tasks = []
+        if self.scenario_path:
+            self._start(load_scenario(self.scenario_path))
+        self.state_sub = record_subscription(self, topics.FLEET_STATE, self.on_fleet_state, self.errors,
+                                             stamp=self._now)
+        self.sel_sub = record_subscription(self, topics.SELECTION, self.on_selection, self.errors,
+                                           stamp=self._now)
+        self.req_sub = record_subscription(self, topics.TASK_REQUESTS, self.on_request, self.errors,
+                                           stamp=self._now)
+        self.kick_timer = steady_timer(self, 0.05, self.on_kick)
+        self.metrics_timer = steady_timer(self, metrics_period_s, self.publish_metrics)
+        self._last_metrics = None
+        self.get_logger().info(f"task_buffer: {'lockstep' if self.lockstep else 'real time'}, scenario "
+                               f"{self.scenario_path or '(requests only)'}")
+
+    # --- setup -----------------------------------------------------------------------
+    def _start(self, scenario) -> None:
+        env = DispatchEnv(scenario, self.cfg, fleet=RemoteFleet, motion="lqr_apf")
+        self.session = BufferSession(env, lockstep=self.lockstep, expect_requests=self.expect_requests,
+                                     idle_advance_s=self.idle_advance_s, wall=self._wall)
+        self._emit(self.session.sync_request())
+
+    def _wall(self) -> float:
+        import time
+
+        return time.perf_counter()
+
+    def _now(self) -> float:
+        return self.session.env.now if self.session is not None else 0.0
+
+    def _emit(self, outputs) -> None:
+        replies = []
+        for kind, rec in outputs:
+            self.pubs[kind].publish(rec)
+            if kind == "error":
+                self.get_logger().warning(f"[task_buffer] {rec['reason']}")
+            elif kind == "summary" and rec.get("final"):
+                self.get_logger().info(f"summary: cost {rec['cost']:.3f}, delivered {rec['delivered']}, "
+                                       f"decisions {rec['decisions']}")
+            if kind in _EXPECTS_REPLY:
+                replies.append((kind, rec))
+        if replies:
+            self._last_reply = replies
+            self._last_reply_wall = self._wall()
+
+    # --- callbacks -------------------------------------------------------------------
+    def on_fleet_state(self, rec: dict, text: str) -> None:
+        if self.session is None:
+            self._start(scenario_from_fleet_state(rec))
+            tasks, self._pending_tasks = self._pending_tasks, []
+            for t, raw in tasks:
+                self._emit(self.session.on_tasks(t, raw))
+        try:
+            self._emit(self.session.on_fleet_state(rec))
+        except ValueError as exc:
+            self.errors(f"fleet_state seq {rec.get('seq')}: {exc}", text[:200], self._now())
+
+    def on_selection(self, rec: dict, text: str) -> None:
+        if self.session is not None:
+            self._emit(self.session.on_selection(rec, text))
+
+    def on_request(self, rec: dict, text: str) -> None:
+        tasks = task_request_tasks(rec, default_arrival_s=max(0.0, self._now()))
+        if self.session is None:
+            self._pending_tasks.append((tasks, text))
+            return
+        self._emit(self.session.on_tasks(tasks, text))
+
+    def on_kick(self) -> None:
+        s = self.session
+        if s is None:
+            return
+        if s.busy:
+            if self._last_reply and self._wall() - self._last_reply_wall > self.retry_s:
+                self.get_logger().info(f"no answer in {self.retry_s} s: repeating {[k for k, _ in self._last_reply]}")
+                self._emit(list(self._last_reply))
+            return
+        if not self.lockstep or s.expect_requests:
+            self._emit(s.idle_kick())
+
+    def publish_metrics(self) -> None:
+        if self.session is None:
+            return
+        values = self.session.metrics()
+        if values == self._last_metrics:
+            return
+        self._last_metrics = values
+        self.metrics_pub.publish(metrics_array(values, max(0.0, self._now()), name="mrta"))
+
+
+def main(argv=None) -> int:
+    return run_node(TaskBufferNode, argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,153 @@
+"""fleet_sim node: the LQR + APF fleet (``sim_node.fleet.SimFleet``) on the ROS graph.
+
+The thin rclpy wrapper around ``mrta_ros.nodes.remote_fleet.SimSession``:
+
+- lockstep: time moves only when the task_buffer asks (/mrta/step_done
+  ``until`` / ``finish`` / neither = send the state); every answer is one
+  /mrta/fleet_state;
+- real time: a wall timer advances the simulation by ``rtf`` x the wall time
+  elapsed (``rtf`` 0 = as fast as possible, in chunks of ``max_chunk_wall_s``),
+  publishing a state at every event (a robot idle or starting a task) and
+  every ``state_period_s`` [s wall];
+- /mrta/assignments and /mrta/fleet_commands ``charge`` are applied once each,
+  in the buffer's seq order, and echoed by a state with ``applied`` = seq.
+
+Also publishes /fleet/poses, /fleet/<id>/odom, /fleet/<id>/battery (at most
+every ``publish_period_s`` of sim time) and /clock (with every state).
+Parameters: scenario (robots and docks; required), model_config, lockstep,
+rtf, state_period_s, publish_period_s, frame_id.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from rclpy.node import Node
+
+from mrta_msgs_py import topics
+from mrta_msgs_py.convert import battery_state, clock, odometry, poses_to_pose_array
+from mrta_ros.core.config import load_model_config
+from mrta_ros.core.scenario import load_scenario
+from mrta_ros.nodes.common import (ErrorReporter, RecordPublisher, declare, record_subscription, run_node,
+                                   steady_timer)
+from mrta_ros.nodes.remote_fleet import SimSession
+
+from .fleet import CHARGING, SimFleet
+
+
+class FleetSimNode(Node):
+    def __init__(self):
+        super().__init__("fleet_sim")
+        path = declare(self, "scenario", "")
+        if not path:
+            raise ValueError("fleet_sim: parameter 'scenario' (robots and docks) is required")
+        self.cfg = load_model_config(declare(self, "model_config", "") or None)
+        self.lockstep = declare(self, "lockstep", True)
+        self.rtf = float(declare(self, "rtf", 1.0))
+        self.state_period_s = float(declare(self, "state_period_s", 0.1))
+        self.publish_period_s = float(declare(self, "publish_period_s", 0.1))
+        self.max_chunk_wall_s = float(declare(self, "max_chunk_wall_s", 0.02))
+        self.frame_id = declare(self, "frame_id", "map")
+        sc = load_scenario(path)
+        self.session = SimSession(SimFleet(sc, self.cfg), sc.robot_ids, sc.task_ids, lockstep=self.lockstep)
+        self.robot_ids = list(sc.robot_ids)
+        self.errors = ErrorReporter(self, "fleet_sim")
+        self.state_pub = RecordPublisher(self, topics.FLEET_STATE, min_subscribers=1)  # task_buffer
+        msg = topics.msg_class
+        spec = topics.TOPICS
+        self.clock_pub = self.create_publisher(msg(spec[topics.CLOCK].msg_type), topics.CLOCK, spec[topics.CLOCK].qos)
+        self.poses_pub = self.create_publisher(msg(spec[topics.POSES].msg_type), topics.POSES, spec[topics.POSES].qos)
+        self.odom_pubs = [self.create_publisher(msg(spec[topics.ODOM_TEMPLATE].msg_type), topics.odom_topic(r),
+                                                spec[topics.ODOM_TEMPLATE].qos) for r in self.robot_ids]
+        self.battery_pubs = [self.create_publisher(msg(spec[topics.BATTERY_TEMPLATE].msg_type),
+                                                   topics.battery_topic(r), spec[topics.BATTERY_TEMPLATE].qos)
+                             for r in self.robot_ids]
+        self._last_pose_t = -np.inf
+        self.subs = [
+            record_subscription(self, topics.STEP_DONE, self.on_step, self.errors, stamp=self._now),
+            record_subscription(self, topics.ASSIGNMENTS, self.on_assignment, self.errors, stamp=self._now),
+            record_subscription(self, topics.FLEET_COMMANDS, self.on_command, self.errors, stamp=self._now),
+        ]
+        self._last_state_wall = 0.0
+        self._last_tick = time.perf_counter()
+        self.started = self.lockstep  # real time: the clock starts with the buffer's first request
+        if not self.lockstep:
+            self.timer = steady_timer(self, min(self.state_period_s, 0.01), self.on_tick)
+        mode = "lockstep" if self.lockstep else f"real time, rtf {self.rtf or 'max'}"
+        self.get_logger().info(f"fleet_sim: {len(self.robot_ids)} robots, {mode}")
+
+    def _now(self) -> float:
+        return self.session.now
+
+    def _publish(self, state) -> None:
+        if state is None:
+            return
+        self.state_pub.publish(state)
+        self._last_state_wall = time.perf_counter()
+        stamp = float(state["stamp"])
+        self.clock_pub.publish(clock(stamp))
+        if stamp - self._last_pose_t >= self.publish_period_s or state.get("done"):
+            self._last_pose_t = stamp
+            self._publish_poses(stamp)
+
+    def _publish_poses(self, stamp: float) -> None:
+        f = self.session.fleet
+        xy = f.positions
+        vel = f.dyn.state[:, 2:4]
+        self.poses_pub.publish(poses_to_pose_array(xy, None, stamp, self.frame_id))
+        charging = f.phase == CHARGING
+        soc = np.clip(f.soc, 0.0, 1.0)
+        for j, rid in enumerate(self.robot_ids):
+            self.odom_pubs[j].publish(odometry(rid, xy[j, 0], xy[j, 1], vel[j, 0], vel[j, 1], stamp, self.frame_id))
+            self.battery_pubs[j].publish(battery_state(soc[j], bool(charging[j]), stamp, rid))
+
+    def _guard(self, fn, rec, text):
+        try:
+            self._publish(fn(rec))
+        except (ValueError, KeyError) as exc:
+            self.errors(f"{type(exc).__name__}: {exc}", text, self._now())
+
+    # --- callbacks -------------------------------------------------------------------
+    def on_step(self, rec: dict, text: str) -> None:
+        if rec["node"] != "task_buffer":
+            return  # other nodes' step_done reports are for the recorder
+        if not self.lockstep and ("until" in rec or rec.get("finish")):
+            self.errors("advance / finish requests are for lockstep mode; sending the state only", text,
+                        self._now())
+            rec = {k: v for k, v in rec.items() if k not in ("until", "finish")}
+        if not self.started:
+            self.started = True
+            self._last_tick = time.perf_counter()
+        self._guard(self.session.on_step, rec, text)
+
+    def on_assignment(self, rec: dict, text: str) -> None:
+        self._guard(self.session.on_assignment, rec, text)
+
+    def on_command(self, rec: dict, text: str) -> None:
+        self._guard(self.session.on_command, rec, text)
+
+    def on_tick(self) -> None:
+        """Real time: advance by rtf x wall time (rtf 0: as much as max_chunk_wall_s allows)."""
+        if not self.started:
+            return
+        now_wall = time.perf_counter()
+        elapsed, self._last_tick = now_wall - self._last_tick, now_wall
+        s = self.session
+        if self.rtf > 0:
+            for state in s.run_for(self.rtf * elapsed):
+                self._publish(state)
+        else:
+            t_end = now_wall + self.max_chunk_wall_s
+            while time.perf_counter() < t_end:
+                for state in s.run_for(20 * s.fleet.dt):
+                    self._publish(state)
+        if time.perf_counter() - self._last_state_wall >= self.state_period_s:
+            self._publish(s.state())
+
+
+def main(argv=None) -> int:
+    return run_node(FleetSimNode, argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
