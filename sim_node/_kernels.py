@@ -32,7 +32,7 @@ import tempfile
 import numpy as np
 
 __all__ = ["NUMBA_OK", "NUMBA_ERROR", "P", "pack_params", "pick_cache_dir", "step_kernel",
-           "find_pairs_kernel"]
+           "find_pairs_kernel", "reached_kernel"]
 
 # indices into the float parameter vector (pack_params)
 P = dict(dt=0, d_min=1, k_rep=2, d_tan=3, k_tan=4, d_yield=5, k_yield=6, margin=7,
@@ -658,6 +658,18 @@ def _find_pairs_entry(p, radius, R, pI, pJ, pnh, pd, contacts, grid):
     return m, dmin, new, keys
 
 
+def _reached(state, goals, reach_tol2, reach_speed2):
+    """(N,) bool: |p - goal|^2 <= reach_tol^2 and |v|^2 < reach_speed^2 (FleetDynamics.reached)."""
+    n = state.shape[0]
+    out = np.empty(n, dtype=np.bool_)
+    for i in range(n):
+        e0 = state[i, 0] - goals[i, 0]
+        e1 = state[i, 1] - goals[i, 1]
+        out[i] = (e0 * e0 + e1 * e1 <= reach_tol2
+                  and state[i, 2] * state[i, 2] + state[i, 3] * state[i, 3] < reach_speed2)
+    return out
+
+
 # compile: helpers first so the entry points call the compiled versions
 _emit = _jit(_emit)
 _find_pairs = _jit(_find_pairs)
@@ -665,3 +677,4 @@ _record_contacts = _jit(_record_contacts)
 _safety_filter = _jit(_safety_filter)
 step_kernel = _jit(_step)
 find_pairs_kernel = _jit(_find_pairs_entry)
+reached_kernel = _jit(_reached)

@@ -399,6 +399,7 @@ class FleetDynamics:
                 [self.v_max_mps, self.a_max_mps2, self.radius_m, self._brake_mps2, kp, kv,
                  self._stall_time_s, self._a2, self._v2], axis=1).reshape(n, 9))
             self._prm_vec = _kernels.pack_params(prm, self.interaction_radius_m)
+            self._reach2 = (prm.reach_tol_m ** 2, prm.reach_speed_mps ** 2)
             # the kernel's own neighbour search: all pairs up to neighbour_search_above
             # robots, a cell list above (same pairs, same order); buffers grow on demand
             self._grid = self._use_kdtree
@@ -488,6 +489,8 @@ class FleetDynamics:
     # ------------------------------------------------------------------ queries
     def reached(self) -> np.ndarray:
         """(N,) bool: |p - goal| <= reach_tol_m and |v| < reach_speed_mps."""
+        if self.backend == "numba":
+            return _kernels.reached_kernel(self.state, self.goals, *self._reach2)
         prm = self.params
         e = self.state[:, :2] - self.goals
         v = self.state[:, 2:]

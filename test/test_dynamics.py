@@ -353,6 +353,7 @@ def assert_same(a, b, tol=1e-9, where=""):
         else:
             np.testing.assert_allclose(x, y, rtol=0, atol=tol, err_msg=f"{name} {where}")
     assert (a.collisions, a.stalls, a.steps) == (b.collisions, b.stalls, b.steps), where
+    np.testing.assert_array_equal(a.reached(), b.reached(), err_msg=f"reached {where}")
     assert a.min_separation_m == pytest.approx(b.min_separation_m, abs=tol), where
 
 
