@@ -20,9 +20,6 @@ from scipy.optimize import linear_sum_assignment
 
 from .env import Observation
 
-INFEASIBLE = 1e18
-
-
 class Policy(Protocol):
     name: str
 
@@ -70,8 +67,10 @@ class MatchingPolicy:
     """Minimum-cost LA-task / robot assignment (Hungarian), committing its cheapest pair.
 
     Cost of a pair = TRTO + alpha * TTGT, the paper's per-task cost. Rows are the
-    valid LA slots, columns the robots; infeasible pairs cost INFEASIBLE and are
-    never committed. Ties: earlier LA slot, then lower robot index.
+    valid LA slots, columns the robots feasible for one of them; infeasible pairs
+    cost more than all feasible ones together and are never committed. Of the
+    matched pairs, the one with the earliest pick-up is committed (docs/model.md).
+    Ties: earlier LA slot, then lower robot index.
     """
 
     name = "matching"
@@ -84,12 +83,19 @@ class MatchingPolicy:
         if self._cache is not None and self._cache[0] is obs:
             return self._cache[1]
         rows = np.flatnonzero(obs.task_mask)
-        cost = obs.trto_m[rows] + obs.alpha * obs.ttgt_s[rows]
-        cost = np.where(obs.elig[rows], cost, INFEASIBLE)
-        r, c = linear_sum_assignment(cost)
-        ok = cost[r, c] < INFEASIBLE
-        r, c = r[ok], c[ok]
-        key = obs.pickup_at[rows[r], c] if self.commit_rule == "earliest" else cost[r, c]
+        cols = np.flatnonzero(obs.elig[rows].any(axis=0))
+        feasible = obs.elig[np.ix_(rows, cols)]
+        cost = obs.trto_m[np.ix_(rows, cols)] + obs.alpha * obs.ttgt_s[np.ix_(rows, cols)]
+        # Infeasible pairs cost more than every feasible pair together, so a matching uses
+        # one only when it must (and those are dropped); a moderate big-M keeps float
+        # precision (1e18 would swamp the real costs and make ties order-dependent).
+        big = float(np.abs(cost[feasible]).sum()) + 1.0
+        cost = np.where(feasible, cost, big)
+        r, cl = linear_sum_assignment(cost)
+        ok = feasible[r, cl]
+        r, cl = r[ok], cl[ok]
+        c = cols[cl]
+        key = obs.pickup_at[rows[r], c] if self.commit_rule == "earliest" else cost[r, cl]
         best = np.lexsort((c, rows[r], key))[0]
         choice = {int(rows[r[best]]): int(c[best])}
         for ri, ci in zip(r, c):
