@@ -164,6 +164,22 @@ def cmd_plot(args) -> int:
     return 0
 
 
+# --- tables --------------------------------------------------------------------------
+def cmd_tables(args) -> int:
+    from tqdm import tqdm
+
+    from .core.tables import make_tables
+
+    bar = tqdm(desc="episodes", unit="ep", file=sys.stderr, disable=None)
+    text = make_tables(cfg=load_model_config(args.model_config), motion=args.motion, quick=args.quick,
+                       progress=lambda n: bar.update(n - bar.n))
+    bar.close()
+    with open(args.output, "w", encoding="utf-8") as f:
+        f.write(text)
+    emit(f"wrote {args.output}", stream=sys.stderr)
+    return 0
+
+
 # --- run -----------------------------------------------------------------------------
 def cmd_run(args) -> int:
     """The main job. Offline evaluation of the default scenario until the ROS graph is used."""
@@ -228,6 +244,13 @@ def build_parser() -> argparse.ArgumentParser:
                     help="time window [s] of the trajectories to draw")
     pl.add_argument("-o", "--output", required=True)
     pl.set_defaults(func=cmd_plot)
+
+    tb = sub.add_parser("tables", help="re-run the paper's experiments into a markdown file")
+    tb.add_argument("-o", "--output", required=True, help="markdown file (e.g. docs/results.md)")
+    tb.add_argument("--motion", choices=["kinematic", "lqr_apf"], default="kinematic")
+    tb.add_argument("--quick", action="store_true", help="2 datasets per table, no paper columns")
+    tb.add_argument("--model-config", default=None)
+    tb.set_defaults(func=cmd_tables)
 
     if importlib.util.find_spec("mrta_ros.rl_commands") is not None:
         from . import rl_commands
