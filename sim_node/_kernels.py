@@ -149,9 +149,10 @@ def _find_pairs(p, radius, R, pI, pJ, pnh, pd, grid):
 
     grid=False: double loop over all N(N-1)/2 pairs. grid=True: uniform cell list with cell
     side R (1 + 1e-6) (so a pair closer than R lies in the same or an adjacent cell despite
-    rounding); cells are keys cx * W + cy + 1 sorted once, each robot scans its 3 x 3 cells
-    by binary search, and its partners j > i are sorted, so the output is the same list in
-    the same order as the double loop, O(N log N).
+    rounding): robots are sorted by cell key cx * W + cy + 1, the occupied cells go into an
+    open-addressing hash table, each cell's 3 x 3 neighbourhood is looked up once, every
+    robot scans those cells and keeps its partners j > i in increasing j, so the output is
+    the same list in the same order as the double loop; O(N log N) for the sort, O(N) else.
 
     Writes I, J, n_hat = (p_j - p_i) / max(d, 1e-12), d into the buffers (as many as fit)
     and returns (npairs found, min d (inf if none), pairs with d < r_i + r_j). npairs larger
@@ -192,32 +193,70 @@ def _find_pairs(p, radius, R, pI, pJ, pnh, pd, grid):
     for i in range(n):
         keys[i] = (np.int64((p[i, 0] - xmin) / cell) * W
                    + np.int64((p[i, 1] - ymin) / cell) + 1)
+    # robots sorted by cell; run-length -> cells (key, first slot); cell of every robot
     order = np.argsort(keys)
-    sk = keys[order]
+    ckey = np.empty(n, dtype=np.int64)
+    cstart = np.empty(n + 1, dtype=np.int64)
+    cell_of = np.empty(n, dtype=np.int64)
+    nc = 0
+    for t in range(n):
+        k = keys[order[t]]
+        if t == 0 or k != ckey[nc - 1]:
+            ckey[nc] = k
+            cstart[nc] = t
+            nc += 1
+        cell_of[order[t]] = nc - 1
+    cstart[nc] = n
+    # open-addressing hash of the occupied cells, then each cell's 3 x 3 neighbourhood
+    H = 1
+    while H < 2 * nc:
+        H <<= 1
+    mask = H - 1
+    table = np.full(H, -1, dtype=np.int64)
+    for c in range(nc):
+        h = (ckey[c] * 2654435761) & mask
+        while table[h] != -1:
+            h = (h + 1) & mask
+        table[h] = c
+    nbr = np.full((nc, 9), -1, dtype=np.int64)
+    for c in range(nc):
+        q = 0
+        for ox in range(-1, 2):
+            for oy in range(-1, 2):
+                kk = ckey[c] + ox * W + oy
+                h = (kk * 2654435761) & mask
+                while table[h] != -1:
+                    if ckey[table[h]] == kk:
+                        nbr[c, q] = table[h]
+                        break
+                    h = (h + 1) & mask
+                q += 1
     cand = np.empty(n, dtype=np.int64)
     for i in range(n):
         xi = p[i, 0]
         yi = p[i, 1]
+        ci = cell_of[i]
         c = 0
-        for ox in range(-1, 2):
-            for oy in range(-1, 2):
-                kk = keys[i] + ox * W + oy
-                t = np.searchsorted(sk, kk)
-                while t < n and sk[t] == kk:
-                    j = order[t]
-                    t += 1
-                    if j <= i:
-                        continue
-                    dx = p[j, 0] - xi
-                    dy = p[j, 1] - yi
-                    if dx * dx + dy * dy < R2:
-                        cand[c] = j
-                        c += 1
-        if c == 0:
-            continue
-        cs = np.sort(cand[:c])
+        for q in range(9):
+            cc = nbr[ci, q]
+            if cc < 0:
+                continue
+            for t in range(cstart[cc], cstart[cc + 1]):
+                j = order[t]
+                if j <= i:
+                    continue
+                dx = p[j, 0] - xi
+                dy = p[j, 1] - yi
+                if dx * dx + dy * dy < R2:
+                    cand[c] = j          # insertion sort: partners in increasing j
+                    s = c
+                    while s > 0 and cand[s - 1] > j:
+                        cand[s] = cand[s - 1]
+                        s -= 1
+                    cand[s] = j
+                    c += 1
         for t in range(c):
-            j = cs[t]
+            j = cand[t]
             d = _emit(p, i, j, m, pI, pJ, pnh, pd)
             if d < dmin:
                 dmin = d
