@@ -512,3 +512,33 @@ def test_backends_agree_property(seed, n, side, kd):
         f.set_goals(np.arange(n), goals)
     fz = int(rng.integers(0, n))
     run_twin(fleets, 200, events={40: lambda f: f.set_frozen(fz, True)})
+
+
+@needs_numba
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), n=st.integers(0, 150),
+       side=st.sampled_from([1.0, 30.0, 300.0, 1e5]), R=st.floats(0.5, 12.0),
+       lattice=st.booleans())
+def test_kernel_cell_list_equals_all_pairs(seed, n, side, R, lattice):
+    """The kernel's cell list returns exactly the double loop's pairs, in the same order,
+    also for points on cell boundaries (lattice: coordinates at multiples of R)."""
+    rng = np.random.default_rng(seed)
+    p = rng.uniform(-side, side, size=(n, 2))
+    if lattice:
+        p = np.round(p / R) * R + rng.choice([0.0, 1e-12, -1e-12], size=(n, 2))
+    radius = np.full(n, 0.25)
+    out = []
+    for grid in (False, True):
+        m = max(1, n * (n - 1) // 2)
+        bufs = (np.zeros(m, np.intp), np.zeros(m, np.intp), np.zeros((m, 2)), np.zeros(m))
+        k, dmin, touch = _kernels._find_pairs(p, radius, R, *bufs, grid)
+        out.append((k, dmin, touch) + tuple(b[:k] for b in bufs))
+    assert out[0][:3] == out[1][:3]
+    for a, b in zip(out[0][3:], out[1][3:]):
+        np.testing.assert_array_equal(a, b)
+    if n >= 2:                                   # and the double loop is the brute force
+        I, J = np.triu_indices(n, k=1)
+        dv = p[J] - p[I]
+        close = dv[:, 0] * dv[:, 0] + dv[:, 1] * dv[:, 1] < R * R
+        np.testing.assert_array_equal(out[0][3], I[close])
+        np.testing.assert_array_equal(out[0][4], J[close])
