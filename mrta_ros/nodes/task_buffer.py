@@ -61,7 +61,7 @@ class TaskBufferNode(Node):
                                                  topics.METRICS, STATE)
         self.session = None
         self._last_reply = []
-        self._last_reply_wall = 0.0
+        self._last_reply_wall = -1e9
         self._pending_tasks = []
         if self.scenario_path:
             self._start(load_scenario(self.scenario_path))
@@ -132,7 +132,10 @@ class TaskBufferNode(Node):
 
     def on_kick(self) -> None:
         s = self.session
-        if s is None:
+        if s is None:  # requests only: the world comes with the first fleet state, so ask for one
+            if self._wall() - self._last_reply_wall > self.retry_s:
+                self._last_reply_wall = self._wall()
+                self.pubs["step_done"].publish({"stamp": 0.0, "node": "task_buffer", "epoch": 0})
             return
         if s.busy:
             if self._last_reply and self._wall() - self._last_reply_wall > self.retry_s:

@@ -1,0 +1,175 @@
+"""Integration: the real node processes over real DDS on localhost (no mocks of rclpy).
+
+(a) lockstep: the graph's assignments and cost equal run_episode(..., motion="lqr_apf");
+(b) a task request from outside is accepted, assigned and delivered; a malformed one
+    yields an error record and changes nothing;
+(c) ament_index finds the package share directory, config and executables;
+(d) the dispatcher's --json last line has the documented keys.
+
+Each test uses its own ROS_DOMAIN_ID (21..29). Run against the installed package
+(``make setup``, then from test/).
+"""
+import json
+import os
+import subprocess
+import sys
+import time
+
+import pytest
+
+from mrta_ros.core.config import load_model_config
+from mrta_ros.core.evaluate import SUMMARY_KEYS, run_episode
+from mrta_ros.core.policies import make_policy
+from mrta_ros.core.scenario import generate_scenario, load_scenario, scenario_from_dict
+
+pytestmark = pytest.mark.ros
+
+PY = sys.executable
+
+
+def ros_env(domain: int) -> dict:
+    env = dict(os.environ)
+    env["ROS_DOMAIN_ID"] = str(domain)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env.setdefault("ROS_LOG_DIR", os.path.join(os.environ.get("TMPDIR", "/tmp"), "mrta_ros_test_logs"))
+    return env
+
+
+@pytest.fixture(scope="module")
+def small_scenario(tmp_path_factory):
+    path = tmp_path_factory.mktemp("graph") / "s30.json"
+    generate_scenario(dist="gaussian", n_tasks=30, n_robots=4, seed=7).save(str(path))
+    return str(path)
+
+
+def _mrtagent_available() -> bool:
+    try:
+        make_policy("mrtagent")
+        return True
+    except Exception:  # noqa: BLE001 - no torch or no checkpoint: skip that case
+        return False
+
+
+def run_dispatcher(tmp_path, scenario, policy, domain, *extra):
+    summary_file = tmp_path / f"summary_{policy}.json"
+    proc = subprocess.run([PY, "-m", "mrta_ros.nodes.dispatcher", "--scenario", scenario, "--policy", policy,
+                           "--lockstep", "--json", "--summary-file", str(summary_file), "--timeout-s", "100",
+                           *extra],
+                          env=ros_env(domain), capture_output=True, text=True, timeout=150)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    last = json.loads(proc.stdout.strip().splitlines()[-1])
+    return last, json.loads(summary_file.read_text())
+
+
+@pytest.mark.parametrize("policy,domain", [("fifo", 21), ("bfo", 22), ("mrtagent", 23)])
+def test_lockstep_graph_equals_offline(tmp_path, small_scenario, policy, domain):
+    if policy == "mrtagent" and not _mrtagent_available():
+        pytest.skip("no loadable mrtagent checkpoint shipped")
+    offline = run_episode(load_scenario(small_scenario), make_policy(policy), load_model_config(),
+                          motion="lqr_apf")
+    last, full = run_dispatcher(tmp_path, small_scenario, policy, domain)
+    assert [tuple(a) for a in full["assignments"]] == [tuple(a) for a in offline["assignments"]]
+    for key in ("cost", "trto", "ttgt", "delivered", "makespan", "charges", "distance", "wait_mean",
+                "collisions"):
+        assert full[key] == offline[key], key
+    assert last["cost"] == offline["cost"] and last["policy"] == offline["policy"]
+    # (d) the --json line: every key of `mrta evaluate --json`, plus the latencies
+    expected = set(offline) - {"assignments"} | {"latency_p50_ms", "latency_p99_ms"}
+    assert expected <= set(last), sorted(expected - set(last))
+    assert set(SUMMARY_KEYS) <= set(last)
+    assert last["latency_p99_ms"] >= last["latency_p50_ms"] > 0
+
+
+def test_external_task_request_is_served_and_bad_ones_change_nothing(tmp_path):
+    import rclpy
+    from std_msgs.msg import String
+
+    from mrta_msgs_py import topics
+    from mrta_msgs_py.records import decode
+
+    domain = 24
+    doc = {"floor": [20, 20], "robots": [{"id": "r0", "x": 2.0, "y": 2.0, "soc": 1.0},
+                                         {"id": "r1", "x": 15.0, "y": 15.0, "soc": 1.0}],
+           "docks": [{"id": "d0", "x": 0.0, "y": 0.0}], "tasks": []}
+    scenario_from_dict(doc)
+    world = tmp_path / "world.json"
+    world.write_text(json.dumps(doc))
+    env = ros_env(domain)
+    procs = []
+    nodes = [("sim_node.node", ["-p", f"scenario:={world}", "-p", "lockstep:=true"]),
+             ("mrta_ros.nodes.task_buffer", ["-p", "scenario:=''", "-p", "lockstep:=true",
+                                             "-p", "expect_requests:=true"]),
+             ("mrta_ros.nodes.planner", ["-p", "policy:=bfo"]),
+             ("mrta_ros.nodes.executor", ["-p", "policy:=bfo"])]
+    logs = []
+    for module, params in nodes:
+        log = open(tmp_path / f"{module}.log", "wb")
+        logs.append(log)
+        procs.append(subprocess.Popen([PY, "-m", module, "--ros-args", *params], env=env, stdout=log,
+                                      stderr=subprocess.STDOUT))
+    rclpy.init(domain_id=domain)
+    node = rclpy.create_node("test_client")
+    events, errors = [], []
+    spec = topics.TOPICS
+    node.create_subscription(String, topics.TASK_EVENTS, lambda m: events.append(decode("task_event", m.data)),
+                             spec[topics.TASK_EVENTS].qos)
+    node.create_subscription(String, topics.ERRORS, lambda m: errors.append(decode("error", m.data)),
+                             spec[topics.ERRORS].qos)
+    pub = node.create_publisher(String, topics.TASK_REQUESTS, spec[topics.TASK_REQUESTS].qos)
+
+    def spin_until(cond, timeout_s):
+        deadline = time.monotonic() + timeout_s
+        while not cond() and time.monotonic() < deadline:
+            rclpy.spin_once(node, timeout_sec=0.05)
+            for p in procs:
+                assert p.poll() is None, f"a node died: {p.args}"
+        return cond()
+
+    try:
+        assert spin_until(lambda: pub.get_subscription_count() >= 1 and
+                          node.count_publishers(topics.TASK_EVENTS) >= 1, 60), "task_buffer never subscribed"
+        spin_until(lambda: False, 1.0)  # let the buffer finish its first handshake
+        pub.publish(String(data='{"id": "bad", "origin": [1, 2]}'))  # no destination
+        pub.publish(String(data='{"id": "far", "origin": [1, 2], "destination": [300, 4]}'))  # off the floor
+        pub.publish(String(data='{"id": "good", "origin": [5.0, 5.0], "destination": [12.0, 9.0]}'))
+        delivered = lambda: any(e["task_id"] == "good" and e["event"] == "delivered" for e in events)  # noqa: E731
+        assert spin_until(delivered, 60), [e["event"] for e in events]
+        seen = [e["event"] for e in events if e["task_id"] == "good"]
+        for step in ("accepted", "lookahead", "assigned", "started", "picked_up", "delivered"):
+            assert step in seen, seen
+        assert any("destination" in e["reason"] for e in errors), errors
+        assert any("off the floor" in e["reason"] for e in errors), errors
+        assert any(e["task_id"] == "far" and e["event"] == "rejected" for e in events)
+        assert not any(e["task_id"] in ("bad", "far") and e["event"] in ("accepted", "assigned") for e in events)
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+        for p in procs:
+            p.send_signal(2)
+        for p in procs:
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        for log in logs:
+            log.close()
+
+
+def test_ament_index_finds_share_config_and_executables():
+    from ament_index_python.packages import get_package_prefix, get_package_share_directory
+
+    prefix = sys.prefix
+    env_path = os.environ.get("AMENT_PREFIX_PATH", "")
+    os.environ["AMENT_PREFIX_PATH"] = prefix + (os.pathsep + env_path if env_path else "")
+    try:
+        share = get_package_share_directory("mrta_ros")
+        assert os.path.isfile(os.path.join(share, "package.xml"))
+        for name in ("model.yaml", "task_buffer.yaml", "planner.yaml", "executor.yaml", "fleet_sim.yaml",
+                     "dispatcher.yaml"):
+            assert os.path.isfile(os.path.join(share, "config", name)), name
+        lib = os.path.join(get_package_prefix("mrta_ros"), "lib", "mrta_ros")
+        for exe in ("dispatcher", "task_buffer", "planner", "executor", "recorder", "fleet_sim"):
+            path = os.path.join(lib, exe)
+            assert os.path.isfile(path) and os.access(path, os.X_OK), path
+    finally:
+        os.environ["AMENT_PREFIX_PATH"] = env_path
