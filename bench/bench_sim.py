@@ -16,7 +16,11 @@ search runs inside the kernel for N <= neighbour_search_above (64), so "search" 
 measured above that (cKDTree).
 
     OMP_NUM_THREADS=1 python bench/bench_sim.py [--sim-s 60] [--sizes 10 30 100 1000]
-                                                [--backend numpy numba]
+                                                [--backend numpy numba] [--episode 505]
+
+--episode T additionally runs one whole T-task dispatch episode (uniform scenario, seed 21,
+10 robots, BFO policy, motion "lqr_apf": SimFleet + FleetDynamics + policy, all-in) per
+back end, each in a subprocess (MRTA_NO_NUMBA=1 for numpy), after a 5-task warm-up.
 """
 from __future__ import annotations
 
@@ -82,6 +86,44 @@ def run(n, sim_s, seed, *, sparse=False, backend="numpy"):
                 max_speed=fleet.max_speed_mps, max_accel=fleet.max_accel_mps2)
 
 
+_EPISODE = """
+import sys, time
+from mrta_ros.core.evaluate import run_episode
+from mrta_ros.core.policies import BFOPolicy
+from mrta_ros.core.scenario import generate_scenario
+import sim_node.dynamics as D
+acc = [0.0, 0]
+orig = D.FleetDynamics.step
+def timed(self):
+    t0 = time.perf_counter(); orig(self); acc[0] += time.perf_counter() - t0; acc[1] += 1
+D.FleetDynamics.step = timed
+run_episode(generate_scenario(dist="uniform", n_tasks=5, n_robots=10, seed=1), BFOPolicy(),
+            motion="lqr_apf")
+acc[0], acc[1] = 0.0, 0
+sc = generate_scenario(dist="uniform", n_tasks=int(sys.argv[1]), n_robots=10, seed=21)
+t0 = time.perf_counter()
+r = run_episode(sc, BFOPolicy(), motion="lqr_apf")
+wall = time.perf_counter() - t0
+print(wall, acc[1], acc[0], r["delivered"], r["collisions"])
+"""
+
+
+def run_episode_subprocess(n_tasks, backend):
+    """(wall s, steps, s inside FleetDynamics.step, delivered, collisions) of one episode."""
+    import subprocess
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = dict(os.environ, PYTHONPATH=root + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    if backend == "numpy":
+        env["MRTA_NO_NUMBA"] = "1"
+    else:
+        env.pop("MRTA_NO_NUMBA", None)
+    out = subprocess.run([sys.executable, "-c", _EPISODE, str(n_tasks)], env=env, check=True,
+                         capture_output=True, text=True).stdout.split()
+    wall, steps, dyn, delivered, coll = (float(out[0]), int(out[1]), float(out[2]),
+                                         int(out[3]), int(out[4]))
+    return wall, steps, dyn, delivered, coll
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--sim-s", type=float, default=60.0, help="simulated seconds per size")
@@ -89,6 +131,8 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--backend", nargs="+", choices=["numpy", "numba"],
                     default=["numpy", "numba"], help="back ends to measure (same run)")
+    ap.add_argument("--episode", type=int, default=0, metavar="T",
+                    help="also time one whole T-task episode at 10 robots per back end")
     a = ap.parse_args(argv)
     if "numba" in a.backend:        # compile / load the kernel cache outside the timing
         for kd in (False, True):
@@ -117,6 +161,19 @@ def main(argv=None):
               f"{r['us_per_step']:>8.0f} {100 * r['search_share']:>6.1f}% {r['delivered']:>6d} "
               f"{r['collisions']:>5d} {r['min_sep']:>9.3f} {r['max_speed']:>6.3f} "
               f"{r['max_accel']:>6.3f}")
+    if a.episode:
+        print(f"\nwhole episode: {a.episode} tasks, 10 robots, BFO, lqr_apf (all-in wall time)")
+        print(f"{'backend':>7} {'wall s':>7} {'steps':>6} {'sim s':>7} {'RTF':>6} "
+              f"{'x ' + a.backend[0]:>8} {'dyn us/step':>11} {'rest us/step':>12} "
+              f"{'delivered':>9} {'coll':>5}")
+        ref = None
+        for be in a.backend:
+            wall, steps, dyn, dlv, coll = run_episode_subprocess(a.episode, be)
+            sim = steps * DynamicsParams().dt_s
+            ref = sim / wall if ref is None else ref
+            print(f"{be:>7} {wall:>7.2f} {steps:>6d} {sim:>7.0f} {sim / wall:>6.0f} "
+                  f"{sim / wall / ref:>8.2f} {1e6 * dyn / steps:>11.1f} "
+                  f"{1e6 * (wall - dyn) / steps:>12.1f} {dlv:>9d} {coll:>5d}")
 
 
 if __name__ == "__main__":
