@@ -51,6 +51,11 @@ Local minima (why every goal is reached); details and tuning in docs/simulator.m
 Safety figures (min separation, collisions per contact, peak speed and acceleration,
 distance driven) are measured on the integrated positions after every step; the collision
 count is the physics' own, nothing is suppressed.
+
+Back ends: this module's vectorised numpy code is the reference; by default each step runs
+instead as one compiled numba kernel (sim_node/_kernels.py) that evaluates the same
+expressions in the same order (bit-identical in the tests). MRTA_NO_NUMBA=1, a missing
+numba or FleetDynamics(..., backend="numpy") selects the reference.
 """
 from __future__ import annotations
 
