@@ -1,0 +1,199 @@
+"""Request -> assignment latency over DDS, and sustained assignments per hour, in real-time mode.
+
+    python bench/bench_ros_latency.py [--robots 10 100] [--requests 200] [--burst 400] [--rtf 50]
+
+For each fleet size: fleet_sim (real time, rtf), task_buffer (requests only,
+expect_requests), planner and executor (bfo) run as processes on a private
+ROS_DOMAIN_ID; this script publishes task requests on /mrta/task_requests and
+listens to /mrta/task_events.
+
+- latency: one request at a time, each after the previous task is delivered
+  (so a robot is idle and the request opens an epoch at once): wall time
+  from publish to the buffer's ``assigned`` event (p50 / p99) -- request ->
+  task_buffer -> lookahead -> planner -> executor -> commit -> event, five
+  DDS hops;
+- throughput: ``--burst`` short tasks (origin to destination < 1.5 m) at
+  once, assignments per hour of wall time until all are assigned. An epoch
+  needs an idle robot (the paper's Algorithm 1), so this also counts the
+  fleet's service time at rtf x real time; short tasks keep that small.
+
+Baseline, measured in the same run: the same decision in one process
+(``BufferSession`` + the wire codec + policy, no DDS); the table prints the
+DDS latency as a ratio to it. Targets: p99 < 10 ms, >= 100 000 assignments/hour.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, REPO)
+
+
+def world(n_robots: int, path: str) -> dict:
+    side = int(np.ceil(np.sqrt(n_robots)))
+    grid = [(3.0 + 58.0 * (i % side) / max(side - 1, 1), 3.0 + 58.0 * (i // side) / max(side - 1, 1))
+            for i in range(n_robots)]  # apart, so no two start overlapping
+    doc = {"floor": [64.0, 64.0],
+           "robots": [{"id": f"r{i}", "x": x, "y": y, "soc": 1.0} for i, (x, y) in enumerate(grid)],
+           "docks": [{"id": f"d{k}", "x": x, "y": 0.0} for k, x in enumerate((8.0, 24.0, 40.0, 56.0))],
+           "tasks": []}
+    with open(path, "w") as f:
+        json.dump(doc, f)
+    return doc
+
+
+def in_process_baseline(n_robots: int, n: int = 200) -> np.ndarray:
+    """Per decision [s]: BufferSession.on_tasks -> lookahead codec -> policy -> on_selection."""
+    from mrta_msgs_py.records import decode, encode
+    from mrta_ros.core.config import ModelConfig
+    from mrta_ros.core.env import DispatchEnv
+    from mrta_ros.core.policies import make_policy
+    from mrta_ros.core.scenario import scenario_from_dict
+    from mrta_ros.nodes.remote_fleet import BufferSession, RemoteFleet, observation_from_lookahead
+
+    tmp = tempfile.mktemp(suffix=".json")
+    doc = world(n_robots, tmp)
+    env = DispatchEnv(scenario_from_dict(doc), ModelConfig(), fleet=RemoteFleet)
+    buf = BufferSession(env, lockstep=False, expect_requests=True)
+    buf.waiting_state = False
+    pol = make_policy("bfo")
+    rng = np.random.default_rng(1)
+    out = []
+    for i in range(n):
+        t0 = time.perf_counter()
+        o, d = rng.uniform(1, 63, 2).tolist(), rng.uniform(1, 63, 2).tolist()
+        res = buf.on_tasks([{"id": f"b{i}", "origin": o, "destination": d, "arrival": 0.0}])
+        la = [r for k, r in res if k == "lookahead"][0]
+        la = decode("lookahead", encode("lookahead", la))
+        obs = observation_from_lookahead(la, env.cfg)
+        slot = pol.choose_task(obs)
+        sel = decode("selection", encode("selection", {"epoch": la["epoch"], "slot": slot, "task_id": la["tasks"][slot]["id"],
+                                                        "policy": "bfo"}))
+        robot = pol.choose_robot(obs, slot)
+        sel = decode("selection", encode("selection", dict(sel, robot_id=la["robots"][robot]["id"])))
+        buf.on_selection(sel)
+        out.append(time.perf_counter() - t0)
+        buf.waiting_state = False  # no fleet: pretend the echo came back unchanged
+        env.fleet._idle[:] = True
+        env.fleet.n_pending[:] = 0
+    return np.array(out)
+
+
+def run_graph(n_robots: int, *, requests: int, burst: int, rtf: float, domain: int) -> dict:
+    import rclpy
+    from std_msgs.msg import String
+
+    from mrta_msgs_py import topics
+    from mrta_msgs_py.records import decode
+
+    tmpdir = tempfile.mkdtemp(prefix="bench_ros_")
+    path = os.path.join(tmpdir, "world.json")
+    world(n_robots, path)
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               PYTHONPATH=REPO + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env.setdefault("ROS_LOG_DIR", os.path.join(tmpdir, "log"))
+    specs = [("sim_node.node", ["-p", f"scenario:={path}", "-p", "lockstep:=false", "-p", f"rtf:={rtf}"]),
+             ("mrta_ros.nodes.task_buffer", ["-p", "scenario:=''", "-p", "lockstep:=false",
+                                             "-p", "expect_requests:=true"]),
+             ("mrta_ros.nodes.planner", ["-p", "policy:=bfo"]), ("mrta_ros.nodes.executor", ["-p", "policy:=bfo"])]
+    procs = [subprocess.Popen([sys.executable, "-m", m, "--ros-args", *p], env=env,
+                              stdout=subprocess.DEVNULL, stderr=open(os.path.join(tmpdir, m + ".log"), "wb"))
+             for m, p in specs]
+    rclpy.init(domain_id=domain)
+    node = rclpy.create_node("bench_client")
+    assigned: dict = {}
+    delivered: set = set()
+    spec = topics.TOPICS
+
+    def on_event(msg):
+        rec = decode("task_event", msg.data)
+        if rec["event"] == "assigned":
+            assigned.setdefault(rec["task_id"], time.perf_counter())
+        elif rec["event"] == "delivered":
+            delivered.add(rec["task_id"])
+
+    node.create_subscription(String, topics.TASK_EVENTS, on_event, spec[topics.TASK_EVENTS].qos)
+    pub = node.create_publisher(String, topics.TASK_REQUESTS, spec[topics.TASK_REQUESTS].qos)
+    rng = np.random.default_rng(2)
+
+    def request(tid, short=False):
+        o = rng.uniform(1, 63, 2)
+        d = np.clip(o + rng.uniform(-1, 1, 2), 0, 64) if short else rng.uniform(1, 63, 2)
+        o, d = o.tolist(), d.tolist()
+        pub.publish(String(data=json.dumps({"id": tid, "origin": o, "destination": d})))
+
+    def spin_until(cond, timeout_s):
+        end = time.perf_counter() + timeout_s
+        while not cond() and time.perf_counter() < end:
+            rclpy.spin_once(node, timeout_sec=0.0005)
+        return cond()
+
+    try:
+        if not spin_until(lambda: pub.get_subscription_count() >= 1 and node.count_publishers(topics.TASK_EVENTS) >= 1, 60):
+            raise RuntimeError("graph did not come up")
+        spin_until(lambda: False, 2.0)
+        # warm-up, then one request at a time
+        lat = []
+        for i in range(requests + 5):
+            tid = f"L{i}"
+            t0 = time.perf_counter()
+            request(tid)
+            if not spin_until(lambda: tid in assigned, 20):
+                raise RuntimeError(f"request {tid} was never assigned")
+            if i >= 5:
+                lat.append(assigned[tid] - t0)
+            spin_until(lambda: tid in delivered, 60)  # the next request finds the fleet idle
+        t0 = time.perf_counter()
+        for i in range(burst):
+            request(f"B{i}", short=True)
+        ok = spin_until(lambda: all(f"B{i}" in assigned for i in range(burst)), 600)
+        elapsed = time.perf_counter() - t0
+        n_done = sum(f"B{i}" in assigned for i in range(burst))
+        return {"lat": np.array(lat), "per_hour": n_done / elapsed * 3600.0, "complete": ok}
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+        for p in procs:
+            p.send_signal(2)
+        for p in procs:
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--robots", type=int, nargs="+", default=[10, 100])
+    ap.add_argument("--requests", type=int, default=200)
+    ap.add_argument("--burst", type=int, default=400)
+    ap.add_argument("--rtf", type=float, default=50.0)
+    ap.add_argument("--domain", type=int, default=29)
+    args = ap.parse_args(argv)
+    rows = []
+    for k, n in enumerate(args.robots):
+        base = in_process_baseline(n)
+        res = run_graph(n, requests=args.requests, burst=args.burst, rtf=args.rtf, domain=args.domain)
+        p50, p99 = np.percentile(res["lat"], [50, 99]) * 1e3
+        b50 = float(np.median(base)) * 1e3
+        rows.append((n, b50, p50, p99, p50 / b50, res["per_hour"], res["complete"]))
+    print(f"real-time mode, rtf {args.rtf}, bfo; latency = request publish -> 'assigned' event ({args.requests} "
+          f"sequential requests); throughput = {args.burst} requests at once")
+    print(f"{'robots':>6} {'in-proc p50':>12} {'DDS p50':>9} {'DDS p99':>9} {'ratio p50':>10} {'assign/hour':>12}")
+    for n, b50, p50, p99, ratio, per_hour, complete in rows:
+        print(f"{n:>6} {b50:>10.2f}ms {p50:>7.2f}ms {p99:>7.2f}ms {ratio:>9.1f}x {per_hour:>12.0f}"
+              + ("" if complete else "  (burst not finished)"))
+    print("targets: p99 < 10 ms, >= 100000 assignments/hour")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
