@@ -1,7 +1,7 @@
 """``mrta`` subcommands for MRTAgent training (thin: the logic is in mrta_ros.core.rl).
 
     mrta train --config FILE --out RUN_DIR [--seed S] [--episodes N] [--blocks B]
-               [--init CHECKPOINT --train executor] [--robots N] [--no-progress]
+               [--init CHECKPOINT --train executor] [--robots N] [--set KEY=VALUE ...] [--no-progress]
     mrta checkpoints                       the shipped checkpoints, one absolute path a line
 
 ``register(subparsers)`` adds them to the ``mrta`` parser; each sets
@@ -27,8 +27,15 @@ def cmd_train(args) -> int:
     from .core.config import ConfigError
     from .core.rl.checkpoint import CheckpointError
     from .core.rl.train import load_train_config, train
+    import yaml
 
     overrides = {}
+    for item in args.set or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            _emit(f"mrta train: --set {item!r} must look like KEY=VALUE (a TrainConfig field)", stream=sys.stderr)
+            return 2
+        overrides[key.strip()] = yaml.safe_load(value)
     if args.init:
         overrides["init_checkpoint"] = os.path.abspath(args.init) if os.path.exists(args.init) else args.init
     if args.train:
@@ -41,7 +48,7 @@ def cmd_train(args) -> int:
         overrides["progress"] = False
     try:
         cfg = load_train_config(args.config, **overrides)
-        if args.blocks is not None:
+        if args.blocks is not None:  # 0 = behaviour cloning only
             cfg = _replace(cfg, n_blocks=args.blocks)
         if args.episodes is not None:
             # N episodes: whole blocks of block_episodes, or one short block when N is smaller
@@ -94,6 +101,8 @@ def register(subparsers) -> None:
                    help="which agent learns (one other than 'both' keeps the other frozen; needs --init)")
     t.add_argument("--robots", type=int, default=None, help="fleet size of the training scenarios")
     t.add_argument("--tasks", type=int, default=None, help="tasks per training scenario")
+    t.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override one TrainConfig field (YAML value), e.g. --set bc_teacher=bfo; repeatable")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.set_defaults(func=cmd_train)
     c = subparsers.add_parser("checkpoints", help="list the shipped MRTAgent checkpoints")

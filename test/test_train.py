@@ -52,10 +52,10 @@ def test_our_yamls_differ_only_where_documented():
     u = load_train_config(os.path.join(TRAIN_DIR, "uniform.yaml"))
     assert dataclasses.replace(u, dist="gaussian") == g
     # the schedule and the problem stay the paper's
-    for k in ("n_tasks", "n_robots", "la_length", "n_blocks", "block_episodes", "gamma", "gae_lambda",
+    for k in ("n_tasks", "n_robots", "la_length", "block_episodes", "gamma", "gae_lambda",
               "minibatch_size"):
         assert getattr(g, k) == getattr(TrainConfig(), k), k
-    assert g.layout == "pair" and g.bc_teacher == "matching"
+    assert g.layout == "pair" and g.bc_teacher == "matching" and g.train_agents == "executor"
     r = load_train_config(os.path.join(TRAIN_DIR, "gaussian-30.yaml"))
     assert r.n_robots == 30 and r.train_agents == "executor"
 
@@ -208,6 +208,16 @@ def test_train_command(tmp_path, capsys):
                                  "--episodes", "2", "--no-progress"])
     assert args.func(args) == 0
     assert capsys.readouterr().out.strip() == str(tmp_path / "r" / "model.pt")
+    bc = _parser().parse_args(["train", "--config", str(cfg), "--out", str(tmp_path / "bc"), "--blocks", "0",
+                               "--set", "bc_teacher=bfo", "--set", "bc_episodes=1", "--set", "layout=pair",
+                               "--no-progress"])
+    assert bc.func(bc) == 0
+    _p, _e, spec, config, meta = load_checkpoint(str(tmp_path / "bc" / "model.pt"))
+    assert spec.layout == "pair" and meta["episodes"] == 0 and meta["bc"]["bc/samples"] == 30
+    assert config["train"]["bc_teacher"] == "bfo"
+    capsys.readouterr()
+    typo = _parser().parse_args(["train", "--config", str(cfg), "--out", str(tmp_path / "t"), "--set", "lr"])
+    assert typo.func(typo) == 2 and "KEY=VALUE" in capsys.readouterr().err
     bad = _parser().parse_args(["train", "--config", str(cfg), "--out", str(tmp_path / "r2"),
                                 "--train", "executor", "--no-progress"])
     assert bad.func(bad) == 2

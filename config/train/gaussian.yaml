@@ -1,11 +1,12 @@
 # MRTAgent, our recipe ("mrtagent"; docs/training.md has the ablation that chose it):
-# the paper's schedule (24 alternating blocks of 40 episodes, 505 tasks, 10 robots, LA 5)
-# with three changes measured to help:
+# the paper's problem (505 tasks, 10 robots, LA 5) and PPO with these changes, measured to help:
 #   * "pair" features (the executor sees each robot's pick-up time for the chosen task,
 #     the planner each task's best pick-up), time features in units of 20 s;
 #   * a behaviour-cloning warm start from the Hungarian "matching" baseline;
-#   * PPO fine-tuning with a smaller lr and a larger value coefficient, keeping the weights
-#     that validate best (validation scenarios 20000.., disjoint from the held-out set).
+#   * PPO fine-tuning of the executor only (the cloned planner stays frozen: planner PPO
+#     blocks made it worse), 12 blocks of 40 episodes, smaller lr, larger value coefficient,
+#     keeping the weights that validate best (validation scenarios 20000.., disjoint from
+#     the held-out set 10000..10009).
 # Train:  mrta train --config config/train/gaussian.yaml --out runs/gaussian-s0 --seed 0
 /**:
   ros__parameters:
@@ -13,10 +14,10 @@
     n_tasks: 505
     n_robots: 10
     la_length: 5
-    n_blocks: 24
+    n_blocks: 12
     block_episodes: 40
     first_agent: executor
-    train_agents: both
+    train_agents: executor
     frozen_greedy: true
     layout: pair
     time_scale_s: 20.0

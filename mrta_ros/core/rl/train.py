@@ -90,10 +90,11 @@ class TrainConfig:
     la_length: int = 5              # look-ahead L (overrides the model YAML)
     model_config: str = ""          # model YAML path ('' = the shipped config/model.yaml)
     # --- the schedule
-    n_blocks: int = 24              # alternation blocks (paper 24)
+    n_blocks: int = 24              # alternation blocks (paper 24); 0 = behaviour cloning only
     block_episodes: int = 40        # episodes per block (paper 40); one PPO update per episode
     first_agent: str = "executor"   # which agent learns in block 0: planner | executor
-    train_agents: str = "both"      # both (alternate) | executor | planner (the other stays frozen throughout)
+    train_agents: str = "both"      # both (alternate) | executor | planner (the other frozen throughout: from
+                                    #   init_checkpoint, or from behaviour cloning)
     frozen_greedy: bool = True      # the frozen agent takes its argmax action (False: it samples)
     # --- features and networks
     layout: str = "paper"           # feature layout: paper (6 task / 4 robot features) | pair (+ pair features)
@@ -137,18 +138,18 @@ class TrainConfig:
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise ConfigError(f"train parameter {name}={getattr(self, name)!r} must be one of {allowed}")
-        for name in ("n_tasks", "n_robots", "la_length", "n_blocks", "block_episodes", "embed_dim",
+        for name in ("n_tasks", "n_robots", "la_length", "block_episodes", "embed_dim",
                      "minibatch_size", "update_epochs", "bc_epochs", "bc_minibatch", "torch_threads"):
             v = getattr(self, name)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
                 raise ConfigError(f"train parameter {name}={v!r} must be an integer >= 1")
-        for name in ("bc_episodes", "val_episodes"):
+        for name in ("n_blocks", "bc_episodes", "val_episodes"):
             v = getattr(self, name)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= 0):
                 raise ConfigError(f"train parameter {name}={v!r} must be an integer >= 0")
-        if self.train_agents != "both" and not self.init_checkpoint:
+        if self.train_agents != "both" and not (self.init_checkpoint or self.bc_teacher):
             raise ConfigError(f"train parameter train_agents={self.train_agents!r} keeps the other agent frozen, "
-                              "so it needs init_checkpoint (mrta train --init CHECKPOINT)")
+                              "so it needs init_checkpoint (mrta train --init CHECKPOINT) or bc_teacher")
         if self.bc_teacher and self.bc_episodes < 1:
             raise ConfigError(f"train parameter bc_teacher={self.bc_teacher!r} needs bc_episodes >= 1")
         for name in ("lr", "time_scale_s", "reward_scale", "bc_lr", "clip", "max_grad_norm"):
@@ -413,7 +414,8 @@ def train(cfg: TrainConfig, out_dir: str, seed: Optional[int] = None) -> str:
 
     bc_stats: Dict[str, float] = {}
     if cfg.bc_teacher:
-        bc_agents = AGENTS if cfg.train_agents == "both" else (cfg.train_agents,)
+        # cloning fits the agents that will learn; with a fresh start both (the frozen one too)
+        bc_agents = AGENTS if (cfg.train_agents == "both" or not cfg.init_checkpoint) else (cfg.train_agents,)
         bc_stats = behaviour_clone(planner, executor, spec, cfg, model, rng, agents=bc_agents)
         np_nets = {k: NumpyNet(v) for k, v in nets.items()}
     validate(-1, "init", 0)
