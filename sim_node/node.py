@@ -57,11 +57,8 @@ class FleetSimNode(Node):
         spec = topics.TOPICS
         self.clock_pub = self.create_publisher(msg(spec[topics.CLOCK].msg_type), topics.CLOCK, spec[topics.CLOCK].qos)
         self.poses_pub = self.create_publisher(msg(spec[topics.POSES].msg_type), topics.POSES, spec[topics.POSES].qos)
-        self.odom_pubs = [self.create_publisher(msg(spec[topics.ODOM_TEMPLATE].msg_type), topics.odom_topic(r),
-                                                spec[topics.ODOM_TEMPLATE].qos) for r in self.robot_ids]
-        self.battery_pubs = [self.create_publisher(msg(spec[topics.BATTERY_TEMPLATE].msg_type),
-                                                   topics.battery_topic(r), spec[topics.BATTERY_TEMPLATE].qos)
-                             for r in self.robot_ids]
+        self.odom_pubs, self.battery_pubs = [], []
+        self._robot_publishers()
         self._last_pose_t = -np.inf
         self.subs = [
             record_subscription(self, topics.STEP_DONE, self.on_step, self.errors, stamp=self._now),
@@ -75,6 +72,17 @@ class FleetSimNode(Node):
             self.timer = steady_timer(self, min(self.state_period_s, 0.01), self.on_tick)
         mode = "lockstep" if self.lockstep else f"real time, rtf {self.rtf or 'max'}"
         self.get_logger().info(f"fleet_sim: {len(self.robot_ids)} robots, {mode}")
+
+    def _robot_publishers(self) -> None:
+        """Odometry and battery publishers for every robot (added robots get theirs here)."""
+        msg, spec = topics.msg_class, topics.TOPICS
+        for rid in self.session.robot_ids[len(self.odom_pubs):]:
+            self.odom_pubs.append(self.create_publisher(msg(spec[topics.ODOM_TEMPLATE].msg_type),
+                                                        topics.odom_topic(rid), spec[topics.ODOM_TEMPLATE].qos))
+            self.battery_pubs.append(self.create_publisher(msg(spec[topics.BATTERY_TEMPLATE].msg_type),
+                                                           topics.battery_topic(rid),
+                                                           spec[topics.BATTERY_TEMPLATE].qos))
+        self.robot_ids = list(self.session.robot_ids)
 
     def _now(self) -> float:
         return self.session.now
@@ -92,6 +100,8 @@ class FleetSimNode(Node):
 
     def _publish_poses(self, stamp: float) -> None:
         f = self.session.fleet
+        if len(self.session.robot_ids) != len(self.odom_pubs):
+            self._robot_publishers()
         xy = f.positions
         vel = f.dyn.state[:, 2:4]
         self.poses_pub.publish(poses_to_pose_array(xy, None, stamp, self.frame_id))

@@ -3,6 +3,7 @@
     mrta-dispatcher [--scenario FILE] [--policy {mrtagent,fifo,bfo,matching}] [--checkpoint PATH]
                     [--record DIR] [--rtf X|max] [--lockstep] [--json] [--summary-file FILE]
                     [--model-config FILE] [--timeout-s S] [--expect-requests]
+                    [--inject FAULTS] [--store FILE] [--max-restarts N]
 
 Starts fleet_sim, task_buffer, planner and executor (and, with ``--record``,
 the recorder first, waiting until it subscribes), each as
@@ -13,11 +14,20 @@ summary table (``mrta_ros.cli.print_table``) and with ``--json`` one JSON
 object as the last line of stdout: the keys of ``mrta evaluate --json`` plus
 ``latency_p50_ms`` / ``latency_p99_ms``.
 
-A child that exits early is reported with its exit code and the tail of its
-log, and the run fails (exit status 1); nothing is restarted. At the end or on
-Ctrl-C every child gets SIGINT, then SIGTERM, then SIGKILL (``stop_timeout_s``
-each); only if one had to be killed are stale Fast DDS shared-memory files
-cleaned (``fastdds shm clean``). ROS_DOMAIN_ID is taken from the environment
+``--inject fail:r3@400,recover:r3@700,add:r10@500,remove:r4@800,cancel:t7@300``
+(``mrta_ros.core.env.parse_faults``, sim seconds) is the task_buffer's fault
+plan: it orders the fleet to apply each fault at its time, so in lockstep the
+run equals ``mrta evaluate --motion lqr_apf --inject ...``. The task_buffer
+records every task and state change in ``--store`` (sqlite, default
+``<log dir>/task_buffer.sqlite``) and resumes from it after a crash.
+
+A child that dies early is logged with its exit code and the tail of its log
+and restarted (the summary's ``restarts`` counts them); one that dies more than
+``--max-restarts`` times (default 3) is given up on and the run fails (exit
+status 1). After a child dies, Fast DDS shared-memory files of dead processes
+are cleaned (``fastdds shm clean``, or a /proc scan without the tool). At the
+end or on Ctrl-C every child gets SIGINT, then SIGTERM, then SIGKILL
+(``stop_timeout_s`` each). ROS_DOMAIN_ID is taken from the environment
 (default 0, like ROS).
 """
 from __future__ import annotations
@@ -62,6 +72,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model-config", default="", help="model YAML (default: config/model.yaml)")
     p.add_argument("--expect-requests", action="store_true", help="keep serving task requests after the replay")
     p.add_argument("--timeout-s", type=float, default=0.0, help="fail if the run takes longer [s wall]; 0 = none")
+    p.add_argument("--inject", default="", metavar="FAULTS",
+                   help="faults in sim seconds, e.g. fail:r3@400,recover:r3@700,add:r10@500,remove:r4@800,"
+                        "cancel:t7@300 (the task_buffer applies them)")
+    p.add_argument("--store", default="", metavar="FILE",
+                   help="task_buffer's durable store (sqlite; default <log dir>/task_buffer.sqlite)")
+    p.add_argument("--max-restarts", type=int, default=None,
+                   help="restarts per node before giving up (default: config max_restarts, 3)")
     return p
 
 
@@ -92,10 +109,22 @@ def _resolve_policy(policy: str, checkpoint: str) -> tuple:
 class Child:
     def __init__(self, name: str, cmd: list, env: dict, log_dir: str):
         self.name = name
+        self.cmd, self.env = list(cmd), env
+        self.restarts = 0
         self.log_path = os.path.join(log_dir, f"{name}.log")
         self.log = open(self.log_path, "wb")
-        self.proc = subprocess.Popen(cmd, env=env, stdout=self.log, stderr=subprocess.STDOUT,
-                                     stdin=subprocess.DEVNULL, start_new_session=True)
+        self.proc = self._spawn()
+
+    def _spawn(self):
+        return subprocess.Popen(self.cmd, env=self.env, stdout=self.log, stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL, start_new_session=True)
+
+    def restart(self) -> None:
+        """Start the same command again (its log continues)."""
+        self.restarts += 1
+        self.log.write(f"\n--- restart {self.restarts} (previous exit code {self.proc.returncode}) ---\n".encode())
+        self.log.flush()
+        self.proc = self._spawn()
 
     def tail(self, n: int = 15) -> str:
         try:
@@ -128,10 +157,53 @@ def _stop(children: list, timeout_s: float) -> bool:
 
 
 def _clean_shm() -> None:
+    """Remove Fast DDS shared-memory files (/dev/shm/fastrtps_*) left by dead processes.
+
+    ``fastdds shm clean`` when installed (it removes only segments no live process holds);
+    otherwise :func:`_clean_shm_by_proc`."""
     tool = shutil.which("fastdds") or os.path.join(os.path.dirname(sys.executable), "fastdds")
     if os.path.exists(tool):
-        subprocess.run([tool, "shm", "clean"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                       timeout=30, check=False)
+        try:
+            subprocess.run([tool, "shm", "clean"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                           timeout=30, check=False)
+            return
+        except (OSError, subprocess.SubprocessError):
+            pass
+    _clean_shm_by_proc()
+
+
+def _clean_shm_by_proc(shm_dir: str = "/dev/shm", min_age_s: float = 10.0) -> list:
+    """Delete ``fastrtps_*`` files in ``shm_dir`` that no live process maps or holds open
+    (older than ``min_age_s``, so a file being created is never taken); returns them."""
+    in_use = set()
+    for pid in (d for d in os.listdir("/proc") if d.isdigit()):
+        try:
+            with open(f"/proc/{pid}/maps", encoding="utf-8", errors="replace") as f:
+                in_use.update(line.split(None, 5)[-1].strip() for line in f if shm_dir in line)
+            for fd in os.listdir(f"/proc/{pid}/fd"):
+                try:
+                    in_use.add(os.readlink(f"/proc/{pid}/fd/{fd}"))
+                except OSError:
+                    pass
+        except OSError:
+            continue
+    removed = []
+    now = time.time()
+    try:
+        names = os.listdir(shm_dir)
+    except OSError:
+        return removed
+    for name in names:
+        path = os.path.join(shm_dir, name)
+        if "fastrtps_" not in name or path in in_use:
+            continue
+        try:
+            if now - os.stat(path).st_mtime >= min_age_s:
+                os.unlink(path)
+                removed.append(path)
+        except OSError:
+            pass
+    return removed
 
 
 def main(argv=None) -> int:
@@ -158,6 +230,14 @@ def _run(args) -> int:
     rtf = 0.0 if rtf == "max" else float(rtf)
     lockstep = bool(args.lockstep)
     model_config = os.path.abspath(args.model_config) if args.model_config else ""
+    if args.inject:
+        from mrta_ros.core.env import parse_faults
+
+        try:
+            parse_faults(args.inject)
+        except ValueError as exc:
+            raise DispatchError(f"--inject: {exc}") from None
+    max_restarts = int(args.max_restarts if args.max_restarts is not None else own.get("max_restarts", 3))
     env = _ros_env()
     log_dir = (os.path.join(args.record, "logs") if args.record
                else tempfile.mkdtemp(prefix="mrta_dispatch_", dir=env["ROS_LOG_DIR"] if os.path.isdir(env["ROS_LOG_DIR"]) else None))
@@ -168,7 +248,9 @@ def _run(args) -> int:
     params = {
         "fleet_sim": ["-p", f"scenario:={scenario}", "-p", f"lockstep:={b(lockstep)}", "-p", f"rtf:={rtf}"],
         "task_buffer": ["-p", f"scenario:={scenario}", "-p", f"lockstep:={b(lockstep)}",
-                        "-p", f"expect_requests:={b(args.expect_requests)}"],
+                        "-p", f"expect_requests:={b(args.expect_requests)}",
+                        "-p", f"inject:='{args.inject}'",
+                        "-p", f"store:={os.path.abspath(args.store or os.path.join(log_dir, 'task_buffer.sqlite'))}"],
         "planner": ["-p", f"policy:={policy}"] + (["-p", f"checkpoint:={checkpoint}"] if checkpoint else []),
         "executor": ["-p", f"policy:={policy}"] + (["-p", f"checkpoint:={checkpoint}"] if checkpoint else []),
     }
@@ -198,7 +280,8 @@ def _run(args) -> int:
         for name, module in NODES.items():
             children.append(Child(name, cmd(name, module), env, log_dir))
         summary = node.follow(children, n_tasks=sc.n_tasks, timeout_s=args.timeout_s,
-                              startup_s=float(own.get("startup_timeout_s", 60.0)))
+                              startup_s=float(own.get("startup_timeout_s", 60.0)), max_restarts=max_restarts)
+        summary["restarts"] = sum(c.restarts for c in children)
     except KeyboardInterrupt:
         emit("interrupted: stopping the graph", stream=sys.stderr)
         killed = _stop(children, float(own.get("stop_timeout_s", 10.0)))
@@ -296,7 +379,22 @@ def _make_monitor_class():
                 rclpy.spin_once(self, timeout_sec=0.05)
             return True
 
-        def follow(self, children, *, n_tasks, timeout_s, startup_s):
+        def supervise(self, children, max_restarts: int) -> None:
+            """Restart a child that died (logged with its exit code); give up after max_restarts."""
+            for c in children:
+                code = c.proc.poll()
+                if code is None:
+                    continue
+                if c.restarts >= max_restarts:
+                    raise DispatchError(f"node {c.name} keeps dying (exit code {code}, already restarted "
+                                        f"{c.restarts} times, --max-restarts {max_restarts}); giving up "
+                                        f"(log {c.log_path}):\n{c.tail()}")
+                self.get_logger().error(f"node {c.name} died with exit code {code}; restarting it "
+                                        f"({c.restarts + 1}/{max_restarts})")
+                _clean_shm()
+                c.restart()
+
+        def follow(self, children, *, n_tasks, timeout_s, startup_s, max_restarts=0):
             import rclpy
             from tqdm import tqdm
 
@@ -306,7 +404,10 @@ def _make_monitor_class():
             try:
                 while self.summary is None:
                     rclpy.spin_once(self, timeout_sec=0.1)
-                    self._check(children)
+                    if max_restarts > 0:
+                        self.supervise(children, max_restarts)
+                    else:
+                        self._check(children)
                     elapsed = time.monotonic() - t0
                     if timeout_s and elapsed > timeout_s:
                         raise DispatchError(f"the run did not finish within {timeout_s:.0f} s")

@@ -43,8 +43,26 @@ from mrta_ros.core.env import Observation, build_observation
 from mrta_ros.core.kinematics import distance, nearest_dock_distance
 from mrta_ros.core.scenario import Scenario
 
-__all__ = ["RemoteFleet", "fleet_state_record", "lookahead_record", "observation_from_lookahead",
-           "scenario_from_fleet_state", "TASK_EVENTS"]
+__all__ = ["RemoteFleet", "NeedFleet", "fleet_state_record", "lookahead_record", "observation_from_lookahead",
+           "scenario_from_fleet_state", "TASK_EVENTS", "FAULT_COMMANDS"]
+
+#: Fault orders the task buffer sends the fleet (with a seq); the fleet answers with
+#: the tasks it gives back (fleet_state ``answer``).
+FAULT_COMMANDS = ("fail", "recover", "add", "remove", "withdraw")
+
+
+class NeedFleet(Exception):
+    """A :class:`RemoteFleet` fault method has no answer from the real fleet yet.
+
+    ``DispatchEnv.apply_fault`` / ``cancel`` call the fleet (``fail``, ``remove``,
+    ``withdraw``, ...) before changing anything, so the caller can catch this, send
+    ``order`` to the fleet, and apply the same fault again once the fleet's answer
+    (the tasks it gives back) is loaded with :meth:`RemoteFleet.set_answer`.
+    """
+
+    def __init__(self, order: dict):
+        super().__init__(f"fleet order {order['command']!r} needs the fleet's answer")
+        self.order = order
 
 #: SimFleet event names that carry a task and are forwarded to the buffer.
 TASK_EVENTS = ("started", "picked_up", "delivered")
@@ -65,6 +83,7 @@ def fleet_state_record(fleet, *, robot_ids, task_ids, stamp: float, seq: int, ap
     """
     idle = fleet.idle(stamp)
     names = fleet.state_names()
+    removed = getattr(fleet, "removed", None)
     vel = fleet.dyn.state[:, 2:4]
     pos = fleet.positions
     robots = []
@@ -79,6 +98,8 @@ def fleet_state_record(fleet, *, robot_ids, task_ids, stamp: float, seq: int, ap
                "free_y": _f(fleet.free_pos[j, 1]), "free_soc": _f(fleet.free_soc[j]),
                "n_pending": int(fleet.n_pending[j]), "idle": bool(idle[j]),
                "failed": bool(fleet.failed[j]), "v_max": _f(fleet.v_max[j]), "a_max": _f(fleet.a_max[j])}
+        if removed is not None and removed[j]:
+            rec["removed"], rec["state"] = True, "removed"
         if head is not None and head.kind == "task":
             rec["task_id"] = task_ids[head.task]
         robots.append(rec)
@@ -86,6 +107,10 @@ def fleet_state_record(fleet, *, robot_ids, task_ids, stamp: float, seq: int, ap
     for _, event, j, task in events:
         if event not in TASK_EVENTS or task < 0:
             continue
+        t_ev = {"started": fleet.exec_start, "picked_up": fleet.pickup_time,
+                "delivered": fleet.delivery_time}[event][task]
+        if not np.isfinite(t_ev):
+            continue  # the task was given back (robot failed / cancelled) within this state's window
         ev = {"event": event, "task_id": task_ids[task], "robot_id": robot_ids[j]}
         if event == "started":
             ev["stamp"] = _f(fleet.exec_start[task])
@@ -151,6 +176,7 @@ class RemoteFleet:
         self.free_soc = scenario.robot_soc.astype(float).copy()
         self.n_pending = np.zeros(n, dtype=int)
         self.failed = np.zeros(n, dtype=bool)
+        self.removed = np.zeros(n, dtype=bool)
         self._idle = np.ones(n, dtype=bool)
         self.dock_xy = scenario.dock_xy.astype(float)
         self.dt = 0.05
@@ -170,6 +196,9 @@ class RemoteFleet:
         self.states: list = ["idle"] * n
         self._orders: list = []
         self.awaiting = False
+        self._xy = scenario.robot_xy.astype(float).copy()
+        self._answer = None
+        self.index_of = None  # task id -> env task index (set by BufferSession)
 
     # --- loading records ---------------------------------------------------------------
     def update(self, rec: dict, index_of=None) -> list:
@@ -181,12 +210,18 @@ class RemoteFleet:
         robots = rec["robots"]
         ids = [r["id"] for r in robots]
         if ids != self.robot_ids:
-            raise ValueError(f"fleet_state robots {ids} differ from the buffer's {self.robot_ids}")
+            if len(ids) <= len(self.robot_ids) or ids[:len(self.robot_ids)] != self.robot_ids:
+                raise ValueError(f"fleet_state robots {ids} differ from the buffer's {self.robot_ids}")
+            for rid in ids[len(self.robot_ids):]:  # robots added: the fleet only ever grows
+                self._robot_index[rid] = len(self.robot_ids)
+                self.robot_ids.append(rid)
+        self._xy = np.array([[r["x"], r["y"]] for r in robots], dtype=float).reshape(-1, 2)
         self.free_time = np.array([r["free_time"] for r in robots], dtype=float)
         self.free_pos = np.array([[r["free_x"], r["free_y"]] for r in robots], dtype=float).reshape(-1, 2)
         self.free_soc = np.array([r["free_soc"] for r in robots], dtype=float)
         self.n_pending = np.array([r.get("n_pending", len(r["queued"])) for r in robots], dtype=int)
         self.failed = np.array([r.get("failed", r["state"] == "failed") for r in robots], dtype=bool)
+        self.removed = np.array([r.get("removed", r["state"] == "removed") for r in robots], dtype=bool)
         self._idle = np.array([r.get("idle", r["state"] == "idle") for r in robots], dtype=bool)
         if all("v_max" in r for r in robots):
             self.v_max = np.array([r["v_max"] for r in robots], dtype=float)
@@ -243,6 +278,71 @@ class RemoteFleet:
         """Queues a ``charge`` order (the simulator reserves the dock)."""
         self._orders.append({"kind": "charge", "robot": int(j), "ready_s": float(ready_s)})
         self.awaiting = True
+
+    @property
+    def positions(self) -> np.ndarray:
+        """Robot positions [m] of the latest state (the robots the env knows; for ``_free_spot``)."""
+        return self._xy[:len(self.scenario.robot_ids)]
+
+    # --- faults: answered by the real fleet -------------------------------------------
+    def set_answer(self, answer: dict, rec: dict) -> None:
+        """Hold the fleet's answer to the last fault order and the state it came with.
+
+        The state is loaded (``update``) only when the env calls the fault method, as
+        offline the fleet changes inside ``fail()``: the env validates the fault
+        against the state before it (e.g. "already failed")."""
+        self._answer = (answer, rec)
+
+    def flush_answer(self) -> None:
+        """Load a held state whose answer was not asked for (the env did not reach the fleet)."""
+        if self._answer is not None:
+            _, rec = self._answer
+            self._answer = None
+            self.update(rec)
+
+    def _answered(self, command: str, **order) -> dict:
+        held = self._answer
+        if held is not None and held[0]["command"] == command:
+            a, rec = held
+            self._answer = None
+            self.update(rec)
+            if not a.get("found", True) and command != "withdraw":
+                raise ValueError(f"the fleet refused {command}: {a.get('reason', 'no reason given')}")
+            return a
+        raise NeedFleet({"command": command, **order})
+
+    def _given_back(self, answer: dict) -> list:
+        """The answer's tasks as SimFleet returns them: (task index, state, position or None);
+        their realised start / pick-up are void (as SimFleet resets them)."""
+        out = []
+        for t in answer["tasks"]:
+            i = self.index_of(t["task_id"])
+            self.exec_start[i] = self.pickup_time[i] = np.nan
+            self.start_pos[i] = np.nan
+            pos = np.asarray(t["position"], dtype=float) if "position" in t else None
+            out.append((i, t["state"], pos))
+        return out
+
+    def fail(self, j: int, t: float) -> list:
+        return self._given_back(self._answered("fail", robot=int(j), now=float(t)))
+
+    def remove(self, j: int, t: float) -> list:
+        return self._given_back(self._answered("remove", robot=int(j), now=float(t)))
+
+    def recover(self, j: int, t: float) -> None:
+        self._answered("recover", robot=int(j), now=float(t))
+
+    def withdraw(self, task: int, t: float):
+        a = self._answered("withdraw", task=int(task), now=float(t))
+        if not a.get("found", False):
+            return None
+        self.exec_start[task] = self.pickup_time[task] = np.nan
+        self.start_pos[task] = np.nan
+        return int(a["robot"]), a["outcome"], self._given_back(a)
+
+    def add_robot(self, xy, soc: float, t: float, *, v_max: float, a_max: float, radius: float) -> int:
+        a = self._answered("add", xy=[float(xy[0]), float(xy[1])], now=float(t))
+        return int(a["robot"])
 
     def pop_orders(self) -> list:
         orders, self._orders = self._orders, []
@@ -384,6 +484,9 @@ class BufferSession:
         self.epoch_rtt_s: list = []
         self._la_wall = 0.0
         self.last_output_wall = self.wall()
+        self.fleet.index_of = env.task_index
+        self._env_ev = 0  # env.events forwarded so far
+        self.fault_seq = None  # seq of the fault order awaiting the fleet's answer
 
     # --- helpers ---------------------------------------------------------------------
     def _event(self, task_id, event, stamp, **extra) -> tuple:
@@ -438,8 +541,18 @@ class BufferSession:
 
         env = self.env
         before = env.next_arrival
-        r = env.poll()
-        out = self._admissions(before)
+        plan = list(env.faults)
+        try:
+            r = env.poll()
+        except NeedFleet as need:  # a due fault needs the fleet's answer: order it, retry on the echo
+            fault = plan[len(plan) - len(env.faults) - 1]
+            env.faults.insert(0, fault)
+            order = dict(need.order, kind="fault", target=fault.target)
+            out = self._env_events() + self._send_orders([order])
+            self.fault_seq = self.order_seq
+            return out
+        self.fleet.flush_answer()
+        out = self._env_events() + self._admissions(before)
         orders = self.fleet.pop_orders()
         if orders:  # plan_charge inside poll: r was computed before the stops existed
             out += self._send_orders(orders)
@@ -493,6 +606,9 @@ class BufferSession:
         out, s = [], self.env.scenario
         for order in orders:
             self.order_seq += 1
+            if order["kind"] == "fault":
+                out.append(("fleet_command", self._fault_command(order)))
+                continue
             rid = s.robot_ids[order["robot"]]
             if order["kind"] == "charge":
                 out.append(("fleet_command", {"command": "charge", "robot_id": rid, "seq": self.order_seq,
@@ -504,6 +620,84 @@ class BufferSession:
                     "destination": order["dest"], "stamp": order["now"], "policy": self.policy or "unknown"}))
         self.waiting_state = True
         return out
+
+    def _fault_command(self, order: dict) -> dict:
+        """The fleet_command record of a fault order (seq = this order's)."""
+        s, env = self.env.scenario, self.env
+        cmd = order["command"]
+        rec = {"command": cmd, "seq": self.order_seq, "stamp": float(order["now"])}
+        if cmd == "add":
+            rec.update(robot_id=order["target"], x=order["xy"][0], y=order["xy"][1], soc=1.0)
+        elif cmd == "withdraw":
+            i = order["task"]
+            holder = int(env.robot_of[i]) if env.robot_of[i] >= 0 else 0
+            rec.update(task_id=s.task_ids[i], robot_id=s.robot_ids[holder])
+        else:
+            rec["robot_id"] = s.robot_ids[order["robot"]]
+        return rec
+
+    def _env_events(self) -> list:
+        """The env's fault / cancellation events since the last call, as outputs."""
+        out = []
+        for t, event, task, robot, detail in self.env.events[self._env_ev:]:
+            if event in ("reassigned", "cancelled"):
+                out.append(self._event(task, event, t, robot_id=robot or None, detail=detail[:1024] or None))
+            elif event == "rejected":
+                what = f"cancel of task {task!r}" if task else f"fault on robot {robot!r}"
+                out.append(self._error(f"{what} rejected: {detail}"))
+                if task:
+                    out.append(self._event(task, "rejected", t, detail=detail[:1024]))
+            else:  # failed / recovered / added / removed: robot events, logged
+                out.append(("log", f"robot {robot} {event} at t={t:.3f} s"))
+        self._env_ev = len(self.env.events)
+        return out
+
+    def schedule_fault(self, fault) -> None:
+        """Insert ``fault`` (a ``core.env.Fault``) into the env's plan, after faults due no later."""
+        import bisect
+
+        times = [f.time for f in self.env.faults]
+        self.env.faults.insert(bisect.bisect_right(times, fault.time), fault)
+
+    def _reject_input(self, reason: str, text: str, task_id: str = "") -> list:
+        self.env.counters["rejected_inputs"] += 1
+        out = [self._error(reason, text)]
+        if task_id:
+            out.append(self._event(task_id, "rejected", self.env.now, detail=reason[:1024]))
+        return out
+
+    def on_command(self, rec: dict, text: str = "") -> list:
+        """A /mrta/fleet_commands record. With a seq it is an order to the fleet (ours):
+        ignored. Without: fail / recover / add / remove requested by an operator, applied
+        as a fault at ``stamp`` (absent or past: now) by the same rules as ``--inject``."""
+        from mrta_ros.core.env import Fault
+
+        if "seq" in rec:
+            return []
+        cmd = rec["command"]
+        if cmd not in ("fail", "recover", "add", "remove"):
+            return self._reject_input(f"fleet command {cmd!r} is issued by the task buffer only (with a seq)", text)
+        if self.finished:
+            return self._reject_input(f"fleet command {cmd} {rec['robot_id']}: the episode is over", text)
+        xy = (float(rec["x"]), float(rec["y"])) if cmd == "add" else None
+        t = max(float(self.env.now), float(rec.get("stamp", self.env.now)))
+        self.schedule_fault(Fault(t, cmd, rec["robot_id"], xy))
+        return self._kick()
+
+    def on_cancel(self, rec: dict, text: str = "") -> list:
+        """A /mrta/cancel record: the task is cancelled now (rules: docs/model.md "Faults")."""
+        from mrta_ros.core.env import Fault
+
+        if self.finished:
+            return self._reject_input(f"cancel of task {rec['task_id']!r}: the episode is over", text,
+                                      rec["task_id"])
+        self.schedule_fault(Fault(float(self.env.now), "cancel", rec["task_id"]))
+        return self._kick()
+
+    def _kick(self) -> list:
+        if self.busy or self.finished or self.finishing:
+            return []  # applied at the next turn (the plan is read at every poll)
+        return self.turn()
 
     # --- inputs ----------------------------------------------------------------------
     def on_fleet_state(self, rec: dict) -> list:
@@ -518,11 +712,20 @@ class BufferSession:
         if not fresh or (self.lockstep and not self.waiting_state) or self.finished:
             return events
         self.last_state_seq = rec.get("seq", self.last_state_seq + 1)
-        self.fleet.update(rec)
+        if self.fault_seq is not None:
+            ans = rec.get("answer")
+            if ans is None or ans["seq"] != self.fault_seq:  # no answer: the fleet refused the order
+                ans = {"seq": self.fault_seq, "command": self._pending_fault_command(), "tasks": [],
+                       "found": False, "reason": "no answer from the fleet"}
+            self.fleet.set_answer(ans, rec)  # loaded when the env applies the fault (turn)
+            self.fault_seq = None
+        else:
+            self.fleet.update(rec)
         self.env.now = max(self.env.now, float(rec["stamp"])) if not self.lockstep else float(rec["stamp"])
         self.waiting_state = False
         self.last_output_wall = self.wall()
         if rec.get("done"):
+            self.fleet.flush_answer()
             return events + self._publish_summary(final=True)
         if self.finishing:
             return events
@@ -530,6 +733,10 @@ class BufferSession:
             self.resume_float = False
             return events + self._on_float(self._t_next())
         return events + self.turn()
+
+    def _pending_fault_command(self) -> str:
+        f = self.env.faults[0] if self.env.faults else None
+        return {"cancel": "withdraw"}.get(f.kind, f.kind) if f is not None else "fail"
 
     def _take_events(self, rec: dict) -> list:
         out = []
@@ -613,8 +820,7 @@ class BufferSession:
             elif tid in env._task_index:
                 reason = "task id already known"
             if reason is not None:
-                out.append(self._error(f"task {tid!r} rejected: {reason}", text))
-                out.append(self._event(tid, "rejected", env.now, detail=reason))
+                out += self._reject_input(f"task {tid!r} rejected: {reason}", text, tid)
                 continue
             env.add_task(tid, t["origin"], t["destination"], max(float(t["arrival"]), env.now))
             self._t0[tid] = self.wall()
@@ -689,20 +895,58 @@ class SimSession:
         self.done = False
         self.last_state = None
         self._ev = 0
+        import os
+        import time
+
+        self.boot = f"{os.getpid()}-{time.time_ns()}"  # this incarnation (a restart changes it)
         fleet.start(0.0)
 
-    def state(self) -> dict:
+    def state(self, *, answer: dict | None = None, history: bool = False) -> dict:
         f = self.fleet
         events = f.events[self._ev:]
         self._ev = len(f.events)
         self.seq += 1
-        self.last_state = fleet_state_record(f, robot_ids=self.robot_ids, task_ids=self.task_ids,
-                                             stamp=self.now, seq=self.seq, applied=self.applied,
-                                             done=self.done, events=events)
-        return self.last_state
+        rec = fleet_state_record(f, robot_ids=self.robot_ids, task_ids=self.task_ids,
+                                 stamp=self.now, seq=self.seq, applied=self.applied,
+                                 done=self.done, events=events)
+        rec["boot"] = self.boot
+        rec["request"] = int(self.last_request)
+        if answer is not None:
+            rec["answer"] = answer
+        if history:
+            rec["events"], rec["history"] = self._history(), True
+        self.last_state = rec
+        return rec
+
+    def _history(self) -> list:
+        """Every task's realised events so far (started, picked_up, delivered), exact times."""
+        f = self.fleet
+        robot_of = {}
+        for _, event, j, task in f.events:
+            if event in TASK_EVENTS and task >= 0:
+                robot_of[task] = j
+        out = []
+        for i, tid in enumerate(self.task_ids):
+            if i not in robot_of or not np.isfinite(f.exec_start[i]):
+                continue
+            rid = self.robot_ids[robot_of[i]]
+            out.append({"event": "started", "task_id": tid, "robot_id": rid, "stamp": _f(f.exec_start[i]),
+                        "start": [_f(f.start_pos[i, 0]), _f(f.start_pos[i, 1])]})
+            for event, arr in (("picked_up", f.pickup_time), ("delivered", f.delivery_time)):
+                if np.isfinite(arr[i]):
+                    out.append({"event": event, "task_id": tid, "robot_id": rid, "stamp": _f(arr[i])})
+        return out
+
+    def held_tasks(self) -> set:
+        """Task ids in some robot's plan (under way or queued)."""
+        return {self.task_ids[job.task] for q in self.fleet.jobs for job in q if job.kind == "task"}
 
     def on_step(self, rec: dict):
-        """A step request: until -> advance; finish -> run everything out; else -> state."""
+        """A step request: until -> advance; finish -> run everything out; resync -> the state
+        with the whole task history; else -> state."""
+        if rec.get("resync"):
+            self.last_request = max(self.last_request, rec["epoch"])
+            return self.state(history=True)
         if rec["epoch"] <= self.last_request and self.last_state is not None:
             return self.last_state
         self.last_request = rec["epoch"]
@@ -739,25 +983,137 @@ class SimSession:
     def on_assignment(self, rec: dict):
         if not self._order_ok(rec.get("seq")):
             return self.last_state
-        j = self._robot_index[rec["robot_id"]]
+        j = self._robot_index.get(rec["robot_id"])
+        if j is None:
+            raise ValueError(f"assignment seq {rec['seq']}: unknown robot {rec['robot_id']!r}")
         if "origin" not in rec or "destination" not in rec:
             raise ValueError(f"assignment of task {rec['task_id']!r} lacks origin/destination")
-        i = self._task(rec["task_id"])
+        w, h = self.fleet.floor
+        if not all(0.0 <= p[0] <= w and 0.0 <= p[1] <= h for p in (rec["origin"], rec["destination"])):
+            raise ValueError(f"assignment of task {rec['task_id']!r}: origin or destination off the floor")
+        tid = rec["task_id"]
+        i = self._task_index.get(tid)
+        if i is not None and (np.isfinite(self.fleet.delivery_time[i]) or tid in self.held_tasks()):
+            self.applied = rec["seq"]  # consumed, so that the sender moves on; the task is not done twice
+            self.state()
+            raise ValueError(f"assignment seq {rec['seq']}: task {tid!r} is already "
+                             f"{'delivered' if np.isfinite(self.fleet.delivery_time[i]) else 'in a robot plan'}; "
+                             "refused (a task is done once)")
+        i = self._task(tid)
         now = float(rec["stamp"]) if self.lockstep else self.now
         self.fleet.commit(j, i, np.asarray(rec["origin"], float), np.asarray(rec["destination"], float), now)
         self.applied = rec["seq"]
         return self.state()
 
     def on_command(self, rec: dict):
-        if rec["command"] != "charge":
-            raise ValueError(f"fleet command {rec['command']!r} is not supported by this simulator yet")
+        """An order from the task buffer (with seq): charge, a fault (fail / recover / add /
+        remove / withdraw: answered with the tasks given back) or restore. A command without
+        seq is an operator's request to the task buffer (the owner of the fault plan): None."""
+        if "seq" not in rec:
+            return None
+        cmd = rec["command"]
+        if cmd == "restore":
+            if rec["seq"] <= self.applied:
+                return self.last_state
+            self.restore(rec["snapshot"])
+            self.applied = rec["seq"]
+            return self.state(answer={"seq": rec["seq"], "command": "restore", "tasks": []})
         if not self._order_ok(rec.get("seq")):
             return self.last_state
-        j = self._robot_index[rec["robot_id"]]
+        if cmd != "charge":
+            now = float(rec.get("stamp", self.now)) if self.lockstep else self.now
+            answer = {"seq": rec["seq"], "command": cmd, "tasks": []}
+            try:
+                answer.update(self._fault(cmd, rec, now))
+            except (ValueError, KeyError) as exc:
+                answer.update(found=False, reason=f"{type(exc).__name__}: {exc}"[:1024])
+            self.applied = rec["seq"]
+            return self.state(answer=answer)
+        j = self._robot_index.get(rec["robot_id"])
+        if j is None:
+            raise ValueError(f"charge seq {rec['seq']}: unknown robot {rec['robot_id']!r}")
         ready = float(rec.get("stamp", self.now)) if self.lockstep else max(self.now, float(rec.get("stamp", 0.0)))
         self.fleet.plan_charge(j, ready)
         self.applied = rec["seq"]
         return self.state()
+
+    def _given_back(self, affected) -> list:
+        out = []
+        for task, state, pos in affected:
+            t = {"task_id": self.task_ids[task], "state": state}
+            if pos is not None:
+                t["position"] = [_f(pos[0]), _f(pos[1])]
+            out.append(t)
+        return out
+
+    def _fault(self, cmd: str, rec: dict, now: float) -> dict:
+        """Apply one fault order to the SimFleet; returns the answer's fields."""
+        f = self.fleet
+        rid = rec["robot_id"]
+        if cmd == "add":
+            if rid in self._robot_index:
+                raise ValueError(f"robot {rid!r} already exists")
+            xy = np.array([rec["x"], rec["y"]], dtype=float)
+            if not (0.0 <= xy[0] <= f.floor[0] and 0.0 <= xy[1] <= f.floor[1]):
+                raise ValueError(f"robot {rid!r}: ({xy[0]}, {xy[1]}) is off the floor")
+            cfg = f.cfg
+            j = f.add_robot(xy, 1.0, now, v_max=cfg.v_max_mps, a_max=cfg.a_max_mps2, radius=cfg.robot_radius_m)
+            self._robot_index[rid] = j
+            self.robot_ids.append(rid)
+            return {"found": True, "robot": int(j)}
+        if cmd == "withdraw":
+            i = self._task_index.get(rec["task_id"])
+            held = f.withdraw(i, now) if i is not None else None
+            if held is None:
+                return {"found": False, "reason": f"task {rec['task_id']!r} is in no robot's plan"}
+            j, outcome, others = held
+            return {"found": True, "robot": int(j), "outcome": outcome, "tasks": self._given_back(others)}
+        j = self._robot_index.get(rid)
+        if j is None:
+            raise ValueError(f"unknown robot {rid!r}")
+        if cmd == "fail":
+            if f.failed[j]:
+                raise ValueError(f"robot {rid!r} has already failed")
+            return {"found": True, "tasks": self._given_back(f.fail(j, now))}
+        if cmd == "remove":
+            return {"found": True, "tasks": self._given_back(f.remove(j, now))}
+        if cmd == "recover":
+            f.recover(j, now)
+            return {"found": True}
+        raise ValueError(f"unknown fleet command {cmd!r}")
+
+    def restore(self, snap: dict) -> None:
+        """A restarted simulator resumes from the task buffer's latest fleet snapshot: time,
+        robot positions (at rest), SOC, failed / removed; no work (the buffer re-dispatches
+        what was not delivered)."""
+        f = self.fleet
+        now = float(snap["stamp"])
+        for j in range(len(f.jobs)):
+            f._drop_jobs(j, now, keep_head=False)
+        f.dock_queue = [[] for _ in f.dock_queue]
+        f.dock_occupant[:] = -1
+        f.dock_free[:] = now
+        cfg = f.cfg
+        for r in snap["robots"]:
+            j = self._robot_index.get(r["id"])
+            if j is None:
+                j = f.add_robot(np.array([r["x"], r["y"]], float), float(r["soc"]), now, v_max=cfg.v_max_mps,
+                                a_max=cfg.a_max_mps2, radius=cfg.robot_radius_m)
+                self._robot_index[r["id"]] = j
+                self.robot_ids.append(r["id"])
+            xy = np.array([r["x"], r["y"]], dtype=float)
+            f.dyn.state[j, :2] = xy
+            f.dyn.state[j, 2:4] = 0.0
+            f.dyn.set_goal(j, xy)
+            f.soc[j] = float(r["soc"])
+            f.removed[j] = bool(r.get("removed", False))
+            f.failed[j] = bool(r.get("failed", False)) or f.removed[j]
+            f.dyn.set_frozen(j, bool(f.failed[j] and not f.removed[j]))
+        f.dyn.steps = int(round(now / f.dt))
+        f.now = self.now = now
+        self.last_request = max(self.last_request, int(snap.get("request", 0)))
+        self.done = False
+        f.refresh()
 
     def run_for(self, sim_s: float) -> list:
         """Real time: advance ``sim_s`` [s]; returns a state per event stop (robot idle / task start)."""

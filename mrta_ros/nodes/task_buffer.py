@@ -26,7 +26,7 @@ from mrta_msgs_py.convert import metrics_array
 from mrta_msgs_py.qos import STATE
 from mrta_msgs_py.records import task_request_tasks
 from mrta_ros.core.config import load_model_config
-from mrta_ros.core.env import DispatchEnv
+from mrta_ros.core.env import DispatchEnv, parse_faults
 from mrta_ros.core.scenario import load_scenario
 
 from .common import (ErrorReporter, RecordPublisher, declare, record_subscription, run_node,
@@ -47,6 +47,11 @@ class TaskBufferNode(Node):
         self.idle_advance_s = declare(self, "idle_advance_s", 1.0)
         self.retry_s = declare(self, "retry_s", 2.0)
         metrics_period_s = declare(self, "metrics_period_s", 0.25)
+        inject = declare(self, "inject", "")
+        try:
+            self.faults = parse_faults(inject) if inject else []
+        except ValueError as exc:
+            raise ValueError(f"task_buffer: parameter 'inject': {exc}") from None
         self.errors = ErrorReporter(self, "task_buffer")
         self.pubs = {
             "lookahead": RecordPublisher(self, topics.LOOKAHEAD, min_subscribers=2),  # planner, executor
@@ -71,6 +76,11 @@ class TaskBufferNode(Node):
                                            stamp=self._now)
         self.req_sub = record_subscription(self, topics.TASK_REQUESTS, self.on_request, self.errors,
                                            stamp=self._now)
+        self.cmd_sub = record_subscription(self, topics.FLEET_COMMANDS, self.on_command, self.errors,
+                                           stamp=self._now)
+        self.cancel_sub = record_subscription(self, topics.CANCEL, self.on_cancel, self.errors,
+                                              stamp=self._now)
+        self._pending_inputs = []  # commands / cancels before the world is known
         self.kick_timer = steady_timer(self, 0.05, self.on_kick)
         self.metrics_timer = steady_timer(self, metrics_period_s, self.publish_metrics)
         self._last_metrics = None
@@ -79,7 +89,7 @@ class TaskBufferNode(Node):
 
     # --- setup -----------------------------------------------------------------------
     def _start(self, scenario) -> None:
-        env = DispatchEnv(scenario, self.cfg, fleet=RemoteFleet, motion="lqr_apf")
+        env = DispatchEnv(scenario, self.cfg, fleet=RemoteFleet, motion="lqr_apf", faults=self.faults)
         self.session = BufferSession(env, lockstep=self.lockstep, expect_requests=self.expect_requests,
                                      idle_advance_s=self.idle_advance_s, wall=self._wall)
         self._emit(self.session.sync_request())
@@ -95,6 +105,9 @@ class TaskBufferNode(Node):
     def _emit(self, outputs) -> None:
         replies = []
         for kind, rec in outputs:
+            if kind == "log":
+                self.get_logger().info(rec)
+                continue
             self.pubs[kind].publish(rec)
             if kind == "error":
                 self.get_logger().warning(f"[task_buffer] {rec['reason']}")
@@ -114,6 +127,9 @@ class TaskBufferNode(Node):
             tasks, self._pending_tasks = self._pending_tasks, []
             for t, raw in tasks:
                 self._emit(self.session.on_tasks(t, raw))
+            inputs, self._pending_inputs = self._pending_inputs, []
+            for fn, r, raw in inputs:
+                self._emit(getattr(self.session, fn)(r, raw))
         try:
             self._emit(self.session.on_fleet_state(rec))
         except ValueError as exc:
@@ -129,6 +145,19 @@ class TaskBufferNode(Node):
             self._pending_tasks.append((tasks, text))
             return
         self._emit(self.session.on_tasks(tasks, text))
+
+    def on_command(self, rec: dict, text: str) -> None:
+        if self.session is None:
+            if "seq" not in rec:
+                self._pending_inputs.append(("on_command", rec, text))
+            return
+        self._emit(self.session.on_command(rec, text))
+
+    def on_cancel(self, rec: dict, text: str) -> None:
+        if self.session is None:
+            self._pending_inputs.append(("on_cancel", rec, text))
+            return
+        self._emit(self.session.on_cancel(rec, text))
 
     def on_kick(self) -> None:
         s = self.session
