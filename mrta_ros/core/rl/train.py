@@ -394,6 +394,7 @@ def train(cfg: TrainConfig, out_dir: str, seed: Optional[int] = None) -> str:
 
     val_rows: List[Dict[str, Any]] = []
     best = {"cost": float("inf"), "block": None}
+    curve: List[float] = []  # training episode costs so far
 
     def validate(block, agent, episode):
         if not val_seeds:
@@ -408,8 +409,8 @@ def train(cfg: TrainConfig, out_dir: str, seed: Optional[int] = None) -> str:
             writer.add_scalar("charts/val_cost", cost, episode)
         if cost < best["cost"]:
             best.update(cost=cost, block=block)
-            _save(os.path.join(out_dir, "best.pt"), nets, spec, config_doc, _meta(cfg, init_meta, val_rows, [],
-                                                                                 best, t_start, "best"))
+            _save(os.path.join(out_dir, "best.pt"), nets, spec, config_doc,
+                  _meta(cfg, init_meta, val_rows, curve, best, t_start, "best"))
         return cost
 
     bc_stats: Dict[str, float] = {}
@@ -425,7 +426,6 @@ def train(cfg: TrainConfig, out_dir: str, seed: Optional[int] = None) -> str:
     bar = tqdm(total=cfg.episodes, file=sys.stderr, disable=not cfg.progress, desc="train", unit="ep",
                dynamic_ncols=True)
     log_path = os.path.join(out_dir, "log.csv")
-    curve: List[float] = []
     global_step = 0
     with open(log_path, "w", newline="", encoding="utf-8") as log_file:
         log = csv.DictWriter(log_file, fieldnames=LOG_KEYS)
