@@ -9,8 +9,14 @@ The thin rclpy wrapper around ``mrta_ros.nodes.remote_fleet.SimSession``:
   elapsed (``rtf`` 0 = as fast as possible, in chunks of ``max_chunk_wall_s``),
   publishing a state at every event (a robot idle or starting a task) and
   every ``state_period_s`` [s wall];
-- /mrta/assignments and /mrta/fleet_commands ``charge`` are applied once each,
-  in the buffer's seq order, and echoed by a state with ``applied`` = seq.
+- /mrta/assignments and /mrta/fleet_commands with a seq (the task buffer's
+  orders: charge, fail / recover / add / remove / withdraw, restore) are applied
+  once each, in seq order, and echoed by a state with ``applied`` = seq; a fault
+  order's echo carries the fleet's ``answer`` (the tasks it gives back).
+  Commands without seq are requests for the task buffer and are ignored here;
+- every state carries ``boot`` (this process's incarnation), so a task buffer
+  notices a restarted simulator and restores it from its latest snapshot
+  (``restore``); a ``resync`` step request is answered with the whole task history.
 
 Also publishes /fleet/poses, /fleet/<id>/odom, /fleet/<id>/battery (at most
 every ``publish_period_s`` of sim time) and /clock (with every state).
@@ -116,6 +122,10 @@ class FleetSimNode(Node):
             self._publish(fn(rec))
         except (ValueError, KeyError) as exc:
             self.errors(f"{type(exc).__name__}: {exc}", text, self._now())
+            if self.session.last_state is None or "seq" in rec:
+                # answer with the current state, so that the sender sees who answers (a
+                # restarted simulator has a new boot) and what was applied
+                self._publish(self.session.state())
 
     # --- callbacks -------------------------------------------------------------------
     def on_step(self, rec: dict, text: str) -> None:
@@ -131,10 +141,21 @@ class FleetSimNode(Node):
         self._guard(self.session.on_step, rec, text)
 
     def on_assignment(self, rec: dict, text: str) -> None:
+        self._start_clock()
         self._guard(self.session.on_assignment, rec, text)
 
     def on_command(self, rec: dict, text: str) -> None:
+        if "seq" in rec:
+            self._start_clock()
+        n = len(self.session.robot_ids)
         self._guard(self.session.on_command, rec, text)
+        if len(self.session.robot_ids) != n:
+            self._robot_publishers()
+
+    def _start_clock(self) -> None:
+        if not self.started:
+            self.started = True
+            self._last_tick = time.perf_counter()
 
     def on_tick(self) -> None:
         """Real time: advance by rtf x wall time (rtf 0: as much as max_chunk_wall_s allows)."""

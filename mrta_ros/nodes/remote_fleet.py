@@ -487,6 +487,9 @@ class BufferSession:
         self.fleet.index_of = env.task_index
         self._env_ev = 0  # env.events forwarded so far
         self.fault_seq = None  # seq of the fault order awaiting the fleet's answer
+        self.boot = None  # the simulator incarnation the proxy follows
+        self.snapshot = None  # latest fleet snapshot (restore order for a restarted simulator)
+        self.restarts_seen = 0  # simulator restarts handled
 
     # --- helpers ---------------------------------------------------------------------
     def _event(self, task_id, event, stamp, **extra) -> tuple:
@@ -703,6 +706,11 @@ class BufferSession:
     def on_fleet_state(self, rec: dict) -> list:
         """A decoded fleet_state. Realised task events are always taken; the free-state
         only when it answers what was asked (seq newer, every order applied)."""
+        boot = rec.get("boot")
+        if boot is not None and boot != self.boot:
+            if self.boot is not None:
+                return self._fleet_restarted(rec)
+            self.boot = boot
         seq = rec.get("seq", self.last_state_seq + 1)
         if seq <= self.last_state_seq:
             return []
@@ -721,6 +729,9 @@ class BufferSession:
             self.fault_seq = None
         else:
             self.fleet.update(rec)
+        self.snapshot = {"stamp": float(rec["stamp"]), "robots": [
+            {"id": r["id"], "x": r["x"], "y": r["y"], "soc": r["soc"], "failed": bool(r.get("failed", False)),
+             "removed": bool(r.get("removed", False))} for r in rec["robots"]]}
         self.env.now = max(self.env.now, float(rec["stamp"])) if not self.lockstep else float(rec["stamp"])
         self.waiting_state = False
         self.last_output_wall = self.wall()
@@ -733,6 +744,135 @@ class BufferSession:
             self.resume_float = False
             return events + self._on_float(self._t_next())
         return events + self.turn()
+
+    def _fleet_restarted(self, rec: dict) -> list:
+        """The simulator restarted (new ``boot``): what it held is gone. Every committed task
+        not delivered goes back to the front of the buffer (after pick-up: a recovery task
+        from where the robot was last seen), and the new simulator is ordered to resume
+        from the latest snapshot (``restore``)."""
+        env, f = self.env, self.fleet
+        self.boot = rec["boot"]
+        self.restarts_seen += 1
+        self.last_state_seq = self._events_seq = int(rec.get("seq", 0))
+        snap = self.snapshot or {"stamp": float(env.now), "robots": [
+            {"id": rid, "x": float(f.free_pos[j, 0]), "y": float(f.free_pos[j, 1]), "soc": float(f.free_soc[j])}
+            for j, rid in enumerate(f.robot_ids)]}
+        pos = {r["id"]: np.array([r["x"], r["y"]], dtype=float) for r in snap["robots"]}
+        lost = np.flatnonzero((env.robot_of >= 0) & ~env.cancelled & ~np.isfinite(f.delivery_time))
+        by_robot: dict = {}
+        for i in lost:
+            j = int(env.robot_of[i])
+            rid = env.scenario.robot_ids[j]
+            if np.isfinite(f.pickup_time[i]):
+                state, p = "after_pickup", pos.get(rid, f.free_pos[j]).copy()
+            else:
+                state, p = ("before_pickup" if np.isfinite(f.exec_start[i]) else "unstarted"), None
+            f.exec_start[i] = f.pickup_time[i] = np.nan
+            f.start_pos[i] = np.nan
+            by_robot.setdefault(rid, []).append((int(i), state, p))
+        for rid, affected in by_robot.items():
+            env._requeue(affected, rid)
+        env._obs = None
+        self.open_epoch = None
+        self.fault_seq = None
+        f._answer = None
+        f.pop_orders()
+        self.resume_float = False
+        self.order_seq += 1
+        cmd = {"command": "restore", "robot_id": snap["robots"][0]["id"] if snap["robots"] else "r0",
+               "seq": self.order_seq, "stamp": float(snap["stamp"]),
+               "snapshot": dict(snap, request=int(self.request_seq))}
+        self.waiting_state = True
+        return self._env_events() + [("log", f"fleet_sim restarted (boot {self.boot}): {len(lost)} undelivered "
+                                             f"tasks back to the buffer; restoring it to t={snap['stamp']:.3f} s"),
+                                     ("fleet_command", cmd)]
+
+    @classmethod
+    def resume(cls, rec: dict, tasks: list, meta: dict, cfg, *, faults=(), **kwargs):
+        """Rebuild a task buffer after its own crash.
+
+        ``rec``: the simulator's answer to a ``resync`` request (world, robots, the whole
+        task history, last order / request numbers); ``tasks``: the store's rows
+        (``TaskStore.tasks()``); ``meta``: its meta values (epoch, counters, fault plan).
+        A task the fleet delivered or holds stays with it; a cancelled one stays
+        cancelled; one the store had committed but the fleet never got goes back to
+        the buffer (nothing is lost, nothing assigned twice). Returns (session, outputs).
+        """
+        from mrta_ros.core.env import DispatchEnv, Fault
+
+        sc = scenario_from_fleet_state(rec, name=meta.get("scenario_name", "resumed"))
+        rows = sorted(tasks, key=lambda r: (r["arrival"], r["n"]))
+        sc.task_ids = [r["id"] for r in rows]
+        sc.task_arrival = np.array([r["arrival"] for r in rows], dtype=float)
+        sc.task_origin = np.array([r["origin"] for r in rows], dtype=float).reshape(-1, 2)
+        sc.task_dest = np.array([r["destination"] for r in rows], dtype=float).reshape(-1, 2)
+        plan = [Fault(float(t), k, tg, tuple(xy) if xy else None) for t, k, tg, xy in meta.get("faults", [])]
+        env = DispatchEnv(sc, cfg, fleet=RemoteFleet, motion="lqr_apf", faults=plan or list(faults))
+        sess = cls(env, **kwargs)
+        f = sess.fleet
+        f.update(rec)
+        sess.boot = rec.get("boot")
+        env.now = float(rec["stamp"])
+        sess.order_seq = int(rec.get("applied", -1))
+        sess.request_seq = int(rec.get("request", 0))
+        sess.epoch = int(meta.get("epoch", 0)) + 1  # never reuse an epoch the planner/executor may cache
+        sess.last_state_seq = sess._events_seq = int(rec.get("seq", 0))
+        sess.waiting_state = False
+        env.counters.update({k: int(v) for k, v in meta.get("counters", {}).items() if k in env.counters})
+        index = env._task_index
+        holder: dict = {}
+        for r in rec["robots"]:
+            for tid in ([r["task_id"]] if "task_id" in r else []) + list(r["queued"]):
+                holder[tid] = f.robot_index(r["id"])
+        out = []
+        delivered_by = {}
+        for ev in rec.get("events", []):
+            i = index.get(ev["task_id"])
+            if i is None:
+                out.append(sess._error(f"resync: the fleet reports task {ev['task_id']!r}, unknown to the store"))
+                continue
+            if ev["event"] == "started":
+                f.exec_start[i], f.start_pos[i] = ev["stamp"], ev["start"]
+            elif ev["event"] == "picked_up":
+                f.pickup_time[i] = ev["stamp"]
+            elif ev["event"] == "delivered":
+                f.delivery_time[i] = ev["stamp"]
+                delivered_by[ev["task_id"]] = ev
+        n_arrived = int(np.searchsorted(sc.task_arrival, env.now, side="right"))
+        front, waiting = [], []
+        for i, row in enumerate(rows):
+            tid = row["id"]
+            sess._accepted.add(tid)
+            if row["la_entry"] is not None:
+                env.la_entry[i] = row["la_entry"]
+                sess._in_la.add(tid)
+            if row["state"] == "cancelled":
+                env.cancelled[i] = True
+            elif tid in delivered_by:
+                env.robot_of[i] = f.robot_index(delivered_by[tid]["robot_id"])
+                if row["state"] != "delivered":
+                    ev = delivered_by[tid]
+                    out.append(sess._event(tid, "delivered", ev["stamp"], robot_id=ev["robot_id"],
+                                           delivery=ev["stamp"], detail="while the task buffer was down"))
+            elif tid in holder:
+                env.robot_of[i] = holder[tid]
+            elif row["state"] == "delivered":  # delivered by a simulator that has restarted since
+                env.robot_of[i] = f.robot_index(row["robot"]) if row["robot"] in f._robot_index else 0
+                if row["delivery"] is not None:
+                    f.delivery_time[i] = row["delivery"]
+            elif row["state"] == "assigned":  # committed, but the fleet never got it
+                f.exec_start[i] = f.pickup_time[i] = np.nan
+                f.start_pos[i] = np.nan
+                env.counters["reassigned"] += 1
+                out.append(sess._event(tid, "reassigned", env.now, detail="the fleet never got it"))
+                front.append(i)
+            elif i < n_arrived:
+                waiting.append(i)
+        env.next_arrival = n_arrived
+        env.buffer = front + waiting
+        env.decisions = int(np.sum(env.robot_of >= 0))
+        sess.snapshot = meta.get("fleet_snapshot")
+        return sess, out
 
     def _pending_fault_command(self) -> str:
         f = self.env.faults[0] if self.env.faults else None

@@ -31,7 +31,7 @@ import math
 import sqlite3
 from contextlib import contextmanager
 
-__all__ = ["TaskStore", "TASK_STATES", "StoreError"]
+__all__ = ["TaskStore", "TASK_STATES", "StoreError", "persist_outputs"]
 
 TASK_STATES = ("waiting", "assigned", "delivered", "cancelled")
 
@@ -188,3 +188,45 @@ class TaskStore:
 
     def close(self) -> None:
         self.db.close()
+
+
+_EVENT_STATE = {"assigned": "assigned", "delivered": "delivered", "cancelled": "cancelled",
+                "reassigned": "waiting"}
+
+
+def persist_outputs(store: TaskStore, session, outputs, written: dict) -> None:
+    """Commit, in one transaction, what a ``BufferSession``'s ``outputs`` announce.
+
+    Task events set the task's state (accepted -> row, lookahead -> LA entry,
+    assigned / delivered / cancelled / reassigned -> state + an ``events`` row);
+    a lookahead record sets ``epoch``; the env's counters, the fault plan still to
+    apply and the latest fleet snapshot are written when they changed (``written``
+    holds what was last written). Raises KeyError for an event of a task that was
+    never accepted (the transaction is then rolled back).
+    """
+    env = session.env
+    with store.transaction():
+        for kind, rec in outputs:
+            if kind == "lookahead":
+                store.set_meta("epoch", rec["epoch"])
+            elif kind == "task_event":
+                tid, ev, t = rec["task_id"], rec["event"], rec["stamp"]
+                robot = rec.get("robot_id", "")
+                if ev == "accepted":
+                    i = env.task_index(tid)
+                    s = env.scenario
+                    store.add_task(tid, s.task_origin[i], s.task_dest[i], s.task_arrival[i],
+                                   replayed=rec.get("detail") == "replayed")
+                elif ev == "lookahead":
+                    store.set_la_entry(tid, t)
+                elif ev in _EVENT_STATE:
+                    store.set_state(tid, _EVENT_STATE[ev], robot=robot or None, delivery_s=rec.get("delivery"))
+                if ev in ("assigned", "delivered", "cancelled", "reassigned", "rejected"):
+                    store.record_event(tid, ev, t, robot, rec.get("detail", ""))
+        for key, value in (("counters", dict(env.counters)),
+                           ("faults", [[f.time, f.kind, f.target, list(f.xy) if f.xy else None]
+                                       for f in env.faults]),
+                           ("fleet_snapshot", session.snapshot)):
+            if value is not None and written.get(key) != value:
+                store.set_meta(key, value)
+                written[key] = value

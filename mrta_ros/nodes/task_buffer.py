@@ -13,9 +13,21 @@ the handshake of docs/architecture.md:
   (``env.add_task``) or an error record and a ``rejected`` event;
 - task life-cycle events on /mrta/task_events, running figures on /mrta/metrics.
 
+- /mrta/fleet_commands without seq (fail / recover / add / remove) and
+  /mrta/cancel -> scheduled as faults in the env's plan (with ``inject``, the
+  ``--inject`` plan); each is applied at its time by ordering the fleet
+  (fleet_command with seq) and requeueing what the fleet gives back.
+
+Crash safety: with ``store`` (a sqlite file, ``store.TaskStore``) every
+accepted task and state change is committed before the outputs that announce
+it are published. Restarted on a non-empty store, the node asks the simulator
+for its whole task history (step_done ``resync``) and rebuilds its state from
+the store and that answer (``BufferSession.resume``). A restarted simulator
+(new ``boot``) is restored from the latest fleet snapshot.
+
 Parameters: scenario (path; '' = requests only, robots taken from the first
 fleet state), model_config ('' = shipped), lockstep, expect_requests,
-idle_advance_s, retry_s, metrics_period_s.
+idle_advance_s, retry_s, metrics_period_s, inject (fault plan), store.
 """
 from __future__ import annotations
 
@@ -29,6 +41,7 @@ from mrta_ros.core.config import load_model_config
 from mrta_ros.core.env import DispatchEnv, parse_faults
 from mrta_ros.core.scenario import load_scenario
 
+from .store import TaskStore, persist_outputs
 from .common import (ErrorReporter, RecordPublisher, declare, record_subscription, run_node,
                      steady_timer, use_sim_time)
 from .remote_fleet import BufferSession, RemoteFleet, scenario_from_fleet_state
@@ -68,7 +81,15 @@ class TaskBufferNode(Node):
         self._last_reply = []
         self._last_reply_wall = -1e9
         self._pending_tasks = []
-        if self.scenario_path:
+        self._pending_inputs = []  # commands / cancels before the world is known
+        store_path = declare(self, "store", "")
+        self.store = TaskStore(store_path) if store_path else None
+        self.resuming = self.store is not None and not self.store.is_empty
+        self._written: dict = {}
+        if self.resuming:
+            self.get_logger().warning(f"task_buffer: resuming from the store {store_path} "
+                                      f"({len(self.store.tasks())} tasks recorded)")
+        elif self.scenario_path:
             self._start(load_scenario(self.scenario_path))
         self.state_sub = record_subscription(self, topics.FLEET_STATE, self.on_fleet_state, self.errors,
                                              stamp=self._now)
@@ -80,7 +101,6 @@ class TaskBufferNode(Node):
                                            stamp=self._now)
         self.cancel_sub = record_subscription(self, topics.CANCEL, self.on_cancel, self.errors,
                                               stamp=self._now)
-        self._pending_inputs = []  # commands / cancels before the world is known
         self.kick_timer = steady_timer(self, 0.05, self.on_kick)
         self.metrics_timer = steady_timer(self, metrics_period_s, self.publish_metrics)
         self._last_metrics = None
@@ -92,7 +112,30 @@ class TaskBufferNode(Node):
         env = DispatchEnv(scenario, self.cfg, fleet=RemoteFleet, motion="lqr_apf", faults=self.faults)
         self.session = BufferSession(env, lockstep=self.lockstep, expect_requests=self.expect_requests,
                                      idle_advance_s=self.idle_advance_s, wall=self._wall)
+        if self.store is not None:
+            s = env.scenario
+            with self.store.transaction():
+                self.store.add_tasks(zip(s.task_ids, s.task_origin.tolist(), s.task_dest.tolist(),
+                                         s.task_arrival.tolist()), replayed=True)
+                self.store.set_meta("scenario_name", s.name)
         self._emit(self.session.sync_request())
+
+    def _resume(self, rec: dict) -> None:
+        st = self.store
+        self.session, out = BufferSession.resume(
+            rec, st.tasks(), st.all_meta(), self.cfg, faults=self.faults, lockstep=self.lockstep,
+            expect_requests=self.expect_requests, idle_advance_s=self.idle_advance_s, wall=self._wall)
+        self.resuming = False
+        env = self.session.env
+        self.get_logger().warning(
+            f"task_buffer: resumed at t={env.now:.3f} s: {len(env.buffer)} waiting, "
+            f"{int(sum(env.robot_of >= 0))} with the fleet, order seq {self.session.order_seq}, "
+            f"epoch {self.session.epoch}")
+        self._emit(out)
+        tasks, self._pending_tasks = self._pending_tasks, []
+        for t, raw in tasks:
+            self._emit(self.session.on_tasks(t, raw))
+        self._emit(self.session.turn())
 
     def _wall(self) -> float:
         import time
@@ -103,6 +146,12 @@ class TaskBufferNode(Node):
         return self.session.env.now if self.session is not None else 0.0
 
     def _emit(self, outputs) -> None:
+        outputs = list(outputs)
+        if self.store is not None and self.session is not None and outputs:
+            try:
+                persist_outputs(self.store, self.session, outputs, self._written)  # durable before announced
+            except KeyError as exc:
+                self.get_logger().error(f"store: {exc}")
         replies = []
         for kind, rec in outputs:
             if kind == "log":
@@ -122,6 +171,10 @@ class TaskBufferNode(Node):
 
     # --- callbacks -------------------------------------------------------------------
     def on_fleet_state(self, rec: dict, text: str) -> None:
+        if self.resuming:
+            if rec.get("history"):
+                self._resume(rec)
+            return
         if self.session is None:
             self._start(scenario_from_fleet_state(rec))
             tasks, self._pending_tasks = self._pending_tasks, []
@@ -161,10 +214,13 @@ class TaskBufferNode(Node):
 
     def on_kick(self) -> None:
         s = self.session
-        if s is None:  # requests only: the world comes with the first fleet state, so ask for one
-            if self._wall() - self._last_reply_wall > self.retry_s:
+        if s is None:  # requests only / resuming: the world comes with a fleet state, so ask for one
+            if self._wall() - self._last_reply_wall > (self.retry_s if self._last_reply_wall > 0 else 0.2):
                 self._last_reply_wall = self._wall()
-                self.pubs["step_done"].publish({"stamp": 0.0, "node": "task_buffer", "epoch": 0})
+                req = {"stamp": 0.0, "node": "task_buffer", "epoch": 0}
+                if self.resuming:
+                    req["resync"] = True
+                self.pubs["step_done"].publish(req)
             return
         if s.busy:
             if self._last_reply and self._wall() - self._last_reply_wall > self.retry_s:

@@ -1,0 +1,298 @@
+"""Fault tolerance of the graph: robot failures, a changing fleet, cancellation, node crashes.
+
+First without DDS: the task_buffer's and fleet_sim's protocol state machines
+(``BufferSession`` / ``SimSession``) in one process, every record through the
+wire codec, with crashes simulated by replacing a session (a fresh simulator, or
+a task buffer rebuilt from its sqlite store). Then the real node processes over
+DDS (ROS_DOMAIN_ID 41..44): ``dispatcher --lockstep --inject`` equals
+``mrta evaluate --motion lqr_apf --inject``, and SIGKILLing each node in turn in
+the middle of an episode loses no task and delivers none twice.
+"""
+import collections
+import copy
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from mrta_msgs_py.records import decode, encode
+from mrta_ros.core.config import ModelConfig, load_model_config
+from mrta_ros.core.env import DispatchEnv, parse_faults
+from mrta_ros.core.evaluate import run_episode
+from mrta_ros.core.policies import make_policy
+from mrta_ros.core.scenario import generate_scenario, load_scenario
+from mrta_ros.nodes.remote_fleet import BufferSession, RemoteFleet, SimSession, observation_from_lookahead
+from mrta_ros.nodes.store import TaskStore, persist_outputs
+from sim_node.fleet import SimFleet
+
+PY = sys.executable
+REPLY_KINDS = ("lookahead", "assignment", "fleet_command", "step_done")
+
+
+def wire(kind, rec):
+    return decode(kind, encode(kind, rec))
+
+
+class Graph:
+    """The graph's message loop in one process (policy in place of planner + executor).
+
+    ``run(hook)``: ``hook(graph, step, kind, record)`` is called before each message and may
+    return "sim" (the simulator dies and a fresh one starts), "buffer" (the task buffer
+    dies and is rebuilt from its store) or None; the message in flight to a dead node
+    is lost, as over DDS. ``graph.send(outputs)`` injects a node's outputs. When nothing
+    moves, the buffer repeats its last unanswered outputs (its retry timer).
+    """
+
+    def __init__(self, sc, policy, cfg, *, faults=(), store=None):
+        self.sc, self.cfg = sc, cfg
+        self.policy = make_policy(policy)
+        self.policy_name = policy
+        self.store = store
+        self.written = {}
+        self.sim = self._new_sim()
+        env = DispatchEnv(copy.deepcopy(sc), cfg, fleet=RemoteFleet, faults=list(faults))
+        self.buf = BufferSession(env, lockstep=True)
+        if store is not None:
+            s = env.scenario
+            store.add_tasks(zip(s.task_ids, s.task_origin.tolist(), s.task_dest.tolist(), s.task_arrival.tolist()),
+                            replayed=True)
+        self.errors, self.events, self.summary = [], [], None
+        self.last_replies = []
+        self.q = collections.deque()
+        self.buffer_restarts = 0
+
+    def _new_sim(self):
+        sc = copy.deepcopy(self.sc)
+        return SimSession(SimFleet(sc, self.cfg), sc.robot_ids, sc.task_ids, lockstep=True)
+
+    def send(self, out):
+        """Outputs of the task buffer: persisted first (as the node does), then queued."""
+        out = [o for o in out if o[0] != "log"]
+        if self.store is not None and out:
+            persist_outputs(self.store, self.buf, out, self.written)
+        replies = [o for o in out if o[0] in REPLY_KINDS]
+        if replies:
+            self.last_replies = replies
+        self.q.extend(out)
+
+    def _sim(self, fn, rec):
+        try:
+            state = fn(rec)
+        except (ValueError, KeyError) as exc:  # the node publishes an error and its state
+            self.errors.append(str(exc))
+            state = self.sim.state()
+        if state is not None:
+            self.q.append(("fleet_state", state))
+
+    def run(self, hook=lambda g, step, kind, rec: None, max_steps=200_000):
+        self.send(self.buf.sync_request())
+        idle = 0
+        for step in range(max_steps):
+            if not self.q:
+                if self.summary is not None or idle > 50:
+                    break
+                idle += 1
+                self.q.extend(self.last_replies)
+                continue
+            kind, rec = self.q.popleft()
+            rec = wire(kind, rec)
+            what = hook(self, step, kind, rec)
+            if what == "sim" and kind in ("step_done", "assignment", "fleet_command"):
+                self.sim = self._new_sim()
+                continue  # lost with the dead process
+            if what == "buffer" and kind in ("fleet_state", "selection", "lookahead"):
+                self._restart_buffer()
+                continue
+            if kind == "fleet_state":
+                self.send(self.buf.on_fleet_state(rec))
+            elif kind == "step_done":
+                self._sim(self.sim.on_step, rec)
+            elif kind == "assignment":
+                self._sim(self.sim.on_assignment, rec)
+            elif kind == "fleet_command":
+                self._sim(self.sim.on_command, rec)
+            elif kind == "lookahead":
+                obs = observation_from_lookahead(rec, self.cfg)
+                slot = self.policy.choose_task(obs)
+                robot = self.policy.choose_robot(obs, slot)
+                self.q.append(("selection", {"epoch": rec["epoch"], "slot": slot,
+                                             "task_id": rec["tasks"][int(obs.la_tasks[slot])]["id"],
+                                             "robot_id": rec["robots"][robot]["id"], "policy": self.policy_name}))
+            elif kind == "selection":
+                self.send(self.buf.on_selection(rec))
+            elif kind == "summary":
+                if rec.get("final"):
+                    self.summary = rec
+            elif kind == "error":
+                self.errors.append(rec["reason"])
+            elif kind == "task_event":
+                self.events.append(rec)
+        return self.summary
+
+    def _restart_buffer(self):
+        """A new task buffer: resync with the simulator, rebuild from the store, go on."""
+        self.buffer_restarts += 1
+        rec = wire("fleet_state", self.sim.on_step({"stamp": 0.0, "node": "task_buffer", "epoch": 0,
+                                                     "resync": True}))
+        self.buf, out = BufferSession.resume(rec, self.store.tasks(), self.store.all_meta(), self.cfg,
+                                             lockstep=True)
+        self.written = {}
+        self.send(out)
+        self.send(self.buf.turn())
+
+
+def delivered_once(store, accepted):
+    """Per the store's events: every accepted, uncancelled task delivered exactly once."""
+    counts = collections.Counter(e["task_id"] for e in store.events("delivered"))
+    cancelled = {t["id"] for t in store.tasks() if t["state"] == "cancelled"}
+    live = set(accepted) - cancelled
+    assert {t: counts[t] for t in live if counts[t] != 1} == {}
+    assert not (set(counts) - live)
+    assert all(t["state"] == "delivered" for t in store.tasks() if t["id"] in live)
+    return len(live)
+
+
+@pytest.fixture(scope="module")
+def sc60():
+    return generate_scenario(dist="gaussian", n_tasks=60, n_robots=5, seed=8)
+
+
+SPEC = "fail:r1@590,add:r5@600,remove:r2@620,recover:r1@700,cancel:t50@610,fail:r9@650,cancel:zz@10"
+
+
+def test_injected_faults_in_the_loop_equal_offline(sc60):
+    cfg = ModelConfig()
+    offline = run_episode(copy.deepcopy(sc60), make_policy("bfo"), cfg,
+                          env=DispatchEnv(copy.deepcopy(sc60), cfg, motion="lqr_apf", faults=parse_faults(SPEC)))
+    g = Graph(sc60, "bfo", cfg, faults=parse_faults(SPEC))
+    summary = g.run()
+    assert summary is not None and summary["final"]
+    assert [tuple(a) for a in summary["assignments"]] == [tuple(a) for a in offline["assignments"]]
+    for key in ("cost", "trto", "ttgt", "delivered", "makespan", "charges", "distance", "failed_robots",
+                "reassigned", "cancelled", "rejected_inputs"):
+        assert summary[key] == offline[key], key
+    assert offline["failed_robots"] == 1 and offline["reassigned"] >= 1 and offline["rejected_inputs"] == 2
+    assert any("unknown robot 'r9'" in e for e in g.errors) and any("unknown task 'zz'" in e for e in g.errors)
+    assert {"task_id": "zz", "event": "rejected"}.items() <= next(e for e in g.events if e["task_id"] == "zz").items()
+    assert [e["detail"] for e in g.events if e["event"] == "cancelled"] == ["dropped"]
+    assert any(r == "r5" for _, r, _ in summary["assignments"])
+
+
+def test_cancel_outcomes_through_the_buffer():
+    """waiting -> dropped; committed unstarted -> withdrawn; under way -> stopped; delivered /
+    unknown -> rejected with an error record and a rejected event; each is a life-cycle event."""
+    sc = generate_scenario(dist="gaussian", n_tasks=30, n_robots=2, seed=3)
+    cfg = ModelConfig()
+    g = Graph(sc, "fifo", cfg)
+    picks = {}
+
+    def hook(g, step, kind, rec):
+        b = g.buf
+        if picks or kind != "fleet_state" or not b.waiting_state:
+            return None  # cancel just before the buffer takes a state: applied at that state's time
+        env, f, robots = b.env, b.fleet, rec["robots"]
+        delivered = [env.scenario.task_ids[i] for i in np.flatnonzero(np.isfinite(f.delivery_time))]
+        under_way = [r["task_id"] for r in robots if "task_id" in r]
+        queued = [t for r in robots for t in r["queued"]]
+        waiting = [env.scenario.task_ids[i] for i in env.buffer]
+        if not (delivered and under_way and queued and waiting):
+            return None
+        # queued before under way: cancelling a robot's task under way starts its queued one
+        picks.update(waiting=waiting[-1], queued=queued[0], under_way=under_way[0], delivered=delivered[0],
+                     unknown="nope")
+        for tid in picks.values():
+            g.send(b.on_cancel(wire("cancel", {"task_id": tid})))
+        return None
+
+    s = g.run(hook)
+    assert picks, "no moment with a delivered, an under-way, a queued and a waiting task"
+    got = {e["task_id"]: e for e in g.events if e["event"] in ("cancelled", "rejected")}
+    assert got["nope"]["event"] == "rejected" and "unknown task" in got["nope"]["detail"]
+    assert got[picks["delivered"]]["event"] == "rejected" and "delivered" in got[picks["delivered"]]["detail"]
+    assert any("unknown task 'nope'" in e for e in g.errors)
+    assert got[picks["under_way"]]["detail"] == "stopped"
+    assert got[picks["queued"]]["detail"] == "withdrawn"
+    assert got[picks["waiting"]]["detail"] == "dropped"
+    assert s["cancelled"] == 3 and s["delivered"] == sc.n_tasks - 3 and s["rejected_inputs"] == 2
+    delivered = collections.Counter(e["task_id"] for e in g.events if e["event"] == "delivered")
+    assert all(c == 1 for c in delivered.values()) and len(delivered) == sc.n_tasks - 3
+    assert not (set(delivered) & {picks["under_way"], picks["queued"], picks["waiting"]})
+
+
+def test_fleet_commands_from_an_operator_apply_as_faults():
+    """fail / add / recover requested on /mrta/fleet_commands (no seq) apply like --inject; a
+    command for an unknown robot and a buffer-only command are rejected with a reason."""
+    sc = generate_scenario(dist="gaussian", n_tasks=30, n_robots=3, seed=4)
+    g = Graph(sc, "bfo", ModelConfig())
+    sent = []
+
+    def hook(g, step, kind, rec):
+        b = g.buf
+        if not sent and b.env.now >= 100:
+            sent.append(b.env.now)
+            for cmd in ({"command": "fail", "robot_id": "r0"}, {"command": "add", "robot_id": "r7", "x": 5.0, "y": 5.0},
+                        {"command": "recover", "robot_id": "r0", "stamp": b.env.now + 50},
+                        {"command": "fail", "robot_id": "ghost"}, {"command": "charge", "robot_id": "r1"}):
+                g.send(b.on_command(wire("fleet_command", cmd)))
+        return None
+
+    s = g.run(hook)
+    assert sent and s["final"] and s["delivered"] == 30
+    assert s["failed_robots"] == 1 and s["rejected_inputs"] == 2
+    assert any("unknown robot 'ghost'" in e for e in g.errors)
+    assert any("task buffer only" in e for e in g.errors)
+    assert any(r == "r7" for _, r, _ in s["assignments"])
+    t0 = sent[0]
+    assert not any(r == "r0" and t0 <= c < t0 + 50 for _, r, c in s["assignments"])
+
+
+PLAN40 = "fail:r1@150,recover:r1@260,cancel:t33@200"
+
+
+@pytest.fixture(scope="module")
+def sc40():
+    return generate_scenario(dist="gaussian", n_tasks=40, n_robots=4, seed=5)
+
+
+def _mid_episode(g, n_delivered):
+    """At least ``n_delivered`` tasks delivered and at least two in the fleet's hands."""
+    env, f = g.buf.env, g.buf.fleet
+    delivered = np.isfinite(f.delivery_time)
+    held = (env.robot_of >= 0) & ~delivered & ~env.cancelled
+    return int(delivered.sum()) >= n_delivered and int(held.sum()) >= 2
+
+
+@pytest.mark.parametrize("n_delivered", [2, 15, 30])
+def test_simulator_restart_loses_nothing_and_delivers_nothing_twice(tmp_path, sc40, n_delivered):
+    store = TaskStore(str(tmp_path / "store.sqlite"))
+    g = Graph(sc40, "bfo", ModelConfig(), store=store, faults=parse_faults(PLAN40))
+    crashed = []
+
+    def hook(g, step, kind, rec):
+        if not crashed and kind in ("step_done", "assignment", "fleet_command") and _mid_episode(g, n_delivered):
+            crashed.append(kind)
+            return "sim"
+        return None
+
+    summary = g.run(hook)
+    assert crashed and summary is not None and summary["final"], g.errors[-5:]
+    assert g.buf.restarts_seen == 1
+    assert any(e["event"] == "reassigned" for e in g.events)  # what the dead simulator held came back
+    assert delivered_once(store, sc40.task_ids) == 39  # t33 cancelled
+    assert summary["delivered"] == 39
+
+
+@pytest.mark.parametrize("n_delivered", [2, 15, 30])
+def test_task_buffer_restart_from_its_store(tmp_path, sc40, n_delivered):
+    store = TaskStore(str(tmp_path / "store.sqlite"))
+    g = Graph(sc40, "bfo", ModelConfig(), store=store, faults=parse_faults(PLAN40))
+    summary = g.run(lambda g, step, kind, rec: "buffer" if not g.buffer_restarts and _mid_episode(g, n_delivered)
+                    else None)
+    assert g.buffer_restarts == 1 and summary is not None and summary["final"], g.errors[-5:]
+    assert delivered_once(store, sc40.task_ids) == 39  # t33 cancelled, once, before or after the crash
+    assert sum(1 for t in store.tasks() if t["state"] == "cancelled") == 1
