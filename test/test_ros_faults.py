@@ -296,3 +296,152 @@ def test_task_buffer_restart_from_its_store(tmp_path, sc40, n_delivered):
     assert g.buffer_restarts == 1 and summary is not None and summary["final"], g.errors[-5:]
     assert delivered_once(store, sc40.task_ids) == 39  # t33 cancelled, once, before or after the crash
     assert sum(1 for t in store.tasks() if t["state"] == "cancelled") == 1
+
+
+# --- the real graph over DDS ---------------------------------------------------------------------
+def ros_env(domain: int, tmp_path) -> dict:
+    env = dict(os.environ)
+    env["ROS_DOMAIN_ID"] = str(domain)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["ROS_LOG_DIR"] = str(tmp_path / "roslog")
+    os.makedirs(env["ROS_LOG_DIR"], exist_ok=True)
+    return env
+
+
+def _dispatcher(tmp_path, scenario, domain, *extra, policy="bfo"):
+    summary_file = tmp_path / "summary.json"
+    cmd = [PY, "-m", "mrta_ros.nodes.dispatcher", "--scenario", scenario, "--policy", policy, "--lockstep",
+           "--json", "--summary-file", str(summary_file), *extra]
+    return cmd, summary_file
+
+
+@pytest.mark.ros
+def test_dispatcher_inject_equals_offline(tmp_path, sc60):
+    """dispatcher --lockstep --inject X: the same assignments and cost as the offline
+    evaluator with --motion lqr_apf --inject X (the fault figures included)."""
+    path = str(tmp_path / "s60.json")
+    sc60.save(path)
+    cfg = load_model_config()
+    offline = run_episode(load_scenario(path), make_policy("bfo"), cfg,
+                          env=DispatchEnv(load_scenario(path), cfg, motion="lqr_apf", faults=parse_faults(SPEC)))
+    cmd, summary_file = _dispatcher(tmp_path, path, 41, "--inject", SPEC, "--timeout-s", "100")
+    proc = subprocess.run(cmd, env=ros_env(41, tmp_path), capture_output=True, text=True, timeout=150)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    last = json.loads(proc.stdout.strip().splitlines()[-1])
+    full = json.loads(summary_file.read_text())
+    assert [tuple(a) for a in full["assignments"]] == [tuple(a) for a in offline["assignments"]]
+    for key in ("cost", "trto", "ttgt", "delivered", "makespan", "distance", "failed_robots", "reassigned",
+                "cancelled", "rejected_inputs"):
+        assert last[key] == offline[key], key
+    assert last["restarts"] == 0 and last["robots"] == 6
+    assert "unknown robot 'r9'" in proc.stderr
+
+
+def _children(pid: int) -> dict:
+    """The dispatcher's child node processes: node name -> pid."""
+    out = {}
+    modules = {"sim_node.node": "fleet_sim", "mrta_ros.nodes.task_buffer": "task_buffer",
+               "mrta_ros.nodes.planner": "planner", "mrta_ros.nodes.executor": "executor"}
+    for d in os.listdir("/proc"):
+        if not d.isdigit():
+            continue
+        try:
+            with open(f"/proc/{d}/stat") as f:
+                ppid = int(f.read().rsplit(")", 1)[1].split()[1])
+            if ppid != pid:
+                continue
+            with open(f"/proc/{d}/cmdline", "rb") as f:
+                argv = f.read().decode(errors="replace").split("\0")
+        except (OSError, ValueError, IndexError):
+            continue
+        for mod, name in modules.items():
+            if mod in argv:
+                out[name] = int(d)
+    return out
+
+
+def _delivered_count(store_path) -> int:
+    import sqlite3
+
+    if not os.path.exists(store_path):
+        return 0
+    try:
+        db = sqlite3.connect(f"file:{store_path}?mode=ro", uri=True, timeout=1.0)
+        try:
+            return db.execute("SELECT COUNT(*) FROM events WHERE event = 'delivered'").fetchone()[0]
+        finally:
+            db.close()
+    except sqlite3.Error:
+        return 0
+
+
+@pytest.mark.ros
+def test_sigkill_each_node_mid_episode_loses_no_task_and_delivers_none_twice(tmp_path, sc40):
+    """SIGKILL task_buffer, planner, executor and fleet_sim in turn during a lockstep episode
+    (40 tasks, 4 robots): the dispatcher logs and restarts each (restarts = 4) and, per the
+    buffer's store, every accepted task is delivered exactly once."""
+    path = str(tmp_path / "s40.json")
+    sc40.save(path)
+    store = str(tmp_path / "store.sqlite")
+    cmd, summary_file = _dispatcher(tmp_path, path, 42, "--store", store, "--timeout-s", "150",
+                                    "--inject", "cancel:t33@200")
+    proc = subprocess.Popen(cmd, env=ros_env(42, tmp_path), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    plan = [("task_buffer", 4), ("planner", 12), ("executor", 20), ("fleet_sim", 28)]
+    killed = []
+    try:
+        deadline = time.monotonic() + 150
+        while plan and proc.poll() is None and time.monotonic() < deadline:
+            name, at = plan[0]
+            if _delivered_count(store) >= at:
+                pid = _children(proc.pid).get(name)
+                if pid is not None:
+                    os.kill(pid, signal.SIGKILL)
+                    killed.append((name, _delivered_count(store)))
+                    plan.pop(0)
+            time.sleep(0.02)
+        out, err = proc.communicate(timeout=180)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert [k for k, _ in killed] == ["task_buffer", "planner", "executor", "fleet_sim"], (killed, err[-3000:])
+    assert proc.returncode == 0, out[-2000:] + err[-4000:]
+    last = json.loads(out.strip().splitlines()[-1])
+    for name in ("task_buffer", "planner", "executor", "fleet_sim"):
+        assert f"node {name} died with exit code -9; restarting it" in err, name
+    assert last["restarts"] == 4
+    st = TaskStore(store)
+    assert delivered_once(st, sc40.task_ids) == 39  # t33 cancelled
+    assert len(st.tasks()) == 40
+
+
+@pytest.mark.ros
+def test_truncated_checkpoint_falls_back_to_bfo_and_says_so(tmp_path):
+    """planner and executor given a truncated checkpoint refuse it with a clear error, use
+    fallback_policy (bfo) and the run equals the offline bfo run."""
+    from mrta_ros.core.rl.agent import resolve_checkpoint
+
+    good = resolve_checkpoint("mrtagent", None)
+    data = open(good, "rb").read()
+    bad = tmp_path / "truncated.pt"
+    bad.write_bytes(data[: len(data) // 2])
+    path = str(tmp_path / "s20.json")
+    sc = generate_scenario(dist="gaussian", n_tasks=20, n_robots=3, seed=2)
+    sc.save(path)
+    offline = run_episode(load_scenario(path), make_policy("bfo"), load_model_config(), motion="lqr_apf")
+    cmd, summary_file = _dispatcher(tmp_path, path, 43, "--checkpoint", str(bad), "--timeout-s", "100",
+                                    policy="mrtagent")
+    env = ros_env(43, tmp_path)
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=150)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
+    full = json.loads(summary_file.read_text())
+    assert full["policy"] == "bfo"
+    assert [tuple(a) for a in full["assignments"]] == [tuple(a) for a in offline["assignments"]]
+    logs = [os.path.join(r, f) for r, _, fs in os.walk(env["ROS_LOG_DIR"]) for f in fs
+            if f in ("planner.log", "executor.log")]
+    assert len(logs) == 2
+    for log in logs:
+        text = open(log, encoding="utf-8", errors="replace").read()
+        assert "cannot load policy 'mrtagent'" in text and "truncated" in text, log
+        assert "using fallback_policy 'bfo' instead" in text, log
