@@ -487,6 +487,7 @@ class BufferSession:
         self.fleet.index_of = env.task_index
         self._env_ev = 0  # env.events forwarded so far
         self.fault_seq = None  # seq of the fault order awaiting the fleet's answer
+        self._input_text: dict = {}  # target id -> the operator input that scheduled a fault on it
         self.boot = None  # the simulator incarnation the proxy follows
         self.snapshot = None  # latest fleet snapshot (restore order for a restarted simulator)
         self.restarts_seen = 0  # simulator restarts handled
@@ -647,7 +648,7 @@ class BufferSession:
                 out.append(self._event(task, event, t, robot_id=robot or None, detail=detail[:1024] or None))
             elif event == "rejected":
                 what = f"cancel of task {task!r}" if task else f"fault on robot {robot!r}"
-                out.append(self._error(f"{what} rejected: {detail}"))
+                out.append(self._error(f"{what} rejected: {detail}", self._input_text.pop(task or robot, "")))
                 if task:
                     out.append(self._event(task, "rejected", t, detail=detail[:1024]))
             else:  # failed / recovered / added / removed: robot events, logged
@@ -685,6 +686,7 @@ class BufferSession:
         xy = (float(rec["x"]), float(rec["y"])) if cmd == "add" else None
         t = max(float(self.env.now), float(rec.get("stamp", self.env.now)))
         self.schedule_fault(Fault(t, cmd, rec["robot_id"], xy))
+        self._input_text[rec["robot_id"]] = text
         return self._kick()
 
     def on_cancel(self, rec: dict, text: str = "") -> list:
@@ -695,6 +697,7 @@ class BufferSession:
             return self._reject_input(f"cancel of task {rec['task_id']!r}: the episode is over", text,
                                       rec["task_id"])
         self.schedule_fault(Fault(float(self.env.now), "cancel", rec["task_id"]))
+        self._input_text[rec["task_id"]] = text
         return self._kick()
 
     def _kick(self) -> list:
@@ -1039,6 +1042,7 @@ class SimSession:
         import time
 
         self.boot = f"{os.getpid()}-{time.time_ns()}"  # this incarnation (a restart changes it)
+        self._applied_keys: dict = {}  # seq -> what that order was (repeats must match)
         fleet.start(0.0)
 
     def state(self, *, answer: dict | None = None, history: bool = False) -> dict:
@@ -1098,13 +1102,22 @@ class SimSession:
             self.now = self.fleet.advance(self.now, float(rec["until"]))
         return self.state()
 
-    def _order_ok(self, seq) -> bool:
+    def _order_ok(self, seq, key=None) -> bool:
+        """True: apply (the next seq); False: a repeat of an applied order (answer the last
+        state). Raises ValueError for a gap, or a seq already used by a different order."""
         if seq is None:
             raise ValueError("order without seq (charge commands and assignments come from the task buffer)")
         if seq <= self.applied:
+            seen = self._applied_keys.get(seq)
+            if key is not None and seen is not None and seen != key:
+                raise ValueError(f"order seq {seq} was applied to {seen}, not {key}: refused (out of order)")
             return False
         if seq != self.applied + 1:
             raise ValueError(f"order seq {seq} skips {self.applied + 1}: an earlier order was lost")
+        if key is not None:
+            self._applied_keys[seq] = key
+            if len(self._applied_keys) > 100_000:
+                self._applied_keys.pop(next(iter(self._applied_keys)))
         return True
 
     def _task(self, task_id: str) -> int:
@@ -1121,7 +1134,7 @@ class SimSession:
         return i
 
     def on_assignment(self, rec: dict):
-        if not self._order_ok(rec.get("seq")):
+        if not self._order_ok(rec.get("seq"), ("assign", rec["task_id"], rec["robot_id"])):
             return self.last_state
         j = self._robot_index.get(rec["robot_id"])
         if j is None:
@@ -1158,7 +1171,7 @@ class SimSession:
             self.restore(rec["snapshot"])
             self.applied = rec["seq"]
             return self.state(answer={"seq": rec["seq"], "command": "restore", "tasks": []})
-        if not self._order_ok(rec.get("seq")):
+        if not self._order_ok(rec.get("seq"), (cmd, rec["robot_id"], rec.get("task_id", ""))):
             return self.last_state
         if cmd != "charge":
             now = float(rec.get("stamp", self.now)) if self.lockstep else self.now
