@@ -445,3 +445,19 @@ def test_truncated_checkpoint_falls_back_to_bfo_and_says_so(tmp_path):
         text = open(log, encoding="utf-8", errors="replace").read()
         assert "cannot load policy 'mrtagent'" in text and "truncated" in text, log
         assert "using fallback_policy 'bfo' instead" in text, log
+
+
+def test_shm_cleaner_removes_only_files_no_live_process_holds(tmp_path):
+    """Without the fastdds tool: stale /dev/shm/fastrtps_* files go, held or fresh ones stay."""
+    from mrta_ros.nodes.dispatcher import _clean_shm_by_proc
+
+    stale, held, fresh, other = (tmp_path / n for n in ("fastrtps_dead", "fastrtps_held", "fastrtps_new", "keep"))
+    for p in (stale, held, fresh, other):
+        p.write_bytes(b"x")
+    old = time.time() - 60
+    for p in (stale, held, other):
+        os.utime(p, (old, old))
+    with open(held, "rb"):
+        removed = _clean_shm_by_proc(str(tmp_path), min_age_s=10.0)
+    assert removed == [str(stale)]
+    assert held.exists() and fresh.exists() and other.exists() and not stale.exists()
