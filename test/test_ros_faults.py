@@ -461,3 +461,19 @@ def test_shm_cleaner_removes_only_files_no_live_process_holds(tmp_path):
         removed = _clean_shm_by_proc(str(tmp_path), min_age_s=10.0)
     assert removed == [str(stale)]
     assert held.exists() and fresh.exists() and other.exists() and not stale.exists()
+
+
+@pytest.mark.ros
+def test_a_node_that_keeps_dying_is_given_up_on(tmp_path):
+    """A damaged store makes the task_buffer exit at start-up every time: the dispatcher
+    restarts it --max-restarts times, then fails with a clear error (not forever)."""
+    path = str(tmp_path / "s10.json")
+    generate_scenario(dist="gaussian", n_tasks=10, n_robots=2, seed=1).save(path)
+    junk = tmp_path / "junk.sqlite"
+    junk.write_bytes(b"not a database" * 200)
+    cmd, _ = _dispatcher(tmp_path, path, 44, "--store", str(junk), "--max-restarts", "2", "--timeout-s", "100")
+    proc = subprocess.run(cmd, env=ros_env(44, tmp_path), capture_output=True, text=True, timeout=150)
+    assert proc.returncode == 1
+    assert proc.stderr.count("node task_buffer died with exit code") == 2, proc.stderr[-3000:]
+    assert "node task_buffer keeps dying (exit code" in proc.stderr and "already restarted 2 times" in proc.stderr
+    assert "junk.sqlite" in proc.stderr  # the tail of its log names the cause
