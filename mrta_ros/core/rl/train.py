@@ -4,7 +4,8 @@ One straight training loop (CleanRL's ppo.py shape, as a function so it is testa
 
     seeding block (python, numpy, torch), torch.set_num_threads(cfg.torch_threads)
     nets  = build_networks(FeatureSpec(cfg.layout))      or the nets of cfg.init_checkpoint
-    [optional] behaviour cloning of a teacher (cfg.bc_teacher: bfo | matching | fifo)
+    [optional] behaviour cloning of a teacher (cfg.bc_teacher: bfo | matching | fifo | rollout),
+               then cfg.bc_dagger_rounds DAgger rounds (student acts, teacher labels)
     for block b in 0 .. n_blocks-1:
         learner = the agent whose turn it is (alternating, cfg.first_agent first;
                   only the executor when cfg.train_agents == "executor")
@@ -115,12 +116,20 @@ class TrainConfig:
     reward_scale: float = 0.01      # reward multiplier before GAE (costs are O(10-100) m + s)
     target_kl: float = 0.0          # stop an update's epochs once mean approx_kl exceeds this (0 = never)
     # --- behaviour-cloning warm start (not in the paper)
-    bc_teacher: str = ""            # '' (none) | bfo | matching | fifo: the policy imitated before PPO
+    bc_teacher: str = ""            # "" (none) | bfo | matching | fifo | rollout (teacher.py): imitated before PPO
     bc_episodes: int = 0            # teacher episodes collected for cloning
     bc_epochs: int = 8              # passes over the cloning data
     bc_lr: float = 1e-3             # Adam learning rate of the cloning phase
     bc_minibatch: int = 128         # cloning minibatch size
     bc_value_coef: float = 0.5      # weight of the value regression (teacher's discounted scaled returns)
+    bc_dagger_rounds: int = 0       # DAgger rounds after cloning: the student acts, the teacher labels, refit
+    bc_dagger_episodes: int = 0     # student episodes per DAgger round
+    # --- the rollout teacher (bc_teacher: rollout; mrta_ros/core/rl/teacher.py)
+    teacher_base: str = "matching"  # base policy of the rollouts: matching | bfo
+    teacher_k: int = 4              # candidate pairs evaluated per decision
+    teacher_horizon: int = 10       # base-policy decisions rolled out after each candidate
+    teacher_future: str = "resample"  # resample (deployable: future arrivals redrawn) | scenario (privileged)
+    teacher_samples: int = 1        # resampled futures per decision
     # --- initialisation from a checkpoint (e.g. the 30-robot executor retraining)
     init_checkpoint: str = ""       # '' = fresh nets; else nets + feature spec from this path or shipped name
     # --- validation and which weights are kept
@@ -134,7 +143,8 @@ class TrainConfig:
     def __post_init__(self):
         choices = {"dist": ("gaussian", "uniform"), "first_agent": AGENTS,
                    "train_agents": ("both",) + AGENTS, "layout": ("paper", "pair"), "pool": ("sum", "mean"),
-                   "bc_teacher": ("", "bfo", "matching", "fifo"), "keep": ("last", "best")}
+                   "bc_teacher": ("", "bfo", "matching", "fifo", "rollout"), "keep": ("last", "best"),
+                   "teacher_base": ("matching", "bfo"), "teacher_future": ("resample", "scenario")}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise ConfigError(f"train parameter {name}={getattr(self, name)!r} must be one of {allowed}")
@@ -143,13 +153,19 @@ class TrainConfig:
             v = getattr(self, name)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
                 raise ConfigError(f"train parameter {name}={v!r} must be an integer >= 1")
-        for name in ("n_blocks", "bc_episodes", "val_episodes"):
+        for name in ("n_blocks", "bc_episodes", "val_episodes", "bc_dagger_rounds", "bc_dagger_episodes",
+                     "teacher_horizon"):
             v = getattr(self, name)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= 0):
                 raise ConfigError(f"train parameter {name}={v!r} must be an integer >= 0")
         if self.train_agents != "both" and not (self.init_checkpoint or self.bc_teacher):
             raise ConfigError(f"train parameter train_agents={self.train_agents!r} keeps the other agent frozen, "
                               "so it needs init_checkpoint (mrta train --init CHECKPOINT) or bc_teacher")
+        for name in ("teacher_k", "teacher_samples"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"train parameter {name}={getattr(self, name)!r} must be >= 1")
+        if self.bc_dagger_rounds and (self.bc_dagger_episodes < 1 or not self.bc_teacher):
+            raise ConfigError("train parameter bc_dagger_rounds > 0 needs bc_teacher and bc_dagger_episodes >= 1")
         if self.bc_teacher and self.bc_episodes < 1:
             raise ConfigError(f"train parameter bc_teacher={self.bc_teacher!r} needs bc_episodes >= 1")
         for name in ("lr", "time_scale_s", "reward_scale", "bc_lr", "clip", "max_grad_norm"):
@@ -260,38 +276,51 @@ def evaluate_greedy(nets: Dict[str, NumpyNet], spec: FeatureSpec, cfg: TrainConf
 
 # --------------------------------------------------------------------------- behaviour cloning
 
-def behaviour_clone(planner, executor, spec: FeatureSpec, cfg: TrainConfig, model: ModelConfig,
-                    rng: np.random.Generator, agents=AGENTS) -> Dict[str, float]:
-    """Warm start: fit both networks to a teacher's decisions (cross-entropy) and returns (value).
+def make_teacher(cfg: TrainConfig):
+    """The cloning teacher of ``cfg``: a baseline policy, or the rollout teacher (teacher.py)."""
+    if cfg.bc_teacher == "rollout":
+        from .teacher import RolloutTeacher, TeacherConfig
 
-    Data: cfg.bc_episodes teacher episodes (scenario seeds 2_000_000 + 10_000 seed + k).
-    Loss per agent, over minibatches of cfg.bc_minibatch::
-
-        L = -mean log pi(a_teacher | s) + bc_value_coef * 0.5 * mean (V(s) - G)^2,
-        G_t = sum_k gamma^k reward_scale * r_{t+k}   (the teacher's discounted return)
-
-    Only the networks named in ``agents`` are fitted (a frozen agent stays as it is).
-    Returns the final epoch's mean cross-entropy and teacher-agreement per agent.
-    """
+        return RolloutTeacher(TeacherConfig(base=cfg.teacher_base, k=cfg.teacher_k, horizon=cfg.teacher_horizon,
+                                            future=cfg.teacher_future, n_samples=cfg.teacher_samples,
+                                            dist=cfg.dist, seed=cfg.seed))
     from ..policies import make_policy
 
-    teacher = make_policy(cfg.bc_teacher)
+    return make_policy(cfg.bc_teacher)
+
+
+def collect_teacher_data(teacher, spec: FeatureSpec, cfg: TrainConfig, model: ModelConfig, seeds,
+                         student: Optional[Dict[str, NumpyNet]] = None):
+    """Teacher-labelled samples on scenarios ``seeds``: (inputs, actions, discounted returns).
+
+    Without ``student`` the teacher acts (plain cloning); with it the student acts greedily and
+    the teacher only labels the states the student visits (DAgger). Per epoch one planner sample
+    (the teacher's slot) and one executor sample (the teacher's robot for the teacher's slot).
+    Returns use the actor's rewards: G_t = sum_k gamma^k reward_scale r_{t+k}.
+    """
     data = {"planner": [], "executor": []}
     actions = {"planner": [], "executor": []}
     returns: List[np.ndarray] = []
-    for k in range(cfg.bc_episodes):
-        sc = generate_scenario(dist=cfg.dist, n_tasks=cfg.n_tasks, n_robots=cfg.n_robots,
-                               seed=scenario_seed(cfg.seed, k, BC_SEED_BASE))
+    rng = np.random.default_rng(0)  # unused by greedy acting
+    for seed in seeds:
+        sc = generate_scenario(dist=cfg.dist, n_tasks=cfg.n_tasks, n_robots=cfg.n_robots, seed=int(seed))
         env = DispatchEnv(sc, model)
+        if hasattr(teacher, "attach"):
+            teacher.attach(env)
         obs = env.reset()
         rewards = []
         while obs is not None:
             slot = teacher.choose_task(obs)
             robot = teacher.choose_robot(obs, slot)
-            data["planner"].append(planner_inputs(obs, spec).as_dict())
+            p_in = planner_inputs(obs, spec).as_dict()
+            data["planner"].append(p_in)
             data["executor"].append(executor_inputs(obs, slot, spec).as_dict())
             actions["planner"].append(slot)
             actions["executor"].append(robot)
+            if student is not None:
+                slot, _ = choose(student["planner"].logits_value(p_in)[0], greedy=True, rng=rng)
+                e_in = executor_inputs(obs, slot, spec).as_dict()
+                robot, _ = choose(student["executor"].logits_value(e_in)[0], greedy=True, rng=rng)
             obs, reward, _ = env.step(slot, robot)
             rewards.append(reward * cfg.reward_scale)
         g, acc = np.zeros(len(rewards)), 0.0
@@ -299,9 +328,15 @@ def behaviour_clone(planner, executor, spec: FeatureSpec, cfg: TrainConfig, mode
             acc = rewards[t] + cfg.gamma * acc
             g[t] = acc
         returns.append(g)
+    return data, actions, returns
+
+
+def _fit(nets: Dict[str, Any], data, actions, returns, cfg: TrainConfig, rng: np.random.Generator,
+         agents) -> Dict[str, float]:
+    """cfg.bc_epochs passes of cross-entropy + value regression (see :func:`behaviour_clone`)."""
     ret = torch.as_tensor(np.concatenate(returns), dtype=torch.float32)
     stats = {}
-    for name, net in (("planner", planner), ("executor", executor)):
+    for name, net in nets.items():
         if name not in agents:
             continue
         x = collate(data[name])
@@ -328,6 +363,51 @@ def behaviour_clone(planner, executor, spec: FeatureSpec, cfg: TrainConfig, mode
         stats[f"bc/{name}_agreement"] = agree / seen
     stats["bc/samples"] = float(len(ret))
     return stats
+
+
+def behaviour_clone(planner, executor, spec: FeatureSpec, cfg: TrainConfig, model: ModelConfig,
+                    rng: np.random.Generator, agents=AGENTS) -> Dict[str, float]:
+    """Warm start: fit both networks to a teacher's decisions (cross-entropy) and returns (value).
+
+    Data: cfg.bc_episodes teacher episodes (scenario seeds 2_000_000 + 10_000 seed + k).
+    Loss per agent, over minibatches of cfg.bc_minibatch::
+
+        L = -mean log pi(a_teacher | s) + bc_value_coef * 0.5 * mean (V(s) - G)^2,
+        G_t = sum_k gamma^k reward_scale * r_{t+k}   (the teacher's discounted return)
+
+    Then cfg.bc_dagger_rounds DAgger rounds: the student (greedy) runs cfg.bc_dagger_episodes
+    further scenarios (the next BC seeds), the teacher labels every state it visits, and the
+    networks are refitted (cfg.bc_epochs passes, continuing from their weights) on all data so far.
+
+    Only the networks named in ``agents`` are fitted (a frozen agent stays as it is).
+    Returns the final fit's mean cross-entropy and teacher-agreement per agent.
+    """
+    teacher = make_teacher(cfg)
+    nets = {"planner": planner, "executor": executor}
+    seeds = [scenario_seed(cfg.seed, k, BC_SEED_BASE) for k in range(cfg.bc_episodes)]
+    data, actions, returns = collect_teacher_data(teacher, spec, cfg, model, seeds)
+    stats = _fit(nets, data, actions, returns, cfg, rng, agents)
+    next_k = cfg.bc_episodes
+    for r in range(cfg.bc_dagger_rounds):
+        seeds = [scenario_seed(cfg.seed, next_k + j, BC_SEED_BASE) for j in range(cfg.bc_dagger_episodes)]
+        next_k += cfg.bc_dagger_episodes
+        student = {k: NumpyNet(v) for k, v in nets.items()}
+        d2, a2, r2 = collect_teacher_data(teacher, spec, cfg, model, seeds, student=student)
+        for name in AGENTS:
+            data[name] += d2[name]
+            actions[name] += a2[name]
+        returns += r2
+        stats = _fit(nets, data, actions, returns, cfg, rng, agents)
+        stats[f"bc/dagger{r}_student_agreement"] = float(np.mean(
+            [s == t for s, t in zip(_student_actions(student, d2["planner"]), a2["planner"])]))
+    if hasattr(teacher, "stats"):
+        stats.update({f"bc/teacher_{k}": float(v) for k, v in teacher.stats.items()})
+    return stats
+
+
+def _student_actions(student: Dict[str, NumpyNet], planner_inputs_list) -> List[int]:
+    rng = np.random.default_rng(0)
+    return [choose(student["planner"].logits_value(x)[0], greedy=True, rng=rng)[0] for x in planner_inputs_list]
 
 
 # --------------------------------------------------------------------------- provenance
@@ -506,4 +586,4 @@ def _meta(cfg: TrainConfig, init_meta: dict, val_rows: list, curve: list, best: 
 
 
 __all__ = ["TrainConfig", "load_train_config", "train", "rollout", "choose", "evaluate_greedy",
-           "behaviour_clone", "schedule", "scenario_seed", "LOG_KEYS"]
+           "behaviour_clone", "make_teacher", "collect_teacher_data", "schedule", "scenario_seed", "LOG_KEYS"]
