@@ -47,6 +47,35 @@ PAPER = {
              "fifo": [279.38, 274.59, 277.88, 276.56, 274.31]},
 }
 BASELINES = ("bfo", "fifo", "matching")
+FAULT_PLAN = ("fail:r3@560,fail:r7@600,recover:r3@750,add:r10@620,remove:r4@700,"
+              "cancel:t60@500,cancel:t200@640,cancel:t400@580")
+
+
+DIFFERENCES = """## Why our figures differ from the paper's
+
+* **Same problem, not the same simulator.** We implement SPEC.md exactly (v_max 2 m/s, a_max 1 m/s^2,
+  trapezoidal decision-time estimates, docs/model.md); the paper does not publish its code, time step or
+  robot limits. Our TRTO sums are close to the paper's (~7.5e3 vs ~8.5e3 on gaussian data) but our TTGT
+  sums are lower (~8.5e3 vs ~11e3), so every total is lower, for every policy.
+* **FIFO is much worse than BFO here** (~25 % vs the paper's ~3 %). Both choose the robot the same way
+  (earliest pick-up); the gap comes from the task choice. Arrivals overload the fleet for most of the
+  episode (505 tasks in ~200 s for gaussian data, ~0.5 task/s for uniform, against ~0.3 task/s of fleet
+  capacity), so the LA is always full and FIFO's oldest-first rule pays long empty trips (its TRTO is
+  ~40 % above BFO's, where the paper's is ~5 % above). We cannot tell what in the paper's environment keeps
+  its FIFO so close to BFO.
+* **MRTAgent's margin over BFO is small.** In an always-full LA, BFO's earliest-pick-up rule is close to
+  the best one-step choice; the Hungarian `matching` baseline, which looks at all LA tasks and robots at
+  once, is only ~1 % better than BFO, and our learned policy (a behaviour clone of `matching`, then PPO on
+  the executor: docs/training.md) lands between the two on most tables, within about +-2 % of BFO, and on
+  some sets above it. The paper reports 2-16 % below BFO; we do not reproduce a margin of that size. The
+  paper's own recipe (its 6 / 4 features, PPO from scratch, 960 episodes) does not reach FIFO in our
+  runs (docs/training.md, docs/learning_curve.png).
+* **30 / 25 robots and 2005 tasks** keep the paper's ordering of the baselines (BFO < FIFO) and the
+  learned policy stays within a few per cent of BFO; the 25-of-30 case masks five robots by failing them at
+  t = 0 (the fault rules), which is what the paper does by a large time-until-free.
+* **Realised on the simulator** the ordering is the same as on the kinematic model, and zero collisions
+  were counted.
+""".splitlines()
 
 
 class Runner:
@@ -65,14 +94,14 @@ class Runner:
             self.progress(self.episodes)
         return r
 
-    def learned(self, sc, checkpoint, faults=None) -> dict:
+    def learned(self, sc, checkpoint, faults=None, sample_seeds=SAMPLE_SEEDS) -> dict:
         """Greedy figures plus mean/std of cost over sampling seeds."""
         from .rl.agent import LearnedPolicy, resolve_checkpoint
 
         path = resolve_checkpoint("mrtagent", checkpoint)
         greedy = self.run(sc, LearnedPolicy("mrtagent", path), faults)
         sampled = [self.run(sc, LearnedPolicy("mrtagent", path, deterministic=False, seed=s), faults)["cost"]
-                   for s in SAMPLE_SEEDS]
+                   for s in sample_seeds] or [np.nan]
         greedy["sampled_mean"] = float(np.mean(sampled))
         greedy["sampled_std"] = float(np.std(sampled))
         return greedy
@@ -97,7 +126,8 @@ def comparison_table(title, rows, paper=None, key="cost"):
     means = {p: [] for p in ("mrtagent", "bfo", "fifo", "matching")}
     for i, (label, res) in enumerate(rows):
         m = res["mrtagent"]
-        sampled = (f"{_k(m['sampled_mean'])} +- {m['sampled_std'] / 1e3:.2f}" if key == "cost" else "")
+        sampled = (f"{_k(m['sampled_mean'])} +- {m['sampled_std'] / 1e3:.2f}"
+                   if key == "cost" and np.isfinite(m["sampled_mean"]) else "")
         line = (f"| {label} | {_k(m[key])} | {sampled} | "
                 f"{_k(res['bfo'][key])} | {_k(res['fifo'][key])} | {_k(res['matching'][key])} | "
                 f"{_pct(m[key], res['bfo'][key])} |")
@@ -117,7 +147,8 @@ def comparison_table(title, rows, paper=None, key="cost"):
 
 
 def make_tables(*, cfg: ModelConfig | None = None, motion: str = "kinematic", progress=None,
-                checkpoints: dict | None = None, quick: bool = False) -> str:
+                checkpoints: dict | None = None, quick: bool = False,
+                include_realised: bool = True) -> str:
     """Run every experiment; returns the markdown document."""
     cfg = cfg or ModelConfig()
     ck = {"gaussian": "mrtagent-gaussian-10", "uniform": "mrtagent-uniform-10",
@@ -132,12 +163,14 @@ def make_tables(*, cfg: ModelConfig | None = None, motion: str = "kinematic", pr
            f"MRTAgent greedy is the shipped behaviour; 'sampled' is the stochastic policy over sampling "
            f"seeds {list(SAMPLE_SEEDS)} (the paper's +- std). Checkpoints: {ck}.", ""]
 
-    def episode_set(dist, n_tasks=505, n_robots=10, checkpoint=None, faults=None):
+    def episode_set(dist, n_tasks=505, n_robots=10, checkpoint=None, faults=None, run=None,
+                    sample_seeds=SAMPLE_SEEDS):
+        run = run or runner
         rows = []
         for s in seeds[dist]:
             sc = generate_scenario(dist=dist, n_tasks=n_tasks, n_robots=n_robots, seed=s)
-            res = {p: runner.run(sc, pol, faults) for p, pol in baselines.items()}
-            res["mrtagent"] = runner.learned(sc, checkpoint, faults)
+            res = {p: run.run(sc, pol, faults) for p, pol in baselines.items()}
+            res["mrtagent"] = run.learned(sc, checkpoint, faults, sample_seeds)
             rows.append((f"{dist} seed {s}", res))
         return rows
 
@@ -172,5 +205,28 @@ def make_tables(*, cfg: ModelConfig | None = None, motion: str = "kinematic", pr
     rows2005 = episode_set("gaussian", n_tasks=2005, checkpoint=ck["gaussian"])
     lines, _ = comparison_table("2005 tasks", rows2005, PAPER["2005"] if not quick else None)
     out += lines
+    out += ["## Under faults (issue 6): failures, a changing fleet, cancellations (gaussian, 10 robots)", "",
+            f"Fault plan, applied identically to every policy (`--inject {FAULT_PLAN}`): two robots fail "
+            "in the rush and one recovers, one robot joins, one leaves, three tasks are cancelled. "
+            "Rules: docs/model.md \"Faults\".", ""]
+    from .env import parse_faults
+
+    rows_f = episode_set("gaussian", checkpoint=ck["gaussian"], faults=parse_faults(FAULT_PLAN))
+    lines, _ = comparison_table("faults injected (kinematic)", rows_f)
+    out += lines
+    out += ["Every non-cancelled task was delivered in every run above: "
+            f"{all(r[p]['delivered'] == 505 - r[p]['cancelled'] for _, r in rows_f for p in r)}.", ""]
+    if include_realised:
+        out += ["## Realised on the LQR + APF simulator (gaussian, 10 robots, gaussian-trained)", "",
+                "Same decisions code, executed on simulated trajectories (`--motion lqr_apf`); MRTAgent "
+                "greedy only.", ""]
+        sim = Runner(cfg, "lqr_apf", progress)
+        rows_s = episode_set("gaussian", checkpoint=ck["gaussian"], run=sim, sample_seeds=())
+        lines, _ = comparison_table("realised cost (lqr_apf)", rows_s)
+        out += lines
+        coll = sum(r[p]["collisions"] for _, r in rows_s for p in r)
+        out += [f"Collisions over these {len(rows_s) * 4} simulated episodes: {coll}.", ""]
+        runner.episodes += sim.episodes
     out += [f"_{runner.episodes} episodes in {time.perf_counter() - runner.t0:.0f} s._", ""]
+    out += DIFFERENCES
     return "\n".join(out)
