@@ -57,7 +57,7 @@ DIFFERENCES = """## Why our figures differ from the paper's
   trapezoidal decision-time estimates, docs/model.md); the paper does not publish its code, time step or
   robot limits. Our TRTO sums are close to the paper's (~7.5e3 vs ~8.5e3 on gaussian data) but our TTGT
   sums are lower (~8.5e3 vs ~11e3), so every total is lower, for every policy.
-* **FIFO is much worse than BFO here** (~25 % vs the paper's ~3 %). Both choose the robot the same way
+* **FIFO is much worse than BFO here** (~28 % vs the paper's ~3 %). Both choose the robot the same way
   (earliest pick-up); the gap comes from the task choice. Arrivals overload the fleet for most of the
   episode (505 tasks in ~200 s for gaussian data, ~0.5 task/s for uniform, against ~0.3 task/s of fleet
   capacity), so the LA is always full and FIFO's oldest-first rule pays long empty trips (its TRTO is
