@@ -334,7 +334,10 @@ def test_dispatcher_inject_equals_offline(tmp_path, sc60):
                 "cancelled", "rejected_inputs"):
         assert last[key] == offline[key], key
     assert last["restarts"] == 0 and last["robots"] == 6
-    assert "unknown robot 'r9'" in proc.stderr
+    # the rejection is logged by the task_buffer (its log is in the dispatcher's log dir); the
+    # dispatcher's own echo of /mrta/errors may miss it if the run outpaces its discovery
+    logs = "".join(p.read_text(errors="replace") for p in (tmp_path / "roslog").rglob("*.log"))
+    assert "unknown robot 'r9'" in logs + proc.stderr
 
 
 def _children(pid: int) -> dict:
