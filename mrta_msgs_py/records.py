@@ -39,7 +39,7 @@ import json
 import math
 import re
 from importlib import resources
-from typing import Any, Callable, Dict, List, Optional
+from typing import Any, Callable, Dict, List
 
 import jsonschema
 from jsonschema import Draft202012Validator

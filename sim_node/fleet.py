@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mrta_ros.core.env import robot_limits
+from mrta_ros.core.env import init_fleet_records, robot_limits
 from mrta_ros.core.kinematics import charge_rate_per_s, choose_dock, distance, travel_time
 
 from .dynamics import DynamicsParams, FleetDynamics
@@ -46,6 +46,18 @@ EMPTY = np.zeros(8, dtype=bool)  # phase -> driving without a load
 EMPTY[[TO_ORIGIN, TO_DOCK, WAIT_DOCK]] = True
 DWELL = np.zeros(8, dtype=bool)
 DWELL[[DWELL_PICK, DWELL_DROP]] = True
+
+
+def next_busy_event(free_time, idle, now: float, dt_s: float) -> float:
+    """When to look again: the earliest estimated free time > now of a busy robot; one step
+    ahead if a busy robot is already past its estimate; inf if no robot is busy. (The physics
+    stops earlier by itself when a robot becomes idle or starts a task.)"""
+    busy = ~np.asarray(idle, dtype=bool)
+    if not busy.any():
+        return np.inf
+    later = np.asarray(free_time)[busy]
+    later = later[later > now]
+    return float(later.min()) if len(later) else now + dt_s
 
 
 class SimulationError(RuntimeError):
@@ -89,17 +101,10 @@ class SimFleet:
         self.dock_queue = [[] for _ in range(k)]
         self.dock_occupant = np.full(k, -1)
         self.dock_free = np.zeros(k)  # reservation ledger: estimated end of the latest stop
-        self.charges = 0
         self.charge_log: list = []  # (robot, dock, arrive, start, end), realised
         self._charge_arrive = np.zeros(n)
         self._charge_start = np.zeros(n)
-        self.distance_m = np.zeros(n)
-        self.empty_m = np.zeros(n)
-        self.task_time_s = np.zeros(n)
-        self.exec_start = np.full(m, np.nan)
-        self.start_pos = np.full((m, 2), np.nan)
-        self.pickup_time = np.full(m, np.nan)
-        self.delivery_time = np.full(m, np.nan)
+        init_fleet_records(self, n, m)
         self.events: list = []  # (time, event, robot index, task index) for nodes to publish
         self.now = 0.0
         self.sim_wall_s = 0.0
@@ -142,12 +147,7 @@ class SimFleet:
         self.refresh()
 
     def next_event_after(self, now: float) -> float:
-        busy = ~self.idle(now)
-        if not busy.any():
-            return np.inf
-        later = self.free_time[busy]
-        later = later[later > now]
-        return float(later.min()) if len(later) else now + self.dt
+        return next_busy_event(self.free_time, self.idle(now), now, self.dt)
 
     def advance(self, now: float, until: float) -> float:
         """Step the physics until ``until`` or until a robot becomes idle or starts a task."""

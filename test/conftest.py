@@ -1,6 +1,5 @@
 """Shared test helpers. Tests import the *installed* package (make test runs from test/)."""
 import os
-import sys
 
 import pytest
 

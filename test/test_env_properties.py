@@ -140,7 +140,12 @@ def test_costs_invariant_to_renaming_and_reordering_robots(sc, pol, seed):
     other = run_episode(scenario_from_dict(doc2), make(pol), CFG)
     assert other["cost"] == pytest.approx(base["cost"], rel=1e-9)
     back = {f"robot-{p}": doc["robots"][p]["id"] for p in perm}
-    assert [(a[0], back[a[1]]) for a in other["assignments"]] == [a[:2] for a in base["assignments"]]
+    renamed = [(a[0], back[a[1]]) for a in other["assignments"]]
+    if np.array_equal(perm, np.arange(sc.n_robots)):  # renaming only: the very same decisions
+        assert renamed == [a[:2] for a in base["assignments"]]
+    else:  # two robots parked at one dock tie exactly; the lower index wins, so only the
+        # task order and the cost are invariant
+        assert [a[0] for a in renamed] == [a[0] for a in base["assignments"]]
 
 
 def test_deterministic():

@@ -18,7 +18,8 @@ REALISED_TOLERANCE = 0.30
 def test_100_task_episode_all_delivered_no_collisions(n_robots):
     sc = generate_scenario(dist="uniform", n_tasks=100, n_robots=n_robots, seed=21)
     kin = run_episode(sc, BFOPolicy())
-    sim = run_episode(sc, BFOPolicy(), motion="lqr_apf")
+    env = DispatchEnv(sc, motion="lqr_apf")
+    sim = run_episode(sc, BFOPolicy(), env=env)
     assert sim["delivered"] == sim["assigned"] == 100
     assert sim["collisions"] == 0
     assert sim["min_separation"] >= 2 * 0.5
@@ -28,7 +29,9 @@ def test_100_task_episode_all_delivered_no_collisions(n_robots):
     ratio = sim["cost"] / kin["cost"]
     assert 1.0 - REALISED_TOLERANCE < ratio < 1.0 + REALISED_TOLERANCE, ratio
     # realised execution never starts before its task arrived, and trips take time
-    t = DispatchEnv(sc, motion="lqr_apf")
+    t = env.task_table()
+    assert np.all(t["exec_start"] >= t["la_entry"]) and np.all(t["la_entry"] >= sc.task_arrival)
+    assert np.all(t["pickup"] > t["exec_start"] - 1e-9) and np.all(t["delivery"] > t["pickup"])
     assert np.isfinite(sim["makespan"]) and sim["makespan"] >= kin["makespan"] * 0.9
 
 

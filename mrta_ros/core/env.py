@@ -190,6 +190,23 @@ def build_observation(*, now: float, cfg: ModelConfig, floor, la_tasks, origin, 
         floor=np.asarray(floor, dtype=float), alpha=cfg.alpha)
 
 
+def init_fleet_records(fleet, n: int, m: int) -> None:
+    """The figures every fleet keeps (the environment's summary reads them).
+
+    Per robot (n): ``distance_m``, ``empty_m`` (no load: to origins and docks), ``task_time_s``
+    (execution start to delivery). Per task (m), realised: ``exec_start``, ``start_pos``,
+    ``pickup_time``, ``delivery_time`` (NaN until reached). ``charges``: charging stops.
+    """
+    fleet.charges = 0
+    fleet.distance_m = np.zeros(n)
+    fleet.empty_m = np.zeros(n)
+    fleet.task_time_s = np.zeros(n)
+    fleet.exec_start = np.full(m, np.nan)
+    fleet.start_pos = np.full((m, 2), np.nan)
+    fleet.pickup_time = np.full(m, np.nan)
+    fleet.delivery_time = np.full(m, np.nan)
+
+
 class KinematicFleet:
     """Executes commitments under the kinematic model, analytically.
 
@@ -213,15 +230,8 @@ class KinematicFleet:
         self.failed = np.zeros(n, dtype=bool)
         self.dock_xy = scenario.dock_xy.astype(float)
         self.dock_free = np.zeros(len(self.dock_xy))
-        self.charges = 0
         self.charge_log: list = []  # (robot, dock, arrive, start, end)
-        self.distance_m = np.zeros(n)
-        self.empty_m = np.zeros(n)
-        self.task_time_s = np.zeros(n)
-        self.exec_start = np.full(m, np.nan)
-        self.start_pos = np.full((m, 2), np.nan)
-        self.pickup_time = np.full(m, np.nan)
-        self.delivery_time = np.full(m, np.nan)
+        init_fleet_records(self, n, m)
         self.now = 0.0
         # The plan, for faults and cancellations: per robot its legs
         # (t0, t1, p0, p1, soc0, soc1, kind, task) in time order, and its commitments

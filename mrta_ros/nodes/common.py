@@ -129,6 +129,20 @@ def load_policy(node, name: str, checkpoint: str, fallback: str):
         return make_policy(fallback)
 
 
+def declare_policy_node(node, source: str) -> None:
+    """The planner's and executor's shared parameters and state: ``policy``, ``checkpoint``,
+    ``fallback_policy``, ``model_config``; sets ``node.policy_name``, ``node.cfg``,
+    ``node.policy`` (through :func:`load_policy`) and ``node.errors``."""
+    from mrta_ros.core.config import load_model_config
+
+    node.policy_name = declare(node, "policy", "bfo")
+    checkpoint = declare(node, "checkpoint", "")
+    fallback = declare(node, "fallback_policy", "bfo")
+    node.cfg = load_model_config(declare(node, "model_config", "") or None)
+    node.policy = load_policy(node, node.policy_name, checkpoint, fallback)
+    node.errors = ErrorReporter(node, source)
+
+
 def run_node(make_node, argv=None) -> int:
     """The Jazzy main(): init, spin, clean shutdown on Ctrl-C or external shutdown."""
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")

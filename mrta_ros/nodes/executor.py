@@ -15,9 +15,8 @@ from collections import OrderedDict
 from rclpy.node import Node
 
 from mrta_msgs_py import topics
-from mrta_ros.core.config import load_model_config
 
-from .common import ErrorReporter, RecordPublisher, declare, load_policy, record_subscription, run_node
+from .common import RecordPublisher, declare_policy_node, record_subscription, run_node
 from .remote_fleet import observation_from_lookahead
 
 CACHE_EPOCHS = 16  # lookaheads kept: an epoch is decided within a few messages
@@ -26,12 +25,7 @@ CACHE_EPOCHS = 16  # lookaheads kept: an epoch is decided within a few messages
 class ExecutorNode(Node):
     def __init__(self):
         super().__init__("executor")
-        self.policy_name = declare(self, "policy", "bfo")
-        checkpoint = declare(self, "checkpoint", "")
-        fallback = declare(self, "fallback_policy", "bfo")
-        self.cfg = load_model_config(declare(self, "model_config", "") or None)
-        self.policy = load_policy(self, self.policy_name, checkpoint, fallback)
-        self.errors = ErrorReporter(self, "executor")
+        declare_policy_node(self, "executor")
         self.cache: OrderedDict = OrderedDict()  # epoch -> (record, Observation)
         self.waiting: dict = {}  # epoch -> planner selection that came before its lookahead
         # itself (it listens to the topic too) + task_buffer

@@ -14,21 +14,15 @@ from __future__ import annotations
 from rclpy.node import Node
 
 from mrta_msgs_py import topics
-from mrta_ros.core.config import load_model_config
 
-from .common import ErrorReporter, RecordPublisher, declare, load_policy, record_subscription, run_node
+from .common import RecordPublisher, declare_policy_node, record_subscription, run_node
 from .remote_fleet import observation_from_lookahead
 
 
 class PlannerNode(Node):
     def __init__(self):
         super().__init__("planner")
-        self.policy_name = declare(self, "policy", "bfo")
-        checkpoint = declare(self, "checkpoint", "")
-        fallback = declare(self, "fallback_policy", "bfo")
-        self.cfg = load_model_config(declare(self, "model_config", "") or None)
-        self.policy = load_policy(self, self.policy_name, checkpoint, fallback)
-        self.errors = ErrorReporter(self, "planner")
+        declare_policy_node(self, "planner")
         # executor + task_buffer must hear every selection
         self.selection_pub = RecordPublisher(self, topics.SELECTION, min_subscribers=2)
         self.sub = record_subscription(self, topics.LOOKAHEAD, self.on_lookahead, self.errors)

@@ -39,9 +39,10 @@ from __future__ import annotations
 import numpy as np
 
 from mrta_ros.core.config import ModelConfig
-from mrta_ros.core.env import Observation, build_observation
+from mrta_ros.core.env import Observation, build_observation, init_fleet_records
 from mrta_ros.core.kinematics import distance, nearest_dock_distance
 from mrta_ros.core.scenario import Scenario
+from sim_node.fleet import next_busy_event
 
 __all__ = ["RemoteFleet", "NeedFleet", "fleet_state_record", "lookahead_record", "observation_from_lookahead",
            "scenario_from_fleet_state", "TASK_EVENTS", "FAULT_COMMANDS"]
@@ -180,14 +181,7 @@ class RemoteFleet:
         self._idle = np.ones(n, dtype=bool)
         self.dock_xy = scenario.dock_xy.astype(float)
         self.dt = 0.05
-        self.charges = 0
-        self.distance_m = np.zeros(n)
-        self.empty_m = np.zeros(n)
-        self.task_time_s = np.zeros(n)
-        self.exec_start = np.full(m, np.nan)
-        self.start_pos = np.full((m, 2), np.nan)
-        self.pickup_time = np.full(m, np.nan)
-        self.delivery_time = np.full(m, np.nan)
+        init_fleet_records(self, n, m)
         self.extra: dict = {}
         self.now = 0.0
         self.seq = -1
@@ -349,14 +343,8 @@ class RemoteFleet:
         return orders
 
     def next_event_after(self, now: float) -> float:
-        """SimFleet's rule: the earliest free_time > now of a busy robot; now + dt if a
-        busy robot is already past its estimate; inf if no robot is busy."""
-        busy = ~self.idle(now)
-        if not busy.any():
-            return np.inf
-        later = self.free_time[busy]
-        later = later[later > now]
-        return float(later.min()) if len(later) else now + self.dt
+        """SimFleet's rule (``sim_node.fleet.next_busy_event``) on the proxied state."""
+        return next_busy_event(self.free_time, self.idle(now), now, self.dt)
 
     def advance(self, now: float, until: float) -> float:
         raise RuntimeError("RemoteFleet cannot advance time: ask the fleet simulator (step_done until=...)")
@@ -541,7 +529,6 @@ class BufferSession:
     def turn(self) -> list:
         """``env.poll()`` until something must be asked of another node."""
         from mrta_ros.core.env import Observation
-        from mrta_msgs_py.records import encode  # noqa: F401  (records validate on publish)
 
         env = self.env
         before = env.next_arrival
