@@ -189,3 +189,25 @@ def test_tiny_distillation_improves_over_untrained():
     assert stats["bc/teacher_decisions"] == 4 * 40
     assert stats["bc/executor_agreement"] > 0.6
     assert after < 0.9 * before
+
+
+def test_soft_slot_target_exact():
+    from mrta_ros.core.rl.teacher import soft_slot_target
+
+    cands = [(2, 0), (0, 1), (2, 3), (4, 1)]
+    costs = np.array([30.0, 10.0, 20.0, 10.0 + 5.0 * np.log(3.0)])
+    p = soft_slot_target(cands, costs, 5, tau=5.0)
+    # slot 0: J 10; slot 2: min(30, 20) = 20; slot 4: 10 + 5 ln 3 -> weights 1, e^-2, 1/3
+    w = np.array([1.0, 0.0, np.exp(-2.0), 0.0, 1.0 / 3.0])
+    np.testing.assert_allclose(p, w / w.sum(), rtol=1e-12)
+    hard = soft_slot_target(cands, costs, 5, tau=0.0)
+    np.testing.assert_array_equal(hard, [1, 0, 0, 0, 0])
+
+
+def test_teacher_records_the_candidates_it_scored():
+    env = DispatchEnv(_small(19))
+    teacher = RolloutTeacher(TeacherConfig(k=3, horizon=3), env)
+    obs = env.reset()
+    s, r = teacher.decide(obs)
+    cands, costs = teacher.last
+    assert (s, r) == cands[int(np.argmin(costs))] and len(cands) == len(costs) <= 3

@@ -225,6 +225,7 @@ class RolloutTeacher:
         self._base = _base_policy(cfg.base)
         self.env = env
         self._cache: Optional[Tuple[Observation, Tuple[int, int]]] = None
+        self.last: Tuple[List[Tuple[int, int]], np.ndarray] = ([], np.zeros(0))
         self.stats = {"decisions": 0, "rollout_steps": 0, "changed": 0}
 
     def attach(self, env: DispatchEnv) -> "RolloutTeacher":
@@ -241,6 +242,7 @@ class RolloutTeacher:
             raise ValueError("RolloutTeacher: obs is not the open epoch of the attached environment "
                              "(call attach(env) with the environment that produced it)")
         cands = candidate_pairs(obs, self.cfg.k, self.cfg.base)
+        costs = np.zeros(1)
         if len(cands) == 1:
             best = cands[0]
         else:
@@ -257,6 +259,7 @@ class RolloutTeacher:
             self.stats["rollout_steps"] += self.cfg.n_samples * len(cands) * (self.cfg.horizon + 1)
             self.stats["changed"] += int(best != cands[0])
         self.stats["decisions"] += 1
+        self.last = (cands, costs / self.cfg.n_samples)  # the candidates and their mean J [m + s]
         self._cache = (obs, best)
         return best
 
@@ -268,6 +271,25 @@ class RolloutTeacher:
         if slot == s:
             return r
         return self._base.choose_robot(obs, slot)
+
+
+def soft_slot_target(cands: List[Tuple[int, int]], costs: np.ndarray, n_slots: int, tau: float) -> np.ndarray:
+    """Planner target over LA slots from the candidates' rollout costs J [m + s].
+
+    p(s) = exp(-(J_s - J_min) / tau) / Z over candidate slots, J_s the lowest J of the slot's
+    candidates; other slots 0. tau -> 0 gives the teacher's hard choice.
+    """
+    best = np.full(n_slots, np.inf)
+    for (s, _r), j in zip(cands, costs):
+        best[s] = min(best[s], j)
+    ok = np.isfinite(best)
+    p = np.zeros(n_slots)
+    if tau <= 0:
+        p[int(np.argmin(best))] = 1.0
+        return p
+    z = -(best[ok] - best[ok].min()) / tau
+    p[ok] = np.exp(z) / np.exp(z).sum()
+    return p
 
 
 def run_teacher_episode(scenario: Scenario, cfg: TeacherConfig, model=None) -> dict:
@@ -285,4 +307,4 @@ def run_teacher_episode(scenario: Scenario, cfg: TeacherConfig, model=None) -> d
 
 
 __all__ = ["TeacherConfig", "RolloutTeacher", "clone_env", "clone_fleet", "resample_future",
-           "candidate_pairs", "rollout_cost", "run_teacher_episode", "FUTURES", "BASES"]
+           "candidate_pairs", "rollout_cost", "run_teacher_episode", "soft_slot_target", "FUTURES", "BASES"]

@@ -332,8 +332,13 @@ def collect_teacher_data(teacher, spec: FeatureSpec, cfg: TrainConfig, model: Mo
 
 
 def _fit(nets: Dict[str, Any], data, actions, returns, cfg: TrainConfig, rng: np.random.Generator,
-         agents) -> Dict[str, float]:
-    """cfg.bc_epochs passes of cross-entropy + value regression (see :func:`behaviour_clone`)."""
+         agents, soft: Optional[Dict[str, list]] = None) -> Dict[str, float]:
+    """cfg.bc_epochs passes of cross-entropy + value regression (see :func:`behaviour_clone`).
+
+    ``soft[name]``, if given, holds one target distribution over the candidates per sample
+    (same candidate count for all samples): the loss is then -sum_c p_c log pi_c instead of
+    -log pi_a (agreement is still measured against ``actions``).
+    """
     ret = torch.as_tensor(np.concatenate(returns), dtype=torch.float32)
     stats = {}
     for name, net in nets.items():
@@ -341,6 +346,9 @@ def _fit(nets: Dict[str, Any], data, actions, returns, cfg: TrainConfig, rng: np
             continue
         x = collate(data[name])
         a = torch.as_tensor(actions[name], dtype=torch.long)
+        p_soft = None
+        if soft is not None and soft.get(name) is not None:
+            p_soft = torch.as_tensor(np.stack(soft[name]), dtype=torch.float32)
         opt = torch.optim.Adam(net.parameters(), lr=cfg.bc_lr)
         net.train()
         n = len(a)
@@ -349,7 +357,10 @@ def _fit(nets: Dict[str, Any], data, actions, returns, cfg: TrainConfig, rng: np
             for idx in np.array_split(rng.permutation(n), max(1, n // cfg.bc_minibatch)):
                 t = torch.as_tensor(idx, dtype=torch.long)
                 dist, value = net(**{kk: vv[t] for kk, vv in x.items()})
-                ce = -dist.log_prob(a[t]).mean()
+                if p_soft is None:
+                    ce = -dist.log_prob(a[t]).mean()
+                else:
+                    ce = -(p_soft[t] * dist.logits).sum(-1).mean()
                 loss = ce + cfg.bc_value_coef * 0.5 * ((value - ret[t]) ** 2).mean()
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
