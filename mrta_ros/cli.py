@@ -217,7 +217,10 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--scenario", nargs="+", default=None,
                    help="scenario files or directories (default: the embedded scenario)")
     e.add_argument("--policy", default="bfo",
-                   choices=["fifo", "bfo", "matching", "mrtagent", "mrtagent-paper"])
+                   choices=["fifo", "bfo", "matching", "mrtagent", "mrtagent-paper", "rollout",
+                            "rollout-uniform"],
+                   help="rollout / rollout-uniform: offline rollout planning over resampled futures "
+                        "(kinematic model only; ~20-40 ms a decision)")
     e.add_argument("--checkpoint", default=None)
     e.add_argument("--motion", choices=["kinematic", "lqr_apf"], default="kinematic")
     e.add_argument("--model-config", default=None, help="YAML (default: config/model.yaml)")
@@ -259,11 +262,20 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _checkpoint_error():
+    """CheckpointError without importing torch unless the package is there."""
+    try:
+        from .core.rl.checkpoint import CheckpointError
+    except ImportError:  # pragma: no cover - torch missing
+        return CLIError
+    return CheckpointError
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args) or 0
-    except (CLIError, ScenarioError, ConfigError) as exc:
+    except (CLIError, ScenarioError, ConfigError, ValueError, _checkpoint_error()) as exc:
         emit(f"mrta {args.command}: error: {exc}", stream=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -58,3 +58,20 @@ def test_bad_scenario_is_one_clear_line(tmp_path):
 def test_scenario_to_stdout_is_the_generator():
     a = json.loads(mrta("scenario", "--dist", "gaussian", "--seed", "3", "-o", "-").stdout)
     assert len(a["tasks"]) == 505 and len(a["robots"]) == 10
+
+
+def test_rollout_policy_offline_and_its_limits(tmp_path):
+    out = tmp_path / "s.json"
+    mrta("scenario", "--dist", "gaussian", "--tasks", "40", "--robots", "3", "--seed", "4", "-o", str(out))
+    row = json.loads(mrta("evaluate", "--scenario", str(out), "--policy", "rollout", "--json").stdout)
+    assert row["delivered"] == row["assigned"] == 40 and row["decide_seconds"] > 0
+    p = mrta("evaluate", "--scenario", str(out), "--policy", "rollout", "--motion", "lqr_apf", check=False)
+    assert p.returncode == 2 and "plans on the kinematic model" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_damaged_checkpoint_is_one_clear_line(tmp_path, repo_root):
+    src = os.path.join(repo_root, "mrta_ros", "data", "checkpoints", "mrtagent-gaussian-10.pt")
+    bad = tmp_path / "trunc.pt"
+    bad.write_bytes(open(src, "rb").read()[:300])
+    p = mrta("evaluate", "--policy", "mrtagent", "--checkpoint", str(bad), check=False)
+    assert p.returncode == 2 and f"checkpoint {bad}" in p.stderr and "Traceback" not in p.stderr

@@ -24,6 +24,8 @@ def run_episode(scenario: Scenario, policy, cfg: ModelConfig | None = None, *,
     """
     env = env or DispatchEnv(scenario, cfg, motion=motion, sim_options=sim_options)
     obs = env.reset()
+    if hasattr(policy, "attach"):  # planning policies (rollout) look into the environment
+        policy.attach(env)
     decide_s = 0.0
     while obs is not None:
         t0 = time.perf_counter()

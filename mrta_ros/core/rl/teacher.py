@@ -229,6 +229,9 @@ class RolloutTeacher:
         self.stats = {"decisions": 0, "rollout_steps": 0, "changed": 0}
 
     def attach(self, env: DispatchEnv) -> "RolloutTeacher":
+        if not isinstance(env.fleet, KinematicFleet):
+            raise ValueError(f"the rollout policy plans on the kinematic model; it cannot run with "
+                             f"motion {env.motion!r} (use --motion kinematic)")
         self.env = env
         self._cache = None
         return self
