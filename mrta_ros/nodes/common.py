@@ -143,6 +143,18 @@ def declare_policy_node(node, source: str) -> None:
     node.errors = ErrorReporter(node, source)
 
 
+def lookahead_observation(node, rec: dict, text: str):
+    """The Observation of a /mrta/lookahead record (``node.cfg``), or None after reporting why
+    it cannot be rebuilt on ``node.errors``."""
+    from .remote_fleet import observation_from_lookahead
+
+    try:
+        return observation_from_lookahead(rec, node.cfg)
+    except ValueError as exc:
+        node.errors(f"lookahead epoch {rec['epoch']}: {exc}", text, rec["stamp"])
+        return None
+
+
 def run_node(make_node, argv=None) -> int:
     """The Jazzy main(): init, spin, clean shutdown on Ctrl-C or external shutdown."""
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")

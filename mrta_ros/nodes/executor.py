@@ -16,8 +16,8 @@ from rclpy.node import Node
 
 from mrta_msgs_py import topics
 
-from .common import RecordPublisher, declare_policy_node, record_subscription, run_node
-from .remote_fleet import observation_from_lookahead
+from .common import (RecordPublisher, declare_policy_node, lookahead_observation, record_subscription,
+                     run_node)
 
 CACHE_EPOCHS = 16  # lookaheads kept: an epoch is decided within a few messages
 
@@ -34,10 +34,8 @@ class ExecutorNode(Node):
         self.sel_sub = record_subscription(self, topics.SELECTION, self.on_selection, self.errors)
 
     def on_lookahead(self, rec: dict, text: str) -> None:
-        try:
-            obs = observation_from_lookahead(rec, self.cfg)
-        except ValueError as exc:
-            self.errors(f"lookahead epoch {rec['epoch']}: {exc}", text, rec["stamp"])
+        obs = lookahead_observation(self, rec, text)
+        if obs is None:
             return
         self.cache[rec["epoch"]] = (rec, obs)
         while len(self.cache) > CACHE_EPOCHS:

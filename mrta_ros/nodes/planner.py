@@ -15,8 +15,8 @@ from rclpy.node import Node
 
 from mrta_msgs_py import topics
 
-from .common import RecordPublisher, declare_policy_node, record_subscription, run_node
-from .remote_fleet import observation_from_lookahead
+from .common import (RecordPublisher, declare_policy_node, lookahead_observation, record_subscription,
+                     run_node)
 
 
 class PlannerNode(Node):
@@ -28,10 +28,8 @@ class PlannerNode(Node):
         self.sub = record_subscription(self, topics.LOOKAHEAD, self.on_lookahead, self.errors)
 
     def on_lookahead(self, rec: dict, text: str) -> None:
-        try:
-            obs = observation_from_lookahead(rec, self.cfg)
-        except ValueError as exc:
-            self.errors(f"lookahead epoch {rec['epoch']}: {exc}", text, rec["stamp"])
+        obs = lookahead_observation(self, rec, text)
+        if obs is None:
             return
         slot = int(self.policy.choose_task(obs))
         task_id = rec["tasks"][int(obs.la_tasks[slot])]["id"]
