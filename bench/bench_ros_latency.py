@@ -133,7 +133,8 @@ def run_graph(n_robots: int, *, requests: int, burst: int, rtf: float, domain: i
     def spin_until(cond, timeout_s):
         end = time.perf_counter() + timeout_s
         while not cond() and time.perf_counter() < end:
-            rclpy.spin_once(node, timeout_sec=0.0005)
+            rclpy.spin_once(node, timeout_sec=0.05)  # returns at the first message; a short timeout
+            # would busy-spin this client and steal a core from the graph it measures
         return cond()
 
     try:
