@@ -26,7 +26,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import tempfile
 import time
@@ -93,6 +92,7 @@ def run_graph(n_robots: int, *, requests: int, burst: int, rtf: float, domain: i
 
     from mrta_msgs_py import topics
     from mrta_msgs_py.records import decode
+    from mrta_ros.nodes.dispatcher import Child, stop_children
 
     tmpdir = tempfile.mkdtemp(prefix="bench_ros_")
     path = os.path.join(tmpdir, "world.json")
@@ -104,9 +104,7 @@ def run_graph(n_robots: int, *, requests: int, burst: int, rtf: float, domain: i
              ("mrta_ros.nodes.task_buffer", ["-p", "scenario:=''", "-p", "lockstep:=false",
                                              "-p", "expect_requests:=true"]),
              ("mrta_ros.nodes.planner", ["-p", "policy:=bfo"]), ("mrta_ros.nodes.executor", ["-p", "policy:=bfo"])]
-    procs = [subprocess.Popen([sys.executable, "-m", m, "--ros-args", *p], env=env,
-                              stdout=subprocess.DEVNULL, stderr=open(os.path.join(tmpdir, m + ".log"), "wb"))
-             for m, p in specs]
+    children = [Child(m, [sys.executable, "-m", m, "--ros-args", *p], env, tmpdir) for m, p in specs]
     rclpy.init(domain_id=domain)
     node = rclpy.create_node("bench_client")
     assigned: dict = {}
@@ -162,13 +160,7 @@ def run_graph(n_robots: int, *, requests: int, burst: int, rtf: float, domain: i
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
-        for p in procs:
-            p.send_signal(2)
-        for p in procs:
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        stop_children(children, 10.0)
 
 
 def main(argv=None) -> int:

@@ -86,6 +86,7 @@ def test_external_task_request_is_served_and_bad_ones_change_nothing(tmp_path):
 
     from mrta_msgs_py import topics
     from mrta_msgs_py.records import decode
+    from mrta_ros.nodes.dispatcher import Child, stop_children
 
     domain = 24
     doc = {"floor": [20, 20], "robots": [{"id": "r0", "x": 2.0, "y": 2.0, "soc": 1.0},
@@ -95,18 +96,13 @@ def test_external_task_request_is_served_and_bad_ones_change_nothing(tmp_path):
     world = tmp_path / "world.json"
     world.write_text(json.dumps(doc))
     env = ros_env(domain)
-    procs = []
     nodes = [("sim_node.node", ["-p", f"scenario:={world}", "-p", "lockstep:=true"]),
              ("mrta_ros.nodes.task_buffer", ["-p", "scenario:=''", "-p", "lockstep:=true",
                                              "-p", "expect_requests:=true"]),
              ("mrta_ros.nodes.planner", ["-p", "policy:=bfo"]),
              ("mrta_ros.nodes.executor", ["-p", "policy:=bfo"])]
-    logs = []
-    for module, params in nodes:
-        log = open(tmp_path / f"{module}.log", "wb")
-        logs.append(log)
-        procs.append(subprocess.Popen([PY, "-m", module, "--ros-args", *params], env=env, stdout=log,
-                                      stderr=subprocess.STDOUT))
+    children = [Child(module, [PY, "-m", module, "--ros-args", *params], env, str(tmp_path))
+                for module, params in nodes]
     rclpy.init(domain_id=domain)
     node = rclpy.create_node("test_client")
     events, errors = [], []
@@ -121,8 +117,8 @@ def test_external_task_request_is_served_and_bad_ones_change_nothing(tmp_path):
         deadline = time.monotonic() + timeout_s
         while not cond() and time.monotonic() < deadline:
             rclpy.spin_once(node, timeout_sec=0.05)
-            for p in procs:
-                assert p.poll() is None, f"a node died: {p.args}"
+            for c in children:
+                assert c.proc.poll() is None, f"a node died: {c.name}\n{c.tail()}"
         return cond()
 
     try:
@@ -144,15 +140,7 @@ def test_external_task_request_is_served_and_bad_ones_change_nothing(tmp_path):
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
-        for p in procs:
-            p.send_signal(2)
-        for p in procs:
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-        for log in logs:
-            log.close()
+        stop_children(children, 10.0)
 
 
 def test_ament_index_finds_share_config_and_executables():

@@ -135,8 +135,9 @@ class Child:
         return "\n".join("    " + line for line in lines[-n:])
 
 
-def _stop(children: list, timeout_s: float) -> bool:
-    """SIGINT, then SIGTERM, then SIGKILL; returns True if one had to be killed."""
+def stop_children(children: list, timeout_s: float) -> bool:
+    """SIGINT, then SIGTERM, then SIGKILL (``timeout_s`` each); closes the logs; returns True if
+    one had to be killed. Also what tests and benchmarks use to stop the nodes they start."""
     killed = False
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
         alive = [c for c in children if c.proc.poll() is None]
@@ -267,7 +268,14 @@ def _run(args) -> int:
     rclpy.init(args=["mrta-dispatcher"], signal_handler_options=SignalHandlerOptions.NO)
     node = _Monitor()
     children: list = []
-    killed = False
+
+    def stop_graph() -> bool:
+        """Stop every child (SIGINT, SIGTERM, SIGKILL); if one had to be killed, clean its shm."""
+        killed = stop_children(children, float(own.get("stop_timeout_s", 10.0)))
+        if killed:
+            _clean_shm()
+        return killed
+
     try:
         if args.record:
             os.makedirs(args.record, exist_ok=True)
@@ -284,21 +292,15 @@ def _run(args) -> int:
         summary["restarts"] = sum(c.restarts for c in children)
     except KeyboardInterrupt:
         emit("interrupted: stopping the graph", stream=sys.stderr)
-        killed = _stop(children, float(own.get("stop_timeout_s", 10.0)))
-        if killed:
-            _clean_shm()
+        stop_graph()
         return 130
     except (ExternalShutdownException, DispatchError):
-        killed = _stop(children, float(own.get("stop_timeout_s", 10.0)))
-        if killed:
-            _clean_shm()
+        stop_graph()
         raise
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
-    killed = _stop(children, float(own.get("stop_timeout_s", 10.0)))
-    if killed:
-        _clean_shm()
+    if stop_graph():
         emit("mrta-dispatcher: a node had to be killed; cleaned Fast DDS shared memory", stream=sys.stderr)
     if args.summary_file:
         with open(args.summary_file, "w", encoding="utf-8") as f:
