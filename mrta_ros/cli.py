@@ -181,14 +181,20 @@ def cmd_tables(args) -> int:
 
 
 # --- run -----------------------------------------------------------------------------
+LATEST_RUN = os.path.join("runs", "latest")
+
+
 def cmd_run(args) -> int:
-    """The main job. Offline evaluation of the default scenario until the ROS graph is used."""
-    try:
-        from .nodes.dispatcher import main as dispatcher_main  # noqa: F401
-    except ImportError:
-        dispatcher_main = None
-    if dispatcher_main is not None and not args.offline:
-        return dispatcher_main(["--lockstep", "--record", "runs/latest"] + args.rest)
+    """The main job: the ROS graph in lockstep on the embedded scenario, recorded to runs/latest
+    (the previous latest run is replaced); ``--offline``: the baselines, no ROS graph."""
+    if not args.offline:
+        import shutil
+
+        from .nodes.dispatcher import main as dispatcher_main
+
+        if os.path.isdir(LATEST_RUN):
+            shutil.rmtree(LATEST_RUN)
+        return dispatcher_main(["--lockstep", "--record", LATEST_RUN] + args.rest)
     path = default_scenario_path()
     emit(f"offline evaluation of the embedded default scenario ({path})")
     for policy in ("fifo", "bfo", "matching"):
