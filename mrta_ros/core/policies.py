@@ -76,6 +76,10 @@ class MatchingPolicy:
     name = "matching"
 
     def __init__(self, commit_rule: str = "earliest"):
+        """``commit_rule``: "earliest" (shipped) or "cheapest" (the rejected alternative,
+        kept so that bench/bench_matching_rule.py can measure it)."""
+        if commit_rule not in ("earliest", "cheapest"):
+            raise ValueError(f"commit_rule must be 'earliest' or 'cheapest', got {commit_rule!r}")
         self._cache = None
         self.commit_rule = commit_rule
 

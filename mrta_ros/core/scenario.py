@@ -88,14 +88,6 @@ class Scenario:
             f.write(self.to_json())
             f.write("\n")
 
-    def subset_robots(self, n: int) -> "Scenario":
-        """The same scenario with only the first ``n`` robots."""
-        s = Scenario(**{**self.__dict__})
-        s.robot_ids = self.robot_ids[:n]
-        for key in ("robot_xy", "robot_soc", "robot_v_max", "robot_a_max", "robot_radius"):
-            setattr(s, key, getattr(self, key)[:n].copy())
-        return s
-
 
 def _reject_constant(name: str):
     raise ScenarioError(f"{name} is not a number JSON allows (NaN/Infinity are refused)")
@@ -272,8 +264,6 @@ def scenario_from_dict(doc: Any, *, source: str = "scenario") -> Scenario:
         t_arr[i] = a
         t_o[i] = c.point(t["origin"], where + ".origin", floor)
         t_d[i] = c.point(t["destination"], where + ".destination", floor)
-    if m and not len(docks):
-        pass  # no docks: allowed; a robot that must charge then cannot (the env says so)
     return Scenario(floor=floor, robot_ids=r_ids, robot_xy=r_xy, robot_soc=r_soc,
                     robot_v_max=limits["v_max"], robot_a_max=limits["a_max"],
                     robot_radius=limits["radius"], dock_ids=d_ids, dock_xy=d_xy,
