@@ -337,9 +337,11 @@ class KinematicFleet:
                 frac = _trapezoid_fraction(float(distance(p0, p1)), t - t0,
                                            self.v_max[j], self.a_max[j])
                 return p0 + frac * (p1 - p0), s0 + frac * (s1 - s0)
-        if pos is None:  # nothing has started yet: where it was when free of the past
-            return self.free_pos[j].copy() if not self.legs[j] else self.legs[j][0][2].copy(), \
-                float(self.free_soc[j]) if not self.legs[j] else self.legs[j][0][4]
+        if pos is None:  # no leg has begun: where the first leg starts, or where it rests
+            if self.legs[j]:
+                first = self.legs[j][0]
+                return first[2].copy(), float(first[4])
+            return self.free_pos[j].copy(), float(self.free_soc[j])
         return np.asarray(pos, float).copy(), float(soc)
 
     def truncate(self, j: int, t: float, *, keep_task_under_way: bool = False) -> list:
