@@ -3,6 +3,7 @@
     mrta train --config FILE --out RUN_DIR [--seed S] [--episodes N] [--blocks B]
                [--init CHECKPOINT --train executor] [--robots N] [--set KEY=VALUE ...] [--no-progress]
     mrta checkpoints                       the shipped checkpoints, one absolute path a line
+    mrta cem --dist D --out DIR [--seed S]  search the pair-score teacher's weights (pairscore.py)
 
 ``register(subparsers)`` adds them to the ``mrta`` parser; each sets
 ``func(args) -> int`` (exit status). torch is imported only when a command runs.
@@ -85,6 +86,42 @@ def cmd_checkpoints(args) -> int:
     return 0
 
 
+def cmd_cem(args) -> int:
+    """Cross-entropy search of the pair-score weights; writes DIR/cem.json, prints the weights."""
+    from .core.rl.pairscore import CEMConfig, cem_search, load_pairscore, save_result
+
+    try:
+        init = ()
+        if args.init:
+            init = tuple(load_pairscore(args.init).weights.tolist())
+        cfg = CEMConfig(dist=args.dist, n_scenarios=args.scenarios, generations=args.generations,
+                        popsize=args.popsize, elite=args.elite, seed=args.seed, n_robots=args.robots,
+                        init_weights=init, **({"init_std": args.init_std} if args.init_std else {}))
+    except ValueError as e:
+        _emit(f"mrta cem: {e}", stream=sys.stderr)
+        return 2
+    bar = None
+    if not args.no_progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=cfg.generations, desc=f"cem {cfg.dist}", unit="gen", file=sys.stderr)
+
+    def progress(row):
+        if bar is not None:
+            bar.set_postfix(best=f"{row['best_cost']:.0f}", vs_bfo=f"{100 * row['best_vs_bfo']:+.2f}%")
+            bar.update(1)
+
+    result = cem_search(cfg, progress=progress)
+    if bar is not None:
+        bar.close()
+    path = save_result(result, args.out)
+    _emit(f"weights ({', '.join(result['features'])}): "
+          f"[{', '.join(f'{w:.4f}' for w in result['weights'])}]")
+    _emit(f"training-scenario cost {result['cost']:.1f} vs BFO {result['bfo_cost']:.1f} "
+          f"({100 * result['vs_bfo']:+.2f} %); {os.path.abspath(path)}")
+    return 0
+
+
 def register(subparsers) -> None:
     """Add ``train`` and ``checkpoints`` to the ``mrta`` subparsers."""
     t = subparsers.add_parser("train", help="train MRTAgent (PPO, planner/executor alternating)",
@@ -107,6 +144,21 @@ def register(subparsers) -> None:
     t.set_defaults(func=cmd_train)
     c = subparsers.add_parser("checkpoints", help="list the shipped MRTAgent checkpoints")
     c.set_defaults(func=cmd_checkpoints)
+    m = subparsers.add_parser("cem", help="search the pair-score teacher's weights (cross-entropy method)",
+                              description="Cross-entropy search of the pair-score rule's weights on episode "
+                                          "cost (mrta_ros/core/rl/pairscore.py); writes DIR/cem.json.")
+    m.add_argument("--dist", choices=["gaussian", "uniform"], required=True)
+    m.add_argument("--out", required=True, metavar="DIR")
+    m.add_argument("--seed", type=int, default=0)
+    m.add_argument("--robots", type=int, default=10)
+    m.add_argument("--scenarios", type=int, default=8, help="training scenarios per evaluation [8]")
+    m.add_argument("--generations", type=int, default=15)
+    m.add_argument("--popsize", type=int, default=16)
+    m.add_argument("--elite", type=int, default=4)
+    m.add_argument("--init", default=None, metavar="CEM_JSON", help="start from these weights (default: BFO)")
+    m.add_argument("--init-std", type=float, default=None, help="initial spread of every weight [0.5]")
+    m.add_argument("--no-progress", action="store_true")
+    m.set_defaults(func=cmd_cem)
 
 
-__all__ = ["register", "cmd_train", "cmd_checkpoints"]
+__all__ = ["register", "cmd_train", "cmd_checkpoints", "cmd_cem"]

@@ -40,7 +40,7 @@ def fake_obs(L: int, N: int, seed: int, n_real=None, p_elig: float = 0.5, floor=
                            floor=np.array(floor))
 
 
-SPECS = [FeatureSpec("paper"), FeatureSpec("pair")]
+SPECS = [FeatureSpec("paper"), FeatureSpec("pair"), FeatureSpec("pair3")]
 
 
 def nets_for(spec, seed=0, pool="sum"):
@@ -83,6 +83,28 @@ def test_pair_features_exact():
     np.testing.assert_allclose(ex.robot_feats[:, 6], 0.5, rtol=1e-6)
     # ranks among eligible robots {0: 30 s, 2: 10 s, 3: 20 s} -> 2, 0, 1 over (3 - 1); ineligible -> 1
     np.testing.assert_allclose(ex.robot_feats[:, 7], [1.0, 1.0, 0.0, 0.5], rtol=1e-6)
+
+
+def test_pair3_features_exact():
+    obs = fake_obs(2, 4, seed=2, n_real=2)
+    obs.elig = np.array([[True, False, True, True], [False, True, False, False]])
+    obs.task_mask = np.array([True, True])
+    obs.pickup_s = np.array([[30.0, 1.0, 10.0, 20.0], [5.0, 7.0, 9.0, 11.0]])
+    obs.trto_m = np.array([[8.0, 1.0, 4.0, 6.0], [2.0, 3.0, 4.0, 5.0]])
+    obs.robots[:, 2] = [40.0, 0.0, 5.0, 15.0]
+    spec = FeatureSpec("pair3", time_scale_s=100.0)
+    D = math.hypot(64.0, 64.0)
+    p = planner_inputs(obs, spec)
+    assert p.task_feats.shape == (2, 17) and spec.task_dim == 17
+    np.testing.assert_allclose(p.task_feats[:, :8], planner_inputs(obs, FeatureSpec("pair", 100.0)).task_feats)
+    # task 0: eligible robots by pick-up 2 (10 s), 3 (20 s), 0 (30 s)
+    np.testing.assert_allclose(p.task_feats[0, 8:], [0.10, 4 / D, 0.05, 0.20, 6 / D, 0.15, 0.30, 8 / D, 0.40],
+                               rtol=1e-6)
+    # task 1: one eligible robot (1), repeated
+    np.testing.assert_allclose(p.task_feats[1, 8:], [0.07, 3 / D, 0.0] * 3, rtol=1e-6)
+    ex = executor_inputs(obs, 0, spec)
+    np.testing.assert_array_equal(ex.robot_feats, executor_inputs(obs, 0, FeatureSpec("pair", 100.0)).robot_feats)
+    np.testing.assert_array_equal(ex.chosen_task_feat, p.task_feats[0])
 
 
 def test_features_clip_nonfinite_and_planner_robot_pool():

@@ -44,6 +44,13 @@ Layouts
                             divided by max(1, n_eligible - 1) (0 = earliest,
                             1 = latest; ineligible robots get 1).
 
+``"pair3"``  "pair" plus, per task, the pick-up time, distance to the origin and delay
+             (time until the robot is free) of its 3 eligible robots with the earliest
+             pick-up (``pickup_r, trto_r, delay_r``, r = 0, 1, 2; /T, /D, /T; fewer
+             eligible robots repeat the last one): enough for the planner to compare
+             the best pairs of each task on more than pick-up time (the executor's
+             features are those of "pair").
+
 Masks
 -----
 Planner: candidates = ``obs.task_mask``; task pooling over the same slots
@@ -65,12 +72,14 @@ from typing import Any, Dict, Iterator, List, Sequence
 import numpy as np
 
 FEATURE_VERSION = 1
-LAYOUTS = ("paper", "pair")
+LAYOUTS = ("paper", "pair", "pair3")
 
 _PAPER_TASK = ("origin_x", "origin_y", "dest_x", "dest_y", "od_dist", "wait")
 _PAPER_ROBOT = ("free_x", "free_y", "time_until_free", "soc")
 _PAIR_TASK_EXTRA = ("best_pickup", "best_trto")
 _PAIR_ROBOT_EXTRA = ("pickup", "trto", "ttgt", "pickup_rank")
+TOPK = 3
+_PAIR3_TASK_EXTRA = tuple(f"{name}_{r}" for r in range(TOPK) for name in ("pickup", "trto", "delay"))
 
 
 @dataclass(frozen=True)
@@ -101,8 +110,9 @@ class FeatureSpec:
             raise ValueError(f"FeatureSpec.clip must be positive, got {self.clip!r}")
         if self.version != FEATURE_VERSION:
             raise ValueError(f"FeatureSpec version {self.version} is not supported (this code: {FEATURE_VERSION})")
-        pair = self.layout == "pair"
-        object.__setattr__(self, "task_names", _PAPER_TASK + (_PAIR_TASK_EXTRA if pair else ()))
+        pair = self.layout in ("pair", "pair3")
+        task_extra = (_PAIR_TASK_EXTRA if pair else ()) + (_PAIR3_TASK_EXTRA if self.layout == "pair3" else ())
+        object.__setattr__(self, "task_names", _PAPER_TASK + task_extra)
         object.__setattr__(self, "robot_names", _PAPER_ROBOT)
         object.__setattr__(self, "executor_robot_names", _PAPER_ROBOT + (_PAIR_ROBOT_EXTRA if pair else ()))
 
@@ -182,6 +192,23 @@ def _masked_min(x: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return np.where(use, x, np.inf).min(axis=1)
 
 
+def _pair_task_extra(obs, e: np.ndarray, D: float, T: float, layout: str) -> np.ndarray:
+    """Per-task pair features (L, 2) for "pair", (L, 2 + 3 TOPK) for "pair3"; e = eligible & active."""
+    pick = np.asarray(obs.pickup_s, dtype=np.float64)
+    trto = np.asarray(obs.trto_m, dtype=np.float64)
+    cols = [_masked_min(pick, e)[:, None] / T, _masked_min(trto, e)[:, None] / D]
+    if layout == "pair3":
+        use = np.where(e.any(axis=1, keepdims=True), e, True)
+        order = np.argsort(np.where(use, pick, np.inf), axis=1, kind="stable")
+        n_use = use.sum(axis=1)
+        delay = np.broadcast_to(np.asarray(obs.robots, dtype=np.float64)[:, 2][None, :], pick.shape)
+        rows = np.arange(pick.shape[0])
+        for r in range(TOPK):
+            j = order[rows, np.minimum(r, n_use - 1)]
+            cols += [pick[rows, j][:, None] / T, trto[rows, j][:, None] / D, delay[rows, j][:, None] / T]
+    return np.concatenate(cols, axis=1)
+
+
 @dataclass
 class PlannerInputs:
     """Planner inputs of one observation. Iterating yields ``(task_feats, robot_feats, task_mask)``.
@@ -247,11 +274,8 @@ def planner_inputs(obs, spec: FeatureSpec) -> PlannerInputs:
     task_mask = np.asarray(obs.task_mask, dtype=bool)
     if task_mask.shape != (L,):
         raise ValueError(f"obs.task_mask must have shape ({L},), got {task_mask.shape}")
-    if spec.layout == "pair":
-        e = elig & active[None, :]
-        best_pick = _masked_min(np.asarray(obs.pickup_s, dtype=np.float64), e) / T
-        best_trto = _masked_min(np.asarray(obs.trto_m, dtype=np.float64), e) / D
-        tf = np.concatenate([tf, best_pick[:, None], best_trto[:, None]], axis=1)
+    if spec.layout in ("pair", "pair3"):
+        tf = np.concatenate([tf, _pair_task_extra(obs, elig & active[None, :], D, T, spec.layout)], axis=1)
     robot_mask = active & elig[task_mask].any(axis=0)
     if not robot_mask.any():
         robot_mask = active if active.any() else np.ones(N, dtype=bool)
@@ -272,13 +296,9 @@ def executor_inputs(obs, task_slot: int, spec: FeatureSpec) -> ExecutorInputs:
     if elig.shape != (L, N):
         raise ValueError(f"obs.elig must have shape (L, N) = {(L, N)}, got {elig.shape}")
     mask = elig[i] & _active(obs, N)
-    if spec.layout == "pair":
-        pick_raw = np.asarray(obs.pickup_s, dtype=np.float64)
-        pick = pick_raw[i]
-        e = elig & _active(obs, N)[None, :]
-        best_pick = _masked_min(pick_raw, e) / T
-        best_trto = _masked_min(np.asarray(obs.trto_m, dtype=np.float64), e) / D
-        tf = np.concatenate([tf, best_pick[:, None], best_trto[:, None]], axis=1)
+    if spec.layout in ("pair", "pair3"):
+        pick = np.asarray(obs.pickup_s, dtype=np.float64)[i]
+        tf = np.concatenate([tf, _pair_task_extra(obs, elig & _active(obs, N)[None, :], D, T, spec.layout)], axis=1)
         # rank among eligible robots: stable argsort, ineligible pushed to the end
         n_e = int(mask.sum())
         order = np.argsort(np.where(mask, pick, np.inf), kind="stable")

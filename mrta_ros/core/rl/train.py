@@ -98,7 +98,7 @@ class TrainConfig:
                                     #   init_checkpoint, or from behaviour cloning)
     frozen_greedy: bool = True      # the frozen agent takes its argmax action (False: it samples)
     # --- features and networks
-    layout: str = "paper"           # feature layout: paper (6 task / 4 robot features) | pair (+ pair features)
+    layout: str = "paper"           # feature layout: paper (6 task / 4 robot features) | pair (+ pair features) | pair3 (+ top-3 robots per task)
     time_scale_s: float = 100.0     # time features are divided by this [s]
     embed_dim: int = 16             # entity embedding width (paper 16)
     pool: str = "sum"               # attention pooling: sum (paper) | mean
@@ -116,7 +116,7 @@ class TrainConfig:
     reward_scale: float = 0.01      # reward multiplier before GAE (costs are O(10-100) m + s)
     target_kl: float = 0.0          # stop an update's epochs once mean approx_kl exceeds this (0 = never)
     # --- behaviour-cloning warm start (not in the paper)
-    bc_teacher: str = ""            # "" (none) | bfo | matching | fifo | rollout (teacher.py): imitated before PPO
+    bc_teacher: str = ""            # "" (none) | bfo | matching | fifo | rollout (teacher.py) | pairscore (pairscore.py)
     bc_episodes: int = 0            # teacher episodes collected for cloning
     bc_epochs: int = 8              # passes over the cloning data
     bc_lr: float = 1e-3             # Adam learning rate of the cloning phase
@@ -130,6 +130,8 @@ class TrainConfig:
     teacher_horizon: int = 10       # base-policy decisions rolled out after each candidate
     teacher_future: str = "resample"  # resample (deployable: future arrivals redrawn) | scenario (privileged)
     teacher_samples: int = 1        # resampled futures per decision
+    # --- the pair-score teacher (bc_teacher: pairscore; weights from `mrta cem`, pairscore.FEATURES order)
+    pairscore_weights: tuple = ()   # trto, delay, wait, regret, od, chain
     # --- initialisation from a checkpoint (e.g. the 30-robot executor retraining)
     init_checkpoint: str = ""       # '' = fresh nets; else nets + feature spec from this path or shipped name
     # --- validation and which weights are kept
@@ -142,8 +144,8 @@ class TrainConfig:
 
     def __post_init__(self):
         choices = {"dist": ("gaussian", "uniform"), "first_agent": AGENTS,
-                   "train_agents": ("both",) + AGENTS, "layout": ("paper", "pair"), "pool": ("sum", "mean"),
-                   "bc_teacher": ("", "bfo", "matching", "fifo", "rollout"), "keep": ("last", "best"),
+                   "train_agents": ("both",) + AGENTS, "layout": ("paper", "pair", "pair3"), "pool": ("sum", "mean"),
+                   "bc_teacher": ("", "bfo", "matching", "fifo", "rollout", "pairscore"), "keep": ("last", "best"),
                    "teacher_base": ("matching", "bfo"), "teacher_future": ("resample", "scenario")}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
@@ -166,6 +168,14 @@ class TrainConfig:
                 raise ConfigError(f"train parameter {name}={getattr(self, name)!r} must be >= 1")
         if self.bc_dagger_rounds and (self.bc_dagger_episodes < 1 or not self.bc_teacher):
             raise ConfigError("train parameter bc_dagger_rounds > 0 needs bc_teacher and bc_dagger_episodes >= 1")
+        if self.bc_teacher == "pairscore":
+            from .pairscore import FEATURES
+            w = self.pairscore_weights
+            if not (isinstance(w, (list, tuple)) and len(w) == len(FEATURES)
+                    and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in w)):
+                raise ConfigError(f"train parameter pairscore_weights={w!r} must be {len(FEATURES)} finite numbers "
+                                  f"({', '.join(FEATURES)}), e.g. the weights of `mrta cem`")
+            object.__setattr__(self, "pairscore_weights", tuple(float(v) for v in w))
         if self.bc_teacher and self.bc_episodes < 1:
             raise ConfigError(f"train parameter bc_teacher={self.bc_teacher!r} needs bc_episodes >= 1")
         for name in ("lr", "time_scale_s", "reward_scale", "bc_lr", "clip", "max_grad_norm"):
@@ -284,13 +294,17 @@ def make_teacher(cfg: TrainConfig):
         return RolloutTeacher(TeacherConfig(base=cfg.teacher_base, k=cfg.teacher_k, horizon=cfg.teacher_horizon,
                                             future=cfg.teacher_future, n_samples=cfg.teacher_samples,
                                             dist=cfg.dist, seed=cfg.seed))
+    if cfg.bc_teacher == "pairscore":
+        from .pairscore import PairScorePolicy
+
+        return PairScorePolicy(cfg.pairscore_weights)
     from ..policies import make_policy
 
     return make_policy(cfg.bc_teacher)
 
 
 def collect_teacher_data(teacher, spec: FeatureSpec, cfg: TrainConfig, model: ModelConfig, seeds,
-                         student: Optional[Dict[str, NumpyNet]] = None):
+                         student: Optional[Dict[str, NumpyNet]] = None, tick=None):
     """Teacher-labelled samples on scenarios ``seeds``: (inputs, actions, discounted returns).
 
     Without ``student`` the teacher acts (plain cloning); with it the student acts greedily and
@@ -328,11 +342,13 @@ def collect_teacher_data(teacher, spec: FeatureSpec, cfg: TrainConfig, model: Mo
             acc = rewards[t] + cfg.gamma * acc
             g[t] = acc
         returns.append(g)
+        if tick is not None:
+            tick()
     return data, actions, returns
 
 
 def _fit(nets: Dict[str, Any], data, actions, returns, cfg: TrainConfig, rng: np.random.Generator,
-         agents, soft: Optional[Dict[str, list]] = None) -> Dict[str, float]:
+         agents, soft: Optional[Dict[str, list]] = None, tick=None) -> Dict[str, float]:
     """cfg.bc_epochs passes of cross-entropy + value regression (see :func:`behaviour_clone`).
 
     ``soft[name]``, if given, holds one target distribution over the candidates per sample
@@ -369,6 +385,8 @@ def _fit(nets: Dict[str, Any], data, actions, returns, cfg: TrainConfig, rng: np
                 ce_sum += float(ce.detach()) * len(idx)
                 agree += int((dist.probs.argmax(-1) == a[t]).sum())
                 seen += len(idx)
+            if tick is not None:
+                tick()
         net.eval()
         stats[f"bc/{name}_ce"] = ce_sum / seen
         stats[f"bc/{name}_agreement"] = agree / seen
@@ -393,24 +411,38 @@ def behaviour_clone(planner, executor, spec: FeatureSpec, cfg: TrainConfig, mode
     Only the networks named in ``agents`` are fitted (a frozen agent stays as it is).
     Returns the final fit's mean cross-entropy and teacher-agreement per agent.
     """
+    from tqdm import tqdm
+
     teacher = make_teacher(cfg)
     nets = {"planner": planner, "executor": executor}
+    n_fit = sum(1 for a in agents if a in nets)
+    # progress: teacher / DAgger episodes and fitting epochs
+    bar = tqdm(total=cfg.bc_episodes + cfg.bc_dagger_rounds * cfg.bc_dagger_episodes
+               + (1 + cfg.bc_dagger_rounds) * cfg.bc_epochs * n_fit,
+               file=sys.stderr, disable=not cfg.progress, desc=f"cloning {cfg.bc_teacher}", unit="step",
+               dynamic_ncols=True)
+    tick = lambda: bar.update(1)  # noqa: E731
     seeds = [scenario_seed(cfg.seed, k, BC_SEED_BASE) for k in range(cfg.bc_episodes)]
-    data, actions, returns = collect_teacher_data(teacher, spec, cfg, model, seeds)
-    stats = _fit(nets, data, actions, returns, cfg, rng, agents)
+    data, actions, returns = collect_teacher_data(teacher, spec, cfg, model, seeds, tick=tick)
+    stats = _fit(nets, data, actions, returns, cfg, rng, agents, tick=tick)
+    bar.set_postfix(planner_agree=f"{stats.get('bc/planner_agreement', float('nan')):.2f}",
+                    executor_agree=f"{stats.get('bc/executor_agreement', float('nan')):.2f}")
     next_k = cfg.bc_episodes
     for r in range(cfg.bc_dagger_rounds):
         seeds = [scenario_seed(cfg.seed, next_k + j, BC_SEED_BASE) for j in range(cfg.bc_dagger_episodes)]
         next_k += cfg.bc_dagger_episodes
         student = {k: NumpyNet(v) for k, v in nets.items()}
-        d2, a2, r2 = collect_teacher_data(teacher, spec, cfg, model, seeds, student=student)
+        d2, a2, r2 = collect_teacher_data(teacher, spec, cfg, model, seeds, student=student, tick=tick)
         for name in AGENTS:
             data[name] += d2[name]
             actions[name] += a2[name]
         returns += r2
-        stats = _fit(nets, data, actions, returns, cfg, rng, agents)
+        stats = _fit(nets, data, actions, returns, cfg, rng, agents, tick=tick)
         stats[f"bc/dagger{r}_student_agreement"] = float(np.mean(
             [s == t for s, t in zip(_student_actions(student, d2["planner"]), a2["planner"])]))
+        bar.set_postfix(planner_agree=f"{stats.get('bc/planner_agreement', float('nan')):.2f}",
+                        student_agree=f"{stats[f'bc/dagger{r}_student_agreement']:.2f}")
+    bar.close()
     if hasattr(teacher, "stats"):
         stats.update({f"bc/teacher_{k}": float(v) for k, v in teacher.stats.items()})
     return stats
