@@ -144,6 +144,34 @@ def cmd_evaluate(args) -> int:
     return 0
 
 
+def cmd_compare(args) -> int:
+    """Policies side by side on the same files, paired against the first (a markdown table)."""
+    from .core.evaluate import paired_comparison
+
+    files = _scenario_files(args.scenario or [default_scenario_path()])
+    costs, rows_by = {}, {}
+    for item in args.policies:
+        name, _, ckpt = item.partition("=")
+        label = item if ckpt else name
+        rows = evaluate_files(files, policy=name, checkpoint=ckpt or None, motion="kinematic",
+                              model_config=args.model_config, show_progress=not args.no_progress)
+        costs[label] = [r["cost"] for r in rows]
+        rows_by[label] = rows
+    table = paired_comparison(costs, reference=next(iter(costs)))
+    if args.json:
+        emit(json.dumps({"files": files, "rows": table, "costs": costs}, sort_keys=True))
+        return 0
+    ref = table[0]["policy"]
+    emit(f"{len(files)} scenario file(s); cost x 10^3 (kinematic); paired difference vs {ref}")
+    emit()
+    emit(f"| policy | cost | vs {ref} | sd | t | lower |")
+    emit("|---|---:|---:|---:|---:|---:|")
+    for r in table:
+        emit(f"| {r['policy']} | {r['mean'] / 1e3:.3f} | {r['diff_pct']:+.2f} % | {r['sd_pct']:.2f} % "
+             f"| {r['t']:.1f} | {r['lower']}/{r['n']} |")
+    return 0
+
+
 # --- plot ----------------------------------------------------------------------------
 def cmd_plot(args) -> int:
     if args.what and args.what[0] == "training":
@@ -224,10 +252,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="scenario files or directories (default: the embedded scenario)")
     e.add_argument("--policy", default="bfo",
                    choices=["fifo", "bfo", "matching", "mrtagent", "mrtagent-paper", "rollout",
-                            "rollout-uniform"],
+                            "rollout-uniform", "pairscore"],
                    help="rollout / rollout-uniform: offline rollout planning over resampled futures "
-                        "(kinematic model only; ~20-40 ms a decision)")
-    e.add_argument("--checkpoint", default=None)
+                        "(kinematic model only; ~20-40 ms a decision); pairscore: the pair-score "
+                        "rule of mrta cem (--checkpoint DIR/cem.json)")
+    e.add_argument("--checkpoint", default=None,
+                   help="mrtagent: a checkpoint (default: the shipped one); pairscore: a cem.json")
     e.add_argument("--motion", choices=["kinematic", "lqr_apf"], default="kinematic")
     e.add_argument("--model-config", default=None, help="YAML (default: config/model.yaml)")
     e.add_argument("--inject", default=None, metavar="FAULTS",
@@ -235,6 +265,19 @@ def build_parser() -> argparse.ArgumentParser:
                         "remove:r4@800,cancel:t7@300 (add:ID@T/X/Y places the new robot)")
     e.add_argument("--json", action="store_true", help="stdout: exactly one JSON object")
     e.set_defaults(func=cmd_evaluate)
+
+    c = sub.add_parser("compare", help="policies side by side, paired against the first",
+                       description="mrta compare --scenario DIR -p bfo -p matching -p mrtagent "
+                                   "-p mrtagent=RUN/model.pt -p pairscore=RUN/cem.json")
+    c.add_argument("-p", "--policy", dest="policies", action="append", required=True,
+                   metavar="POLICY[=CHECKPOINT]",
+                   help="repeatable; a policy name as in evaluate, NAME=PATH with its checkpoint / weights "
+                        "file; the first is the reference")
+    c.add_argument("--scenario", nargs="+", default=None, help="scenario files or directories")
+    c.add_argument("--model-config", default=None)
+    c.add_argument("--json", action="store_true", help="stdout: one JSON object")
+    c.add_argument("--no-progress", action="store_true")
+    c.set_defaults(func=cmd_compare)
 
     r = sub.add_parser("run", help="the main job: dispatch the embedded default scenario")
     r.add_argument("--offline", action="store_true", help="offline evaluation, no ROS graph")

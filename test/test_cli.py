@@ -4,6 +4,7 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 BIN = os.path.dirname(sys.executable)
@@ -75,3 +76,27 @@ def test_damaged_checkpoint_is_one_clear_line(tmp_path, repo_root):
     bad.write_bytes(open(src, "rb").read()[:300])
     p = mrta("evaluate", "--policy", "mrtagent", "--checkpoint", str(bad), check=False)
     assert p.returncode == 2 and f"checkpoint {bad}" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_compare_is_paired_against_the_first(tmp_path):
+    from mrta_ros.core.evaluate import paired_comparison
+
+    for seed in (1, 2, 3):
+        mrta("scenario", "--dist", "gaussian", "--tasks", "30", "--robots", "4", "--seed", str(seed),
+             "-o", str(tmp_path / f"s{seed}.json"))
+    doc = json.loads(mrta("compare", "--scenario", str(tmp_path), "-p", "bfo", "-p", "fifo", "--json", "--no-progress").stdout)
+    assert [r["policy"] for r in doc["rows"]] == ["bfo", "fifo"]
+    for name in ("bfo", "fifo"):   # the same numbers as mrta evaluate
+        ev = json.loads(mrta("evaluate", "--scenario", str(tmp_path), "--policy", name, "--json").stdout)
+        assert doc["costs"][name] == [r["cost"] for r in ev["rows"]]
+    assert doc["rows"][0]["diff_pct"] == 0.0 and doc["rows"][0]["lower"] == 0
+    text = mrta("compare", "--scenario", str(tmp_path), "-p", "bfo", "-p", "fifo", "--no-progress").stdout
+    assert "| fifo |" in text and "vs bfo" in text
+    bad = mrta("compare", "--scenario", str(tmp_path), "-p", "bfo", "-p", "nosuch", check=False)
+    assert bad.returncode == 2 and "unknown policy 'nosuch'" in bad.stderr
+    # exact figures
+    rows = paired_comparison({"a": [100.0, 200.0], "b": [90.0, 220.0]}, "a")
+    assert rows[1]["diff_pct"] == pytest.approx(0.0) and rows[1]["lower"] == 1
+    assert rows[1]["sd_pct"] == pytest.approx(np.std([-10.0, 10.0], ddof=1))
+    with pytest.raises(ValueError, match="reference"):
+        paired_comparison({"a": [1.0]}, "z")

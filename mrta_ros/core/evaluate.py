@@ -50,3 +50,28 @@ def mean_row(rows: list) -> dict:
         if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
             out[key] = float(np.mean(values))
     return out
+
+
+def paired_comparison(costs: dict, reference: str) -> list:
+    """Per policy, its mean cost and the paired difference against ``reference``.
+
+    ``costs`` maps a policy label to its per-scenario costs (the same scenarios, in the same
+    order, for every label). Returns one dict per label, in order: ``mean``, ``diff_pct``
+    (mean over scenarios of 100 (c - c_ref) / c_ref), ``sd_pct`` (their sample sd; 0 for one
+    scenario), ``t`` (paired t statistic, mean / (sd / sqrt n); 0 when sd is 0) and ``lower``
+    (scenarios where the policy's cost is below the reference's).
+    """
+    if reference not in costs:
+        raise ValueError(f"reference policy {reference!r} is not among {list(costs)}")
+    ref = np.asarray(costs[reference], dtype=float)
+    out = []
+    for label, c in costs.items():
+        c = np.asarray(c, dtype=float)
+        if c.shape != ref.shape:
+            raise ValueError(f"policy {label!r} has {c.size} costs, the reference {ref.size}")
+        d = 100.0 * (c - ref) / ref
+        sd = float(d.std(ddof=1)) if d.size > 1 else 0.0
+        out.append({"policy": label, "mean": float(c.mean()), "diff_pct": float(d.mean()), "sd_pct": sd,
+                    "t": float(d.mean() / (sd / np.sqrt(d.size))) if sd > 0 else 0.0,
+                    "lower": int((c < ref).sum()), "n": int(c.size)})
+    return out
