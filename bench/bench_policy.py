@@ -8,7 +8,7 @@ as a baseline in the same run a numpy BFO-like decision: the masked argmin of
 the (L, N) pick-up time matrix. Prints p50 / p99 [us] and the ratio to the
 baseline. Not a test: nothing is asserted.
 
-    PYTHONPATH=. python bench/bench_policy.py [--reps 2000] [--la 5] [--layout paper|pair] [--clock wall|cpu]
+    PYTHONPATH=. python bench/bench_policy.py [--reps 2000] [--la 5] [--layout paper|pair|pair3] [--clock wall|cpu]
 """
 from __future__ import annotations
 
@@ -61,7 +61,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--reps", type=int, default=2000)
     ap.add_argument("--la", type=int, default=5)
-    ap.add_argument("--layout", choices=["paper", "pair"], default="paper")
+    ap.add_argument("--layout", choices=["paper", "pair", "pair3"], default="paper")
     ap.add_argument("--robots", type=int, nargs="+", default=[10, 100, 1000])
     ap.add_argument("--clock", choices=["wall", "cpu"], default="wall",
                     help="wall = perf_counter (what a caller sees); cpu = this thread's CPU time "

@@ -50,12 +50,17 @@ def test_paper_yaml_equals_dataclass_defaults():
 def test_our_yamls_differ_only_where_documented():
     g = load_train_config(os.path.join(TRAIN_DIR, "gaussian.yaml"))
     u = load_train_config(os.path.join(TRAIN_DIR, "uniform.yaml"))
-    assert dataclasses.replace(u, dist="gaussian") == g
+    assert dataclasses.replace(u, dist="gaussian", pairscore_weights=g.pairscore_weights) == g
     # the schedule and the problem stay the paper's
     for k in ("n_tasks", "n_robots", "la_length", "block_episodes", "gamma", "gae_lambda",
               "minibatch_size"):
         assert getattr(g, k) == getattr(TrainConfig(), k), k
-    assert g.layout == "pair" and g.bc_teacher == "matching" and g.train_agents == "executor"
+    assert g.layout == "pair3" and g.bc_teacher == "pairscore" and g.train_agents == "executor"
+    assert len(g.pairscore_weights) == 6 and g.pairscore_weights != u.pairscore_weights
+    gm = load_train_config(os.path.join(TRAIN_DIR, "gaussian-matching.yaml"))
+    um = load_train_config(os.path.join(TRAIN_DIR, "uniform-matching.yaml"))
+    assert dataclasses.replace(um, dist="gaussian") == gm
+    assert gm.layout == "pair" and gm.bc_teacher == "matching" and gm.train_agents == "executor"
     r = load_train_config(os.path.join(TRAIN_DIR, "gaussian-30.yaml"))
     assert r.n_robots == 30 and r.train_agents == "executor"
 
