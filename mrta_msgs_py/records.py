@@ -389,6 +389,29 @@ def _plain(kind: str, value: Any, path: str) -> Any:
     raise WireError(kind, path, f"{type(value).__name__} is not a JSON type")
 
 
+def _is_plain(value: Any) -> bool:
+    """True if ``value`` is already plain JSON types (exact ``dict``/``list``/``str``/``int``/
+    ``bool``/``float``, finite, str keys): then ``_plain`` would return an equal copy, so
+    ``encode`` uses it as it is. Anything else (numpy, tuples, subclasses, NaN) is False and
+    goes through ``_plain``, which converts it or names the offending path."""
+    t = type(value)
+    if t is float:
+        return value - value == 0.0  # False for inf and nan
+    if t is str or t is int or t is bool or value is None:
+        return True
+    if t is dict:
+        for key, item in value.items():
+            if type(key) is not str or not _is_plain(item):
+                return False
+        return True
+    if t is list:
+        for item in value:
+            if not _is_plain(item):
+                return False
+        return True
+    return False
+
+
 def encode(kind: str, obj: dict) -> str:
     """Validate ``obj`` as a ``kind`` record and dump it as compact JSON, sorted keys.
 
@@ -396,7 +419,7 @@ def encode(kind: str, obj: dict) -> str:
     non-finite numbers, or a result over ``MAX_PAYLOAD_BYTES``).
     """
     _check_kind(kind)
-    plain = _plain(kind, obj, "$")
+    plain = obj if _is_plain(obj) else _plain(kind, obj, "$")
     _validate_parsed(kind, plain)
     text = json.dumps(plain, sort_keys=True, separators=(",", ":"), ensure_ascii=False,
                       allow_nan=False)
