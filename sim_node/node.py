@@ -34,8 +34,8 @@ from mrta_msgs_py import topics
 from mrta_msgs_py.convert import battery_state, clock, odometry, poses_to_pose_array
 from mrta_ros.core.config import load_model_config
 from mrta_ros.core.scenario import load_scenario
-from mrta_ros.nodes.common import (ErrorReporter, RecordPublisher, declare, record_subscription, run_node,
-                                   steady_timer)
+from mrta_ros.nodes.common import (ErrorReporter, RecordPublisher, create_publisher, declare,
+                                   record_subscription, run_node, steady_timer)
 from mrta_ros.nodes.remote_fleet import SimSession
 
 from .fleet import CHARGING, SimFleet
@@ -61,8 +61,8 @@ class FleetSimNode(Node):
         self.state_pub = RecordPublisher(self, topics.FLEET_STATE, min_subscribers=1)  # task_buffer
         msg = topics.msg_class
         spec = topics.TOPICS
-        self.clock_pub = self.create_publisher(msg(spec[topics.CLOCK].msg_type), topics.CLOCK, spec[topics.CLOCK].qos)
-        self.poses_pub = self.create_publisher(msg(spec[topics.POSES].msg_type), topics.POSES, spec[topics.POSES].qos)
+        self.clock_pub = create_publisher(self, msg(spec[topics.CLOCK].msg_type), topics.CLOCK, spec[topics.CLOCK].qos)
+        self.poses_pub = create_publisher(self, msg(spec[topics.POSES].msg_type), topics.POSES, spec[topics.POSES].qos)
         self.odom_pubs, self.battery_pubs = [], []
         self._robot_publishers()
         self._last_pose_t = -np.inf
@@ -83,11 +83,10 @@ class FleetSimNode(Node):
         """Odometry and battery publishers for every robot (added robots get theirs here)."""
         msg, spec = topics.msg_class, topics.TOPICS
         for rid in self.session.robot_ids[len(self.odom_pubs):]:
-            self.odom_pubs.append(self.create_publisher(msg(spec[topics.ODOM_TEMPLATE].msg_type),
-                                                        topics.odom_topic(rid), spec[topics.ODOM_TEMPLATE].qos))
-            self.battery_pubs.append(self.create_publisher(msg(spec[topics.BATTERY_TEMPLATE].msg_type),
-                                                           topics.battery_topic(rid),
-                                                           spec[topics.BATTERY_TEMPLATE].qos))
+            self.odom_pubs.append(create_publisher(self, msg(spec[topics.ODOM_TEMPLATE].msg_type),
+                                                   topics.odom_topic(rid), spec[topics.ODOM_TEMPLATE].qos))
+            self.battery_pubs.append(create_publisher(self, msg(spec[topics.BATTERY_TEMPLATE].msg_type),
+                                                      topics.battery_topic(rid), spec[topics.BATTERY_TEMPLATE].qos))
         self.robot_ids = list(self.session.robot_ids)
 
     def _now(self) -> float:

@@ -5,6 +5,8 @@
   discovery completes are dropped by DDS), then flushed in order.
 - :func:`record_subscription`: decode + validate on receipt; a bad record is
   answered with an ``error`` record on /mrta/errors and the callback never sees it.
+- :func:`create_publisher`: a publisher without rclpy's default QoS-event handlers
+  (see its docstring: they made every executor wake-up slower).
 - :func:`steady_timer`: a wall-clock timer (nodes run with use_sim_time, and a
   sim-time timer would not fire while the lockstep simulator waits).
 - :func:`load_policy`: ``make_policy`` with a logged fallback.
@@ -18,6 +20,7 @@ from collections import deque
 
 import rclpy
 from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.executors import ExternalShutdownException
 from rclpy.parameter import Parameter
 from std_msgs.msg import String
@@ -25,7 +28,7 @@ from std_msgs.msg import String
 from mrta_msgs_py import topics
 from mrta_msgs_py.records import WireError, decode, encode, error_record
 
-__all__ = ["RecordPublisher", "record_subscription", "steady_timer", "load_policy", "run_node",
+__all__ = ["RecordPublisher", "record_subscription", "create_publisher", "steady_timer", "load_policy", "run_node",
            "declare", "use_sim_time", "ErrorReporter", "STEADY"]
 
 STEADY = Clock(clock_type=ClockType.STEADY_TIME)
@@ -44,6 +47,21 @@ def use_sim_time(node) -> None:
         node.set_parameters([Parameter("use_sim_time", Parameter.Type.BOOL, True)])
 
 
+def create_publisher(node, msg_type, topic: str, qos):
+    """``node.create_publisher`` without the default incompatible-QoS / incompatible-type
+    event handlers.
+
+    rclpy gives every publisher two such handlers, and its Python executor rebuilds its wait
+    set from all of them on every wake-up (then checks each with a linear scan of the list:
+    quadratic in their number). A fleet_sim with 100 robots (two publishers each) had ~400,
+    and every node paid for its own on each message. A subscriber whose QoS does not match
+    still gets the warning, from its own default handler (rclpy, rclcpp, ``ros2 topic echo``):
+    the side that would miss the data is the one that warns. Our subscriptions keep theirs.
+    """
+    return node.create_publisher(msg_type, topic, qos,
+                                 event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
+
+
 def steady_timer(node, period_s: float, callback):
     return node.create_timer(period_s, callback, clock=STEADY)
 
@@ -56,7 +74,7 @@ class RecordPublisher:
         self.kind = spec.kind
         self.topic = topic
         self.node = node
-        self.pub = node.create_publisher(String, topic, spec.qos)
+        self.pub = create_publisher(node, String, topic, spec.qos)
         self.min_subscribers = int(min_subscribers)
         self._queue: deque = deque()
         self._matched = self.min_subscribers <= 0

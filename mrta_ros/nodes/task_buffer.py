@@ -42,8 +42,8 @@ from mrta_ros.core.env import DispatchEnv, parse_faults
 from mrta_ros.core.scenario import load_scenario
 
 from .store import TaskStore, persist_outputs
-from .common import (ErrorReporter, RecordPublisher, declare, record_subscription, run_node,
-                     steady_timer, use_sim_time)
+from .common import (ErrorReporter, RecordPublisher, create_publisher, declare, record_subscription,
+                     run_node, steady_timer, use_sim_time)
 from .remote_fleet import BufferSession, RemoteFleet, scenario_from_fleet_state
 
 _EXPECTS_REPLY = ("lookahead", "assignment", "fleet_command", "step_done")
@@ -75,8 +75,8 @@ class TaskBufferNode(Node):
             "summary": RecordPublisher(self, topics.SUMMARY),
             "error": self.errors.pub,
         }
-        self.metrics_pub = self.create_publisher(topics.msg_class(topics.TOPICS[topics.METRICS].msg_type),
-                                                 topics.METRICS, STATE)
+        self.metrics_pub = create_publisher(self, topics.msg_class(topics.TOPICS[topics.METRICS].msg_type),
+                                            topics.METRICS, STATE)
         self.session = None
         self._last_reply = []
         self._last_reply_wall = -1e9
