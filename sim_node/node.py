@@ -19,7 +19,8 @@ The thin rclpy wrapper around ``mrta_ros.nodes.remote_fleet.SimSession``:
   (``restore``); a ``resync`` step request is answered with the whole task history.
 
 Also publishes /fleet/poses, /fleet/<id>/odom, /fleet/<id>/battery (at most
-every ``publish_period_s`` of sim time) and /clock (with every state).
+every ``publish_period_s`` of sim time, each only while it has a subscriber) and
+/clock (with every state).
 Parameters: scenario (robots and docks; required), model_config, lockstep,
 rtf, state_period_s, publish_period_s, frame_id.
 """
@@ -107,14 +108,20 @@ class FleetSimNode(Node):
         f = self.session.fleet
         if len(self.session.robot_ids) != len(self.odom_pubs):
             self._robot_publishers()
+        # Only topics someone listens to: they are VOLATILE, so a message without a matched
+        # subscriber reaches nobody, and building one costs ~30 us (100 robots: ~6 ms per state).
         xy = f.positions
         vel = f.dyn.state[:, 2:4]
-        self.poses_pub.publish(poses_to_pose_array(xy, None, stamp, self.frame_id))
+        if self.poses_pub.get_subscription_count():
+            self.poses_pub.publish(poses_to_pose_array(xy, None, stamp, self.frame_id))
         charging = f.phase == CHARGING
         soc = np.clip(f.soc, 0.0, 1.0)
         for j, rid in enumerate(self.robot_ids):
-            self.odom_pubs[j].publish(odometry(rid, xy[j, 0], xy[j, 1], vel[j, 0], vel[j, 1], stamp, self.frame_id))
-            self.battery_pubs[j].publish(battery_state(soc[j], bool(charging[j]), stamp, rid))
+            if self.odom_pubs[j].get_subscription_count():
+                self.odom_pubs[j].publish(odometry(rid, xy[j, 0], xy[j, 1], vel[j, 0], vel[j, 1], stamp,
+                                                   self.frame_id))
+            if self.battery_pubs[j].get_subscription_count():
+                self.battery_pubs[j].publish(battery_state(soc[j], bool(charging[j]), stamp, rid))
 
     def _guard(self, fn, rec, text):
         try:
