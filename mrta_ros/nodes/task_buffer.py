@@ -153,6 +153,9 @@ class TaskBufferNode(Node):
             except KeyError as exc:
                 self.get_logger().error(f"store: {exc}")
         replies = []
+        # What another node waits on (lookahead, assignment, ...) goes out first; the rest
+        # (task events, errors, summary) after it. Each topic keeps its own order.
+        outputs.sort(key=lambda out: out[0] not in _EXPECTS_REPLY)
         for kind, rec in outputs:
             if kind == "log":
                 self.get_logger().info(rec)
