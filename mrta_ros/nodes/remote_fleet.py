@@ -970,6 +970,8 @@ class BufferSession:
 
     # --- figures ---------------------------------------------------------------------
     def _publish_summary(self, *, final: bool) -> list:
+        if not final and self.summary is not None and self.summary.get("decisions") == int(self.env.decisions):
+            return []  # nothing new (asked on every idle kick): skip computing it
         s = self.env.summary()
         p50, p99 = _percentiles_ms(self.task_latency_s)
         e50, e99 = _percentiles_ms(self.epoch_rtt_s)
