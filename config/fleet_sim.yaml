@@ -6,6 +6,6 @@
     lockstep: true            # advance only on the task_buffer's requests
     rtf: 1.0                  # real time: sim seconds per wall second; 0 = as fast as possible
     state_period_s: 0.1       # [s wall] real time: fleet_state at least this often
-    publish_period_s: 0.1     # [s sim] /fleet/poses, odom, battery at most this often
+    publish_period_s: 0.1     # [s sim] /fleet/poses, odom, battery at most this often (each only while subscribed)
     max_chunk_wall_s: 0.02    # [s wall] rtf 0: physics per timer tick
     frame_id: map
