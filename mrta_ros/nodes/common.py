@@ -10,10 +10,11 @@
 - :func:`steady_timer`: a wall-clock timer (nodes run with use_sim_time, and a
   sim-time timer would not fire while the lockstep simulator waits).
 - :func:`load_policy`: ``make_policy`` with a logged fallback.
-- :func:`run_node`: the Jazzy ``main()``.
+- :func:`run_node`: the Jazzy ``main()`` (plus ``gc.freeze()`` of the start-up heap).
 """
 from __future__ import annotations
 
+import gc
 import os
 import sys
 from collections import deque
@@ -180,6 +181,11 @@ def run_node(make_node, argv=None) -> int:
     node = None
     try:
         node = make_node()
+        # Everything built so far (modules, policy, the node) lives as long as the process:
+        # move it out of the collector's reach, so that a full collection scans only what the
+        # run allocates (measured: 35-110 ms per full collection before, ~0 after).
+        gc.collect()
+        gc.freeze()
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
