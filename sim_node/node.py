@@ -19,7 +19,8 @@ The thin rclpy wrapper around ``mrta_ros.nodes.remote_fleet.SimSession``:
   (``restore``); a ``resync`` step request is answered with the whole task history.
 
 Also publishes /fleet/poses, /fleet/<id>/odom, /fleet/<id>/battery (at most
-every ``publish_period_s`` of sim time) and /clock (with every state).
+every ``publish_period_s`` of sim time, each only while it has a subscriber) and
+/clock (with every state).
 Parameters: scenario (robots and docks; required), model_config, lockstep,
 rtf, state_period_s, publish_period_s, frame_id.
 """
@@ -34,8 +35,8 @@ from mrta_msgs_py import topics
 from mrta_msgs_py.convert import battery_state, clock, odometry, poses_to_pose_array
 from mrta_ros.core.config import load_model_config
 from mrta_ros.core.scenario import load_scenario
-from mrta_ros.nodes.common import (ErrorReporter, RecordPublisher, declare, record_subscription, run_node,
-                                   steady_timer)
+from mrta_ros.nodes.common import (ErrorReporter, RecordPublisher, create_publisher, declare,
+                                   record_subscription, run_node, steady_timer)
 from mrta_ros.nodes.remote_fleet import SimSession
 
 from .fleet import CHARGING, SimFleet
@@ -61,8 +62,8 @@ class FleetSimNode(Node):
         self.state_pub = RecordPublisher(self, topics.FLEET_STATE, min_subscribers=1)  # task_buffer
         msg = topics.msg_class
         spec = topics.TOPICS
-        self.clock_pub = self.create_publisher(msg(spec[topics.CLOCK].msg_type), topics.CLOCK, spec[topics.CLOCK].qos)
-        self.poses_pub = self.create_publisher(msg(spec[topics.POSES].msg_type), topics.POSES, spec[topics.POSES].qos)
+        self.clock_pub = create_publisher(self, msg(spec[topics.CLOCK].msg_type), topics.CLOCK, spec[topics.CLOCK].qos)
+        self.poses_pub = create_publisher(self, msg(spec[topics.POSES].msg_type), topics.POSES, spec[topics.POSES].qos)
         self.odom_pubs, self.battery_pubs = [], []
         self._robot_publishers()
         self._last_pose_t = -np.inf
@@ -83,11 +84,10 @@ class FleetSimNode(Node):
         """Odometry and battery publishers for every robot (added robots get theirs here)."""
         msg, spec = topics.msg_class, topics.TOPICS
         for rid in self.session.robot_ids[len(self.odom_pubs):]:
-            self.odom_pubs.append(self.create_publisher(msg(spec[topics.ODOM_TEMPLATE].msg_type),
-                                                        topics.odom_topic(rid), spec[topics.ODOM_TEMPLATE].qos))
-            self.battery_pubs.append(self.create_publisher(msg(spec[topics.BATTERY_TEMPLATE].msg_type),
-                                                           topics.battery_topic(rid),
-                                                           spec[topics.BATTERY_TEMPLATE].qos))
+            self.odom_pubs.append(create_publisher(self, msg(spec[topics.ODOM_TEMPLATE].msg_type),
+                                                   topics.odom_topic(rid), spec[topics.ODOM_TEMPLATE].qos))
+            self.battery_pubs.append(create_publisher(self, msg(spec[topics.BATTERY_TEMPLATE].msg_type),
+                                                      topics.battery_topic(rid), spec[topics.BATTERY_TEMPLATE].qos))
         self.robot_ids = list(self.session.robot_ids)
 
     def _now(self) -> float:
@@ -108,14 +108,20 @@ class FleetSimNode(Node):
         f = self.session.fleet
         if len(self.session.robot_ids) != len(self.odom_pubs):
             self._robot_publishers()
+        # Only topics someone listens to: they are VOLATILE, so a message without a matched
+        # subscriber reaches nobody, and building one costs ~30 us (100 robots: ~6 ms per state).
         xy = f.positions
         vel = f.dyn.state[:, 2:4]
-        self.poses_pub.publish(poses_to_pose_array(xy, None, stamp, self.frame_id))
+        if self.poses_pub.get_subscription_count():
+            self.poses_pub.publish(poses_to_pose_array(xy, None, stamp, self.frame_id))
         charging = f.phase == CHARGING
         soc = np.clip(f.soc, 0.0, 1.0)
         for j, rid in enumerate(self.robot_ids):
-            self.odom_pubs[j].publish(odometry(rid, xy[j, 0], xy[j, 1], vel[j, 0], vel[j, 1], stamp, self.frame_id))
-            self.battery_pubs[j].publish(battery_state(soc[j], bool(charging[j]), stamp, rid))
+            if self.odom_pubs[j].get_subscription_count():
+                self.odom_pubs[j].publish(odometry(rid, xy[j, 0], xy[j, 1], vel[j, 0], vel[j, 1], stamp,
+                                                   self.frame_id))
+            if self.battery_pubs[j].get_subscription_count():
+                self.battery_pubs[j].publish(battery_state(soc[j], bool(charging[j]), stamp, rid))
 
     def _guard(self, fn, rec, text):
         try:
