@@ -2,7 +2,7 @@
 
 Shipped checkpoints live in the package (``mrta_ros/data/checkpoints/*.pt``)::
 
-    mrtagent-gaussian-10.pt        "mrtagent": pair features, BC warm start + PPO (docs/training.md)
+    mrtagent-gaussian-10.pt        "mrtagent": pair3 features, cloned CEM pair-score rule + PPO (docs/training.md)
     mrtagent-uniform-10.pt         the same recipe on uniform arrivals
     mrtagent-gaussian-30.pt        executor retrained for 30 robots, planner frozen
     mrtagent-paper-gaussian-10.pt  "mrtagent-paper": the paper's recipe (paper features, PPO only)
