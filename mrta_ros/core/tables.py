@@ -65,14 +65,16 @@ DIFFERENCES = """## Why our figures differ from the paper's
   its FIFO so close to BFO.
 * **MRTAgent's margin over BFO is small.** In an always-full LA, BFO's earliest-pick-up rule is close to
   the best one-step choice; the Hungarian `matching` baseline, which looks at all LA tasks and robots at
-  once, is only ~1 % better than BFO, and our learned policy (a behaviour clone of `matching`, then PPO on
-  the executor: docs/training.md) lands between the two on most tables, within about +-2 % of BFO, and on
-  some sets above it. The paper reports 2-16 % below BFO; we do not reproduce a margin of that size. The
-  paper's own recipe (its 6 / 4 features, PPO from scratch, 960 episodes) does not reach FIFO in our
-  runs (docs/training.md, docs/learning_curve.png).
-* **30 / 25 robots and 2005 tasks** keep the paper's ordering of the baselines (BFO < FIFO) and the
-  learned policy stays within a few per cent of BFO; the 25-of-30 case masks five robots by failing them at
-  t = 0 (the fault rules), which is what the paper does by a large time-until-free.
+  once, is only ~1-2 % better than BFO. Our learned policy is a behaviour clone of a six-weight pair-score
+  rule learned by the cross-entropy method, then PPO on the executor (docs/training.md). On these
+  5-dataset tables it is 0.4 % (gaussian) and 1.7 % (uniform) below BFO on data like its training data,
+  and between +0.6 % and -1.0 % on the other distribution. On the 30-scenario sets of docs/training.md it
+  is 2.2 % / 2.0 % below BFO (paired t -5 / -6). The paper reports 2-16 % below BFO; we reach only the
+  low end of that. The paper's own recipe (its 6 / 4 features, PPO from scratch, 960 episodes) does not
+  reach FIFO in our runs (docs/training.md, docs/learning_curve.png).
+* **30 / 25 robots, 2005 tasks, faults** keep the paper's ordering of the baselines (BFO < FIFO), and the
+  learned policy is 2-3.5 % below BFO on each. The 25-of-30 case masks five robots by failing them at
+  t = 0 (the fault rules), which is what the paper does with a large time-until-free.
 * **Realised on the simulator** the ordering is the same as on the kinematic model, and zero collisions
   were counted.
 """.splitlines()
