@@ -261,3 +261,20 @@ def test_default_checkpoints_and_errors(tmp_path):
         agent.load_policy("mrtagent", checkpoint=str(tmp_path / "missing.pt"))
     with pytest.raises(ValueError, match="unknown learned policy"):
         agent.load_policy("mrtagnet")
+
+
+@pytest.mark.parametrize("dist", ["gaussian", "uniform"])
+def test_shipped_checkpoint_is_below_bfo_on_the_heldout_seeds(dist):
+    """A guard against shipping a broken checkpoint (e.g. a diverged fit): on the 10 held-out
+    scenarios of docs/training.md (seeds 10000..10009, fixed before this recipe existed) the
+    shipped mrtagent-<dist>-10 has a lower mean cost than BFO (documented: -3.46 % / -1.81 %)."""
+    from mrta_ros.core.policies import BFOPolicy
+
+    policy = agent.load_policy("mrtagent", checkpoint=f"mrtagent-{dist}-10")
+    assert policy.feature_spec.layout == "pair3"
+    learned, bfo = [], []
+    for seed in range(10000, 10010):
+        sc = generate_scenario(dist=dist, n_tasks=505, n_robots=10, seed=seed)
+        learned.append(run_episode(sc, policy)["cost"])
+        bfo.append(run_episode(sc, BFOPolicy())["cost"])
+    assert np.mean(learned) < 0.99 * np.mean(bfo), (np.mean(learned), np.mean(bfo))
