@@ -149,14 +149,13 @@ def cmd_compare(args) -> int:
     from .core.evaluate import paired_comparison
 
     files = _scenario_files(args.scenario or [default_scenario_path()])
-    costs, rows_by = {}, {}
+    costs = {}
     for item in args.policies:
         name, _, ckpt = item.partition("=")
         label = item if ckpt else name
         rows = evaluate_files(files, policy=name, checkpoint=ckpt or None, motion="kinematic",
                               model_config=args.model_config, show_progress=not args.no_progress)
         costs[label] = [r["cost"] for r in rows]
-        rows_by[label] = rows
     table = paired_comparison(costs, reference=next(iter(costs)))
     if args.json:
         emit(json.dumps({"files": files, "rows": table, "costs": costs}, sort_keys=True))
