@@ -183,7 +183,7 @@ def run_node(make_node, argv=None) -> int:
         node = make_node()
         # Everything built so far (modules, policy, the node) lives as long as the process:
         # move it out of the collector's reach, so that a full collection scans only what the
-        # run allocates (measured: 35-110 ms per full collection before, ~0 after).
+        # run allocates.
         gc.collect()
         gc.freeze()
         rclpy.spin(node)
