@@ -185,3 +185,26 @@ def test_tasks_added_while_running_match_a_scenario_that_had_them():
     assert env.summary()["cost"] == ref["cost"]
     with pytest.raises(ValueError, match="duplicate task id 't3'"):
         env.add_task("t3", (1, 1), (2, 2), 0.0)
+
+
+def test_tasks_added_out_of_order_are_inserted_in_arrival_order():
+    """Future arrivals added in shuffled order (inserted in the middle, not appended) give the
+    same scenario, index and episode as the full file."""
+    full = generate_scenario(dist="gaussian", n_tasks=30, n_robots=3, seed=12)
+    doc = full.to_dict()
+    env = DispatchEnv(scenario_from_dict(dict(doc, tasks=doc["tasks"][:1])), CFG)
+    obs = env.reset()
+    rest = doc["tasks"][1:]
+    for k in np.random.default_rng(0).permutation(len(rest)):
+        t = rest[k]
+        env.add_task(t["id"], t["origin"], t["destination"], t["arrival"])
+    s = env.scenario
+    assert s.task_ids == full.task_ids
+    np.testing.assert_array_equal(s.task_origin, full.task_origin)
+    np.testing.assert_array_equal(s.task_arrival, full.task_arrival)
+    assert all(env.task_index(tid) == i for i, tid in enumerate(s.task_ids))
+    pol = BFOPolicy()
+    while obs is not None:
+        slot = pol.choose_task(obs)
+        obs, _, _ = env.step(slot, pol.choose_robot(obs, slot))
+    assert env.assignments == run_episode(scenario_from_dict(doc), BFOPolicy(), CFG)["assignments"]

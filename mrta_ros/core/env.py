@@ -457,6 +457,14 @@ class KinematicFleet:
         self.next_start[j] = min(self.pending[j]) if self.pending[j] else np.inf
 
 
+def _put(a: np.ndarray, pos: int, value) -> np.ndarray:
+    """``np.insert(a, pos, value, axis=0)``; at the end (a request arriving now) as a
+    concatenate, which costs a copy but not np.insert's ~20 us of bookkeeping."""
+    if pos == len(a):
+        return np.concatenate((a, np.asarray(value, dtype=a.dtype).reshape((1,) + a.shape[1:])))
+    return np.insert(a, pos, value, axis=0)
+
+
 class DispatchEnv:
     """The dispatch problem as an environment (see the module docstring)."""
 
@@ -606,20 +614,21 @@ class DispatchEnv:
         arrival = max(float(arrival), self.now)
         pos = self.next_arrival + int(np.searchsorted(s.task_arrival[self.next_arrival:], arrival,
                                                       side="right"))
+        origin, dest = np.asarray(origin, float), np.asarray(dest, float)
         s.task_ids.insert(pos, task_id)
-        s.task_arrival = np.insert(s.task_arrival, pos, arrival)
-        s.task_origin = np.insert(s.task_origin, pos, np.asarray(origin, float), axis=0)
-        s.task_dest = np.insert(s.task_dest, pos, np.asarray(dest, float), axis=0)
+        s.task_arrival = _put(s.task_arrival, pos, arrival)
+        s.task_origin = _put(s.task_origin, pos, origin)
+        s.task_dest = _put(s.task_dest, pos, dest)
         for name, value in (("la_entry", np.nan), ("commit_time", np.nan), ("robot_of", -1),
                             ("est_trto", np.nan), ("est_ttgt", np.nan), ("cancelled", False)):
-            setattr(self, name, np.insert(getattr(self, name), pos, value))
-        self._near_dock = np.insert(self._near_dock, pos,
-                                    nearest_dock_distance(np.asarray(dest, float), s.dock_xy))
-        self._od = np.insert(self._od, pos, distance(np.asarray(origin, float), np.asarray(dest, float)))
+            setattr(self, name, _put(getattr(self, name), pos, value))
+        self._near_dock = _put(self._near_dock, pos, nearest_dock_distance(dest, s.dock_xy))
+        self._od = _put(self._od, pos, distance(origin, dest))
         for name in ("exec_start", "pickup_time", "delivery_time"):
-            setattr(self.fleet, name, np.insert(getattr(self.fleet, name), pos, np.nan))
-        self.fleet.start_pos = np.insert(self.fleet.start_pos, pos, np.nan, axis=0)
-        self._task_index = {tid: i for i, tid in enumerate(s.task_ids)}
+            setattr(self.fleet, name, _put(getattr(self.fleet, name), pos, np.nan))
+        self.fleet.start_pos = _put(self.fleet.start_pos, pos, np.full(2, np.nan))
+        for i in range(pos, len(s.task_ids)):  # a request arriving now is appended: one entry
+            self._task_index[s.task_ids[i]] = i
         return pos
 
     def task_index(self, task_id: str) -> int:
