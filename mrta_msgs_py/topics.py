@@ -30,6 +30,7 @@ __all__ = [
     "FLEET_STATE",
     "TASK_REQUESTS",
     "LOOKAHEAD",
+    "PLANNER_SELECTION",
     "SELECTION",
     "ASSIGNMENTS",
     "TASK_EVENTS",
@@ -84,6 +85,7 @@ METRICS = "/mrta/metrics"
 FLEET_STATE = "/mrta/fleet_state"
 TASK_REQUESTS = "/mrta/task_requests"
 LOOKAHEAD = "/mrta/lookahead"
+PLANNER_SELECTION = "/mrta/planner_selection"
 SELECTION = "/mrta/selection"
 ASSIGNMENTS = "/mrta/assignments"
 TASK_EVENTS = "/mrta/task_events"
@@ -127,10 +129,13 @@ TOPICS: Dict[str, TopicSpec] = {s.name: s for s in (
     _spec(LOOKAHEAD, _STRING, _qos.EVENTS, "lookahead",
           "A decision epoch: LA tasks, robot free-states, pair feasibility.",
           ["task_buffer"], ["planner", "executor", "recorder"]),
+    _spec(PLANNER_SELECTION, _STRING, _qos.EVENTS, "selection",
+          "The planner's half of an epoch's decision: the LA task (slot, task_id), for the executor.",
+          ["planner"], ["executor", "recorder"]),
     _spec(SELECTION, _STRING, _qos.EVENTS, "selection",
-          "An epoch's decision in two halves: the planner's LA task, then the executor's "
-          "task + robot (the assignment request the task buffer validates and commits).",
-          ["planner", "executor"], ["executor", "task_buffer", "recorder"]),
+          "The executor's complete decision: task + robot, the assignment request the task "
+          "buffer validates and commits.",
+          ["executor"], ["task_buffer", "recorder"]),
     _spec(ASSIGNMENTS, _STRING, _qos.EVENTS, "assignment",
           "A committed (task, robot) pair with its order seq, from the task buffer (the single "
           "owner of task state) to the fleet.",
@@ -226,8 +231,8 @@ def spec_for(name: str) -> TopicSpec:
 
 
 def _self_check() -> None:
-    kinds = [s.kind for s in TOPICS.values() if s.kind is not None]
-    if sorted(kinds) != sorted(KINDS):
+    kinds = {s.kind for s in TOPICS.values() if s.kind is not None}  # selection: two topics, one kind
+    if kinds != set(KINDS):
         raise RuntimeError(f"topic kinds {sorted(kinds)} do not match record kinds {sorted(KINDS)}")
     for spec in TOPICS.values():
         unknown = set(spec.publishers + spec.subscribers) - set(NODES) - {"external"}

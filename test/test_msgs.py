@@ -684,7 +684,10 @@ _ROS_NAME = re.compile(r"(/[A-Za-z_][A-Za-z0-9_]*|/\{robot_id\})+\Z")
 
 def test_topic_table_is_complete_and_consistent():
     kinds = [spec.kind for spec in topics.TOPICS.values() if spec.kind]
-    assert sorted(kinds) == sorted(KINDS)  # one topic per record kind
+    # one topic per record kind, but the selection's two halves (planner, executor)
+    assert sorted(kinds) == sorted(KINDS + ("selection",))
+    assert topics.TOPICS[topics.PLANNER_SELECTION].subscribers == ("executor", "recorder")
+    assert "task_buffer" in topics.TOPICS[topics.SELECTION].subscribers
     for name, spec in topics.TOPICS.items():
         assert spec.name == name and _ROS_NAME.match(name), name
         assert (spec.msg_type == "std_msgs/msg/String") == (spec.kind is not None)

@@ -159,6 +159,9 @@ def test_stale_and_wrong_selections_are_refused(small):
     ghost = buf.on_selection({"epoch": la["epoch"], "slot": 0, "task_id": la["tasks"][0]["id"],
                               "robot_id": "r99", "policy": "x"})
     assert ghost[0][0] == "error" and "unknown robot" in ghost[0][1]["reason"]
+    half = buf.on_selection({"epoch": la["epoch"], "slot": 0, "task_id": la["tasks"][0]["id"], "policy": "x"})
+    assert [k for k, _ in half] == ["error"] and "names no robot" in half[0][1]["reason"]
+    assert "/mrta/planner_selection" in half[0][1]["reason"] and buf.open_epoch == la["epoch"]
     assert env.decisions == 0
 
 
@@ -188,3 +191,4 @@ def test_property_lookahead_round_trip_gives_the_env_observation(seed, n_robots)
         assert_same_obs(obs, rebuilt)
         slot = pol.choose_task(obs)
         obs, _, _ = env.step(slot, pol.choose_robot(obs, slot))
+

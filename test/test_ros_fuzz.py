@@ -133,7 +133,8 @@ def live_graph(tmp_path_factory):
     node.create_subscription(String, topics.ERRORS, lambda m: errors.append(json.loads(m.data)),
                              topics.TOPICS[topics.ERRORS].qos)
     pubs = {spec.kind: node.create_publisher(String, name, spec.qos) for name, spec in topics.TOPICS.items()
-            if spec.kind in ("task_request", "fleet_command", "cancel", "selection", "assignment")}
+            if spec.kind in ("task_request", "fleet_command", "cancel", "selection", "assignment")
+            and name != topics.PLANNER_SELECTION}  # selections: the task_buffer's input, /mrta/selection
     # wait until the replay is delivered (the store says so) and every publisher is matched
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:

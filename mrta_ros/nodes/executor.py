@@ -1,10 +1,15 @@
 """executor node: at each decision epoch, the robot for the planner's task (the paper's executor).
 
-Caches /mrta/lookahead by epoch; on the planner's half of a /mrta/selection
-(no robot_id) for a cached epoch it asks ``policy.choose_robot(obs, slot)``
-and publishes the complete selection ``{epoch, slot, task_id, robot_id,
-policy}``: the assignment request the task_buffer validates and commits.
-A selection that arrives before its lookahead waits for it.
+Caches /mrta/lookahead by epoch; on the planner's half of the decision
+(/mrta/planner_selection) for a cached epoch it asks
+``policy.choose_robot(obs, slot)`` and publishes the complete selection
+``{epoch, slot, task_id, robot_id, policy}`` on /mrta/selection: the
+assignment request the task_buffer validates and commits. A planner
+selection that arrives before its lookahead waits for it.
+
+The two halves travel on two topics so that each message wakes only the node
+that acts on it (on one topic the task_buffer decoded and dropped every
+planner half, and the executor its own complete selections).
 
 Parameters: policy, checkpoint, fallback_policy, model_config (as the planner).
 """
@@ -28,10 +33,9 @@ class ExecutorNode(Node):
         declare_policy_node(self, "executor")
         self.cache: OrderedDict = OrderedDict()  # epoch -> (record, Observation)
         self.waiting: dict = {}  # epoch -> planner selection that came before its lookahead
-        # itself (it listens to the topic too) + task_buffer
-        self.selection_pub = RecordPublisher(self, topics.SELECTION, min_subscribers=2)
+        self.selection_pub = RecordPublisher(self, topics.SELECTION, min_subscribers=1)  # task_buffer
         self.la_sub = record_subscription(self, topics.LOOKAHEAD, self.on_lookahead, self.errors)
-        self.sel_sub = record_subscription(self, topics.SELECTION, self.on_selection, self.errors)
+        self.sel_sub = record_subscription(self, topics.PLANNER_SELECTION, self.on_selection, self.errors)
 
     def on_lookahead(self, rec: dict, text: str) -> None:
         obs = lookahead_observation(self, rec, text)
@@ -46,7 +50,9 @@ class ExecutorNode(Node):
 
     def on_selection(self, rec: dict, text: str) -> None:
         if "robot_id" in rec:
-            return  # a complete selection (ours): for the task_buffer
+            self.errors(f"a planner selection names a robot ({rec['robot_id']!r}) at epoch {rec['epoch']}: "
+                        f"the robot is the executor's choice; ignored", text)
+            return
         cached = self.cache.get(rec["epoch"])
         if cached is None:
             self.waiting[rec["epoch"]] = rec

@@ -2,7 +2,7 @@
 
 Subscribes /mrta/lookahead, rebuilds the exact Observation
 (``remote_fleet.observation_from_lookahead``), asks ``policy.choose_task(obs)``
-and publishes the planner's half of the decision on /mrta/selection:
+and publishes the planner's half of the decision on /mrta/planner_selection:
 ``{epoch, slot, task_id, policy}`` (no robot_id; the executor completes it).
 
 Parameters: policy (mrtagent | fifo | bfo | matching), checkpoint ('' = the
@@ -23,8 +23,7 @@ class PlannerNode(Node):
     def __init__(self):
         super().__init__("planner")
         declare_policy_node(self, "planner")
-        # executor + task_buffer must hear every selection
-        self.selection_pub = RecordPublisher(self, topics.SELECTION, min_subscribers=2)
+        self.selection_pub = RecordPublisher(self, topics.PLANNER_SELECTION, min_subscribers=1)  # executor
         self.sub = record_subscription(self, topics.LOOKAHEAD, self.on_lookahead, self.errors)
 
     def on_lookahead(self, rec: dict, text: str) -> None:

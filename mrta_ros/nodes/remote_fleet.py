@@ -895,9 +895,11 @@ class BufferSession:
         return out
 
     def on_selection(self, rec: dict, text: str = "") -> list:
-        """A decoded selection: the executor's half (with robot_id) is an assignment request."""
+        """A decoded /mrta/selection record: the executor's complete decision, an assignment request."""
         if "robot_id" not in rec:
-            return []  # the planner's half: for the executor
+            return [self._error(f"selection for epoch {rec['epoch']} names no robot: /mrta/selection takes "
+                                f"the executor's complete selection (the planner's half goes to "
+                                f"/mrta/planner_selection); ignored", text)]
         env = self.env
         if self.open_epoch is None or rec["epoch"] != self.open_epoch:
             return [self._error(f"stale selection for epoch {rec['epoch']} (open epoch: "
