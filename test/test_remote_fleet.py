@@ -192,3 +192,20 @@ def test_property_lookahead_round_trip_gives_the_env_observation(seed, n_robots)
         slot = pol.choose_task(obs)
         obs, _, _ = env.step(slot, pol.choose_robot(obs, slot))
 
+
+def test_hold_back_holds_events_while_deciding_and_keeps_their_order():
+    from mrta_ros.nodes.remote_fleet import HoldBack
+
+    h = HoldBack(max_s=0.05)
+    ev = [("task_event", {"n": k}) for k in range(4)]
+    # an epoch opens: the lookahead goes now, the two events behind it wait
+    assert h.route([("lookahead", {"e": 1}), ev[0], ev[1]], deciding=True, now=10.0) == [("lookahead", {"e": 1})]
+    assert h.route([("error", {"r": "x"})], deciding=True, now=10.01) == [("error", {"r": "x"})]  # errors: at once
+    assert not h.due(10.04) and h.due(10.051)
+    # the commit closes it: the assignment first, then the held events, then the new one
+    out = h.route([("assignment", {"seq": 0}), ev[2]], deciding=False, now=10.02)
+    assert out == [("assignment", {"seq": 0}), ev[0], ev[1], ev[2]] and not h.held
+    # nothing held: outputs pass in their order; a summary is held like an event
+    assert h.route([ev[3], ("summary", {})], deciding=False, now=11.0) == [ev[3], ("summary", {})]
+    assert h.route([("summary", {"final": True})], deciding=True, now=12.0) == []
+    assert h.release() == [("summary", {"final": True})] and not h.due(99.0)

@@ -44,9 +44,10 @@ from mrta_ros.core.scenario import load_scenario
 from .store import TaskStore, persist_outputs
 from .common import (ErrorReporter, RecordPublisher, create_publisher, declare, record_subscription,
                      run_node, steady_timer, use_sim_time)
-from .remote_fleet import BufferSession, RemoteFleet, scenario_from_fleet_state
+from .remote_fleet import BufferSession, HoldBack, RemoteFleet, scenario_from_fleet_state
 
 _EXPECTS_REPLY = ("lookahead", "assignment", "fleet_command", "step_done")
+HOLD_MAX_S = 0.05  # task events are held while an epoch is open, but never longer (remote_fleet.HoldBack)
 
 
 class TaskBufferNode(Node):
@@ -78,6 +79,8 @@ class TaskBufferNode(Node):
         self.metrics_pub = create_publisher(self, topics.msg_class(topics.TOPICS[topics.METRICS].msg_type),
                                             topics.METRICS, STATE)
         self.session = None
+        self.hold = HoldBack(HOLD_MAX_S)
+        self._metrics_due = False
         self._last_reply = []
         self._last_reply_wall = -1e9
         self._pending_tasks = []
@@ -156,21 +159,30 @@ class TaskBufferNode(Node):
         # What another node waits on (lookahead, assignment, ...) goes out first; the rest
         # (task events, errors, summary) after it. Each topic keeps its own order.
         outputs.sort(key=lambda out: out[0] not in _EXPECTS_REPLY)
-        for kind, rec in outputs:
+        # While a decision is in flight, task events and summaries are held back (HoldBack).
+        for kind, rec in self.hold.route(outputs, deciding=self._deciding(), now=self._wall()):
             if kind == "log":
                 self.get_logger().info(rec)
                 continue
-            self.pubs[kind].publish(rec)
-            if kind == "error":
-                self.get_logger().warning(f"[task_buffer] {rec['reason']}")
-            elif kind == "summary" and rec.get("final"):
-                self.get_logger().info(f"summary: cost {rec['cost']:.3f}, delivered {rec['delivered']}, "
-                                       f"decisions {rec['decisions']}")
+            self._publish(kind, rec)
             if kind in _EXPECTS_REPLY:
                 replies.append((kind, rec))
+        if self._metrics_due and not self._deciding():
+            self.publish_metrics()
         if replies:
             self._last_reply = replies
             self._last_reply_wall = self._wall()
+
+    def _deciding(self) -> bool:
+        return self.session is not None and self.session.open_epoch is not None
+
+    def _publish(self, kind: str, rec: dict) -> None:
+        self.pubs[kind].publish(rec)
+        if kind == "error":
+            self.get_logger().warning(f"[task_buffer] {rec['reason']}")
+        elif kind == "summary" and rec.get("final"):
+            self.get_logger().info(f"summary: cost {rec['cost']:.3f}, delivered {rec['delivered']}, "
+                                   f"decisions {rec['decisions']}")
 
     # --- callbacks -------------------------------------------------------------------
     def on_fleet_state(self, rec: dict, text: str) -> None:
@@ -216,6 +228,9 @@ class TaskBufferNode(Node):
         self._emit(self.session.on_cancel(rec, text))
 
     def on_kick(self) -> None:
+        if self.hold.due(self._wall()):
+            for kind, rec in self.hold.release():
+                self._publish(kind, rec)
         s = self.session
         if s is None:  # requests only / resuming: the world comes with a fleet state, so ask for one
             if self._wall() - self._last_reply_wall > (self.retry_s if self._last_reply_wall > 0 else 0.2):
@@ -236,6 +251,9 @@ class TaskBufferNode(Node):
     def publish_metrics(self) -> None:
         if self.session is None:
             return
+        self._metrics_due = self._deciding()
+        if self._metrics_due:
+            return  # when the epoch closes (_emit)
         values = self.session.metrics()
         if values == self._last_metrics:
             return
