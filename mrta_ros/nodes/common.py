@@ -10,6 +10,8 @@
 - :func:`steady_timer`: a wall-clock timer (nodes run with use_sim_time, and a
   sim-time timer would not fire while the lockstep simulator waits).
 - :func:`load_policy`: ``make_policy`` with a logged fallback.
+- :func:`spin`: the executor loop (rclpy's EventsExecutor unless parameter ``executor``
+  says ``single_threaded``).
 - :func:`run_node`: the Jazzy ``main()`` (plus ``gc.freeze()`` of the start-up heap).
 """
 from __future__ import annotations
@@ -174,6 +176,39 @@ def lookahead_observation(node, rec: dict, text: str):
         return None
 
 
+EXECUTORS = ("events", "single_threaded")
+
+
+def spin(node) -> None:
+    """Spin ``node`` until shutdown with the executor its ``executor`` parameter names.
+
+    ``events`` (the default): rclpy's EventsExecutor (``rclpy.experimental``, C++). It takes
+    each message from an event queue the middleware fills, where the standard Python executor
+    rebuilds and scans a wait set of every entity on every wake-up; that is most of a hop's cost
+    here (docs/architecture.md, "Latency"). Its ``spin()`` busy-loops on Jazzy 7.1 and ignores
+    shutdown, so this loops over ``spin_once`` instead, which returns on shutdown (rclpy's
+    signal handler wakes it). ``single_threaded``: ``rclpy.spin`` (the stock executor).
+    """
+    if not node.has_parameter("executor"):
+        node.declare_parameter("executor", "events")
+    name = node.get_parameter("executor").value
+    if name not in EXECUTORS:
+        raise ValueError(f"parameter 'executor': {name!r} is not one of {', '.join(EXECUTORS)}")
+    if name == "single_threaded":
+        rclpy.spin(node)
+        return
+    from rclpy.experimental import EventsExecutor
+
+    executor = EventsExecutor(context=node.context)
+    executor.add_node(node)
+    try:
+        while node.context.ok():
+            executor.spin_once(timeout_sec=0.5)
+    finally:
+        executor.remove_node(node)
+        executor.shutdown()
+
+
 def run_node(make_node, argv=None) -> int:
     """The Jazzy main(): init, spin, clean shutdown on Ctrl-C or external shutdown."""
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
@@ -186,7 +221,7 @@ def run_node(make_node, argv=None) -> int:
         # run allocates.
         gc.collect()
         gc.freeze()
-        rclpy.spin(node)
+        spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

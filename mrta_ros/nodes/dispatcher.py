@@ -71,6 +71,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--summary-file", default=None, help="write the full summary (with assignments) here")
     p.add_argument("--model-config", default="", help="model YAML (default: config/model.yaml)")
     p.add_argument("--expect-requests", action="store_true", help="keep serving task requests after the replay")
+    p.add_argument("--executor", choices=("events", "single_threaded"), default=None,
+                   help="the nodes' rclpy executor (default: config/<node>.yaml, events)")
     p.add_argument("--timeout-s", type=float, default=0.0, help="fail if the run takes longer [s wall]; 0 = none")
     p.add_argument("--inject", default="", metavar="FAULTS",
                    help="faults in sim seconds, e.g. fail:r3@400,recover:r3@700,add:r10@500,remove:r4@800,"
@@ -246,6 +248,7 @@ def _run(args) -> int:
     os.makedirs(env["ROS_LOG_DIR"], exist_ok=True)
     b = lambda v: "true" if v else "false"  # noqa: E731
     common = ["-p", f"model_config:={model_config}"] if model_config else []
+    spun = ["-p", f"executor:={args.executor}"] if args.executor else []
     params = {
         "fleet_sim": ["-p", f"scenario:={scenario}", "-p", f"lockstep:={b(lockstep)}", "-p", f"rtf:={rtf}"],
         "task_buffer": ["-p", f"scenario:={scenario}", "-p", f"lockstep:={b(lockstep)}",
@@ -259,7 +262,8 @@ def _run(args) -> int:
     def cmd(name, module):
         files = os.path.join(cfg_dir, f"{name}.yaml")
         extra = ["--params-file", files] if os.path.isfile(files) else []
-        return [sys.executable, "-m", module, "--ros-args"] + extra + common + params.get(name, [])
+        return ([sys.executable, "-m", module, "--ros-args"] + extra + common + params.get(name, [])
+                + (spun if name != "recorder" else []))
 
     import rclpy
     from rclpy.executors import ExternalShutdownException
