@@ -1,25 +1,37 @@
 """Request -> assignment latency over DDS, and sustained assignments per hour, in real-time mode.
 
-    python bench/bench_ros_latency.py [--robots 10 100] [--requests 200] [--burst 400] [--rtf 50]
+    python bench/bench_ros_latency.py [--robots 10 100] [--requests 200] [--burst 400]
+                                      [--rtf 1] [--burst-rtf 100] [--gap 0.25]
+                                      [--executors events single_threaded] [--stages] [--json FILE]
 
-For each fleet size: fleet_sim (real time, rtf), task_buffer (requests only,
-expect_requests), planner and executor (bfo) run as processes on a private
-ROS_DOMAIN_ID; this script publishes task requests on /mrta/task_requests and
-listens to /mrta/task_events.
+For each node executor (``--executors``, the nodes' ``executor`` parameter) and fleet size:
+fleet_sim (real time at ``rtf``), task_buffer (requests only, expect_requests), planner and
+executor (bfo) run as processes on a private ROS_DOMAIN_ID; this script publishes task
+requests on /mrta/task_requests and listens to /mrta/assignments and /mrta/task_events.
 
-- latency: one request at a time, each after the previous task is delivered
-  (so a robot is idle and the request opens an epoch at once): wall time
-  from publish to the buffer's ``assigned`` event (p50 / p99) -- request ->
-  task_buffer -> lookahead -> planner -> executor -> commit -> event, five
-  DDS hops;
-- throughput: ``--burst`` short tasks (origin to destination < 1.5 m) at
-  once, assignments per hour of wall time until all are assigned. An epoch
-  needs an idle robot (the paper's Algorithm 1), so this also counts the
-  fleet's service time at rtf x real time; short tasks keep that small.
+- latency (fleet_sim at ``--rtf``, default 1 = real time, as it would stand in for a real
+  fleet): one short request at a time, each ``--gap`` s after the previous one was assigned and
+  only while some robot is idle by this client's count (so that it opens an epoch at once;
+  every process has gone idle in between, as with requests seconds apart). From the wall
+  time just before the request is published to the DDS reception time
+  (``MessageInfo.received_timestamp``, same system clock) of its /mrta/assignments record
+  in this client: request -> task_buffer -> lookahead -> planner -> planner_selection ->
+  executor -> selection -> task_buffer -> assignment, five DDS hops and four callbacks. The
+  ``at callback`` columns add this client's own executor dispatch (the instrument, not the
+  system);
+- throughput (a fresh graph, fleet_sim at ``--burst-rtf``, default 100): ``--burst`` short
+  tasks (origin to destination < 1.5 m) at once, assignments per hour of wall time until all
+  are assigned. An epoch needs an idle robot (the paper's Algorithm 1), so this also counts
+  the fleet's service time at burst-rtf x real time; short tasks keep that small.
 
-Baseline, measured in the same run: the same decision in one process
-(``BufferSession`` + the wire codec + policy, no DDS); the table prints the
-DDS latency as a ratio to it. Targets: p99 < 10 ms, >= 100 000 assignments/hour.
+Baselines, measured in the same run:
+- the same decision in one process (``BufferSession`` + the wire codec + policy, no DDS);
+- a bare rclpy relay chain with the same five hops, QoS, a 2 kB payload (a lookahead's
+  size at 10 robots) and the same executor: four relay processes, each republishing what
+  it receives, requests spaced ``--chain-gap`` s apart. It is what the graph's path costs
+  in DDS and process wake-ups alone, with none of our code in it; the table prints the
+  graph's latency as a ratio to it.
+Targets: p99 < 10 ms, >= 100 000 assignments/hour.
 """
 from __future__ import annotations
 
@@ -86,14 +98,14 @@ def in_process_baseline(n_robots: int, n: int = 200) -> np.ndarray:
     return np.array(out)
 
 
-STAGES = ("request", "lookahead", "selection", "selection", "assignment")
+STAGES = ("request", "lookahead", "planner", "executor", "assignment")
 STAGE_NAMES = ("request->lookahead", "->planner's selection", "->executor's selection", "->assignment")
 
 
 def stage_deltas(traces: list) -> np.ndarray:
-    """(requests, 4) [s]: time between consecutive protocol messages of each request, as seen by
-    the client (a request, the lookahead, the planner's and the executor's selection, the
-    assignment); traces that do not show exactly this sequence are left out."""
+    """(requests, 4) [s]: time between consecutive protocol messages of each request, as
+    received by the client (a request, the lookahead, the planner's and the executor's
+    selection, the assignment); traces that do not show exactly this sequence are left out."""
     rows = []
     for trace in traces:
         names = tuple(n for n, _ in trace[:len(STAGES)])
@@ -103,189 +115,284 @@ def stage_deltas(traces: list) -> np.ndarray:
     return np.array(rows).reshape(-1, len(STAGES) - 1)
 
 
-PONG = """
+RELAY = """
+import sys
 import rclpy
 from rclpy.node import Node
 from std_msgs.msg import String
 from mrta_msgs_py import topics
-rclpy.init()
-node = Node("bench_pong")
+from mrta_ros.nodes.common import create_publisher, spin
+rclpy.init(args=sys.argv)
+src, dst = sys.argv[1], sys.argv[2]
+node = Node("bench_relay_" + src.strip("/").replace("/", "_"))
 qos = topics.TOPICS[topics.SELECTION].qos
-pub = node.create_publisher(String, "/bench/pong", qos)
-node.create_subscription(String, "/bench/ping", pub.publish, qos)
+pub = create_publisher(node, String, dst, qos)
+node.create_subscription(String, src, pub.publish, qos)
 try:
-    rclpy.spin(node)
+    spin(node)
 except BaseException:
     pass
 """
 
 
-def ping_pong(domain: int, n: int = 300, payload_bytes: int = 2000) -> np.ndarray:
-    """Round trips [s] of a bare rclpy echo between two processes (same QoS as the protocol):
-    what two DDS hops cost here, with none of our code in the loop."""
+def _env(domain: int, tmpdir: str) -> dict:
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               PYTHONPATH=REPO + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env.setdefault("ROS_LOG_DIR", os.path.join(tmpdir, "log"))
+    return env
+
+
+def _spin_until(node, cond, timeout_s: float) -> bool:
+    import rclpy
+
+    end = time.perf_counter() + timeout_s
+    while not cond() and time.perf_counter() < end:
+        rclpy.spin_once(node, timeout_sec=0.05)  # returns at the first message; a short timeout
+        # would busy-spin this client and steal a core from the graph it measures
+    return cond()
+
+
+def relay_chain(domain: int, executor: str, *, n: int = 200, gap_s: float = 0.1,
+                payload_bytes: int = 2000) -> np.ndarray:
+    """Latencies [s] through a bare five-hop rclpy relay chain (client -> 4 relays -> client),
+    each message sent ``gap_s`` after the previous one came back."""
     import rclpy
     from std_msgs.msg import String
 
     from mrta_msgs_py import topics
     from mrta_ros.nodes.dispatcher import Child, stop_children
 
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-               PYTHONPATH=REPO + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    children = [Child("pong", [sys.executable, "-c", PONG], env, tempfile.mkdtemp(prefix="bench_pong_"))]
+    hops = [f"/bench/hop{k}" for k in range(5)]
+    tmpdir = tempfile.mkdtemp(prefix="bench_chain_")
+    env = _env(domain, tmpdir)
+    children = [Child(f"relay{k}", [sys.executable, "-c", RELAY, hops[k], hops[k + 1], "--ros-args", "-p",
+                                    f"executor:={executor}"], env, tmpdir) for k in range(4)]
     rclpy.init(domain_id=domain)
-    node = rclpy.create_node("bench_ping")
+    node = rclpy.create_node("bench_chain")
     qos = topics.TOPICS[topics.SELECTION].qos
-    pub = node.create_publisher(String, "/bench/ping", qos)
+    pub = node.create_publisher(String, hops[0], qos)
     got: list = []
-    node.create_subscription(String, "/bench/pong", lambda m: got.append(time.perf_counter()), qos)
+    node.create_subscription(String, hops[-1], lambda m, info: got.append(info["received_timestamp"]), qos)
     try:
-        end = time.perf_counter() + 30
-        while (pub.get_subscription_count() < 1 or node.count_publishers("/bench/pong") < 1) \
-                and time.perf_counter() < end:
-            rclpy.spin_once(node, timeout_sec=0.05)
-        rtt = []
+        if not _spin_until(node, lambda: pub.get_subscription_count() >= 1 and node.count_publishers(hops[-1]) >= 1
+                           and all(node.count_publishers(h) >= 1 for h in hops[1:]), 60):
+            raise RuntimeError("relay chain did not come up")
+        _spin_until(node, lambda: False, 1.0)
+        lat = []
         msg = String(data="x" * payload_bytes)
-        for _ in range(n + 20):
+        for i in range(n + 10):
             got.clear()
-            t0 = time.perf_counter()
+            t0 = time.time_ns()
             pub.publish(msg)
-            while not got and time.perf_counter() - t0 < 5:
-                rclpy.spin_once(node, timeout_sec=0.05)
-            if got:
-                rtt.append(got[0] - t0)
-        return np.array(rtt[20:])
+            if _spin_until(node, lambda: bool(got), 5.0) and i >= 10:
+                lat.append((got[0] - t0) * 1e-9)
+            _spin_until(node, lambda: False, gap_s)
+        return np.array(lat)
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
         stop_children(children, 5.0)
 
 
-def run_graph(n_robots: int, *, requests: int, burst: int, rtf: float, domain: int) -> dict:
-    import rclpy
-    from std_msgs.msg import String
+class Graph:
+    """fleet_sim (real time, ``rtf``), task_buffer (requests only), planner and executor (bfo) as
+    processes on ``domain``, and this client's publisher / subscribers."""
 
-    from mrta_msgs_py import topics
-    from mrta_msgs_py.records import decode
-    from mrta_ros.nodes.dispatcher import Child, stop_children
+    def __init__(self, n_robots: int, *, rtf: float, domain: int, executor: str, trace: bool):
+        import rclpy
+        from std_msgs.msg import String
 
-    tmpdir = tempfile.mkdtemp(prefix="bench_ros_")
-    path = os.path.join(tmpdir, "world.json")
-    world(n_robots, path)
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-               PYTHONPATH=REPO + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    env.setdefault("ROS_LOG_DIR", os.path.join(tmpdir, "log"))
-    specs = [("sim_node.node", ["-p", f"scenario:={path}", "-p", "lockstep:=false", "-p", f"rtf:={rtf}"]),
-             ("mrta_ros.nodes.task_buffer", ["-p", "scenario:=''", "-p", "lockstep:=false",
-                                             "-p", "expect_requests:=true"]),
-             ("mrta_ros.nodes.planner", ["-p", "policy:=bfo"]), ("mrta_ros.nodes.executor", ["-p", "policy:=bfo"])]
-    children = [Child(m, [sys.executable, "-m", m, "--ros-args", *p], env, tmpdir) for m, p in specs]
-    rclpy.init(domain_id=domain)
-    node = rclpy.create_node("bench_client")
-    assigned: dict = {}
-    delivered: set = set()
-    spec = topics.TOPICS
+        from mrta_msgs_py import topics
+        from mrta_msgs_py.records import decode
+        from mrta_ros.nodes.dispatcher import Child
 
-    def on_event(msg):
-        rec = decode("task_event", msg.data)
-        if rec["event"] == "assigned":
-            assigned.setdefault(rec["task_id"], time.perf_counter())
-        elif rec["event"] == "delivered":
-            delivered.add(rec["task_id"])
+        self.n_robots = n_robots
+        self.tmpdir = tempfile.mkdtemp(prefix="bench_ros_")
+        path = os.path.join(self.tmpdir, "world.json")
+        world(n_robots, path)
+        env = _env(domain, self.tmpdir)
+        ex = ["-p", f"executor:={executor}"]
+        specs = [("sim_node.node", ["-p", f"scenario:={path}", "-p", "lockstep:=false", "-p", f"rtf:={rtf}"]),
+                 ("mrta_ros.nodes.task_buffer", ["-p", "scenario:=''", "-p", "lockstep:=false",
+                                                 "-p", "expect_requests:=true"]),
+                 ("mrta_ros.nodes.planner", ["-p", "policy:=bfo"]),
+                 ("mrta_ros.nodes.executor", ["-p", "policy:=bfo"])]
+        self.children = [Child(m, [sys.executable, "-m", m, "--ros-args", *p, *ex], env, self.tmpdir)
+                         for m, p in specs]
+        rclpy.init(domain_id=domain)
+        self.node = node = rclpy.create_node("bench_client")
+        self.assigned: dict = {}  # task id -> (DDS reception, client callback) [ns]
+        self.robot_of: dict = {}  # task id -> robot id
+        self.delivered: set = set()
+        spec = topics.TOPICS
 
-    node.create_subscription(String, topics.TASK_EVENTS, on_event, spec[topics.TASK_EVENTS].qos)
-    # stage trace: when this client sees each protocol message of the request in flight
-    stages: dict = {}
-    current = [None]
+        def on_assignment(msg, info):
+            rec = decode("assignment", msg.data)
+            self.assigned.setdefault(rec["task_id"], (info["received_timestamp"], time.time_ns()))
+            self.robot_of[rec["task_id"]] = rec["robot_id"]
 
-    def seen(name):
-        def cb(msg):
-            if current[0] is not None:
-                stages.setdefault(current[0], []).append((name, time.perf_counter()))
-        return cb
+        def on_event(msg):
+            rec = decode("task_event", msg.data)
+            if rec["event"] == "delivered":
+                self.delivered.add(rec["task_id"])
 
-    for name, topic in (("lookahead", topics.LOOKAHEAD), ("selection", topics.SELECTION),
-                        ("assignment", topics.ASSIGNMENTS)):
-        node.create_subscription(String, topic, seen(name), spec[topic].qos)
-    pub = node.create_publisher(String, topics.TASK_REQUESTS, spec[topics.TASK_REQUESTS].qos)
-    rng = np.random.default_rng(2)
+        node.create_subscription(String, topics.ASSIGNMENTS, on_assignment, spec[topics.ASSIGNMENTS].qos)
+        node.create_subscription(String, topics.TASK_EVENTS, on_event, spec[topics.TASK_EVENTS].qos)
+        # stage trace: when each protocol message of the request in flight reaches this client
+        self.stages: dict = {}
+        self.current = None
 
-    def request(tid, short=False):
-        o = rng.uniform(1, 63, 2)
-        d = np.clip(o + rng.uniform(-1, 1, 2), 0, 64) if short else rng.uniform(1, 63, 2)
-        o, d = o.tolist(), d.tolist()
-        pub.publish(String(data=json.dumps({"id": tid, "origin": o, "destination": d})))
+        def seen(name):
+            def cb(msg, info):
+                if self.current is not None:
+                    self.stages.setdefault(self.current, []).append((name, info["received_timestamp"] * 1e-9))
+            return cb
 
-    def spin_until(cond, timeout_s):
-        end = time.perf_counter() + timeout_s
-        while not cond() and time.perf_counter() < end:
-            rclpy.spin_once(node, timeout_sec=0.05)  # returns at the first message; a short timeout
-            # would busy-spin this client and steal a core from the graph it measures
-        return cond()
-
-    try:
-        if not spin_until(lambda: pub.get_subscription_count() >= 1 and node.count_publishers(topics.TASK_EVENTS) >= 1, 60):
+        if trace:  # every subscription wakes this process too, and it competes for the 2 cores
+            for name, topic in (("lookahead", topics.LOOKAHEAD), ("planner", topics.PLANNER_SELECTION),
+                                ("executor", topics.SELECTION), ("assignment", topics.ASSIGNMENTS)):
+                node.create_subscription(String, topic, seen(name), spec[topic].qos)
+        self.String = String
+        self.pub = node.create_publisher(String, topics.TASK_REQUESTS, spec[topics.TASK_REQUESTS].qos)
+        self.rng = np.random.default_rng(2)
+        if not _spin_until(node, lambda: self.pub.get_subscription_count() >= 1
+                           and node.count_publishers(topics.ASSIGNMENTS) >= 1, 60):
+            self.close()
             raise RuntimeError("graph did not come up")
-        spin_until(lambda: False, 2.0)
-        # warm-up, then one request at a time
-        lat = []
-        for i in range(requests + 5):
+        _spin_until(node, lambda: False, 2.0)
+
+    def request(self, tid: str, short: bool = False) -> int:
+        """Publish one task request; returns the wall time [ns] just before publishing."""
+        o = self.rng.uniform(1, 63, 2)
+        d = np.clip(o + self.rng.uniform(-1, 1, 2), 0, 64) if short else self.rng.uniform(1, 63, 2)
+        text = json.dumps({"id": tid, "origin": o.tolist(), "destination": d.tolist()})
+        t0 = time.time_ns()
+        self.pub.publish(self.String(data=text))
+        return t0
+
+    def busy_robots(self) -> int:
+        return len({r for t, r in self.robot_of.items() if t not in self.delivered})
+
+    def latency(self, requests: int, gap_s: float) -> dict:
+        """One request at a time: each ``gap_s`` after the previous one was assigned, and only
+        while some robot is idle (by this client's count), so that it opens an epoch at once."""
+        node, lat, lat_cb = self.node, [], []
+        for i in range(requests + 5):  # 5 warm-up requests
+            _spin_until(node, lambda: False, gap_s)
+            if not _spin_until(node, lambda: self.busy_robots() < self.n_robots, 300):
+                raise RuntimeError("no robot became idle")
             tid = f"L{i}"
-            t0 = time.perf_counter()
-            current[0] = tid
-            stages[tid] = [("request", t0)]
-            request(tid)
-            if not spin_until(lambda: tid in assigned, 20):
+            self.current = tid
+            t0 = self.request(tid, short=True)  # short: the robots free up sooner, the record is the same
+            self.stages[tid] = [("request", t0 * 1e-9)]
+            if not _spin_until(node, lambda: tid in self.assigned, 20):
                 raise RuntimeError(f"request {tid} was never assigned")
+            self.current = None
             if i >= 5:
-                lat.append(assigned[tid] - t0)
-            spin_until(lambda: tid in delivered, 60)  # the next request finds the fleet idle
-            current[0] = None
+                lat.append((self.assigned[tid][0] - t0) * 1e-9)
+                lat_cb.append((self.assigned[tid][1] - t0) * 1e-9)
+        traced = [self.stages[f"L{i}"] for i in range(5, requests + 5) if f"L{i}" in self.stages]
+        return {"lat": np.array(lat), "lat_cb": np.array(lat_cb), "stages": stage_deltas(traced)}
+
+    def throughput(self, burst: int) -> dict:
         t0 = time.perf_counter()
         for i in range(burst):
-            request(f"B{i}", short=True)
-        ok = spin_until(lambda: all(f"B{i}" in assigned for i in range(burst)), 600)
+            self.request(f"B{i}", short=True)
+        ok = _spin_until(self.node, lambda: all(f"B{i}" in self.assigned for i in range(burst)), 600)
         elapsed = time.perf_counter() - t0
-        n_done = sum(f"B{i}" in assigned for i in range(burst))
-        return {"lat": np.array(lat), "per_hour": n_done / elapsed * 3600.0, "complete": ok,
-                "stages": stage_deltas([stages[f"L{i}"] for i in range(5, requests + 5) if f"L{i}" in stages])}
-    finally:
-        node.destroy_node()
+        n_done = sum(f"B{i}" in self.assigned for i in range(burst))
+        return {"per_hour": n_done / elapsed * 3600.0, "complete": ok}
+
+    def close(self) -> None:
+        import rclpy
+
+        from mrta_ros.nodes.dispatcher import stop_children
+
+        self.node.destroy_node()
         rclpy.try_shutdown()
-        stop_children(children, 10.0)
+        stop_children(self.children, 10.0)
+
+
+def run_graph(n_robots: int, *, requests: int, burst: int, rtf: float, burst_rtf: float, gap_s: float,
+              domain: int, executor: str, trace: bool) -> dict:
+    """The latency phase at ``rtf``, then the throughput phase at ``burst_rtf`` (the same graph
+    if they are equal, else a fresh one)."""
+    g = Graph(n_robots, rtf=rtf, domain=domain, executor=executor, trace=trace)
+    try:
+        res = g.latency(requests, gap_s)
+        if burst_rtf != rtf:
+            g.close()
+            g = Graph(n_robots, rtf=burst_rtf, domain=domain, executor=executor, trace=False)
+        res.update(g.throughput(burst))
+        return res
+    finally:
+        g.close()
 
 
 def main(argv=None) -> int:
+    from mrta_ros.nodes.common import EXECUTORS
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--robots", type=int, nargs="+", default=[10, 100])
     ap.add_argument("--requests", type=int, default=200)
     ap.add_argument("--burst", type=int, default=400)
-    ap.add_argument("--rtf", type=float, default=50.0)
+    ap.add_argument("--rtf", type=float, default=1.0,
+                    help="fleet_sim's real-time factor in the latency phase (default 1: real time)")
+    ap.add_argument("--burst-rtf", type=float, default=100.0,
+                    help="... and in the throughput phase, where the fleet's service time would "
+                         "otherwise bound the rate (default 100)")
+    ap.add_argument("--gap", type=float, default=0.25,
+                    help="seconds between a request's assignment and the next request (latency phase)")
     ap.add_argument("--domain", type=int, default=29)
+    ap.add_argument("--executors", nargs="+", choices=EXECUTORS, default=["events"],
+                    help="node executors to measure, each with its own relay-chain baseline (default: events)")
+    ap.add_argument("--chain-gap", type=float, default=0.1, help="seconds between relay-chain messages")
+    ap.add_argument("--stages", action="store_true",
+                    help="also trace when the client receives each protocol message (adds a subscriber "
+                         "to every hop, which itself slows the graph: a diagnostic, not the measurement)")
+    ap.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
     args = ap.parse_args(argv)
-    rows, traces = [], []
-    for k, n in enumerate(args.robots):
-        base = in_process_baseline(n)
-        res = run_graph(n, requests=args.requests, burst=args.burst, rtf=args.rtf, domain=args.domain)
-        p50, p99 = np.percentile(res["lat"], [50, 99]) * 1e3
-        b50 = float(np.median(base)) * 1e3
-        rows.append((n, b50, p50, p99, p50 / b50, res["per_hour"], res["complete"]))
-        traces.append((n, res["stages"]))
-    pong = ping_pong(args.domain + 1) * 1e3
-    print(f"real-time mode, rtf {args.rtf}, bfo; latency = request publish -> 'assigned' event ({args.requests} "
-          f"sequential requests); throughput = {args.burst} requests at once")
-    print(f"{'robots':>6} {'in-proc p50':>12} {'DDS p50':>9} {'DDS p99':>9} {'ratio p50':>10} {'assign/hour':>12}")
-    for n, b50, p50, p99, ratio, per_hour, complete in rows:
-        print(f"{n:>6} {b50:>10.2f}ms {p50:>7.2f}ms {p99:>7.2f}ms {ratio:>9.1f}x {per_hour:>12.0f}"
-              + ("" if complete else "  (burst not finished)"))
+    rows, traces, chains = [], [], {}
+    for ex in args.executors:
+        for n in args.robots:
+            base = in_process_baseline(n)
+            res = run_graph(n, requests=args.requests, burst=args.burst, rtf=args.rtf, burst_rtf=args.burst_rtf,
+                            gap_s=args.gap, domain=args.domain, executor=ex, trace=args.stages)
+            rows.append({"executor": ex, "robots": n, "in_process_p50_ms": float(np.median(base)) * 1e3,
+                         "p50_ms": float(np.percentile(res["lat"], 50)) * 1e3,
+                         "p99_ms": float(np.percentile(res["lat"], 99)) * 1e3,
+                         "cb_p50_ms": float(np.percentile(res["lat_cb"], 50)) * 1e3,
+                         "cb_p99_ms": float(np.percentile(res["lat_cb"], 99)) * 1e3,
+                         "per_hour": res["per_hour"], "burst_complete": bool(res["complete"])})
+            traces.append((ex, n, res["stages"]))
+        chain = relay_chain(args.domain + 1, ex, gap_s=args.chain_gap) * 1e3
+        chains[ex] = {"p50_ms": float(np.median(chain)), "p99_ms": float(np.percentile(chain, 99))}
+    print(f"real-time mode, bfo; latency (rtf {args.rtf:g}) = request publish -> its /mrta/assignments record "
+          f"received ({args.requests} requests, {args.gap:g} s after the previous assignment); throughput "
+          f"(rtf {args.burst_rtf:g}) = {args.burst} requests at once")
+    print(f"{'executor':>15} {'robots':>6} {'in-proc p50':>12} {'DDS p50':>9} {'DDS p99':>9} {'chain p50':>10} "
+          f"{'ratio p50':>10} {'at callback p50/p99':>20} {'assign/hour':>12}")
+    for r in rows:
+        c = chains[r["executor"]]
+        print(f"{r['executor']:>15} {r['robots']:>6} {r['in_process_p50_ms']:>10.2f}ms {r['p50_ms']:>7.2f}ms "
+              f"{r['p99_ms']:>7.2f}ms {c['p50_ms']:>8.2f}ms {r['p50_ms'] / c['p50_ms']:>9.2f}x "
+              f"{r['cb_p50_ms']:>9.2f} / {r['cb_p99_ms']:>5.2f}ms {r['per_hour']:>12.0f}"
+              + ("" if r["burst_complete"] else "  (burst not finished)"))
     print("targets: p99 < 10 ms, >= 100000 assignments/hour")
-    print(f"\nbaseline, same run: bare rclpy echo between two processes, round trip (two hops) "
-          f"p50 {np.median(pong):.2f} ms, p99 {np.percentile(pong, 99):.2f} ms")
-    print("stages as seen by the client, median [p90] in ms:")
-    print(f"{'robots':>6} " + " ".join(f"{s:>24}" for s in STAGE_NAMES) + f" {'traced':>7}")
-    for n, d in traces:
+    print(f"\nbaseline, same run: bare rclpy relay chain, five hops, gap {args.chain_gap} s:")
+    for ex, c in chains.items():
+        print(f"{ex:>15}: p50 {c['p50_ms']:.2f} ms, p99 {c['p99_ms']:.2f} ms")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"args": vars(args), "rows": rows, "chain": chains}, f, indent=1)
+    if not args.stages:
+        return 0
+    print("stages as received by the client, median [p90] in ms:")
+    print(f"{'executor':>15} {'robots':>6} " + " ".join(f"{s:>24}" for s in STAGE_NAMES) + f" {'traced':>7}")
+    for ex, n, d in traces:
         cells = [f"{np.median(d[:, k]) * 1e3:>14.2f} [{np.percentile(d[:, k], 90) * 1e3:6.2f}]"
                  if len(d) else f"{'-':>24}" for k in range(d.shape[1])]
-        print(f"{n:>6} " + " ".join(f"{c:>24}" for c in cells) + f" {len(d):>7}")
+        print(f"{ex:>15} {n:>6} " + " ".join(f"{c:>24}" for c in cells) + f" {len(d):>7}")
     return 0
 
 
