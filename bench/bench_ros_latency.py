@@ -350,11 +350,12 @@ def main(argv=None) -> int:
     ap.add_argument("--stages", action="store_true",
                     help="also trace when the client receives each protocol message (adds a subscriber "
                          "to every hop, which itself slows the graph: a diagnostic, not the measurement)")
+    ap.add_argument("--chain-only", action="store_true", help="only the relay-chain baseline")
     ap.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
     args = ap.parse_args(argv)
     rows, traces, chains = [], [], {}
     for ex in args.executors:
-        for n in args.robots:
+        for n in ([] if args.chain_only else args.robots):
             base = in_process_baseline(n)
             res = run_graph(n, requests=args.requests, burst=args.burst, rtf=args.rtf, burst_rtf=args.burst_rtf,
                             gap_s=args.gap, domain=args.domain, executor=ex, trace=args.stages)
