@@ -11,7 +11,8 @@ the handshake of docs/architecture.md:
   /mrta/assignments ``{seq, ...}``; a charging stop -> /mrta/fleet_commands ``charge``;
 - /mrta/task_requests -> schema, finite, on the floor, new id -> accepted
   (``env.add_task``) or an error record and a ``rejected`` event;
-- task life-cycle events on /mrta/task_events, running figures on /mrta/metrics.
+- task life-cycle events on /mrta/task_events, running figures on /mrta/metrics
+  (both held while an epoch is open, at most HOLD_MAX_S: ``remote_fleet.HoldBack``).
 
 - /mrta/fleet_commands without seq (fail / recover / add / remove) and
   /mrta/cancel -> scheduled as faults in the env's plan (with ``inject``, the
