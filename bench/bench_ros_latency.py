@@ -344,8 +344,9 @@ def main(argv=None) -> int:
     ap.add_argument("--gap", type=float, default=0.25,
                     help="seconds between a request's assignment and the next request (latency phase)")
     ap.add_argument("--domain", type=int, default=29)
-    ap.add_argument("--executors", nargs="+", choices=EXECUTORS, default=["events"],
-                    help="node executors to measure, each with its own relay-chain baseline (default: events)")
+    ap.add_argument("--executors", nargs="+", choices=EXECUTORS, default=["single_threaded"],
+                    help="node executors to measure, each with its own relay-chain baseline (default: "
+                         "single_threaded, the nodes' default)")
     ap.add_argument("--chain-gap", type=float, default=0.1, help="seconds between relay-chain messages")
     ap.add_argument("--stages", action="store_true",
                     help="also trace when the client receives each protocol message (adds a subscriber "

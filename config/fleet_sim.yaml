@@ -9,4 +9,4 @@
     publish_period_s: 0.1     # [s sim] /fleet/poses, odom, battery at most this often (each only while subscribed)
     max_chunk_wall_s: 0.02    # [s wall] rtf 0: physics per timer tick
     frame_id: map
-    executor: events          # events (rclpy EventsExecutor) | single_threaded (rclpy.spin); see docs/architecture.md
+    executor: single_threaded # single_threaded (rclpy.spin) | events (rclpy EventsExecutor, experimental); see docs/architecture.md

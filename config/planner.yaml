@@ -5,4 +5,4 @@
     checkpoint: ""            # "" = the shipped checkpoint of a learned policy
     fallback_policy: bfo      # used (and logged) if the policy cannot be loaded
     model_config: ""
-    executor: events          # events (rclpy EventsExecutor) | single_threaded (rclpy.spin); see docs/architecture.md
+    executor: single_threaded # single_threaded (rclpy.spin) | events (rclpy EventsExecutor, experimental); see docs/architecture.md

@@ -9,4 +9,4 @@
     idle_advance_s: 1.0       # [s sim] lockstep step while waiting for work to finish
     retry_s: 2.0              # [s wall] repeat an unanswered request / look-ahead after this
     metrics_period_s: 0.25    # [s wall] /mrta/metrics period (only when a figure changed)
-    executor: events          # events (rclpy EventsExecutor) | single_threaded (rclpy.spin); see docs/architecture.md
+    executor: single_threaded # single_threaded (rclpy.spin) | events (rclpy EventsExecutor, experimental); see docs/architecture.md

@@ -114,6 +114,7 @@ def live_graph(tmp_path_factory):
     scenario = str(tmp / "s.json")
     generate_scenario(dist="gaussian", n_tasks=N_TASKS, n_robots=N_ROBOTS, seed=11).save(scenario)
     store = str(tmp / "store.sqlite")
+    _kill_nodes_on_domain(DOMAIN)  # leftovers of an earlier run would join this graph
     env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                ROS_LOG_DIR=str(tmp / "roslog"))
     os.makedirs(env["ROS_LOG_DIR"], exist_ok=True)
@@ -147,11 +148,20 @@ def live_graph(tmp_path_factory):
         if done and all(p.get_subscription_count() >= 1 for p in pubs.values()):
             break
     else:
+        _stop(proc, node)
         pytest.fail("the graph did not deliver its replay in time")
     time.sleep(1.0)
     print(f"\nfuzz: graph up and replay delivered after {time.monotonic() - t_setup:.1f} s")
     yield {"proc": proc, "node": node, "pubs": pubs, "errors": errors, "store": store}
     t_down = time.monotonic()
+    _stop(proc, node)
+    print(f"fuzz: graph stopped in {time.monotonic() - t_down:.1f} s")
+
+
+def _stop(proc, node) -> None:
+    """Stop the fuzzer's node and the dispatcher, then whatever node is left on the domain."""
+    import rclpy
+
     node.destroy_node()
     rclpy.try_shutdown()
     if proc.poll() is None:
@@ -161,7 +171,29 @@ def live_graph(tmp_path_factory):
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.communicate()
-    print(f"fuzz: graph stopped in {time.monotonic() - t_down:.1f} s")
+    _kill_nodes_on_domain(DOMAIN)
+
+
+def _kill_nodes_on_domain(domain: int) -> None:
+    """SIGKILL every mrta_ros node process on ROS domain ``domain`` (the dispatcher starts its
+    nodes in their own sessions: a dispatcher that had to be killed leaves them running, and
+    they would talk to the next graph on this domain)."""
+    me = str(os.getpid())
+    for pid in os.listdir("/proc"):
+        if not pid.isdigit() or pid == me:
+            continue
+        try:
+            with open(f"/proc/{pid}/cmdline", "rb") as f:
+                cmd = f.read()
+            with open(f"/proc/{pid}/environ", "rb") as f:
+                env = f.read().split(b"\0")
+        except OSError:
+            continue
+        if (b"mrta_ros" in cmd or b"sim_node" in cmd) and f"ROS_DOMAIN_ID={domain}".encode() in env:
+            try:
+                os.kill(int(pid), signal.SIGKILL)
+            except OSError:
+                pass
 
 
 def _wait_error(g, text, t_end):

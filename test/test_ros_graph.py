@@ -80,11 +80,11 @@ def test_lockstep_graph_equals_offline(tmp_path, small_scenario, policy, domain)
     assert last["latency_p99_ms"] >= last["latency_p50_ms"] > 0
 
 
-def test_lockstep_graph_equals_offline_with_the_stock_executor(tmp_path, small_scenario):
-    """The nodes' other executor (``executor:=single_threaded``, rclpy.spin) gives the same run."""
+def test_lockstep_graph_equals_offline_with_the_events_executor(tmp_path, small_scenario):
+    """The nodes' opt-in executor (``executor:=events``, rclpy's EventsExecutor) gives the same run."""
     offline = run_episode(load_scenario(small_scenario), make_policy("bfo"), load_model_config(),
                           motion="lqr_apf")
-    last, full = run_dispatcher(tmp_path, small_scenario, "bfo", 47, "--executor", "single_threaded")
+    last, full = run_dispatcher(tmp_path, small_scenario, "bfo", 47, "--executor", "events")
     assert [tuple(a) for a in full["assignments"]] == [tuple(a) for a in offline["assignments"]]
     assert full["cost"] == offline["cost"]
 
@@ -94,7 +94,7 @@ def test_a_bad_executor_parameter_is_a_clear_error(tmp_path):
                            "-p", "executor:=threaded"], env=ros_env(48), capture_output=True, text=True,
                           timeout=60)
     assert proc.returncode != 0
-    assert "parameter 'executor': 'threaded' is not one of events, single_threaded" in proc.stderr
+    assert "parameter 'executor': 'threaded' is not one of single_threaded, events" in proc.stderr
 
 
 def test_external_task_request_is_served_and_bad_ones_change_nothing(tmp_path):

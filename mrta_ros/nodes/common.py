@@ -10,8 +10,8 @@
 - :func:`steady_timer`: a wall-clock timer (nodes run with use_sim_time, and a
   sim-time timer would not fire while the lockstep simulator waits).
 - :func:`load_policy`: ``make_policy`` with a logged fallback.
-- :func:`spin`: the executor loop (rclpy's EventsExecutor unless parameter ``executor``
-  says ``single_threaded``).
+- :func:`spin`: the executor loop (``rclpy.spin``, or rclpy's EventsExecutor if parameter
+  ``executor`` says ``events``).
 - :func:`run_node`: the Jazzy ``main()`` (plus ``gc.freeze()`` of the start-up heap).
 """
 from __future__ import annotations
@@ -176,21 +176,24 @@ def lookahead_observation(node, rec: dict, text: str):
         return None
 
 
-EXECUTORS = ("events", "single_threaded")
+EXECUTORS = ("single_threaded", "events")
 
 
 def spin(node) -> None:
     """Spin ``node`` until shutdown with the executor its ``executor`` parameter names.
 
-    ``events`` (the default): rclpy's EventsExecutor (``rclpy.experimental``, C++). It takes
-    each message from an event queue the middleware fills, where the standard Python executor
-    rebuilds and scans a wait set of every entity on every wake-up; that is most of a hop's cost
-    here (docs/architecture.md, "Latency"). Its ``spin()`` busy-loops on Jazzy 7.1 and ignores
-    shutdown, so this loops over ``spin_once`` instead, which returns on shutdown (rclpy's
-    signal handler wakes it). ``single_threaded``: ``rclpy.spin`` (the stock executor).
+    ``single_threaded`` (the default): ``rclpy.spin``, the stock executor.
+
+    ``events`` (opt-in, experimental): rclpy's EventsExecutor (``rclpy.experimental``, C++).
+    It takes each message from an event queue the middleware fills, where the stock executor
+    rebuilds and scans a wait set of every entity on every wake-up. At 10 robots it cut the
+    request -> assignment latency; at 100 robots its tail was worse (docs/architecture.md,
+    "Real-time benchmark"). Under load, nodes spun by it were seen to survive the end of a
+    test run (found busy, long after their dispatcher had gone), which is why it is not the
+    default. Its ``spin()`` busy-loops on Jazzy 7.1, so this loops over ``spin_once``.
     """
     if not node.has_parameter("executor"):
-        node.declare_parameter("executor", "events")
+        node.declare_parameter("executor", "single_threaded")
     name = node.get_parameter("executor").value
     if name not in EXECUTORS:
         raise ValueError(f"parameter 'executor': {name!r} is not one of {', '.join(EXECUTORS)}")

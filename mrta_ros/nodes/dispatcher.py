@@ -71,8 +71,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--summary-file", default=None, help="write the full summary (with assignments) here")
     p.add_argument("--model-config", default="", help="model YAML (default: config/model.yaml)")
     p.add_argument("--expect-requests", action="store_true", help="keep serving task requests after the replay")
-    p.add_argument("--executor", choices=("events", "single_threaded"), default=None,
-                   help="the nodes' rclpy executor (default: config/<node>.yaml, events)")
+    p.add_argument("--executor", choices=("single_threaded", "events"), default=None,
+                   help="the nodes' rclpy executor (default: config/<node>.yaml, single_threaded; "
+                        "events = rclpy's experimental EventsExecutor)")
     p.add_argument("--timeout-s", type=float, default=0.0, help="fail if the run takes longer [s wall]; 0 = none")
     p.add_argument("--inject", default="", metavar="FAULTS",
                    help="faults in sim seconds, e.g. fail:r3@400,recover:r3@700,add:r10@500,remove:r4@800,"
