@@ -64,12 +64,19 @@ def test_paper_features_exact():
     assert spec.task_dim == 6 and spec.robot_dim == 4 and spec.executor_robot_dim == 4
 
 
-def test_pair_features_exact():
+def _pair_obs():
+    """Two LA tasks, four robots, with hand-set eligibility, pick-up times and distances (the
+    pair and pair3 layouts' exact tests)."""
     obs = fake_obs(2, 4, seed=2, n_real=2)
     obs.elig = np.array([[True, False, True, True], [False, True, False, False]])
     obs.task_mask = np.array([True, True])
     obs.pickup_s = np.array([[30.0, 1.0, 10.0, 20.0], [5.0, 7.0, 9.0, 11.0]])
     obs.trto_m = np.array([[8.0, 1.0, 4.0, 6.0], [2.0, 3.0, 4.0, 5.0]])
+    return obs
+
+
+def test_pair_features_exact():
+    obs = _pair_obs()
     obs.ttgt_s = np.full((2, 4), 50.0)
     spec = FeatureSpec("pair", time_scale_s=100.0)
     D = math.hypot(64.0, 64.0)
@@ -86,11 +93,7 @@ def test_pair_features_exact():
 
 
 def test_pair3_features_exact():
-    obs = fake_obs(2, 4, seed=2, n_real=2)
-    obs.elig = np.array([[True, False, True, True], [False, True, False, False]])
-    obs.task_mask = np.array([True, True])
-    obs.pickup_s = np.array([[30.0, 1.0, 10.0, 20.0], [5.0, 7.0, 9.0, 11.0]])
-    obs.trto_m = np.array([[8.0, 1.0, 4.0, 6.0], [2.0, 3.0, 4.0, 5.0]])
+    obs = _pair_obs()
     obs.robots[:, 2] = [40.0, 0.0, 5.0, 15.0]
     spec = FeatureSpec("pair3", time_scale_s=100.0)
     D = math.hypot(64.0, 64.0)
