@@ -330,7 +330,7 @@ def run_graph(n_robots: int, *, requests: int, burst: int, rtf: float, burst_rtf
 
 
 def main(argv=None) -> int:
-    from mrta_ros.nodes.common import EXECUTORS
+    from mrta_ros.nodes.process import EXECUTORS
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--robots", type=int, nargs="+", default=[10, 100])

@@ -6,7 +6,7 @@
 (c) ament_index finds the package share directory, config and executables;
 (d) the dispatcher's --json last line has the documented keys.
 
-Each test uses its own ROS_DOMAIN_ID (21..29). Run against the installed package
+Each test uses its own ROS_DOMAIN_ID (21..29, 71..73). Run against the installed package
 (``make setup``, then from test/).
 """
 import json
@@ -178,3 +178,78 @@ def test_ament_index_finds_share_config_and_executables():
             assert os.path.isfile(path) and os.access(path, os.X_OK), path
     finally:
         os.environ["AMENT_PREFIX_PATH"] = env_path
+
+
+def _started_by(pid: int) -> list:
+    """Live (not zombie) processes whose environment says ``pid`` started them (dispatcher.Child
+    sets MRTA_PARENT_PID); they stay findable after being re-parented."""
+    mark = f"MRTA_PARENT_PID={pid}".encode()
+    found = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat", "rb") as f:
+                state = f.read().rsplit(b")", 1)[1].split()[0]
+            with open(f"/proc/{entry}/environ", "rb") as f:
+                environ = f.read().split(b"\0")
+        except OSError:
+            continue
+        if state != b"Z" and mark in environ:
+            found.append(int(entry))
+    return found
+
+
+def _wait(cond, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while not cond() and time.monotonic() < deadline:
+        time.sleep(0.2)
+    return cond()
+
+
+def _running_dispatcher(small_scenario, domain):
+    """A dispatcher in real time (rtf 1: it would run for minutes) once its four nodes are up."""
+    proc = subprocess.Popen([PY, "-m", "mrta_ros.nodes.dispatcher", "--scenario", small_scenario, "--policy",
+                             "bfo", "--rtf", "1"], env=ros_env(domain), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    assert _wait(lambda: len(_started_by(proc.pid)) == 4 or proc.poll() is not None, 60), \
+        f"the dispatcher did not start its four nodes: {_started_by(proc.pid)}"
+    assert proc.poll() is None, proc.communicate()[1][-2000:]
+    time.sleep(3.0)  # the nodes are past start-up and running the graph
+    return proc
+
+
+@pytest.mark.parametrize("sig,domain", [("SIGTERM", 71), ("SIGHUP", 73)])
+def test_sigterm_or_sighup_to_the_dispatcher_stops_the_whole_graph(small_scenario, sig, domain):
+    # what kill, systemctl stop and docker stop send (SIGHUP: the terminal went away); before,
+    # the dispatcher died at once and its nodes ran on
+    import signal
+
+    proc = _running_dispatcher(small_scenario, domain)
+    nodes = _started_by(proc.pid)
+    try:
+        proc.send_signal(getattr(signal, sig))
+        _, err = proc.communicate(timeout=60)
+        assert proc.returncode == 128 + getattr(signal, sig), err[-2000:]
+        assert f"interrupted ({sig})" in err
+        assert _wait(lambda: not _started_by(proc.pid), 5), f"nodes left running: {_started_by(proc.pid)}"
+    finally:
+        for pid in _started_by(proc.pid):
+            os.kill(pid, signal.SIGKILL)
+        if proc.poll() is None:
+            proc.kill()
+    assert len(nodes) == 4
+
+
+def test_a_killed_dispatcher_leaves_no_node_running(small_scenario):
+    # nobody is left to stop the nodes: each asked the kernel for a SIGINT when its parent dies
+    import signal
+
+    proc = _running_dispatcher(small_scenario, 72)
+    try:
+        proc.kill()
+        proc.communicate(timeout=30)
+        assert _wait(lambda: not _started_by(proc.pid), 30), f"nodes left running: {_started_by(proc.pid)}"
+    finally:
+        for pid in _started_by(proc.pid):
+            os.kill(pid, signal.SIGKILL)

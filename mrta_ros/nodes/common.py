@@ -12,7 +12,8 @@
 - :func:`load_policy`: ``make_policy`` with a logged fallback.
 - :func:`spin`: the executor loop (``rclpy.spin``, or rclpy's EventsExecutor if parameter
   ``executor`` says ``events``).
-- :func:`run_node`: the Jazzy ``main()`` (plus ``gc.freeze()`` of the start-up heap).
+- :func:`run_node`: the Jazzy ``main()`` (plus ``gc.freeze()`` of the start-up heap, and
+  ``process.die_with_parent``).
 """
 from __future__ import annotations
 
@@ -30,6 +31,8 @@ from std_msgs.msg import String
 
 from mrta_msgs_py import topics
 from mrta_msgs_py.records import WireError, decode, encode, error_record
+
+from .process import EXECUTORS, die_with_parent
 
 __all__ = ["RecordPublisher", "record_subscription", "create_publisher", "steady_timer", "load_policy", "run_node",
            "declare", "use_sim_time", "ErrorReporter", "STEADY"]
@@ -176,9 +179,6 @@ def lookahead_observation(node, rec: dict, text: str):
         return None
 
 
-EXECUTORS = ("single_threaded", "events")
-
-
 def spin(node) -> None:
     """Spin ``node`` until shutdown with the executor its ``executor`` parameter names.
 
@@ -218,6 +218,7 @@ def run_node(make_node, argv=None) -> int:
     rclpy.init(args=sys.argv if argv is None else [sys.argv[0]] + list(argv))
     node = None
     try:
+        die_with_parent()  # started by the dispatcher: stop (SIGINT) when it dies, even if it is killed
         node = make_node()
         # Everything built so far (modules, policy, the node) lives as long as the process:
         # move it out of the collector's reach, so that a full collection scans only what the

@@ -26,9 +26,13 @@ and restarted (the summary's ``restarts`` counts them); one that dies more than
 ``--max-restarts`` times (default 3) is given up on and the run fails (exit
 status 1). After a child dies, Fast DDS shared-memory files of dead processes
 are cleaned (``fastdds shm clean``, or a /proc scan without the tool). At the
-end or on Ctrl-C every child gets SIGINT, then SIGTERM, then SIGKILL
-(``stop_timeout_s`` each). ROS_DOMAIN_ID is taken from the environment
-(default 0, like ROS).
+end, on Ctrl-C (SIGINT) and on SIGTERM or SIGHUP (``kill``, ``systemctl stop``,
+``docker stop``, a closed terminal) every child gets SIGINT, then SIGTERM, then
+SIGKILL (``stop_timeout_s`` each), and the exit status is 128 + the signal's
+number (130 for Ctrl-C, 143 for SIGTERM). Every child also asks the kernel for
+a SIGINT when the dispatcher dies (``process.die_with_parent``), so not even a
+SIGKILLed dispatcher leaves nodes running. ROS_DOMAIN_ID is taken from the
+environment (default 0, like ROS).
 """
 from __future__ import annotations
 
@@ -40,10 +44,12 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 
 from mrta_ros.cli import default_scenario_path, emit, print_table
 from mrta_ros.core.config import ConfigError, config_dir, read_ros_parameters
+from mrta_ros.nodes.process import EXECUTORS, PARENT_PID_ENV
 
 POLICIES = ("mrtagent", "fifo", "bfo", "matching")
 NODES = {  # name -> module
@@ -59,6 +65,27 @@ class DispatchError(RuntimeError):
     """The graph failed (a child died, or no answer in time)."""
 
 
+class Terminated(Exception):
+    """SIGTERM or SIGHUP reached the dispatcher: stop the graph as on Ctrl-C."""
+
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+def _raise_terminated(signum, frame):
+    raise Terminated(signum)
+
+
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+def _set_handlers(signals, handler) -> None:
+    if threading.current_thread() is threading.main_thread():  # else Python cannot, and the
+        for sig in signals:  # embedding program owns the signals
+            signal.signal(sig, handler)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mrta-dispatcher", description="Run the mrta_ros graph on a scenario.")
     p.add_argument("--scenario", default=None, help="scenario JSON (default: the embedded one)")
@@ -71,7 +98,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--summary-file", default=None, help="write the full summary (with assignments) here")
     p.add_argument("--model-config", default="", help="model YAML (default: config/model.yaml)")
     p.add_argument("--expect-requests", action="store_true", help="keep serving task requests after the replay")
-    p.add_argument("--executor", choices=("single_threaded", "events"), default=None,
+    p.add_argument("--executor", choices=EXECUTORS, default=None,
                    help="the nodes' rclpy executor (default: config/<node>.yaml, single_threaded; "
                         "events = rclpy's experimental EventsExecutor)")
     p.add_argument("--timeout-s", type=float, default=0.0, help="fail if the run takes longer [s wall]; 0 = none")
@@ -119,7 +146,8 @@ class Child:
         self.proc = self._spawn()
 
     def _spawn(self):
-        return subprocess.Popen(self.cmd, env=self.env, stdout=self.log, stderr=subprocess.STDOUT,
+        env = dict(self.env, **{PARENT_PID_ENV: str(os.getpid())})  # process.die_with_parent
+        return subprocess.Popen(self.cmd, env=env, stdout=self.log, stderr=subprocess.STDOUT,
                                 stdin=subprocess.DEVNULL, start_new_session=True)
 
     def restart(self) -> None:
@@ -275,12 +303,16 @@ def _run(args) -> int:
     children: list = []
 
     def stop_graph() -> bool:
-        """Stop every child (SIGINT, SIGTERM, SIGKILL); if one had to be killed, clean its shm."""
+        """Stop every child (SIGINT, SIGTERM, SIGKILL); if one had to be killed, clean its shm.
+        A second Ctrl-C or SIGTERM is ignored from here on: it must not leave the children half
+        stopped, and ``stop_children`` ends with SIGKILL anyway."""
+        _set_handlers(STOP_SIGNALS, signal.SIG_IGN)
         killed = stop_children(children, float(own.get("stop_timeout_s", 10.0)))
         if killed:
             _clean_shm()
         return killed
 
+    _set_handlers(STOP_SIGNALS[1:], _raise_terminated)
     try:
         if args.record:
             os.makedirs(args.record, exist_ok=True)
@@ -295,10 +327,11 @@ def _run(args) -> int:
         summary = node.follow(children, n_tasks=sc.n_tasks, timeout_s=args.timeout_s,
                               startup_s=float(own.get("startup_timeout_s", 60.0)), max_restarts=max_restarts)
         summary["restarts"] = sum(c.restarts for c in children)
-    except KeyboardInterrupt:
-        emit("interrupted: stopping the graph", stream=sys.stderr)
+    except (KeyboardInterrupt, Terminated) as exc:
+        signum = getattr(exc, "signum", signal.SIGINT)
+        emit(f"interrupted ({signal.Signals(signum).name}): stopping the graph", stream=sys.stderr)
         stop_graph()
-        return 130
+        return 128 + int(signum)
     except (ExternalShutdownException, DispatchError):
         stop_graph()
         raise

@@ -63,6 +63,8 @@ from rclpy.signals import SignalHandlerOptions
 
 from mrta_msgs_py import topics as _topics
 
+from .process import die_with_parent
+
 __all__ = [
     "ROS_DISTRO",
     "METADATA_VERSION",
@@ -600,6 +602,7 @@ def main(argv: Optional[List[str]] = None) -> None:
     rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     previous = {sig: signal.signal(sig, lambda signum, frame: stop.set())
                 for sig in (signal.SIGINT, signal.SIGTERM)}
+    die_with_parent()  # started by the dispatcher: SIGINT (close the bag) when it dies
     node = None
     try:
         node = Recorder()
