@@ -1,0 +1,113 @@
+"""Where one decision's in-process time goes, stage by stage, at each fleet size.
+
+    python bench/bench_decision_stages.py [--robots 10 100] [--decisions 300] [--policy bfo]
+
+The decision path of the real-time graph without DDS (the same steps as
+``bench_ros_latency.in_process_baseline``), timed per stage: the task_buffer's
+``BufferSession.on_tasks`` (request -> lookahead record), the lookahead's wire ``encode``
+(task_buffer) and ``decode`` (planner and executor each), ``observation_from_lookahead``,
+the policy's ``choose_task`` and ``choose_robot``, the selection's codec, and
+``BufferSession.on_selection`` (validate and commit). ``critical_path`` is their sum with the
+selection codec counted twice (the planner's half and the complete selection are two records):
+the graph's path, where the executor decodes the lookahead while the planner does.
+
+Also, as a same-run reference for the codec: ``json.dumps`` / ``json.loads`` of the same
+lookahead text with no validation and no parse hooks (what the wire codec adds on top of the
+standard library is its duplicate-key and finite-number checks and the schema validation).
+Medians in ms; the first 20 decisions are left out (warm-up).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, REPO)
+
+STAGES = ("on_tasks", "encode_lookahead", "decode_lookahead", "observation", "choose_task", "choose_robot",
+          "selection_codec", "on_selection")
+
+
+def stages(n_robots: int, n: int, policy: str) -> dict:
+    from bench.bench_ros_latency import world
+    from mrta_msgs_py.records import decode, encode
+    from mrta_ros.core.config import ModelConfig
+    from mrta_ros.core.env import DispatchEnv
+    from mrta_ros.core.policies import make_policy
+    from mrta_ros.core.scenario import scenario_from_dict
+    from mrta_ros.nodes.remote_fleet import BufferSession, RemoteFleet, observation_from_lookahead
+
+    doc = world(n_robots, tempfile.mktemp(suffix=".json"))
+    env = DispatchEnv(scenario_from_dict(doc), ModelConfig(), fleet=RemoteFleet)
+    buf = BufferSession(env, lockstep=False, expect_requests=True)
+    buf.waiting_state = False
+    pol = make_policy(policy)
+    rng = np.random.default_rng(1)
+    t = {k: [] for k in STAGES + ("json_dumps", "json_loads")}
+    size = 0
+    for i in range(n):
+        o, d = rng.uniform(1, 63, 2).tolist(), rng.uniform(1, 63, 2).tolist()
+        ts = [time.perf_counter()]
+        res = buf.on_tasks([{"id": f"b{i}", "origin": o, "destination": d, "arrival": 0.0}])
+        ts.append(time.perf_counter())
+        la = [r for k, r in res if k == "lookahead"][0]
+        text = encode("lookahead", la)
+        ts.append(time.perf_counter())
+        la = decode("lookahead", text)
+        ts.append(time.perf_counter())
+        obs = observation_from_lookahead(la, env.cfg)
+        ts.append(time.perf_counter())
+        slot = pol.choose_task(obs)
+        ts.append(time.perf_counter())
+        robot = pol.choose_robot(obs, slot)
+        ts.append(time.perf_counter())
+        sel = decode("selection", encode("selection", {"epoch": la["epoch"], "slot": slot, "policy": policy,
+                                                        "task_id": la["tasks"][slot]["id"],
+                                                        "robot_id": la["robots"][robot]["id"]}))
+        ts.append(time.perf_counter())
+        buf.on_selection(sel)
+        ts.append(time.perf_counter())
+        for k, a, b in zip(STAGES, ts, ts[1:]):
+            t[k].append(b - a)
+        a = time.perf_counter()
+        json.dumps(la, sort_keys=True, separators=(",", ":"), ensure_ascii=False)
+        b = time.perf_counter()
+        json.loads(text)
+        t["json_dumps"].append(b - a)
+        t["json_loads"].append(time.perf_counter() - b)
+        size = len(text)
+        buf.waiting_state = False  # no fleet: pretend the echo came back unchanged
+        env.fleet._idle[:] = True
+        env.fleet.n_pending[:] = 0
+    out = {k: float(np.median(v[20:])) * 1e3 for k, v in t.items()}
+    out["lookahead_bytes"] = size
+    out["critical_path"] = sum(out[k] for k in STAGES) + out["selection_codec"]  # two selection records
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--robots", type=int, nargs="+", default=[10, 100])
+    ap.add_argument("--decisions", type=int, default=300)
+    ap.add_argument("--policy", default="bfo")
+    args = ap.parse_args(argv)
+    rows = {n: stages(n, args.decisions, args.policy) for n in args.robots}
+    keys = STAGES + ("critical_path", "json_dumps", "json_loads")
+    print(f"in-process decision stages, policy {args.policy}, median ms over {args.decisions - 20} decisions")
+    print(f"{'stage':>18} " + " ".join(f"{n:>8} robots" for n in args.robots))
+    for k in keys:
+        if k == "json_dumps":
+            print("reference, same run: the standard library alone on the same lookahead")
+        print(f"{k:>18} " + " ".join(f"{rows[n][k]:>15.3f}" for n in args.robots))
+    print(f"{'lookahead bytes':>18} " + " ".join(f"{rows[n]['lookahead_bytes']:>15d}" for n in args.robots))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
