@@ -6,7 +6,7 @@
 (c) ament_index finds the package share directory, config and executables;
 (d) the dispatcher's --json last line has the documented keys.
 
-Each test uses its own ROS_DOMAIN_ID (21..29, 71..73). Run against the installed package
+Each test uses its own ROS_DOMAIN_ID (21..29, 71..74). Run against the installed package
 (``make setup``, then from test/).
 """
 import json
@@ -232,6 +232,7 @@ def test_sigterm_or_sighup_to_the_dispatcher_stops_the_whole_graph(small_scenari
         _, err = proc.communicate(timeout=60)
         assert proc.returncode == 128 + getattr(signal, sig), err[-2000:]
         assert f"interrupted ({sig})" in err
+        assert "had to be killed" not in err, err[-2000:]  # each node stopped on its SIGINT
         assert _wait(lambda: not _started_by(proc.pid), 5), f"nodes left running: {_started_by(proc.pid)}"
     finally:
         for pid in _started_by(proc.pid):
@@ -253,3 +254,48 @@ def test_a_killed_dispatcher_leaves_no_node_running(small_scenario):
     finally:
         for pid in _started_by(proc.pid):
             os.kill(pid, signal.SIGKILL)
+
+
+def test_task_events_held_back_when_the_node_stops_are_published():
+    # an epoch still open at the stop: what HoldBack held goes out in on_shutdown, which
+    # common.run_node calls after the spin loop, while the context is still valid
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from std_msgs.msg import String
+
+    from mrta_msgs_py import topics
+    from mrta_msgs_py.records import decode
+    from mrta_ros.nodes.task_buffer import TaskBufferNode
+
+    os.environ.setdefault("ROS_LOG_DIR", ros_env(74)["ROS_LOG_DIR"])
+    rclpy.init(domain_id=74)
+    buf = client = None
+    try:
+        buf = TaskBufferNode()
+        client = rclpy.create_node("held_events_client")
+        got = []
+        client.create_subscription(String, topics.TASK_EVENTS, lambda m: got.append(decode("task_event", m.data)),
+                                   topics.TOPICS[topics.TASK_EVENTS].qos)
+        executor = SingleThreadedExecutor()
+        executor.add_node(buf)
+        executor.add_node(client)
+
+        def spin_until(cond, timeout_s):
+            deadline = time.monotonic() + timeout_s
+            while not cond() and time.monotonic() < deadline:
+                executor.spin_once(timeout_sec=0.05)
+            return cond()
+
+        assert spin_until(lambda: buf.pubs["task_event"].pub.get_subscription_count() >= 1, 30)
+        buf.hold.max_s = 1e9  # the node's timer would release them after 50 ms: not before the stop here
+        events = [{"task_id": f"t{k}", "event": "accepted", "stamp": 1.5 + k} for k in range(3)]
+        assert buf.hold.route([("task_event", e) for e in events], deciding=True, now=buf._wall()) == []
+        assert spin_until(lambda: False, 0.3) is False and got == []  # held, not published
+        buf.on_shutdown()
+        assert spin_until(lambda: len(got) == 3, 10), got
+        assert got == events and not buf.hold.held
+    finally:
+        for node in (client, buf):
+            if node is not None:
+                node.destroy_node()
+        rclpy.try_shutdown()

@@ -10,8 +10,8 @@
 - :func:`steady_timer`: a wall-clock timer (nodes run with use_sim_time, and a
   sim-time timer would not fire while the lockstep simulator waits).
 - :func:`load_policy`: ``make_policy`` with a logged fallback.
-- :func:`spin`: the executor loop (``rclpy.spin``, or rclpy's EventsExecutor if parameter
-  ``executor`` says ``events``).
+- :func:`spin`: the executor loop (rclpy's stock executor, or its EventsExecutor if parameter
+  ``executor`` says ``events``), until shutdown or a stop request.
 - :func:`run_node`: the Jazzy ``main()`` (plus ``gc.freeze()`` of the start-up heap, and
   ``process.die_with_parent``).
 """
@@ -19,7 +19,9 @@ from __future__ import annotations
 
 import gc
 import os
+import signal
 import sys
+import threading
 from collections import deque
 
 import rclpy
@@ -27,6 +29,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.executors import ExternalShutdownException
 from rclpy.parameter import Parameter
+from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import String
 
 from mrta_msgs_py import topics
@@ -179,18 +182,24 @@ def lookahead_observation(node, rec: dict, text: str):
         return None
 
 
-def spin(node) -> None:
-    """Spin ``node`` until shutdown with the executor its ``executor`` parameter names.
+#: [s] how long an executor wait lasts at most, so that a stop request is seen this soon
+#: (rclpy's own signal handlers are off: see :func:`run_node`)
+STOP_POLL_S = 0.25
 
-    ``single_threaded`` (the default): ``rclpy.spin``, the stock executor.
+
+def spin(node, stop: threading.Event | None = None) -> None:
+    """Spin ``node`` with the executor its ``executor`` parameter names, until its context shuts
+    down or ``stop`` is set.
+
+    ``single_threaded`` (the default): rclpy's stock ``SingleThreadedExecutor``.
 
     ``events`` (opt-in, experimental): rclpy's EventsExecutor (``rclpy.experimental``, C++).
     It takes each message from an event queue the middleware fills, where the stock executor
-    rebuilds and scans a wait set of every entity on every wake-up. At 10 robots it cut the
-    request -> assignment latency; at 100 robots its tail was worse (docs/architecture.md,
-    "Real-time benchmark"). Under load, nodes spun by it were seen to survive the end of a
-    test run (found busy, long after their dispatcher had gone), which is why it is not the
-    default. Its ``spin()`` busy-loops on Jazzy 7.1, so this loops over ``spin_once``.
+    rebuilds and scans a wait set of every entity on every wake-up. Its floor is lower, its
+    tails were not consistently better (docs/architecture.md, "Real-time benchmark"), and
+    under load nodes spun by it were once seen to survive the end of a test run, which is why
+    it is not the default. Its ``spin()`` busy-loops on Jazzy 7.1, so this loops over
+    ``spin_once`` for both.
     """
     if not node.has_parameter("executor"):
         node.declare_parameter("executor", "single_threaded")
@@ -198,24 +207,33 @@ def spin(node) -> None:
     if name not in EXECUTORS:
         raise ValueError(f"parameter 'executor': {name!r} is not one of {', '.join(EXECUTORS)}")
     if name == "single_threaded":
-        rclpy.spin(node)
-        return
-    from rclpy.experimental import EventsExecutor
-
-    executor = EventsExecutor(context=node.context)
+        from rclpy.executors import SingleThreadedExecutor as Executor
+    else:
+        from rclpy.experimental import EventsExecutor as Executor
+    executor = Executor(context=node.context)
     executor.add_node(node)
     try:
-        while node.context.ok():
-            executor.spin_once(timeout_sec=0.5)
+        while node.context.ok() and not (stop is not None and stop.is_set()):
+            executor.spin_once(timeout_sec=STOP_POLL_S)
     finally:
         executor.remove_node(node)
         executor.shutdown()
 
 
 def run_node(make_node, argv=None) -> int:
-    """The Jazzy main(): init, spin, clean shutdown on Ctrl-C or external shutdown."""
+    """The Jazzy main(): init, spin, clean shutdown on SIGINT (Ctrl-C), SIGTERM or external
+    shutdown.
+
+    rclpy's signal handlers are replaced by ones that only ask the spin loop to stop, so that
+    the context is still valid when it has: then the node's ``on_shutdown()``, if it has one,
+    can still publish (the task_buffer sends the task events it was holding back), and only
+    then is the node destroyed.
+    """
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    rclpy.init(args=sys.argv if argv is None else [sys.argv[0]] + list(argv))
+    rclpy.init(args=sys.argv if argv is None else [sys.argv[0]] + list(argv),
+               signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda signum, frame: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     node = None
     try:
         die_with_parent()  # started by the dispatcher: stop (SIGINT) when it dies, even if it is killed
@@ -225,11 +243,16 @@ def run_node(make_node, argv=None) -> int:
         # run allocates.
         gc.collect()
         gc.freeze()
-        spin(node)
+        spin(node, stop)
+        on_shutdown = getattr(node, "on_shutdown", None)
+        if on_shutdown is not None and node.context.ok():
+            on_shutdown()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     return 0

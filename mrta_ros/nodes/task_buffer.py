@@ -249,6 +249,12 @@ class TaskBufferNode(Node):
         if not self.lockstep or s.expect_requests:
             self._emit(s.idle_kick())
 
+    def on_shutdown(self) -> None:
+        """On a clean stop (``common.run_node``, context still valid): publish the task events
+        and summaries held back for an epoch still open, so a subscriber sees every event."""
+        for kind, rec in self.hold.release():
+            self._publish(kind, rec)
+
     def publish_metrics(self) -> None:
         if self.session is None:
             return
