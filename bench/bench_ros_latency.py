@@ -3,6 +3,7 @@
     python bench/bench_ros_latency.py [--robots 10 100] [--requests 200] [--burst 400]
                                       [--rtf 1] [--burst-rtf 100] [--gap 0.25]
                                       [--executors events single_threaded] [--stages] [--json FILE]
+                                      [--plot PNG]
 
 For each node executor (``--executors``, the nodes' ``executor`` parameter) and fleet size:
 fleet_sim (real time at ``rtf``), task_buffer (requests only, expect_requests), planner and
@@ -32,6 +33,9 @@ Baselines, measured in the same run:
   in DDS and process wake-ups alone, with none of our code in it; the table prints the
   graph's latency as a ratio to it.
 Targets: p99 < 10 ms, >= 100 000 assignments/hour.
+
+``--plot PNG`` draws the latency distributions (empirical CDFs, log time axis) of every graph
+and relay chain measured, with the 10 ms target; ``--json`` also keeps every latency.
 """
 from __future__ import annotations
 
@@ -329,6 +333,44 @@ def run_graph(n_robots: int, *, requests: int, burst: int, rtf: float, burst_rtf
         g.close()
 
 
+def plot_cdfs(rows: list, chains: dict, out_png: str, title: str) -> None:
+    """Empirical CDFs of the request -> assignment latencies (solid) and of the relay chains
+    (dashed), one colour per executor, with the 10 ms target."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import matplotlib.ticker
+
+    colours = {"single_threaded": "tab:blue", "events": "tab:orange"}
+    styles = {10: "-", 100: "-."}
+    fig, ax = plt.subplots(figsize=(8, 4.8))
+    for r in rows:
+        lat = np.sort(r["lat_ms"])
+        ax.step(lat, np.arange(1, len(lat) + 1) / len(lat), where="post",
+                color=colours.get(r["executor"], "k"), ls=styles.get(r["robots"], ":"),
+                label=f"graph, {r['executor']}, {r['robots']} robots (p99 {r['p99_ms']:.1f} ms)")
+    for ex, c in chains.items():
+        lat = np.sort(c["lat_ms"])
+        ax.step(lat, np.arange(1, len(lat) + 1) / len(lat), where="post", color=colours.get(ex, "k"), ls="--",
+                alpha=0.6, label=f"bare 5-hop relay chain, {ex} (p99 {c['p99_ms']:.1f} ms)")
+    ax.axvline(10.0, color="red", lw=1)
+    ax.text(10.3, 0.03, "target p99 < 10 ms", color="red", fontsize=8)
+    ax.axhline(0.99, color="grey", lw=0.6, ls=":")
+    ax.set_xscale("log")
+    ax.xaxis.set_major_formatter(matplotlib.ticker.ScalarFormatter())
+    ax.set_xticks([1, 2, 5, 10, 20, 50, 100])
+    ax.set_xlabel("request published -> assignment received [ms]")
+    ax.set_ylabel("fraction of requests")
+    ax.set_ylim(0, 1.01)
+    ax.set_title(title, fontsize=9)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7, loc="upper left")
+    fig.tight_layout()
+    fig.savefig(out_png, dpi=120)
+    plt.close(fig)
+
+
 def main(argv=None) -> int:
     from mrta_ros.nodes.process import EXECUTORS
 
@@ -352,7 +394,8 @@ def main(argv=None) -> int:
                     help="also trace when the client receives each protocol message (adds a subscriber "
                          "to every hop, which itself slows the graph: a diagnostic, not the measurement)")
     ap.add_argument("--chain-only", action="store_true", help="only the relay-chain baseline")
-    ap.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
+    ap.add_argument("--json", metavar="FILE", help="also write the figures (and every latency) as JSON")
+    ap.add_argument("--plot", metavar="PNG", help="also draw the latency distributions (CDFs)")
     args = ap.parse_args(argv)
     rows, traces, chains = [], [], {}
     for ex in args.executors:
@@ -365,10 +408,12 @@ def main(argv=None) -> int:
                          "p99_ms": float(np.percentile(res["lat"], 99)) * 1e3,
                          "cb_p50_ms": float(np.percentile(res["lat_cb"], 50)) * 1e3,
                          "cb_p99_ms": float(np.percentile(res["lat_cb"], 99)) * 1e3,
-                         "per_hour": res["per_hour"], "burst_complete": bool(res["complete"])})
+                         "per_hour": res["per_hour"], "burst_complete": bool(res["complete"]),
+                         "lat_ms": (res["lat"] * 1e3).tolist()})
             traces.append((ex, n, res["stages"]))
         chain = relay_chain(args.domain + 1, ex, gap_s=args.chain_gap) * 1e3
-        chains[ex] = {"p50_ms": float(np.median(chain)), "p99_ms": float(np.percentile(chain, 99))}
+        chains[ex] = {"p50_ms": float(np.median(chain)), "p99_ms": float(np.percentile(chain, 99)),
+                      "lat_ms": chain.tolist()}
     print(f"real-time mode, bfo; latency (rtf {args.rtf:g}) = request publish -> its /mrta/assignments record "
           f"received ({args.requests} requests, {args.gap:g} s after the previous assignment); throughput "
           f"(rtf {args.burst_rtf:g}) = {args.burst} requests at once")
@@ -387,6 +432,11 @@ def main(argv=None) -> int:
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"args": vars(args), "rows": rows, "chain": chains}, f, indent=1)
+    if args.plot:
+        plot_cdfs(rows, chains, args.plot,
+                  f"bench_ros_latency.py: bfo, fleet_sim rtf {args.rtf:g}, {args.requests} requests each, "
+                  f"{args.gap:g} s apart; chain: one message every {args.chain_gap:g} s")
+        print(f"plot: {args.plot}")
     if not args.stages:
         return 0
     print("stages as received by the client, median [p90] in ms:")
