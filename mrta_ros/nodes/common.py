@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import gc
 import os
-import signal
 import sys
 import threading
 from collections import deque
@@ -35,7 +34,7 @@ from std_msgs.msg import String
 from mrta_msgs_py import topics
 from mrta_msgs_py.records import WireError, decode, encode, error_record
 
-from .process import EXECUTORS, die_with_parent
+from .process import EXECUTORS, die_with_parent, stop_on_signals
 
 __all__ = ["RecordPublisher", "record_subscription", "create_publisher", "steady_timer", "load_policy", "run_node",
            "declare", "use_sim_time", "ErrorReporter", "STEADY"]
@@ -220,7 +219,7 @@ def spin(node, stop: threading.Event | None = None) -> None:
         executor.shutdown()
 
 
-def run_node(make_node, argv=None) -> int:
+def run_node(make_node, argv=None, loop=None) -> int:
     """The Jazzy main(): init, spin, clean shutdown on SIGINT (Ctrl-C), SIGTERM or external
     shutdown.
 
@@ -228,31 +227,30 @@ def run_node(make_node, argv=None) -> int:
     the context is still valid when it has: then the node's ``on_shutdown()``, if it has one,
     can still publish (the task_buffer sends the task events it was holding back), and only
     then is the node destroyed.
+
+    ``loop(node, stop)`` replaces :func:`spin` (the recorder runs its own loop and drain).
     """
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     rclpy.init(args=sys.argv if argv is None else [sys.argv[0]] + list(argv),
                signal_handler_options=SignalHandlerOptions.NO)
-    stop = threading.Event()
-    previous = {sig: signal.signal(sig, lambda signum, frame: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     node = None
-    try:
-        die_with_parent()  # started by the dispatcher: stop (SIGINT) when it dies, even if it is killed
-        node = make_node()
-        # Everything built so far (modules, policy, the node) lives as long as the process:
-        # move it out of the collector's reach, so that a full collection scans only what the
-        # run allocates.
-        gc.collect()
-        gc.freeze()
-        spin(node, stop)
-        on_shutdown = getattr(node, "on_shutdown", None)
-        if on_shutdown is not None and node.context.ok():
-            on_shutdown()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+    with stop_on_signals() as stop:
+        try:
+            die_with_parent()  # started by the dispatcher: stop (SIGINT) when it dies, even if it is killed
+            node = make_node()
+            # Everything built so far (modules, policy, the node) lives as long as the process:
+            # move it out of the collector's reach, so that a full collection scans only what
+            # the run allocates.
+            gc.collect()
+            gc.freeze()
+            (loop or spin)(node, stop)
+            on_shutdown = getattr(node, "on_shutdown", None)
+            if on_shutdown is not None and node.context.ok():
+                on_shutdown()
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        finally:
+            if node is not None:
+                node.destroy_node()
+            rclpy.try_shutdown()
     return 0

@@ -2,17 +2,21 @@
 
 - :data:`EXECUTORS`: the values of the nodes' ``executor`` parameter (``common.spin``), here so
   that the dispatcher can offer them as ``--executor`` choices before it imports rclpy.
+- :func:`stop_on_signals`: SIGINT and SIGTERM only set a flag (the nodes' and the recorder's
+  main loops stop on it, while their ROS context is still valid).
 - :func:`die_with_parent`: a node started by the dispatcher (or by anything else that starts
   nodes through ``dispatcher.Child``, such as the tests and benchmarks) asks the kernel for a
   SIGINT when its parent dies, so that no node outlives a dispatcher that was killed.
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import sys
+import threading
 
-__all__ = ["EXECUTORS", "PARENT_PID_ENV", "die_with_parent"]
+__all__ = ["EXECUTORS", "PARENT_PID_ENV", "die_with_parent", "stop_on_signals"]
 
 EXECUTORS = ("single_threaded", "events")
 
@@ -20,6 +24,21 @@ EXECUTORS = ("single_threaded", "events")
 PARENT_PID_ENV = "MRTA_PARENT_PID"
 
 _PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+
+
+@contextlib.contextmanager
+def stop_on_signals(signals=(signal.SIGINT, signal.SIGTERM)):
+    """Within the block, each of ``signals`` only sets the yielded ``threading.Event``; the
+    previous handlers are back afterwards. (With rclpy's own handlers, SIGINT shuts the context
+    down at once, and then nothing can be published any more: not the last held events, not
+    the recorder's drained messages.)"""
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda signum, frame: stop.set()) for sig in signals}
+    try:
+        yield stop
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def die_with_parent(environ=None) -> bool:

@@ -44,9 +44,7 @@ from __future__ import annotations
 
 import os
 import re
-import signal
 import sys
-import threading
 import time
 from dataclasses import dataclass, field
 from typing import Callable, Dict, List, Optional, Sequence
@@ -55,15 +53,14 @@ import rclpy
 import yaml
 from mcap.writer import CompressionType, Writer
 from rclpy.exceptions import ParameterUninitializedException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 
 from mrta_msgs_py import topics as _topics
 
-from .process import die_with_parent
+from .common import run_node
 
 __all__ = [
     "ROS_DISTRO",
@@ -592,35 +589,23 @@ def _drain(executor, *, max_callbacks: int = 100000) -> None:
             raise handler.exception()
 
 
-def main(argv: Optional[List[str]] = None) -> None:
+def _record(node: "Recorder", stop) -> None:
+    """Spin until ``stop`` (SIGINT / SIGTERM) or the run's end, then drain what is queued while
+    the context is still valid; ``run_node`` then destroys the node, which closes the bag."""
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    while not stop.is_set() and not node.done and rclpy.ok():
+        executor.spin_once(timeout_sec=0.1)
+    if rclpy.ok():
+        _drain(executor)
+
+
+def main(argv: Optional[List[str]] = None) -> int:
     """``python -m mrta_ros.nodes.recorder --ros-args -p output_dir:=DIR ...``.
 
-    The Jazzy main() shape, with rclpy's signal handlers replaced by ones that
-    only set a flag: on SIGINT/SIGTERM the loop stops, queued messages are
-    drained while the context is still valid, then the bag is closed."""
-    stop = threading.Event()
-    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
-    previous = {sig: signal.signal(sig, lambda signum, frame: stop.set())
-                for sig in (signal.SIGINT, signal.SIGTERM)}
-    die_with_parent()  # started by the dispatcher: SIGINT (close the bag) when it dies
-    node = None
-    try:
-        node = Recorder()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        while not stop.is_set() and not node.done and rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
-        if rclpy.ok():
-            _drain(executor)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-
+    ``common.run_node`` (the Jazzy main() shape, with rclpy's signal handlers replaced by ones
+    that only set a flag) with the recorder's own loop, :func:`_record`."""
+    return run_node(Recorder, argv, loop=_record)
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())
