@@ -57,7 +57,7 @@ def test_pairscore_choice_and_weights():
     pol = PairScorePolicy([0, 0, 5.0, 0, 0, 0])                        # s = pickup + 5 wait: slot 1 (waited less)
     assert pol.choose_task(obs) == 1 and pol.choose_robot(obs, 1) == 2
     assert pol.choose_robot(obs, 0) == 0                               # a slot it did not choose: its best robot
-    for bad in ([0] * 5, [0, 0, 0, 0, 0, float("nan")]):
+    for bad in ([0] * 5, [0, 0, 0, 0, 0, float("nan")], ["1"] * 6, [True] * 6, "abcdef", 5):
         with pytest.raises(ValueError, match="pair-score weights must be 6 finite numbers"):
             PairScorePolicy(bad)
 

@@ -31,6 +31,7 @@ to compare the pairs of each task. Command (docs/training.md)::
 from __future__ import annotations
 
 import json
+import math
 import os
 import time
 from dataclasses import asdict, dataclass
@@ -76,17 +77,30 @@ def chain_distance(obs) -> np.ndarray:
     return np.where(other, d, np.inf).min(axis=1, initial=np.inf).clip(max=diag)
 
 
+def check_weights(weights, what: str = "pair-score weights") -> tuple:
+    """``weights`` as a tuple of ``len(FEATURES)`` floats, or a ValueError naming ``what``:
+    exactly that many finite real numbers (no bools, no strings); a list, tuple or array.
+    The one check for the policy, the training config and the CEM search's start."""
+    try:
+        items = list(weights)
+    except TypeError:
+        items = None
+    real = (int, float, np.integer, np.floating)
+    if not (items is not None and len(items) == len(FEATURES)
+            and all(isinstance(v, real) and not isinstance(v, (bool, np.bool_)) and math.isfinite(v)
+                    for v in items)):
+        raise ValueError(f"{what} must be {len(FEATURES)} finite numbers ({', '.join(FEATURES)}), "
+                         f"got {weights!r}")
+    return tuple(float(v) for v in items)
+
+
 class PairScorePolicy:
     """Commit the feasible pair with the lowest ``pickup_s + w . f`` (see the module docstring)."""
 
     name = "pairscore"
 
     def __init__(self, weights: Sequence[float]):
-        w = np.asarray(weights, dtype=np.float64)
-        if w.shape != (len(FEATURES),) or not np.all(np.isfinite(w)):
-            raise ValueError(f"pair-score weights must be {len(FEATURES)} finite numbers "
-                             f"({', '.join(FEATURES)}), got {list(np.ravel(weights))!r}")
-        self.weights = w
+        self.weights = np.array(check_weights(weights), dtype=np.float64)
         self._pair = None
 
     def scores(self, obs) -> np.ndarray:
@@ -130,9 +144,8 @@ class CEMConfig:
         for k in ("n_tasks", "n_robots", "n_scenarios", "generations", "popsize", "elite"):
             if int(getattr(self, k)) < 1:
                 raise ValueError(f"cem {k} must be >= 1, got {getattr(self, k)!r}")
-        if self.init_weights and len(self.init_weights) != len(FEATURES):
-            raise ValueError(f"cem init_weights must be {len(FEATURES)} numbers ({', '.join(FEATURES)}), "
-                             f"got {list(self.init_weights)!r}")
+        if len(self.init_weights):
+            self.init_weights = check_weights(self.init_weights, "cem init_weights")
         if self.elite > self.popsize:
             raise ValueError(f"cem elite ({self.elite}) must not exceed popsize ({self.popsize})")
 

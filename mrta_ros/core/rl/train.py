@@ -169,13 +169,12 @@ class TrainConfig:
         if self.bc_dagger_rounds and (self.bc_dagger_episodes < 1 or not self.bc_teacher):
             raise ConfigError("train parameter bc_dagger_rounds > 0 needs bc_teacher and bc_dagger_episodes >= 1")
         if self.bc_teacher == "pairscore":
-            from .pairscore import FEATURES
-            w = self.pairscore_weights
-            if not (isinstance(w, (list, tuple)) and len(w) == len(FEATURES)
-                    and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in w)):
-                raise ConfigError(f"train parameter pairscore_weights={w!r} must be {len(FEATURES)} finite numbers "
-                                  f"({', '.join(FEATURES)}), e.g. the weights of `mrta cem`")
-            object.__setattr__(self, "pairscore_weights", tuple(float(v) for v in w))
+            from .pairscore import check_weights
+            try:
+                w = check_weights(self.pairscore_weights, "train parameter pairscore_weights")
+            except ValueError as exc:
+                raise ConfigError(f"{exc}; e.g. the weights of `mrta cem`") from None
+            object.__setattr__(self, "pairscore_weights", w)
         if self.bc_teacher and self.bc_episodes < 1:
             raise ConfigError(f"train parameter bc_teacher={self.bc_teacher!r} needs bc_episodes >= 1")
         for name in ("lr", "time_scale_s", "reward_scale", "bc_lr", "clip", "max_grad_norm"):
