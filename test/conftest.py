@@ -21,6 +21,28 @@ def scenario_doc(robots, tasks, docks, floor=(12.0, 12.0)):
     }
 
 
+def live_processes(environ_entry: str, cmd_contains=()) -> list:
+    """Pids of live (not zombie) processes other than this one whose environment holds
+    ``environ_entry`` (``"NAME=value"``) and, if ``cmd_contains`` is given, whose command line
+    contains one of those byte strings. They are found even after being re-parented."""
+    mark, me, found = environ_entry.encode(), str(os.getpid()), []
+    for pid in os.listdir("/proc"):
+        if not pid.isdigit() or pid == me:
+            continue
+        try:
+            with open(f"/proc/{pid}/stat", "rb") as f:
+                state = f.read().rsplit(b")", 1)[1].split()[0]
+            with open(f"/proc/{pid}/cmdline", "rb") as f:
+                cmd = f.read()
+            with open(f"/proc/{pid}/environ", "rb") as f:
+                environ = f.read().split(b"\0")
+        except (OSError, IndexError):
+            continue
+        if state != b"Z" and mark in environ and (not cmd_contains or any(c in cmd for c in cmd_contains)):
+            found.append(int(pid))
+    return found
+
+
 @pytest.fixture
 def repo_root():
     return REPO

@@ -23,6 +23,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from conftest import live_processes
 from mrta_ros.core.scenario import generate_scenario
 
 pytestmark = pytest.mark.ros
@@ -178,22 +179,11 @@ def _kill_nodes_on_domain(domain: int) -> None:
     """SIGKILL every mrta_ros node process on ROS domain ``domain`` (the dispatcher starts its
     nodes in their own sessions: a dispatcher that had to be killed leaves them running, and
     they would talk to the next graph on this domain)."""
-    me = str(os.getpid())
-    for pid in os.listdir("/proc"):
-        if not pid.isdigit() or pid == me:
-            continue
+    for pid in live_processes(f"ROS_DOMAIN_ID={domain}", (b"mrta_ros", b"sim_node")):
         try:
-            with open(f"/proc/{pid}/cmdline", "rb") as f:
-                cmd = f.read()
-            with open(f"/proc/{pid}/environ", "rb") as f:
-                env = f.read().split(b"\0")
+            os.kill(pid, signal.SIGKILL)
         except OSError:
-            continue
-        if (b"mrta_ros" in cmd or b"sim_node" in cmd) and f"ROS_DOMAIN_ID={domain}".encode() in env:
-            try:
-                os.kill(int(pid), signal.SIGKILL)
-            except OSError:
-                pass
+            pass
 
 
 def _wait_error(g, text, t_end):

@@ -17,6 +17,7 @@ import time
 
 import pytest
 
+from conftest import live_processes
 from mrta_ros.core.config import load_model_config
 from mrta_ros.core.evaluate import SUMMARY_KEYS, run_episode
 from mrta_ros.core.policies import make_policy
@@ -181,23 +182,8 @@ def test_ament_index_finds_share_config_and_executables():
 
 
 def _started_by(pid: int) -> list:
-    """Live (not zombie) processes whose environment says ``pid`` started them (dispatcher.Child
-    sets MRTA_PARENT_PID); they stay findable after being re-parented."""
-    mark = f"MRTA_PARENT_PID={pid}".encode()
-    found = []
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit():
-            continue
-        try:
-            with open(f"/proc/{entry}/stat", "rb") as f:
-                state = f.read().rsplit(b")", 1)[1].split()[0]
-            with open(f"/proc/{entry}/environ", "rb") as f:
-                environ = f.read().split(b"\0")
-        except OSError:
-            continue
-        if state != b"Z" and mark in environ:
-            found.append(int(entry))
-    return found
+    """Live processes that ``pid`` started through dispatcher.Child (MRTA_PARENT_PID)."""
+    return live_processes(f"MRTA_PARENT_PID={pid}")
 
 
 def _wait(cond, timeout_s: float) -> bool:
