@@ -43,8 +43,9 @@ def stop_on_signals(signals=(signal.SIGINT, signal.SIGTERM)):
 
 def die_with_parent(environ=None) -> bool:
     """If ``MRTA_PARENT_PID`` is set, have the kernel send this process SIGINT (the clean stop:
-    rclpy's handler, or the recorder's, which closes its bag) when that parent exits, however it
-    exits (a SIGKILLed dispatcher included). If the parent is already gone, raise SIGINT now.
+    :func:`stop_on_signals` in ``common.run_node``; the recorder then closes its bag) when that
+    parent exits, however it exits (a SIGKILLed dispatcher included). If the parent is already
+    gone, raise SIGINT now.
 
     Returns True if the request is in place; False when the variable is unset or malformed, or
     on a system without ``prctl`` (not Linux), where nothing changes.

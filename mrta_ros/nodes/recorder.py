@@ -607,5 +607,6 @@ def main(argv: Optional[List[str]] = None) -> int:
     that only set a flag) with the recorder's own loop, :func:`_record`."""
     return run_node(Recorder, argv, loop=_record)
 
+
 if __name__ == "__main__":
     raise SystemExit(main())

@@ -230,8 +230,7 @@ class TaskBufferNode(Node):
 
     def on_kick(self) -> None:
         if self.hold.due(self._wall()):
-            for kind, rec in self.hold.release():
-                self._publish(kind, rec)
+            self._release_held()
         s = self.session
         if s is None:  # requests only / resuming: the world comes with a fleet state, so ask for one
             if self._wall() - self._last_reply_wall > (self.retry_s if self._last_reply_wall > 0 else 0.2):
@@ -252,6 +251,9 @@ class TaskBufferNode(Node):
     def on_shutdown(self) -> None:
         """On a clean stop (``common.run_node``, context still valid): publish the task events
         and summaries held back for an epoch still open, so a subscriber sees every event."""
+        self._release_held()
+
+    def _release_held(self) -> None:
         for kind, rec in self.hold.release():
             self._publish(kind, rec)
 
