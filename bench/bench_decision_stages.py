@@ -2,14 +2,14 @@
 
     python bench/bench_decision_stages.py [--robots 10 100] [--decisions 300] [--policy bfo]
 
-The decision path of the real-time graph without DDS (the same steps as
-``bench_ros_latency.in_process_baseline``), timed per stage: the task_buffer's
+The decision path of the real-time graph without DDS, timed per stage (``stage_times``; its
+per-decision sum is ``bench_ros_latency``'s in-process baseline): the task_buffer's
 ``BufferSession.on_tasks`` (request -> lookahead record), the lookahead's wire ``encode``
 (task_buffer) and ``decode`` (planner and executor each), ``observation_from_lookahead``,
-the policy's ``choose_task`` and ``choose_robot``, the selection's codec, and
-``BufferSession.on_selection`` (validate and commit). ``critical_path`` is their sum with the
-selection codec counted twice (the planner's half and the complete selection are two records):
-the graph's path, where the executor decodes the lookahead while the planner does.
+the policy's ``choose_task`` and ``choose_robot``, the codec of the two selection records
+(the planner's half and the complete selection), and ``BufferSession.on_selection``
+(validate and commit). ``critical_path`` is the sum of the stage medians: the graph's path,
+where the executor decodes the lookahead while the planner does.
 
 Also, as a same-run reference for the codec: ``json.dumps`` / ``json.loads`` of the same
 lookahead text with no validation and no parse hooks (what the wire codec adds on top of the
@@ -34,7 +34,9 @@ STAGES = ("on_tasks", "encode_lookahead", "decode_lookahead", "observation", "ch
           "selection_codec", "on_selection")
 
 
-def stages(n_robots: int, n: int, policy: str) -> dict:
+def stage_times(n_robots: int, n: int, policy: str = "bfo") -> dict:
+    """Per decision [s], an array for each of STAGES and of the stdlib references
+    (``json_dumps``, ``json_loads``); and ``lookahead_bytes``, the last lookahead's size."""
     from bench.bench_ros_latency import world
     from mrta_msgs_py.records import decode, encode
     from mrta_ros.core.config import ModelConfig
@@ -67,9 +69,9 @@ def stages(n_robots: int, n: int, policy: str) -> dict:
         ts.append(time.perf_counter())
         robot = pol.choose_robot(obs, slot)
         ts.append(time.perf_counter())
-        sel = decode("selection", encode("selection", {"epoch": la["epoch"], "slot": slot, "policy": policy,
-                                                        "task_id": la["tasks"][slot]["id"],
-                                                        "robot_id": la["robots"][robot]["id"]}))
+        half = decode("selection", encode("selection", {"epoch": la["epoch"], "slot": slot, "policy": policy,
+                                                         "task_id": la["tasks"][slot]["id"]}))
+        sel = decode("selection", encode("selection", dict(half, robot_id=la["robots"][robot]["id"])))
         ts.append(time.perf_counter())
         buf.on_selection(sel)
         ts.append(time.perf_counter())
@@ -85,9 +87,17 @@ def stages(n_robots: int, n: int, policy: str) -> dict:
         buf.waiting_state = False  # no fleet: pretend the echo came back unchanged
         env.fleet._idle[:] = True
         env.fleet.n_pending[:] = 0
-    out = {k: float(np.median(v[20:])) * 1e3 for k, v in t.items()}
+    out = {k: np.array(v) for k, v in t.items()}
     out["lookahead_bytes"] = size
-    out["critical_path"] = sum(out[k] for k in STAGES) + out["selection_codec"]  # two selection records
+    return out
+
+
+def stages(n_robots: int, n: int, policy: str) -> dict:
+    """Median [ms] of each stage (the first 20 decisions left out), and ``critical_path``."""
+    t = stage_times(n_robots, n, policy)
+    out = {k: float(np.median(t[k][20:])) * 1e3 for k in STAGES + ("json_dumps", "json_loads")}
+    out["lookahead_bytes"] = t["lookahead_bytes"]
+    out["critical_path"] = sum(out[k] for k in STAGES)
     return out
 
 

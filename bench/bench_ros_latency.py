@@ -66,40 +66,12 @@ def world(n_robots: int, path: str) -> dict:
 
 
 def in_process_baseline(n_robots: int, n: int = 200) -> np.ndarray:
-    """Per decision [s]: BufferSession.on_tasks -> lookahead codec -> policy -> on_selection."""
-    from mrta_msgs_py.records import decode, encode
-    from mrta_ros.core.config import ModelConfig
-    from mrta_ros.core.env import DispatchEnv
-    from mrta_ros.core.policies import make_policy
-    from mrta_ros.core.scenario import scenario_from_dict
-    from mrta_ros.nodes.remote_fleet import BufferSession, RemoteFleet, observation_from_lookahead
+    """Per decision [s]: BufferSession.on_tasks -> lookahead codec -> policy -> the two selection
+    records' codec -> on_selection, in one process (``bench_decision_stages.stage_times``)."""
+    from bench.bench_decision_stages import STAGES as DECISION_STAGES, stage_times
 
-    tmp = tempfile.mktemp(suffix=".json")
-    doc = world(n_robots, tmp)
-    env = DispatchEnv(scenario_from_dict(doc), ModelConfig(), fleet=RemoteFleet)
-    buf = BufferSession(env, lockstep=False, expect_requests=True)
-    buf.waiting_state = False
-    pol = make_policy("bfo")
-    rng = np.random.default_rng(1)
-    out = []
-    for i in range(n):
-        t0 = time.perf_counter()
-        o, d = rng.uniform(1, 63, 2).tolist(), rng.uniform(1, 63, 2).tolist()
-        res = buf.on_tasks([{"id": f"b{i}", "origin": o, "destination": d, "arrival": 0.0}])
-        la = [r for k, r in res if k == "lookahead"][0]
-        la = decode("lookahead", encode("lookahead", la))
-        obs = observation_from_lookahead(la, env.cfg)
-        slot = pol.choose_task(obs)
-        sel = decode("selection", encode("selection", {"epoch": la["epoch"], "slot": slot, "task_id": la["tasks"][slot]["id"],
-                                                        "policy": "bfo"}))
-        robot = pol.choose_robot(obs, slot)
-        sel = decode("selection", encode("selection", dict(sel, robot_id=la["robots"][robot]["id"])))
-        buf.on_selection(sel)
-        out.append(time.perf_counter() - t0)
-        buf.waiting_state = False  # no fleet: pretend the echo came back unchanged
-        env.fleet._idle[:] = True
-        env.fleet.n_pending[:] = 0
-    return np.array(out)
+    t = stage_times(n_robots, n)
+    return sum(t[k] for k in DECISION_STAGES)
 
 
 STAGES = ("request", "lookahead", "planner", "executor", "assignment")
