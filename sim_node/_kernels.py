@@ -256,9 +256,8 @@ def _find_pairs(p, radius, R, pI, pJ, pnh, pd, grid):
                     cand[s] = j
                     c += 1
         # The same six lines as in the double loop above, on purpose: folded into a jitted
-        # helper returning (m, dmin, ntouch), the search took about 40 % longer at 100 and
-        # 400 robots (a one-off micro-benchmark of find_pairs_kernel, old and new in one
-        # process); numba calls such a helper instead of inlining it.
+        # helper returning (m, dmin, ntouch), the search got slower (numba calls such a helper
+        # instead of inlining it), in a one-off comparison that is not in the repository.
         for t in range(c):
             j = cand[t]
             d = _emit(p, i, j, m, pI, pJ, pnh, pd)
