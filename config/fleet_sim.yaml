@@ -8,5 +8,6 @@
     state_period_s: 0.1       # [s wall] real time: fleet_state at least this often
     publish_period_s: 0.1     # [s sim] /fleet/poses, odom, battery at most this often (each only while subscribed)
     max_chunk_wall_s: 0.02    # [s wall] rtf 0: physics per timer tick
-    frame_id: map
+    frame_id: map             # frame of /fleet/poses (odometry: <robot>/odom -> <robot>/base_link, REP 105)
+    robot_namespaces: false   # also /<robot>/odom and /<robot>/battery_state (Nav2's per-robot layout)
     executor: single_threaded # single_threaded (rclpy.spin) | events (rclpy EventsExecutor, experimental); see docs/architecture.md

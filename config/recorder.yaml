@@ -10,3 +10,5 @@
     max_duration_s: 0.0        # [s] wall time; 0 = no limit
     max_bytes: 0               # [bytes] .mcap size; 0 = no limit
     discovery_period_s: 0.5    # [s] how often extra non-mrta topics are looked up
+    drain_timeout_s: 5.0       # [s wall] after the run: wait this long at most for task events in flight
+    robot_namespaces: false    # also record /<robot>/odom and /<robot>/battery_state (fleet_sim robot_namespaces)

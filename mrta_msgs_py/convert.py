@@ -10,8 +10,9 @@ Conventions
 - Planar poses: position (x, y, 0) [m]; yaw [rad] about +z as the unit
   quaternion q = (x, y, z, w) = (0, 0, sin(yaw/2), cos(yaw/2)), and back
   yaw = atan2(2 (w z + x y), 1 - 2 (y^2 + z^2)), in (-pi, pi].
-- nav_msgs/Odometry: pose in ``frame_id`` (``map``), twist in
-  ``child_frame_id`` (``<robot_id>/base_link``) as REP 105 says, so the world
+- nav_msgs/Odometry (REP 105): pose in ``frame_id`` ``<robot_id>/odom``
+  (``topics.odom_frame``; ground truth, so it coincides with ``map``), twist in
+  ``child_frame_id`` ``<robot_id>/base_link`` (``topics.base_frame``), so the world
   velocity (vx, vy) is rotated by -yaw into the body frame. With the default
   yaw = 0 (the simulator's discs have no heading) the two coincide.
 - sensor_msgs/BatteryState: ``percentage`` is SOC on the message's own 0..1
@@ -42,6 +43,7 @@ __all__ = [
     "poses_to_pose_array",
     "pose_array_to_xy",
     "pose_array_to_yaw",
+    "METRICS_KEYS",
     "odometry",
     "odometry_to_state",
     "battery_state",
@@ -175,11 +177,12 @@ def pose_array_to_yaw(msg: PoseArray) -> np.ndarray:
 # --------------------------------------------------------------------------
 
 def odometry(robot_id: str, x: float, y: float, vx: float, vy: float, stamp_s: float,
-             frame_id: str = "map", child_frame_id: Optional[str] = None,
+             frame_id: Optional[str] = None, child_frame_id: Optional[str] = None,
              yaw: float = 0.0) -> Odometry:
-    """nav_msgs/Odometry of one robot.
+    """nav_msgs/Odometry of one robot, REP 105 frames.
 
-    Pose (x, y) [m] and ``yaw`` [rad] in ``frame_id``; world velocity
+    Pose (x, y) [m] and ``yaw`` [rad] in ``frame_id`` (default ``<robot_id>/odom``, which
+    coincides with ``map``: the simulator is ground truth); world velocity
     (vx, vy) [m/s] rotated into ``child_frame_id`` (default
     ``<robot_id>/base_link``): v_body = R(-yaw) v_world. Covariances are
     zero (the simulator's state is ground truth).
@@ -187,7 +190,7 @@ def odometry(robot_id: str, x: float, y: float, vx: float, vy: float, stamp_s: f
     vals = (x, y, vx, vy, yaw)
     if not all(math.isfinite(float(v)) for v in vals):
         raise ValueError(f"odometry of [{robot_id}]: x, y, vx, vy, yaw must be finite, got {vals!r}")
-    msg = Odometry(header=header(stamp_s, frame_id))
+    msg = Odometry(header=header(stamp_s, frame_id if frame_id is not None else f"{robot_id}/odom"))
     msg.child_frame_id = child_frame_id if child_frame_id is not None else f"{robot_id}/base_link"
     msg.pose.pose.position.x, msg.pose.pose.position.y = float(x), float(y)
     msg.pose.pose.orientation = yaw_to_quaternion(yaw)
@@ -250,6 +253,16 @@ def _metric_text(key: str, value) -> str:
     if isinstance(value, str):
         return value
     raise ValueError(f"metric {key!r}: value must be float, int, bool or str, got {type(value).__name__}")
+
+
+#: The keys of the ``mrta`` status on /mrta/metrics (``BufferSession.metrics``), in the
+#: order docs/topics.md lists them (a test holds the three equal):
+#: now_s [s sim], cost (sum TRTO [m] + alpha sum TTGT [s]), sum_trto_m [m], sum_ttgt_s [s],
+#: buffer_len (tasks waiting), lookahead_len (tasks in the look-ahead), tasks (known),
+#: assigned, delivered, utilisation (busy share of robot time), epoch (last announced),
+#: finished.
+METRICS_KEYS = ("now_s", "cost", "sum_trto_m", "sum_ttgt_s", "buffer_len", "lookahead_len", "tasks",
+                "assigned", "delivered", "utilisation", "epoch", "finished")
 
 
 def metrics_array(values: Mapping[str, Union[float, int, str]], stamp_s: float,

@@ -26,6 +26,9 @@ __all__ = [
     "POSES",
     "ODOM_TEMPLATE",
     "BATTERY_TEMPLATE",
+    "NS_ODOM_TEMPLATE",
+    "NS_BATTERY_TEMPLATE",
+    "ROBOT_NS_TOPICS",
     "METRICS",
     "FLEET_STATE",
     "TASK_REQUESTS",
@@ -42,6 +45,11 @@ __all__ = [
     "NODES",
     "odom_topic",
     "battery_topic",
+    "ns_odom_topic",
+    "ns_battery_topic",
+    "MAP_FRAME",
+    "odom_frame",
+    "base_frame",
     "robot_topics",
     "expand",
     "spec_for",
@@ -81,6 +89,10 @@ CLOCK = "/clock"
 POSES = "/fleet/poses"
 ODOM_TEMPLATE = "/fleet/{robot_id}/odom"
 BATTERY_TEMPLATE = "/fleet/{robot_id}/battery"
+#: The per-robot namespace layout (Nav2's convention), published beside the /fleet/ ones when
+#: fleet_sim's ``robot_namespaces`` is true: ROBOT_NS_TOPICS.
+NS_ODOM_TEMPLATE = "/{robot_id}/odom"
+NS_BATTERY_TEMPLATE = "/{robot_id}/battery_state"
 METRICS = "/mrta/metrics"
 FLEET_STATE = "/mrta/fleet_state"
 TASK_REQUESTS = "/mrta/task_requests"
@@ -110,7 +122,8 @@ TOPICS: Dict[str, TopicSpec] = {s.name: s for s in (
           "All robot poses in frame map, poses[i] = robot i (index order of the scenario).",
           ["fleet_sim"], ["recorder", "external"]),
     _spec(ODOM_TEMPLATE, "nav_msgs/msg/Odometry", _qos.STATE, None,
-          "One robot's pose in map and velocity in <robot_id>/base_link.",
+          "One robot's odometry (REP 105): pose in <robot_id>/odom (= map, ground truth), "
+          "twist in child_frame_id <robot_id>/base_link.",
           ["fleet_sim"], ["recorder", "external"]),
     _spec(BATTERY_TEMPLATE, "sensor_msgs/msg/BatteryState", _qos.STATE, None,
           "One robot's battery: percentage = SOC in [0, 1], status charging/discharging.",
@@ -162,6 +175,18 @@ TOPICS: Dict[str, TopicSpec] = {s.name: s for s in (
           ["task_buffer", "recorder"], ["dispatcher", "external"]),
 )}
 
+#: The same odometry and battery in per-robot namespaces (``/<robot_id>/odom``,
+#: ``/<robot_id>/battery_state``, as a Nav2 robot has them), an option beside the /fleet/
+#: layout (fleet_sim and recorder parameter ``robot_namespaces``); same types, QoS, content.
+ROBOT_NS_TOPICS: Dict[str, TopicSpec] = {
+    NS_ODOM_TEMPLATE: TOPICS[ODOM_TEMPLATE]._replace(
+        name=NS_ODOM_TEMPLATE, description="As /fleet/{robot_id}/odom, in the robot's namespace "
+                                           "(fleet_sim robot_namespaces:=true)."),
+    NS_BATTERY_TEMPLATE: TOPICS[BATTERY_TEMPLATE]._replace(
+        name=NS_BATTERY_TEMPLATE, description="As /fleet/{robot_id}/battery, in the robot's namespace "
+                                              "(fleet_sim robot_namespaces:=true)."),
+}
+
 _MSG_CLASSES: Dict[str, type] = {}
 
 
@@ -199,22 +224,55 @@ def battery_topic(robot_id: str) -> str:
     return BATTERY_TEMPLATE.format(robot_id=check_robot_id(robot_id))
 
 
-def robot_topics(robot_id: str) -> Dict[str, TopicSpec]:
-    """The concrete per-robot topics of ``robot_id``: name -> TopicSpec (with the concrete name)."""
+def ns_odom_topic(robot_id: str) -> str:
+    """``/<robot_id>/odom`` (the per-robot namespace layout)."""
+    return NS_ODOM_TEMPLATE.format(robot_id=check_robot_id(robot_id))
+
+
+def ns_battery_topic(robot_id: str) -> str:
+    """``/<robot_id>/battery_state`` (the per-robot namespace layout)."""
+    return NS_BATTERY_TEMPLATE.format(robot_id=check_robot_id(robot_id))
+
+
+#: The world frame of the fleet (REP 105 ``map``): /fleet/poses and every task coordinate.
+MAP_FRAME = "map"
+
+
+def odom_frame(robot_id: str) -> str:
+    """``<robot_id>/odom``: the robot's REP 105 odometry frame, the ``header.frame_id`` of its
+    odometry. The simulator is ground truth (no drift), so it coincides with ``map``: the
+    transform map -> <robot_id>/odom is the identity."""
+    return f"{check_robot_id(robot_id)}/odom"
+
+
+def base_frame(robot_id: str) -> str:
+    """``<robot_id>/base_link``: the robot's body frame, ``child_frame_id`` of its odometry
+    (the twist is in it) and ``header.frame_id`` of its battery state."""
+    return f"{check_robot_id(robot_id)}/base_link"
+
+
+def robot_topics(robot_id: str, *, namespaced: bool = False) -> Dict[str, TopicSpec]:
+    """The concrete per-robot topics of ``robot_id``: name -> TopicSpec (with the concrete name);
+    with ``namespaced`` also ``/<robot_id>/odom`` and ``/<robot_id>/battery_state``."""
     check_robot_id(robot_id)
+    specs = [spec for spec in TOPICS.values() if spec.per_robot]
+    if namespaced:
+        specs += list(ROBOT_NS_TOPICS.values())
     return {spec.name.format(robot_id=robot_id): spec._replace(name=spec.name.format(robot_id=robot_id))
-            for spec in TOPICS.values() if spec.per_robot}
+            for spec in specs}
 
 
-def expand(robot_ids: Iterable[str]) -> Dict[str, TopicSpec]:
-    """All concrete topics for a fleet: the fixed ones, then each robot's, in order."""
+def expand(robot_ids: Iterable[str], *, namespaced: bool = False) -> Dict[str, TopicSpec]:
+    """All concrete topics for a fleet: the fixed ones, then each robot's, in order (with
+    ``namespaced``, each robot's namespace topics too)."""
     out = {name: spec for name, spec in TOPICS.items() if not spec.per_robot}
     for robot_id in robot_ids:
-        out.update(robot_topics(robot_id))
+        out.update(robot_topics(robot_id, namespaced=namespaced))
     return out
 
 
 _PER_ROBOT = re.compile(r"/fleet/(?P<robot_id>[^/]+)/(?P<leaf>odom|battery)\Z")
+_NS_ROBOT = re.compile(r"/(?P<robot_id>[^/]+)/(?P<leaf>odom|battery_state)\Z")
 
 
 def spec_for(name: str) -> TopicSpec:
@@ -227,6 +285,10 @@ def spec_for(name: str) -> TopicSpec:
     if match and _ROBOT_TOKEN.match(match["robot_id"]):
         template = ODOM_TEMPLATE if match["leaf"] == "odom" else BATTERY_TEMPLATE
         return TOPICS[template]._replace(name=name)
+    match = _NS_ROBOT.match(name)
+    if match and _ROBOT_TOKEN.match(match["robot_id"]) and match["robot_id"] != "fleet":
+        template = NS_ODOM_TEMPLATE if match["leaf"] == "odom" else NS_BATTERY_TEMPLATE
+        return ROBOT_NS_TOPICS[template]._replace(name=name)
     raise KeyError(f"{name!r} is not an mrta_ros topic")
 
 

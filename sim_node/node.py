@@ -20,9 +20,11 @@ The thin rclpy wrapper around ``mrta_ros.nodes.remote_fleet.SimSession``:
 
 Also publishes /fleet/poses, /fleet/<id>/odom, /fleet/<id>/battery (at most
 every ``publish_period_s`` of sim time, each only while it has a subscriber) and
-/clock (with every state).
+/clock (with every state); with ``robot_namespaces`` also the same odometry and
+battery as /<id>/odom and /<id>/battery_state (``topics.ROBOT_NS_TOPICS``, Nav2's
+per-robot layout). Odometry frames follow REP 105: ``<id>/odom`` -> ``<id>/base_link``.
 Parameters: scenario (robots and docks; required), model_config, lockstep,
-rtf, state_period_s, publish_period_s, frame_id.
+rtf, state_period_s, publish_period_s, frame_id (of /fleet/poses), robot_namespaces.
 """
 from __future__ import annotations
 
@@ -36,7 +38,7 @@ from mrta_msgs_py.convert import battery_state, clock, odometry, poses_to_pose_a
 from mrta_ros.core.config import load_model_config
 from mrta_ros.core.scenario import load_scenario
 from mrta_ros.nodes.common import (ErrorReporter, RecordPublisher, create_publisher, declare,
-                                   record_subscription, run_node, steady_timer)
+                                   record_subscription, run_node, steady_timer, use_sim_time)
 from mrta_ros.nodes.remote_fleet import SimSession
 
 from .fleet import CHARGING, SimFleet
@@ -45,6 +47,7 @@ from .fleet import CHARGING, SimFleet
 class FleetSimNode(Node):
     def __init__(self):
         super().__init__("fleet_sim")
+        use_sim_time(self)  # its clock is the /clock it publishes itself, as with any simulator
         path = declare(self, "scenario", "")
         if not path:
             raise ValueError("fleet_sim: parameter 'scenario' (robots and docks) is required")
@@ -55,6 +58,7 @@ class FleetSimNode(Node):
         self.publish_period_s = float(declare(self, "publish_period_s", 0.1))
         self.max_chunk_wall_s = float(declare(self, "max_chunk_wall_s", 0.02))
         self.frame_id = declare(self, "frame_id", "map")
+        self.robot_namespaces = bool(declare(self, "robot_namespaces", False))
         sc = load_scenario(path)
         self.session = SimSession(SimFleet(sc, self.cfg), sc.robot_ids, sc.task_ids, lockstep=self.lockstep)
         self.robot_ids = list(sc.robot_ids)
@@ -65,6 +69,7 @@ class FleetSimNode(Node):
         self.clock_pub = create_publisher(self, msg(spec[topics.CLOCK].msg_type), topics.CLOCK, spec[topics.CLOCK].qos)
         self.poses_pub = create_publisher(self, msg(spec[topics.POSES].msg_type), topics.POSES, spec[topics.POSES].qos)
         self.odom_pubs, self.battery_pubs = [], []
+        self.ns_odom_pubs, self.ns_battery_pubs = [], []
         self._robot_publishers()
         self._last_pose_t = -np.inf
         self.subs = [
@@ -88,6 +93,13 @@ class FleetSimNode(Node):
                                                    topics.odom_topic(rid), spec[topics.ODOM_TEMPLATE].qos))
             self.battery_pubs.append(create_publisher(self, msg(spec[topics.BATTERY_TEMPLATE].msg_type),
                                                       topics.battery_topic(rid), spec[topics.BATTERY_TEMPLATE].qos))
+            if self.robot_namespaces:
+                ns = topics.ROBOT_NS_TOPICS
+                self.ns_odom_pubs.append(create_publisher(self, msg(ns[topics.NS_ODOM_TEMPLATE].msg_type),
+                                                          topics.ns_odom_topic(rid), ns[topics.NS_ODOM_TEMPLATE].qos))
+                self.ns_battery_pubs.append(create_publisher(
+                    self, msg(ns[topics.NS_BATTERY_TEMPLATE].msg_type), topics.ns_battery_topic(rid),
+                    ns[topics.NS_BATTERY_TEMPLATE].qos))
         self.robot_ids = list(self.session.robot_ids)
 
     def _now(self) -> float:
@@ -116,12 +128,21 @@ class FleetSimNode(Node):
             self.poses_pub.publish(poses_to_pose_array(xy, None, stamp, self.frame_id))
         charging = f.phase == CHARGING
         soc = np.clip(f.soc, 0.0, 1.0)
+        ns = self.robot_namespaces
         for j, rid in enumerate(self.robot_ids):
-            if self.odom_pubs[j].get_subscription_count():
-                self.odom_pubs[j].publish(odometry(rid, xy[j, 0], xy[j, 1], vel[j, 0], vel[j, 1], stamp,
-                                                   self.frame_id))
-            if self.battery_pubs[j].get_subscription_count():
-                self.battery_pubs[j].publish(battery_state(soc[j], bool(charging[j]), stamp, rid))
+            odom_pubs = [p for p in ((self.odom_pubs[j], self.ns_odom_pubs[j]) if ns else (self.odom_pubs[j],))
+                         if p.get_subscription_count()]
+            if odom_pubs:
+                odom = odometry(rid, xy[j, 0], xy[j, 1], vel[j, 0], vel[j, 1], stamp,
+                                topics.odom_frame(rid), topics.base_frame(rid))
+                for p in odom_pubs:
+                    p.publish(odom)
+            battery_pubs = [p for p in ((self.battery_pubs[j], self.ns_battery_pubs[j]) if ns
+                                        else (self.battery_pubs[j],)) if p.get_subscription_count()]
+            if battery_pubs:
+                battery = battery_state(soc[j], bool(charging[j]), stamp, rid)
+                for p in battery_pubs:
+                    p.publish(battery)
 
     def _guard(self, fn, rec, text):
         try:
@@ -183,7 +204,7 @@ class FleetSimNode(Node):
 
 
 def main(argv=None) -> int:
-    return run_node(FleetSimNode, argv)
+    return run_node(FleetSimNode, argv, name="fleet_sim")
 
 
 if __name__ == "__main__":

@@ -611,7 +611,9 @@ def test_pose_array_identity_orientation_and_errors():
 
 def test_odometry_frames_and_exact_values():
     msg = convert.odometry("r3", 1.5, -2.0, 0.25, -1.0, 12.5)
-    assert msg.header.frame_id == "map" and msg.child_frame_id == "r3/base_link"
+    # REP 105 (issue 14, point 9): pose in the robot's odom frame, twist in its base_link
+    assert msg.header.frame_id == "r3/odom" and msg.child_frame_id == "r3/base_link"
+    assert (topics.odom_frame("r3"), topics.base_frame("r3")) == ("r3/odom", "r3/base_link")
     assert msg.header.stamp == Time(sec=12, nanosec=500_000_000)
     assert (msg.pose.pose.position.x, msg.pose.pose.position.y) == (1.5, -2.0)
     assert (msg.twist.twist.linear.x, msg.twist.twist.linear.y) == (0.25, -1.0)  # yaw 0: exact

@@ -27,7 +27,7 @@ from rclpy.serialization import serialize_message
 
 from mrta_msgs_py import convert, qos, records, topics
 from mrta_ros.nodes.recorder import (DELIMITER, METADATA_VERSION, BagWriter, message_definition,
-                                     msg_dependencies, package_share_dir, qos_profiles_yaml)
+                                     msg_dependencies, package_share_dir, qos_profiles, qos_profiles_yaml)
 
 DOMAIN_ID = 31
 
@@ -152,13 +152,17 @@ def test_dependencies_are_exactly_the_custom_field_types(fields):
 # QoS string and the bag writer
 
 
-def test_qos_profiles_yaml_is_rosbag2_v8_integers():
-    doc = yaml.safe_load(qos_profiles_yaml([qos.LATCHED, qos.STATE]))
-    assert [(d["history"], d["depth"], d["reliability"], d["durability"]) for d in doc] == [
-        (1, 1, 1, 1), (1, 10, 1, 2)]
-    assert doc[0]["deadline"] == {"sec": 0, "nsec": 0}
-    assert doc[0]["avoid_ros_namespace_conventions"] is False
-    assert qos_profiles_yaml([]) == ""
+def test_qos_profiles_are_rosbag2_v9_names():
+    """metadata.yaml v9 (Jazzy): offered_qos_profiles is a YAML list, policies by name; the
+    MCAP channel metadata holds the same list as one YAML string."""
+    docs = qos_profiles([qos.LATCHED, qos.STATE])
+    assert [(d["history"], d["depth"], d["reliability"], d["durability"]) for d in docs] == [
+        ("keep_last", 1, "reliable", "transient_local"), ("keep_last", 10, "reliable", "volatile")]
+    assert docs[0]["deadline"] == {"sec": 0, "nsec": 0}
+    assert docs[0]["avoid_ros_namespace_conventions"] is False
+    assert yaml.safe_load(qos_profiles_yaml([qos.LATCHED, qos.STATE])) == docs
+    assert qos_profiles_yaml(docs) == qos_profiles_yaml([qos.LATCHED, qos.STATE])
+    assert qos_profiles_yaml([]) == "" and qos_profiles([]) == []
 
 
 def test_bag_writer_roundtrip_without_ros(tmp_path):
@@ -167,7 +171,7 @@ def test_bag_writer_roundtrip_without_ros(tmp_path):
             "/fleet/r0/odom": [convert.odometry("r0", 1.0, 2.0, 0.0, 0.0, 1.0)]}
     with BagWriter(str(bag_dir), compression="lz4", chunk_size_bytes=64) as bag:
         bag.add_topic("/clock", "rosgraph_msgs/msg/Clock")
-        bag.add_topic("/fleet/r0/odom", "nav_msgs/msg/Odometry", offered_qos_profiles="x",
+        bag.add_topic("/fleet/r0/odom", "nav_msgs/msg/Odometry", offered_qos_profiles=[qos.STATE],
                       type_description_hash="RIHS01_ab")
         bag.add_topic("/fleet/r0/battery", "sensor_msgs/msg/BatteryState")
         t_ns = 1_700_000_000_000_000_000
@@ -196,8 +200,9 @@ def test_bag_writer_roundtrip_without_ros(tmp_path):
     assert counts == {"/clock": 3, "/fleet/r0/odom": 1, "/fleet/r0/battery": 0}
     odom = [t["topic_metadata"] for t in info["topics_with_message_count"]][1]
     assert odom == {"name": "/fleet/r0/odom", "type": "nav_msgs/msg/Odometry",
-                    "serialization_format": "cdr", "offered_qos_profiles": "x",
+                    "serialization_format": "cdr", "offered_qos_profiles": qos_profiles([qos.STATE]),
                     "type_description_hash": "RIHS01_ab"}
+    assert METADATA_VERSION == 9
     assert info["files"] == [{"path": "run1_0.mcap",
                               "starting_time": {"nanoseconds_since_epoch": 1_700_000_000_000_001_000},
                               "duration": {"nanoseconds": 3000}, "message_count": 4}]
@@ -211,9 +216,37 @@ def test_bag_writer_roundtrip_without_ros(tmp_path):
     assert {c.message_encoding for c in summary.channels.values()} == {"cdr"}
     assert {c.compression for c in summary.chunk_indexes} == {"lz4"}
     assert yaml.safe_load(meta["rosbag2"]["serialized_metadata"])["rosbag2_bagfile_information"] == info
+    channels = {c.topic: c for c in summary.channels.values()}
+    assert yaml.safe_load(channels["/fleet/r0/odom"].metadata["offered_qos_profiles"]) == qos_profiles([qos.STATE])
+    # A second, independent reader: rosbags (its own metadata.yaml parser, up to version 9).
+    assert_rosbags_reads(bag_dir, sent, {"/fleet/r0/odom": [qos.STATE]})
     # Refuses to overwrite the bag it just wrote.
     with pytest.raises(FileExistsError, match="run1_0.mcap"):
         BagWriter(str(bag_dir))
+
+
+def assert_rosbags_reads(bag_dir, sent, offered=None):
+    """rosbags' rosbag2 Reader opens the bag directory (metadata.yaml v9 + the MCAP file) and
+    yields the same messages, in order, per topic; QoS profiles as offered."""
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    got = {}
+    with Reader(bag_dir) as reader:
+        conns = {c.topic: c for c in reader.connections}
+        for conn, _, raw in reader.messages():
+            got.setdefault(conn.topic, []).append(store.deserialize_cdr(raw, conn.msgtype))
+        for topic, profiles in (offered or {}).items():
+            qs = conns[topic].ext.offered_qos_profiles
+            assert [(q.history.name.lower(), q.depth, q.reliability.name.lower(), q.durability.name.lower())
+                    for q in qs] == [(p.history.short_key, p.depth, p.reliability.short_key,
+                                      p.durability.short_key) for p in profiles]
+    for topic, msgs in sent.items():
+        assert len(got.get(topic, [])) == len(msgs), topic
+        for a, b in zip(msgs, got[topic]):
+            assert_same(a, b, topic)
+    return got
 
 
 def test_bag_writer_rejects_bad_options(tmp_path):
@@ -322,9 +355,9 @@ def test_recorder_process_records_every_topic(tmp_path):
     metas = {t["topic_metadata"]["name"]: t["topic_metadata"] for t in info["topics_with_message_count"]}
     for name in sent:
         assert metas[name]["type"] == expanded[name].msg_type
-        offered = yaml.safe_load(metas[name]["offered_qos_profiles"])
+        offered = metas[name]["offered_qos_profiles"]  # v9: a list, policies by name
         assert [(p["reliability"], p["durability"]) for p in offered] == [
-            (1, 1 if name == topics.SUMMARY else 2)]
+            ("reliable", "transient_local" if name == topics.SUMMARY else "volatile")]
         assert metas[name]["type_description_hash"].startswith("RIHS01_")
     with open(mcap_path, "rb") as fh:
         summary_rec = make_reader(fh).get_summary()

@@ -48,7 +48,10 @@ def declare(node, name: str, default):
 
 
 def use_sim_time(node) -> None:
-    """Switch the node to /clock time unless the parameter was set on the command line."""
+    """Switch the node to /clock time unless the parameter was set on the command line.
+    Every node of the graph calls it (task_buffer, planner, executor, fleet_sim, recorder,
+    the dispatcher's monitor), so ``use_sim_time`` reads true on each; their timers are
+    wall-clock ones (:func:`steady_timer`), so nothing waits on /clock."""
     if not node.has_parameter("use_sim_time"):
         node.declare_parameter("use_sim_time", True)
     elif not node.get_parameter("use_sim_time").value:
@@ -87,6 +90,11 @@ class RecordPublisher:
         self._queue: deque = deque()
         self._matched = self.min_subscribers <= 0
         self._timer = steady_timer(node, retry_s, self._flush) if not self._matched else None
+
+    @property
+    def holding(self) -> bool:
+        """True while records wait for ``min_subscribers`` to match (not yet sent)."""
+        return bool(self._queue)
 
     @property
     def matched(self) -> bool:
@@ -161,6 +169,7 @@ def declare_policy_node(node, source: str) -> None:
     ``node.policy`` (through :func:`load_policy`) and ``node.errors``."""
     from mrta_ros.core.config import load_model_config
 
+    use_sim_time(node)
     node.policy_name = declare(node, "policy", "bfo")
     checkpoint = declare(node, "checkpoint", "")
     fallback = declare(node, "fallback_policy", "bfo")
@@ -186,6 +195,21 @@ def lookahead_observation(node, rec: dict, text: str):
 STOP_POLL_S = 0.25
 
 
+def executor_class(node):
+    """The rclpy executor class the node's ``executor`` parameter names (declared here if the
+    node has not); ``ValueError`` naming the parameter for any other value."""
+    if not node.has_parameter("executor"):
+        node.declare_parameter("executor", "single_threaded")
+    name = node.get_parameter("executor").value
+    if name not in EXECUTORS:
+        raise ValueError(f"parameter 'executor': {name!r} is not one of {', '.join(EXECUTORS)}")
+    if name == "single_threaded":
+        from rclpy.executors import SingleThreadedExecutor as Executor
+    else:
+        from rclpy.experimental import EventsExecutor as Executor
+    return Executor
+
+
 def spin(node, stop: threading.Event | None = None) -> None:
     """Spin ``node`` with the executor its ``executor`` parameter names, until its context shuts
     down or ``stop`` is set.
@@ -200,16 +224,7 @@ def spin(node, stop: threading.Event | None = None) -> None:
     it is not the default. Its ``spin()`` busy-loops on Jazzy 7.1, so this loops over
     ``spin_once`` for both.
     """
-    if not node.has_parameter("executor"):
-        node.declare_parameter("executor", "single_threaded")
-    name = node.get_parameter("executor").value
-    if name not in EXECUTORS:
-        raise ValueError(f"parameter 'executor': {name!r} is not one of {', '.join(EXECUTORS)}")
-    if name == "single_threaded":
-        from rclpy.executors import SingleThreadedExecutor as Executor
-    else:
-        from rclpy.experimental import EventsExecutor as Executor
-    executor = Executor(context=node.context)
+    executor = executor_class(node)(context=node.context)
     executor.add_node(node)
     try:
         while node.context.ok() and not (stop is not None and stop.is_set()):
@@ -219,9 +234,28 @@ def spin(node, stop: threading.Event | None = None) -> None:
         executor.shutdown()
 
 
-def run_node(make_node, argv=None, loop=None) -> int:
+def _startup_errors() -> tuple:
+    """What a node started wrongly raises while it is built: a missing or bad parameter
+    (our ``ValueError``s, rclpy's parameter type errors), a file that cannot be read, a bad
+    model config, scenario or store."""
+    import sqlite3
+
+    from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
+                                  ParameterException)
+
+    return (ValueError, OSError, KeyError, sqlite3.DatabaseError, ParameterException,
+            InvalidParameterTypeException, InvalidParameterValueException)
+
+
+def _program() -> str:
+    return os.path.basename(sys.argv[0]) if sys.argv and sys.argv[0] not in ("", "-c", "-m") else "mrta_ros"
+
+
+def run_node(make_node, argv=None, loop=None, *, name: str | None = None) -> int:
     """The Jazzy main(): init, spin, clean shutdown on SIGINT (Ctrl-C), SIGTERM or external
-    shutdown.
+    shutdown. Returns the exit status: 0, or 2 when the node is started wrongly (a missing or
+    bad parameter, an unreadable file): then one line ``<name>: error: <what is wrong>`` on
+    stderr, no traceback.
 
     rclpy's signal handlers are replaced by ones that only ask the spin loop to stop, so that
     the context is still valid when it has: then the node's ``on_shutdown()``, if it has one,
@@ -230,14 +264,30 @@ def run_node(make_node, argv=None, loop=None) -> int:
 
     ``loop(node, stop)`` replaces :func:`spin` (the recorder runs its own loop and drain).
     """
+    name = name or _program()
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    rclpy.init(args=sys.argv if argv is None else [sys.argv[0]] + list(argv),
-               signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        rclpy.init(args=sys.argv if argv is None else [sys.argv[0]] + list(argv),
+                   signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as exc:  # noqa: BLE001 - rcl's argument parser: malformed --ros-args
+        print(f"{name}: error: bad ROS arguments: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}",
+              file=sys.stderr)
+        return 2
     node = None
+    status = 0
     with stop_on_signals() as stop:
         try:
             die_with_parent()  # started by the dispatcher: stop (SIGINT) when it dies, even if it is killed
-            node = make_node()
+            try:
+                node = make_node()
+                if loop is None:
+                    executor_class(node)  # a bad 'executor' parameter is a start-up error too
+            except _startup_errors() as exc:
+                text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+                text = text[len(name) + 2:] if text.startswith(f"{name}: ") else text
+                print(f"{name}: error: {text}", file=sys.stderr)
+                status = 2
+                return status
             # Everything built so far (modules, policy, the node) lives as long as the process:
             # move it out of the collector's reach, so that a full collection scans only what
             # the run allocates.
@@ -253,4 +303,4 @@ def run_node(make_node, argv=None, loop=None) -> int:
             if node is not None:
                 node.destroy_node()
             rclpy.try_shutdown()
-    return 0
+    return status

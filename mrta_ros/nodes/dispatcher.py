@@ -22,13 +22,14 @@ records every task and state change in ``--store`` (sqlite, default
 ``<log dir>/task_buffer.sqlite``) and resumes from it after a crash.
 
 A child that dies early is logged with its exit code and the tail of its log
-and restarted (the summary's ``restarts`` counts them); one that dies more than
+and restarted (the task buffer's summary counts them in ``restarts``, from the new
+incarnations it sees in the graph; the dispatcher reports that figure); one that dies more than
 ``--max-restarts`` times (default 3) is given up on and the run fails (exit
 status 1). After a child dies, Fast DDS shared-memory files of dead processes
 are cleaned (``fastdds shm clean``, or a /proc scan without the tool). At the
 end, on Ctrl-C (SIGINT) and on SIGTERM or SIGHUP (``kill``, ``systemctl stop``,
 ``docker stop``, a closed terminal) every child gets SIGINT, then SIGTERM, then
-SIGKILL (``stop_timeout_s`` each), and the exit status is 128 + the signal's
+SIGKILL (``stop_timeout_s`` each), the recorder only once the others have exited, and the exit status is 128 + the signal's
 number (130 for Ctrl-C, 143 for SIGTERM). Every child also asks the kernel for
 a SIGINT when the dispatcher dies (``process.die_with_parent``), so not even a
 SIGKILLed dispatcher leaves nodes running. ROS_DOMAIN_ID is taken from the
@@ -107,6 +108,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "cancel:t7@300 (the task_buffer applies them)")
     p.add_argument("--store", default="", metavar="FILE",
                    help="task_buffer's durable store (sqlite; default <log dir>/task_buffer.sqlite)")
+    p.add_argument("--robot-namespaces", action="store_true",
+                   help="also publish (and record) /<robot>/odom and /<robot>/battery_state, Nav2's layout")
     p.add_argument("--max-restarts", type=int, default=None,
                    help="restarts per node before giving up (default: config max_restarts, 3)")
     return p
@@ -279,11 +282,13 @@ def _run(args) -> int:
     common = ["-p", f"model_config:={model_config}"] if model_config else []
     spun = ["-p", f"executor:={args.executor}"] if args.executor else []
     params = {
-        "fleet_sim": ["-p", f"scenario:={scenario}", "-p", f"lockstep:={b(lockstep)}", "-p", f"rtf:={rtf}"],
+        "fleet_sim": ["-p", f"scenario:={scenario}", "-p", f"lockstep:={b(lockstep)}", "-p", f"rtf:={rtf}"]
+                     + (["-p", "robot_namespaces:=true"] if args.robot_namespaces else []),
         "task_buffer": ["-p", f"scenario:={scenario}", "-p", f"lockstep:={b(lockstep)}",
                         "-p", f"expect_requests:={b(args.expect_requests)}",
                         "-p", f"inject:='{args.inject}'",
-                        "-p", f"store:={os.path.abspath(args.store or os.path.join(log_dir, 'task_buffer.sqlite'))}"],
+                        "-p", f"store:={os.path.abspath(args.store or os.path.join(log_dir, 'task_buffer.sqlite'))}"]
+                       + (["-p", "event_subscribers:=1"] if args.record else []),  # the recorder
         "planner": ["-p", f"policy:={policy}"] + (["-p", f"checkpoint:={checkpoint}"] if checkpoint else []),
         "executor": ["-p", f"policy:={policy}"] + (["-p", f"checkpoint:={checkpoint}"] if checkpoint else []),
     }
@@ -307,7 +312,10 @@ def _run(args) -> int:
         A second Ctrl-C or SIGTERM is ignored from here on: it must not leave the children half
         stopped, and ``stop_children`` ends with SIGKILL anyway."""
         _set_handlers(STOP_SIGNALS, signal.SIG_IGN)
-        killed = stop_children(children, float(own.get("stop_timeout_s", 10.0)))
+        timeout_s = float(own.get("stop_timeout_s", 10.0))
+        # The recorder last: it must still be listening while the others publish their last records.
+        killed = stop_children([c for c in children if c.name != "recorder"], timeout_s)
+        killed = stop_children([c for c in children if c.name == "recorder"], timeout_s) or killed
         if killed:
             _clean_shm()
         return killed
@@ -319,14 +327,19 @@ def _run(args) -> int:
             robots = "[" + ",".join(sc.robot_ids) + "]"
             children.append(Child("recorder", [sys.executable, "-m", "mrta_ros.nodes.recorder", "--ros-args",
                                                "-p", f"output_dir:={os.path.abspath(args.record)}",
-                                               "-p", f"robot_ids:={robots}"], env, log_dir))
+                                               "-p", f"robot_ids:={robots}"]
+                                  + (["-p", "robot_namespaces:=true"] if args.robot_namespaces else []),
+                                  env, log_dir))
             node.wait_for(lambda: node.count_subscribers("/mrta/fleet_state") >= 1, children,
                           float(own.get("recorder_wait_s", 15.0)), what="the recorder to subscribe")
         for name, module in NODES.items():
             children.append(Child(name, cmd(name, module), env, log_dir))
         summary = node.follow(children, n_tasks=sc.n_tasks, timeout_s=args.timeout_s,
                               startup_s=float(own.get("startup_timeout_s", 60.0)), max_restarts=max_restarts)
-        summary["restarts"] = sum(c.restarts for c in children)
+        done = sum(c.restarts for c in children)
+        if summary.get("restarts") != done:  # the summary's figure is the one reported
+            emit(f"mrta-dispatcher: restarted nodes {done} times; the task buffer saw "
+                 f"{summary.get('restarts')} restarts", stream=sys.stderr)
     except (KeyboardInterrupt, Terminated) as exc:
         signum = getattr(exc, "signum", signal.SIGINT)
         emit(f"interrupted ({signal.Signals(signum).name}): stopping the graph", stream=sys.stderr)
@@ -368,6 +381,9 @@ def _make_monitor_class():
 
         def __init__(self):
             super().__init__("dispatcher")
+            from mrta_ros.nodes.common import use_sim_time
+
+            use_sim_time(self)
             self.summary = None
             self.metrics = {}
             self.errors = []

@@ -72,7 +72,7 @@ class ExecutorNode(Node):
 
 
 def main(argv=None) -> int:
-    return run_node(ExecutorNode, argv)
+    return run_node(ExecutorNode, argv, name="executor")
 
 
 if __name__ == "__main__":

@@ -37,7 +37,7 @@ class PlannerNode(Node):
 
 
 def main(argv=None) -> int:
-    return run_node(PlannerNode, argv)
+    return run_node(PlannerNode, argv, name="planner")
 
 
 if __name__ == "__main__":

@@ -4,12 +4,12 @@ Output (the layout ``ros2 bag record -s mcap`` writes on Jazzy)::
 
     <output_dir>/
         <name>_0.mcap     name = basename of output_dir
-        metadata.yaml     rosbag2_bagfile_information, version 8
+        metadata.yaml     rosbag2_bagfile_information, version 9
 
 The MCAP file has profile ``ros2``; one schema per message type with encoding
 ``ros2msg`` (the .msg text plus every dependency, see ``message_definition``);
 one channel per topic with message encoding ``cdr`` and rosbag2's channel
-metadata (``offered_qos_profiles``, ``topic_type_hash``); chunked, zstd (or
+metadata (``offered_qos_profiles`` as a YAML string, ``topic_type_hash``); chunked, zstd (or
 lz4, or none) compressed; and at close a ``rosbag2`` metadata record holding
 the same document as metadata.yaml, as rosbag2's MCAP plugin does.
 
@@ -27,6 +27,7 @@ recorded /clock and in message headers.
 Parameters (``config/recorder.yaml``):
     output_dir (string)           bag directory; '' = ./rosbag2_<YYYY_MM_DD-HH_MM_SS>
     robot_ids (string[])          robots whose /fleet/<id>/{odom,battery} are recorded
+    robot_namespaces (bool)       also their /<id>/odom and /<id>/battery_state
     topics (string[])             extra topic names; mrta topics resolve through
                                   mrta_msgs_py.topics, others by type from the graph
     compression (string)          zstd | lz4 | none (MCAP chunk compression)
@@ -34,10 +35,17 @@ Parameters (``config/recorder.yaml``):
     max_duration_s (double)       stop after this long [s of wall time]; 0 = no limit
     max_bytes (int)               stop once the .mcap reaches this size [bytes]; 0 = no limit
     discovery_period_s (double)   how often unresolved extra topics are looked up [s]
+    drain_timeout_s (double)      on a stop after the run's end, how long to wait for the
+                                  task events still in flight [s of wall time]
 
 SIGINT/SIGTERM (or a limit) ends the spin loop; callbacks already waiting in
-the middleware are drained, then the MCAP file is finished and metadata.yaml
-written, and the process exits 0. The writer is closed in ``finally``, so an
+the middleware are drained. If the run has ended (the final /mrta/summary was
+recorded), the recorder first waits, at most ``drain_timeout_s``, until it holds
+as many /mrta/task_events records as that summary says the task buffer published
+(``task_events``): DDS keeps order within a topic, not across topics, so the
+summary can arrive before the last events (the dispatcher also stops the
+recorder only after every other node has exited). Then the MCAP file is
+finished and metadata.yaml written, and the process exits 0. The writer is closed in ``finally``, so an
 exception still leaves a readable bag of what was written.
 """
 from __future__ import annotations
@@ -60,7 +68,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from mrta_msgs_py import topics as _topics
 
-from .common import run_node
+from .common import run_node, steady_timer, use_sim_time
 
 __all__ = [
     "ROS_DISTRO",
@@ -69,6 +77,7 @@ __all__ = [
     "package_share_dir",
     "message_definition",
     "msg_dependencies",
+    "qos_profiles",
     "qos_profiles_yaml",
     "BagWriter",
     "Recorder",
@@ -78,11 +87,12 @@ __all__ = [
 #: Written into metadata.yaml (``ros_distro``) and the MCAP ``rosbag2`` record.
 ROS_DISTRO = "jazzy"
 
-#: rosbag2_bagfile_information version that Jazzy's rosbag2 writes: QoS
-#: enums as integers inside the ``offered_qos_profiles`` string (v4+),
-#: ``files`` (v5+), ``custom_data`` (v6+), ``type_description_hash`` (v7+),
-#: ``ros_distro`` (v8+).
-METADATA_VERSION = 8
+#: rosbag2_bagfile_information version that Jazzy's rosbag2 writes: ``files`` (v5+),
+#: ``custom_data`` (v6+), ``type_description_hash`` (v7+), ``ros_distro`` (v8+), and
+#: ``offered_qos_profiles`` as a YAML list of mappings with the policies spelled as
+#: names (``keep_last``, ``reliable``, ``transient_local``, ``automatic``; v9). Up to
+#: v8 it was one YAML string with the policies as rmw integers.
+METADATA_VERSION = 9
 
 #: First line of the two-line ros2msg delimiter before each dependency.
 DELIMITER = "=" * 80
@@ -203,27 +213,37 @@ def _duration_yaml(duration) -> dict:
     return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
 
 
-def qos_profiles_yaml(profiles: Sequence) -> str:
-    """The ``offered_qos_profiles`` string of metadata.yaml (version <= 8): a YAML
-    list with one mapping per publisher, enums as rmw integers (history
-    1 keep_last / 2 keep_all / 3 unknown; reliability 1 reliable / 2 best_effort;
-    durability 1 transient_local / 2 volatile; liveliness 1 automatic), durations
-    as {sec, nsec}. '' for no profiles."""
+def _policy_name(policy) -> str:
+    """rmw's name of a QoS policy value (``keep_last``, ``best_effort``, ``system_default``)."""
+    return str(policy.short_key) if hasattr(policy, "short_key") else str(policy).lower()
+
+
+def qos_profiles(profiles: Sequence) -> List[dict]:
+    """The ``offered_qos_profiles`` of one topic as rosbag2 v9 writes it into metadata.yaml:
+    a list with one mapping per publisher, policies as rmw names (history keep_last /
+    keep_all; reliability reliable / best_effort; durability transient_local / volatile;
+    liveliness automatic / manual_by_topic; ``system_default`` / ``unknown`` where the
+    offer says so), durations as {sec, nsec} (rmw's infinite = 2^63 - 1 ns)."""
+    return [{
+        "history": _policy_name(p.history),
+        "depth": int(p.depth),
+        "reliability": _policy_name(p.reliability),
+        "durability": _policy_name(p.durability),
+        "deadline": _duration_yaml(p.deadline),
+        "lifespan": _duration_yaml(p.lifespan),
+        "liveliness": _policy_name(p.liveliness),
+        "liveliness_lease_duration": _duration_yaml(p.liveliness_lease_duration),
+        "avoid_ros_namespace_conventions": bool(p.avoid_ros_namespace_conventions),
+    } for p in profiles]
+
+
+def qos_profiles_yaml(profiles) -> str:
+    """The same list as one YAML string: what the MCAP channel metadata
+    ``offered_qos_profiles`` holds (a channel's metadata is a string map). ``profiles`` are
+    QoS profiles or the mappings of :func:`qos_profiles`; '' for none."""
     if not profiles:
         return ""
-    docs = []
-    for p in profiles:
-        docs.append({
-            "history": int(p.history),
-            "depth": int(p.depth),
-            "reliability": int(p.reliability),
-            "durability": int(p.durability),
-            "deadline": _duration_yaml(p.deadline),
-            "lifespan": _duration_yaml(p.lifespan),
-            "liveliness": int(p.liveliness),
-            "liveliness_lease_duration": _duration_yaml(p.liveliness_lease_duration),
-            "avoid_ros_namespace_conventions": bool(p.avoid_ros_namespace_conventions),
-        })
+    docs = [p if isinstance(p, dict) else qos_profiles([p])[0] for p in profiles]
     return yaml.safe_dump(docs, sort_keys=False, default_flow_style=False)
 
 
@@ -235,7 +255,7 @@ def qos_profiles_yaml(profiles: Sequence) -> str:
 class _Topic:
     name: str
     msg_type: str
-    offered_qos_profiles: str = ""
+    offered_qos_profiles: List[dict] = field(default_factory=list)
     type_description_hash: str = ""
     channel_id: Optional[int] = None
     message_count: int = 0
@@ -286,11 +306,13 @@ class BagWriter:
         self._writer.start(profile="ros2", library="mrta_ros recorder (mcap python)")
 
     # -- declaration -------------------------------------------------------------------
-    def add_topic(self, name: str, msg_type: str, *, offered_qos_profiles: str = "",
+    def add_topic(self, name: str, msg_type: str, *, offered_qos_profiles: Sequence = (),
                   type_description_hash: str = "") -> None:
-        """Declare ``name`` with ROS type ``msg_type``. Re-declaring with the same type
-        fills in QoS/hash still empty; a different type is a ``ValueError``."""
+        """Declare ``name`` with ROS type ``msg_type``; ``offered_qos_profiles`` are the
+        publishers' QoS profiles (or :func:`qos_profiles` mappings). Re-declaring with the
+        same type fills in QoS/hash still empty; a different type is a ``ValueError``."""
         _split_type(msg_type)
+        offered_qos_profiles = [p if isinstance(p, dict) else qos_profiles([p])[0] for p in offered_qos_profiles]
         topic = self._topics.get(name)
         if topic is None:
             self._topics[name] = _Topic(name, msg_type, offered_qos_profiles, type_description_hash)
@@ -335,7 +357,7 @@ class BagWriter:
                 self._schemas[topic.msg_type] = schema_id
             topic.channel_id = self._writer.register_channel(
                 topic=topic.name, message_encoding="cdr", schema_id=schema_id,
-                metadata={"offered_qos_profiles": topic.offered_qos_profiles,
+                metadata={"offered_qos_profiles": qos_profiles_yaml(topic.offered_qos_profiles),
                           "topic_type_hash": topic.type_description_hash})
         return topic.channel_id
 
@@ -451,6 +473,7 @@ class Recorder(Node):
 
     def __init__(self, **kwargs):
         super().__init__("recorder", **kwargs)
+        use_sim_time(self)  # message times stay wall time (below); its timers are wall-clock ones
         self.declare_parameter("output_dir", "")
         self.declare_parameter("robot_ids", Parameter.Type.STRING_ARRAY)
         self.declare_parameter("topics", Parameter.Type.STRING_ARRAY)
@@ -459,6 +482,8 @@ class Recorder(Node):
         self.declare_parameter("max_duration_s", 0.0)
         self.declare_parameter("max_bytes", 0)
         self.declare_parameter("discovery_period_s", 0.5)
+        self.declare_parameter("drain_timeout_s", 5.0)
+        self.declare_parameter("robot_namespaces", False)
 
         output_dir = self.get_parameter("output_dir").value or time.strftime(
             "rosbag2_%Y_%m_%d-%H_%M_%S")
@@ -473,11 +498,16 @@ class Recorder(Node):
                              chunk_size_bytes=int(self.get_parameter("chunk_size_bytes").value))
         #: Set when a limit is reached; main() then stops spinning.
         self.done = False
+        self.drain_timeout_s = float(self.get_parameter("drain_timeout_s").value)  # [s]
+        #: task_events records the final summary says were published (None: no final summary yet)
+        self.events_expected: Optional[int] = None
+        self.events_received = 0
         self._started_s = time.monotonic()  # [s]
         self._subscriptions_by_topic: Dict[str, object] = {}
         self._pending: List[str] = []
 
-        for name, spec in _topics.expand(robot_ids).items():
+        namespaced = bool(self.get_parameter("robot_namespaces").value)
+        for name, spec in _topics.expand(robot_ids, namespaced=namespaced).items():
             self._subscribe(name, spec.msg_type, spec.qos)
         for name in extra:
             if name in self._subscriptions_by_topic:
@@ -491,9 +521,9 @@ class Recorder(Node):
 
         period_s = float(self.get_parameter("discovery_period_s").value)
         if self._pending:
-            self._discovery_timer = self.create_timer(period_s, self._discover)
+            self._discovery_timer = steady_timer(self, period_s, self._discover)
         if self._max_duration_s > 0 or self._max_bytes > 0:
-            self._limit_timer = self.create_timer(min(period_s, 0.5), self._check_limits)
+            self._limit_timer = steady_timer(self, min(period_s, 0.5), self._check_limits)
         self.get_logger().info(
             f"recording {len(self._subscriptions_by_topic)} topics into {self.bag.path}"
             + (f"; waiting for types of {self._pending}" if self._pending else ""))
@@ -544,7 +574,7 @@ class Recorder(Node):
         hashes = [str(e.topic_type_hash) for e in endpoints
                   if getattr(e, "topic_type_hash", None) is not None]
         self.bag.add_topic(name, self.bag.msg_type(name),
-                           offered_qos_profiles=qos_profiles_yaml([e.qos_profile for e in endpoints]),
+                           offered_qos_profiles=[e.qos_profile for e in endpoints],
                            type_description_hash=hashes[0] if hashes else "")
 
     def _on_message(self, name: str, data: bytes, info: dict) -> None:
@@ -553,6 +583,29 @@ class Recorder(Node):
             self._capture_offers(name)
         publish_ns = info.get("source_timestamp") if isinstance(info, dict) else None
         self.bag.write(name, data, log_time_ns, publish_ns if publish_ns else None)
+        if name == _topics.TASK_EVENTS:
+            self.events_received += 1
+        elif name == _topics.SUMMARY:
+            self._on_summary(data)
+
+    def _on_summary(self, data: bytes) -> None:
+        """Note how many task events the final summary says were published."""
+        import json
+
+        from rclpy.serialization import deserialize_message
+        from std_msgs.msg import String
+
+        try:
+            rec = json.loads(deserialize_message(bytes(data), String).data)
+        except (ValueError, TypeError):
+            return
+        if isinstance(rec, dict) and rec.get("final") and isinstance(rec.get("task_events"), int):
+            self.events_expected = int(rec["task_events"])
+
+    @property
+    def complete(self) -> bool:
+        """True once the final summary and every task event it counts are recorded."""
+        return self.events_expected is not None and self.events_received >= self.events_expected
 
     # -- limits and shutdown -----------------------------------------------------------
     def _check_limits(self) -> None:
@@ -590,14 +643,26 @@ def _drain(executor, *, max_callbacks: int = 100000) -> None:
 
 
 def _record(node: "Recorder", stop) -> None:
-    """Spin until ``stop`` (SIGINT / SIGTERM) or the run's end, then drain what is queued while
-    the context is still valid; ``run_node`` then destroys the node, which closes the bag."""
+    """Spin until ``stop`` (SIGINT / SIGTERM) or a limit, then drain what is queued while the
+    context is still valid and, after the run's end, wait (at most ``drain_timeout_s``) for
+    the task events the final summary counts; ``run_node`` then destroys the node, which
+    closes the bag."""
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     while not stop.is_set() and not node.done and rclpy.ok():
         executor.spin_once(timeout_sec=0.1)
-    if rclpy.ok():
-        _drain(executor)
+    if not rclpy.ok():
+        return
+    _drain(executor)
+    if node.events_expected is None or node.complete:
+        return
+    deadline = time.monotonic() + node.drain_timeout_s
+    while not node.complete and time.monotonic() < deadline and rclpy.ok():
+        executor.spin_once(timeout_sec=0.05)
+    if not node.complete:
+        node.get_logger().warning(
+            f"recorded {node.events_received} task events, the final summary counts "
+            f"{node.events_expected}; gave up waiting after drain_timeout_s={node.drain_timeout_s}")
 
 
 def main(argv: Optional[List[str]] = None) -> int:
@@ -605,7 +670,7 @@ def main(argv: Optional[List[str]] = None) -> int:
 
     ``common.run_node`` (the Jazzy main() shape, with rclpy's signal handlers replaced by ones
     that only set a flag) with the recorder's own loop, :func:`_record`."""
-    return run_node(Recorder, argv, loop=_record)
+    return run_node(Recorder, argv, loop=_record, name="recorder")
 
 
 if __name__ == "__main__":

@@ -1032,7 +1032,8 @@ class BufferSession:
         return [("summary", s)]
 
     def metrics(self) -> dict:
-        """Running figures for /mrta/metrics (realised so far)."""
+        """Running figures for /mrta/metrics (realised so far); the keys are
+        ``mrta_msgs_py.convert.METRICS_KEYS``, documented in docs/topics.md."""
         env, f = self.env, self.fleet
         started = np.isfinite(f.exec_start)
         trto = float(np.sum(distance(f.start_pos[started], env.scenario.task_origin[started]))) if started.any() else 0.0
@@ -1040,8 +1041,8 @@ class BufferSession:
         delivered = int(np.sum(np.isfinite(f.delivery_time)))
         horizon = max(env.now, 1e-9)
         return {"now_s": float(env.now), "cost": trto + env.cfg.alpha * ttgt, "sum_trto_m": trto,
-                "sum_ttgt_s": ttgt, "buffer": len(env.buffer),
-                "lookahead": min(len(env.buffer), env.cfg.la_length), "tasks": int(env.scenario.n_tasks),
+                "sum_ttgt_s": ttgt, "buffer_len": len(env.buffer),
+                "lookahead_len": min(len(env.buffer), env.cfg.la_length), "tasks": int(env.scenario.n_tasks),
                 "assigned": int(np.sum(env.robot_of >= 0)), "delivered": delivered,
                 "utilisation": float(np.sum(f.task_time_s) / (len(f.robot_ids) * horizon)) if len(f.robot_ids) else 0.0,
                 "epoch": int(self.epoch), "finished": bool(self.finished)}

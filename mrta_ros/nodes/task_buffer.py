@@ -26,13 +26,30 @@ for its whole task history (step_done ``resync``) and rebuilds its state from
 the store and that answer (``BufferSession.resume``). A restarted simulator
 (new ``boot``) is restored from the latest fleet snapshot.
 
+An unanswered request is repeated after ``retry_s``, counted from the moment it
+was actually sent: a record that waits for its subscribers to match (a node still
+starting) is not repeated, so a slow start-up never puts two copies of one request
+(or look-ahead) on the wire.
+
+Every summary it publishes carries ``task_events``: how many task-event records
+this run published before it (kept in the store across a restart), so that a
+recorder can tell when it holds them all. Two figures have one source each:
+``rejected_inputs`` is the number of records on /mrta/errors (every node's: the
+node counts them on its own subscription), and ``restarts`` the number of node
+restarts it has seen (a new incarnation, by endpoint GID, of the planner, executor,
+fleet_sim or recorder in the ROS graph, plus its own restarts from the store); the
+dispatcher reports these figures from the summary, not from a count of its own.
+
 Parameters: scenario (path; '' = requests only, robots taken from the first
 fleet state), model_config ('' = shipped), lockstep, expect_requests,
-idle_advance_s, retry_s, metrics_period_s, inject (fault plan), store.
+idle_advance_s, retry_s, metrics_period_s, inject (fault plan), store,
+event_subscribers (task events and summaries wait for this many subscribers,
+e.g. 1 for the recorder).
 """
 from __future__ import annotations
 
 from rclpy.node import Node
+from std_msgs.msg import String
 
 from mrta_msgs_py import topics
 from mrta_msgs_py.convert import metrics_array
@@ -42,12 +59,16 @@ from mrta_ros.core.config import load_model_config
 from mrta_ros.core.env import DispatchEnv, parse_faults
 from mrta_ros.core.scenario import load_scenario
 
-from .store import TaskStore, persist_outputs
+from .store import StoreError, TaskStore, persist_outputs
 from .common import (ErrorReporter, RecordPublisher, create_publisher, declare, record_subscription,
                      run_node, steady_timer, use_sim_time)
 from .remote_fleet import BufferSession, HoldBack, RemoteFleet, scenario_from_fleet_state
 
 _EXPECTS_REPLY = ("lookahead", "assignment", "fleet_command", "step_done")
+#: How the task buffer sees each other node's incarnation: node -> (endpoint kind, topic).
+PEERS = {"planner": ("publisher", topics.PLANNER_SELECTION), "executor": ("publisher", topics.SELECTION),
+         "fleet_sim": ("publisher", topics.FLEET_STATE), "recorder": ("subscription", topics.FLEET_STATE)}
+PEER_POLL_S = 0.5  # [s wall] how often the graph is looked at for new incarnations
 HOLD_MAX_S = 0.05  # task events are held while an epoch is open, but never longer (remote_fleet.HoldBack)
 
 
@@ -68,13 +89,14 @@ class TaskBufferNode(Node):
         except ValueError as exc:
             raise ValueError(f"task_buffer: parameter 'inject': {exc}") from None
         self.errors = ErrorReporter(self, "task_buffer")
+        event_subscribers = int(declare(self, "event_subscribers", 0))
         self.pubs = {
             "lookahead": RecordPublisher(self, topics.LOOKAHEAD, min_subscribers=2),  # planner, executor
             "assignment": RecordPublisher(self, topics.ASSIGNMENTS, min_subscribers=1),  # fleet_sim
             "fleet_command": RecordPublisher(self, topics.FLEET_COMMANDS, min_subscribers=1),
             "step_done": RecordPublisher(self, topics.STEP_DONE, min_subscribers=1),
-            "task_event": RecordPublisher(self, topics.TASK_EVENTS),
-            "summary": RecordPublisher(self, topics.SUMMARY),
+            "task_event": RecordPublisher(self, topics.TASK_EVENTS, min_subscribers=event_subscribers),
+            "summary": RecordPublisher(self, topics.SUMMARY, min_subscribers=event_subscribers),
             "error": self.errors.pub,
         }
         self.metrics_pub = create_publisher(self, topics.msg_class(topics.TOPICS[topics.METRICS].msg_type),
@@ -87,9 +109,22 @@ class TaskBufferNode(Node):
         self._pending_tasks = []
         self._pending_inputs = []  # commands / cancels before the world is known
         store_path = declare(self, "store", "")
-        self.store = TaskStore(store_path) if store_path else None
+        try:
+            self.store = TaskStore(store_path) if store_path else None
+        except StoreError as exc:
+            raise ValueError(f"parameter 'store': {exc}") from None
         self.resuming = self.store is not None and not self.store.is_empty
         self._written: dict = {}
+        meta = self.store.all_meta() if self.resuming else {}
+        #: task-event records published in this run (all incarnations: kept in the store)
+        self.events_published = int(meta.get("events_published", 0))
+        #: records seen on /mrta/errors (the summary's rejected_inputs)
+        self.error_records = int(meta.get("error_records", 0))
+        #: endpoint GIDs seen per peer node (a new one = a restart), and our own restarts
+        self.incarnations = {k: list(v) for k, v in meta.get("incarnations", {}).items()}
+        self.own_restarts = int(meta.get("own_restarts", -1)) + 1 if self.resuming else 0
+        if self.store is not None:
+            self.store.set_meta("own_restarts", self.own_restarts)
         if self.resuming:
             self.get_logger().warning(f"task_buffer: resuming from the store {store_path} "
                                       f"({len(self.store.tasks())} tasks recorded)")
@@ -105,6 +140,9 @@ class TaskBufferNode(Node):
                                            stamp=self._now)
         self.cancel_sub = record_subscription(self, topics.CANCEL, self.on_cancel, self.errors,
                                               stamp=self._now)
+        self.errors_sub = self.create_subscription(String, topics.ERRORS, self.on_error_record,
+                                                   topics.TOPICS[topics.ERRORS].qos)
+        self.peer_timer = steady_timer(self, PEER_POLL_S, self.observe_peers)
         self.kick_timer = steady_timer(self, 0.05, self.on_kick)
         self.metrics_timer = steady_timer(self, metrics_period_s, self.publish_metrics)
         self._last_metrics = None
@@ -156,6 +194,11 @@ class TaskBufferNode(Node):
                 persist_outputs(self.store, self.session, outputs, self._written)  # durable before announced
             except KeyError as exc:
                 self.get_logger().error(f"store: {exc}")
+            n_events = sum(1 for kind, _ in outputs if kind == "task_event")
+            if n_events:  # announced: published now or, held back, soon
+                announced = self._written.get("events_published", self.events_published) + n_events
+                self._written["events_published"] = announced
+                self.store.set_meta("events_published", announced)
         replies = []
         # What another node waits on (lookahead, assignment, ...) goes out first; the rest
         # (task events, errors, summary) after it. Each topic keeps its own order.
@@ -178,6 +221,12 @@ class TaskBufferNode(Node):
         return self.session is not None and self.session.open_epoch is not None
 
     def _publish(self, kind: str, rec: dict) -> None:
+        if kind == "task_event":
+            self.events_published += 1
+        elif kind == "summary":
+            self.observe_peers()
+            rec = dict(rec, task_events=self.events_published, rejected_inputs=self.error_records,
+                       restarts=self.restarts)
         self.pubs[kind].publish(rec)
         if kind == "error":
             self.get_logger().warning(f"[task_buffer] {rec['reason']}")
@@ -233,6 +282,9 @@ class TaskBufferNode(Node):
             self._release_held()
         s = self.session
         if s is None:  # requests only / resuming: the world comes with a fleet state, so ask for one
+            if self.pubs["step_done"].holding:
+                self._last_reply_wall = self._wall()
+                return
             if self._wall() - self._last_reply_wall > (self.retry_s if self._last_reply_wall > 0 else 0.2):
                 self._last_reply_wall = self._wall()
                 req = {"stamp": 0.0, "node": "task_buffer", "epoch": 0}
@@ -241,6 +293,9 @@ class TaskBufferNode(Node):
                 self.pubs["step_done"].publish(req)
             return
         if s.busy:
+            if any(self.pubs[kind].holding for kind, _ in self._last_reply):
+                self._last_reply_wall = self._wall()  # not sent yet: the wait starts when it is
+                return
             if self._last_reply and self._wall() - self._last_reply_wall > self.retry_s:
                 self.get_logger().info(f"no answer in {self.retry_s} s: repeating {[k for k, _ in self._last_reply]}")
                 self._emit(list(self._last_reply))
@@ -257,6 +312,37 @@ class TaskBufferNode(Node):
         for kind, rec in self.hold.release():
             self._publish(kind, rec)
 
+    def on_error_record(self, msg) -> None:
+        """Every record on /mrta/errors, ours included, is one rejected input."""
+        self.error_records += 1
+        if self.store is not None:
+            self.store.set_meta("error_records", self.error_records)
+
+    @property
+    def restarts(self) -> int:
+        """Node restarts seen in this run: ours, and every peer's new incarnation."""
+        return self.own_restarts + sum(max(0, len(g) - 1) for g in self.incarnations.values())
+
+    def observe_peers(self) -> None:
+        """Note the endpoint GID of each peer node (``PEERS``); a GID not seen before, from a
+        node already seen, is a restart of that node."""
+        changed = False
+        for name, (kind, topic) in PEERS.items():
+            infos = (self.get_publishers_info_by_topic(topic) if kind == "publisher"
+                     else self.get_subscriptions_info_by_topic(topic))
+            for info in infos:
+                if info.node_name != name:
+                    continue
+                gid = bytes(info.endpoint_gid).hex()
+                seen = self.incarnations.setdefault(name, [])
+                if gid not in seen:
+                    seen.append(gid)
+                    changed = True
+                    if len(seen) > 1:
+                        self.get_logger().warning(f"[{name}] restarted (incarnation {len(seen)})")
+        if changed and self.store is not None:
+            self.store.set_meta("incarnations", self.incarnations)
+
     def publish_metrics(self) -> None:
         if self.session is None:
             return
@@ -271,7 +357,7 @@ class TaskBufferNode(Node):
 
 
 def main(argv=None) -> int:
-    return run_node(TaskBufferNode, argv)
+    return run_node(TaskBufferNode, argv, name="task_buffer")
 
 
 if __name__ == "__main__":
