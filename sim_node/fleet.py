@@ -278,6 +278,56 @@ class SimFleet:
             self.dyn.set_goal(j, pos)
         return affected
 
+    def rebuild(self, plans: dict, now: float) -> None:
+        """Give robots back the work they had in a published state (a restarted simulator):
+        ``plans[j] = {"state", "task": (i, origin, dest) | None, "queued": [(i, origin, dest)],
+        "dock": k | None}``. A task under way continues from its phase (``to_origin``:
+        drives to the origin; ``to_destination``: already picked up, drives to the
+        destination), without a second ``started`` event (``exec_start`` / ``start_pos`` /
+        ``pickup_time`` of its index are the caller's to set); queued tasks follow; a
+        charging stop at the head keeps its dock: the charging robot holds the dock, the
+        others queue for it (to_dock before waiting_dock, nearest first). Every robot's
+        jobs must be empty (``_drop_jobs`` first)."""
+        queue_of = {}
+        for j, plan in plans.items():
+            q = self.jobs[j]
+            state, dock = plan.get("state"), plan.get("dock")
+            if dock is not None and state in ("to_dock", "waiting_dock", "charging") and 0 <= dock < len(self.dock_xy):
+                travel = float(travel_time(float(distance(self.positions[j], self.dock_xy[dock])),
+                                           self.v_max[j], self.a_max[j]))
+                end = now + (0.0 if state == "charging" else travel) + (1.0 - self.soc[j]) / float(self.rate[j])
+                q.append(Job("charge", dock=int(dock), est_end=end))
+                self.dock_free[dock] = max(self.dock_free[dock], end)
+                rank = (0 if state == "charging" else 1 if state == "to_dock" else 2,
+                        float(distance(self.positions[j], self.dock_xy[dock])))
+                queue_of.setdefault(int(dock), []).append((rank, j, state))
+            task = plan.get("task")
+            if task is not None:
+                i, origin, dest = task
+                q.append(Job("task", int(i), np.asarray(origin, float), np.asarray(dest, float)))
+                if state == "to_destination":
+                    self.phase[j] = TO_DEST
+                    self.dyn.set_goal(j, q[0].dest)
+                else:
+                    self.phase[j] = TO_ORIGIN
+                    self.dyn.set_goal(j, q[0].origin)
+            for i, origin, dest in plan.get("queued", ()):
+                q.append(Job("task", int(i), np.asarray(origin, float), np.asarray(dest, float)))
+            if q and task is None and q[0].kind == "task":
+                self._start_head(j, now)  # queued work only: it starts now (a started event)
+        for k, entries in queue_of.items():
+            entries.sort()
+            self.dock_queue[k] = [j for _, j, _ in entries]
+            for _, j, state in entries:
+                if state == "charging" and self.dock_occupant[k] == -1:
+                    self.dock_occupant[k] = j
+                    self.phase[j] = CHARGING
+                    self._charge_start[j] = now
+                    self.dyn.set_goal(j, self.dock_xy[k])
+                else:
+                    self._route_to_dock(j)
+        self.refresh()
+
     # --- estimates (decision-time, kinematic from the live state) ------------------------
     def refresh(self) -> None:
         """Recompute free_time / free_pos / free_soc / n_pending from the live state."""

@@ -15,8 +15,10 @@ The thin rclpy wrapper around ``mrta_ros.nodes.remote_fleet.SimSession``:
   order's echo carries the fleet's ``answer`` (the tasks it gives back).
   Commands without seq are requests for the task buffer and are ignored here;
 - every state carries ``boot`` (this process's incarnation), so a task buffer
-  notices a restarted simulator and restores it from its latest snapshot
-  (``restore``); a ``resync`` step request is answered with the whole task history.
+  notices a restarted simulator and restores it (``restore``; in real time with the
+  work under way, which it continues); a real-time simulator publishes a state as
+  soon as the task buffer subscribes, unasked; a ``resync`` step request is answered
+  with the whole task history.
 
 Also publishes /fleet/poses, /fleet/<id>/odom, /fleet/<id>/battery (at most
 every ``publish_period_s`` of sim time, each only while it has a subscriber) and
@@ -63,7 +65,7 @@ class FleetSimNode(Node):
         self.session = SimSession(SimFleet(sc, self.cfg), sc.robot_ids, sc.task_ids, lockstep=self.lockstep)
         self.robot_ids = list(sc.robot_ids)
         self.errors = ErrorReporter(self, "fleet_sim")
-        self.state_pub = RecordPublisher(self, topics.FLEET_STATE, min_subscribers=1)  # task_buffer
+        self.state_pub = RecordPublisher(self, topics.FLEET_STATE, wait_for=("task_buffer",))
         msg = topics.msg_class
         spec = topics.TOPICS
         self.clock_pub = create_publisher(self, msg(spec[topics.CLOCK].msg_type), topics.CLOCK, spec[topics.CLOCK].qos)
@@ -82,6 +84,10 @@ class FleetSimNode(Node):
         self.started = self.lockstep  # real time: the clock starts with the buffer's first request
         if not self.lockstep:
             self.timer = steady_timer(self, min(self.state_period_s, 0.01), self.on_tick)
+            # Real time: say who we are at once (a new boot), without waiting to be asked: a
+            # restarted simulator is then restored by the task buffer, which may be waiting for
+            # states and asking nothing (held until the task buffer subscribes; no /clock).
+            self.state_pub.publish(self.session.state())
         mode = "lockstep" if self.lockstep else f"real time, rtf {self.rtf or 'max'}"
         self.get_logger().info(f"fleet_sim: {len(self.robot_ids)} robots, {mode}")
 

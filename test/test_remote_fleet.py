@@ -209,3 +209,97 @@ def test_hold_back_holds_events_while_deciding_and_keeps_their_order():
     assert h.route([ev[3], ("summary", {})], deciding=False, now=11.0) == [ev[3], ("summary", {})]
     assert h.route([("summary", {"final": True})], deciding=True, now=12.0) == []
     assert h.release() == [("summary", {"final": True})] and not h.due(99.0)
+
+
+def _real_time_loop(sc, cfg, *, kill_at_delivered=None, chunk_s=0.5, max_iter=200_000):
+    """BufferSession <-> SimSession in real-time mode, one process, through the wire codec:
+    the simulator advances ``chunk_s`` per tick; optionally it is replaced by a fresh one
+    (a SIGKILLed fleet_sim: what it had not published is lost) once ``kill_at_delivered``
+    tasks are delivered. Returns (summary, task events, restarts seen, restore orders)."""
+    import copy
+
+    policy = make_policy("bfo")
+
+    def new_sim():
+        s = copy.deepcopy(sc)
+        return SimSession(SimFleet(s, cfg), s.robot_ids, s.task_ids, lockstep=False)
+
+    sim = new_sim()
+    buf = BufferSession(DispatchEnv(copy.deepcopy(sc), cfg, fleet=RemoteFleet), lockstep=False)
+    events, restores, q = [], [], list(buf.sync_request())
+    killed = None
+    for _ in range(max_iter):
+        while q:
+            kind, rec = q.pop(0)
+            rec = rec if kind == "log" else wire(kind, rec)
+            if kind == "step_done":
+                q += buf.on_fleet_state(wire("fleet_state", sim.on_step(rec)))
+            elif kind == "assignment":
+                q += buf.on_fleet_state(wire("fleet_state", sim.on_assignment(rec)))
+            elif kind == "fleet_command":
+                if rec["command"] == "restore":
+                    restores.append(rec)
+                state = sim.on_command(rec)
+                if state is not None:
+                    q += buf.on_fleet_state(wire("fleet_state", state))
+            elif kind == "lookahead":
+                obs = observation_from_lookahead(rec, cfg)
+                slot = policy.choose_task(obs)
+                q += buf.on_selection(wire("selection", {
+                    "epoch": rec["epoch"], "slot": slot, "task_id": rec["tasks"][int(obs.la_tasks[slot])]["id"],
+                    "robot_id": rec["robots"][policy.choose_robot(obs, slot)]["id"], "policy": "bfo"}))
+            elif kind == "task_event":
+                events.append(rec)
+            elif kind == "summary" and rec.get("final"):
+                return rec, events, buf.restarts_seen, restores
+        delivered = sum(1 for e in events if e["event"] == "delivered")
+        if kill_at_delivered is not None and killed is None and delivered >= kill_at_delivered:
+            killed = delivered
+            sim = new_sim()  # the new process announces itself with its first state
+            q += buf.on_fleet_state(wire("fleet_state", sim.state()))
+            continue
+        for state in sim.run_for(chunk_s) + [sim.state()]:
+            q += buf.on_fleet_state(wire("fleet_state", state))
+        q += buf.idle_kick()
+    raise AssertionError("the real-time loop did not finish")
+
+
+@pytest.mark.parametrize("kill_at", [1, 4, 8, 20])
+def test_real_time_simulator_restart_rebuilds_the_work_under_way(kill_at):
+    """Issue 14, point 1, the protocol part: a fresh simulator in real time is rebuilt from
+    the last state the dead one published (poses, SOC, tasks under way and queued, docks)
+    and continues; every task is delivered exactly once, none is started twice, and the run
+    ends by itself with the figures of the run without the crash (robots start low on
+    battery, so stops at the docks are under way too)."""
+    import collections
+
+    sc = generate_scenario(dist="gaussian", n_tasks=60, n_robots=4, seed=5)
+    sc.robot_soc = np.array([0.32, 0.31, 0.33, 0.34])
+    cfg = ModelConfig()
+    clean, _, _, _ = _real_time_loop(sc, cfg)
+    summary, events, restarts, restores = _real_time_loop(sc, cfg, kill_at_delivered=kill_at)
+    assert restarts == 1 and len(restores) == 1
+    snap = restores[0]["snapshot"]
+    assert any("task_id" in r or r["queued"] for r in snap["robots"])  # work was under way
+    delivered = collections.Counter(e["task_id"] for e in events if e["event"] == "delivered")
+    assert delivered == collections.Counter(sc.task_ids)  # each exactly once
+    started = collections.Counter(e["task_id"] for e in events if e["event"] == "started")
+    assert max(started.values()) == 1  # nothing started again: the rebuilt robots went on
+    assert summary["final"] and summary["delivered"] == 60
+    assert summary["charges"] == clean["charges"] >= 4
+    assert summary["distance"] == pytest.approx(clean["distance"], rel=1e-3)
+
+
+def test_real_time_restart_during_charging_keeps_the_dock():
+    """A restart while a robot charges: the rebuilt simulator has it charging at the same
+    dock (dock_occupant), the others queued, and the run ends with every task delivered."""
+    sc = generate_scenario(dist="gaussian", n_tasks=60, n_robots=4, seed=5)
+    sc.robot_soc = np.array([0.32, 0.31, 0.33, 0.34])
+    for kill_at in range(1, 30):
+        summary, events, _, restores = _real_time_loop(sc, ModelConfig(), kill_at_delivered=kill_at)
+        docked = [r for r in restores[0]["snapshot"]["robots"] if r.get("state") == "charging"]
+        if docked:
+            assert all("dock" in r for r in docked)
+            assert summary["delivered"] == 60
+            return
+    pytest.fail("no restart found a robot charging")

@@ -1,7 +1,7 @@
 """What every mrta_ros node shares: record publishers/subscribers, timers, policy loading, main().
 
 - :class:`RecordPublisher`: a std_msgs/String publisher of one JSON record kind,
-  held back until ``min_subscribers`` are matched (messages published before
+  held back until the nodes it names have subscribed (messages published before
   discovery completes are dropped by DDS), then flushed in order.
 - :func:`record_subscription`: decode + validate on receipt; a bad record is
   answered with an ``error`` record on /mrta/errors and the callback never sees it.
@@ -78,28 +78,35 @@ def steady_timer(node, period_s: float, callback):
 
 
 class RecordPublisher:
-    """Publishes ``kind`` records on ``topic`` once ``min_subscribers`` have matched."""
+    """Publishes ``kind`` records on ``topic`` once the nodes named in ``wait_for`` subscribe.
 
-    def __init__(self, node, topic: str, *, min_subscribers: int = 0, retry_s: float = 0.005):
+    Held back, in order, until then (DDS drops what is published before a subscription
+    matches). Waiting by node name, not by a count of subscriptions: the recorder, the
+    dispatcher or a node's own subscription must not stand in for the node that acts on
+    the record (a look-ahead that went out before the planner had subscribed was lost to
+    it, and its repeats then made the executor answer one epoch twice)."""
+
+    def __init__(self, node, topic: str, *, wait_for=(), retry_s: float = 0.005):
         spec = topics.TOPICS[topic]
         self.kind = spec.kind
         self.topic = topic
         self.node = node
         self.pub = create_publisher(node, String, topic, spec.qos)
-        self.min_subscribers = int(min_subscribers)
+        self.wait_for = frozenset(wait_for)
         self._queue: deque = deque()
-        self._matched = self.min_subscribers <= 0
+        self._matched = not self.wait_for
         self._timer = steady_timer(node, retry_s, self._flush) if not self._matched else None
 
     @property
     def holding(self) -> bool:
-        """True while records wait for ``min_subscribers`` to match (not yet sent)."""
+        """True while records wait for the ``wait_for`` nodes to subscribe (not yet sent)."""
         return bool(self._queue)
 
     @property
     def matched(self) -> bool:
-        if not self._matched and self.pub.get_subscription_count() >= self.min_subscribers:
-            self._matched = True
+        if not self._matched and self.pub.get_subscription_count() >= len(self.wait_for):
+            names = {info.node_name for info in self.node.get_subscriptions_info_by_topic(self.topic)}
+            self._matched = self.wait_for <= names
         return self._matched
 
     def publish(self, record: dict) -> None:
@@ -121,12 +128,13 @@ class RecordPublisher:
 
 
 class ErrorReporter:
-    """Publishes ``error`` records on /mrta/errors and logs them."""
+    """Publishes ``error`` records on /mrta/errors and logs them (``wait_for``: as
+    :class:`RecordPublisher`)."""
 
-    def __init__(self, node, source: str):
+    def __init__(self, node, source: str, *, wait_for=()):
         self.node = node
         self.source = source
-        self.pub = RecordPublisher(node, topics.ERRORS)
+        self.pub = RecordPublisher(node, topics.ERRORS, wait_for=wait_for)
 
     def __call__(self, reason: str, input_text: str = "", stamp_s: float = 0.0) -> None:
         self.node.get_logger().warning(f"[{self.source}] {reason}")

@@ -288,7 +288,7 @@ def _run(args) -> int:
                         "-p", f"expect_requests:={b(args.expect_requests)}",
                         "-p", f"inject:='{args.inject}'",
                         "-p", f"store:={os.path.abspath(args.store or os.path.join(log_dir, 'task_buffer.sqlite'))}"]
-                       + (["-p", "event_subscribers:=1"] if args.record else []),  # the recorder
+                       + (["-p", "wait_for_recorder:=true"] if args.record else []),
         "planner": ["-p", f"policy:={policy}"] + (["-p", f"checkpoint:={checkpoint}"] if checkpoint else []),
         "executor": ["-p", f"policy:={policy}"] + (["-p", f"checkpoint:={checkpoint}"] if checkpoint else []),
     }

@@ -23,7 +23,7 @@ class PlannerNode(Node):
     def __init__(self):
         super().__init__("planner")
         declare_policy_node(self, "planner")
-        self.selection_pub = RecordPublisher(self, topics.PLANNER_SELECTION, min_subscribers=1)  # executor
+        self.selection_pub = RecordPublisher(self, topics.PLANNER_SELECTION, wait_for=("executor",))
         self.sub = record_subscription(self, topics.LOOKAHEAD, self.on_lookahead, self.errors)
 
     def on_lookahead(self, rec: dict, text: str) -> None:

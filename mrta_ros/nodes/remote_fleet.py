@@ -103,6 +103,8 @@ def fleet_state_record(fleet, *, robot_ids, task_ids, stamp: float, seq: int, ap
             rec["removed"], rec["state"] = True, "removed"
         if head is not None and head.kind == "task":
             rec["task_id"] = task_ids[head.task]
+        elif head is not None and head.kind == "charge":
+            rec["dock"] = int(head.dock)
         robots.append(rec)
     out_events = []
     for _, event, j, task in events:
@@ -521,6 +523,7 @@ class BufferSession:
         self.boot = None  # the simulator incarnation the proxy follows
         self.snapshot = None  # latest fleet snapshot (restore order for a restarted simulator)
         self.restarts_seen = 0  # simulator restarts handled
+        self.last_rec = None  # the newest fleet_state taken (real time: a restart rebuilds from it)
 
     # --- helpers ---------------------------------------------------------------------
     def _event(self, task_id, event, stamp, **extra) -> tuple:
@@ -747,6 +750,8 @@ class BufferSession:
         if seq <= self.last_state_seq:
             return []
         events = self._take_events(rec) if seq > self._events_seq else []
+        if seq > self._events_seq:
+            self.last_rec = rec  # the newest state taken: what a restarted simulator is rebuilt from
         self._events_seq = max(self._events_seq, seq)
         fresh = rec.get("applied", -1) >= self.order_seq and self.open_epoch is None
         if not fresh or (self.lockstep and not self.waiting_state) or self.finished:
@@ -778,11 +783,21 @@ class BufferSession:
         return events + self.turn()
 
     def _fleet_restarted(self, rec: dict) -> list:
-        """The simulator restarted (new ``boot``): what it held is gone. Every committed task
-        not delivered goes back to the front of the buffer (after pick-up: a recovery task
-        from where the robot was last seen), and the new simulator is ordered to resume
-        from the latest snapshot (``restore``)."""
+        """The simulator restarted (new ``boot``): what it held is gone.
+
+        Real time: the new simulator is ordered to rebuild the fleet from the newest state
+        the dead one published (``restore`` with each robot's pose, velocity, SOC, state, task
+        under way, queued tasks and dock, the tasks' details from the buffer and the
+        fleet's totals) and continues: that work stays where it was. Only a task committed
+        after that state (the fleet may never have got it) goes back to the buffer.
+
+        Lockstep: every committed task not delivered goes back to the front of the buffer
+        (after pick-up: a recovery task from where the robot was last seen), and the new
+        simulator resumes from the latest snapshot at rest.
+        """
         env, f = self.env, self.fleet
+        if not self.lockstep and self.last_rec is not None:
+            return self._fleet_rebuilt(rec)
         self.boot = rec["boot"]
         self.restarts_seen += 1
         self.last_state_seq = self._events_seq = int(rec.get("seq", 0))
@@ -819,6 +834,68 @@ class BufferSession:
                                              f"tasks back to the buffer; restoring it to t={snap['stamp']:.3f} s"),
                                      ("fleet_command", cmd)]
 
+    def _fleet_rebuilt(self, rec: dict) -> list:
+        """``_fleet_restarted`` in real time: rebuild from ``self.last_rec`` (see there)."""
+        env, f, s = self.env, self.fleet, self.env.scenario
+        last = self.last_rec
+        self.boot = rec["boot"]
+        self.restarts_seen += 1
+        self.last_state_seq = self._events_seq = int(rec.get("seq", 0))
+        live = (env.robot_of >= 0) & ~env.cancelled & ~np.isfinite(f.delivery_time)
+
+        def mine(tid, rid):
+            i = env._task_index.get(tid)
+            return i is not None and live[i] and s.robot_ids[int(env.robot_of[i])] == rid
+
+        robots, tasks, kept = [], [], set()
+        for r in last["robots"]:
+            snap = {k: r[k] for k in ("id", "x", "y", "vx", "vy", "soc", "state") if k in r}
+            snap.update(failed=bool(r.get("failed", False)), removed=bool(r.get("removed", False)))
+            if "task_id" in r and mine(r["task_id"], r["id"]):
+                snap["task_id"] = r["task_id"]
+            snap["queued"] = [t for t in r.get("queued", []) if mine(t, r["id"])]
+            if "dock" in r:
+                snap["dock"] = r["dock"]
+            for tid in ([snap["task_id"]] if "task_id" in snap else []) + snap["queued"]:
+                i = env._task_index[tid]
+                kept.add(i)
+                t = {"task_id": tid, "origin": [float(v) for v in s.task_origin[i]],
+                     "destination": [float(v) for v in s.task_dest[i]]}
+                if np.isfinite(f.exec_start[i]):
+                    t["exec_start"] = float(f.exec_start[i])
+                    t["start"] = [float(v) for v in f.start_pos[i]]
+                if np.isfinite(f.pickup_time[i]):
+                    t["pickup"] = float(f.pickup_time[i])
+                tasks.append(t)
+            robots.append(snap)
+        by_robot: dict = {}
+        for i in np.flatnonzero(live):
+            if int(i) in kept:
+                continue
+            j = int(env.robot_of[i])
+            f.exec_start[i] = f.pickup_time[i] = np.nan
+            f.start_pos[i] = np.nan
+            by_robot.setdefault(s.robot_ids[j], []).append((int(i), "unstarted", None))
+        for rid, affected in by_robot.items():
+            env._requeue(affected, rid)
+        env._obs = None
+        self.open_epoch = None
+        self.fault_seq = None
+        f._answer = None
+        f.pop_orders()
+        self.resume_float = False
+        self.order_seq += 1
+        snapshot = {"stamp": float(last["stamp"]), "request": int(self.request_seq), "robots": robots,
+                    "tasks": tasks, "totals": last.get("totals", {})}
+        cmd = {"command": "restore", "robot_id": robots[0]["id"] if robots else "r0", "seq": self.order_seq,
+               "stamp": float(last["stamp"]), "snapshot": snapshot}
+        self.waiting_state = True
+        n_lost = sum(len(a) for a in by_robot.values())
+        return self._env_events() + [("log", f"fleet_sim restarted (boot {self.boot}): rebuilding it at "
+                                             f"t={last['stamp']:.3f} s with {len(kept)} tasks under way or "
+                                             f"queued; {n_lost} committed after that state back to the buffer"),
+                                     ("fleet_command", cmd)]
+
     @classmethod
     def resume(cls, rec: dict, tasks: list, meta: dict, cfg, *, faults=(), **kwargs):
         """Rebuild a task buffer after its own crash.
@@ -844,6 +921,7 @@ class BufferSession:
         f = sess.fleet
         f.update(rec)
         sess.boot = rec.get("boot")
+        sess.last_rec = rec
         env.now = float(rec["stamp"])
         sess.order_seq = int(rec.get("applied", -1))
         sess.request_seq = int(rec.get("request", 0))
@@ -1270,9 +1348,11 @@ class SimSession:
         raise ValueError(f"unknown fleet command {cmd!r}")
 
     def restore(self, snap: dict) -> None:
-        """A restarted simulator resumes from the task buffer's latest fleet snapshot: time,
-        robot positions (at rest), SOC, failed / removed; no work (the buffer re-dispatches
-        what was not delivered)."""
+        """A restarted simulator resumes from the task buffer's snapshot: time, robot
+        positions, SOC, failed / removed, the fleet's totals; and, when the snapshot carries
+        each robot's state (real time), the work under way (``SimFleet.rebuild``). Without
+        it (lockstep) the robots are at rest with no work: the buffer re-dispatches what was
+        not delivered."""
         f = self.fleet
         now = float(snap["stamp"])
         for j in range(len(f.jobs)):
@@ -1300,7 +1380,42 @@ class SimSession:
         f.now = self.now = now
         self.last_request = max(self.last_request, int(snap.get("request", 0)))
         self.done = False
+        totals = snap.get("totals") or {}
+        n = len(f.jobs)
+        for name in ("distance_m", "empty_m", "task_time_s"):
+            values = totals.get(name)
+            if isinstance(values, list) and len(values) == n:
+                setattr(f, name, np.asarray(values, dtype=float))
+        if isinstance(totals.get("charges"), int):
+            f.charges = int(totals["charges"])
+        if any("state" in r for r in snap["robots"]):
+            self._rebuild(snap, now)
         f.refresh()
+
+    def _rebuild(self, snap: dict, now: float) -> None:
+        """The work under way in ``snap`` (real time): velocities, tasks, charging stops."""
+        f = self.fleet
+        details = {t["task_id"]: t for t in snap.get("tasks", [])}
+        plans = {}
+        for r in snap["robots"]:
+            j = self._robot_index[r["id"]]
+            if "vx" in r and "vy" in r and not f.failed[j]:
+                f.dyn.state[j, 2:4] = (float(r["vx"]), float(r["vy"]))
+
+            def task(tid):
+                t = details[tid]
+                i = self._task(tid)
+                if "exec_start" in t:
+                    f.exec_start[i] = float(t["exec_start"])
+                    f.start_pos[i] = t.get("start", [np.nan, np.nan])
+                if "pickup" in t:
+                    f.pickup_time[i] = float(t["pickup"])
+                return i, t["origin"], t["destination"]
+
+            plans[j] = {"state": r.get("state"), "dock": r.get("dock"),
+                        "task": task(r["task_id"]) if r.get("task_id") in details else None,
+                        "queued": [task(t) for t in r.get("queued", []) if t in details]}
+        f.rebuild(plans, now)
 
     def run_for(self, sim_s: float) -> list:
         """Real time: advance ``sim_s`` [s]; returns a state per event stop (robot idle / task start)."""

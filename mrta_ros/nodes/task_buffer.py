@@ -43,8 +43,10 @@ dispatcher reports these figures from the summary, not from a count of its own.
 Parameters: scenario (path; '' = requests only, robots taken from the first
 fleet state), model_config ('' = shipped), lockstep, expect_requests,
 idle_advance_s, retry_s, metrics_period_s, inject (fault plan), store,
-event_subscribers (task events and summaries wait for this many subscribers,
-e.g. 1 for the recorder).
+wait_for_recorder (task events, errors and summaries wait until the recorder has
+subscribed: the dispatcher sets it with ``--record``, so the bag holds the whole run).
+Each request waits for the node it is for (look-ahead: planner and executor;
+orders and step requests: fleet_sim), by node name.
 """
 from __future__ import annotations
 
@@ -88,15 +90,15 @@ class TaskBufferNode(Node):
             self.faults = parse_faults(inject) if inject else []
         except ValueError as exc:
             raise ValueError(f"task_buffer: parameter 'inject': {exc}") from None
-        self.errors = ErrorReporter(self, "task_buffer")
-        event_subscribers = int(declare(self, "event_subscribers", 0))
+        recorder = ("recorder",) if declare(self, "wait_for_recorder", False) else ()
+        self.errors = ErrorReporter(self, "task_buffer", wait_for=recorder)
         self.pubs = {
-            "lookahead": RecordPublisher(self, topics.LOOKAHEAD, min_subscribers=2),  # planner, executor
-            "assignment": RecordPublisher(self, topics.ASSIGNMENTS, min_subscribers=1),  # fleet_sim
-            "fleet_command": RecordPublisher(self, topics.FLEET_COMMANDS, min_subscribers=1),
-            "step_done": RecordPublisher(self, topics.STEP_DONE, min_subscribers=1),
-            "task_event": RecordPublisher(self, topics.TASK_EVENTS, min_subscribers=event_subscribers),
-            "summary": RecordPublisher(self, topics.SUMMARY, min_subscribers=event_subscribers),
+            "lookahead": RecordPublisher(self, topics.LOOKAHEAD, wait_for=("planner", "executor")),
+            "assignment": RecordPublisher(self, topics.ASSIGNMENTS, wait_for=("fleet_sim",)),
+            "fleet_command": RecordPublisher(self, topics.FLEET_COMMANDS, wait_for=("fleet_sim",)),
+            "step_done": RecordPublisher(self, topics.STEP_DONE, wait_for=("fleet_sim",)),
+            "task_event": RecordPublisher(self, topics.TASK_EVENTS, wait_for=recorder),
+            "summary": RecordPublisher(self, topics.SUMMARY, wait_for=recorder),
             "error": self.errors.pub,
         }
         self.metrics_pub = create_publisher(self, topics.msg_class(topics.TOPICS[topics.METRICS].msg_type),

@@ -1,0 +1,336 @@
+"""The package as a ROS user meets it (issue 14), over real DDS on localhost.
+
+Every test here starts real node processes (no mock of rclpy) on ROS_DOMAIN_ID from the
+environment (run it under the shared DDS lock). What they hold:
+
+- recorded runs (``dispatcher --lockstep --record``, several): the bag's task events are the
+  run's, all of them (the summary's ``delivered`` and ``task_events``); the bag reads back
+  with two independent readers (mcap, rosbags) and its metadata.yaml is rosbag2 version 9;
+  /mrta/metrics carries exactly ``convert.METRICS_KEYS`` (= docs/topics.md); odometry frames
+  follow REP 105; the per-robot namespace topics exist beside the /fleet/ ones;
+  ``rejected_inputs`` equals the records on /mrta/errors; a clean run prints no warning;
+- a graph composed by hand, node by node (each started alone with its documented
+  parameters), with the planner started seconds after the rest: no stale selection (the
+  start-up race), ``use_sim_time`` true on every node (read through the parameter services);
+- every node started wrongly prints one line and exits 2.
+"""
+import collections
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import yaml
+
+from mrta_msgs_py import convert, records, topics
+from mrta_ros.core.scenario import generate_scenario
+
+PY = sys.executable
+DOMAIN = int(os.environ.get("ROS_DOMAIN_ID", "18"))
+N_TASKS = 40
+INJECT = "cancel:zz@10,fail:r9@20"  # two inputs the task buffer must reject (unknown task / robot)
+
+pytestmark = pytest.mark.ros
+
+
+def ros_env(tmp_path) -> dict:
+    env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               PYTHONUNBUFFERED="1")
+    env.setdefault("ROS_LOG_DIR", str(tmp_path / "roslog"))
+    os.makedirs(env["ROS_LOG_DIR"], exist_ok=True)
+    return env
+
+
+@pytest.fixture(scope="module")
+def scenario(tmp_path_factory):
+    path = tmp_path_factory.mktemp("native") / "s40.json"
+    generate_scenario(dist="gaussian", n_tasks=N_TASKS, n_robots=4, seed=11).save(str(path))
+    return str(path)
+
+
+def read_bag(bag_dir):
+    """(messages by topic as (channel metadata, ros_msg)) with the mcap reader."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    name = os.path.basename(os.path.normpath(bag_dir))
+    got = collections.defaultdict(list)
+    with open(os.path.join(bag_dir, f"{name}_0.mcap"), "rb") as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        for _, channel, _, ros_msg in reader.iter_decoded_messages():
+            got[channel.topic].append(ros_msg)
+    return got
+
+
+@pytest.fixture(scope="module")
+def recorded_runs(tmp_path_factory, scenario):
+    """Three identical recorded lockstep runs, with the per-robot namespace topics on."""
+    runs = []
+    for k in range(3):
+        tmp = tmp_path_factory.mktemp(f"rec{k}")
+        bag, summary_file = tmp / f"bag{k}", tmp / "summary.json"
+        proc = subprocess.run([PY, "-m", "mrta_ros.nodes.dispatcher", "--scenario", scenario, "--policy", "bfo",
+                               "--lockstep", "--record", str(bag), "--json", "--summary-file", str(summary_file),
+                               "--robot-namespaces", "--inject", INJECT, "--timeout-s", "120"],
+                              env=ros_env(tmp), capture_output=True, text=True, timeout=200)
+        assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
+        runs.append({"bag": str(bag), "stderr": proc.stderr, "last": json.loads(proc.stdout.strip().splitlines()[-1]),
+                     "summary": json.loads(summary_file.read_text()), "msgs": read_bag(str(bag))})
+    return runs
+
+
+def test_the_bag_holds_every_task_event_of_the_run(recorded_runs):
+    """Point 2: per run, the bag's task events are the summary's: every task delivered once,
+    as many task-event records as the task buffer published."""
+    for run in recorded_runs:
+        events = [records.decode("task_event", m.data) for m in run["msgs"][topics.TASK_EVENTS]]
+        delivered = collections.Counter(e["task_id"] for e in events if e["event"] == "delivered")
+        s = run["summary"]
+        assert s["delivered"] == N_TASKS and len(delivered) == N_TASKS and set(delivered.values()) == {1}
+        assert len(events) == s["task_events"] > 0
+        for kind in ("accepted", "assigned", "started", "picked_up"):
+            assert sum(1 for e in events if e["event"] == kind) == N_TASKS, kind
+
+
+def test_the_bag_is_rosbag2_v9_and_two_readers_agree(recorded_runs):
+    """Point 8: metadata.yaml version 9 with offered_qos_profiles as a YAML list; the mcap
+    reader and rosbags (its own rosbag2 reader) give the same messages."""
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    run = recorded_runs[0]
+    info = yaml.safe_load(open(os.path.join(run["bag"], "metadata.yaml")).read())["rosbag2_bagfile_information"]
+    assert info["version"] == 9 and info["ros_distro"] == "jazzy"
+    metas = {t["topic_metadata"]["name"]: t for t in info["topics_with_message_count"]}
+    events = metas[topics.TASK_EVENTS]["topic_metadata"]["offered_qos_profiles"]
+    assert isinstance(events, list) and events[0]["reliability"] == "reliable"
+    # as the graph reports a remote publisher: history and depth unknown (rosbag2 writes the same)
+    assert events[0]["durability"] == "volatile" and events[0]["history"] in ("keep_last", "unknown")
+    store = get_typestore(Stores.ROS2_JAZZY)
+    got = collections.defaultdict(list)
+    with Reader(run["bag"]) as reader:
+        for conn, _, raw in reader.messages():
+            got[conn.topic].append(store.deserialize_cdr(raw, conn.msgtype))
+        qos_events = {c.topic: c for c in reader.connections}[topics.TASK_EVENTS].ext.offered_qos_profiles
+    assert qos_events[0].depth == events[0]["depth"]
+    assert set(got) == set(run["msgs"])
+    for topic, msgs in run["msgs"].items():
+        assert len(got[topic]) == len(msgs) == metas[topic]["message_count"], topic
+    assert [m.data for m in got[topics.TASK_EVENTS]] == [m.data for m in run["msgs"][topics.TASK_EVENTS]]
+    odom = topics.odom_topic("r0")
+    assert [m.pose.pose.position.x for m in got[odom]] == [m.pose.pose.position.x for m in run["msgs"][odom]]
+
+
+def test_metrics_keys_are_the_documented_ones(recorded_runs):
+    """Point 7: every /mrta/metrics message of a live run has exactly convert.METRICS_KEYS,
+    and docs/topics.md lists exactly those keys."""
+    msgs = recorded_runs[0]["msgs"][topics.METRICS]
+    assert msgs
+    for msg in msgs:
+        assert set(convert.metrics_values(msg)) == set(convert.METRICS_KEYS)
+    docs = open(os.path.join(os.path.dirname(__file__), "..", "docs", "topics.md"), encoding="utf-8").read()
+    section = docs[docs.index("### `/mrta/metrics`"):]
+    section = section[:section.index("\n### ")]
+    assert tuple(re.findall(r"^\| `(\w+)` \|", section, flags=re.M)) == convert.METRICS_KEYS
+
+
+def test_odometry_frames_and_namespaced_topics(recorded_runs):
+    """Points 9 and 11: odometry in <robot>/odom with child <robot>/base_link (REP 105), on
+    /fleet/<robot>/odom and, with --robot-namespaces, on /<robot>/odom too; the battery on
+    /<robot>/battery_state as on /fleet/<robot>/battery."""
+    msgs = recorded_runs[0]["msgs"]
+    for rid in ("r0", "r3"):
+        for name in (topics.odom_topic(rid), topics.ns_odom_topic(rid)):
+            assert msgs[name], name
+            assert {(m.header.frame_id, m.child_frame_id) for m in msgs[name]} == {(f"{rid}/odom", f"{rid}/base_link")}
+        fleet, ns = msgs[topics.odom_topic(rid)], msgs[topics.ns_odom_topic(rid)]
+        common = min(len(fleet), len(ns))
+        assert common > 5
+        stamps = {(m.header.stamp.sec, m.header.stamp.nanosec): m.pose.pose.position.x for m in fleet}
+        assert all(stamps.get((m.header.stamp.sec, m.header.stamp.nanosec), m.pose.pose.position.x)
+                   == m.pose.pose.position.x for m in ns)
+        batt = msgs[topics.ns_battery_topic(rid)]
+        assert batt and {m.location for m in batt} == {rid}
+    assert {m.header.frame_id for m in msgs[topics.POSES]} == {"map"}
+
+
+def test_rejected_inputs_and_restarts_have_one_source(recorded_runs):
+    """Point 5: the summary's rejected_inputs is the number of records on /mrta/errors (here
+    the two injected bad inputs), the same on /mrta/summary and in --json; restarts 0."""
+    for run in recorded_runs:
+        errors = [records.decode("error", m.data) for m in run["msgs"][topics.ERRORS]]
+        assert len(errors) == 2, [e["reason"] for e in errors]
+        latched = [json.loads(m.data) for m in run["msgs"][topics.SUMMARY]]
+        final = [s for s in latched if s.get("final")][-1]
+        assert final["rejected_inputs"] == run["last"]["rejected_inputs"] == len(errors)
+        assert final["restarts"] == run["last"]["restarts"] == 0
+
+
+def test_a_clean_run_prints_no_warning(recorded_runs):
+    """Point 10 (and make run): no [WARN] / [ERROR] line and no stale selection on stderr."""
+    for run in recorded_runs:
+        bad = [line for line in run["stderr"].splitlines()
+               if "[WARN]" in line or "[ERROR]" in line or "stale selection" in line]
+        # the two injected rejections are the only warnings the dispatcher may echo
+        assert all("unknown task 'zz'" in line or "unknown robot 'r9'" in line for line in bad), bad
+
+
+# --- a graph composed by hand -----------------------------------------------------------------
+def _node(module, *params, env, log):
+    cmd = [PY, "-m", module, "--ros-args"]
+    for p in params:
+        cmd += ["-p", p]
+    return subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+
+
+class Probe:
+    """A test node: collects /mrta/errors and /mrta/summary, reads and sets parameters."""
+
+    def __init__(self):
+        import rclpy
+        from rclpy.node import Node
+        from std_msgs.msg import String
+
+        self.rclpy = rclpy
+        self.ctx = rclpy.context.Context()
+        rclpy.init(context=self.ctx, domain_id=DOMAIN)
+        self.node = Node("native_probe", context=self.ctx)
+        self.errors, self.summaries = [], []
+        self.node.create_subscription(String, topics.ERRORS, lambda m: self.errors.append(json.loads(m.data)),
+                                      topics.TOPICS[topics.ERRORS].qos)
+        self.node.create_subscription(String, topics.SUMMARY, lambda m: self.summaries.append(json.loads(m.data)),
+                                      topics.TOPICS[topics.SUMMARY].qos)
+        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.ctx)
+        self.executor.add_node(self.node)
+
+    def spin(self, seconds):
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def call(self, node_name, srv_type, srv, request, timeout_s=20.0):
+        client = self.node.create_client(srv_type, f"/{node_name}/{srv}")
+        try:
+            deadline = time.monotonic() + timeout_s
+            while not client.wait_for_service(timeout_sec=0.1):
+                self.spin(0.05)
+                assert time.monotonic() < deadline, f"no service /{node_name}/{srv}"
+            future = client.call_async(request)
+            while not future.done():
+                self.spin(0.05)
+                assert time.monotonic() < deadline, f"/{node_name}/{srv} did not answer"
+            return future.result()
+        finally:
+            self.node.destroy_client(client)
+
+    def get(self, node_name, names):
+        from rcl_interfaces.srv import GetParameters
+
+        res = self.call(node_name, GetParameters, "get_parameters", GetParameters.Request(names=list(names)))
+        from rclpy.parameter import parameter_value_to_python
+
+        return {n: parameter_value_to_python(v) for n, v in zip(names, res.values)}
+
+    def close(self):
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.rclpy.try_shutdown(context=self.ctx)
+
+
+GRAPH_NODES = ("fleet_sim", "task_buffer", "planner", "executor", "recorder")
+
+
+@pytest.fixture(scope="module")
+def hand_graph(tmp_path_factory, scenario):
+    """fleet_sim, task_buffer (retry_s 0.2 s), executor and recorder started alone; the
+    planner 3 s later. Real time, rtf 20, requests kept open (the graph stays up)."""
+    tmp = tmp_path_factory.mktemp("hand")
+    env = ros_env(tmp)
+    logs = {n: open(tmp / f"{n}.log", "wb") for n in GRAPH_NODES}
+    procs = {}
+    probe = Probe()
+    try:
+        procs["recorder"] = _node("mrta_ros.nodes.recorder", f"output_dir:={tmp / 'bag'}", "robot_ids:=['r0']",
+                                  env=env, log=logs["recorder"])
+        procs["fleet_sim"] = _node("sim_node.node", f"scenario:={scenario}", "lockstep:=false", "rtf:=20.0",
+                                   env=env, log=logs["fleet_sim"])
+        procs["task_buffer"] = _node("mrta_ros.nodes.task_buffer", f"scenario:={scenario}", "lockstep:=false",
+                                     "expect_requests:=true", "retry_s:=0.2", env=env, log=logs["task_buffer"])
+        procs["executor"] = _node("mrta_ros.nodes.executor", "policy:=bfo", env=env, log=logs["executor"])
+        probe.spin(3.0)
+        procs["planner"] = _node("mrta_ros.nodes.planner", "policy:=bfo", env=env, log=logs["planner"])
+        yield {"probe": probe, "procs": procs, "tmp": tmp}
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        for p in procs.values():
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        for f in logs.values():
+            f.close()
+        probe.close()
+
+
+def _wait_delivered(probe, procs, tmp, n, timeout_s=120.0):
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    seen = {}
+    sub = probe.node.create_subscription(DiagnosticArray, topics.METRICS,
+                                         lambda m: seen.update(convert.metrics_values(m)),
+                                         topics.TOPICS[topics.METRICS].qos)
+    try:
+        deadline = time.monotonic() + timeout_s
+        while seen.get("delivered", 0) < n:
+            for name, p in procs.items():
+                assert p.poll() is None, f"{name} exited {p.returncode}:\n" + (tmp / f"{name}.log").read_text()[-2000:]
+            assert time.monotonic() < deadline, f"delivered {seen.get('delivered')} of {n}"
+            probe.spin(0.1)
+    finally:
+        probe.node.destroy_subscription(sub)
+    return seen
+
+
+def test_a_graph_composed_node_by_node_runs_without_the_start_up_race(hand_graph):
+    """Points 6 and 10: each node started alone with its documented parameters makes a working
+    graph; the planner coming 3 s late (15 retry periods) gives no stale selection: a
+    look-ahead still waiting for its subscribers is not repeated."""
+    probe, procs, tmp = hand_graph["probe"], hand_graph["procs"], hand_graph["tmp"]
+    _wait_delivered(probe, procs, tmp, N_TASKS)
+    assert not [e for e in probe.errors if "stale selection" in e["reason"]], probe.errors
+    assert probe.errors == [], probe.errors
+    text = (tmp / "task_buffer.log").read_text()
+    assert "stale selection" not in text
+
+
+def test_every_node_uses_sim_time(hand_graph):
+    """Point 3: use_sim_time reads true on every node, through its parameter service."""
+    probe = hand_graph["probe"]
+    for name in GRAPH_NODES:
+        assert probe.get(name, ["use_sim_time"]) == {"use_sim_time": True}, name
+
+
+@pytest.mark.parametrize("module,params,says", [
+    ("sim_node.node", [], "fleet_sim: error: parameter 'scenario' (robots and docks) is required"),
+    ("sim_node.node", ["scenario:=/nonexistent.json"], "fleet_sim: error: "),
+    ("mrta_ros.nodes.task_buffer", ["inject:=explode:r1@3"], "task_buffer: error: parameter 'inject'"),
+    ("mrta_ros.nodes.task_buffer", ["lockstep:=maybe"], "task_buffer: error: "),
+    ("mrta_ros.nodes.planner", ["executor:=threaded"], "planner: error: parameter 'executor'"),
+    ("mrta_ros.nodes.executor", ["model_config:=/nonexistent.yaml"], "executor: error: "),
+    ("mrta_ros.nodes.recorder", ["compression:=gzip"], "recorder: error: compression must be one of"),
+])
+def test_a_node_started_wrongly_says_why_in_one_line_and_exits_2(tmp_path, module, params, says):
+    """Point 6: one line on stderr naming what is wrong, no traceback, exit status 2."""
+    cmd = [PY, "-m", module, "--ros-args"] + [a for p in params for a in ("-p", p)]
+    proc = subprocess.run(cmd, env=ros_env(tmp_path), capture_output=True, text=True, timeout=90, cwd=tmp_path)
+    assert proc.returncode == 2, proc.stderr
+    assert "Traceback" not in proc.stderr, proc.stderr
+    lines = [line for line in proc.stderr.splitlines() if ": error: " in line]
+    assert len(lines) == 1 and lines[0].startswith(says), proc.stderr
