@@ -6,6 +6,11 @@ Output (the layout ``ros2 bag record -s mcap`` writes on Jazzy)::
         <name>_0.mcap     name = basename of output_dir
         metadata.yaml     rosbag2_bagfile_information, version 9
 
+A recorder restarted on a directory whose recording was cut short (killed: an
+``.mcap`` but no metadata.yaml) records on into the next file, ``<name>_1.mcap``;
+metadata.yaml then describes that file and names the earlier ones in
+``custom_data.cut_short_files``.
+
 The MCAP file has profile ``ros2``; one schema per message type with encoding
 ``ros2msg`` (the .msg text plus every dependency, see ``message_definition``);
 one channel per topic with message encoding ``cdr`` and rosbag2's channel
@@ -288,13 +293,20 @@ class BagWriter:
             raise ValueError(f"chunk_size_bytes must be > 0, got {chunk_size_bytes}")
         self.output_dir = os.path.abspath(output_dir)
         name = os.path.basename(os.path.normpath(self.output_dir))
-        self.file_name = f"{name}_0.mcap"
-        self.path = os.path.join(self.output_dir, self.file_name)
         self.metadata_path = os.path.join(self.output_dir, "metadata.yaml")
         os.makedirs(self.output_dir, exist_ok=True)
-        for existing in (self.path, self.metadata_path):
-            if os.path.exists(existing):
-                raise FileExistsError(f"refusing to overwrite an existing bag: {existing} exists")
+        if os.path.exists(self.metadata_path):
+            raise FileExistsError(f"refusing to overwrite an existing bag: {self.metadata_path} exists "
+                                  f"(with {name}_0.mcap)")
+        # A recording cut short (the recorder killed: no metadata.yaml) is left as it is; a
+        # restarted recorder goes on in the next file, <name>_1.mcap, ...
+        index = 0
+        while os.path.exists(os.path.join(self.output_dir, f"{name}_{index}.mcap")):
+            index += 1
+        #: earlier files of a recording cut short (not in this bag's metadata.yaml)
+        self.cut_short = [f"{name}_{k}.mcap" for k in range(index)]
+        self.file_name = f"{name}_{index}.mcap"
+        self.path = os.path.join(self.output_dir, self.file_name)
         self._share_dir = share_dir
         self._topics: Dict[str, _Topic] = {}
         self._schemas: Dict[str, int] = {}
@@ -414,7 +426,7 @@ class BagWriter:
                 "duration": {"nanoseconds": duration_ns},
                 "message_count": stats.message_count,
             }],
-            "custom_data": {},
+            "custom_data": ({"cut_short_files": ",".join(self.cut_short)} if self.cut_short else {}),
             "ros_distro": ROS_DISTRO,
         }}
 
@@ -524,6 +536,9 @@ class Recorder(Node):
             self._discovery_timer = steady_timer(self, period_s, self._discover)
         if self._max_duration_s > 0 or self._max_bytes > 0:
             self._limit_timer = steady_timer(self, min(period_s, 0.5), self._check_limits)
+        if self.bag.cut_short:
+            self.get_logger().warning(f"{', '.join(self.bag.cut_short)} in {output_dir} are from a recording "
+                                      f"cut short (no metadata.yaml); recording on into {self.bag.file_name}")
         self.get_logger().info(
             f"recording {len(self._subscriptions_by_topic)} topics into {self.bag.path}"
             + (f"; waiting for types of {self._pending}" if self._pending else ""))
