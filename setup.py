@@ -21,7 +21,7 @@ PACKAGE = "mrta_ros"
 
 # executable name -> module with a main()
 EXECUTABLES = {
-    "dispatcher": "mrta_ros.nodes.dispatcher",
+    "dispatcher": "mrta_ros.launch.dispatcher",
     "task_buffer": "mrta_ros.nodes.task_buffer",
     "planner": "mrta_ros.nodes.planner",
     "executor": "mrta_ros.nodes.executor",
@@ -59,6 +59,11 @@ setup(
         "mrta_ros.core",
         "mrta_ros.core.rl",
         "mrta_ros.nodes",
+        "mrta_ros.protocol",
+        "mrta_ros.runtime",
+        "mrta_ros.launch",
+        "mrta_ros.cli",
+        "mrta_ros.reports",
         "mrta_msgs_py",
         "sim_node",
     ],
@@ -82,7 +87,7 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            "mrta = mrta_ros.cli:main",
+            "mrta = mrta_ros.cli.main:main",
         ] + [
             "mrta-" + name.replace("_", "-") + " = " + module + ":main"
             for name, module in EXECUTABLES.items()

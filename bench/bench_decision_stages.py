@@ -43,7 +43,9 @@ def stage_times(n_robots: int, n: int, policy: str = "bfo") -> dict:
     from mrta_ros.core.env import DispatchEnv
     from mrta_ros.core.policies import make_policy
     from mrta_ros.core.scenario import scenario_from_dict
-    from mrta_ros.nodes.remote_fleet import BufferSession, RemoteFleet, observation_from_lookahead
+    from mrta_ros.protocol.buffer_session import BufferSession
+    from mrta_ros.protocol.codec import observation_from_lookahead
+    from mrta_ros.protocol.remote_fleet import RemoteFleet
 
     doc = world(n_robots, tempfile.mktemp(suffix=".json"))
     env = DispatchEnv(scenario_from_dict(doc), ModelConfig(), fleet=RemoteFleet)

@@ -97,7 +97,7 @@ import rclpy
 from rclpy.node import Node
 from std_msgs.msg import String
 from mrta_msgs_py import topics
-from mrta_ros.nodes.common import create_publisher, spin
+from mrta_ros.runtime.common import create_publisher, spin
 rclpy.init(args=sys.argv)
 src, dst = sys.argv[1], sys.argv[2]
 node = Node("bench_relay_" + src.strip("/").replace("/", "_"))
@@ -136,7 +136,7 @@ def relay_chain(domain: int, executor: str, *, n: int = 200, gap_s: float = 0.1,
     from std_msgs.msg import String
 
     from mrta_msgs_py import topics
-    from mrta_ros.nodes.dispatcher import Child, stop_children
+    from mrta_ros.launch.dispatcher import Child, stop_children
 
     hops = [f"/bench/hop{k}" for k in range(5)]
     tmpdir = tempfile.mkdtemp(prefix="bench_chain_")
@@ -180,7 +180,7 @@ class Graph:
 
         from mrta_msgs_py import topics
         from mrta_msgs_py.records import decode
-        from mrta_ros.nodes.dispatcher import Child
+        from mrta_ros.launch.dispatcher import Child
 
         self.n_robots = n_robots
         self.tmpdir = tempfile.mkdtemp(prefix="bench_ros_")
@@ -282,7 +282,7 @@ class Graph:
     def close(self) -> None:
         import rclpy
 
-        from mrta_ros.nodes.dispatcher import stop_children
+        from mrta_ros.launch.dispatcher import stop_children
 
         self.node.destroy_node()
         rclpy.try_shutdown()
@@ -344,7 +344,7 @@ def plot_cdfs(rows: list, chains: dict, out_png: str, title: str) -> None:
 
 
 def main(argv=None) -> int:
-    from mrta_ros.nodes.process import EXECUTORS
+    from mrta_ros.runtime.process import EXECUTORS
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--robots", type=int, nargs="+", default=[10, 100])

@@ -1,4 +1,4 @@
-# dispatcher (mrta_ros.nodes.dispatcher): brings the graph up; command-line flags win.
+# dispatcher (mrta_ros.launch.dispatcher): brings the graph up; command-line flags win.
 /**:
   ros__parameters:
     policy: mrtagent          # falls back to bfo (and says so) when no checkpoint can be loaded

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mrta_ros.core.env import init_fleet_records, robot_limits
+from mrta_ros.core.fleet import init_fleet_records, next_busy_event, robot_limits
 from mrta_ros.core.kinematics import charge_rate_per_s, choose_dock, distance, travel_time
 
 from .dynamics import DynamicsParams, FleetDynamics
@@ -46,18 +46,6 @@ EMPTY = np.zeros(8, dtype=bool)  # phase -> driving without a load
 EMPTY[[TO_ORIGIN, TO_DOCK, WAIT_DOCK]] = True
 DWELL = np.zeros(8, dtype=bool)
 DWELL[[DWELL_PICK, DWELL_DROP]] = True
-
-
-def next_busy_event(free_time, idle, now: float, dt_s: float) -> float:
-    """When to look again: the earliest estimated free time > now of a busy robot; one step
-    ahead if a busy robot is already past its estimate; inf if no robot is busy. (The physics
-    stops earlier by itself when a robot becomes idle or starts a task.)"""
-    busy = ~np.asarray(idle, dtype=bool)
-    if not busy.any():
-        return np.inf
-    later = np.asarray(free_time)[busy]
-    later = later[later > now]
-    return float(later.min()) if len(later) else now + dt_s
 
 
 class SimulationError(RuntimeError):

@@ -1,6 +1,6 @@
 """fleet_sim node: the LQR + APF fleet (``sim_node.fleet.SimFleet``) on the ROS graph.
 
-The thin rclpy wrapper around ``mrta_ros.nodes.remote_fleet.SimSession``:
+The thin rclpy wrapper around ``sim_node.session.SimSession``:
 
 - lockstep: time moves only when the task_buffer asks (/mrta/step_done
   ``until`` / ``finish`` / neither = send the state); every answer is one
@@ -35,9 +35,9 @@ from mrta_msgs_py import topics
 from mrta_msgs_py.convert import battery_state, clock, odometry, poses_to_pose_array
 from mrta_ros.core.config import load_model_config
 from mrta_ros.core.scenario import load_scenario
-from mrta_ros.nodes.common import (ErrorReporter, RecordPublisher, create_publisher, declare,
+from mrta_ros.runtime.common import (ErrorReporter, RecordPublisher, create_publisher, declare,
                                    record_subscription, run_node, steady_timer)
-from mrta_ros.nodes.remote_fleet import SimSession
+from .session import SimSession
 
 from .fleet import CHARGING, SimFleet
 

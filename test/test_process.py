@@ -1,12 +1,12 @@
-"""mrta_ros.nodes.process: die_with_parent (without ROS: plain child processes)."""
+"""mrta_ros.runtime.process: die_with_parent (without ROS: plain child processes)."""
 import os
 import subprocess
 import sys
 
-from mrta_ros.nodes.process import PARENT_PID_ENV, die_with_parent
+from mrta_ros.runtime.process import PARENT_PID_ENV, die_with_parent
 
 CHILD = ("import time\n"
-         "from mrta_ros.nodes.process import die_with_parent\n"
+         "from mrta_ros.runtime.process import die_with_parent\n"
          "print(die_with_parent(), flush=True)\n"
          "time.sleep(0.5)\n"
          "print('alive', flush=True)\n")

@@ -15,10 +15,12 @@ from mrta_ros.core.env import DispatchEnv, Observation
 from mrta_ros.core.evaluate import run_episode
 from mrta_ros.core.policies import make_policy
 from mrta_ros.core.scenario import generate_scenario, scenario_from_dict
-from mrta_ros.nodes.remote_fleet import (BufferSession, RemoteFleet, SimSession, fleet_state_record,
-                                         lookahead_record, observation_from_lookahead,
-                                         scenario_from_fleet_state)
+from mrta_ros.protocol.buffer_session import BufferSession
+from mrta_ros.protocol.codec import (fleet_state_record, lookahead_record, observation_from_lookahead,
+                                     scenario_from_fleet_state)
+from mrta_ros.protocol.remote_fleet import RemoteFleet
 from sim_node.fleet import SimFleet
+from sim_node.session import SimSession
 
 OBS_FIELDS = ("tasks", "task_real", "task_mask", "la_entry", "robots", "robot_ok", "idle", "elig",
               "exec_start", "pickup_at", "pickup_s", "trto_m", "ttgt_s", "floor")
@@ -194,7 +196,7 @@ def test_property_lookahead_round_trip_gives_the_env_observation(seed, n_robots)
 
 
 def test_hold_back_holds_events_while_deciding_and_keeps_their_order():
-    from mrta_ros.nodes.remote_fleet import HoldBack
+    from mrta_ros.protocol.holdback import HoldBack
 
     h = HoldBack(max_s=0.05)
     ev = [("task_event", {"n": k}) for k in range(4)]

@@ -26,8 +26,11 @@ from mrta_ros.core.env import DispatchEnv, parse_faults
 from mrta_ros.core.evaluate import run_episode
 from mrta_ros.core.policies import make_policy
 from mrta_ros.core.scenario import generate_scenario, load_scenario
-from mrta_ros.nodes.remote_fleet import BufferSession, RemoteFleet, SimSession, observation_from_lookahead
-from mrta_ros.nodes.store import TaskStore, persist_outputs
+from mrta_ros.protocol.buffer_session import BufferSession
+from mrta_ros.protocol.codec import observation_from_lookahead
+from mrta_ros.protocol.remote_fleet import RemoteFleet
+from sim_node.session import SimSession
+from mrta_ros.protocol.store import TaskStore, persist_outputs
 from sim_node.fleet import SimFleet
 
 PY = sys.executable
@@ -310,7 +313,7 @@ def ros_env(domain: int, tmp_path) -> dict:
 
 def _dispatcher(tmp_path, scenario, domain, *extra, policy="bfo"):
     summary_file = tmp_path / "summary.json"
-    cmd = [PY, "-m", "mrta_ros.nodes.dispatcher", "--scenario", scenario, "--policy", policy, "--lockstep",
+    cmd = [PY, "-m", "mrta_ros.launch.dispatcher", "--scenario", scenario, "--policy", policy, "--lockstep",
            "--json", "--summary-file", str(summary_file), *extra]
     return cmd, summary_file
 
@@ -452,7 +455,7 @@ def test_truncated_checkpoint_falls_back_to_bfo_and_says_so(tmp_path):
 
 def test_shm_cleaner_removes_only_files_no_live_process_holds(tmp_path):
     """Without the fastdds tool: stale /dev/shm/fastrtps_* files go, held or fresh ones stay."""
-    from mrta_ros.nodes.dispatcher import _clean_shm_by_proc
+    from mrta_ros.launch.dispatcher import _clean_shm_by_proc
 
     stale, held, fresh, other = (tmp_path / n for n in ("fastrtps_dead", "fastrtps_held", "fastrtps_new", "keep"))
     for p in (stale, held, fresh, other):

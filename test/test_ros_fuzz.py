@@ -119,7 +119,7 @@ def live_graph(tmp_path_factory):
     env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                ROS_LOG_DIR=str(tmp / "roslog"))
     os.makedirs(env["ROS_LOG_DIR"], exist_ok=True)
-    proc = subprocess.Popen([PY, "-m", "mrta_ros.nodes.dispatcher", "--scenario", scenario, "--policy", "bfo",
+    proc = subprocess.Popen([PY, "-m", "mrta_ros.launch.dispatcher", "--scenario", scenario, "--policy", "bfo",
                              "--lockstep", "--expect-requests", "--store", store, "--max-restarts", "0"],
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     os.environ.update(ROS_DOMAIN_ID=str(DOMAIN), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",

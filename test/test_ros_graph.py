@@ -53,7 +53,7 @@ def _mrtagent_available() -> bool:
 
 def run_dispatcher(tmp_path, scenario, policy, domain, *extra):
     summary_file = tmp_path / f"summary_{policy}.json"
-    proc = subprocess.run([PY, "-m", "mrta_ros.nodes.dispatcher", "--scenario", scenario, "--policy", policy,
+    proc = subprocess.run([PY, "-m", "mrta_ros.launch.dispatcher", "--scenario", scenario, "--policy", policy,
                            "--lockstep", "--json", "--summary-file", str(summary_file), "--timeout-s", "100",
                            *extra],
                           env=ros_env(domain), capture_output=True, text=True, timeout=150)
@@ -104,7 +104,7 @@ def test_external_task_request_is_served_and_bad_ones_change_nothing(tmp_path):
 
     from mrta_msgs_py import topics
     from mrta_msgs_py.records import decode
-    from mrta_ros.nodes.dispatcher import Child, stop_children
+    from mrta_ros.launch.dispatcher import Child, stop_children
 
     domain = 24
     doc = {"floor": [20, 20], "robots": [{"id": "r0", "x": 2.0, "y": 2.0, "soc": 1.0},
@@ -195,7 +195,7 @@ def _wait(cond, timeout_s: float) -> bool:
 
 def _running_dispatcher(small_scenario, domain):
     """A dispatcher in real time (rtf 1: it would run for minutes) once its four nodes are up."""
-    proc = subprocess.Popen([PY, "-m", "mrta_ros.nodes.dispatcher", "--scenario", small_scenario, "--policy",
+    proc = subprocess.Popen([PY, "-m", "mrta_ros.launch.dispatcher", "--scenario", small_scenario, "--policy",
                              "bfo", "--rtf", "1"], env=ros_env(domain), stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     assert _wait(lambda: len(_started_by(proc.pid)) == 4 or proc.poll() is not None, 60), \

@@ -1,4 +1,4 @@
-"""The task buffer's durable store (mrta_ros.nodes.store): sqlite in WAL mode.
+"""The task buffer's durable store (mrta_ros.protocol.store): sqlite in WAL mode.
 
 Write, reopen, identical state; a transaction torn by an exception or by the
 process being killed mid-way is never visible; exactly-once event keys.
@@ -14,7 +14,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from mrta_ros.nodes.store import StoreError, TaskStore
+from mrta_ros.protocol.store import StoreError, TaskStore
 
 
 def _fill(store):
@@ -88,7 +88,7 @@ def test_process_killed_mid_transaction_leaves_nothing_half_done(tmp_path):
     code = textwrap.dedent(f"""
         import os, signal, sys
         sys.path.insert(0, {os.path.dirname(os.path.dirname(os.path.abspath(__file__)))!r})
-        from mrta_ros.nodes.store import TaskStore
+        from mrta_ros.protocol.store import TaskStore
         s = TaskStore({path!r})
         with s.transaction():
             s.add_task("done", (0, 0), (1, 1), 0.0)

@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 
 torch = pytest.importorskip("torch")
 
-from mrta_ros import rl_commands  # noqa: E402
+from mrta_ros.cli import rl as rl_commands  # noqa: E402
 from mrta_ros.core.config import ConfigError  # noqa: E402
 from mrta_ros.core.env import DispatchEnv  # noqa: E402
 from mrta_ros.core.evaluate import run_episode  # noqa: E402

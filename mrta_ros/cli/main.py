@@ -15,28 +15,12 @@ import importlib.util
 import json
 import os
 import sys
-from importlib import resources
 
-from .core.config import ConfigError, load_generator_config, load_model_config
-from .core.scenario import ScenarioError, generate_scenario, load_scenario
-
-DEFAULT_SCENARIO = "default_scenario.json"
-
-
-class CLIError(Exception):
-    """A user error: printed as one line, exit status 2."""
-
-
-def emit(text: str = "", *, stream=None) -> None:
-    """The one place CLI output is written."""
-    (stream or sys.stdout).write(text + "\n")
-    (stream or sys.stdout).flush()
-
-
-def default_scenario_path() -> str:
-    """The scenario embedded in the package (gaussian, 505 tasks, 10 robots)."""
-    return str(resources.files("mrta_ros") / "data" / DEFAULT_SCENARIO)
-
+from ..core.config import ConfigError, load_generator_config, load_model_config
+from ..core.scenario import ScenarioError, default_scenario_path, generate_scenario, load_scenario
+from ..reports.output import emit, print_table
+from .errors import CLIError
+from .run import cmd_run, evaluate_files
 
 def _scenario_files(paths: list) -> list:
     files = []
@@ -68,64 +52,11 @@ def cmd_scenario(args) -> int:
 
 
 # --- evaluate ------------------------------------------------------------------------
-def _fmt_row(name: str, r: dict) -> str:
-    return (f"{name:<28} {r['cost'] / 1e3:9.2f} {r['trto'] / 1e3:8.2f} {r['ttgt'] / 1e3:8.2f} "
-            f"{r['delivered']:6.0f} {r['makespan']:9.1f} {r['wait_mean']:8.1f} {r['wait_p95']:8.1f} "
-            f"{r['charges']:5.0f}")
-
-
-def print_table(rows: list, names: list, *, policy: str, motion: str) -> None:
-    emit(f"policy {policy}, motion {motion}; cost = sum TRTO + alpha * sum TTGT, "
-         f"shown x 10^3 as in the paper")
-    emit(f"{'scenario':<28} {'cost':>9} {'TRTO':>8} {'TTGT':>8} {'deliv':>6} {'makespan':>9} "
-         f"{'wait':>8} {'wait95':>8} {'chg':>5}")
-    for name, r in zip(names, rows):
-        emit(_fmt_row(os.path.basename(name)[:28], r))
-    if len(rows) > 1:
-        from .core.evaluate import mean_row
-
-        emit(_fmt_row("mean", mean_row(rows)))
-    extra = rows[0]
-    if "collisions" in extra:
-        emit(f"safety: collisions {sum(r['collisions'] for r in rows)}, min separation "
-             f"{min(r['min_separation'] for r in rows):.3f} m, max speed "
-             f"{max(r['max_speed'] for r in rows):.3f} m/s")
-    emit(f"decisions {sum(r['decisions'] for r in rows)}, time in policy "
-         f"{sum(r['decide_seconds'] for r in rows):.3f} s")
-
-
-def evaluate_files(files: list, *, policy: str, checkpoint, motion: str, model_config,
-                   inject=None, show_progress: bool = True) -> list:
-    from .core.env import DispatchEnv
-    from .core.evaluate import run_episode
-    from .core.policies import make_policy
-
-    cfg = load_model_config(model_config)
-    rows = []
-    for path in files:
-        sc = load_scenario(path)
-        pol = make_policy(policy, checkpoint=checkpoint)
-        bar = None
-        if show_progress:
-            from tqdm import tqdm
-
-            bar = tqdm(total=sc.n_tasks, desc=os.path.basename(path)[:24], unit="task",
-                       file=sys.stderr, disable=None, leave=False)
-        env = DispatchEnv(sc, cfg, motion=motion, faults=inject)
-        row = run_episode(sc, pol, cfg, env=env,
-                          progress=(lambda n: bar.update(n - bar.n)) if bar else None)
-        if bar:
-            bar.close()
-        row.pop("assignments", None)
-        rows.append(row)
-    return rows
-
-
 def cmd_evaluate(args) -> int:
     files = _scenario_files(args.scenario or [default_scenario_path()])
     inject = None
     if args.inject:
-        from .core.env import parse_faults
+        from ..core.env import parse_faults
 
         try:
             inject = parse_faults(args.inject)
@@ -134,7 +65,7 @@ def cmd_evaluate(args) -> int:
     rows = evaluate_files(files, policy=args.policy, checkpoint=args.checkpoint,
                           motion=args.motion, model_config=args.model_config, inject=inject)
     if args.json:
-        from .core.evaluate import mean_row
+        from ..core.evaluate import mean_row
 
         out = rows[0] if len(rows) == 1 else {**mean_row(rows), "rows": rows}
         out.setdefault("policy", args.policy)
@@ -146,7 +77,7 @@ def cmd_evaluate(args) -> int:
 
 def cmd_compare(args) -> int:
     """Policies side by side on the same files, paired against the first (a markdown table)."""
-    from .core.evaluate import paired_comparison
+    from ..core.evaluate import paired_comparison
 
     files = _scenario_files(args.scenario or [default_scenario_path()])
     costs = {}
@@ -176,13 +107,13 @@ def cmd_plot(args) -> int:
     if args.what and args.what[0] == "training":
         if len(args.what) < 2:
             raise CLIError("plot training needs at least one run directory")
-        from .core.rl.plots import plot_training
+        from ..core.rl.plots import plot_training
 
         plot_training(args.what[1:], args.output)
     elif args.what:
         raise CLIError(f"unknown plot {args.what[0]!r} (use 'training' or --scenario)")
     else:
-        from .core.plots import plot_episode
+        from ..reports.plots import plot_episode
 
         path = args.scenario or default_scenario_path()
         plot_episode(load_scenario(path), policy=args.policy, checkpoint=args.checkpoint,
@@ -195,7 +126,7 @@ def cmd_plot(args) -> int:
 def cmd_tables(args) -> int:
     from tqdm import tqdm
 
-    from .core.tables import make_tables
+    from ..reports.tables import make_tables
 
     bar = tqdm(desc="episodes", unit="ep", file=sys.stderr, disable=None)
     text = make_tables(cfg=load_model_config(args.model_config), motion=args.motion, quick=args.quick,
@@ -204,31 +135,6 @@ def cmd_tables(args) -> int:
     with open(args.output, "w", encoding="utf-8") as f:
         f.write(text)
     emit(f"wrote {args.output}", stream=sys.stderr)
-    return 0
-
-
-# --- run -----------------------------------------------------------------------------
-LATEST_RUN = os.path.join("runs", "latest")
-
-
-def cmd_run(args) -> int:
-    """The main job: the ROS graph in lockstep on the embedded scenario, recorded to runs/latest
-    (the previous latest run is replaced); ``--offline``: the baselines, no ROS graph."""
-    if not args.offline:
-        import shutil
-
-        from .nodes.dispatcher import main as dispatcher_main
-
-        if os.path.isdir(LATEST_RUN):
-            shutil.rmtree(LATEST_RUN)
-        return dispatcher_main(["--lockstep", "--record", LATEST_RUN] + args.rest)
-    path = default_scenario_path()
-    emit(f"offline evaluation of the embedded default scenario ({path})")
-    for policy in ("fifo", "bfo", "matching"):
-        rows = evaluate_files([path], policy=policy, checkpoint=None, motion="kinematic",
-                              model_config=None)
-        print_table(rows, [path], policy=policy, motion="kinematic")
-        emit()
     return 0
 
 
@@ -303,17 +209,17 @@ def build_parser() -> argparse.ArgumentParser:
     tb.add_argument("--model-config", default=None)
     tb.set_defaults(func=cmd_tables)
 
-    if importlib.util.find_spec("mrta_ros.rl_commands") is not None:
-        from . import rl_commands
+    if importlib.util.find_spec("mrta_ros.cli.rl") is not None:
+        from . import rl
 
-        rl_commands.register(sub)
+        rl.register(sub)
     return p
 
 
 def _checkpoint_error():
     """CheckpointError without importing torch unless the package is there."""
     try:
-        from .core.rl.checkpoint import CheckpointError
+        from ..core.rl.checkpoint import CheckpointError
     except ImportError:  # pragma: no cover - torch missing
         return CLIError
     return CheckpointError

@@ -13,21 +13,18 @@ from __future__ import annotations
 import os
 import sys
 
+from ..reports.output import emit
+
 
 def _emit(text: str, stream=None) -> None:
-    try:  # the CLI's one output function, when available
-        from .cli import emit
-    except ImportError:  # pragma: no cover - cli is always there in the package
-        (stream or sys.stdout).write(text + "\n")
-        return
-    emit(text, stream=stream)
+    emit(text, stream=stream)  # the CLI's one output function
 
 
 def cmd_train(args) -> int:
     """Train per --config; overrides from the flags; prints the model.pt path."""
-    from .core.config import ConfigError
-    from .core.rl.checkpoint import CheckpointError
-    from .core.rl.train import load_train_config, train
+    from ..core.config import ConfigError
+    from ..core.rl.checkpoint import CheckpointError
+    from ..core.rl.train import load_train_config, train
     import yaml
 
     overrides = {}
@@ -75,7 +72,7 @@ def _replace(cfg, **kw):
 
 def cmd_checkpoints(args) -> int:
     """Print the shipped checkpoints' absolute paths, one a line."""
-    from .core.rl.agent import shipped_checkpoints
+    from ..core.rl.agent import shipped_checkpoints
 
     paths = shipped_checkpoints()
     for p in paths:
@@ -88,7 +85,7 @@ def cmd_checkpoints(args) -> int:
 
 def cmd_cem(args) -> int:
     """Cross-entropy search of the pair-score weights; writes DIR/cem.json, prints the weights."""
-    from .core.rl.pairscore import CEMConfig, cem_search, load_pairscore, save_result
+    from ..core.rl.pairscore import CEMConfig, cem_search, load_pairscore, save_result
 
     try:
         init = ()

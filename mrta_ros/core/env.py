@@ -26,9 +26,10 @@ Termination
     When every task of the scenario has been committed; ``summary()`` then
     holds the episode's figures (realised ones under the lqr_apf model).
 
-The fleet that executes commitments is pluggable: :class:`KinematicFleet`
-(analytic, exact) here, ``sim_node.fleet.SimFleet`` (LQR + APF) for realised
-runs. Both expose the attributes and methods documented on KinematicFleet.
+The fleet that executes commitments is pluggable: anything implementing
+``mrta_ros.core.fleet.Fleet``: ``KinematicFleet`` (analytic, exact),
+``sim_node.fleet.SimFleet`` (LQR + APF) for realised runs, and the task
+buffer's ``mrta_ros.protocol.remote_fleet.RemoteFleet`` proxy.
 """
 from __future__ import annotations
 
@@ -37,48 +38,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from .config import ModelConfig
-from .kinematics import (charge_rate_per_s, choose_dock, distance, nearest_dock_distance,
-                         travel_time)
+from .faults import FAULT_KINDS, Fault, check_robot_fault, on_floor, parse_faults  # noqa: F401 (re-exported)
+from .fleet import Fleet, KinematicFleet, init_fleet_records, robot_limits  # noqa: F401 (re-exported)
+from .kinematics import distance, nearest_dock_distance, travel_time
 from .scenario import Scenario
-
-
-FAULT_KINDS = ("fail", "recover", "add", "remove", "cancel")
-
-
-@dataclass(frozen=True)
-class Fault:
-    """A scheduled fault or cancellation: ``kind`` on ``target`` (robot or task id) at ``time``."""
-
-    time: float
-    kind: str
-    target: str
-    xy: tuple | None = None  # add: where the robot joins (default: a free spot near the centre)
-
-
-def parse_faults(spec: str) -> list:
-    """Parse ``fail:r3@400,recover:r3@700,add:r10@500,add:r11@600/12.5/40,remove:r4@800,
-    cancel:t7@300`` (times in sim seconds) into sorted :class:`Fault` records."""
-    out = []
-    for i, item in enumerate(x.strip() for x in spec.split(",") if x.strip()):
-        try:
-            kind, rest = item.split(":", 1)
-            target, when = rest.split("@", 1)
-            parts = when.split("/")
-            time_s = float(parts[0])
-            xy = (float(parts[1]), float(parts[2])) if len(parts) == 3 else None
-            if len(parts) not in (1, 3):
-                raise ValueError
-        except ValueError:
-            raise ValueError(f"fault #{i + 1} {item!r}: expected KIND:ID@TIME "
-                             f"(or add:ID@TIME/X/Y), KIND one of {', '.join(FAULT_KINDS)}") from None
-        if kind not in FAULT_KINDS:
-            raise ValueError(f"fault #{i + 1} {item!r}: unknown kind {kind!r} "
-                             f"(one of {', '.join(FAULT_KINDS)})")
-        if not np.isfinite(time_s) or time_s < 0 or not target:
-            raise ValueError(f"fault #{i + 1} {item!r}: time must be a finite number >= 0 and the id "
-                             "non-empty")
-        out.append(Fault(time_s, kind, target, xy))
-    return sorted(out, key=lambda f: f.time)
 
 
 class InvalidAction(ValueError):
@@ -120,36 +83,6 @@ class Observation:
         return len(self.robots)
 
 
-def robot_limits(scenario: Scenario, cfg: ModelConfig):
-    """Per-robot (v_max, a_max, radius), scenario values over model defaults."""
-    def pick(arr, default):
-        return np.where(np.isnan(arr), default, arr).astype(float)
-
-    return (pick(scenario.robot_v_max, cfg.v_max_mps), pick(scenario.robot_a_max, cfg.a_max_mps2),
-            pick(scenario.robot_radius, cfg.robot_radius_m))
-
-
-def _trapezoid_fraction(d: float, tau: float, v: float, a: float) -> float:
-    """Share of a rest-to-rest trip of length d covered after tau seconds (trapezoid)."""
-    if d <= 0:
-        return 1.0
-    total = float(travel_time(d, v, a))
-    tau = min(max(tau, 0.0), total)
-    if d >= v * v / a:
-        ta = v / a
-        if tau <= ta:
-            s = 0.5 * a * tau * tau
-        elif tau <= total - ta:
-            s = 0.5 * v * ta + v * (tau - ta)
-        else:
-            r = total - tau
-            s = d - 0.5 * a * r * r
-    else:
-        half = total / 2
-        s = 0.5 * a * tau * tau if tau <= half else d - 0.5 * a * (total - tau) ** 2
-    return min(1.0, max(0.0, s / d))
-
-
 def build_observation(*, now: float, cfg: ModelConfig, floor, la_tasks, origin, dest, la_entry,
                       near_dock_m, free_pos, free_time, free_soc, n_pending, failed, idle,
                       v_max, a_max) -> Observation:
@@ -188,273 +121,6 @@ def build_observation(*, now: float, cfg: ModelConfig, floor, la_tasks, origin, 
         pickup_at=pickup_at, pickup_s=pickup_at - now, trto_m=d1,
         ttgt_s=exec_start[None, :] - la_entry[:, None],
         floor=np.asarray(floor, dtype=float), alpha=cfg.alpha)
-
-
-def init_fleet_records(fleet, n: int, m: int) -> None:
-    """The figures every fleet keeps (the environment's summary reads them).
-
-    Per robot (n): ``distance_m``, ``empty_m`` (no load: to origins and docks), ``task_time_s``
-    (execution start to delivery). Per task (m), realised: ``exec_start``, ``start_pos``,
-    ``pickup_time``, ``delivery_time`` (NaN until reached). ``charges``: charging stops.
-    """
-    fleet.charges = 0
-    fleet.distance_m = np.zeros(n)
-    fleet.empty_m = np.zeros(n)
-    fleet.task_time_s = np.zeros(n)
-    fleet.exec_start = np.full(m, np.nan)
-    fleet.start_pos = np.full((m, 2), np.nan)
-    fleet.pickup_time = np.full(m, np.nan)
-    fleet.delivery_time = np.full(m, np.nan)
-
-
-class KinematicFleet:
-    """Executes commitments under the kinematic model, analytically.
-
-    Per robot (arrays of length N): ``free_time`` [s] when it is free of all
-    commitments, charging included; ``free_pos`` [m] and ``free_soc`` then;
-    ``n_pending`` unstarted commitments; ``failed``. Per task (length M),
-    realised: ``exec_start``, ``start_pos``, ``pickup_time``, ``delivery_time``.
-    Totals: ``charges``, ``distance_m``, ``empty_m``, ``task_time_s`` (N,).
-    """
-
-    def __init__(self, scenario: Scenario, cfg: ModelConfig):
-        self.cfg = cfg
-        n, m = scenario.n_robots, scenario.n_tasks
-        self.v_max, self.a_max, self.radius = robot_limits(scenario, cfg)
-        self.free_time = np.zeros(n)
-        self.free_pos = scenario.robot_xy.astype(float).copy()
-        self.free_soc = scenario.robot_soc.astype(float).copy()
-        self.pending: list = [[] for _ in range(n)]  # exec starts of unstarted commitments
-        self.n_pending = np.zeros(n, dtype=int)
-        self.next_start = np.full(n, np.inf)
-        self.failed = np.zeros(n, dtype=bool)
-        self.dock_xy = scenario.dock_xy.astype(float)
-        self.dock_free = np.zeros(len(self.dock_xy))
-        self.charge_log: list = []  # (robot, dock, arrive, start, end)
-        init_fleet_records(self, n, m)
-        self.now = 0.0
-        # The plan, for faults and cancellations: per robot its legs
-        # (t0, t1, p0, p1, soc0, soc1, kind, task) in time order, and its commitments
-        # [task, exec_start, pickup, delivery, snapshot of the free-state before it].
-        self.legs: list = [[] for _ in range(n)]
-        self.commitments: list = [[] for _ in range(n)]
-        self.removed = np.zeros(n, dtype=bool)
-
-    # --- the interface the environment uses -------------------------------------------
-    def idle(self, now: float) -> np.ndarray:
-        return (self.free_time <= now) & ~self.failed
-
-    def start(self, now: float) -> None:
-        """Plan the charging stops of robots that begin below the threshold (index order)."""
-        for j in np.flatnonzero(self.free_soc < self.cfg.charge_threshold):
-            self.plan_charge(int(j), now)
-
-    def commit(self, j: int, task: int, origin, dest, now: float):
-        """Commit ``task`` to robot ``j``; returns (exec_start, start_pos, trto)."""
-        self.now = now
-        exec_start = max(now, float(self.free_time[j]))
-        start_pos = self.free_pos[j].copy()
-        d1 = float(distance(start_pos, origin))
-        d2 = float(distance(origin, dest))
-        t1 = float(travel_time(d1, self.v_max[j], self.a_max[j]))
-        t2 = float(travel_time(d2, self.v_max[j], self.a_max[j]))
-        pickup = exec_start + t1 + self.cfg.pickup_s
-        delivery = pickup + t2 + self.cfg.dropoff_s
-        self.commitments[j].append([task, exec_start, pickup, delivery])
-        soc0 = float(self.free_soc[j])
-        soc1 = soc0 - d1 / self.cfg.battery_capacity_m
-        soc2 = soc1 - d2 / self.cfg.battery_capacity_m
-        self.legs[j] += [(exec_start, exec_start + t1, start_pos, np.asarray(origin, float), soc0, soc1,
-                          "to_origin", task),
-                         (pickup, pickup + t2, np.asarray(origin, float), np.asarray(dest, float), soc1,
-                          soc2, "to_destination", task)]
-        self.exec_start[task] = exec_start
-        self.start_pos[task] = start_pos
-        self.pickup_time[task] = pickup
-        self.delivery_time[task] = delivery
-        self.distance_m[j] += d1 + d2
-        self.empty_m[j] += d1
-        self.task_time_s[j] += delivery - exec_start
-        if exec_start > now:
-            self.pending[j].append(exec_start)
-            self._sync_pending(j)
-        self.free_time[j] = delivery
-        self.free_pos[j] = np.asarray(dest, dtype=float)
-        self.free_soc[j] -= (d1 + d2) / self.cfg.battery_capacity_m
-        if self.free_soc[j] < self.cfg.charge_threshold:
-            self.plan_charge(j, delivery)
-        return exec_start, start_pos, d1
-
-    def plan_charge(self, j: int, ready_s: float) -> None:
-        """Reserve the dock where robot ``j`` (free at ``ready_s``) starts charging earliest."""
-        if not len(self.dock_xy):
-            return
-        k, arrive, start, d = choose_dock(self.free_pos[j], ready_s, self.dock_xy, self.dock_free,
-                                          self.v_max[j], self.a_max[j])
-        soc_arrive = self.free_soc[j] - d / self.cfg.battery_capacity_m
-        end = start + (1.0 - soc_arrive) / float(charge_rate_per_s(self.cfg, self.v_max[j]))
-        self.dock_free[k] = end
-        self.charges += 1
-        self.charge_log.append((j, k, arrive, start, end))
-        soc0 = float(self.free_soc[j])
-        self.legs[j] += [(ready_s, arrive, self.free_pos[j].copy(), self.dock_xy[k].copy(), soc0,
-                          soc_arrive, "to_dock", -1),
-                         (start, end, self.dock_xy[k].copy(), self.dock_xy[k].copy(), soc_arrive, 1.0,
-                          "charging", -1)]
-        self.distance_m[j] += d
-        self.empty_m[j] += d
-        self.free_time[j] = end
-        self.free_pos[j] = self.dock_xy[k]
-        self.free_soc[j] = 1.0
-
-    def next_event_after(self, now: float) -> float:
-        """The next moment > now at which a robot becomes idle or eligible."""
-        times = np.concatenate([self.free_time[self.free_time > now],
-                                self.next_start[self.next_start > now]])
-        return float(times.min()) if len(times) else np.inf
-
-    def advance(self, now: float, until: float) -> float:
-        """Move time to ``until``; commitments whose start has passed are started."""
-        self.now = until
-        for j in np.flatnonzero(self.next_start <= until):
-            self._sync_pending(int(j))
-        return until
-
-    def finish(self) -> None:
-        """Run out all remaining work (nothing to do analytically)."""
-
-    # --- faults and cancellations ---------------------------------------------------------
-    def position_at(self, j: int, t: float):
-        """Where robot j is at time t, and its SOC, on its planned (trapezoidal) legs."""
-        pos, soc = None, None
-        for (t0, t1, p0, p1, s0, s1, kind, _) in self.legs[j]:
-            if t < t0:
-                break
-            pos, soc = p1, s1
-            if t < t1:
-                if kind == "charging":
-                    return p0.copy(), s0 + (s1 - s0) * (t - t0) / (t1 - t0)
-                frac = _trapezoid_fraction(float(distance(p0, p1)), t - t0,
-                                           self.v_max[j], self.a_max[j])
-                return p0 + frac * (p1 - p0), s0 + frac * (s1 - s0)
-        if pos is None:  # no leg has begun: where the first leg starts, or where it rests
-            if self.legs[j]:
-                first = self.legs[j][0]
-                return first[2].copy(), float(first[4])
-            return self.free_pos[j].copy(), float(self.free_soc[j])
-        return np.asarray(pos, float).copy(), float(soc)
-
-    def truncate(self, j: int, t: float, *, keep_task_under_way: bool = False) -> list:
-        """Drop robot j's plan after time t; returns the tasks it no longer does.
-
-        Each entry is (task, state, position): state "unstarted" (its execution had not
-        begun at t), "before_pickup" or "after_pickup" (under way at t; position = where
-        the robot stopped). With keep_task_under_way the task under way is finished first.
-        """
-        cut = t
-        if keep_task_under_way:
-            for task, start, pickup, delivery in self.commitments[j]:
-                if start <= t < delivery:
-                    cut = delivery
-        pos, soc = self.position_at(j, cut)
-        affected, kept = [], []
-        for c in self.commitments[j]:
-            task, start, pickup, delivery = c
-            if delivery <= cut:
-                kept.append(c)
-            elif start >= cut:
-                affected.append((task, "unstarted", None))
-            else:
-                affected.append((task, "before_pickup" if cut < pickup else "after_pickup", pos.copy()))
-        self.commitments[j] = kept
-        legs = []
-        for leg in self.legs[j]:
-            t0, t1, p0, p1, s0, s1, kind, task = leg
-            d = float(distance(p0, p1))
-            if t0 >= cut:
-                self.distance_m[j] -= d
-                if kind in ("to_origin", "to_dock"):
-                    self.empty_m[j] -= d
-                if kind == "charging":
-                    self.charges -= 1
-                continue
-            if t1 > cut:
-                p_cut, s_cut = self.position_at(j, cut)
-                done = float(distance(p0, p_cut))
-                self.distance_m[j] -= d - done
-                if kind in ("to_origin", "to_dock"):
-                    self.empty_m[j] -= d - done
-                leg = (t0, cut, p0, p_cut, s0, s_cut, kind, task)
-            legs.append(leg)
-        self.legs[j] = legs
-        self.charge_log = [c for c in self.charge_log if not (c[0] == j and c[3] >= cut)]
-        for task, state, _ in affected:
-            start = self.exec_start[task]
-            if np.isfinite(start) and start < cut:
-                self.task_time_s[j] -= self.delivery_time[task] - start
-                self.task_time_s[j] += cut - start
-            self.exec_start[task] = self.pickup_time[task] = self.delivery_time[task] = np.nan
-            self.start_pos[task] = np.nan
-        self.free_time[j] = max(cut, self.now)
-        self.free_pos[j] = pos
-        self.free_soc[j] = soc
-        self.pending[j] = []
-        self._sync_pending(j)
-        return affected
-
-    def fail(self, j: int, t: float) -> list:
-        """Robot j stops where it is at time t and takes nothing until it recovers."""
-        affected = self.truncate(j, t)
-        self.failed[j] = True
-        return affected
-
-    def recover(self, j: int, t: float) -> None:
-        if not self.removed[j]:
-            self.failed[j] = False
-        self.free_time[j] = max(self.free_time[j], t)
-
-    def remove(self, j: int, t: float) -> list:
-        """Robot j finishes the task under way, then leaves: its unstarted work is returned."""
-        affected = self.truncate(j, t, keep_task_under_way=True)
-        self.failed[j] = self.removed[j] = True
-        return affected
-
-    def withdraw(self, task: int, t: float):
-        """Cancel a committed task: unstarted -> withdrawn; under way -> the robot stops.
-
-        Returns (robot, state, other affected tasks) or None if no robot holds it.
-        """
-        for j, commitments in enumerate(self.commitments):
-            for c_task, start, pickup, delivery in commitments:
-                if c_task != task or delivery <= t:
-                    continue
-                if start > t:  # unstarted: cut the plan where this commitment would start
-                    affected = self.truncate(j, start)
-                    state = "withdrawn"
-                else:
-                    affected = self.truncate(j, t)
-                    state = "stopped"
-                return j, state, [a for a in affected if a[0] != task]
-        return None
-
-    def add_robot(self, xy, soc: float, t: float, *, v_max: float, a_max: float, radius: float) -> int:
-        """A robot joins at time t at xy; returns its index."""
-        grow = {"free_time": t, "free_soc": soc, "n_pending": 0, "next_start": np.inf,
-                "failed": False, "removed": False, "distance_m": 0.0, "empty_m": 0.0,
-                "task_time_s": 0.0, "v_max": v_max, "a_max": a_max, "radius": radius}
-        for name, value in grow.items():
-            setattr(self, name, np.append(getattr(self, name), value))
-        self.free_pos = np.vstack([self.free_pos, np.asarray(xy, float)[None]])
-        self.pending.append([])
-        self.legs.append([])
-        self.commitments.append([])
-        return len(self.free_time) - 1
-
-    # --- helpers ---------------------------------------------------------------------
-    def _sync_pending(self, j: int) -> None:
-        self.pending[j] = [t for t in self.pending[j] if t > self.now]
-        self.n_pending[j] = len(self.pending[j])
-        self.next_start[j] = min(self.pending[j]) if self.pending[j] else np.inf
 
 
 def _put(a: np.ndarray, pos: int, value) -> np.ndarray:
@@ -668,11 +334,10 @@ class DispatchEnv:
             self.cancel(target)
             return
         if kind == "add":
-            if target in s.robot_ids:
-                raise ValueError(f"robot {target!r} already exists")
             xy = np.asarray(xy if xy is not None else self._free_spot(), dtype=float)
-            if not (0 <= xy[0] <= s.floor[0] and 0 <= xy[1] <= s.floor[1]):
-                raise ValueError(f"robot {target!r}: ({xy[0]}, {xy[1]}) is off the floor")
+        j = check_robot_fault(kind, target, s.robot_ids, failed=f.failed, removed=f.removed, xy=xy,
+                              floor=s.floor)
+        if kind == "add":
             f.add_robot(xy, 1.0, self.now, v_max=self.cfg.v_max_mps, a_max=self.cfg.a_max_mps2,
                         radius=self.cfg.robot_radius_m)
             s.robot_ids.append(target)
@@ -681,26 +346,16 @@ class DispatchEnv:
                                 ("robot_a_max", np.nan), ("robot_radius", np.nan)):
                 setattr(s, name, np.append(getattr(s, name), value))
             self._event("added", robot=target)
-            return
-        j = self._robot(target)
-        if f.removed[j]:
-            raise ValueError(f"robot {target!r} has been removed")
-        if kind == "fail":
-            if f.failed[j]:
-                raise ValueError(f"robot {target!r} has already failed")
+        elif kind == "fail":
             self._requeue(f.fail(j, self.now), target)
             self.counters["failed_robots"] += 1
             self._event("failed", robot=target)
         elif kind == "recover":
-            if not f.failed[j]:
-                raise ValueError(f"robot {target!r} has not failed")
             f.recover(j, self.now)
             self._event("recovered", robot=target)
-        elif kind == "remove":
+        else:  # remove
             self._requeue(f.remove(j, self.now), target)
             self._event("removed", robot=target)
-        else:
-            raise ValueError(f"unknown fault kind {kind!r}")
 
     def cancel(self, task_id: str) -> str:
         """Cancel a task; returns what happened (dropped | withdrawn | stopped)."""
@@ -745,7 +400,7 @@ class DispatchEnv:
     def _free_spot(self):
         """The free point nearest the floor centre (2 m grid, >= 2 m from every robot)."""
         s, f = self.scenario, self.fleet
-        pos = f.positions if hasattr(f, "positions") else f.free_pos
+        pos = getattr(f, "positions", f.free_pos)
         W, H = s.floor
         grid = np.stack(np.meshgrid(np.arange(1.0, W, 2.0), np.arange(1.0, H, 2.0)), -1).reshape(-1, 2)
         grid = grid[np.argsort(distance(grid, (W / 2, H / 2)), kind="stable")]
@@ -826,5 +481,5 @@ class DispatchEnv:
             "utilisation": float(np.sum(f.task_time_s) / (s.n_robots * makespan)) if makespan else 0.0,
             "decisions": int(self.decisions),
             **self.counters,
-            **(f.extra_summary() if hasattr(f, "extra_summary") else {}),
+            **(f.extra_summary() if callable(getattr(f, "extra_summary", None)) else {}),
         }

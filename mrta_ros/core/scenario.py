@@ -15,6 +15,7 @@ raises :class:`ScenarioError` naming the field and the offending entry.
 """
 from __future__ import annotations
 
+import importlib.resources
 import json
 import math
 from dataclasses import dataclass
@@ -317,3 +318,11 @@ def generate_scenario(*, dist: str, n_tasks: int, n_robots: int, seed: int,
         task_ids=[f"t{i}" for i in range(n_tasks)], task_arrival=arrival[order],
         task_origin=origin[order], task_dest=dest[order],
         name=f"{dist}-{n_tasks}t-{n_robots}r-seed{seed}")
+
+
+DEFAULT_SCENARIO = "default_scenario.json"
+
+
+def default_scenario_path() -> str:
+    """The scenario embedded in the package (gaussian, 505 tasks, 10 robots)."""
+    return str(importlib.resources.files("mrta_ros") / "data" / DEFAULT_SCENARIO)

@@ -10,7 +10,7 @@ the recorder first, waiting until it subscribes), each as
 ``python -m <module> --ros-args --params-file config/<node>.yaml -p ...``,
 forwarding the flags as parameters. It then follows the run over ROS
 (/mrta/metrics for the progress bar, /mrta/errors, /mrta/summary), prints the
-summary table (``mrta_ros.cli.print_table``) and with ``--json`` one JSON
+summary table (``mrta_ros.reports.output.print_table``) and with ``--json`` one JSON
 object as the last line of stdout: the keys of ``mrta evaluate --json`` plus
 ``latency_p50_ms`` / ``latency_p99_ms``.
 
@@ -47,9 +47,10 @@ import tempfile
 import threading
 import time
 
-from mrta_ros.cli import default_scenario_path, emit, print_table
+from mrta_ros.core.scenario import default_scenario_path
+from mrta_ros.reports.output import emit, print_table
 from mrta_ros.core.config import ConfigError, config_dir, read_ros_parameters
-from mrta_ros.nodes.process import EXECUTORS, PARENT_PID_ENV
+from mrta_ros.runtime.process import EXECUTORS, PARENT_PID_ENV
 
 POLICIES = ("mrtagent", "fifo", "bfo", "matching")
 NODES = {  # name -> module

@@ -21,7 +21,7 @@ from rclpy.node import Node
 
 from mrta_msgs_py import topics
 
-from .common import (RecordPublisher, declare_policy_node, lookahead_observation, record_subscription,
+from mrta_ros.runtime.common import (RecordPublisher, declare_policy_node, lookahead_observation, record_subscription,
                      run_node)
 
 CACHE_EPOCHS = 16  # lookaheads kept: an epoch is decided within a few messages

@@ -1,7 +1,7 @@
 """planner node: at each decision epoch, the LA task (the paper's planner agent).
 
 Subscribes /mrta/lookahead, rebuilds the exact Observation
-(``remote_fleet.observation_from_lookahead``), asks ``policy.choose_task(obs)``
+(``protocol.codec.observation_from_lookahead``), asks ``policy.choose_task(obs)``
 and publishes the planner's half of the decision on /mrta/planner_selection:
 ``{epoch, slot, task_id, policy}`` (no robot_id; the executor completes it).
 
@@ -15,7 +15,7 @@ from rclpy.node import Node
 
 from mrta_msgs_py import topics
 
-from .common import (RecordPublisher, declare_policy_node, lookahead_observation, record_subscription,
+from mrta_ros.runtime.common import (RecordPublisher, declare_policy_node, lookahead_observation, record_subscription,
                      run_node)
 
 

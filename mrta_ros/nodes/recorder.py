@@ -60,7 +60,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from mrta_msgs_py import topics as _topics
 
-from .common import run_node
+from mrta_ros.runtime.common import run_node
 
 __all__ = [
     "ROS_DISTRO",

@@ -1,7 +1,7 @@
 """task_buffer node: the single owner of task state (buffer, look-ahead, epochs, commits).
 
 Hosts a ``DispatchEnv`` (open-ended) whose fleet is a ``RemoteFleet`` built
-from the fleet_sim's /mrta/fleet_state, and runs ``remote_fleet.BufferSession``,
+from the fleet_sim's /mrta/fleet_state, and runs ``protocol.buffer_session.BufferSession``,
 the handshake of docs/architecture.md:
 
 - fleet_state (answering what was asked) -> ``env.poll()``: an epoch ->
@@ -12,7 +12,7 @@ the handshake of docs/architecture.md:
 - /mrta/task_requests -> schema, finite, on the floor, new id -> accepted
   (``env.add_task``) or an error record and a ``rejected`` event;
 - task life-cycle events on /mrta/task_events, running figures on /mrta/metrics
-  (both held while an epoch is open, at most HOLD_MAX_S: ``remote_fleet.HoldBack``).
+  (both held while an epoch is open, at most HOLD_MAX_S: ``protocol.holdback.HoldBack``).
 
 - /mrta/fleet_commands without seq (fail / recover / add / remove) and
   /mrta/cancel -> scheduled as faults in the env's plan (with ``inject``, the
@@ -42,13 +42,16 @@ from mrta_ros.core.config import load_model_config
 from mrta_ros.core.env import DispatchEnv, parse_faults
 from mrta_ros.core.scenario import load_scenario
 
-from .store import TaskStore, persist_outputs
-from .common import (ErrorReporter, RecordPublisher, create_publisher, declare, record_subscription,
+from mrta_ros.protocol.store import TaskStore, persist_outputs
+from mrta_ros.runtime.common import (ErrorReporter, RecordPublisher, create_publisher, declare, record_subscription,
                      run_node, steady_timer, use_sim_time)
-from .remote_fleet import BufferSession, HoldBack, RemoteFleet, scenario_from_fleet_state
+from mrta_ros.protocol.buffer_session import BufferSession
+from mrta_ros.protocol.codec import scenario_from_fleet_state
+from mrta_ros.protocol.holdback import HoldBack
+from mrta_ros.protocol.remote_fleet import RemoteFleet
 
 _EXPECTS_REPLY = ("lookahead", "assignment", "fleet_command", "step_done")
-HOLD_MAX_S = 0.05  # task events are held while an epoch is open, but never longer (remote_fleet.HoldBack)
+HOLD_MAX_S = 0.05  # task events are held while an epoch is open, but never longer (protocol.holdback.HoldBack)
 
 
 class TaskBufferNode(Node):

@@ -6,8 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .config import load_model_config
-from .env import DispatchEnv
+from ..core.config import load_model_config
+from ..core.env import DispatchEnv
 
 
 def plot_episode(scenario, *, policy: str, checkpoint=None, motion: str = "lqr_apf",
@@ -23,8 +23,8 @@ def plot_episode(scenario, *, policy: str, checkpoint=None, motion: str = "lqr_a
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .evaluate import run_episode
-    from .policies import make_policy
+    from ..core.evaluate import run_episode
+    from ..core.policies import make_policy
 
     cfg = load_model_config(model_config)
     if motion != "lqr_apf":

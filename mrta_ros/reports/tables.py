@@ -11,11 +11,11 @@ import time
 
 import numpy as np
 
-from .config import ModelConfig
-from .env import DispatchEnv, Fault
-from .evaluate import run_episode
-from .policies import make_policy
-from .scenario import generate_scenario
+from ..core.config import ModelConfig
+from ..core.env import DispatchEnv, Fault
+from ..core.evaluate import run_episode
+from ..core.policies import make_policy
+from ..core.scenario import generate_scenario
 
 DATASET_SEEDS = {"gaussian": [30000, 30001, 30002, 30003, 30004],
                  "uniform": [31000, 31001, 31002, 31003, 31004]}
@@ -98,7 +98,7 @@ class Runner:
 
     def learned(self, sc, checkpoint, faults=None, sample_seeds=SAMPLE_SEEDS) -> dict:
         """Greedy figures plus mean/std of cost over sampling seeds."""
-        from .rl.agent import LearnedPolicy, resolve_checkpoint
+        from ..core.rl.agent import LearnedPolicy, resolve_checkpoint
 
         path = resolve_checkpoint("mrtagent", checkpoint)
         greedy = self.run(sc, LearnedPolicy("mrtagent", path), faults)
@@ -211,7 +211,7 @@ def make_tables(*, cfg: ModelConfig | None = None, motion: str = "kinematic", pr
             f"Fault plan, applied identically to every policy (`--inject {FAULT_PLAN}`): two robots fail "
             "in the rush and one recovers, one robot joins, one leaves, three tasks are cancelled. "
             "Rules: docs/model.md \"Faults\".", ""]
-    from .env import parse_faults
+    from ..core.env import parse_faults
 
     rows_f = episode_set("gaussian", checkpoint=ck["gaussian"], faults=parse_faults(FAULT_PLAN))
     lines, _ = comparison_table("faults injected (kinematic)", rows_f)

@@ -172,7 +172,7 @@ def declare_policy_node(node, source: str) -> None:
 def lookahead_observation(node, rec: dict, text: str):
     """The Observation of a /mrta/lookahead record (``node.cfg``), or None after reporting why
     it cannot be rebuilt on ``node.errors``."""
-    from .remote_fleet import observation_from_lookahead
+    from mrta_ros.protocol.codec import observation_from_lookahead
 
     try:
         return observation_from_lookahead(rec, node.cfg)

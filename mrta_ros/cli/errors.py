@@ -1,0 +1,5 @@
+"""The CLI's user-error type."""
+
+
+class CLIError(Exception):
+    """A user error: printed as one line, exit status 2."""

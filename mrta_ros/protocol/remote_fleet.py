@@ -1,0 +1,247 @@
+"""The task buffer's fleet: a proxy rebuilt from the fleet_sim's fleet_state records.
+
+:class:`RemoteFleet` implements ``mrta_ros.core.fleet.Fleet`` on the last
+``fleet_state`` record (see :mod:`mrta_ros.protocol.codec` for the table of
+what comes from where); its commitments and fault calls become orders the task
+buffer publishes. Pure Python + numpy (no rclpy).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from mrta_ros.core.config import ModelConfig
+from mrta_ros.core.fleet import init_fleet_records
+from mrta_ros.core.fleet import next_busy_event
+from mrta_ros.core.kinematics import distance
+from mrta_ros.core.scenario import Scenario
+
+__all__ = ["RemoteFleet", "NeedFleet", "FAULT_COMMANDS"]
+
+#: Fault orders the task buffer sends the fleet (with a seq); the fleet answers with
+#: the tasks it gives back (fleet_state ``answer``).
+FAULT_COMMANDS = ("fail", "recover", "add", "remove", "withdraw")
+
+
+class NeedFleet(Exception):
+    """A :class:`RemoteFleet` fault method has no answer from the real fleet yet.
+
+    ``DispatchEnv.apply_fault`` / ``cancel`` call the fleet (``fail``, ``remove``,
+    ``withdraw``, ...) before changing anything, so the caller can catch this, send
+    ``order`` to the fleet, and apply the same fault again once the fleet's answer
+    (the tasks it gives back) is loaded with :meth:`RemoteFleet.set_answer`.
+    """
+
+    def __init__(self, order: dict):
+        super().__init__(f"fleet order {order['command']!r} needs the fleet's answer")
+        self.order = order
+
+
+
+class RemoteFleet:
+    """The fleet interface of ``KinematicFleet`` / ``SimFleet``, backed by fleet_state records.
+
+    Built by ``DispatchEnv`` as ``RemoteFleet(scenario, cfg)``; ``update(rec)``
+    loads a record. ``commit`` and ``plan_charge`` return / do what SimFleet
+    would at decision time and queue an *order* (``pop_orders()``) for the
+    real fleet; until the fleet's echo arrives the proxy is stale and the
+    caller must not poll (``awaiting`` tells). ``advance`` and ``finish`` are
+    the simulator's job and raise here.
+    """
+
+    def __init__(self, scenario: Scenario, cfg: ModelConfig):
+        self.cfg = cfg
+        self.scenario = scenario
+        n, m = scenario.n_robots, scenario.n_tasks
+        self.robot_ids = list(scenario.robot_ids)
+        self._robot_index = {rid: j for j, rid in enumerate(self.robot_ids)}
+        from mrta_ros.core.fleet import robot_limits
+
+        self.v_max, self.a_max, self.radius = robot_limits(scenario, cfg)
+        self.free_time = np.zeros(n)
+        self.free_pos = scenario.robot_xy.astype(float).copy()
+        self.free_soc = scenario.robot_soc.astype(float).copy()
+        self.n_pending = np.zeros(n, dtype=int)
+        self.failed = np.zeros(n, dtype=bool)
+        self.removed = np.zeros(n, dtype=bool)
+        self._idle = np.ones(n, dtype=bool)
+        self.dock_xy = scenario.dock_xy.astype(float)
+        self.dt = 0.05
+        init_fleet_records(self, n, m)
+        self.extra: dict = {}
+        self.now = 0.0
+        self.seq = -1
+        self.applied = -1
+        self.done = False
+        self.states: list = ["idle"] * n
+        self._orders: list = []
+        self.awaiting = False
+        self._xy = scenario.robot_xy.astype(float).copy()
+        self._answer = None
+        self.index_of = None  # task id -> env task index (set by BufferSession)
+
+    # --- loading records ---------------------------------------------------------------
+    def update(self, rec: dict, index_of=None) -> list:
+        """Load a decoded fleet_state record; returns its task events (dicts).
+
+        ``index_of(task_id)`` maps task ids to the env's task indices (for the
+        per-task realised arrays); events of unknown tasks raise KeyError.
+        """
+        robots = rec["robots"]
+        ids = [r["id"] for r in robots]
+        if ids != self.robot_ids:
+            if len(ids) <= len(self.robot_ids) or ids[:len(self.robot_ids)] != self.robot_ids:
+                raise ValueError(f"fleet_state robots {ids} differ from the buffer's {self.robot_ids}")
+            for rid in ids[len(self.robot_ids):]:  # robots added: the fleet only ever grows
+                self._robot_index[rid] = len(self.robot_ids)
+                self.robot_ids.append(rid)
+        self._xy = np.array([[r["x"], r["y"]] for r in robots], dtype=float).reshape(-1, 2)
+        self.free_time = np.array([r["free_time"] for r in robots], dtype=float)
+        self.free_pos = np.array([[r["free_x"], r["free_y"]] for r in robots], dtype=float).reshape(-1, 2)
+        self.free_soc = np.array([r["free_soc"] for r in robots], dtype=float)
+        self.n_pending = np.array([r.get("n_pending", len(r["queued"])) for r in robots], dtype=int)
+        self.failed = np.array([r.get("failed", r["state"] == "failed") for r in robots], dtype=bool)
+        self.removed = np.array([r.get("removed", r["state"] == "removed") for r in robots], dtype=bool)
+        self._idle = np.array([r.get("idle", r["state"] == "idle") for r in robots], dtype=bool)
+        if all("v_max" in r for r in robots):
+            self.v_max = np.array([r["v_max"] for r in robots], dtype=float)
+            self.a_max = np.array([r["a_max"] for r in robots], dtype=float)
+        self.states = [r["state"] for r in robots]
+        self.dt = float(rec.get("dt_s", self.dt))
+        totals = rec.get("totals")
+        if totals:
+            self.charges = int(totals["charges"])
+            self.distance_m = np.array(totals["distance_m"], dtype=float)
+            self.empty_m = np.array(totals["empty_m"], dtype=float)
+            self.task_time_s = np.array(totals["task_time_s"], dtype=float)
+        self.extra = dict(rec.get("extra", self.extra))
+        self.now = float(rec["stamp"])
+        self.seq = int(rec.get("seq", self.seq + 1))
+        self.applied = int(rec.get("applied", self.applied))
+        self.done = bool(rec.get("done", False))
+        events = rec.get("events", [])
+        if index_of is not None:
+            for ev in events:
+                i = index_of(ev["task_id"])
+                if ev["event"] == "started":
+                    self.exec_start[i] = ev["stamp"]
+                    self.start_pos[i] = ev["start"]
+                elif ev["event"] == "picked_up":
+                    self.pickup_time[i] = ev["stamp"]
+                elif ev["event"] == "delivered":
+                    self.delivery_time[i] = ev["stamp"]
+        self.awaiting = False
+        return events
+
+    # --- the interface DispatchEnv uses ------------------------------------------------
+    def robot_index(self, robot_id: str) -> int:
+        return self._robot_index[robot_id]
+
+    def idle(self, now: float) -> np.ndarray:
+        return self._idle & ~self.failed
+
+    def start(self, now: float) -> None:
+        """Nothing: the simulator runs ``SimFleet.start(0)`` before its first state."""
+
+    def commit(self, j: int, task: int, origin, dest, now: float):
+        """SimFleet.commit's decision-time estimates; queues an ``assign`` order."""
+        exec_est = max(now, float(self.free_time[j]))
+        start_pos = self.free_pos[j].copy()
+        trto_est = float(distance(start_pos, origin))
+        self._orders.append({"kind": "assign", "robot": int(j), "task": int(task),
+                             "origin": [float(v) for v in origin], "dest": [float(v) for v in dest],
+                             "now": float(now)})
+        self.awaiting = True
+        return exec_est, start_pos, trto_est
+
+    def plan_charge(self, j: int, ready_s: float) -> None:
+        """Queues a ``charge`` order (the simulator reserves the dock)."""
+        self._orders.append({"kind": "charge", "robot": int(j), "ready_s": float(ready_s)})
+        self.awaiting = True
+
+    @property
+    def positions(self) -> np.ndarray:
+        """Robot positions [m] of the latest state (the robots the env knows; for ``_free_spot``)."""
+        return self._xy[:len(self.scenario.robot_ids)]
+
+    # --- faults: answered by the real fleet -------------------------------------------
+    def set_answer(self, answer: dict, rec: dict) -> None:
+        """Hold the fleet's answer to the last fault order and the state it came with.
+
+        The state is loaded (``update``) only when the env calls the fault method, as
+        offline the fleet changes inside ``fail()``: the env validates the fault
+        against the state before it (e.g. "already failed")."""
+        self._answer = (answer, rec)
+
+    def flush_answer(self) -> None:
+        """Load a held state whose answer was not asked for (the env did not reach the fleet)."""
+        if self._answer is not None:
+            _, rec = self._answer
+            self._answer = None
+            self.update(rec)
+
+    def _answered(self, command: str, **order) -> dict:
+        held = self._answer
+        if held is not None and held[0]["command"] == command:
+            a, rec = held
+            self._answer = None
+            self.update(rec)
+            if not a.get("found", True) and command != "withdraw":
+                raise ValueError(f"the fleet refused {command}: {a.get('reason', 'no reason given')}")
+            return a
+        raise NeedFleet({"command": command, **order})
+
+    def _given_back(self, answer: dict) -> list:
+        """The answer's tasks as SimFleet returns them: (task index, state, position or None);
+        their realised start / pick-up are void (as SimFleet resets them)."""
+        out = []
+        for t in answer["tasks"]:
+            i = self.index_of(t["task_id"])
+            self.exec_start[i] = self.pickup_time[i] = np.nan
+            self.start_pos[i] = np.nan
+            pos = np.asarray(t["position"], dtype=float) if "position" in t else None
+            out.append((i, t["state"], pos))
+        return out
+
+    def fail(self, j: int, t: float) -> list:
+        return self._given_back(self._answered("fail", robot=int(j), now=float(t)))
+
+    def remove(self, j: int, t: float) -> list:
+        return self._given_back(self._answered("remove", robot=int(j), now=float(t)))
+
+    def recover(self, j: int, t: float) -> None:
+        self._answered("recover", robot=int(j), now=float(t))
+
+    def withdraw(self, task: int, t: float):
+        a = self._answered("withdraw", task=int(task), now=float(t))
+        if not a.get("found", False):
+            return None
+        self.exec_start[task] = self.pickup_time[task] = np.nan
+        self.start_pos[task] = np.nan
+        return int(a["robot"]), a["outcome"], self._given_back(a)
+
+    def add_robot(self, xy, soc: float, t: float, *, v_max: float, a_max: float, radius: float) -> int:
+        a = self._answered("add", xy=[float(xy[0]), float(xy[1])], now=float(t))
+        return int(a["robot"])
+
+    def pop_orders(self) -> list:
+        orders, self._orders = self._orders, []
+        return orders
+
+    def next_event_after(self, now: float) -> float:
+        """SimFleet's rule (``sim_node.fleet.next_busy_event``) on the proxied state."""
+        return next_busy_event(self.free_time, self.idle(now), now, self.dt)
+
+    def advance(self, now: float, until: float) -> float:
+        raise RuntimeError("RemoteFleet cannot advance time: ask the fleet simulator (step_done until=...)")
+
+    def finish(self) -> None:
+        raise RuntimeError("RemoteFleet cannot finish: ask the fleet simulator (step_done finish=true)")
+
+    def extra_summary(self) -> dict:
+        return dict(self.extra)
+
+    def state_names(self) -> list:
+        return list(self.states)
+
+
+# --- the look-ahead -----------------------------------------------------------------------
