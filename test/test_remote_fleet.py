@@ -63,7 +63,7 @@ def run_distributed(sc, policy_name, cfg, *, check_obs=None):
         elif kind == "lookahead":
             obs = observation_from_lookahead(rec, cfg)
             if check_obs:
-                check_obs(env._obs, obs)
+                check_obs(env.observation, obs)
             slot = planner.choose_task(obs)
             robot = executor.choose_robot(obs, slot)
             sel = {"epoch": rec["epoch"], "slot": slot, "task_id": rec["tasks"][int(obs.la_tasks[slot])]["id"],

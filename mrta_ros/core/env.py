@@ -219,10 +219,7 @@ class DispatchEnv:
         if obs is not None:
             self._obs = obs
             return obs
-        arr = self.scenario.task_arrival
-        t_arrival = arr[self.next_arrival] if self.next_arrival < len(arr) else np.inf
-        t_fault = self.faults[0].time if self.faults else np.inf
-        t_next = min(t_arrival, self.fleet.next_event_after(self.now), t_fault)
+        t_next = self.next_event_time(faults=True)
         if not np.isfinite(t_next) and not self.open_ended:
             la = [self.scenario.task_ids[i] for i in self.buffer[:self.cfg.la_length]]
             raise DeadlockError(f"at t={self.now:.3f} s no robot can ever serve the look-ahead "
@@ -299,6 +296,37 @@ class DispatchEnv:
 
     def task_index(self, task_id: str) -> int:
         return self._task_index[task_id]
+
+    # --- the public API the task buffer's session drives the environment through -------------
+    def find_task(self, task_id: str) -> int | None:
+        """The index of task ``task_id``, or None if the environment does not know it."""
+        return self._task_index.get(task_id)
+
+    @property
+    def observation(self) -> Observation | None:
+        """The open decision epoch's observation (None when no epoch is open)."""
+        return self._obs
+
+    def close_epoch(self) -> None:
+        """Forget the open epoch (the fleet changed under it); the next ``poll`` opens a new one."""
+        self._obs = None
+
+    def near_dock_m(self, i: int) -> float:
+        """Distance [m] from task ``i``'s destination to the nearest dock (0 without docks)."""
+        return float(self._near_dock[i])
+
+    def next_event_time(self, *, faults: bool = False) -> float:
+        """The next moment something happens [s]: min(next task arrival, the fleet's
+        ``next_event_after(now)``, and with ``faults`` the next scheduled fault); inf if none."""
+        arr = self.scenario.task_arrival
+        t_arrival = arr[self.next_arrival] if self.next_arrival < len(arr) else np.inf
+        t_fault = self.faults[0].time if faults and self.faults else np.inf
+        return float(min(t_arrival, self.fleet.next_event_after(self.now), t_fault))
+
+    def requeue(self, affected: list, robot_id: str) -> None:
+        """Tasks robot ``robot_id`` will not do, ``(task, state, pos)`` as the fleet's fault methods
+        return them, go back to the front of the buffer, in order (see ``_requeue``)."""
+        self._requeue(affected, robot_id)
 
     # --- faults, a changing fleet, cancellation ------------------------------------------
     def _apply_due_faults(self) -> None:

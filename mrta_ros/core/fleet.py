@@ -24,8 +24,8 @@ from .config import ModelConfig
 from .kinematics import charge_rate_per_s, choose_dock, distance, travel_time
 from .scenario import Scenario
 
-__all__ = ["Fleet", "KinematicFleet", "init_fleet_records", "next_busy_event", "robot_limits",
-           "FLEET_ATTRIBUTES"]
+__all__ = ["Fleet", "KinematicFleet", "init_fleet_records", "next_busy_event", "record_task_event",
+           "robot_limits", "FLEET_ATTRIBUTES", "TASK_EVENTS"]
 
 #: Per-robot / per-task / total arrays every fleet keeps (read by DispatchEnv and its summary).
 FLEET_ATTRIBUTES = ("free_time", "free_pos", "free_soc", "n_pending", "failed", "removed", "v_max",
@@ -95,6 +95,23 @@ class Fleet(Protocol):
 
     def add_robot(self, xy, soc: float, t: float, *, v_max: float, a_max: float, radius: float) -> int:
         """A robot joins at ``t`` at ``xy``; returns its index."""
+
+
+#: Realised task events a fleet reports ("started" carries the start point).
+TASK_EVENTS = ("started", "picked_up", "delivered")
+
+
+def record_task_event(fleet, i: int, event: str, stamp_s: float, start=None) -> None:
+    """Write one realised task event into the fleet's per-task records (the one place it is done):
+    started -> ``exec_start[i]``, ``start_pos[i]`` (= ``start`` [m]); picked_up -> ``pickup_time[i]``;
+    delivered -> ``delivery_time[i]``. Other events are ignored."""
+    if event == "started":
+        fleet.exec_start[i] = stamp_s
+        fleet.start_pos[i] = start
+    elif event == "picked_up":
+        fleet.pickup_time[i] = stamp_s
+    elif event == "delivered":
+        fleet.delivery_time[i] = stamp_s
 
 
 def next_busy_event(free_time, idle, now: float, dt_s: float) -> float:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from mrta_ros.core.fleet import record_task_event
 from mrta_ros.core.kinematics import distance
 
 from .codec import TASK_EVENTS, lookahead_record, scenario_from_fleet_state
@@ -160,10 +161,7 @@ class BufferSession:
 
     def _t_next(self) -> float:
         """The rest of ``DispatchEnv.poll`` after a plan_charge: the next arrival or fleet event."""
-        env = self.env
-        arr = env.scenario.task_arrival
-        t_arrival = arr[env.next_arrival] if env.next_arrival < len(arr) else np.inf
-        return float(min(t_arrival, self.fleet.next_event_after(env.now)))
+        return self.env.next_event_time()
 
     def _on_float(self, t: float) -> list:
         if not self.lockstep:
@@ -360,8 +358,8 @@ class BufferSession:
             f.start_pos[i] = np.nan
             by_robot.setdefault(rid, []).append((int(i), state, p))
         for rid, affected in by_robot.items():
-            env._requeue(affected, rid)
-        env._obs = None
+            env.requeue(affected, rid)
+        env.close_epoch()
         self.open_epoch = None
         self.fault_seq = None
         f._answer = None
@@ -409,7 +407,6 @@ class BufferSession:
         sess.last_state_seq = sess._events_seq = int(rec.get("seq", 0))
         sess.waiting_state = False
         env.counters.update({k: int(v) for k, v in meta.get("counters", {}).items() if k in env.counters})
-        index = env._task_index
         holder: dict = {}
         for r in rec["robots"]:
             for tid in ([r["task_id"]] if "task_id" in r else []) + list(r["queued"]):
@@ -417,16 +414,12 @@ class BufferSession:
         out = []
         delivered_by = {}
         for ev in rec.get("events", []):
-            i = index.get(ev["task_id"])
+            i = env.find_task(ev["task_id"])
             if i is None:
                 out.append(sess._error(f"resync: the fleet reports task {ev['task_id']!r}, unknown to the store"))
                 continue
-            if ev["event"] == "started":
-                f.exec_start[i], f.start_pos[i] = ev["stamp"], ev["start"]
-            elif ev["event"] == "picked_up":
-                f.pickup_time[i] = ev["stamp"]
-            elif ev["event"] == "delivered":
-                f.delivery_time[i] = ev["stamp"]
+            record_task_event(f, i, ev["event"], ev["stamp"], ev.get("start"))
+            if ev["event"] == "delivered":
                 delivered_by[ev["task_id"]] = ev
         n_arrived = int(np.searchsorted(sc.task_arrival, env.now, side="right"))
         front, waiting = [], []
@@ -447,7 +440,7 @@ class BufferSession:
             elif tid in holder:
                 env.robot_of[i] = holder[tid]
             elif row["state"] == "delivered":  # delivered by a simulator that has restarted since
-                env.robot_of[i] = f.robot_index(row["robot"]) if row["robot"] in f._robot_index else 0
+                env.robot_of[i] = f.robot_index(row["robot"]) if f.has_robot(row["robot"]) else 0
                 if row["delivery"] is not None:
                     f.delivery_time[i] = row["delivery"]
             elif row["state"] == "assigned":  # committed, but the fleet never got it
@@ -478,16 +471,12 @@ class BufferSession:
                 continue
             f = self.fleet
             extra = {"robot_id": ev["robot_id"]}
+            record_task_event(f, i, ev["event"], ev["stamp"], ev.get("start"))
             if ev["event"] == "started":
-                f.exec_start[i] = ev["stamp"]
-                f.start_pos[i] = ev["start"]
                 extra["exec_start"] = ev["stamp"]
                 extra["trto"] = float(distance(np.asarray(ev["start"]), self.env.scenario.task_origin[i]))
                 extra["ttgt"] = max(0.0, float(ev["stamp"] - self.env.la_entry[i]))
-            elif ev["event"] == "picked_up":
-                f.pickup_time[i] = ev["stamp"]
             elif ev["event"] == "delivered":
-                f.delivery_time[i] = ev["stamp"]
                 extra["delivery"] = ev["stamp"]
                 if np.isfinite(f.exec_start[i]):
                     extra["exec_start"] = float(f.exec_start[i])
@@ -504,7 +493,7 @@ class BufferSession:
         if self.open_epoch is None or rec["epoch"] != self.open_epoch:
             return [self._error(f"stale selection for epoch {rec['epoch']} (open epoch: "
                                 f"{self.open_epoch}); ignored", text)]
-        obs = env._obs
+        obs = env.observation
         slot = rec["slot"]
         if slot >= obs.n_slots:
             return self._reannounce(f"selection slot {slot} out of range (LA has {obs.n_slots} slots)", text)
@@ -549,7 +538,7 @@ class BufferSession:
                 reason = "non-finite number"
             elif not all(0.0 <= p[0] <= w and 0.0 <= p[1] <= h for p in (t["origin"], t["destination"])):
                 reason = f"origin or destination off the floor [0, {w}] x [0, {h}]"
-            elif tid in env._task_index:
+            elif env.find_task(tid) is not None:
                 reason = "task id already known"
             if reason is not None:
                 out += self._reject_input(f"task {tid!r} rejected: {reason}", text, tid)

@@ -40,6 +40,7 @@ import numpy as np
 
 from mrta_ros.core.config import ModelConfig
 from mrta_ros.core.env import Observation, build_observation
+from mrta_ros.core.fleet import TASK_EVENTS as _TASK_EVENTS
 from mrta_ros.core.kinematics import nearest_dock_distance
 from mrta_ros.core.scenario import Scenario
 
@@ -143,7 +144,7 @@ def lookahead_record(env, obs: Observation, *, epoch: int) -> dict:
     tasks = [{"id": s.task_ids[i], "origin": [float(s.task_origin[i, 0]), float(s.task_origin[i, 1])],
               "destination": [float(s.task_dest[i, 0]), float(s.task_dest[i, 1])],
               "arrival": float(s.task_arrival[i]), "la_entry": float(env.la_entry[i]),
-              "near_dock_m": float(env._near_dock[i])} for i in la]
+              "near_dock_m": env.near_dock_m(i)} for i in la]
     robots = [{"id": rid, "free_x": float(f.free_pos[j, 0]), "free_y": float(f.free_pos[j, 1]),
                "free_time": float(f.free_time[j]), "soc": float(f.free_soc[j]),
                "eligible": bool(obs.robot_ok[j]), "idle": bool(obs.idle[j]), "failed": bool(f.failed[j]),

@@ -11,7 +11,7 @@ import numpy as np
 
 from mrta_ros.core.config import ModelConfig
 from mrta_ros.core.fleet import init_fleet_records
-from mrta_ros.core.fleet import next_busy_event
+from mrta_ros.core.fleet import next_busy_event, record_task_event
 from mrta_ros.core.kinematics import distance
 from mrta_ros.core.scenario import Scenario
 
@@ -121,18 +121,14 @@ class RemoteFleet:
         events = rec.get("events", [])
         if index_of is not None:
             for ev in events:
-                i = index_of(ev["task_id"])
-                if ev["event"] == "started":
-                    self.exec_start[i] = ev["stamp"]
-                    self.start_pos[i] = ev["start"]
-                elif ev["event"] == "picked_up":
-                    self.pickup_time[i] = ev["stamp"]
-                elif ev["event"] == "delivered":
-                    self.delivery_time[i] = ev["stamp"]
+                record_task_event(self, index_of(ev["task_id"]), ev["event"], ev["stamp"], ev.get("start"))
         self.awaiting = False
         return events
 
     # --- the interface DispatchEnv uses ------------------------------------------------
+    def has_robot(self, robot_id: str) -> bool:
+        return robot_id in self._robot_index
+
     def robot_index(self, robot_id: str) -> int:
         return self._robot_index[robot_id]
 

@@ -241,7 +241,7 @@ class RolloutTeacher:
         if self._cache is not None and self._cache[0] is obs:
             return self._cache[1]
         env = self.env
-        if env is None or env._obs is not obs:
+        if env is None or env.observation is not obs:
             raise ValueError("RolloutTeacher: obs is not the open epoch of the attached environment "
                              "(call attach(env) with the environment that produced it)")
         cands = candidate_pairs(obs, self.cfg.k, self.cfg.base)
