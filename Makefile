@@ -7,7 +7,7 @@ PIP := $(PY) -m pip
 TORCH := torch==2.13.0
 ROS := ros-jazzy-rclpy ros-jazzy-common-interfaces ros-jazzy-rmw-fastrtps-cpp
 DEPS := numpy scipy numba==0.68.1 pyyaml jsonschema tqdm matplotlib mcap mcap-ros2-support \
-        pytest hypothesis setuptools wheel
+        pytest hypothesis setuptools wheel import-linter==2.17 ruff==0.17.7
 SOURCES := $(shell find mrta_ros mrta_msgs_py sim_node config resource -type f \
              -not -path '*/__pycache__/*' 2>/dev/null) setup.py package.xml pyproject.toml
 
@@ -19,7 +19,7 @@ export ROS_DOMAIN_ID ?= 42
 export AMENT_PREFIX_PATH := $(CURDIR)/$(VENV)$(if $(AMENT_PREFIX_PATH),:$(AMENT_PREFIX_PATH))
 export PYTHONDONTWRITEBYTECODE := 1
 
-.PHONY: setup run test test-fast bench clean
+.PHONY: setup run lint test test-fast bench clean
 
 setup: $(VENV)/.installed
 
@@ -39,7 +39,12 @@ $(VENV)/.installed: $(VENV)/.deps $(SOURCES)
 run: setup
 	$(VENV)/bin/mrta run
 
-test: setup
+# Layering (import-linter contracts in pyproject.toml) and ruff; part of `make test`.
+lint: setup
+	$(VENV)/bin/lint-imports --no-cache
+	$(VENV)/bin/ruff check --no-cache .
+
+test: lint
 	cd test && ../$(PY) -m pytest -q -p no:cacheprovider $(PYTEST_ARGS)
 
 test-fast: setup

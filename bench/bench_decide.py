@@ -19,7 +19,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from mrta_ros.core.env import DispatchEnv  # noqa: E402
 from mrta_ros.core.evaluate import run_episode  # noqa: E402
-from mrta_ros.core.policies import BASELINES  # noqa: E402
+from mrta_ros.core.registry import BASELINES  # noqa: E402
 from mrta_ros.core.scenario import generate_scenario  # noqa: E402
 
 

@@ -41,7 +41,7 @@ def stage_times(n_robots: int, n: int, policy: str = "bfo") -> dict:
     from mrta_msgs_py.records import decode, encode
     from mrta_ros.core.config import ModelConfig
     from mrta_ros.core.env import DispatchEnv
-    from mrta_ros.core.policies import make_policy
+    from mrta_ros.core.registry import make_policy
     from mrta_ros.core.scenario import scenario_from_dict
     from mrta_ros.protocol.buffer_session import BufferSession
     from mrta_ros.protocol.codec import observation_from_lookahead

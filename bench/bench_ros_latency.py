@@ -68,7 +68,8 @@ def world(n_robots: int, path: str) -> dict:
 def in_process_baseline(n_robots: int, n: int = 200) -> np.ndarray:
     """Per decision [s]: BufferSession.on_tasks -> lookahead codec -> policy -> the two selection
     records' codec -> on_selection, in one process (``bench_decision_stages.stage_times``)."""
-    from bench.bench_decision_stages import STAGES as DECISION_STAGES, stage_times
+    from bench.bench_decision_stages import STAGES as DECISION_STAGES
+    from bench.bench_decision_stages import stage_times
 
     t = stage_times(n_robots, n)
     return sum(t[k] for k in DECISION_STAGES)
@@ -261,7 +262,7 @@ class Graph:
             self.current = tid
             t0 = self.request(tid, short=True)  # short: the robots free up sooner, the record is the same
             self.stages[tid] = [("request", t0 * 1e-9)]
-            if not _spin_until(node, lambda: tid in self.assigned, 20):
+            if not _spin_until(node, lambda tid=tid: tid in self.assigned, 20):
                 raise RuntimeError(f"request {tid} was never assigned")
             self.current = None
             if i >= 5:

@@ -5,7 +5,8 @@ One call advances the whole fleet by dt: LQR input, the two norm clips, the pair
 distance safety filter, the frozen-robot brake, semi-implicit Euler with the speed clip,
 the figures (peaks, distance driven), the neighbour search for the next step (all pairs by
 a double loop up to DynamicsParams.neighbour_search_above robots, a cell list above; the
-same pairs in the same order either way), min separation and contact counting, the reached latch and the stall detector. The equations are those of the
+same pairs in the same order either way), min separation and contact counting, the reached
+latch and the stall detector. The equations are those of the
 numpy reference in sim_node/dynamics.py (its module docstring and docs/simulator.md); the
 kernel evaluates them in the same order, pair by pair in the same pair order, with the same
 accumulation order as the reference's np.add.at / np.minimum.at, so both back ends give the

@@ -35,11 +35,18 @@ from mrta_msgs_py import topics
 from mrta_msgs_py.convert import battery_state, clock, odometry, poses_to_pose_array
 from mrta_ros.core.config import load_model_config
 from mrta_ros.core.scenario import load_scenario
-from mrta_ros.runtime.common import (ErrorReporter, RecordPublisher, create_publisher, declare,
-                                   record_subscription, run_node, steady_timer)
-from .session import SimSession
+from mrta_ros.runtime.common import (
+    ErrorReporter,
+    RecordPublisher,
+    create_publisher,
+    declare,
+    record_subscription,
+    run_node,
+    steady_timer,
+)
 
 from .fleet import CHARGING, SimFleet
+from .session import SimSession
 
 
 class FleetSimNode(Node):

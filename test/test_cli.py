@@ -84,7 +84,8 @@ def test_compare_is_paired_against_the_first(tmp_path):
     for seed in (1, 2, 3):
         mrta("scenario", "--dist", "gaussian", "--tasks", "30", "--robots", "4", "--seed", str(seed),
              "-o", str(tmp_path / f"s{seed}.json"))
-    doc = json.loads(mrta("compare", "--scenario", str(tmp_path), "-p", "bfo", "-p", "fifo", "--json", "--no-progress").stdout)
+    doc = json.loads(mrta("compare", "--scenario", str(tmp_path), "-p", "bfo", "-p", "fifo", "--json",
+                          "--no-progress").stdout)
     assert [r["policy"] for r in doc["rows"]] == ["bfo", "fifo"]
     for name in ("bfo", "fifo"):   # the same numbers as mrta evaluate
         ev = json.loads(mrta("evaluate", "--scenario", str(tmp_path), "--policy", name, "--json").stdout)

@@ -10,10 +10,10 @@ import tempfile
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from sim_node.dynamics import (DynamicsParams, FleetDynamics, lqr_gain, repulsion_gradient,
-                               repulsion_potential)
+from sim_node.dynamics import DynamicsParams, FleetDynamics, lqr_gain, repulsion_gradient, repulsion_potential
 
 EPS = 1e-9
 

@@ -7,8 +7,8 @@ charge rate factor 1 (0.05 SOC/s), reserve 0.05, L = 5, Q = 1, alpha = 1.
 import math
 
 import pytest
-
 from conftest import scenario_doc
+
 from mrta_ros.core.config import ModelConfig
 from mrta_ros.core.evaluate import run_episode
 from mrta_ros.core.policies import BFOPolicy, FIFOPolicy, MatchingPolicy

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from reference_model import reference_run
 
 from mrta_ros.core.config import ModelConfig
 from mrta_ros.core.env import DispatchEnv
@@ -12,7 +13,6 @@ from mrta_ros.core.evaluate import run_episode
 from mrta_ros.core.kinematics import distance, nearest_dock_distance
 from mrta_ros.core.policies import BFOPolicy, FIFOPolicy, MatchingPolicy
 from mrta_ros.core.scenario import generate_scenario, scenario_from_dict
-from reference_model import reference_run
 
 # Small batteries so that charging, dock contention and the reserve rule all happen.
 CFG = ModelConfig(battery_capacity_m=400.0, charge_threshold=0.4, charge_rate_factor=4.0,

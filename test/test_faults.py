@@ -3,10 +3,10 @@ import math
 
 import numpy as np
 import pytest
+from conftest import scenario_doc
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from conftest import scenario_doc
 from mrta_ros.core.config import ModelConfig
 from mrta_ros.core.env import DispatchEnv, Fault, parse_faults
 from mrta_ros.core.evaluate import run_episode
@@ -121,12 +121,12 @@ def test_every_accepted_task_delivered_exactly_once_under_faults(seed, n_robots,
     assert r["delivered"] == live.sum()
     # the last assignment of every live task is the one that delivered it; nothing twice
     last = {}
-    for task, robot, c in r["assignments"]:
+    for task, robot, _c in r["assignments"]:
         last[task] = robot
     assert set(last) >= {sc.task_ids[i] for i in np.flatnonzero(live)}
     # no commitment to a robot while it was failed or after it was removed
     down = {}
-    for (time_s, event, task, robot, _) in env.events:
+    for (time_s, event, _task, robot, _) in env.events:
         if event in ("failed", "removed"):
             down.setdefault(robot, []).append([time_s, math.inf if event == "removed" else None])
         if event == "recovered":

@@ -13,18 +13,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from builtin_interfaces.msg import Time
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
+from rclpy.qos import DurabilityPolicy, QoSCompatibility, QoSProfile, ReliabilityPolicy, qos_check_compatible
+from sensor_msgs.msg import BatteryState
+from std_msgs.msg import String
 
 from mrta_msgs_py import convert, qos, records, topics
 from mrta_msgs_py.records import KINDS, MAX_PAYLOAD_BYTES, WireError, decode, encode
-
-from builtin_interfaces.msg import Time
-from rclpy.qos import (DurabilityPolicy, QoSCompatibility, QoSProfile, ReliabilityPolicy,
-                       qos_check_compatible)
-from sensor_msgs.msg import BatteryState
-from std_msgs.msg import String
 
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "topics.md"
 

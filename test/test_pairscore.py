@@ -8,8 +8,7 @@ import pytest
 from mrta_ros.core.config import ConfigError
 from mrta_ros.core.evaluate import run_episode
 from mrta_ros.core.policies import BFOPolicy
-from mrta_ros.core.rl.pairscore import (FEATURES, CEMConfig, PairScorePolicy, cem_search, chain_distance,
-                                        pair_features)
+from mrta_ros.core.rl.pairscore import FEATURES, CEMConfig, PairScorePolicy, cem_search, chain_distance, pair_features
 from mrta_ros.core.rl.train import TrainConfig, make_teacher
 from mrta_ros.core.scenario import generate_scenario
 
@@ -90,7 +89,7 @@ def test_train_config_pairscore_teacher():
 
 
 def test_load_pairscore_errors(tmp_path):
-    from mrta_ros.core.policies import make_policy
+    from mrta_ros.core.registry import make_policy
     from mrta_ros.core.rl.pairscore import save_result
 
     path = save_result({"weights": [0.0] * 6, "features": list(FEATURES)}, str(tmp_path / "run"))

@@ -19,15 +19,23 @@ import time
 import numpy as np
 import pytest
 import yaml
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from mcap_ros2.reader import read_ros2_messages
 from rclpy.serialization import serialize_message
 
 from mrta_msgs_py import convert, qos, records, topics
-from mrta_ros.nodes.recorder import (DELIMITER, METADATA_VERSION, BagWriter, message_definition,
-                                     msg_dependencies, package_share_dir, qos_profiles_yaml)
+from mrta_ros.nodes.recorder import (
+    DELIMITER,
+    METADATA_VERSION,
+    BagWriter,
+    message_definition,
+    msg_dependencies,
+    package_share_dir,
+    qos_profiles_yaml,
+)
 
 DOMAIN_ID = 31
 
@@ -301,7 +309,7 @@ def test_recorder_process_records_every_topic(tmp_path):
     with open(mcap_path, "rb") as fh:
         reader = make_reader(fh, decoder_factories=[DecoderFactory()])
         assert reader.get_header().profile == "ros2"
-        for schema, channel, message, ros_msg in reader.iter_decoded_messages():
+        for schema, channel, _message, ros_msg in reader.iter_decoded_messages():
             assert schema.name == expanded[channel.topic].msg_type
             assert schema.encoding == "ros2msg" and channel.message_encoding == "cdr"
             got.setdefault(channel.topic, []).append(ros_msg)

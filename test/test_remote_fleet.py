@@ -13,11 +13,15 @@ from mrta_msgs_py.records import decode, encode
 from mrta_ros.core.config import ModelConfig
 from mrta_ros.core.env import DispatchEnv, Observation
 from mrta_ros.core.evaluate import run_episode
-from mrta_ros.core.policies import make_policy
+from mrta_ros.core.registry import make_policy
 from mrta_ros.core.scenario import generate_scenario, scenario_from_dict
 from mrta_ros.protocol.buffer_session import BufferSession
-from mrta_ros.protocol.codec import (fleet_state_record, lookahead_record, observation_from_lookahead,
-                                     scenario_from_fleet_state)
+from mrta_ros.protocol.codec import (
+    fleet_state_record,
+    lookahead_record,
+    observation_from_lookahead,
+    scenario_from_fleet_state,
+)
 from mrta_ros.protocol.remote_fleet import RemoteFleet
 from sim_node.fleet import SimFleet
 from sim_node.session import SimSession

@@ -8,12 +8,18 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from mrta_ros.core.rl.agent import policy_from_checkpoint
 from mrta_ros.core.rl.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from mrta_ros.core.rl.features import (FeatureSpec, collate, executor_batch, executor_inputs, planner_batch,
-                                       planner_inputs)
+from mrta_ros.core.rl.features import (
+    FeatureSpec,
+    collate,
+    executor_batch,
+    executor_inputs,
+    planner_batch,
+    planner_inputs,
+)
 from mrta_ros.core.rl.networks import ExecutorNet, MRTAgentPolicy, PlannerNet, build_networks
-from mrta_ros.core.rl.ppo import (PPOConfig, RolloutBuffer, compute_gae, minibatches, ppo_loss, ppo_update)
-
+from mrta_ros.core.rl.ppo import PPOConfig, RolloutBuffer, compute_gae, minibatches, ppo_loss, ppo_update
 
 # --------------------------------------------------------------------------- fake observations
 
@@ -495,7 +501,7 @@ def test_checkpoint_refuses_non_plain_config(tmp_path):
 @pytest.mark.parametrize("deterministic", [True, False])
 def test_policy_choices_valid(tmp_path, deterministic, engine):
     path, _, _ = _save(tmp_path)
-    pol = MRTAgentPolicy.from_checkpoint(path, deterministic=deterministic, seed=1, engine=engine)
+    pol = policy_from_checkpoint(path, deterministic=deterministic, seed=1, engine=engine)
     for s in range(40):
         obs = fake_obs(int(1 + s % 8), int(5 + s), seed=500 + s)
         slot = pol.choose_task(obs)

@@ -24,14 +24,14 @@ from mrta_msgs_py.records import decode, encode
 from mrta_ros.core.config import ModelConfig, load_model_config
 from mrta_ros.core.env import DispatchEnv, parse_faults
 from mrta_ros.core.evaluate import run_episode
-from mrta_ros.core.policies import make_policy
+from mrta_ros.core.registry import make_policy
 from mrta_ros.core.scenario import generate_scenario, load_scenario
 from mrta_ros.protocol.buffer_session import BufferSession
 from mrta_ros.protocol.codec import observation_from_lookahead
 from mrta_ros.protocol.remote_fleet import RemoteFleet
-from sim_node.session import SimSession
 from mrta_ros.protocol.store import TaskStore, persist_outputs
 from sim_node.fleet import SimFleet
+from sim_node.session import SimSession
 
 PY = sys.executable
 REPLY_KINDS = ("lookahead", "assignment", "fleet_command", "step_done")

@@ -20,10 +20,10 @@ import sys
 import time
 
 import pytest
+from conftest import live_processes
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from conftest import live_processes
 from mrta_ros.core.scenario import generate_scenario
 
 pytestmark = pytest.mark.ros

@@ -16,11 +16,11 @@ import sys
 import time
 
 import pytest
-
 from conftest import live_processes
+
 from mrta_ros.core.config import load_model_config
 from mrta_ros.core.evaluate import SUMMARY_KEYS, run_episode
-from mrta_ros.core.policies import make_policy
+from mrta_ros.core.registry import make_policy
 from mrta_ros.core.scenario import generate_scenario, load_scenario, scenario_from_dict
 
 pytestmark = pytest.mark.ros

@@ -5,14 +5,18 @@ import os
 
 import numpy as np
 import pytest
+from conftest import REPO, scenario_doc
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from conftest import REPO, scenario_doc
-from mrta_ros.core.config import (GeneratorConfig, ModelConfig, load_generator_config,
-                                  load_model_config, read_ros_parameters)
-from mrta_ros.core.scenario import (ScenarioError, generate_scenario, load_scenario,
-                                    parse_scenario, scenario_from_dict)
+from mrta_ros.core.config import (
+    GeneratorConfig,
+    ModelConfig,
+    load_generator_config,
+    load_model_config,
+    read_ros_parameters,
+)
+from mrta_ros.core.scenario import ScenarioError, generate_scenario, load_scenario, parse_scenario, scenario_from_dict
 
 GOOD = scenario_doc(robots=[(1, 1), (2, 2)], docks=[(6, 0)],
                     tasks=[(0.0, (1, 2), (3, 4)), (5.0, (4, 4), (5, 5))])

@@ -15,8 +15,15 @@ from mrta_ros.core.evaluate import run_episode  # noqa: E402
 from mrta_ros.core.policies import BFOPolicy, MatchingPolicy  # noqa: E402
 from mrta_ros.core.rl.features import FeatureSpec  # noqa: E402
 from mrta_ros.core.rl.networks import NumpyNet, build_networks  # noqa: E402
-from mrta_ros.core.rl.teacher import (RolloutTeacher, TeacherConfig, candidate_pairs, clone_env,  # noqa: E402
-                                      resample_future, rollout_cost, run_teacher_episode)
+from mrta_ros.core.rl.teacher import (  # noqa: E402
+    RolloutTeacher,
+    TeacherConfig,
+    candidate_pairs,
+    clone_env,
+    resample_future,
+    rollout_cost,
+    run_teacher_episode,
+)
 from mrta_ros.core.rl.train import TrainConfig, behaviour_clone, evaluate_greedy  # noqa: E402
 from mrta_ros.core.scenario import generate_scenario  # noqa: E402
 

@@ -22,8 +22,17 @@ from mrta_ros.core.rl.checkpoint import CheckpointError, load_checkpoint  # noqa
 from mrta_ros.core.rl.features import FeatureSpec  # noqa: E402
 from mrta_ros.core.rl.networks import MASKED_LOGIT, NumpyNet, build_networks  # noqa: E402
 from mrta_ros.core.rl.plots import plot_training  # noqa: E402
-from mrta_ros.core.rl.train import (LOG_KEYS, TrainConfig, behaviour_clone, choose, evaluate_greedy,  # noqa: E402
-                                    load_train_config, schedule, scenario_seed, train)
+from mrta_ros.core.rl.train import (  # noqa: E402
+    LOG_KEYS,
+    TrainConfig,
+    behaviour_clone,
+    choose,
+    evaluate_greedy,
+    load_train_config,
+    scenario_seed,
+    schedule,
+    train,
+)
 from mrta_ros.core.scenario import generate_scenario  # noqa: E402
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -247,7 +256,7 @@ def test_shipped_checkpoint_loads_and_acts_validly(path):
 
 
 def test_default_checkpoints_and_errors(tmp_path):
-    from mrta_ros.core.policies import make_policy
+    from mrta_ros.core.registry import make_policy
 
     for name, fname in agent.DEFAULT_CHECKPOINTS.items():
         pol = make_policy(name)

@@ -22,6 +22,7 @@ from ..reports.output import emit, print_table
 from .errors import CLIError
 from .run import cmd_run, evaluate_files
 
+
 def _scenario_files(paths: list) -> list:
     files = []
     for p in paths:

@@ -22,10 +22,11 @@ def _emit(text: str, stream=None) -> None:
 
 def cmd_train(args) -> int:
     """Train per --config; overrides from the flags; prints the model.pt path."""
+    import yaml
+
     from ..core.config import ConfigError
     from ..core.rl.checkpoint import CheckpointError
     from ..core.rl.train import load_train_config, train
-    import yaml
 
     overrides = {}
     for item in args.set or []:

@@ -16,7 +16,7 @@ def evaluate_files(files: list, *, policy: str, checkpoint, motion: str, model_c
                    inject=None, show_progress: bool = True) -> list:
     from ..core.env import DispatchEnv
     from ..core.evaluate import run_episode
-    from ..core.policies import make_policy
+    from ..core.registry import make_policy
 
     cfg = load_model_config(model_config)
     rows = []
@@ -31,7 +31,7 @@ def evaluate_files(files: list, *, policy: str, checkpoint, motion: str, model_c
                        file=sys.stderr, disable=None, leave=False)
         env = DispatchEnv(sc, cfg, motion=motion, faults=inject)
         row = run_episode(sc, pol, cfg, env=env,
-                          progress=(lambda n: bar.update(n - bar.n)) if bar else None)
+                          progress=(lambda n, bar=bar: bar.update(n - bar.n)) if bar else None)
         if bar:
             bar.close()
         row.pop("assignments", None)

@@ -39,7 +39,7 @@ import numpy as np
 
 from .config import ModelConfig
 from .faults import FAULT_KINDS, Fault, check_robot_fault, on_floor, parse_faults  # noqa: F401 (re-exported)
-from .fleet import Fleet, KinematicFleet, init_fleet_records, robot_limits  # noqa: F401 (re-exported)
+from .fleet import Fleet, KinematicFleet, init_fleet_records, motion_fleet, robot_limits  # noqa: F401 (re-exported)
 from .kinematics import distance, nearest_dock_distance, travel_time
 from .scenario import Scenario
 
@@ -151,11 +151,7 @@ class DispatchEnv:
             return self._fleet_arg(self.scenario, self.cfg)
         if self.motion == "kinematic":
             return KinematicFleet(self.scenario, self.cfg)
-        if self.motion == "lqr_apf":
-            from sim_node.fleet import SimFleet  # numpy + scipy only
-
-            return SimFleet(self.scenario, self.cfg, **self._sim_options)
-        raise ValueError(f"unknown motion model {self.motion!r} (kinematic | lqr_apf)")
+        return motion_fleet(self.motion)(self.scenario, self.cfg, **self._sim_options)
 
     def reset_state(self) -> None:
         s = self.scenario

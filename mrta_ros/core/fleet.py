@@ -16,6 +16,7 @@ task (length M), realised: ``exec_start``, ``start_pos``, ``pickup_time``,
 """
 from __future__ import annotations
 
+import importlib
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -25,7 +26,7 @@ from .kinematics import charge_rate_per_s, choose_dock, distance, travel_time
 from .scenario import Scenario
 
 __all__ = ["Fleet", "KinematicFleet", "init_fleet_records", "next_busy_event", "record_task_event",
-           "robot_limits", "FLEET_ATTRIBUTES", "TASK_EVENTS"]
+           "robot_limits", "FLEET_ATTRIBUTES", "TASK_EVENTS", "MOTION_MODELS", "motion_fleet"]
 
 #: Per-robot / per-task / total arrays every fleet keeps (read by DispatchEnv and its summary).
 FLEET_ATTRIBUTES = ("free_time", "free_pos", "free_soc", "n_pending", "failed", "removed", "v_max",
@@ -112,6 +113,20 @@ def record_task_event(fleet, i: int, event: str, stamp_s: float, start=None) -> 
         fleet.pickup_time[i] = stamp_s
     elif event == "delivered":
         fleet.delivery_time[i] = stamp_s
+
+
+#: Motion models by name -> "module:class" of the Fleet that executes them. Named by string, so
+#: the pure core does not import the simulator (a higher layer); the class is imported only
+#: when that motion model is asked for. A new fleet (e.g. a Nav2 adapter) is added here.
+MOTION_MODELS = {"kinematic": "mrta_ros.core.fleet:KinematicFleet", "lqr_apf": "sim_node.fleet:SimFleet"}
+
+
+def motion_fleet(motion: str):
+    """The Fleet class of motion model ``motion`` (see MOTION_MODELS); ValueError if unknown."""
+    if motion not in MOTION_MODELS:
+        raise ValueError(f"unknown motion model {motion!r} ({' | '.join(MOTION_MODELS)})")
+    module, name = MOTION_MODELS[motion].split(":")
+    return getattr(importlib.import_module(module), name)
 
 
 def next_busy_event(free_time, idle, now: float, dt_s: float) -> float:
@@ -319,7 +334,7 @@ class KinematicFleet:
         """
         cut = t
         if keep_task_under_way:
-            for task, start, pickup, delivery in self.commitments[j]:
+            for _task, start, _pickup, delivery in self.commitments[j]:
                 if start <= t < delivery:
                     cut = delivery
         pos, soc = self.position_at(j, cut)
@@ -354,7 +369,7 @@ class KinematicFleet:
             legs.append(leg)
         self.legs[j] = legs
         self.charge_log = [c for c in self.charge_log if not (c[0] == j and c[3] >= cut)]
-        for task, state, _ in affected:
+        for task, _state, _ in affected:
             start = self.exec_start[task]
             if np.isfinite(start) and start < cut:
                 self.task_time_s[j] -= self.delivery_time[task] - start
@@ -391,7 +406,7 @@ class KinematicFleet:
         Returns (robot, state, other affected tasks) or None if no robot holds it.
         """
         for j, commitments in enumerate(self.commitments):
-            for c_task, start, pickup, delivery in commitments:
+            for c_task, start, _pickup, delivery in commitments:
                 if c_task != task or delivery <= t:
                     continue
                 if start > t:  # unstarted: cut the plan where this commitment would start

@@ -20,6 +20,7 @@ from scipy.optimize import linear_sum_assignment
 
 from .env import Observation
 
+
 class Policy(Protocol):
     name: str
 
@@ -119,35 +120,3 @@ class MatchingPolicy:
 
 
 BASELINES = {"fifo": FIFOPolicy, "bfo": BFOPolicy, "matching": MatchingPolicy}
-
-# Rollout planning (mrta_ros/core/rl/teacher.py; docs/training.md "rollout teacher"): each decision
-# tries the 4 best pairs by pick-up time, lets BFO make the next 10 decisions on a copy of the
-# environment with the future arrivals *resampled* from the named distribution (it never sees the
-# scenario's own future), and commits the cheapest. Needs the environment (run_episode attaches
-# it), so it is an offline policy, kinematic model only; ~20-40 ms a decision.
-ROLLOUT = {"rollout": dict(base="bfo", k=4, horizon=10, future="resample", dist="gaussian"),
-           "rollout-uniform": dict(base="bfo", k=4, horizon=10, future="resample", dist="uniform")}
-
-
-def make_policy(name: str, *, checkpoint: str | None = None, fallback: str = "bfo"):
-    """A policy by name: fifo | bfo | matching | mrtagent (learned, from a checkpoint) |
-    rollout | rollout-uniform (offline rollout planning; see ROLLOUT) |
-    pairscore (the pair-score rule; ``checkpoint`` = the cem.json of ``mrta cem``)."""
-    if name in BASELINES:
-        return BASELINES[name]()
-    if name in ROLLOUT:
-        from .rl.teacher import RolloutTeacher, TeacherConfig  # numpy only, lives beside the trainer
-
-        return RolloutTeacher(TeacherConfig(**ROLLOUT[name]))
-    if name == "pairscore":
-        from .rl.pairscore import load_pairscore  # numpy only
-
-        if not checkpoint:
-            raise ValueError("policy pairscore needs its weights: --checkpoint DIR/cem.json (from mrta cem)")
-        return load_pairscore(checkpoint)
-    if name in ("mrtagent", "mrtagent-paper"):
-        from .rl.agent import load_policy  # torch only when asked for
-
-        return load_policy(name, checkpoint=checkpoint)
-    raise ValueError(f"unknown policy {name!r} (choose from fifo, bfo, matching, mrtagent, "
-                     "mrtagent-paper, rollout, rollout-uniform, pairscore)")

@@ -47,9 +47,9 @@ import tempfile
 import threading
 import time
 
+from mrta_ros.core.config import ConfigError, config_dir, read_ros_parameters
 from mrta_ros.core.scenario import default_scenario_path
 from mrta_ros.reports.output import emit, print_table
-from mrta_ros.core.config import ConfigError, config_dir, read_ros_parameters
 from mrta_ros.runtime.process import EXECUTORS, PARENT_PID_ENV
 
 POLICIES = ("mrtagent", "fifo", "bfo", "matching")
@@ -273,7 +273,8 @@ def _run(args) -> int:
     max_restarts = int(args.max_restarts if args.max_restarts is not None else own.get("max_restarts", 3))
     env = _ros_env()
     log_dir = (os.path.join(args.record, "logs") if args.record
-               else tempfile.mkdtemp(prefix="mrta_dispatch_", dir=env["ROS_LOG_DIR"] if os.path.isdir(env["ROS_LOG_DIR"]) else None))
+               else tempfile.mkdtemp(prefix="mrta_dispatch_",
+                                     dir=env["ROS_LOG_DIR"] if os.path.isdir(env["ROS_LOG_DIR"]) else None))
     os.makedirs(log_dir, exist_ok=True)
     os.makedirs(env["ROS_LOG_DIR"], exist_ok=True)
     b = lambda v: "true" if v else "false"  # noqa: E731

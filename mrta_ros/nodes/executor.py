@@ -20,9 +20,13 @@ from collections import OrderedDict
 from rclpy.node import Node
 
 from mrta_msgs_py import topics
-
-from mrta_ros.runtime.common import (RecordPublisher, declare_policy_node, lookahead_observation, record_subscription,
-                     run_node)
+from mrta_ros.runtime.common import (
+    RecordPublisher,
+    declare_policy_node,
+    lookahead_observation,
+    record_subscription,
+    run_node,
+)
 
 CACHE_EPOCHS = 16  # lookaheads kept: an epoch is decided within a few messages
 

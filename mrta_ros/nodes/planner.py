@@ -14,9 +14,13 @@ from __future__ import annotations
 from rclpy.node import Node
 
 from mrta_msgs_py import topics
-
-from mrta_ros.runtime.common import (RecordPublisher, declare_policy_node, lookahead_observation, record_subscription,
-                     run_node)
+from mrta_ros.runtime.common import (
+    RecordPublisher,
+    declare_policy_node,
+    lookahead_observation,
+    record_subscription,
+    run_node,
+)
 
 
 class PlannerNode(Node):

@@ -59,7 +59,6 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from mrta_msgs_py import topics as _topics
-
 from mrta_ros.runtime.common import run_node
 
 __all__ = [
@@ -574,7 +573,8 @@ class Recorder(Node):
         try:
             self.close_bag()
         finally:
-            return super().destroy_node()
+            result = super().destroy_node()
+        return result
 
 
 def _drain(executor, *, max_callbacks: int = 100000) -> None:

@@ -41,14 +41,21 @@ from mrta_msgs_py.records import task_request_tasks
 from mrta_ros.core.config import load_model_config
 from mrta_ros.core.env import DispatchEnv, parse_faults
 from mrta_ros.core.scenario import load_scenario
-
-from mrta_ros.protocol.store import TaskStore, persist_outputs
-from mrta_ros.runtime.common import (ErrorReporter, RecordPublisher, create_publisher, declare, record_subscription,
-                     run_node, steady_timer, use_sim_time)
 from mrta_ros.protocol.buffer_session import BufferSession
 from mrta_ros.protocol.codec import scenario_from_fleet_state
 from mrta_ros.protocol.holdback import HoldBack
 from mrta_ros.protocol.remote_fleet import RemoteFleet
+from mrta_ros.protocol.store import TaskStore, persist_outputs
+from mrta_ros.runtime.common import (
+    ErrorReporter,
+    RecordPublisher,
+    create_publisher,
+    declare,
+    record_subscription,
+    run_node,
+    steady_timer,
+    use_sim_time,
+)
 
 _EXPECTS_REPLY = ("lookahead", "assignment", "fleet_command", "step_done")
 HOLD_MAX_S = 0.05  # task events are held while an epoch is open, but never longer (protocol.holdback.HoldBack)

@@ -12,7 +12,7 @@ import numpy as np
 from mrta_ros.core.fleet import record_task_event
 from mrta_ros.core.kinematics import distance
 
-from .codec import TASK_EVENTS, lookahead_record, scenario_from_fleet_state
+from .codec import lookahead_record, scenario_from_fleet_state
 from .holdback import HoldBack
 from .remote_fleet import FAULT_COMMANDS, NeedFleet, RemoteFleet
 
@@ -582,7 +582,8 @@ class BufferSession:
         """Running figures for /mrta/metrics (realised so far)."""
         env, f = self.env, self.fleet
         started = np.isfinite(f.exec_start)
-        trto = float(np.sum(distance(f.start_pos[started], env.scenario.task_origin[started]))) if started.any() else 0.0
+        trto = (float(np.sum(distance(f.start_pos[started], env.scenario.task_origin[started])))
+                if started.any() else 0.0)
         ttgt = float(np.sum(f.exec_start[started] - env.la_entry[started]))
         delivered = int(np.sum(np.isfinite(f.delivery_time)))
         horizon = max(env.now, 1e-9)

@@ -40,7 +40,6 @@ import numpy as np
 
 from mrta_ros.core.config import ModelConfig
 from mrta_ros.core.env import Observation, build_observation
-from mrta_ros.core.fleet import TASK_EVENTS as _TASK_EVENTS
 from mrta_ros.core.kinematics import nearest_dock_distance
 from mrta_ros.core.scenario import Scenario
 

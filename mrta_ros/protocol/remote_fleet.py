@@ -10,8 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from mrta_ros.core.config import ModelConfig
-from mrta_ros.core.fleet import init_fleet_records
-from mrta_ros.core.fleet import next_busy_event, record_task_event
+from mrta_ros.core.fleet import init_fleet_records, next_busy_event, record_task_event
 from mrta_ros.core.kinematics import distance
 from mrta_ros.core.scenario import Scenario
 

@@ -24,7 +24,7 @@ def plot_episode(scenario, *, policy: str, checkpoint=None, motion: str = "lqr_a
     import matplotlib.pyplot as plt
 
     from ..core.evaluate import run_episode
-    from ..core.policies import make_policy
+    from ..core.registry import make_policy
 
     cfg = load_model_config(model_config)
     if motion != "lqr_apf":

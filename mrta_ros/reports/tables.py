@@ -14,7 +14,7 @@ import numpy as np
 from ..core.config import ModelConfig
 from ..core.env import DispatchEnv, Fault
 from ..core.evaluate import run_episode
-from ..core.policies import make_policy
+from ..core.registry import make_policy
 from ..core.scenario import generate_scenario
 
 DATASET_SEEDS = {"gaussian": [30000, 30001, 30002, 30003, 30004],

@@ -142,12 +142,13 @@ def record_subscription(node, topic: str, callback, errors: ErrorReporter, *, st
 
 def load_policy(node, name: str, checkpoint: str, fallback: str):
     """``make_policy(name, checkpoint=)``; on failure log why and use ``fallback``."""
-    from mrta_ros.core.policies import make_policy
+    from mrta_ros.core.registry import make_policy
 
     try:
         policy = make_policy(name, checkpoint=checkpoint or None)
         node.get_logger().info(f"policy {getattr(policy, 'name', name)}"
-                               + (f" from {getattr(policy, 'checkpoint', '')}" if hasattr(policy, "checkpoint") else ""))
+                               + (f" from {getattr(policy, 'checkpoint', '')}"
+                                  if hasattr(policy, "checkpoint") else ""))
         return policy
     except Exception as exc:  # noqa: BLE001 - any load failure: report it and fall back
         node.get_logger().error(f"cannot load policy {name!r} ({type(exc).__name__}: {exc}); "

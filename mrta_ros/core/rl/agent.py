@@ -26,6 +26,15 @@ DEFAULT_CHECKPOINTS = {"mrtagent": "mrtagent-gaussian-10.pt", "mrtagent-paper": 
 CHECKPOINT_DIR = ("data", "checkpoints")
 
 
+def policy_from_checkpoint(path, deterministic: bool = True, seed: int = 0,
+                           engine: str = "numpy") -> MRTAgentPolicy:
+    """An :class:`MRTAgentPolicy` with planner, executor and feature spec from a checkpoint
+    (raises CheckpointError). Here rather than on the class, so networks.py does not import
+    checkpoint.py (which imports networks.py)."""
+    planner, executor, spec, _config, _meta = load_checkpoint(path)
+    return MRTAgentPolicy(planner, executor, spec, deterministic=deterministic, seed=seed, engine=engine)
+
+
 def checkpoint_dir() -> str:
     """Absolute path of the package's shipped-checkpoint folder (``mrta_ros/data/checkpoints``)."""
     return str(resources.files("mrta_ros").joinpath(*CHECKPOINT_DIR))

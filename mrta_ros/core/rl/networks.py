@@ -332,15 +332,6 @@ class MRTAgentPolicy:
         """Re-copy the torch weights into the numpy engine."""
         self._np = {"planner": NumpyNet(self.planner), "executor": NumpyNet(self.executor)}
 
-    @classmethod
-    def from_checkpoint(cls, path, deterministic: bool = True, seed: int = 0,
-                        engine: str = "numpy") -> "MRTAgentPolicy":
-        """Load planner, executor and feature spec from a checkpoint (raises CheckpointError)."""
-        from .checkpoint import load_checkpoint
-
-        planner, executor, spec, _config, _meta = load_checkpoint(path)
-        return cls(planner, executor, spec, deterministic=deterministic, seed=seed, engine=engine)
-
     def _pick(self, kind: str, inputs: Dict[str, np.ndarray]) -> int:
         if self.engine == "numpy":
             logits, _ = self._np[kind].logits_value(inputs)

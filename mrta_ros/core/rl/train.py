@@ -297,9 +297,9 @@ def make_teacher(cfg: TrainConfig):
         from .pairscore import PairScorePolicy
 
         return PairScorePolicy(cfg.pairscore_weights)
-    from ..policies import make_policy
+    from ..policies import BASELINES  # bc_teacher is validated against these names + rollout, pairscore
 
-    return make_policy(cfg.bc_teacher)
+    return BASELINES[cfg.bc_teacher]()
 
 
 def collect_teacher_data(teacher, spec: FeatureSpec, cfg: TrainConfig, model: ModelConfig, seeds,
