@@ -1,7 +1,7 @@
 # executor node (mrta_ros.nodes.executor): picks the robot for the planner's task at each decision epoch.
 /**:
   ros__parameters:
-    policy: mrtagent          # mrtagent | fifo | bfo | matching
+    policy: mrtagent          # mrtagent | fifo | bfo | matching (code default: mrta_ros/runtime/params.py)
     checkpoint: ""            # "" = the shipped checkpoint of a learned policy
     fallback_policy: bfo      # used (and logged) if the policy cannot be loaded
     model_config: ""

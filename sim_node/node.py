@@ -39,29 +39,37 @@ from mrta_ros.runtime.common import (
     ErrorReporter,
     RecordPublisher,
     create_publisher,
-    declare,
     record_subscription,
     run_node,
     steady_timer,
 )
+from mrta_ros.runtime.params import declare_parameters
 
 from .fleet import CHARGING, SimFleet
 from .session import SimSession
 
 
 class FleetSimNode(Node):
+    """The simulated fleet on the graph: orders in, /mrta/fleet_state and /fleet/* out.
+
+    Decodes the task buffer's records, calls the pure ``SimSession`` and publishes the
+    states it returns, plus poses / odometry / battery for visualisation. Parameters:
+    ``runtime.params.NODE_PARAMETERS["fleet_sim"]``.
+    """
+
     def __init__(self):
         super().__init__("fleet_sim")
-        path = declare(self, "scenario", "")
+        self.params = declare_parameters(self, "fleet_sim")
+        path = self.params["scenario"]
         if not path:
             raise ValueError("fleet_sim: parameter 'scenario' (robots and docks) is required")
-        self.cfg = load_model_config(declare(self, "model_config", "") or None)
-        self.lockstep = declare(self, "lockstep", True)
-        self.rtf = float(declare(self, "rtf", 1.0))
-        self.state_period_s = float(declare(self, "state_period_s", 0.1))
-        self.publish_period_s = float(declare(self, "publish_period_s", 0.1))
-        self.max_chunk_wall_s = float(declare(self, "max_chunk_wall_s", 0.02))
-        self.frame_id = declare(self, "frame_id", "map")
+        self.cfg = load_model_config(self.params["model_config"] or None)
+        self.lockstep = self.params["lockstep"]
+        self.rtf = float(self.params["rtf"])
+        self.state_period_s = float(self.params["state_period_s"])
+        self.publish_period_s = float(self.params["publish_period_s"])
+        self.max_chunk_wall_s = float(self.params["max_chunk_wall_s"])
+        self.frame_id = self.params["frame_id"]
         sc = load_scenario(path)
         self.session = SimSession(SimFleet(sc, self.cfg), sc.robot_ids, sc.task_ids, lockstep=self.lockstep)
         self.robot_ids = list(sc.robot_ids)

@@ -382,6 +382,7 @@ def _delivered_count(store_path) -> int:
 
 
 @pytest.mark.ros
+@pytest.mark.slow
 def test_sigkill_each_node_mid_episode_loses_no_task_and_delivers_none_twice(tmp_path, sc40):
     """SIGKILL task_buffer, planner, executor and fleet_sim in turn during a lockstep episode
     (40 tasks, 4 robots): the dispatcher logs and restarts each (restarts = 4) and, per the
@@ -470,6 +471,7 @@ def test_shm_cleaner_removes_only_files_no_live_process_holds(tmp_path):
 
 
 @pytest.mark.ros
+@pytest.mark.slow
 def test_a_node_that_keeps_dying_is_given_up_on(tmp_path):
     """A damaged store makes the task_buffer exit at start-up every time: the dispatcher
     restarts it --max-restarts times, then fails with a clear error (not forever)."""

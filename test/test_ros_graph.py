@@ -206,6 +206,7 @@ def _running_dispatcher(small_scenario, domain):
 
 
 @pytest.mark.parametrize("sig,domain", [("SIGTERM", 71), ("SIGHUP", 73)])
+@pytest.mark.slow
 def test_sigterm_or_sighup_to_the_dispatcher_stops_the_whole_graph(small_scenario, sig, domain):
     # what kill, systemctl stop and docker stop send (SIGHUP: the terminal went away); before,
     # the dispatcher died at once and its nodes ran on
@@ -228,6 +229,7 @@ def test_sigterm_or_sighup_to_the_dispatcher_stops_the_whole_graph(small_scenari
     assert len(nodes) == 4
 
 
+@pytest.mark.slow
 def test_a_killed_dispatcher_leaves_no_node_running(small_scenario):
     # nobody is left to stop the nodes: each asked the kernel for a SIGINT when its parent dies
     import signal

@@ -32,6 +32,12 @@ CACHE_EPOCHS = 16  # lookaheads kept: an epoch is decided within a few messages
 
 
 class ExecutorNode(Node):
+    """The executor agent on the graph: the planner's half in, the complete /mrta/selection out.
+
+    Caches lookahead records by epoch and completes each planner selection with the policy's
+    ``choose_robot``; parameters in ``runtime.params.NODE_PARAMETERS["executor"]``.
+    """
+
     def __init__(self):
         super().__init__("executor")
         declare_policy_node(self, "executor")

@@ -24,6 +24,12 @@ from mrta_ros.runtime.common import (
 
 
 class PlannerNode(Node):
+    """The planner agent on the graph: /mrta/lookahead in, /mrta/planner_selection out.
+
+    Rebuilds the Observation from each lookahead record and publishes the policy's
+    ``choose_task`` slot; parameters in ``runtime.params.NODE_PARAMETERS["planner"]``.
+    """
+
     def __init__(self):
         super().__init__("planner")
         declare_policy_node(self, "planner")

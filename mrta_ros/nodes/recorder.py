@@ -55,11 +55,11 @@ from mcap.writer import CompressionType, Writer
 from rclpy.exceptions import ParameterUninitializedException
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from mrta_msgs_py import topics as _topics
 from mrta_ros.runtime.common import run_node
+from mrta_ros.runtime.params import declare_parameters
 
 __all__ = [
     "ROS_DISTRO",
@@ -450,14 +450,7 @@ class Recorder(Node):
 
     def __init__(self, **kwargs):
         super().__init__("recorder", **kwargs)
-        self.declare_parameter("output_dir", "")
-        self.declare_parameter("robot_ids", Parameter.Type.STRING_ARRAY)
-        self.declare_parameter("topics", Parameter.Type.STRING_ARRAY)
-        self.declare_parameter("compression", "zstd")
-        self.declare_parameter("chunk_size_bytes", 1 << 20)
-        self.declare_parameter("max_duration_s", 0.0)
-        self.declare_parameter("max_bytes", 0)
-        self.declare_parameter("discovery_period_s", 0.5)
+        declare_parameters(self, "recorder")
 
         output_dir = self.get_parameter("output_dir").value or time.strftime(
             "rosbag2_%Y_%m_%d-%H_%M_%S")

@@ -50,29 +50,38 @@ from mrta_ros.runtime.common import (
     ErrorReporter,
     RecordPublisher,
     create_publisher,
-    declare,
     record_subscription,
     run_node,
     steady_timer,
     use_sim_time,
 )
+from mrta_ros.runtime.params import declare_parameters
 
 _EXPECTS_REPLY = ("lookahead", "assignment", "fleet_command", "step_done")
 HOLD_MAX_S = 0.05  # task events are held while an epoch is open, but never longer (protocol.holdback.HoldBack)
 
 
 class TaskBufferNode(Node):
+    """The single owner of task state: decodes records, calls ``BufferSession``, publishes its outputs.
+
+    All decisions are made by the pure session (``protocol.buffer_session``); this node only
+    moves records between topics and the session, holds informational outputs while an epoch
+    is open (``HoldBack``) and persists them to the store. Parameters:
+    ``runtime.params.NODE_PARAMETERS["task_buffer"]``.
+    """
+
     def __init__(self):
         super().__init__("task_buffer")
+        self.params = declare_parameters(self, "task_buffer")
         use_sim_time(self)
-        self.scenario_path = declare(self, "scenario", "")
-        self.cfg = load_model_config(declare(self, "model_config", "") or None)
-        self.lockstep = declare(self, "lockstep", True)
-        self.expect_requests = declare(self, "expect_requests", False)
-        self.idle_advance_s = declare(self, "idle_advance_s", 1.0)
-        self.retry_s = declare(self, "retry_s", 2.0)
-        metrics_period_s = declare(self, "metrics_period_s", 0.25)
-        inject = declare(self, "inject", "")
+        self.scenario_path = self.params["scenario"]
+        self.cfg = load_model_config(self.params["model_config"] or None)
+        self.lockstep = self.params["lockstep"]
+        self.expect_requests = self.params["expect_requests"]
+        self.idle_advance_s = self.params["idle_advance_s"]
+        self.retry_s = self.params["retry_s"]
+        metrics_period_s = self.params["metrics_period_s"]
+        inject = self.params["inject"]
         try:
             self.faults = parse_faults(inject) if inject else []
         except ValueError as exc:
@@ -96,7 +105,7 @@ class TaskBufferNode(Node):
         self._last_reply_wall = -1e9
         self._pending_tasks = []
         self._pending_inputs = []  # commands / cancels before the world is known
-        store_path = declare(self, "store", "")
+        store_path = self.params["store"]
         self.store = TaskStore(store_path) if store_path else None
         self.resuming = self.store is not None and not self.store.is_empty
         self._written: dict = {}

@@ -34,17 +34,13 @@ from std_msgs.msg import String
 from mrta_msgs_py import topics
 from mrta_msgs_py.records import WireError, decode, encode, error_record
 
+from .params import declare_parameters
 from .process import EXECUTORS, die_with_parent, stop_on_signals
 
 __all__ = ["RecordPublisher", "record_subscription", "create_publisher", "steady_timer", "load_policy", "run_node",
-           "declare", "use_sim_time", "ErrorReporter", "STEADY"]
+           "use_sim_time", "ErrorReporter", "STEADY"]
 
 STEADY = Clock(clock_type=ClockType.STEADY_TIME)
-
-
-def declare(node, name: str, default):
-    """Declare parameter ``name`` with ``default`` and return its value."""
-    return node.declare_parameter(name, default).value
 
 
 def use_sim_time(node) -> None:
@@ -162,10 +158,11 @@ def declare_policy_node(node, source: str) -> None:
     ``node.policy`` (through :func:`load_policy`) and ``node.errors``."""
     from mrta_ros.core.config import load_model_config
 
-    node.policy_name = declare(node, "policy", "bfo")
-    checkpoint = declare(node, "checkpoint", "")
-    fallback = declare(node, "fallback_policy", "bfo")
-    node.cfg = load_model_config(declare(node, "model_config", "") or None)
+    params = declare_parameters(node, source)
+    node.policy_name = params["policy"]
+    checkpoint = params["checkpoint"]
+    fallback = params["fallback_policy"]
+    node.cfg = load_model_config(params["model_config"] or None)
     node.policy = load_policy(node, node.policy_name, checkpoint, fallback)
     node.errors = ErrorReporter(node, source)
 
