@@ -322,7 +322,9 @@ def _run(args) -> int:
             children.append(Child("recorder", [sys.executable, "-m", "mrta_ros.nodes.recorder", "--ros-args",
                                                "-p", f"output_dir:={os.path.abspath(args.record)}",
                                                "-p", f"robot_ids:={robots}"], env, log_dir))
-            node.wait_for(lambda: node.count_subscribers("/mrta/fleet_state") >= 1, children,
+            from mrta_msgs_py import topics  # rclpy: imported only when the graph starts
+
+            node.wait_for(lambda: node.count_subscribers(topics.FLEET_STATE) >= 1, children,
                           float(own.get("recorder_wait_s", 15.0)), what="the recorder to subscribe")
         for name, module in NODES.items():
             children.append(Child(name, cmd(name, module), env, log_dir))
