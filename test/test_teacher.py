@@ -55,9 +55,9 @@ def test_clone_has_the_same_future_as_the_original(seed, cut, dist):
         obs, _, _ = env.step(s, bfo.choose_robot(obs, s))
     twin = clone_env(env)
     deep = copy.deepcopy(env)
-    sum_twin, as_twin = _run_from(twin, twin._obs, bfo)
+    sum_twin, as_twin = _run_from(twin, twin.observation, bfo)
     sum_orig, as_orig = _run_from(env, obs, bfo)
-    sum_deep, as_deep = _run_from(deep, deep._obs, bfo)
+    sum_deep, as_deep = _run_from(deep, deep.observation, bfo)
     assert as_twin == as_orig == as_deep
     for key in ("cost", "trto", "ttgt", "makespan", "charges", "distance", "decisions"):
         assert sum_twin[key] == sum_orig[key] == sum_deep[key], key
@@ -76,7 +76,7 @@ def test_clone_of_a_charging_fleet_is_independent():
         obs, _, _ = env.step(s, bfo.choose_robot(obs, s))
     twin = clone_env(env)
     before = (env.fleet.dock_free.copy(), env.fleet.charges, env.fleet.free_soc.copy())
-    sum_twin, _ = _run_from(twin, twin._obs, bfo)
+    sum_twin, _ = _run_from(twin, twin.observation, bfo)
     assert sum_twin["charges"] > before[1]  # the scenario does exercise charging
     np.testing.assert_array_equal(env.fleet.dock_free, before[0])
     assert env.fleet.charges == before[1]

@@ -319,6 +319,13 @@ class DispatchEnv:
         t_fault = self.faults[0].time if faults and self.faults else np.inf
         return float(min(t_arrival, self.fleet.next_event_after(self.now), t_fault))
 
+    def replace_scenario(self, scenario: Scenario) -> None:
+        """Run on ``scenario`` from now on (same tasks so far, e.g. a resampled future: the rollout
+        teacher's clones); the per-task distances derived from it are recomputed."""
+        self.scenario = scenario
+        self._near_dock = nearest_dock_distance(scenario.task_dest, scenario.dock_xy)
+        self._od = distance(scenario.task_origin, scenario.task_dest)
+
     def requeue(self, affected: list, robot_id: str) -> None:
         """Tasks robot ``robot_id`` will not do, ``(task, state, pos)`` as the fleet's fault methods
         return them, go back to the front of the buffer, in order (see ``_requeue``)."""

@@ -44,7 +44,6 @@ from scipy.special import ndtr, ndtri
 
 from ..config import GeneratorConfig
 from ..env import DispatchEnv, KinematicFleet, Observation
-from ..kinematics import distance, nearest_dock_distance
 from ..policies import BFOPolicy, MatchingPolicy
 from ..scenario import Scenario
 
@@ -97,9 +96,7 @@ def clone_env(env: DispatchEnv, *, scenario: Optional[Scenario] = None) -> Dispa
         if scenario.n_tasks != env.scenario.n_tasks:
             raise ValueError(f"clone_env: the replacement scenario has {scenario.n_tasks} tasks, "
                              f"the environment {env.scenario.n_tasks}")
-        new.scenario = scenario
-        new._near_dock = nearest_dock_distance(scenario.task_dest, scenario.dock_xy)
-        new._od = distance(scenario.task_origin, scenario.task_dest)
+        new.replace_scenario(scenario)
     return new
 
 
