@@ -8,6 +8,7 @@ one started with it. A default of ``STRING_ARRAY`` declares a string array witho
 """
 from __future__ import annotations
 
+from rclpy.exceptions import ParameterUninitializedException
 from rclpy.parameter import Parameter
 
 __all__ = ["NODE_PARAMETERS", "STRING_ARRAY", "declare_parameters"]
@@ -50,5 +51,8 @@ def declare_parameters(node, name: str) -> dict:
     for key, default in NODE_PARAMETERS[name].items():
         if not node.has_parameter(key):
             node.declare_parameter(key, default)
-        out[key] = node.get_parameter(key).value
+        try:
+            out[key] = node.get_parameter(key).value
+        except ParameterUninitializedException:  # a STRING_ARRAY not given
+            out[key] = None
     return out
