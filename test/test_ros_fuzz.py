@@ -20,10 +20,10 @@ import sys
 import time
 
 import pytest
+from conftest import live_processes
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from conftest import live_processes
 from mrta_ros.core.scenario import generate_scenario
 
 pytestmark = pytest.mark.ros
@@ -119,7 +119,7 @@ def live_graph(tmp_path_factory):
     env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                ROS_LOG_DIR=str(tmp / "roslog"))
     os.makedirs(env["ROS_LOG_DIR"], exist_ok=True)
-    proc = subprocess.Popen([PY, "-m", "mrta_ros.nodes.dispatcher", "--scenario", scenario, "--policy", "bfo",
+    proc = subprocess.Popen([PY, "-m", "mrta_ros.launch.dispatcher", "--scenario", scenario, "--policy", "bfo",
                              "--lockstep", "--expect-requests", "--store", store, "--max-restarts", "0"],
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     os.environ.update(ROS_DOMAIN_ID=str(DOMAIN), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
@@ -198,6 +198,7 @@ def _wait_error(g, text, t_end):
     return None
 
 
+@pytest.mark.slow
 def test_malformed_inputs_are_rejected_and_change_nothing(live_graph):
     from std_msgs.msg import String
 

@@ -44,7 +44,6 @@ from scipy.special import ndtr, ndtri
 
 from ..config import GeneratorConfig
 from ..env import DispatchEnv, KinematicFleet, Observation
-from ..kinematics import distance, nearest_dock_distance
 from ..policies import BFOPolicy, MatchingPolicy
 from ..scenario import Scenario
 
@@ -97,9 +96,7 @@ def clone_env(env: DispatchEnv, *, scenario: Optional[Scenario] = None) -> Dispa
         if scenario.n_tasks != env.scenario.n_tasks:
             raise ValueError(f"clone_env: the replacement scenario has {scenario.n_tasks} tasks, "
                              f"the environment {env.scenario.n_tasks}")
-        new.scenario = scenario
-        new._near_dock = nearest_dock_distance(scenario.task_dest, scenario.dock_xy)
-        new._od = distance(scenario.task_origin, scenario.task_dest)
+        new.replace_scenario(scenario)
     return new
 
 
@@ -241,7 +238,7 @@ class RolloutTeacher:
         if self._cache is not None and self._cache[0] is obs:
             return self._cache[1]
         env = self.env
-        if env is None or env._obs is not obs:
+        if env is None or env.observation is not obs:
             raise ValueError("RolloutTeacher: obs is not the open epoch of the attached environment "
                              "(call attach(env) with the environment that produced it)")
         cands = candidate_pairs(obs, self.cfg.k, self.cfg.base)
