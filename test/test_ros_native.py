@@ -73,7 +73,7 @@ def recorded_runs(tmp_path_factory, scenario):
     for k in range(3):
         tmp = tmp_path_factory.mktemp(f"rec{k}")
         bag, summary_file = tmp / f"bag{k}", tmp / "summary.json"
-        proc = subprocess.run([PY, "-m", "mrta_ros.nodes.dispatcher", "--scenario", scenario, "--policy", "bfo",
+        proc = subprocess.run([PY, "-m", "mrta_ros.launch.dispatcher", "--scenario", scenario, "--policy", "bfo",
                                "--lockstep", "--record", str(bag), "--json", "--summary-file", str(summary_file),
                                "--robot-namespaces", "--inject", INJECT, "--timeout-s", "120"],
                               env=ros_env(tmp), capture_output=True, text=True, timeout=200)
@@ -384,13 +384,13 @@ def test_sigkill_of_each_node_in_real_time_loses_nothing_and_the_run_ends(tmp_pa
     restarts each, the run ends by itself, every task is delivered exactly once (the store),
     a restarted fleet_sim is rebuilt with the work under way, and the summary's restarts
     is 5 (the task buffer's count, which --json reports)."""
-    from mrta_ros.nodes.store import TaskStore
+    from mrta_ros.protocol.store import TaskStore
 
     path = str(tmp_path / "u40.json")
     generate_scenario(dist="uniform", n_tasks=N_TASKS, n_robots=4, seed=3).save(path)
     store = str(tmp_path / "store.sqlite")
     summary_file = tmp_path / "summary.json"
-    cmd = [PY, "-m", "mrta_ros.nodes.dispatcher", "--scenario", path, "--policy", "bfo", "--rtf", "10",
+    cmd = [PY, "-m", "mrta_ros.launch.dispatcher", "--scenario", path, "--policy", "bfo", "--rtf", "10",
            "--store", store, "--record", str(tmp_path / "bag"), "--json", "--summary-file", str(summary_file),
            "--max-restarts", "2", "--timeout-s", "400"]
     proc = subprocess.Popen(cmd, env=ros_env(tmp_path), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

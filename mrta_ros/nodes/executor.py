@@ -20,14 +20,24 @@ from collections import OrderedDict
 from rclpy.node import Node
 
 from mrta_msgs_py import topics
-
-from .common import (RecordPublisher, declare_policy_node, lookahead_observation, record_subscription,
-                     run_node)
+from mrta_ros.runtime.common import (
+    RecordPublisher,
+    declare_policy_node,
+    lookahead_observation,
+    record_subscription,
+    run_node,
+)
 
 CACHE_EPOCHS = 16  # lookaheads kept: an epoch is decided within a few messages
 
 
 class ExecutorNode(Node):
+    """The executor agent on the graph: the planner's half in, the complete /mrta/selection out.
+
+    Caches lookahead records by epoch and completes each planner selection with the policy's
+    ``choose_robot``; parameters in ``runtime.params.NODE_PARAMETERS["executor"]``.
+    """
+
     def __init__(self):
         super().__init__("executor")
         declare_policy_node(self, "executor")
