@@ -29,8 +29,8 @@ status 1). After a child dies, Fast DDS shared-memory files of dead processes
 are cleaned (``fastdds shm clean``, or a /proc scan without the tool). At the
 end, on Ctrl-C (SIGINT) and on SIGTERM or SIGHUP (``kill``, ``systemctl stop``,
 ``docker stop``, a closed terminal) every child gets SIGINT, then SIGTERM, then
-SIGKILL (``stop_timeout_s`` each), the recorder only once the others have exited, and the exit status is 128 + the signal's
-number (130 for Ctrl-C, 143 for SIGTERM). Every child also asks the kernel for
+SIGKILL (``stop_timeout_s`` each), the recorder only once the others have exited,
+and the exit status is 128 + the signal's number (130 for Ctrl-C, 143 for SIGTERM). Every child also asks the kernel for
 a SIGINT when the dispatcher dies (``process.die_with_parent``), so not even a
 SIGKILLed dispatcher leaves nodes running. ROS_DOMAIN_ID is taken from the
 environment (default 0, like ROS).

@@ -246,8 +246,7 @@ def _startup_errors() -> tuple:
     model config, scenario or store."""
     import sqlite3
 
-    from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
-                                  ParameterException)
+    from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException, ParameterException
 
     return (ValueError, OSError, KeyError, sqlite3.DatabaseError, ParameterException,
             InvalidParameterTypeException, InvalidParameterValueException)
