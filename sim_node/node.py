@@ -48,7 +48,7 @@ from mrta_ros.runtime.common import (
     steady_timer,
     use_sim_time,
 )
-from mrta_ros.runtime.params import declare_parameters
+from mrta_ros.runtime.params import declare_parameters, watch_parameters
 
 from .fleet import CHARGING, SimFleet
 from .session import SimSession
@@ -77,6 +77,7 @@ class FleetSimNode(Node):
         self.max_chunk_wall_s = float(self.params["max_chunk_wall_s"])
         self.frame_id = self.params["frame_id"]
         self.robot_namespaces = bool(self.params["robot_namespaces"])
+        watch_parameters(self, "fleet_sim", self._apply_parameter)  # rtf and the periods, live
         sc = load_scenario(path)
         self.session = SimSession(SimFleet(sc, self.cfg), sc.robot_ids, sc.task_ids, lockstep=self.lockstep)
         self.robot_ids = list(sc.robot_ids)
@@ -123,6 +124,12 @@ class FleetSimNode(Node):
                     self, msg(ns[topics.NS_BATTERY_TEMPLATE].msg_type), topics.ns_battery_topic(rid),
                     ns[topics.NS_BATTERY_TEMPLATE].qos))
         self.robot_ids = list(self.session.robot_ids)
+
+    def _apply_parameter(self, name: str, value) -> None:
+        """A live set (runtime.params.NODE_SPECS["fleet_sim"]): rtf and the periods."""
+        setattr(self, name, float(value))
+        if name == "rtf":
+            self.get_logger().info(f"rtf set to {self.rtf or 'max'}")
 
     def _now(self) -> float:
         return self.session.now

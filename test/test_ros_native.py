@@ -235,6 +235,22 @@ class Probe:
 
         return {n: parameter_value_to_python(v) for n, v in zip(names, res.values)}
 
+    def describe(self, node_name, names):
+        from rcl_interfaces.srv import DescribeParameters
+
+        res = self.call(node_name, DescribeParameters, "describe_parameters",
+                        DescribeParameters.Request(names=list(names)))
+        return {d.name: d for d in res.descriptors}
+
+    def set(self, node_name, name, value):
+        """(successful, reason) of a SetParameters call for one parameter."""
+        from rcl_interfaces.srv import SetParameters
+        from rclpy.parameter import Parameter
+
+        res = self.call(node_name, SetParameters, "set_parameters",
+                        SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()]))
+        return res.results[0].successful, res.results[0].reason
+
     def close(self):
         self.executor.shutdown()
         self.node.destroy_node()
@@ -317,6 +333,91 @@ def test_every_node_uses_sim_time(hand_graph):
         assert probe.get(name, ["use_sim_time"]) == {"use_sim_time": True}, name
 
 
+def test_parameters_are_described_ranged_and_refused_with_a_reason(hand_graph):
+    """Point 4: every parameter of every node has its description and constraint and the
+    read_only flag of NODE_SPECS (DescribeParameters); a set out of range, of a choice not
+    offered, or of a read-only parameter is refused with the reason and changes nothing."""
+    from mrta_ros.runtime.params import NODE_PARAMETERS, NODE_SPECS
+
+    probe = hand_graph["probe"]
+    for name in GRAPH_NODES:
+        got = probe.describe(name, list(NODE_PARAMETERS[name]))
+        for key, spec in NODE_SPECS[name].items():
+            d = got[key]
+            assert d.description == spec.description and d.read_only == (not spec.live), (name, key)
+            if spec.choices:
+                assert d.additional_constraints == "one of: " + ", ".join(spec.choices)
+            if spec.low is not None:
+                r = (d.floating_point_range or d.integer_range)[0]
+                assert (r.from_value, r.to_value) == (spec.low, spec.high), (name, key)
+    ok, reason = probe.set("planner", "policy", "bogus")
+    assert not ok and "'bogus' is not one of" in reason
+    assert probe.get("planner", ["policy"]) == {"policy": "bfo"}  # "bogus" does not read back
+    ok, reason = probe.set("fleet_sim", "rtf", -1.0)
+    assert not ok and reason
+    ok, reason = probe.set("fleet_sim", "scenario", "/elsewhere.json")
+    assert not ok and "read-only" in reason
+    ok, reason = probe.set("task_buffer", "lockstep", True)
+    assert not ok and "read-only" in reason
+    ok, reason = probe.set("fleet_sim", "rtf", "fast")
+    assert not ok and reason  # wrong type
+    assert probe.get("fleet_sim", ["rtf"]) == {"rtf": 20.0}
+
+
+def _sim_rate(probe, wall_s=3.0):
+    """Sim seconds per wall second on /clock over ``wall_s``."""
+    from rosgraph_msgs.msg import Clock
+
+    stamps = []
+    sub = probe.node.create_subscription(Clock, topics.CLOCK, lambda m: stamps.append(
+        (time.monotonic(), m.clock.sec + 1e-9 * m.clock.nanosec)), topics.TOPICS[topics.CLOCK].qos)
+    try:
+        probe.spin(wall_s)
+    finally:
+        probe.node.destroy_subscription(sub)
+    (w0, t0), (w1, t1) = stamps[0], stamps[-1]
+    return (t1 - t0) / (w1 - w0)
+
+
+def test_live_parameters_take_effect(hand_graph):
+    """Point 4: rtf set live changes the simulator's speed (the /clock rate doubles: a ratio
+    within this run); policy set live makes the next decisions with it; a learned policy
+    whose checkpoint cannot be loaded falls back to fallback_policy, as at start-up."""
+    from std_msgs.msg import String
+
+    probe, tmp = hand_graph["probe"], hand_graph["tmp"]
+    before = _sim_rate(probe)
+    assert probe.set("fleet_sim", "rtf", 40.0) == (True, "")
+    after = _sim_rate(probe)
+    assert 1.5 < after / before < 2.5, (before, after)
+    assert probe.get("fleet_sim", ["rtf"]) == {"rtf": 40.0}
+
+    picked = []
+    probe.node.create_subscription(String, topics.PLANNER_SELECTION, lambda m: picked.append(json.loads(m.data)),
+                                   topics.TOPICS[topics.PLANNER_SELECTION].qos)
+    req = probe.node.create_publisher(String, topics.TASK_REQUESTS, topics.TOPICS[topics.TASK_REQUESTS].qos)
+
+    def decide(task_id):
+        while req.get_subscription_count() < 1:
+            probe.spin(0.05)
+        req.publish(String(data=json.dumps({"id": task_id, "origin": [2.0, 3.0], "destination": [9.0, 8.0]})))
+        deadline = time.monotonic() + 30
+        while not any(p["task_id"] == task_id for p in picked):
+            assert time.monotonic() < deadline, f"no decision for {task_id}"
+            probe.spin(0.05)
+        return next(p for p in picked if p["task_id"] == task_id)["policy"]
+
+    assert probe.set("planner", "policy", "fifo") == (True, "")
+    assert decide("live-1") == "fifo"
+    bad = tmp / "broken.pt"
+    bad.write_bytes(b"not a checkpoint")
+    assert probe.set("planner", "checkpoint", str(bad))[0]
+    assert probe.set("planner", "policy", "mrtagent")[0]
+    assert decide("live-2") == "bfo"  # fallback_policy, and said so in the log
+    log = (tmp / "planner.log").read_text(errors="replace")
+    assert "cannot load policy 'mrtagent'" in log and "using fallback_policy 'bfo' instead" in log
+
+
 @pytest.mark.parametrize("module,params,says", [
     ("sim_node.node", [], "fleet_sim: error: parameter 'scenario' (robots and docks) is required"),
     ("sim_node.node", ["scenario:=/nonexistent.json"], "fleet_sim: error: "),
@@ -324,7 +425,9 @@ def test_every_node_uses_sim_time(hand_graph):
     ("mrta_ros.nodes.task_buffer", ["lockstep:=maybe"], "task_buffer: error: "),
     ("mrta_ros.nodes.planner", ["executor:=threaded"], "planner: error: parameter 'executor'"),
     ("mrta_ros.nodes.executor", ["model_config:=/nonexistent.yaml"], "executor: error: "),
-    ("mrta_ros.nodes.recorder", ["compression:=gzip"], "recorder: error: compression must be one of"),
+    ("mrta_ros.nodes.recorder", ["compression:=gzip"], "recorder: error: parameter 'compression': 'gzip'"),
+    ("mrta_ros.nodes.planner", ["policy:=bogus"], "planner: error: parameter 'policy': 'bogus' is not one of"),
+    ("sim_node.node", ["rtf:=-1.0"], "fleet_sim: error: "),
 ])
 def test_a_node_started_wrongly_says_why_in_one_line_and_exits_2(tmp_path, module, params, says):
     """Point 6: one line on stderr naming what is wrong, no traceback, exit status 2."""

@@ -72,7 +72,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from mrta_msgs_py import topics as _topics
 from mrta_ros.runtime.common import run_node, steady_timer, use_sim_time
-from mrta_ros.runtime.params import declare_parameters
+from mrta_ros.runtime.params import declare_parameters, watch_parameters
 
 __all__ = [
     "ROS_DISTRO",
@@ -524,8 +524,10 @@ class Recorder(Node):
         period_s = float(self.get_parameter("discovery_period_s").value)
         if self._pending:
             self._discovery_timer = steady_timer(self, period_s, self._discover)
+        self._limit_timer = None
         if self._max_duration_s > 0 or self._max_bytes > 0:
             self._limit_timer = steady_timer(self, min(period_s, 0.5), self._check_limits)
+        watch_parameters(self, "recorder", self._apply_parameter)
         if self.bag.cut_short:
             self.get_logger().warning(f"{', '.join(self.bag.cut_short)} in {output_dir} are from a recording "
                                       f"cut short (no metadata.yaml); recording on into {self.bag.file_name}")
@@ -613,6 +615,18 @@ class Recorder(Node):
         return self.events_expected is not None and self.events_received >= self.events_expected
 
     # -- limits and shutdown -----------------------------------------------------------
+    def _apply_parameter(self, name: str, value) -> None:
+        """A live set: max_duration_s, max_bytes, drain_timeout_s."""
+        if name == "drain_timeout_s":
+            self.drain_timeout_s = float(value)
+            return
+        if name == "max_duration_s":
+            self._max_duration_s = float(value)
+        else:
+            self._max_bytes = int(value)
+        if self._limit_timer is None and (self._max_duration_s > 0 or self._max_bytes > 0):
+            self._limit_timer = steady_timer(self, 0.5, self._check_limits)
+
     def _check_limits(self) -> None:
         elapsed_s = time.monotonic() - self._started_s
         if self._max_duration_s > 0 and elapsed_s >= self._max_duration_s:

@@ -74,7 +74,7 @@ from mrta_ros.runtime.common import (
     steady_timer,
     use_sim_time,
 )
-from mrta_ros.runtime.params import declare_parameters
+from mrta_ros.runtime.params import declare_parameters, watch_parameters
 
 _EXPECTS_REPLY = ("lookahead", "assignment", "fleet_command", "step_done")
 #: How the task buffer sees each other node's incarnation: node -> (endpoint kind, topic).
@@ -167,6 +167,7 @@ class TaskBufferNode(Node):
         self.kick_timer = steady_timer(self, 0.05, self.on_kick)
         self.metrics_timer = steady_timer(self, metrics_period_s, self.publish_metrics)
         self._last_metrics = None
+        watch_parameters(self, "task_buffer", self._apply_parameter)
         self.get_logger().info(f"task_buffer: {'lockstep' if self.lockstep else 'real time'}, scenario "
                                f"{self.scenario_path or '(requests only)'}")
 
@@ -199,6 +200,12 @@ class TaskBufferNode(Node):
         for t, raw in tasks:
             self._emit(self.session.on_tasks(t, raw))
         self._emit(self.session.turn())
+
+    def _apply_parameter(self, name: str, value) -> None:
+        """A live set: retry_s, idle_advance_s (runtime.params.NODE_SPECS["task_buffer"])."""
+        setattr(self, name, float(value))
+        if name == "idle_advance_s" and self.session is not None:
+            self.session.idle_advance_s = float(value)
 
     def _wall(self) -> float:
         import time

@@ -34,7 +34,7 @@ from std_msgs.msg import String
 from mrta_msgs_py import topics
 from mrta_msgs_py.records import WireError, decode, encode, error_record
 
-from .params import declare_parameters
+from .params import declare_parameters, watch_parameters
 from .process import EXECUTORS, die_with_parent, stop_on_signals
 
 __all__ = ["RecordPublisher", "record_subscription", "create_publisher", "steady_timer", "load_policy", "run_node",
@@ -171,7 +171,9 @@ def load_policy(node, name: str, checkpoint: str, fallback: str):
 def declare_policy_node(node, source: str) -> None:
     """The planner's and executor's shared parameters and state: ``policy``, ``checkpoint``,
     ``fallback_policy``, ``model_config``; sets ``node.policy_name``, ``node.cfg``,
-    ``node.policy`` (through :func:`load_policy`) and ``node.errors``."""
+    ``node.policy`` (through :func:`load_policy`) and ``node.errors``. ``policy``,
+    ``checkpoint`` and ``fallback_policy`` can be set live (``ros2 param set``): the next
+    decision uses the policy loaded by the same rule."""
     from mrta_ros.core.config import load_model_config
 
     use_sim_time(node)
@@ -182,6 +184,16 @@ def declare_policy_node(node, source: str) -> None:
     node.cfg = load_model_config(params["model_config"] or None)
     node.policy = load_policy(node, node.policy_name, checkpoint, fallback)
     node.errors = ErrorReporter(node, source)
+
+    def apply(name, value):
+        """policy / checkpoint / fallback_policy set live: load it now, by the start-up rule
+        (a policy that cannot be loaded: fallback_policy, logged)."""
+        values = {k: node.get_parameter(k).value for k in ("policy", "checkpoint", "fallback_policy")}
+        values[name] = value  # the post-set callback runs with the new value already in place
+        node.policy_name = values["policy"]
+        node.policy = load_policy(node, values["policy"], values["checkpoint"], values["fallback_policy"])
+
+    watch_parameters(node, source, apply)
 
 
 def lookahead_observation(node, rec: dict, text: str):

@@ -1,4 +1,13 @@
-"""Every node's ROS parameters and their defaults, in one place (the one way they are declared).
+"""Every node's ROS parameters, their defaults and descriptors, in one place (the one way they
+are declared).
+
+Each parameter is declared with a ``ParameterDescriptor`` (:data:`NODE_SPECS`): its description
+(units in brackets), a range (``FloatingPointRange`` / ``IntegerRange``: rclpy refuses a value
+outside it, at start-up and on a set) or choices (``additional_constraints``, checked here),
+and ``read_only`` for those fixed at start-up. A set-parameters callback refuses a choice not
+offered, with the reason; those marked ``live`` take effect while the node runs (the node's
+``apply`` hook, :func:`watch_parameters`). ``ros2 param describe`` shows all of it, and
+docs/parameters.md is :func:`parameters_markdown` (a test holds them equal).
 
 ``config/<node>.yaml`` (installed to share/mrta_ros/config, passed by the dispatcher with
 ``--params-file``) lists the ones an operator tunes, with comments; ``test_params.py`` checks
@@ -8,12 +17,21 @@ one started with it. A default of ``STRING_ARRAY`` declares a string array witho
 """
 from __future__ import annotations
 
+from typing import NamedTuple, Optional
+
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.exceptions import ParameterUninitializedException
 from rclpy.parameter import Parameter
 
-__all__ = ["NODE_PARAMETERS", "STRING_ARRAY", "declare_parameters"]
+__all__ = ["NODE_PARAMETERS", "NODE_SPECS", "Spec", "STRING_ARRAY", "declare_parameters", "descriptor",
+           "watch_parameters", "parameters_markdown", "POLICY_CHOICES", "FALLBACK_CHOICES"]
 
 STRING_ARRAY = Parameter.Type.STRING_ARRAY
+
+#: The policies a planner / executor node can run (``core.registry.make_policy`` names that need no
+#: environment: not the offline rollout planners), and its fallbacks (the exact baselines).
+POLICY_CHOICES = ("fifo", "bfo", "matching", "mrtagent", "mrtagent-paper", "pairscore")
+FALLBACK_CHOICES = ("fifo", "bfo", "matching")
 
 _POLICY_NODE = {
     "policy": "mrtagent",  # mrtagent | fifo | bfo | matching | ... (core.registry.POLICY_NAMES)
@@ -45,15 +63,164 @@ NODE_PARAMETERS = {
 }
 
 
+# --- descriptors: what `ros2 param describe` shows, and what a live set may change ---------
+class Spec(NamedTuple):
+    """One parameter's descriptor: ``description`` (with units), ``choices`` (a string
+    parameter's allowed values), ``low``/``high`` (a number's range, inclusive), ``live``
+    (False: read_only, fixed at start-up; True: a set applies while the node runs)."""
+
+    description: str
+    live: bool = False
+    choices: tuple = ()
+    low: Optional[float] = None
+    high: Optional[float] = None
+
+
+_EXECUTOR = Spec("rclpy executor: single_threaded (stock) or events (experimental EventsExecutor)",
+                 choices=("single_threaded", "events"))
+_MODEL = Spec("model YAML (robot limits, battery, L, Q, alpha); '' = the shipped config/model.yaml")
+_POLICY_SPECS = {
+    "policy": Spec("decision policy; a learned one falls back to fallback_policy (logged) if it cannot "
+                   "be loaded; live: the next decision uses the new one", live=True, choices=POLICY_CHOICES),
+    "checkpoint": Spec("learned policy checkpoint (.pt); '' = the shipped one; live, with the fallback rule",
+                       live=True),
+    "fallback_policy": Spec("policy used (and logged) when policy cannot be loaded", live=True,
+                            choices=FALLBACK_CHOICES),
+    "model_config": _MODEL,
+    "executor": _EXECUTOR,
+}
+
+#: node name -> {parameter: Spec}; the same keys as NODE_PARAMETERS (a test holds them equal)
+NODE_SPECS = {
+    "planner": dict(_POLICY_SPECS),
+    "executor": dict(_POLICY_SPECS),
+    "task_buffer": {
+        "scenario": Spec("scenario JSON replayed on sim time; '' = requests only (robots from the first "
+                         "fleet state)"),
+        "model_config": _MODEL,
+        "lockstep": Spec("time moves only when the task buffer asks (exact offline equivalence)"),
+        "expect_requests": Spec("keep serving task requests after the replay"),
+        "idle_advance_s": Spec("[s sim] lockstep step while waiting for work to finish", live=True,
+                               low=1e-3, high=1e6),
+        "retry_s": Spec("[s wall] repeat an unanswered request / look-ahead after this", live=True,
+                        low=0.01, high=3600.0),
+        "metrics_period_s": Spec("[s wall] /mrta/metrics period (only when a figure changed)",
+                                 low=0.01, high=3600.0),
+        "inject": Spec("fault plan in sim seconds, e.g. fail:r3@400,recover:r3@700,cancel:t7@300"),
+        "store": Spec("durable sqlite store; '' = none; a restarted task buffer resumes from it"),
+        "wait_for_recorder": Spec("task events, errors and summaries wait until the recorder subscribes"),
+        "executor": _EXECUTOR,
+    },
+    "fleet_sim": {
+        "scenario": Spec("scenario JSON: robots and docks (required)"),
+        "model_config": _MODEL,
+        "lockstep": Spec("advance only on the task buffer's requests"),
+        "rtf": Spec("real time: sim seconds per wall second; 0 = as fast as possible; live", live=True,
+                    low=0.0, high=10000.0),
+        "state_period_s": Spec("[s wall] real time: a fleet_state at least this often", live=True,
+                               low=0.01, high=60.0),
+        "publish_period_s": Spec("[s sim] /fleet/poses, odom, battery at most this often", live=True,
+                                 low=0.0, high=3600.0),
+        "max_chunk_wall_s": Spec("[s wall] rtf 0: physics per timer tick", live=True, low=0.001, high=1.0),
+        "frame_id": Spec("frame of /fleet/poses (odometry: <robot>/odom -> <robot>/base_link)"),
+        "robot_namespaces": Spec("also publish /<robot>/odom and /<robot>/battery_state"),
+        "executor": _EXECUTOR,
+    },
+    "recorder": {
+        "output_dir": Spec("bag directory; '' = ./rosbag2_<date-time>"),
+        "robot_ids": Spec("robots whose /fleet/<id>/odom and battery are recorded"),
+        "topics": Spec("extra topics to record (non-mrta ones by type from the graph)"),
+        "compression": Spec("MCAP chunk compression", choices=("zstd", "lz4", "none")),
+        "chunk_size_bytes": Spec("[bytes] MCAP chunk size", low=1, high=1 << 30),
+        "max_duration_s": Spec("[s wall] stop after this long; 0 = no limit", live=True, low=0.0, high=1e9),
+        "max_bytes": Spec("[bytes] stop once the .mcap reaches this size; 0 = no limit", live=True,
+                          low=0, high=1 << 50),
+        "discovery_period_s": Spec("[s wall] how often unresolved extra topics are looked up", low=0.01,
+                                   high=3600.0),
+        "drain_timeout_s": Spec("[s wall] after the run: wait this long at most for task events in flight",
+                                live=True, low=0.0, high=3600.0),
+        "robot_namespaces": Spec("also record /<robot>/odom and /<robot>/battery_state"),
+    },
+}
+
+
+def descriptor(spec: Spec, default) -> ParameterDescriptor:
+    """The ``ParameterDescriptor`` of one parameter (range by the default's type)."""
+    d = ParameterDescriptor(description=spec.description, read_only=not spec.live)
+    if spec.choices:
+        d.additional_constraints = "one of: " + ", ".join(spec.choices)
+    if spec.low is not None or spec.high is not None:
+        if isinstance(default, bool) or not isinstance(default, (int, float)):
+            raise TypeError(f"a range needs a number default, got {default!r}")
+        if isinstance(default, int):
+            d.integer_range = [IntegerRange(from_value=int(spec.low), to_value=int(spec.high), step=0)]
+        else:
+            d.floating_point_range = [FloatingPointRange(from_value=float(spec.low), to_value=float(spec.high),
+                                                         step=0.0)]
+        d.additional_constraints = f"in [{spec.low:g}, {spec.high:g}]"
+    return d
+
+
+def _check_choice(name: str, key: str, value) -> Optional[str]:
+    spec = NODE_SPECS[name].get(key)
+    if spec is not None and spec.choices and value not in spec.choices:
+        return f"parameter {key!r}: {value!r} is not one of {', '.join(spec.choices)}"
+    return None
+
+
 def declare_parameters(node, name: str) -> dict:
     """Declare node ``name``'s parameters (those not declared yet) with their defaults from
-    :data:`NODE_PARAMETERS`; returns {parameter: value} (None for an unset string array)."""
+    :data:`NODE_PARAMETERS` and descriptors from :data:`NODE_SPECS`; returns {parameter:
+    value} (None for an unset string array). A value outside its range or choices is a
+    ``ValueError`` naming the parameter (the node then exits 2 with that line)."""
     out = {}
     for key, default in NODE_PARAMETERS[name].items():
         if not node.has_parameter(key):
-            node.declare_parameter(key, default)
+            node.declare_parameter(key, default, descriptor(NODE_SPECS[name][key], default))
         try:
             out[key] = node.get_parameter(key).value
         except ParameterUninitializedException:  # a STRING_ARRAY not given
             out[key] = None
+        problem = _check_choice(name, key, out[key])
+        if problem:
+            raise ValueError(problem)
     return out
+
+
+def watch_parameters(node, name: str, apply) -> None:
+    """Refuse a set that :data:`NODE_SPECS` does not allow, with the reason (a choice not
+    offered; rclpy itself refuses a read_only parameter, a value out of range and a wrong
+    type); after an accepted set, call ``apply(parameter, value)`` for each live one."""
+
+    def validate(params):
+        for p in params:
+            problem = _check_choice(name, p.name, p.value)
+            if problem:
+                return SetParametersResult(successful=False, reason=problem)
+        return SetParametersResult(successful=True)
+
+    def applied(params):
+        for p in params:
+            spec = NODE_SPECS[name].get(p.name)
+            if spec is not None and spec.live:
+                apply(p.name, p.value)
+
+    node.add_on_set_parameters_callback(validate)
+    node.add_post_set_parameters_callback(applied)
+
+
+def parameters_markdown() -> str:
+    """The per-node parameter tables of docs/parameters.md."""
+    out = []
+    for name, specs in NODE_SPECS.items():
+        out += [f"### `{name}`", "", "| parameter | default | live | constraint | description |",
+                "|---|---|---|---|---|"]
+        for key, spec in specs.items():
+            default = NODE_PARAMETERS[name][key]
+            shown = "[]" if default is STRING_ARRAY else repr(default).replace("'", '"')
+            constraint = ("one of " + ", ".join(spec.choices) if spec.choices else
+                          f"[{spec.low:g}, {spec.high:g}]" if spec.low is not None else "")
+            out.append(f"| `{key}` | `{shown}` | {'yes' if spec.live else 'read-only'} | {constraint} | "
+                       f"{spec.description.replace('|', '/')} |")
+        out.append("")
+    return "\n".join(out)
