@@ -80,6 +80,7 @@ class BufferSession:
         self.snapshot = None  # latest fleet snapshot (restore order for a restarted simulator)
         self.restarts_seen = 0  # simulator restarts handled
         self.last_rec = None  # the newest fleet_state taken (real time: a restart rebuilds from it)
+        self.dead_boots: set = set()  # incarnations replaced by a restart: their late states are ignored
 
     # --- helpers ---------------------------------------------------------------------
     def _event(self, task_id, event, stamp, **extra) -> tuple:
@@ -296,7 +297,10 @@ class BufferSession:
         only when it answers what was asked (seq newer, every order applied)."""
         boot = rec.get("boot")
         if boot is not None and boot != self.boot:
+            if boot in self.dead_boots:
+                return []  # still in flight from a simulator that has since been replaced
             if self.boot is not None:
+                self.dead_boots.add(self.boot)
                 return self._fleet_restarted(rec)
             self.boot = boot
         seq = rec.get("seq", self.last_state_seq + 1)
