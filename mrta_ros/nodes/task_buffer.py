@@ -111,6 +111,7 @@ class TaskBufferNode(Node):
             raise ValueError(f"task_buffer: parameter 'inject': {exc}") from None
         recorder = ("recorder",) if self.params["wait_for_recorder"] else ()
         self.errors = ErrorReporter(self, "task_buffer", wait_for=recorder)
+        self.errors.on_report = self._count_error
         self.pubs = {
             "lookahead": RecordPublisher(self, topics.LOOKAHEAD, wait_for=("planner", "executor")),
             "assignment": RecordPublisher(self, topics.ASSIGNMENTS, wait_for=("fleet_sim",)),
@@ -251,6 +252,8 @@ class TaskBufferNode(Node):
     def _publish(self, kind: str, rec: dict) -> None:
         if kind == "task_event":
             self.events_published += 1
+        elif kind == "error":
+            self._count_error()
         elif kind == "summary":
             self.observe_peers()
             rec = dict(rec, task_events=self.events_published, rejected_inputs=self.error_records,
@@ -341,7 +344,19 @@ class TaskBufferNode(Node):
             self._publish(kind, rec)
 
     def on_error_record(self, msg) -> None:
-        """Every record on /mrta/errors, ours included, is one rejected input."""
+        """Every record on /mrta/errors is one rejected input: another node's are counted here,
+        ours when we publish them (:meth:`_count_error`, so that a summary right after an error
+        counts it)."""
+        import json
+
+        try:
+            source = json.loads(msg.data).get("source")
+        except (ValueError, AttributeError):
+            source = None
+        if source != "task_buffer":
+            self._count_error()
+
+    def _count_error(self) -> None:
         self.error_records += 1
         if self.store is not None:
             self.store.set_meta("error_records", self.error_records)

@@ -132,8 +132,13 @@ class ErrorReporter:
         self.source = source
         self.pub = RecordPublisher(node, topics.ERRORS, wait_for=wait_for)
 
+    #: called with each record reported (the task buffer counts its own errors this way)
+    on_report = None
+
     def __call__(self, reason: str, input_text: str = "", stamp_s: float = 0.0) -> None:
         self.node.get_logger().warning(f"[{self.source}] {reason}")
+        if self.on_report is not None:
+            self.on_report()
         self.pub.publish(error_record(self.source, reason, input_text, max(0.0, float(stamp_s))))
 
 
