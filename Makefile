@@ -19,7 +19,11 @@ export ROS_DOMAIN_ID ?= 42
 export AMENT_PREFIX_PATH := $(CURDIR)/$(VENV)$(if $(AMENT_PREFIX_PATH),:$(AMENT_PREFIX_PATH))
 export PYTHONDONTWRITEBYTECODE := 1
 
-.PHONY: setup run test test-fast bench clean
+# Optional extra: Ray, for --ray (core/parallel.py). ~250 MB and ~15 s to install here, so
+# `make setup` / `make run` go without it; `make test` installs it (its Ray tests run in CI).
+RAY := ray==2.60.0
+
+.PHONY: setup setup-ray run test test-fast bench clean
 
 setup: $(VENV)/.installed
 
@@ -36,11 +40,17 @@ $(VENV)/.installed: $(VENV)/.deps $(SOURCES)
 	$(PIP) install -q --no-deps --no-build-isolation --force-reinstall .
 	touch $@
 
+setup-ray: $(VENV)/.ray
+
+$(VENV)/.ray: $(VENV)/.deps
+	$(PIP) install -q $(RAY)
+	touch $@
+
 run: setup
 	$(VENV)/bin/mrta run
 
-test: setup
-	cd test && ../$(PY) -m pytest -q -p no:cacheprovider $(PYTEST_ARGS)
+test: setup setup-ray
+	cd test && MRTA_REQUIRE_RAY=1 ../$(PY) -m pytest -q -p no:cacheprovider $(PYTEST_ARGS)
 
 test-fast: setup
 	cd test && ../$(PY) -m pytest -q -p no:cacheprovider -m "not slow" $(PYTEST_ARGS)

@@ -96,28 +96,21 @@ def print_table(rows: list, names: list, *, policy: str, motion: str) -> None:
 
 def evaluate_files(files: list, *, policy: str, checkpoint, motion: str, model_config,
                    inject=None, show_progress: bool = True) -> list:
-    from .core.env import DispatchEnv
-    from .core.evaluate import run_episode
-    from .core.policies import make_policy
+    from .core.evaluate import evaluate_file
 
-    cfg = load_model_config(model_config)
     rows = []
     for path in files:
-        sc = load_scenario(path)
-        pol = make_policy(policy, checkpoint=checkpoint)
         bar = None
         if show_progress:
             from tqdm import tqdm
 
-            bar = tqdm(total=sc.n_tasks, desc=os.path.basename(path)[:24], unit="task",
+            bar = tqdm(total=load_scenario(path).n_tasks, desc=os.path.basename(path)[:24], unit="task",
                        file=sys.stderr, disable=None, leave=False)
-        env = DispatchEnv(sc, cfg, motion=motion, faults=inject)
-        row = run_episode(sc, pol, cfg, env=env,
-                          progress=(lambda n: bar.update(n - bar.n)) if bar else None)
+        rows.append(evaluate_file(path, policy=policy, checkpoint=checkpoint, motion=motion,
+                                  model_config=model_config, inject=inject,
+                                  progress=(lambda n: bar.update(n - bar.n)) if bar else None))
         if bar:
             bar.close()
-        row.pop("assignments", None)
-        rows.append(row)
     return rows
 
 
@@ -149,13 +142,30 @@ def cmd_compare(args) -> int:
     from .core.evaluate import paired_comparison
 
     files = _scenario_files(args.scenario or [default_scenario_path()])
-    costs = {}
+    labels = []
+    jobs = []
     for item in args.policies:
         name, _, ckpt = item.partition("=")
-        label = item if ckpt else name
-        rows = evaluate_files(files, policy=name, checkpoint=ckpt or None, motion="kinematic",
-                              model_config=args.model_config, show_progress=not args.no_progress)
-        costs[label] = [r["cost"] for r in rows]
+        labels.append(item if ckpt else name)
+        jobs.append((name, ckpt or None))
+    if args.workers == 1 and args.ray is None:
+        costs = {}
+        for label, (name, ckpt) in zip(labels, jobs):
+            rows = evaluate_files(files, policy=name, checkpoint=ckpt, motion="kinematic",
+                                  model_config=args.model_config, show_progress=not args.no_progress)
+            costs[label] = [r["cost"] for r in rows]
+    else:  # every (policy, file) episode is one item of the parallel map (core/parallel.py)
+        from .core.evaluate import evaluate_job
+        from .core.parallel import parallel_map
+
+        from .core.policies import make_policy
+
+        for name, ckpt in jobs:  # a bad policy name or weights file fails here, before any worker
+            make_policy(name, checkpoint=ckpt)
+        items = [(path, name, ckpt, "kinematic", args.model_config) for name, ckpt in jobs for path in files]
+        rows = parallel_map(evaluate_job, items, workers=args.workers, ray=args.ray)
+        costs = {label: [r["cost"] for r in rows[k * len(files):(k + 1) * len(files)]]
+                 for k, label in enumerate(labels)}
     table = paired_comparison(costs, reference=next(iter(costs)))
     if args.json:
         emit(json.dumps({"files": files, "rows": table, "costs": costs}, sort_keys=True))
@@ -232,6 +242,25 @@ def cmd_run(args) -> int:
     return 0
 
 
+def _workers_arg(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}")
+    return n
+
+
+def add_parallel_flags(parser) -> None:
+    """``--workers N`` and ``--ray ADDRESS`` (core/parallel.py), for every command that fans out."""
+    parser.add_argument("--workers", type=_workers_arg, default=1, metavar="N",
+                        help="local worker processes (results identical to 1) [1]")
+    parser.add_argument("--ray", default=None, metavar="ADDRESS",
+                        help="run the episodes on a Ray cluster: auto, HOST:PORT, ray://HOST:PORT, or "
+                             "local (a private local Ray with --workers CPUs); needs `make setup-ray`")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mrta", description="MRTAgent dispatch: scenarios, "
                                 "evaluation, training, the ROS 2 graph.")
@@ -276,6 +305,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--model-config", default=None)
     c.add_argument("--json", action="store_true", help="stdout: one JSON object")
     c.add_argument("--no-progress", action="store_true")
+    add_parallel_flags(c)
     c.set_defaults(func=cmd_compare)
 
     r = sub.add_parser("run", help="the main job: dispatch the embedded default scenario")

@@ -3,7 +3,8 @@
     mrta train --config FILE --out RUN_DIR [--seed S] [--episodes N] [--blocks B]
                [--init CHECKPOINT --train executor] [--robots N] [--set KEY=VALUE ...] [--no-progress]
     mrta checkpoints                       the shipped checkpoints, one absolute path a line
-    mrta cem --dist D --out DIR [--seed S]  search the pair-score teacher's weights (pairscore.py)
+    mrta cem --dist D --out DIR [--seed S] [--workers N] [--ray ADDRESS]
+                                           search the pair-score teacher's weights (pairscore.py)
 
 ``register(subparsers)`` adds them to the ``mrta`` parser; each sets
 ``func(args) -> int`` (exit status). torch is imported only when a command runs.
@@ -111,7 +112,7 @@ def cmd_cem(args) -> int:
             bar.set_postfix(best=f"{row['best_cost']:.0f}", vs_bfo=f"{100 * row['best_vs_bfo']:+.2f}%")
             bar.update(1)
 
-    result = cem_search(cfg, progress=progress)
+    result = cem_search(cfg, progress=progress, workers=args.workers, ray=args.ray)
     if bar is not None:
         bar.close()
     path = save_result(result, args.out)
@@ -158,6 +159,9 @@ def register(subparsers) -> None:
     m.add_argument("--init", default=None, metavar="CEM_JSON", help="start from these weights (default: BFO)")
     m.add_argument("--init-std", type=float, default=None, help="initial spread of every weight [0.5]")
     m.add_argument("--no-progress", action="store_true")
+    from .cli import add_parallel_flags
+
+    add_parallel_flags(m)
     m.set_defaults(func=cmd_cem)
 
 

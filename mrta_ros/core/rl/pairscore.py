@@ -157,26 +157,50 @@ def mean_cost(policy, scenarios, model=None) -> float:
     return float(np.mean([run_episode(sc, policy, model)["cost"] for sc in scenarios]))
 
 
-def cem_search(cfg: CEMConfig, *, model=None, progress: Optional[Callable[[dict], None]] = None) -> dict:
+def episode_cost(job: tuple) -> float:
+    """Kinematic episode cost of ``job = (weights, scenario, model)``; ``weights`` None is BFO.
+    Module level: the unit of work of the search's parallel map (core/parallel.py)."""
+    from ..evaluate import run_episode
+    from ..policies import BFOPolicy
+
+    weights, scenario, model = job
+    policy = BFOPolicy() if weights is None else PairScorePolicy(weights)
+    return float(run_episode(scenario, policy, model)["cost"])
+
+
+def _mean_costs(weight_sets: list, scenarios, model, workers: int, ray) -> list:
+    """Per weight vector, its mean episode cost over ``scenarios`` (as :func:`mean_cost`): every
+    (weights, scenario) episode is one item of the parallel map, the means are taken in order."""
+    from ..parallel import parallel_map
+
+    jobs = [(w, sc, model) for w in weight_sets for sc in scenarios]
+    costs = parallel_map(episode_cost, jobs, workers=workers, ray=ray)
+    n = len(scenarios)
+    return [float(np.mean(costs[k * n:(k + 1) * n])) for k in range(len(weight_sets))]
+
+
+def cem_search(cfg: CEMConfig, *, model=None, progress: Optional[Callable[[dict], None]] = None,
+               workers: int = 1, ray: Optional[str] = None) -> dict:
     """Run the search; returns {"weights", "features", "config", "history", "bfo_cost", "cost"}.
 
     ``history`` has one row per generation: the best draw's cost and the elite mean weights.
-    The final ``weights`` are the last elite mean, re-scored as ``cost``.
+    The final ``weights`` are the last elite mean, re-scored as ``cost``. ``workers`` / ``ray``
+    spread each generation's popsize x n_scenarios episodes (core/parallel.py); the draws come
+    from one generator in this process, so the result is the same for any of them.
     """
-    from ..policies import BFOPolicy
     from ..scenario import generate_scenario
 
     rng = np.random.default_rng(cfg.seed)
     scenarios = [generate_scenario(dist=cfg.dist, n_tasks=cfg.n_tasks, n_robots=cfg.n_robots,
                                    seed=CEM_SEED_BASE + 10_000 * cfg.seed + k) for k in range(cfg.n_scenarios)]
-    bfo = mean_cost(BFOPolicy(), scenarios, model)
+    bfo = _mean_costs([None], scenarios, model, workers, ray)[0]
     mu = np.array(cfg.init_weights, dtype=np.float64) if cfg.init_weights else np.zeros(len(FEATURES))
     sd = np.full(len(FEATURES), cfg.init_std)
     history: List[dict] = []
     t0 = time.perf_counter()
     for gen in range(cfg.generations):
         draws = mu + sd * rng.standard_normal((cfg.popsize, len(FEATURES)))
-        costs = np.array([mean_cost(PairScorePolicy(w), scenarios, model) for w in draws])
+        costs = np.array(_mean_costs(list(draws), scenarios, model, workers, ray))
         elite = draws[np.argsort(costs, kind="stable")[: cfg.elite]]
         mu, sd = elite.mean(axis=0), elite.std(axis=0) + cfg.min_std
         row = {"generation": gen, "best_cost": float(costs.min()), "median_cost": float(np.median(costs)),
@@ -185,7 +209,7 @@ def cem_search(cfg: CEMConfig, *, model=None, progress: Optional[Callable[[dict]
         history.append(row)
         if progress is not None:
             progress(row)
-    cost = mean_cost(PairScorePolicy(mu), scenarios, model)
+    cost = _mean_costs([mu], scenarios, model, workers, ray)[0]
     return {"weights": mu.tolist(), "features": list(FEATURES), "config": asdict(cfg),
             "history": history, "bfo_cost": bfo, "cost": cost, "vs_bfo": cost / bfo - 1.0}
 
@@ -217,4 +241,4 @@ def save_result(result: dict, out_dir: str) -> str:
 
 
 __all__ = ["FEATURES", "pair_features", "chain_distance", "PairScorePolicy", "CEMConfig", "cem_search",
-           "mean_cost", "save_result", "load_pairscore"]
+           "mean_cost", "episode_cost", "save_result", "load_pairscore"]
