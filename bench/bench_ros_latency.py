@@ -3,7 +3,13 @@
     python bench/bench_ros_latency.py [--robots 10 100] [--requests 200] [--burst 400]
                                       [--rtf 1] [--burst-rtf 100] [--gap 0.25]
                                       [--executors events single_threaded] [--stages] [--json FILE]
-                                      [--plot PNG]
+                                      [--plot PNG] [--modes separate composed] [--load N]
+
+Modes (``--modes``, default both): ``separate``, task_buffer, planner and executor as three
+processes; ``composed``, the three as nodes of one process on one executor (``mrta-dispatcher
+--compose``, mrta_ros/nodes/composed.py). Each mode is measured against the relay chain of its
+own topology (four relay processes, or four relay nodes in one process). ``--load N`` measures
+everything a second time while N processes started by this bench each burn a core.
 
 For each node executor (``--executors``, the nodes' ``executor`` parameter) and fleet size:
 fleet_sim (real time at ``rtf``), task_buffer (requests only, expect_requests), planner and
@@ -111,6 +117,44 @@ except BaseException:
 """
 
 
+# The four relays as nodes of one process on one executor (the composed chain).
+RELAYS_COMPOSED = """
+import sys
+import rclpy
+from rclpy.node import Node
+from std_msgs.msg import String
+from mrta_msgs_py import topics
+from mrta_ros.nodes.common import create_publisher, spin
+rclpy.init(args=sys.argv)
+hops = sys.argv[1].split(",")
+qos = topics.TOPICS[topics.SELECTION].qos
+nodes = []
+for src, dst in zip(hops[:-1], hops[1:]):
+    node = Node("bench_relay_" + src.strip("/").replace("/", "_"))
+    pub = create_publisher(node, String, dst, qos)
+    node.create_subscription(String, src, pub.publish, qos)
+    nodes.append(node)
+try:
+    spin(nodes)
+except BaseException:
+    pass
+"""
+
+
+def start_load(n: int) -> list:
+    """``n`` processes that each burn one core (pure-Python loop) until stopped: the bench's own
+    background load."""
+    import subprocess
+
+    return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
+
+
+def stop_load(procs: list) -> None:
+    for p in procs:
+        p.kill()
+        p.wait()
+
+
 def _env(domain: int, tmpdir: str) -> dict:
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                PYTHONPATH=REPO + os.pathsep + os.environ.get("PYTHONPATH", ""))
@@ -129,9 +173,11 @@ def _spin_until(node, cond, timeout_s: float) -> bool:
 
 
 def relay_chain(domain: int, executor: str, *, n: int = 200, gap_s: float = 0.1,
-                payload_bytes: int = 2000) -> np.ndarray:
+                payload_bytes: int = 2000, composed: bool = False) -> np.ndarray:
     """Latencies [s] through a bare five-hop rclpy relay chain (client -> 4 relays -> client),
-    each message sent ``gap_s`` after the previous one came back."""
+    each message sent ``gap_s`` after the previous one came back. ``composed``: the four relays
+    are nodes of one process on one executor (the topology of ``--compose``), else four
+    processes."""
     import rclpy
     from std_msgs.msg import String
 
@@ -141,8 +187,12 @@ def relay_chain(domain: int, executor: str, *, n: int = 200, gap_s: float = 0.1,
     hops = [f"/bench/hop{k}" for k in range(5)]
     tmpdir = tempfile.mkdtemp(prefix="bench_chain_")
     env = _env(domain, tmpdir)
-    children = [Child(f"relay{k}", [sys.executable, "-c", RELAY, hops[k], hops[k + 1], "--ros-args", "-p",
-                                    f"executor:={executor}"], env, tmpdir) for k in range(4)]
+    if composed:
+        children = [Child("relays", [sys.executable, "-c", RELAYS_COMPOSED, ",".join(hops), "--ros-args", "-p",
+                                     f"executor:={executor}"], env, tmpdir)]
+    else:
+        children = [Child(f"relay{k}", [sys.executable, "-c", RELAY, hops[k], hops[k + 1], "--ros-args", "-p",
+                                        f"executor:={executor}"], env, tmpdir) for k in range(4)]
     rclpy.init(domain_id=domain)
     node = rclpy.create_node("bench_chain")
     qos = topics.TOPICS[topics.SELECTION].qos
@@ -174,7 +224,8 @@ class Graph:
     """fleet_sim (real time, ``rtf``), task_buffer (requests only), planner and executor (bfo) as
     processes on ``domain``, and this client's publisher / subscribers."""
 
-    def __init__(self, n_robots: int, *, rtf: float, domain: int, executor: str, trace: bool):
+    def __init__(self, n_robots: int, *, rtf: float, domain: int, executor: str, trace: bool,
+                 composed: bool = False):
         import rclpy
         from std_msgs.msg import String
 
@@ -193,8 +244,17 @@ class Graph:
                                                  "-p", "expect_requests:=true"]),
                  ("mrta_ros.nodes.planner", ["-p", "policy:=bfo"]),
                  ("mrta_ros.nodes.executor", ["-p", "policy:=bfo"])]
-        self.children = [Child(m, [sys.executable, "-m", m, "--ros-args", *p, *ex], env, self.tmpdir)
-                         for m, p in specs]
+        if composed:  # as mrta-dispatcher --compose: the decision side in one process
+            names = {"mrta_ros.nodes.task_buffer": "task_buffer", "mrta_ros.nodes.planner": "planner",
+                     "mrta_ros.nodes.executor": "executor"}
+            nodes = {names[m]: ["--ros-args", *p, *ex] for m, p in specs if m in names}
+            self.children = [Child("sim_node.node", [sys.executable, "-m", "sim_node.node", "--ros-args",
+                                                     *specs[0][1], *ex], env, self.tmpdir),
+                             Child("composed", [sys.executable, "-m", "mrta_ros.nodes.composed", "--nodes-json",
+                                                json.dumps(nodes)], env, self.tmpdir)]
+        else:
+            self.children = [Child(m, [sys.executable, "-m", m, "--ros-args", *p, *ex], env, self.tmpdir)
+                             for m, p in specs]
         rclpy.init(domain_id=domain)
         self.node = node = rclpy.create_node("bench_client")
         self.assigned: dict = {}  # task id -> (DDS reception, client callback) [ns]
@@ -290,15 +350,15 @@ class Graph:
 
 
 def run_graph(n_robots: int, *, requests: int, burst: int, rtf: float, burst_rtf: float, gap_s: float,
-              domain: int, executor: str, trace: bool) -> dict:
+              domain: int, executor: str, trace: bool, composed: bool = False) -> dict:
     """The latency phase at ``rtf``, then the throughput phase at ``burst_rtf`` (the same graph
     if they are equal, else a fresh one)."""
-    g = Graph(n_robots, rtf=rtf, domain=domain, executor=executor, trace=trace)
+    g = Graph(n_robots, rtf=rtf, domain=domain, executor=executor, trace=trace, composed=composed)
     try:
         res = g.latency(requests, gap_s)
         if burst_rtf != rtf:
             g.close()
-            g = Graph(n_robots, rtf=burst_rtf, domain=domain, executor=executor, trace=False)
+            g = Graph(n_robots, rtf=burst_rtf, domain=domain, executor=executor, trace=False, composed=composed)
         res.update(g.throughput(burst))
         return res
     finally:
@@ -321,11 +381,12 @@ def plot_cdfs(rows: list, chains: dict, out_png: str, title: str) -> None:
         lat = np.sort(r["lat_ms"])
         ax.step(lat, np.arange(1, len(lat) + 1) / len(lat), where="post",
                 color=colours.get(r["executor"], "k"), ls=styles.get(r["robots"], ":"),
-                label=f"graph, {r['executor']}, {r['robots']} robots (p99 {r['p99_ms']:.1f} ms)")
-    for ex, c in chains.items():
+                label=f"graph, {r['executor']}, {r['mode']}, load {r['load']}, {r['robots']} robots "
+                      f"(p99 {r['p99_ms']:.1f} ms)")
+    for (ex, mode, load), c in chains.items():
         lat = np.sort(c["lat_ms"])
         ax.step(lat, np.arange(1, len(lat) + 1) / len(lat), where="post", color=colours.get(ex, "k"), ls="--",
-                alpha=0.6, label=f"bare 5-hop relay chain, {ex} (p99 {c['p99_ms']:.1f} ms)")
+                alpha=0.6, label=f"bare 5-hop relay chain, {ex}, {mode}, load {load} (p99 {c['p99_ms']:.1f} ms)")
     ax.axvline(10.0, color="red", lw=1)
     ax.text(10.3, 0.03, "target p99 < 10 ms", color="red", fontsize=8)
     ax.axhline(0.99, color="grey", lw=0.6, ls=":")
@@ -362,6 +423,11 @@ def main(argv=None) -> int:
                     help="node executors to measure, each with its own relay-chain baseline (default: "
                          "single_threaded, the nodes' default)")
     ap.add_argument("--chain-gap", type=float, default=0.1, help="seconds between relay-chain messages")
+    ap.add_argument("--modes", nargs="+", choices=["separate", "composed"], default=["separate", "composed"],
+                    help="separate: task_buffer, planner, executor as three processes; composed: one process "
+                         "(mrta-dispatcher --compose), each against the relay chain of the same topology")
+    ap.add_argument("--load", type=int, default=0, metavar="N",
+                    help="also measure everything again while N processes of this bench burn a core each")
     ap.add_argument("--stages", action="store_true",
                     help="also trace when the client receives each protocol message (adds a subscriber "
                          "to every hop, which itself slows the graph: a diagnostic, not the measurement)")
@@ -370,40 +436,61 @@ def main(argv=None) -> int:
     ap.add_argument("--plot", metavar="PNG", help="also draw the latency distributions (CDFs)")
     args = ap.parse_args(argv)
     rows, traces, chains = [], [], {}
-    for ex in args.executors:
-        for n in ([] if args.chain_only else args.robots):
-            base = in_process_baseline(n)
-            res = run_graph(n, requests=args.requests, burst=args.burst, rtf=args.rtf, burst_rtf=args.burst_rtf,
-                            gap_s=args.gap, domain=args.domain, executor=ex, trace=args.stages)
-            rows.append({"executor": ex, "robots": n, "in_process_p50_ms": float(np.median(base)) * 1e3,
-                         "p50_ms": float(np.percentile(res["lat"], 50)) * 1e3,
-                         "p99_ms": float(np.percentile(res["lat"], 99)) * 1e3,
-                         "cb_p50_ms": float(np.percentile(res["lat_cb"], 50)) * 1e3,
-                         "cb_p99_ms": float(np.percentile(res["lat_cb"], 99)) * 1e3,
-                         "per_hour": res["per_hour"], "burst_complete": bool(res["complete"]),
-                         "lat_ms": (res["lat"] * 1e3).tolist()})
-            traces.append((ex, n, res["stages"]))
-        chain = relay_chain(args.domain + 1, ex, gap_s=args.chain_gap) * 1e3
-        chains[ex] = {"p50_ms": float(np.median(chain)), "p99_ms": float(np.percentile(chain, 99)),
-                      "lat_ms": chain.tolist()}
+    loads = [0, args.load] if args.load else [0]
+    for load in loads:
+        procs = start_load(load)
+        try:
+            for ex in args.executors:
+                for mode in args.modes:
+                    composed = mode == "composed"
+                    for n in ([] if args.chain_only else args.robots):
+                        base = in_process_baseline(n)
+                        res = run_graph(n, requests=args.requests, burst=args.burst, rtf=args.rtf,
+                                        burst_rtf=args.burst_rtf, gap_s=args.gap, domain=args.domain, executor=ex,
+                                        trace=args.stages, composed=composed)
+                        rows.append({"executor": ex, "mode": mode, "load": load, "robots": n,
+                                     "in_process_p50_ms": float(np.median(base)) * 1e3,
+                                     "p50_ms": float(np.percentile(res["lat"], 50)) * 1e3,
+                                     "p99_ms": float(np.percentile(res["lat"], 99)) * 1e3,
+                                     "cb_p50_ms": float(np.percentile(res["lat_cb"], 50)) * 1e3,
+                                     "cb_p99_ms": float(np.percentile(res["lat_cb"], 99)) * 1e3,
+                                     "per_hour": res["per_hour"], "burst_complete": bool(res["complete"]),
+                                     "lat_ms": (res["lat"] * 1e3).tolist()})
+                        traces.append((f"{ex}/{mode}/load{load}", n, res["stages"]))
+                    chain = relay_chain(args.domain + 1, ex, n=args.requests, gap_s=args.chain_gap,
+                                        composed=composed) * 1e3
+                    chains[(ex, mode, load)] = {"p50_ms": float(np.median(chain)),
+                                                "p99_ms": float(np.percentile(chain, 99)), "lat_ms": chain.tolist()}
+        finally:
+            stop_load(procs)
     print(f"real-time mode, bfo; latency (rtf {args.rtf:g}) = request publish -> its /mrta/assignments record "
           f"received ({args.requests} requests, {args.gap:g} s after the previous assignment); throughput "
-          f"(rtf {args.burst_rtf:g}) = {args.burst} requests at once")
-    print(f"{'executor':>15} {'robots':>6} {'in-proc p50':>12} {'DDS p50':>9} {'DDS p99':>9} {'chain p50':>10} "
-          f"{'ratio p50':>10} {'at callback p50/p99':>20} {'assign/hour':>12}")
+          f"(rtf {args.burst_rtf:g}) = {args.burst} requests at once; load = busy processes this bench ran "
+          f"meanwhile; chain = bare relay chain of the same topology, same executor, same load")
+    print(f"{'executor':>15} {'mode':>9} {'load':>4} {'robots':>6} {'in-proc p50':>12} {'DDS p50':>9} "
+          f"{'DDS p99':>9} {'chain p50':>10} {'chain p99':>10} {'p99/chain':>10} {'at callback p50/p99':>20} "
+          f"{'assign/hour':>12}")
     for r in rows:
-        c = chains[r["executor"]]
-        print(f"{r['executor']:>15} {r['robots']:>6} {r['in_process_p50_ms']:>10.2f}ms {r['p50_ms']:>7.2f}ms "
-              f"{r['p99_ms']:>7.2f}ms {c['p50_ms']:>8.2f}ms {r['p50_ms'] / c['p50_ms']:>9.2f}x "
-              f"{r['cb_p50_ms']:>9.2f} / {r['cb_p99_ms']:>5.2f}ms {r['per_hour']:>12.0f}"
-              + ("" if r["burst_complete"] else "  (burst not finished)"))
-    print("targets: p99 < 10 ms, >= 100000 assignments/hour")
+        c = chains[(r["executor"], r["mode"], r["load"])]
+        print(f"{r['executor']:>15} {r['mode']:>9} {r['load']:>4} {r['robots']:>6} {r['in_process_p50_ms']:>10.2f}ms "
+              f"{r['p50_ms']:>7.2f}ms {r['p99_ms']:>7.2f}ms {c['p50_ms']:>8.2f}ms {c['p99_ms']:>8.2f}ms "
+              f"{r['p99_ms'] / c['p99_ms']:>9.2f}x {r['cb_p50_ms']:>9.2f} / {r['cb_p99_ms']:>5.2f}ms "
+              f"{r['per_hour']:>12.0f}" + ("" if r["burst_complete"] else "  (burst not finished)"))
+    print("targets: p99 < 10 ms, >= 100000 assignments/hour; p99 within 1.3x of the chain; composed p99 below "
+          "separate p99")
+    by = {(r["executor"], r["mode"], r["load"], r["robots"]): r for r in rows}
+    for (ex, mode, load, n), r in by.items():
+        sep = by.get((ex, "separate", load, n))
+        if mode == "composed" and sep is not None:
+            print(f"composed / separate p99, {ex}, load {load}, {n} robots: {r['p99_ms']:.2f} / "
+                  f"{sep['p99_ms']:.2f} ms = {r['p99_ms'] / sep['p99_ms']:.2f}x")
     print(f"\nbaseline, same run: bare rclpy relay chain, five hops, gap {args.chain_gap} s:")
-    for ex, c in chains.items():
-        print(f"{ex:>15}: p50 {c['p50_ms']:.2f} ms, p99 {c['p99_ms']:.2f} ms")
+    for (ex, mode, load), c in chains.items():
+        print(f"{ex:>15} {mode:>9} load {load}: p50 {c['p50_ms']:.2f} ms, p99 {c['p99_ms']:.2f} ms")
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"args": vars(args), "rows": rows, "chain": chains}, f, indent=1)
+            json.dump({"args": vars(args), "rows": rows,
+                       "chain": {"/".join(map(str, k)): v for k, v in chains.items()}}, f, indent=1)
     if args.plot:
         plot_cdfs(rows, chains, args.plot,
                   f"bench_ros_latency.py: bfo, fleet_sim rtf {args.rtf:g}, {args.requests} requests each, "

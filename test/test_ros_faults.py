@@ -344,7 +344,8 @@ def _children(pid: int) -> dict:
     """The dispatcher's child node processes: node name -> pid."""
     out = {}
     modules = {"sim_node.node": "fleet_sim", "mrta_ros.nodes.task_buffer": "task_buffer",
-               "mrta_ros.nodes.planner": "planner", "mrta_ros.nodes.executor": "executor"}
+               "mrta_ros.nodes.planner": "planner", "mrta_ros.nodes.executor": "executor",
+               "mrta_ros.nodes.composed": "composed"}
     for d in os.listdir("/proc"):
         if not d.isdigit():
             continue
@@ -417,6 +418,40 @@ def test_sigkill_each_node_mid_episode_loses_no_task_and_delivers_none_twice(tmp
     st = TaskStore(store)
     assert delivered_once(st, sc40.task_ids) == 39  # t33 cancelled
     assert len(st.tasks()) == 40
+
+
+@pytest.mark.ros
+def test_sigkill_of_the_composed_process_loses_no_task_and_delivers_none_twice(tmp_path, sc40):
+    """--compose: SIGKILL the one process of task_buffer + planner + executor mid-episode; the
+    dispatcher restarts it as a whole, the buffer resumes from its store, and every accepted task
+    is delivered exactly once (the composed mode's side of the isolation trade)."""
+    path = str(tmp_path / "s40.json")
+    sc40.save(path)
+    store = str(tmp_path / "store.sqlite")
+    cmd, _ = _dispatcher(tmp_path, path, 43, "--compose", "--store", store, "--timeout-s", "150")
+    proc = subprocess.Popen(cmd, env=ros_env(43, tmp_path), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    killed = None
+    try:
+        deadline = time.monotonic() + 150
+        while killed is None and proc.poll() is None and time.monotonic() < deadline:
+            children = _children(proc.pid)
+            assert not {"task_buffer", "planner", "executor"} & set(children), children
+            if _delivered_count(store) >= 12 and "composed" in children:
+                os.kill(children["composed"], signal.SIGKILL)
+                killed = _delivered_count(store)
+            time.sleep(0.02)
+        out, err = proc.communicate(timeout=180)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert killed is not None and killed < 40, err[-3000:]
+    assert proc.returncode == 0, out[-2000:] + err[-4000:]
+    assert "node composed died with exit code -9; restarting it" in err
+    assert json.loads(out.strip().splitlines()[-1])["restarts"] == 1
+    st = TaskStore(store)
+    assert delivered_once(st, sc40.task_ids) == 40
 
 
 @pytest.mark.ros

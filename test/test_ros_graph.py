@@ -90,6 +90,32 @@ def test_lockstep_graph_equals_offline_with_the_events_executor(tmp_path, small_
     assert full["cost"] == offline["cost"]
 
 
+@pytest.mark.parametrize("executor,domain", [("single_threaded", 49), ("events", 50)])
+def test_composed_lockstep_equals_offline(tmp_path, small_scenario, executor, domain):
+    """--compose: task_buffer, planner and executor as nodes of one process, on one executor."""
+    offline = run_episode(load_scenario(small_scenario), make_policy("bfo"), load_model_config(),
+                          motion="lqr_apf")
+    record = tmp_path / "rec"
+    last, full = run_dispatcher(tmp_path, small_scenario, "bfo", domain, "--compose", "--executor", executor,
+                                "--record", str(record))
+    assert [tuple(a) for a in full["assignments"]] == [tuple(a) for a in offline["assignments"]]
+    for key in ("cost", "trto", "ttgt", "delivered", "makespan", "charges", "distance", "wait_mean"):
+        assert full[key] == offline[key], key
+    logs = sorted(os.listdir(record / "logs"))  # one log per process the dispatcher started
+    assert "composed.log" in logs and "fleet_sim.log" in logs and "recorder.log" in logs
+    assert not {"task_buffer.log", "planner.log", "executor.log"} & set(logs), logs
+
+
+def test_composed_rejects_bad_node_arguments():
+    from mrta_ros.nodes.composed import parse_nodes
+
+    assert list(parse_nodes('{"executor": [], "task_buffer": ["--ros-args"]}')) == ["task_buffer", "executor"]
+    for text, msg in (("[1]", "must be an object"), ('{"fleet_sim": []}', "'fleet_sim' is not a composable node"),
+                      ('{"planner": "x"}', "must be a list of strings"), ("{", "is not JSON")):
+        with pytest.raises(ValueError, match=msg):
+            parse_nodes(text)
+
+
 def test_a_bad_executor_parameter_is_a_clear_error(tmp_path):
     proc = subprocess.run([PY, "-m", "mrta_ros.nodes.planner", "--ros-args", "-p", "policy:=bfo",
                            "-p", "executor:=threaded"], env=ros_env(48), capture_output=True, text=True,

@@ -36,7 +36,7 @@ from mrta_msgs_py.records import WireError, decode, encode, error_record
 
 from .process import EXECUTORS, die_with_parent, stop_on_signals
 
-__all__ = ["RecordPublisher", "record_subscription", "create_publisher", "steady_timer", "load_policy", "run_node",
+__all__ = ["RecordPublisher", "record_subscription", "create_publisher", "steady_timer", "load_policy", "run_node", "run_nodes", "spin",
            "declare", "use_sim_time", "ErrorReporter", "STEADY"]
 
 STEADY = Clock(clock_type=ClockType.STEADY_TIME)
@@ -186,9 +186,10 @@ def lookahead_observation(node, rec: dict, text: str):
 STOP_POLL_S = 0.25
 
 
-def spin(node, stop: threading.Event | None = None) -> None:
-    """Spin ``node`` with the executor its ``executor`` parameter names, until its context shuts
-    down or ``stop`` is set.
+def spin(nodes, stop: threading.Event | None = None) -> None:
+    """Spin ``nodes`` (one node, or several in one process: composed mode) on one executor, the
+    one the first node's ``executor`` parameter names, until the context shuts down or ``stop``
+    is set.
 
     ``single_threaded`` (the default): rclpy's stock ``SingleThreadedExecutor``.
 
@@ -197,25 +198,31 @@ def spin(node, stop: threading.Event | None = None) -> None:
     rebuilds and scans a wait set of every entity on every wake-up. Its floor is lower, its
     tails were not consistently better (docs/architecture.md, "Real-time benchmark"), and
     under load nodes spun by it were once seen to survive the end of a test run, which is why
-    it is not the default. Its ``spin()`` busy-loops on Jazzy 7.1, so this loops over
-    ``spin_once`` for both.
+    it is not the default. Its ``spin()`` busy-loops on Jazzy 7.1 (and ignores SIGTERM), so
+    this loops over ``spin_once`` for both and stops on its own flag.
     """
-    if not node.has_parameter("executor"):
-        node.declare_parameter("executor", "single_threaded")
-    name = node.get_parameter("executor").value
-    if name not in EXECUTORS:
-        raise ValueError(f"parameter 'executor': {name!r} is not one of {', '.join(EXECUTORS)}")
+    nodes = list(nodes) if isinstance(nodes, (list, tuple)) else [nodes]
+    for node in nodes:
+        if not node.has_parameter("executor"):
+            node.declare_parameter("executor", "single_threaded")
+        name = node.get_parameter("executor").value
+        if name not in EXECUTORS:
+            raise ValueError(f"parameter 'executor': {name!r} is not one of {', '.join(EXECUTORS)}")
+    name = nodes[0].get_parameter("executor").value
     if name == "single_threaded":
         from rclpy.executors import SingleThreadedExecutor as Executor
     else:
         from rclpy.experimental import EventsExecutor as Executor
-    executor = Executor(context=node.context)
-    executor.add_node(node)
+    context = nodes[0].context
+    executor = Executor(context=context)
+    for node in nodes:
+        executor.add_node(node)
     try:
-        while node.context.ok() and not (stop is not None and stop.is_set()):
+        while context.ok() and not (stop is not None and stop.is_set()):
             executor.spin_once(timeout_sec=STOP_POLL_S)
     finally:
-        executor.remove_node(node)
+        for node in nodes:
+            executor.remove_node(node)
         executor.shutdown()
 
 
@@ -230,27 +237,37 @@ def run_node(make_node, argv=None, loop=None) -> int:
 
     ``loop(node, stop)`` replaces :func:`spin` (the recorder runs its own loop and drain).
     """
+    return run_nodes([make_node], argv, loop=None if loop is None else (lambda nodes, stop: loop(nodes[0], stop)))
+
+
+def run_nodes(makers, argv=None, loop=None) -> int:
+    """:func:`run_node` for several nodes in one process (composed mode): each of ``makers``
+    makes one node, in order; all are spun on one executor (:func:`spin`); at the end each
+    node's ``on_shutdown()`` runs while the context is valid, then all are destroyed.
+    ``loop(nodes, stop)`` replaces :func:`spin`."""
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     rclpy.init(args=sys.argv if argv is None else [sys.argv[0]] + list(argv),
                signal_handler_options=SignalHandlerOptions.NO)
-    node = None
+    nodes = []
     with stop_on_signals() as stop:
         try:
             die_with_parent()  # started by the dispatcher: stop (SIGINT) when it dies, even if it is killed
-            node = make_node()
-            # Everything built so far (modules, policy, the node) lives as long as the process:
+            for make in makers:
+                nodes.append(make())
+            # Everything built so far (modules, policy, the nodes) lives as long as the process:
             # move it out of the collector's reach, so that a full collection scans only what
             # the run allocates.
             gc.collect()
             gc.freeze()
-            (loop or spin)(node, stop)
-            on_shutdown = getattr(node, "on_shutdown", None)
-            if on_shutdown is not None and node.context.ok():
-                on_shutdown()
+            (loop or spin)(nodes, stop)
+            for node in nodes:
+                on_shutdown = getattr(node, "on_shutdown", None)
+                if on_shutdown is not None and node.context.ok():
+                    on_shutdown()
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
         finally:
-            if node is not None:
+            for node in reversed(nodes):
                 node.destroy_node()
             rclpy.try_shutdown()
     return 0

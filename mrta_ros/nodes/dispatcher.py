@@ -3,12 +3,13 @@
     mrta-dispatcher [--scenario FILE] [--policy {mrtagent,fifo,bfo,matching}] [--checkpoint PATH]
                     [--record DIR] [--rtf X|max] [--lockstep] [--json] [--summary-file FILE]
                     [--model-config FILE] [--timeout-s S] [--expect-requests]
-                    [--inject FAULTS] [--store FILE] [--max-restarts N]
+                    [--inject FAULTS] [--store FILE] [--max-restarts N] [--compose]
 
 Starts fleet_sim, task_buffer, planner and executor (and, with ``--record``,
 the recorder first, waiting until it subscribes), each as
 ``python -m <module> --ros-args --params-file config/<node>.yaml -p ...``,
-forwarding the flags as parameters. It then follows the run over ROS
+forwarding the flags as parameters; with ``--compose`` task_buffer, planner and executor
+are three nodes of one process on one executor (``mrta_ros.nodes.composed``). It then follows the run over ROS
 (/mrta/metrics for the progress bar, /mrta/errors, /mrta/summary), prints the
 summary table (``mrta_ros.cli.print_table``) and with ``--json`` one JSON
 object as the last line of stdout: the keys of ``mrta evaluate --json`` plus
@@ -49,6 +50,7 @@ import time
 
 from mrta_ros.cli import default_scenario_path, emit, print_table
 from mrta_ros.core.config import ConfigError, config_dir, read_ros_parameters
+from mrta_ros.nodes.composed import COMPOSABLE
 from mrta_ros.nodes.process import EXECUTORS, PARENT_PID_ENV
 
 POLICIES = ("mrtagent", "fifo", "bfo", "matching")
@@ -107,6 +109,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "cancel:t7@300 (the task_buffer applies them)")
     p.add_argument("--store", default="", metavar="FILE",
                    help="task_buffer's durable store (sqlite; default <log dir>/task_buffer.sqlite)")
+    p.add_argument("--compose", action="store_true",
+                   help="task_buffer, planner and executor as nodes of one process on one executor "
+                        "(mrta_ros.nodes.composed); fleet_sim and the recorder stay separate processes")
     p.add_argument("--max-restarts", type=int, default=None,
                    help="restarts per node before giving up (default: config max_restarts, 3)")
     return p
@@ -323,7 +328,13 @@ def _run(args) -> int:
             node.wait_for(lambda: node.count_subscribers("/mrta/fleet_state") >= 1, children,
                           float(own.get("recorder_wait_s", 15.0)), what="the recorder to subscribe")
         for name, module in NODES.items():
+            if args.compose and name in COMPOSABLE:
+                continue
             children.append(Child(name, cmd(name, module), env, log_dir))
+        if args.compose:  # one process, each node with the ROS arguments its own process would get
+            nodes = {name: cmd(name, NODES[name])[3:] for name in COMPOSABLE}
+            children.append(Child("composed", [sys.executable, "-m", "mrta_ros.nodes.composed",
+                                               "--nodes-json", json.dumps(nodes)], env, log_dir))
         summary = node.follow(children, n_tasks=sc.n_tasks, timeout_s=args.timeout_s,
                               startup_s=float(own.get("startup_timeout_s", 60.0)), max_restarts=max_restarts)
         summary["restarts"] = sum(c.restarts for c in children)

@@ -28,8 +28,8 @@ CACHE_EPOCHS = 16  # lookaheads kept: an epoch is decided within a few messages
 
 
 class ExecutorNode(Node):
-    def __init__(self):
-        super().__init__("executor")
+    def __init__(self, **node_kwargs):  # node_kwargs: rclpy Node options (cli_args in composed mode)
+        super().__init__("executor", **node_kwargs)
         declare_policy_node(self, "executor")
         self.cache: OrderedDict = OrderedDict()  # epoch -> (record, Observation)
         self.waiting: dict = {}  # epoch -> planner selection that came before its lookahead

@@ -20,8 +20,8 @@ from .common import (RecordPublisher, declare_policy_node, lookahead_observation
 
 
 class PlannerNode(Node):
-    def __init__(self):
-        super().__init__("planner")
+    def __init__(self, **node_kwargs):  # node_kwargs: rclpy Node options (cli_args in composed mode)
+        super().__init__("planner", **node_kwargs)
         declare_policy_node(self, "planner")
         self.selection_pub = RecordPublisher(self, topics.PLANNER_SELECTION, min_subscribers=1)  # executor
         self.sub = record_subscription(self, topics.LOOKAHEAD, self.on_lookahead, self.errors)

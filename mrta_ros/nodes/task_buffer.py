@@ -52,8 +52,8 @@ HOLD_MAX_S = 0.05  # task events are held while an epoch is open, but never long
 
 
 class TaskBufferNode(Node):
-    def __init__(self):
-        super().__init__("task_buffer")
+    def __init__(self, **node_kwargs):  # node_kwargs: rclpy Node options (cli_args in composed mode)
+        super().__init__("task_buffer", **node_kwargs)
         use_sim_time(self)
         self.scenario_path = declare(self, "scenario", "")
         self.cfg = load_model_config(declare(self, "model_config", "") or None)
