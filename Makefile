@@ -7,7 +7,7 @@ PIP := $(PY) -m pip
 TORCH := torch==2.13.0
 ROS := ros-jazzy-rclpy ros-jazzy-common-interfaces ros-jazzy-rmw-fastrtps-cpp
 DEPS := numpy scipy numba==0.68.1 pyyaml jsonschema tqdm matplotlib mcap mcap-ros2-support \
-        pytest hypothesis setuptools wheel
+        pytest hypothesis setuptools wheel import-linter==2.17 ruff==0.17.7
 SOURCES := $(shell find mrta_ros mrta_msgs_py sim_node config resource -type f \
              -not -path '*/__pycache__/*' 2>/dev/null) setup.py package.xml pyproject.toml
 
@@ -23,7 +23,7 @@ export PYTHONDONTWRITEBYTECODE := 1
 # `make setup` / `make run` go without it; `make test` installs it (its Ray tests run in CI).
 RAY := ray==2.60.0
 
-.PHONY: setup setup-ray run test test-fast bench clean
+.PHONY: setup setup-ray run lint test test-fast bench clean
 
 setup: $(VENV)/.installed
 
@@ -49,7 +49,12 @@ $(VENV)/.ray: $(VENV)/.deps
 run: setup
 	$(VENV)/bin/mrta run
 
-test: setup setup-ray
+# Layering (import-linter contracts in pyproject.toml) and ruff; part of `make test`.
+lint: setup
+	$(VENV)/bin/lint-imports --no-cache
+	$(VENV)/bin/ruff check --no-cache .
+
+test: lint setup-ray
 	cd test && MRTA_REQUIRE_RAY=1 ../$(PY) -m pytest -q -p no:cacheprovider $(PYTEST_ARGS)
 
 test-fast: setup

@@ -27,7 +27,7 @@ import time
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 from mrta_ros.core import parallel  # noqa: E402
-from mrta_ros.core.evaluate import evaluate_job  # noqa: E402
+from mrta_ros.core.episodes import evaluate_job  # noqa: E402
 from mrta_ros.core.parallel import parallel_map  # noqa: E402
 from mrta_ros.core.rl.pairscore import PairScorePolicy, episode_cost  # noqa: E402,F401
 from mrta_ros.core.scenario import generate_scenario  # noqa: E402

@@ -74,7 +74,8 @@ def world(n_robots: int, path: str) -> dict:
 def in_process_baseline(n_robots: int, n: int = 200) -> np.ndarray:
     """Per decision [s]: BufferSession.on_tasks -> lookahead codec -> policy -> the two selection
     records' codec -> on_selection, in one process (``bench_decision_stages.stage_times``)."""
-    from bench.bench_decision_stages import STAGES as DECISION_STAGES, stage_times
+    from bench.bench_decision_stages import STAGES as DECISION_STAGES
+    from bench.bench_decision_stages import stage_times
 
     t = stage_times(n_robots, n)
     return sum(t[k] for k in DECISION_STAGES)
@@ -103,7 +104,7 @@ import rclpy
 from rclpy.node import Node
 from std_msgs.msg import String
 from mrta_msgs_py import topics
-from mrta_ros.nodes.common import create_publisher, spin
+from mrta_ros.runtime.common import create_publisher, spin
 rclpy.init(args=sys.argv)
 src, dst = sys.argv[1], sys.argv[2]
 node = Node("bench_relay_" + src.strip("/").replace("/", "_"))
@@ -124,7 +125,7 @@ import rclpy
 from rclpy.node import Node
 from std_msgs.msg import String
 from mrta_msgs_py import topics
-from mrta_ros.nodes.common import create_publisher, spin
+from mrta_ros.runtime.common import create_publisher, spin
 rclpy.init(args=sys.argv)
 hops = sys.argv[1].split(",")
 qos = topics.TOPICS[topics.SELECTION].qos
@@ -182,7 +183,7 @@ def relay_chain(domain: int, executor: str, *, n: int = 200, gap_s: float = 0.1,
     from std_msgs.msg import String
 
     from mrta_msgs_py import topics
-    from mrta_ros.nodes.dispatcher import Child, stop_children
+    from mrta_ros.launch.dispatcher import Child, stop_children
 
     hops = [f"/bench/hop{k}" for k in range(5)]
     tmpdir = tempfile.mkdtemp(prefix="bench_chain_")
@@ -231,7 +232,7 @@ class Graph:
 
         from mrta_msgs_py import topics
         from mrta_msgs_py.records import decode
-        from mrta_ros.nodes.dispatcher import Child
+        from mrta_ros.launch.dispatcher import Child
 
         self.n_robots = n_robots
         self.tmpdir = tempfile.mkdtemp(prefix="bench_ros_")
@@ -321,7 +322,7 @@ class Graph:
             self.current = tid
             t0 = self.request(tid, short=True)  # short: the robots free up sooner, the record is the same
             self.stages[tid] = [("request", t0 * 1e-9)]
-            if not _spin_until(node, lambda: tid in self.assigned, 20):
+            if not _spin_until(node, lambda tid=tid: tid in self.assigned, 20):
                 raise RuntimeError(f"request {tid} was never assigned")
             self.current = None
             if i >= 5:
@@ -342,7 +343,7 @@ class Graph:
     def close(self) -> None:
         import rclpy
 
-        from mrta_ros.nodes.dispatcher import stop_children
+        from mrta_ros.launch.dispatcher import stop_children
 
         self.node.destroy_node()
         rclpy.try_shutdown()
@@ -405,7 +406,7 @@ def plot_cdfs(rows: list, chains: dict, out_png: str, title: str) -> None:
 
 
 def main(argv=None) -> int:
-    from mrta_ros.nodes.process import EXECUTORS
+    from mrta_ros.runtime.process import EXECUTORS
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--robots", type=int, nargs="+", default=[10, 100])

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from mrta_ros.core import parallel
-from mrta_ros.core.evaluate import evaluate_job
+from mrta_ros.core.episodes import evaluate_job
 from mrta_ros.core.parallel import parallel_map
 from mrta_ros.core.rl.pairscore import CEMConfig, cem_search, episode_cost
 from mrta_ros.core.scenario import generate_scenario

@@ -35,7 +35,7 @@ import pytest
 
 from mrta_ros.core.config import config_dir, load_model_config
 from mrta_ros.core.evaluate import run_episode
-from mrta_ros.core.policies import make_policy
+from mrta_ros.core.registry import make_policy
 from mrta_ros.core.scenario import generate_scenario, load_scenario
 
 pytestmark = pytest.mark.ros

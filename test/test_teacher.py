@@ -15,8 +15,15 @@ from mrta_ros.core.evaluate import run_episode  # noqa: E402
 from mrta_ros.core.policies import BFOPolicy, MatchingPolicy  # noqa: E402
 from mrta_ros.core.rl.features import FeatureSpec  # noqa: E402
 from mrta_ros.core.rl.networks import NumpyNet, build_networks  # noqa: E402
-from mrta_ros.core.rl.teacher import (RolloutTeacher, TeacherConfig, candidate_pairs, clone_env,  # noqa: E402
-                                      resample_future, rollout_cost, run_teacher_episode)
+from mrta_ros.core.rl.teacher import (  # noqa: E402
+    RolloutTeacher,
+    TeacherConfig,
+    candidate_pairs,
+    clone_env,
+    resample_future,
+    rollout_cost,
+    run_teacher_episode,
+)
 from mrta_ros.core.rl.train import TrainConfig, behaviour_clone, evaluate_greedy  # noqa: E402
 from mrta_ros.core.scenario import generate_scenario  # noqa: E402
 
@@ -48,9 +55,9 @@ def test_clone_has_the_same_future_as_the_original(seed, cut, dist):
         obs, _, _ = env.step(s, bfo.choose_robot(obs, s))
     twin = clone_env(env)
     deep = copy.deepcopy(env)
-    sum_twin, as_twin = _run_from(twin, twin._obs, bfo)
+    sum_twin, as_twin = _run_from(twin, twin.observation, bfo)
     sum_orig, as_orig = _run_from(env, obs, bfo)
-    sum_deep, as_deep = _run_from(deep, deep._obs, bfo)
+    sum_deep, as_deep = _run_from(deep, deep.observation, bfo)
     assert as_twin == as_orig == as_deep
     for key in ("cost", "trto", "ttgt", "makespan", "charges", "distance", "decisions"):
         assert sum_twin[key] == sum_orig[key] == sum_deep[key], key
@@ -69,7 +76,7 @@ def test_clone_of_a_charging_fleet_is_independent():
         obs, _, _ = env.step(s, bfo.choose_robot(obs, s))
     twin = clone_env(env)
     before = (env.fleet.dock_free.copy(), env.fleet.charges, env.fleet.free_soc.copy())
-    sum_twin, _ = _run_from(twin, twin._obs, bfo)
+    sum_twin, _ = _run_from(twin, twin.observation, bfo)
     assert sum_twin["charges"] > before[1]  # the scenario does exercise charging
     np.testing.assert_array_equal(env.fleet.dock_free, before[0])
     assert env.fleet.charges == before[1]
@@ -159,6 +166,7 @@ def test_teacher_config_errors_name_the_field():
         TrainConfig(bc_teacher="rollout", bc_episodes=1, bc_dagger_rounds=1)
 
 
+@pytest.mark.slow
 def test_teacher_is_not_worse_than_its_base_on_average():
     """Policy improvement: over a few small busy scenarios the teacher's mean cost is <= matching's."""
     costs_t, costs_m = [], []
@@ -169,6 +177,7 @@ def test_teacher_is_not_worse_than_its_base_on_average():
     assert np.mean(costs_t) <= np.mean(costs_m)
 
 
+@pytest.mark.slow
 def test_tiny_distillation_improves_over_untrained():
     """Clone the rollout teacher (+ one DAgger round) on small scenarios: far better than the initial nets."""
     cfg = TrainConfig(n_tasks=40, n_robots=4, layout="pair", time_scale_s=20.0, bc_teacher="rollout",

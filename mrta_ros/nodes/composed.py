@@ -49,7 +49,7 @@ def parse_nodes(text: str) -> dict:
 def main(argv=None) -> int:
     import importlib
 
-    from .common import run_nodes
+    from mrta_ros.runtime.common import run_nodes
 
     p = argparse.ArgumentParser(prog="mrta-composed", description=__doc__.splitlines()[0])
     p.add_argument("--nodes-json", required=True, help="{node name: [ROS arguments of that node]}")

@@ -14,22 +14,20 @@ from __future__ import annotations
 import os
 import sys
 
+from ..reports.output import emit
+
 
 def _emit(text: str, stream=None) -> None:
-    try:  # the CLI's one output function, when available
-        from .cli import emit
-    except ImportError:  # pragma: no cover - cli is always there in the package
-        (stream or sys.stdout).write(text + "\n")
-        return
-    emit(text, stream=stream)
+    emit(text, stream=stream)  # the CLI's one output function
 
 
 def cmd_train(args) -> int:
     """Train per --config; overrides from the flags; prints the model.pt path."""
-    from .core.config import ConfigError
-    from .core.rl.checkpoint import CheckpointError
-    from .core.rl.train import load_train_config, train
     import yaml
+
+    from ..core.config import ConfigError
+    from ..core.rl.checkpoint import CheckpointError
+    from ..core.rl.train import load_train_config, train
 
     overrides = {}
     for item in args.set or []:
@@ -76,7 +74,7 @@ def _replace(cfg, **kw):
 
 def cmd_checkpoints(args) -> int:
     """Print the shipped checkpoints' absolute paths, one a line."""
-    from .core.rl.agent import shipped_checkpoints
+    from ..core.rl.agent import shipped_checkpoints
 
     paths = shipped_checkpoints()
     for p in paths:
@@ -89,7 +87,7 @@ def cmd_checkpoints(args) -> int:
 
 def cmd_cem(args) -> int:
     """Cross-entropy search of the pair-score weights; writes DIR/cem.json, prints the weights."""
-    from .core.rl.pairscore import CEMConfig, cem_search, load_pairscore, save_result
+    from ..core.rl.pairscore import CEMConfig, cem_search, load_pairscore, save_result
 
     try:
         init = ()
@@ -159,7 +157,7 @@ def register(subparsers) -> None:
     m.add_argument("--init", default=None, metavar="CEM_JSON", help="start from these weights (default: BFO)")
     m.add_argument("--init-std", type=float, default=None, help="initial spread of every weight [0.5]")
     m.add_argument("--no-progress", action="store_true")
-    from .cli import add_parallel_flags
+    from .main import add_parallel_flags
 
     add_parallel_flags(m)
     m.set_defaults(func=cmd_cem)
