@@ -51,6 +51,20 @@ Layouts
              the best pairs of each task on more than pick-up time (the executor's
              features are those of "pair").
 
+``"rel"``    "pair3" plus relational features that compare a candidate with the others
+             (the networks only see one entity at a time before pooling):
+
+             planner task + [(b_i - min_{i' valid} b_i') / T, (s_i - b_i) / T, c_i]
+                            b_i, s_i = earliest and second-earliest pick-up of task i
+                            over its eligible robots (s_i = b_i with one robot);
+                            c_i = fraction of the other valid LA tasks whose
+                            earliest-pick-up robot is task i's too (contention)
+             executor robot + [(pickup_ij - min_j' pickup_ij') / T,
+                               (trto_ij - min_j' trto_ij') / D, n_j / max(1, L - 1)]
+                            minima over the robots eligible for the chosen task i;
+                            n_j = number of the other valid LA tasks whose
+                            earliest-pick-up robot is j (what taking j costs them)
+
 Masks
 -----
 Planner: candidates = ``obs.task_mask``; task pooling over the same slots
@@ -72,7 +86,7 @@ from typing import Any, Dict, Iterator, List, Sequence
 import numpy as np
 
 FEATURE_VERSION = 1
-LAYOUTS = ("paper", "pair", "pair3")
+LAYOUTS = ("paper", "pair", "pair3", "rel")
 
 _PAPER_TASK = ("origin_x", "origin_y", "dest_x", "dest_y", "od_dist", "wait")
 _PAPER_ROBOT = ("free_x", "free_y", "time_until_free", "soc")
@@ -80,6 +94,8 @@ _PAIR_TASK_EXTRA = ("best_pickup", "best_trto")
 _PAIR_ROBOT_EXTRA = ("pickup", "trto", "ttgt", "pickup_rank")
 TOPK = 3
 _PAIR3_TASK_EXTRA = tuple(f"{name}_{r}" for r in range(TOPK) for name in ("pickup", "trto", "delay"))
+_REL_TASK_EXTRA = ("rel_best_pickup", "pickup_regret", "best_robot_conflict")
+_REL_ROBOT_EXTRA = ("pickup_regret", "trto_regret", "best_for_others")
 
 
 @dataclass(frozen=True)
@@ -110,11 +126,13 @@ class FeatureSpec:
             raise ValueError(f"FeatureSpec.clip must be positive, got {self.clip!r}")
         if self.version != FEATURE_VERSION:
             raise ValueError(f"FeatureSpec version {self.version} is not supported (this code: {FEATURE_VERSION})")
-        pair = self.layout in ("pair", "pair3")
-        task_extra = (_PAIR_TASK_EXTRA if pair else ()) + (_PAIR3_TASK_EXTRA if self.layout == "pair3" else ())
+        pair = self.layout in ("pair", "pair3", "rel")
+        task_extra = ((_PAIR_TASK_EXTRA if pair else ()) + (_PAIR3_TASK_EXTRA if self.layout in ("pair3", "rel") else ())
+                      + (_REL_TASK_EXTRA if self.layout == "rel" else ()))
         object.__setattr__(self, "task_names", _PAPER_TASK + task_extra)
         object.__setattr__(self, "robot_names", _PAPER_ROBOT)
-        object.__setattr__(self, "executor_robot_names", _PAPER_ROBOT + (_PAIR_ROBOT_EXTRA if pair else ()))
+        object.__setattr__(self, "executor_robot_names", _PAPER_ROBOT + (_PAIR_ROBOT_EXTRA if pair else ())
+                           + (_REL_ROBOT_EXTRA if self.layout == "rel" else ()))
 
     @property
     def task_dim(self) -> int:
@@ -197,7 +215,7 @@ def _pair_task_extra(obs, e: np.ndarray, D: float, T: float, layout: str) -> np.
     pick = np.asarray(obs.pickup_s, dtype=np.float64)
     trto = np.asarray(obs.trto_m, dtype=np.float64)
     cols = [_masked_min(pick, e)[:, None] / T, _masked_min(trto, e)[:, None] / D]
-    if layout == "pair3":
+    if layout in ("pair3", "rel"):
         use = np.where(e.any(axis=1, keepdims=True), e, True)
         order = np.argsort(np.where(use, pick, np.inf), axis=1, kind="stable")
         n_use = use.sum(axis=1)
@@ -206,7 +224,32 @@ def _pair_task_extra(obs, e: np.ndarray, D: float, T: float, layout: str) -> np.
         for r in range(TOPK):
             j = order[rows, np.minimum(r, n_use - 1)]
             cols += [pick[rows, j][:, None] / T, trto[rows, j][:, None] / D, delay[rows, j][:, None] / T]
+    if layout == "rel":
+        cols += list(_rel_task_extra(obs, e, T).T[:, :, None])
     return np.concatenate(cols, axis=1)
+
+
+def _best_robots(obs, e: np.ndarray) -> np.ndarray:
+    """Per LA slot, the eligible robot of the earliest pick-up (over all robots when none is eligible)."""
+    pick = np.asarray(obs.pickup_s, dtype=np.float64)
+    use = np.where(e.any(axis=1, keepdims=True), e, True)
+    return np.argmin(np.where(use, pick, np.inf), axis=1)
+
+
+def _rel_task_extra(obs, e: np.ndarray, T: float) -> np.ndarray:
+    """The "rel" planner extras (L, 3), comparisons across the valid LA tasks (see module docstring)."""
+    pick = np.asarray(obs.pickup_s, dtype=np.float64)
+    valid = np.asarray(obs.task_mask, dtype=bool)
+    use = np.where(e.any(axis=1, keepdims=True), e, True)
+    srt = np.sort(np.where(use, pick, np.inf), axis=1)
+    best = srt[:, 0]
+    second = np.where(np.isfinite(srt[:, 1]), srt[:, 1], best) if srt.shape[1] > 1 else best
+    ref = best[valid].min() if valid.any() else best.min()
+    j = _best_robots(obs, e)
+    same = (j[:, None] == j[None, :]) & valid[None, :]
+    np.fill_diagonal(same, False)
+    n_other = max(1, int(valid.sum()) - 1)
+    return np.stack([(best - ref) / T, (second - best) / T, same.sum(axis=1) / n_other], axis=1)
 
 
 @dataclass
@@ -274,7 +317,7 @@ def planner_inputs(obs, spec: FeatureSpec) -> PlannerInputs:
     task_mask = np.asarray(obs.task_mask, dtype=bool)
     if task_mask.shape != (L,):
         raise ValueError(f"obs.task_mask must have shape ({L},), got {task_mask.shape}")
-    if spec.layout in ("pair", "pair3"):
+    if spec.layout in ("pair", "pair3", "rel"):
         tf = np.concatenate([tf, _pair_task_extra(obs, elig & active[None, :], D, T, spec.layout)], axis=1)
     robot_mask = active & elig[task_mask].any(axis=0)
     if not robot_mask.any():
@@ -296,7 +339,7 @@ def executor_inputs(obs, task_slot: int, spec: FeatureSpec) -> ExecutorInputs:
     if elig.shape != (L, N):
         raise ValueError(f"obs.elig must have shape (L, N) = {(L, N)}, got {elig.shape}")
     mask = elig[i] & _active(obs, N)
-    if spec.layout in ("pair", "pair3"):
+    if spec.layout in ("pair", "pair3", "rel"):
         pick = np.asarray(obs.pickup_s, dtype=np.float64)[i]
         tf = np.concatenate([tf, _pair_task_extra(obs, elig & _active(obs, N)[None, :], D, T, spec.layout)], axis=1)
         # rank among eligible robots: stable argsort, ineligible pushed to the end
@@ -308,6 +351,17 @@ def executor_inputs(obs, task_slot: int, spec: FeatureSpec) -> ExecutorInputs:
         extra = np.stack([pick / T, np.asarray(obs.trto_m, dtype=np.float64)[i] / D,
                           np.asarray(obs.ttgt_s, dtype=np.float64)[i] / T, rank], axis=1)
         rf = np.concatenate([rf, extra], axis=1)
+        if spec.layout == "rel":
+            trto = np.asarray(obs.trto_m, dtype=np.float64)[i]
+            any_e = mask.any()
+            p0 = pick[mask].min() if any_e else pick.min()
+            d0 = trto[mask].min() if any_e else trto.min()
+            e_all = elig & _active(obs, N)[None, :]
+            others = np.asarray(obs.task_mask, dtype=bool).copy()
+            others[i] = False
+            best = _best_robots(obs, e_all)[others]
+            need = np.bincount(best, minlength=N)[:N] / max(1, L - 1)
+            rf = np.concatenate([rf, np.stack([(pick - p0) / T, (trto - d0) / D, need], axis=1)], axis=1)
     tf = _finish(tf, spec)
     return ExecutorInputs(tf, tf[i].copy(), _finish(rf, spec), mask)
 

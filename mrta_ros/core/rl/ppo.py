@@ -67,8 +67,13 @@ class PPOConfig:
     target_kl: Optional[float] = None
 
 
-def compute_gae(rewards, values, dones, last_value: float, gamma: float, lam: float) -> Tuple[Any, Any]:
+def compute_gae(rewards, values, dones, last_value: float, gamma: float, lam: float,
+                gammas=None) -> Tuple[Any, Any]:
     """Generalised advantage estimation over one rollout of T steps.
+
+    ``gammas`` (optional, length T) replaces the constant ``gamma`` by a per-step discount
+    gamma_t (semi-Markov: gamma_t = gamma_s ** dt_t, dt_t the time [s] from decision t to
+    decision t + 1); below, gamma means gamma_t then.
 
     ``dones[t]`` is True when step t ended its episode (no bootstrap past it);
     ``last_value`` is V(s_T), the value of the state after the last step (used
@@ -90,12 +95,15 @@ def compute_gae(rewards, values, dones, last_value: float, gamma: float, lam: fl
     if not (r.ndim == 1 and r.shape == v.shape == d.shape):
         raise ValueError(f"rewards, values, dones must be 1-D of equal length, got {r.shape}, {v.shape}, {d.shape}")
     T = r.shape[0]
+    g = np.full(T, float(gamma)) if gammas is None else np.asarray(gammas, dtype=np.float64)
+    if g.shape != (T,):
+        raise ValueError(f"gammas must have the length of rewards ({T}), got shape {g.shape}")
     adv = np.zeros(T, dtype=np.float64)
     next_v, next_adv = float(last_value), 0.0
     for t in range(T - 1, -1, -1):
         m = 0.0 if d[t] else 1.0
-        delta = r[t] + gamma * m * next_v - v[t]
-        next_adv = delta + gamma * lam * m * next_adv
+        delta = r[t] + g[t] * m * next_v - v[t]
+        next_adv = delta + g[t] * lam * m * next_adv
         adv[t] = next_adv
         next_v = v[t]
     ret = adv + v
@@ -178,6 +186,8 @@ class RolloutBuffer:
         self.values: List[float] = []
         self.rewards: List[float] = []
         self.dones: List[bool] = []
+        self.gammas: List[float] = []    # per-step discounts (semi-Markov); empty = cfg.gamma
+        self.globs: List[np.ndarray] = []  # critic-only global features (critic.py); empty = none
         self.advantages: Optional[np.ndarray] = None
         self.returns: Optional[np.ndarray] = None
         self._tensors: Optional[Dict[str, torch.Tensor]] = None
@@ -186,10 +196,17 @@ class RolloutBuffer:
         return len(self.actions)
 
     def add(self, inputs: Mapping[str, np.ndarray], action: int, logp: float, value: float, reward: float,
-            done: bool) -> None:
-        """Store one decision: network inputs, action taken, its log-prob and value, raw reward, done."""
+            done: bool, gamma: Optional[float] = None, glob: Optional[np.ndarray] = None) -> None:
+        """Store one decision: network inputs, action taken, its log-prob and value, raw reward, done;
+        optionally the discount to the next decision and the critic's global features (all steps or none)."""
         if self.advantages is not None:
             raise RuntimeError("RolloutBuffer.add after finish(): call clear() before a new rollout")
+        if len(self) and ((gamma is None) != (not self.gammas) or (glob is None) != (not self.globs)):
+            raise ValueError("RolloutBuffer.add: give gamma (and glob) on every step or on none")
+        if gamma is not None:
+            self.gammas.append(float(gamma))
+        if glob is not None:
+            self.globs.append(np.asarray(glob, dtype=np.float32))
         self.inputs.append({k: np.asarray(v) for k, v in inputs.items()})
         self.actions.append(int(action))
         self.logps.append(float(logp))
@@ -197,21 +214,32 @@ class RolloutBuffer:
         self.rewards.append(float(reward))
         self.dones.append(bool(done))
 
-    def finish(self, last_value: float, cfg: PPOConfig) -> None:
-        """Compute advantages and returns (rewards x cfg.reward_scale) and collate the inputs."""
+    def collated(self) -> Dict[str, torch.Tensor]:
+        """The stored inputs as padded tensors (cached)."""
+        if self._tensors is None:
+            self._tensors = collate(self.inputs)
+        return self._tensors
+
+    def finish(self, last_value: float, cfg: PPOConfig, scale: Optional[float] = None) -> None:
+        """Compute advantages and returns (rewards x ``scale``, default cfg.reward_scale) and collate the
+        inputs. The per-step discounts given to :meth:`add` replace cfg.gamma."""
         if len(self) == 0:
             raise ValueError("RolloutBuffer.finish on an empty buffer")
-        r = np.asarray(self.rewards, dtype=np.float64) * cfg.reward_scale
+        r = np.asarray(self.rewards, dtype=np.float64) * (cfg.reward_scale if scale is None else scale)
         self.advantages, self.returns = compute_gae(r, np.asarray(self.values), np.asarray(self.dones),
-                                                    last_value, cfg.gamma, cfg.gae_lambda)
-        self._tensors = collate(self.inputs)
+                                                    last_value, cfg.gamma, cfg.gae_lambda,
+                                                    gammas=np.asarray(self.gammas) if self.gammas else None)
+        self.collated()
+        self._globs = torch.as_tensor(np.stack(self.globs)) if self.globs else None
 
     def batch(self, idx: np.ndarray) -> Dict[str, Any]:
         """Minibatch ``idx``: {"inputs": dict of tensors, "actions", "old_logp", "advantages", "returns", "values"}."""
         if self._tensors is None:
             raise RuntimeError("RolloutBuffer.batch before finish()")
         t = torch.as_tensor(np.asarray(idx), dtype=torch.long)
+        extra = {"glob": self._globs[t]} if self.globs else {}
         return {
+            **extra,
             "inputs": {k: v[t] for k, v in self._tensors.items()},
             "actions": torch.as_tensor(np.asarray(self.actions)[idx], dtype=torch.long),
             "old_logp": torch.as_tensor(np.asarray(self.logps)[idx], dtype=torch.float32),
@@ -222,7 +250,8 @@ class RolloutBuffer:
 
 
 def ppo_update(net: torch.nn.Module, optimizer: torch.optim.Optimizer, buffer: RolloutBuffer, cfg: PPOConfig,
-               rng: np.random.Generator) -> Dict[str, float]:
+               rng: np.random.Generator, critic: Optional[torch.nn.Module] = None,
+               critic_optimizer: Optional[torch.optim.Optimizer] = None) -> Dict[str, float]:
     """cfg.update_epochs passes of minibatch PPO steps on ``net`` from a finished ``buffer``.
 
     ``net(**inputs)`` must return (Categorical, value). Each step: loss from
@@ -230,9 +259,15 @@ def ppo_update(net: torch.nn.Module, optimizer: torch.optim.Optimizer, buffer: R
     optimizer step. Returns the mean of the per-minibatch stats (pg_loss,
     v_loss, entropy, approx_kl, clipfrac, loss) plus explained_variance of the
     stored values against the returns, n_updates and epochs run.
+
+    With a separate ``critic`` (``critic(glob, **inputs) -> V``, critic.py) the policy loss has
+    no value term (vf_coef is ignored) and each minibatch also takes one step of
+    ``critic_optimizer`` on 0.5 mean (V - R)^2 (its own grad-norm clip); v_loss is the critic's.
     """
     if buffer.advantages is None:
         raise RuntimeError("ppo_update needs buffer.finish(last_value, cfg) first")
+    if (critic is None) != (critic_optimizer is None):
+        raise ValueError("ppo_update: give critic and critic_optimizer together")
     net.train()
     sums: Dict[str, float] = {}
     n_updates, epochs_run = 0, 0
@@ -242,12 +277,20 @@ def ppo_update(net: torch.nn.Module, optimizer: torch.optim.Optimizer, buffer: R
             mb = buffer.batch(idx)
             dist, value = net(**mb["inputs"])
             loss, stats = ppo_loss(dist.log_prob(mb["actions"]), mb["old_logp"], mb["advantages"], value,
-                                   mb["returns"], dist.entropy(), clip=cfg.clip, vf_coef=cfg.vf_coef,
+                                   mb["returns"], dist.entropy(), clip=cfg.clip,
+                                   vf_coef=0.0 if critic is not None else cfg.vf_coef,
                                    ent_coef=cfg.ent_coef, norm_adv=cfg.norm_adv)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             grad_norm = torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.max_grad_norm)
             optimizer.step()
+            if critic is not None:
+                v_loss = 0.5 * ((critic(mb["glob"], **mb["inputs"]) - mb["returns"]) ** 2).mean()
+                critic_optimizer.zero_grad(set_to_none=True)
+                v_loss.backward()
+                torch.nn.utils.clip_grad_norm_(critic.parameters(), cfg.max_grad_norm)
+                critic_optimizer.step()
+                stats["v_loss"] = float(v_loss.detach())
             stats["grad_norm"] = float(grad_norm)
             for k, v in stats.items():
                 sums[k] = sums.get(k, 0.0) + v

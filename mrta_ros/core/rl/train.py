@@ -67,12 +67,18 @@ from ..scenario import generate_scenario
 from .checkpoint import load_checkpoint, save_checkpoint
 from .features import FeatureSpec, collate, executor_inputs, planner_inputs
 from .networks import MASKED_LOGIT, NumpyNet, build_networks
+from .collect import Collector, EpisodeJob, step_discounts
+from .critic import build_critics
+from .normalise import ObsNormaliser, ReturnNormaliser, fold
+from .normalise import apply as apply_norm
 from .ppo import PPOConfig, RolloutBuffer, ppo_update
 
 AGENTS = ("planner", "executor")
 TRAIN_SEED_BASE = 1_000_000
 BC_SEED_BASE = 2_000_000
 VAL_SEED_BASE = 20_000
+NORM_SEED_BASE = 2_500_000
+NORM_WARMUP_EPISODES = 2
 SEED_STRIDE = 10_000
 LOG_KEYS = ("global_step", "episode", "block", "agent", "scenario_seed", "charts/episode_cost",
             "charts/episode_trto", "charts/episode_ttgt", "charts/SPS", "charts/learning_rate",
@@ -132,6 +138,17 @@ class TrainConfig:
     teacher_samples: int = 1        # resampled futures per decision
     # --- the pair-score teacher (bc_teacher: pairscore; weights from `mrta cem`, pairscore.FEATURES order)
     pairscore_weights: tuple = ()   # trto, delay, wait, regret, od, chain
+    # --- learning from scratch that works (issue 12 part 2; defaults = the paper's choices)
+    reward: str = "step"            # step (paper: -(TRTO + alpha TTGT) of the pair) | increment (rewards.py)
+    critic: str = "shared"          # shared (paper: the agent's value head, vf_coef) | separate (critic.py)
+    critic_lr: float = 1e-3         # Adam learning rate of a separate critic
+    critic_embed: int = 32          # a separate critic's entity embedding width
+    critic_hidden: int = 64         # a separate critic's head width
+    gamma_per_s: float = 0.0        # > 0: semi-Markov discount gamma_per_s ** dt [dt in s] (replaces gamma)
+    obs_norm: bool = False          # running observation normalisation (folded into the saved weights)
+    reward_norm: bool = False       # rewards / running std of the discounted return (replaces reward_scale)
+    episodes_per_update: int = 1    # episodes collected with one policy before each PPO update
+    workers: int = 1                # processes rolling those episodes out (same result for any count)
     # --- initialisation from a checkpoint (e.g. the 30-robot executor retraining)
     init_checkpoint: str = ""       # '' = fresh nets; else nets + feature spec from this path or shipped name
     # --- validation and which weights are kept
@@ -144,14 +161,16 @@ class TrainConfig:
 
     def __post_init__(self):
         choices = {"dist": ("gaussian", "uniform"), "first_agent": AGENTS,
-                   "train_agents": ("both",) + AGENTS, "layout": ("paper", "pair", "pair3"), "pool": ("sum", "mean"),
+                   "train_agents": ("both",) + AGENTS, "layout": ("paper", "pair", "pair3", "rel"), "pool": ("sum", "mean"),
                    "bc_teacher": ("", "bfo", "matching", "fifo", "rollout", "pairscore"), "keep": ("last", "best"),
-                   "teacher_base": ("matching", "bfo"), "teacher_future": ("resample", "scenario")}
+                   "teacher_base": ("matching", "bfo"), "teacher_future": ("resample", "scenario"),
+                   "reward": ("step", "increment"), "critic": ("shared", "separate")}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise ConfigError(f"train parameter {name}={getattr(self, name)!r} must be one of {allowed}")
         for name in ("n_tasks", "n_robots", "la_length", "block_episodes", "embed_dim",
-                     "minibatch_size", "update_epochs", "bc_epochs", "bc_minibatch", "torch_threads"):
+                     "minibatch_size", "update_epochs", "bc_epochs", "bc_minibatch", "torch_threads",
+                     "critic_embed", "critic_hidden", "episodes_per_update", "workers"):
             v = getattr(self, name)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
                 raise ConfigError(f"train parameter {name}={v!r} must be an integer >= 1")
@@ -177,7 +196,9 @@ class TrainConfig:
             object.__setattr__(self, "pairscore_weights", w)
         if self.bc_teacher and self.bc_episodes < 1:
             raise ConfigError(f"train parameter bc_teacher={self.bc_teacher!r} needs bc_episodes >= 1")
-        for name in ("lr", "time_scale_s", "reward_scale", "bc_lr", "clip", "max_grad_norm"):
+        if not (isinstance(self.gamma_per_s, (int, float)) and 0.0 <= self.gamma_per_s <= 1.0):
+            raise ConfigError(f"train parameter gamma_per_s={self.gamma_per_s!r} must be in [0, 1] (0 = off)")
+        for name in ("lr", "time_scale_s", "reward_scale", "bc_lr", "clip", "max_grad_norm", "critic_lr"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ConfigError(f"train parameter {name}={v!r} must be a positive number")
@@ -509,7 +530,23 @@ def train(cfg: TrainConfig, out_dir: str, seed: Optional[int] = None) -> str:
         json.dump(config_doc, f, indent=2)
 
     nets = {"planner": planner, "executor": executor}
-    np_nets = {k: NumpyNet(v) for k, v in nets.items()}
+    critics = build_critics(spec, cfg.critic_embed, cfg.critic_hidden, cfg.seed) if cfg.critic == "separate" else {}
+    critic_opts = {k: torch.optim.Adam(v.parameters(), lr=cfg.critic_lr, eps=1e-5) for k, v in critics.items()}
+    dims = {"planner": {"task_feats": spec.task_dim, "robot_feats": spec.robot_dim},
+            "executor": {"chosen_task_feat": spec.task_dim, "robot_feats": spec.executor_robot_dim}}
+    norms = {k: ObsNormaliser(k, dims[k]) for k in AGENTS} if cfg.obs_norm else {}
+    snaps: Dict[str, Any] = {}
+    ret_norm = ReturnNormaliser() if cfg.reward_norm else None
+
+    def acting(name):
+        """The numpy copy that acts: on raw features (the normaliser folded in, as it is saved)."""
+        if name in snaps:
+            return NumpyNet(fold(nets[name], name, snaps[name]))
+        return NumpyNet(nets[name])
+
+    def deployable():
+        return {k: fold(v, k, snaps[k]) if k in snaps else v for k, v in nets.items()}
+
     opts = {k: torch.optim.Adam(v.parameters(), lr=cfg.lr, eps=1e-5) for k, v in nets.items()}
     val_seeds = [VAL_SEED_BASE + i for i in range(cfg.val_episodes)]
     writer = _tensorboard(out_dir)
@@ -517,22 +554,27 @@ def train(cfg: TrainConfig, out_dir: str, seed: Optional[int] = None) -> str:
     val_rows: List[Dict[str, Any]] = []
     best = {"cost": float("inf"), "block": None}
     curve: List[float] = []  # training episode costs so far
+    block_ev: List[float] = []  # explained variance of the current block's updates
+    extra = lambda: {"obs_norm": {k: n.to_dict() for k, n in norms.items()},  # noqa: E731
+                     "reward_norm_scale": ret_norm.scale if ret_norm else None}
 
     def validate(block, agent, episode):
         if not val_seeds:
             return float("nan")
         cost = evaluate_greedy(np_nets, spec, cfg, model, val_seeds)
-        val_rows.append({"block": block, "agent": agent, "episode": episode, "val_cost": cost})
+        ev = float(np.nanmean(block_ev)) if block_ev and np.isfinite(block_ev).any() else float("nan")
+        val_rows.append({"block": block, "agent": agent, "episode": episode, "val_cost": cost,
+                         "explained_variance": ev})
         with open(os.path.join(out_dir, "val.csv"), "w", newline="", encoding="utf-8") as vf:
-            w = csv.DictWriter(vf, fieldnames=["block", "agent", "episode", "val_cost"])
+            w = csv.DictWriter(vf, fieldnames=["block", "agent", "episode", "val_cost", "explained_variance"])
             w.writeheader()
             w.writerows(val_rows)
         if writer is not None:
             writer.add_scalar("charts/val_cost", cost, episode)
         if cost < best["cost"]:
             best.update(cost=cost, block=block)
-            _save(os.path.join(out_dir, "best.pt"), nets, spec, config_doc,
-                  _meta(cfg, init_meta, val_rows, curve, best, t_start, "best"))
+            _save(os.path.join(out_dir, "best.pt"), deployable(), spec, config_doc,
+                  _meta(cfg, init_meta, val_rows, curve, best, t_start, "best", extra=extra()))
         return cost
 
     bc_stats: Dict[str, float] = {}
@@ -540,7 +582,22 @@ def train(cfg: TrainConfig, out_dir: str, seed: Optional[int] = None) -> str:
         # cloning fits the agents that will learn; with a fresh start both (the frozen one too)
         bc_agents = AGENTS if (cfg.train_agents == "both" or not cfg.init_checkpoint) else (cfg.train_agents,)
         bc_stats = behaviour_clone(planner, executor, spec, cfg, model, rng, agents=bc_agents)
-        np_nets = {k: NumpyNet(v) for k, v in nets.items()}
+    collector = Collector(cfg.workers)
+
+    def job(ep, learner, nets_now, base=TRAIN_SEED_BASE):
+        return EpisodeJob(nets=nets_now, spec=spec, model=model, dist=cfg.dist, n_tasks=cfg.n_tasks,
+                          n_robots=cfg.n_robots, scenario_seed=scenario_seed(cfg.seed, ep, base), learner=learner,
+                          run_seed=cfg.seed, episode=ep, frozen_greedy=cfg.frozen_greedy, reward=cfg.reward)
+
+    if norms:
+        # the moments start from NORM_WARMUP_EPISODES episodes of the untrained agents (each agent
+        # sampling in one of them), seeds 2_500_000 + 10_000 seed + k
+        raw = {k: NumpyNet(v) for k, v in nets.items()}
+        for k, res in enumerate(collector.run([job(k, AGENTS[k % 2], raw, NORM_SEED_BASE)
+                                               for k in range(NORM_WARMUP_EPISODES)])):
+            norms[AGENTS[k % 2]].update(res["inputs"])
+        snaps = {k: n.snapshot() for k, n in norms.items()}
+    np_nets = {k: acting(k) for k in AGENTS}
     validate(-1, "init", 0)
 
     from tqdm import tqdm
@@ -549,58 +606,109 @@ def train(cfg: TrainConfig, out_dir: str, seed: Optional[int] = None) -> str:
                dynamic_ncols=True)
     log_path = os.path.join(out_dir, "log.csv")
     global_step = 0
-    with open(log_path, "w", newline="", encoding="utf-8") as log_file:
-        log = csv.DictWriter(log_file, fieldnames=LOG_KEYS)
-        log.writeheader()
-        episode = 0
-        for block, learner in enumerate(schedule(cfg)):
-            for _ in range(cfg.block_episodes):
-                t0 = time.perf_counter()
-                s_seed = scenario_seed(cfg.seed, episode)
-                sc = generate_scenario(dist=cfg.dist, n_tasks=cfg.n_tasks, n_robots=cfg.n_robots, seed=s_seed)
-                buf = RolloutBuffer()
-                summary = rollout(DispatchEnv(sc, model), np_nets, spec, learner, rng, cfg.frozen_greedy, buf)
-                stats = {}
-                if len(buf):
-                    buf.finish(0.0, ppo_cfg)
-                    stats = ppo_update(nets[learner], opts[learner], buf, ppo_cfg, rng)
-                    np_nets[learner] = NumpyNet(nets[learner])
-                global_step += len(buf)
-                sps = len(buf) / max(1e-9, time.perf_counter() - t0)
-                row = {"global_step": global_step, "episode": episode, "block": block, "agent": learner,
-                       "scenario_seed": s_seed, "charts/episode_cost": summary["cost"],
-                       "charts/episode_trto": summary["trto"], "charts/episode_ttgt": summary["ttgt"],
-                       "charts/SPS": sps, "charts/learning_rate": cfg.lr}
-                for k in ("pg_loss", "v_loss", "entropy", "approx_kl", "clipfrac", "explained_variance",
-                          "grad_norm"):
-                    row[f"losses/{k}"] = stats.get(k, float("nan"))
-                log.writerow(row)
-                if writer is not None:
-                    for k, v in row.items():
-                        if "/" in k:
-                            writer.add_scalar(k, v, episode)
-                curve.append(summary["cost"])
-                episode += 1
-                bar.update(1)
-                bar.set_postfix(agent=learner, cost=f"{summary['cost'] / 1e3:.2f}k",
-                                val=f"{val_rows[-1]['val_cost'] / 1e3:.2f}k" if val_rows else "-")
-            log_file.flush()
-            validate(block, learner, episode)
+    try:
+        with open(log_path, "w", newline="", encoding="utf-8") as log_file:
+            log = csv.DictWriter(log_file, fieldnames=LOG_KEYS)
+            log.writeheader()
+            episode = 0
+            for block, learner in enumerate(schedule(cfg)):
+                block_ev.clear()
+                done_in_block = 0
+                while done_in_block < cfg.block_episodes:
+                    t0 = time.perf_counter()
+                    n_ep = min(cfg.episodes_per_update, cfg.block_episodes - done_in_block)
+                    results = collector.run([job(episode + i, learner, np_nets) for i in range(n_ep)])
+                    stats = _update(results, learner, nets, critics, opts, critic_opts, snaps, ret_norm,
+                                    ppo_cfg, cfg, rng)
+                    if learner in norms:
+                        for res in results:
+                            norms[learner].update(res["inputs"])
+                        snaps[learner] = norms[learner].snapshot()
+                    np_nets[learner] = acting(learner)
+                    block_ev.append(stats.get("explained_variance", float("nan")))
+                    n_steps = sum(len(r["actions"]) for r in results)
+                    sps = n_steps / max(1e-9, time.perf_counter() - t0)
+                    for res in results:
+                        summary = res["summary"]
+                        global_step += len(res["actions"])
+                        row = {"global_step": global_step, "episode": episode, "block": block, "agent": learner,
+                               "scenario_seed": scenario_seed(cfg.seed, episode),
+                               "charts/episode_cost": summary["cost"],
+                               "charts/episode_trto": summary["trto"], "charts/episode_ttgt": summary["ttgt"],
+                               "charts/SPS": sps, "charts/learning_rate": cfg.lr}
+                        for k in ("pg_loss", "v_loss", "entropy", "approx_kl", "clipfrac", "explained_variance",
+                                  "grad_norm"):
+                            row[f"losses/{k}"] = stats.get(k, float("nan"))
+                        log.writerow(row)
+                        if writer is not None:
+                            for k, v in row.items():
+                                if "/" in k:
+                                    writer.add_scalar(k, v, episode)
+                        curve.append(summary["cost"])
+                        episode += 1
+                        done_in_block += 1
+                        bar.update(1)
+                        bar.set_postfix(agent=learner, cost=f"{summary['cost'] / 1e3:.2f}k",
+                                        val=f"{val_rows[-1]['val_cost'] / 1e3:.2f}k" if val_rows else "-")
+                log_file.flush()
+                validate(block, learner, episode)
+    finally:
+        collector.close()
     bar.close()
     if writer is not None:
         writer.close()
-    meta_last = _meta(cfg, init_meta, val_rows, curve, best, t_start, "last", bc_stats)
+    meta_last = _meta(cfg, init_meta, val_rows, curve, best, t_start, "last", bc_stats, extra=extra())
     last_path = os.path.join(out_dir, "last.pt")
-    _save(last_path, nets, spec, config_doc, meta_last)
+    _save(last_path, deployable(), spec, config_doc, meta_last)
     model_path = os.path.join(out_dir, "model.pt")
     best_path = os.path.join(out_dir, "best.pt")
     if cfg.keep == "best" and os.path.isfile(best_path):
-        p, e, _s, _c, _m = load_checkpoint(best_path)
-        _save(model_path, {"planner": p, "executor": e}, spec, config_doc,
-              _meta(cfg, init_meta, val_rows, curve, best, t_start, "best", bc_stats))
+        p, e, _s, _c, m_best = load_checkpoint(best_path)
+        meta = _meta(cfg, init_meta, val_rows, curve, best, t_start, "best", bc_stats,
+                     extra={k: m_best.get(k) for k in ("obs_norm", "reward_norm_scale")})
+        _save(model_path, {"planner": p, "executor": e}, spec, config_doc, meta)
     else:
-        _save(model_path, nets, spec, config_doc, meta_last)
+        _save(model_path, deployable(), spec, config_doc, meta_last)
+    for name, c in critics.items():  # the critics are training state, never shipped
+        torch.save(c.state_dict(), os.path.join(out_dir, f"critic-{name}.pt"))
     return model_path
+
+
+def _update(results, learner, nets, critics, opts, critic_opts, snaps, ret_norm, ppo_cfg: PPOConfig,
+            cfg: TrainConfig, rng: np.random.Generator) -> Dict[str, float]:
+    """One PPO update of ``learner`` from the trajectories ``results`` (collect.run_job, in order).
+
+    The buffer holds the learner's inputs normalised with the snapshot the acting copy folded in,
+    per-step discounts (collect.step_discounts), dones at each episode's end, and values from the
+    separate critic or the learner's own value head, computed in one batch before GAE.
+    """
+    buf = RolloutBuffer()
+    snap = snaps.get(learner)
+    for res in results:
+        T = len(res["actions"])
+        gam = step_discounts(res["times"], cfg.gamma, cfg.gamma_per_s)
+        if ret_norm is not None and T:
+            ret_norm.update(res["rewards"], gam)
+        for t in range(T):
+            x = res["inputs"][t] if snap is None else apply_norm(res["inputs"][t], snap)
+            buf.add(x, res["actions"][t], res["logps"][t], 0.0, res["rewards"][t], t == T - 1,
+                    gamma=float(gam[t]), glob=res["globs"][t] if critics else None)
+    if not len(buf):
+        return {}
+    x = buf.collated()
+    with torch.no_grad():
+        if critics:
+            values = critics[learner](torch.as_tensor(np.stack(buf.globs)), **x)
+        else:
+            values = nets[learner](**x)[1]
+    buf.values = [float(v) for v in values.numpy()]
+    buf.finish(0.0, ppo_cfg, scale=ret_norm.scale if ret_norm is not None else None)
+    if critics:
+        critics[learner].train()
+        out = ppo_update(nets[learner], opts[learner], buf, ppo_cfg, rng, critics[learner], critic_opts[learner])
+        critics[learner].eval()
+        return out
+    return ppo_update(nets[learner], opts[learner], buf, ppo_cfg, rng)
 
 
 def _save(path, nets, spec, config_doc, meta) -> None:
@@ -609,7 +717,7 @@ def _save(path, nets, spec, config_doc, meta) -> None:
 
 
 def _meta(cfg: TrainConfig, init_meta: dict, val_rows: list, curve: list, best: dict, t_start: float,
-          weights: str, bc_stats: Optional[dict] = None) -> Dict[str, Any]:
+          weights: str, bc_stats: Optional[dict] = None, extra: Optional[dict] = None) -> Dict[str, Any]:
     """Provenance stored in the checkpoint: seeds, commit, timing, the training-curve summary."""
     be = cfg.block_episodes
     block_means = [float(np.mean(curve[i:i + be])) for i in range(0, len(curve), be)]
@@ -621,9 +729,17 @@ def _meta(cfg: TrainConfig, init_meta: dict, val_rows: list, curve: list, best: 
         "dist": cfg.dist, "n_tasks": cfg.n_tasks, "n_robots": cfg.n_robots,
         "block_mean_cost": block_means, "schedule": schedule(cfg),
         "val": [[r["block"], r["val_cost"]] for r in val_rows],
+        "val_explained_variance": [[r["block"], r.get("explained_variance")] for r in val_rows],
         "best_block": best.get("block"), "best_val_cost": best.get("cost"),
         "bc": dict(bc_stats or {}), "init_checkpoint": cfg.init_checkpoint,
         "init_meta_date": str(init_meta.get("date", "")) if init_meta else "",
+        "teacher": cfg.bc_teacher or None,
+        "from_scratch": not cfg.bc_teacher and not cfg.init_checkpoint,
+        "recipe": {k: getattr(cfg, k) for k in ("layout", "reward", "critic", "gamma", "gamma_per_s", "gae_lambda",
+                                                 "obs_norm", "reward_norm", "vf_coef", "lr", "critic_lr",
+                                                 "minibatch_size", "update_epochs", "n_blocks", "block_episodes",
+                                                 "first_agent", "train_agents", "episodes_per_update")},
+        **(extra or {}),
     }
 
 
