@@ -250,7 +250,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--scenario", nargs="+", default=None,
                    help="scenario files or directories (default: the embedded scenario)")
     e.add_argument("--policy", default="bfo",
-                   choices=["fifo", "bfo", "matching", "mrtagent", "mrtagent-paper", "rollout",
+                   choices=["fifo", "bfo", "matching", "mrtagent", "mrtagent-paper", "mrtagent-ppo", "rollout",
                             "rollout-uniform", "pairscore"],
                    help="rollout / rollout-uniform: offline rollout planning over resampled futures "
                         "(kinematic model only; ~20-40 ms a decision); pairscore: the pair-score "

@@ -1,8 +1,9 @@
 """``mrta`` subcommands for MRTAgent training (thin: the logic is in mrta_ros.core.rl).
 
-    mrta train --config FILE --out RUN_DIR [--seed S] [--episodes N] [--blocks B]
+    mrta train --config FILE --out RUN_DIR [--seed S] [--episodes N] [--blocks B] [--workers N]
                [--init CHECKPOINT --train executor] [--robots N] [--set KEY=VALUE ...] [--no-progress]
-    mrta checkpoints                       the shipped checkpoints, one absolute path a line
+    mrta checkpoints [--meta]              the shipped checkpoints, one absolute path a line
+                                           (--meta: and a provenance line under each)
     mrta cem --dist D --out DIR [--seed S]  search the pair-score teacher's weights (pairscore.py)
 
 ``register(subparsers)`` adds them to the ``mrta`` parser; each sets
@@ -47,6 +48,8 @@ def cmd_train(args) -> int:
         overrides["n_tasks"] = args.tasks
     if args.no_progress:
         overrides["progress"] = False
+    if args.workers is not None:
+        overrides["workers"] = args.workers
     try:
         cfg = load_train_config(args.config, **overrides)
         if args.blocks is not None:  # 0 = behaviour cloning only
@@ -80,10 +83,36 @@ def cmd_checkpoints(args) -> int:
     paths = shipped_checkpoints()
     for p in paths:
         _emit(os.path.abspath(p))
+        if getattr(args, "meta", False):
+            _emit("    " + checkpoint_summary(p))
     if not paths:
         _emit("mrta checkpoints: no checkpoint is shipped with this installation", stream=sys.stderr)
         return 1
     return 0
+
+
+def checkpoint_summary(path: str) -> str:
+    """One line of a checkpoint's provenance: distribution, layout, episodes, teacher, recipe, wall time."""
+    from .core.rl.checkpoint import CheckpointError, load_checkpoint
+
+    try:
+        _p, _e, spec, config, meta = load_checkpoint(path)
+    except CheckpointError as e:
+        return f"unreadable: {e}"
+    train = config.get("train", {}) if isinstance(config, dict) else {}
+    teacher = meta.get("teacher", train.get("bc_teacher") or None)
+    init = meta.get("init_checkpoint") or train.get("init_checkpoint") or ""
+    scratch = meta.get("from_scratch", not teacher and not init)
+    parts = [f"dist={meta.get('dist', train.get('dist', '?'))}", f"robots={meta.get('n_robots', '?')}",
+             f"layout={spec.layout}", f"episodes={meta.get('episodes', '?')}",
+             f"teacher={teacher or 'none'}", f"init={os.path.basename(init) if init else 'none'}",
+             f"from_scratch={'yes' if scratch else 'no'}"]
+    recipe = meta.get("recipe")
+    if isinstance(recipe, dict):
+        parts.append("recipe=" + ",".join(f"{k}:{v}" for k, v in recipe.items()))
+    if "wall_s" in meta:
+        parts.append(f"wall={float(meta['wall_s']) / 60:.1f}min")
+    return " ".join(parts)
 
 
 def cmd_cem(args) -> int:
@@ -140,9 +169,14 @@ def register(subparsers) -> None:
     t.add_argument("--tasks", type=int, default=None, help="tasks per training scenario")
     t.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override one TrainConfig field (YAML value), e.g. --set bc_teacher=bfo; repeatable")
+    t.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="processes rolling out training episodes (same result for any N; "
+                        "useful with episodes_per_update > 1)")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.set_defaults(func=cmd_train)
     c = subparsers.add_parser("checkpoints", help="list the shipped MRTAgent checkpoints")
+    c.add_argument("--meta", action="store_true",
+                   help="also one line of provenance per file (teacher, init, from scratch, recipe, wall time)")
     c.set_defaults(func=cmd_checkpoints)
     m = subparsers.add_parser("cem", help="search the pair-score teacher's weights (cross-entropy method)",
                               description="Cross-entropy search of the pair-score rule's weights on episode "
@@ -161,4 +195,4 @@ def register(subparsers) -> None:
     m.set_defaults(func=cmd_cem)
 
 
-__all__ = ["register", "cmd_train", "cmd_checkpoints", "cmd_cem"]
+__all__ = ["register", "cmd_train", "cmd_checkpoints", "cmd_cem", "checkpoint_summary"]

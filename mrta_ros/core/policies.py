@@ -130,7 +130,8 @@ ROLLOUT = {"rollout": dict(base="bfo", k=4, horizon=10, future="resample", dist=
 
 
 def make_policy(name: str, *, checkpoint: str | None = None, fallback: str = "bfo"):
-    """A policy by name: fifo | bfo | matching | mrtagent (learned, from a checkpoint) |
+    """A policy by name: fifo | bfo | matching | mrtagent | mrtagent-paper | mrtagent-ppo (learned, from a
+    checkpoint) |
     rollout | rollout-uniform (offline rollout planning; see ROLLOUT) |
     pairscore (the pair-score rule; ``checkpoint`` = the cem.json of ``mrta cem``)."""
     if name in BASELINES:
@@ -145,9 +146,9 @@ def make_policy(name: str, *, checkpoint: str | None = None, fallback: str = "bf
         if not checkpoint:
             raise ValueError("policy pairscore needs its weights: --checkpoint DIR/cem.json (from mrta cem)")
         return load_pairscore(checkpoint)
-    if name in ("mrtagent", "mrtagent-paper"):
+    if name in ("mrtagent", "mrtagent-paper", "mrtagent-ppo"):
         from .rl.agent import load_policy  # torch only when asked for
 
         return load_policy(name, checkpoint=checkpoint)
     raise ValueError(f"unknown policy {name!r} (choose from fifo, bfo, matching, mrtagent, "
-                     "mrtagent-paper, rollout, rollout-uniform, pairscore)")
+                     "mrtagent-paper, mrtagent-ppo, rollout, rollout-uniform, pairscore)")

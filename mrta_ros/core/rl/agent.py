@@ -7,6 +7,8 @@ Shipped checkpoints live in the package (``mrta_ros/data/checkpoints/*.pt``)::
     mrtagent-gaussian-30.pt        executor retrained for 30 robots, planner frozen
     mrtagent-paper-gaussian-10.pt  "mrtagent-paper": the paper's recipe (paper features, PPO only)
     mrtagent-paper-uniform-10.pt
+    mrtagent-ppo-gaussian-10.pt    "mrtagent-ppo": PPO from scratch, no teacher (config/train/gaussian-ppo.yaml)
+    mrtagent-ppo-uniform-10.pt     the same recipe on uniform arrivals
 
 ``load_policy(name, checkpoint=None)`` takes the default file for ``name`` or
 ``checkpoint``: a path, or the file name / stem of a shipped checkpoint
@@ -22,7 +24,8 @@ from typing import List, Optional
 from .checkpoint import CheckpointError, load_checkpoint
 from .networks import MRTAgentPolicy
 
-DEFAULT_CHECKPOINTS = {"mrtagent": "mrtagent-gaussian-10.pt", "mrtagent-paper": "mrtagent-paper-gaussian-10.pt"}
+DEFAULT_CHECKPOINTS = {"mrtagent": "mrtagent-gaussian-10.pt", "mrtagent-paper": "mrtagent-paper-gaussian-10.pt",
+                       "mrtagent-ppo": "mrtagent-ppo-gaussian-10.pt"}
 CHECKPOINT_DIR = ("data", "checkpoints")
 
 
@@ -91,7 +94,8 @@ class LearnedPolicy:
 
 def load_policy(name: str = "mrtagent", checkpoint: Optional[str] = None, *, deterministic: bool = True,
                 seed: int = 0) -> LearnedPolicy:
-    """The learned policy ``name`` ("mrtagent" | "mrtagent-paper") from ``checkpoint`` or the shipped default."""
+    """The learned policy ``name`` ("mrtagent" | "mrtagent-paper" | "mrtagent-ppo") from ``checkpoint`` or
+    the shipped default."""
     if name not in DEFAULT_CHECKPOINTS:
         raise ValueError(f"unknown learned policy {name!r} (choose from {sorted(DEFAULT_CHECKPOINTS)})")
     return LearnedPolicy(name, resolve_checkpoint(name, checkpoint), deterministic=deterministic, seed=seed)
