@@ -312,3 +312,29 @@ def test_new_config_errors():
         TrainConfig(gamma_per_s=1.5)
     with pytest.raises(ConfigError, match="workers"):
         TrainConfig(workers=0)
+
+
+# --------------------------------------------------------------------------- the shipped checkpoints
+
+@pytest.mark.parametrize("dist", ["gaussian", "uniform"])
+def test_shipped_ppo_checkpoints_are_from_scratch_and_below_bfo(dist):
+    """mrtagent-ppo-<dist>-10: trained by PPO from random weights (no teacher, no init checkpoint,
+    no cloning), on the paper's alternating schedule; a guard against shipping a broken file: on the
+    10 held-out scenarios (seeds 10000..10009) its mean cost is below 0.99 x BFO's (documented in
+    docs/training.md)."""
+    from mrta_ros.core.evaluate import run_episode
+    from mrta_ros.core.policies import make_policy
+
+    policy = make_policy("mrtagent-ppo", checkpoint=f"mrtagent-ppo-{dist}-10")
+    m = policy.meta
+    assert m["from_scratch"] is True and m["teacher"] is None and m["init_checkpoint"] == "" and m["bc"] == {}
+    assert policy.config["train"]["bc_teacher"] == "" and policy.config["train"]["dist"] == dist
+    assert set(m["schedule"]) == {"planner", "executor"} and m["schedule"][0] == "executor"
+    assert m["recipe"]["reward"] == "increment" and m["recipe"]["critic"] == "separate"
+    assert policy.feature_spec.layout == "rel" and m["wall_s"] > 0
+    learned, bfo = [], []
+    for seed in range(10000, 10010):
+        sc = generate_scenario(dist=dist, n_tasks=505, n_robots=10, seed=seed)
+        learned.append(run_episode(sc, policy)["cost"])
+        bfo.append(run_episode(sc, BFOPolicy())["cost"])
+    assert np.mean(learned) < 0.99 * np.mean(bfo), (np.mean(learned), np.mean(bfo))

@@ -29,7 +29,8 @@ from mrta_ros.core.scenario import generate_scenario  # noqa: E402
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TRAIN_DIR = os.path.join(REPO, "config", "train")
 REQUIRED = ["mrtagent-gaussian-10.pt", "mrtagent-uniform-10.pt", "mrtagent-gaussian-30.pt",
-            "mrtagent-paper-gaussian-10.pt", "mrtagent-paper-uniform-10.pt"]
+            "mrtagent-paper-gaussian-10.pt", "mrtagent-paper-uniform-10.pt",
+            "mrtagent-ppo-gaussian-10.pt", "mrtagent-ppo-uniform-10.pt"]
 # small problems for fast tests
 SMALL = dict(n_tasks=40, n_robots=4, val_episodes=0, progress=False)
 
@@ -231,7 +232,8 @@ def test_train_command(tmp_path, capsys):
 
 @pytest.mark.parametrize("path", agent.shipped_checkpoints(), ids=os.path.basename)
 def test_shipped_checkpoint_loads_and_acts_validly(path):
-    name = "mrtagent-paper" if os.path.basename(path).startswith("mrtagent-paper") else "mrtagent"
+    base = os.path.basename(path)
+    name = next((n for n in ("mrtagent-paper", "mrtagent-ppo") if base.startswith(n + "-")), "mrtagent")
     policy = agent.load_policy(name, checkpoint=path)
     assert policy.name == name and policy.meta["episodes"] >= 1
     n_robots = 30 if "-30" in os.path.basename(path) else 10
