@@ -22,7 +22,7 @@ import numpy as np
 
 def _baselines(dist, n_tasks, n_robots, seeds):
     from mrta_ros.core.evaluate import run_episode
-    from mrta_ros.core.policies import make_policy
+    from mrta_ros.core.registry import make_policy
     from mrta_ros.core.scenario import generate_scenario
 
     out = {}

@@ -323,7 +323,7 @@ def test_shipped_ppo_checkpoints_are_from_scratch_and_below_bfo(dist):
     10 held-out scenarios (seeds 10000..10009) its mean cost is below 0.99 x BFO's (documented in
     docs/training.md)."""
     from mrta_ros.core.evaluate import run_episode
-    from mrta_ros.core.policies import make_policy
+    from mrta_ros.core.registry import make_policy
 
     policy = make_policy("mrtagent-ppo", checkpoint=f"mrtagent-ppo-{dist}-10")
     m = policy.meta

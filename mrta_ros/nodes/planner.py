@@ -1,7 +1,7 @@
 """planner node: at each decision epoch, the LA task (the paper's planner agent).
 
 Subscribes /mrta/lookahead, rebuilds the exact Observation
-(``remote_fleet.observation_from_lookahead``), asks ``policy.choose_task(obs)``
+(``protocol.codec.observation_from_lookahead``), asks ``policy.choose_task(obs)``
 and publishes the planner's half of the decision on /mrta/planner_selection:
 ``{epoch, slot, task_id, policy}`` (no robot_id; the executor completes it).
 
@@ -14,12 +14,22 @@ from __future__ import annotations
 from rclpy.node import Node
 
 from mrta_msgs_py import topics
-
-from .common import (RecordPublisher, declare_policy_node, lookahead_observation, record_subscription,
-                     run_node)
+from mrta_ros.runtime.common import (
+    RecordPublisher,
+    declare_policy_node,
+    lookahead_observation,
+    record_subscription,
+    run_node,
+)
 
 
 class PlannerNode(Node):
+    """The planner agent on the graph: /mrta/lookahead in, /mrta/planner_selection out.
+
+    Rebuilds the Observation from each lookahead record and publishes the policy's
+    ``choose_task`` slot; parameters in ``runtime.params.NODE_PARAMETERS["planner"]``.
+    """
+
     def __init__(self):
         super().__init__("planner")
         declare_policy_node(self, "planner")
