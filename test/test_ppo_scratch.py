@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 torch = pytest.importorskip("torch")
 
 from conftest import scenario_doc  # noqa: E402
+
 from mrta_ros.core.config import ConfigError, ModelConfig  # noqa: E402
 from mrta_ros.core.env import DispatchEnv  # noqa: E402
 from mrta_ros.core.policies import BFOPolicy, FIFOPolicy  # noqa: E402

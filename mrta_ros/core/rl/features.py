@@ -127,7 +127,8 @@ class FeatureSpec:
         if self.version != FEATURE_VERSION:
             raise ValueError(f"FeatureSpec version {self.version} is not supported (this code: {FEATURE_VERSION})")
         pair = self.layout in ("pair", "pair3", "rel")
-        task_extra = ((_PAIR_TASK_EXTRA if pair else ()) + (_PAIR3_TASK_EXTRA if self.layout in ("pair3", "rel") else ())
+        task_extra = ((_PAIR_TASK_EXTRA if pair else ())
+                      + (_PAIR3_TASK_EXTRA if self.layout in ("pair3", "rel") else ())
                       + (_REL_TASK_EXTRA if self.layout == "rel" else ()))
         object.__setattr__(self, "task_names", _PAPER_TASK + task_extra)
         object.__setattr__(self, "robot_names", _PAPER_ROBOT)

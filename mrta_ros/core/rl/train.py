@@ -65,10 +65,10 @@ from ..config import ConfigError, ModelConfig, dataclass_from_params, load_model
 from ..env import DispatchEnv
 from ..scenario import generate_scenario
 from .checkpoint import load_checkpoint, save_checkpoint
-from .features import FeatureSpec, collate, executor_inputs, planner_inputs
-from .networks import MASKED_LOGIT, NumpyNet, build_networks
 from .collect import Collector, EpisodeJob, step_discounts
 from .critic import build_critics
+from .features import FeatureSpec, collate, executor_inputs, planner_inputs
+from .networks import MASKED_LOGIT, NumpyNet, build_networks
 from .normalise import ObsNormaliser, ReturnNormaliser, fold
 from .normalise import apply as apply_norm
 from .ppo import PPOConfig, RolloutBuffer, ppo_update
