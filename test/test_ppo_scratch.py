@@ -339,3 +339,20 @@ def test_shipped_ppo_checkpoints_are_from_scratch_and_below_bfo(dist):
         learned.append(run_episode(sc, policy)["cost"])
         bfo.append(run_episode(sc, BFOPolicy())["cost"])
     assert np.mean(learned) < 0.99 * np.mean(bfo), (np.mean(learned), np.mean(bfo))
+
+
+def test_checkpoints_command_meta_names_teacher_and_recipe(capsys):
+    import argparse
+
+    from mrta_ros.cli import rl as rl_cli
+
+    p = argparse.ArgumentParser(prog="mrta")
+    rl_cli.register(p.add_subparsers(dest="command"))
+    args = p.parse_args(["checkpoints", "--meta"])
+    assert args.func(args) == 0
+    lines = capsys.readouterr().out.splitlines()
+    i = next(k for k, line in enumerate(lines) if line.endswith("mrtagent-ppo-gaussian-10.pt"))
+    meta = lines[i + 1]
+    assert "teacher=none" in meta and "from_scratch=yes" in meta and "reward:increment" in meta, meta
+    j = next(k for k, line in enumerate(lines) if line.endswith("mrtagent-gaussian-10.pt"))
+    assert "teacher=pairscore" in lines[j + 1] and "from_scratch=no" in lines[j + 1]

@@ -91,7 +91,7 @@ def cmd_checkpoints(args) -> int:
 
 def checkpoint_summary(path: str) -> str:
     """One line of a checkpoint's provenance: distribution, layout, episodes, teacher, recipe, wall time."""
-    from .core.rl.checkpoint import CheckpointError, load_checkpoint
+    from ..core.rl.checkpoint import CheckpointError, load_checkpoint
 
     try:
         _p, _e, spec, config, meta = load_checkpoint(path)
