@@ -30,8 +30,8 @@ class PlannerNode(Node):
     ``choose_task`` slot; parameters in ``runtime.params.NODE_PARAMETERS["planner"]``.
     """
 
-    def __init__(self):
-        super().__init__("planner")
+    def __init__(self, **node_kwargs):  # node_kwargs: rclpy Node options (cli_args in composed mode)
+        super().__init__("planner", **node_kwargs)
         declare_policy_node(self, "planner")
         self.selection_pub = RecordPublisher(self, topics.PLANNER_SELECTION, wait_for=("executor",))
         self.sub = record_subscription(self, topics.LOOKAHEAD, self.on_lookahead, self.errors)

@@ -38,7 +38,7 @@ from .params import declare_parameters, watch_parameters
 from .process import EXECUTORS, die_with_parent, stop_on_signals
 
 __all__ = ["RecordPublisher", "record_subscription", "create_publisher", "steady_timer", "load_policy", "run_node",
-           "use_sim_time", "ErrorReporter", "STEADY"]
+           "run_nodes", "spin", "use_sim_time", "ErrorReporter", "STEADY"]
 
 STEADY = Clock(clock_type=ClockType.STEADY_TIME)
 
@@ -233,9 +233,10 @@ def executor_class(node):
     return Executor
 
 
-def spin(node, stop: threading.Event | None = None) -> None:
-    """Spin ``node`` with the executor its ``executor`` parameter names, until its context shuts
-    down or ``stop`` is set.
+def spin(nodes, stop: threading.Event | None = None) -> None:
+    """Spin ``nodes`` (one node, or several in one process: composed mode) on one executor, the
+    one the first node's ``executor`` parameter names, until the context shuts down or ``stop``
+    is set.
 
     ``single_threaded`` (the default): rclpy's stock ``SingleThreadedExecutor``.
 
@@ -244,16 +245,21 @@ def spin(node, stop: threading.Event | None = None) -> None:
     rebuilds and scans a wait set of every entity on every wake-up. Its floor is lower, its
     tails were not consistently better (docs/architecture.md, "Real-time benchmark"), and
     under load nodes spun by it were once seen to survive the end of a test run, which is why
-    it is not the default. Its ``spin()`` busy-loops on Jazzy 7.1, so this loops over
-    ``spin_once`` for both.
+    it is not the default. Its ``spin()`` busy-loops on Jazzy 7.1 (and ignores SIGTERM), so
+    this loops over ``spin_once`` for both and stops on its own flag.
     """
-    executor = executor_class(node)(context=node.context)
-    executor.add_node(node)
+    nodes = list(nodes) if isinstance(nodes, (list, tuple)) else [nodes]
+    classes = [executor_class(node) for node in nodes]
+    context = nodes[0].context
+    executor = classes[0](context=context)
+    for node in nodes:
+        executor.add_node(node)
     try:
-        while node.context.ok() and not (stop is not None and stop.is_set()):
+        while context.ok() and not (stop is not None and stop.is_set()):
             executor.spin_once(timeout_sec=STOP_POLL_S)
     finally:
-        executor.remove_node(node)
+        for node in nodes:
+            executor.remove_node(node)
         executor.shutdown()
 
 
@@ -286,6 +292,15 @@ def run_node(make_node, argv=None, loop=None, *, name: str | None = None) -> int
 
     ``loop(node, stop)`` replaces :func:`spin` (the recorder runs its own loop and drain).
     """
+    return run_nodes([make_node], argv, loop=None if loop is None else (lambda nodes, stop: loop(nodes[0], stop)),
+                     name=name)
+
+
+def run_nodes(makers, argv=None, loop=None, *, name: str | None = None) -> int:
+    """:func:`run_node` for several nodes in one process (composed mode): each of ``makers``
+    makes one node, in order; all are spun on one executor (:func:`spin`); at the end each
+    node's ``on_shutdown()`` runs while the context is valid, then all are destroyed.
+    ``loop(nodes, stop)`` replaces :func:`spin`. A start-up error: one line, exit status 2."""
     name = name or _program()
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     try:
@@ -295,34 +310,37 @@ def run_node(make_node, argv=None, loop=None, *, name: str | None = None) -> int
         print(f"{name}: error: bad ROS arguments: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}",
               file=sys.stderr)
         return 2
-    node = None
+    nodes = []
     status = 0
     with stop_on_signals() as stop:
         try:
             die_with_parent()  # started by the dispatcher: stop (SIGINT) when it dies, even if it is killed
             try:
-                node = make_node()
+                for make in makers:
+                    nodes.append(make())
                 if loop is None:
-                    executor_class(node)  # a bad 'executor' parameter is a start-up error too
+                    for node in nodes:
+                        executor_class(node)  # a bad 'executor' parameter is a start-up error too
             except _startup_errors() as exc:
                 text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
                 text = text[len(name) + 2:] if text.startswith(f"{name}: ") else text
                 print(f"{name}: error: {text}", file=sys.stderr)
                 status = 2
                 return status
-            # Everything built so far (modules, policy, the node) lives as long as the process:
+            # Everything built so far (modules, policy, the nodes) lives as long as the process:
             # move it out of the collector's reach, so that a full collection scans only what
             # the run allocates.
             gc.collect()
             gc.freeze()
-            (loop or spin)(node, stop)
-            on_shutdown = getattr(node, "on_shutdown", None)
-            if on_shutdown is not None and node.context.ok():
-                on_shutdown()
+            (loop or spin)(nodes, stop)
+            for node in nodes:
+                on_shutdown = getattr(node, "on_shutdown", None)
+                if on_shutdown is not None and node.context.ok():
+                    on_shutdown()
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
         finally:
-            if node is not None:
+            for node in reversed(nodes):
                 node.destroy_node()
             rclpy.try_shutdown()
     return status
