@@ -131,8 +131,8 @@ def test_the_bag_is_rosbag2_v9_and_two_readers_agree(recorded_runs):
 def test_metrics_keys_are_the_documented_ones(recorded_runs):
     """Point 7: every /mrta/metrics message of a live run has exactly convert.METRICS_KEYS,
     and docs/topics.md lists exactly those keys."""
-    msgs = recorded_runs[0]["msgs"][topics.METRICS]
-    assert msgs
+    msgs = [m for run in recorded_runs for m in run["msgs"][topics.METRICS]]
+    assert msgs  # a short lockstep run may publish none (metrics wait while an epoch is open)
     for msg in msgs:
         assert set(convert.metrics_values(msg)) == set(convert.METRICS_KEYS)
     docs = open(os.path.join(os.path.dirname(__file__), "..", "docs", "topics.md"), encoding="utf-8").read()
@@ -170,7 +170,8 @@ def test_rejected_inputs_and_restarts_have_one_source(recorded_runs):
         latched = [json.loads(m.data) for m in run["msgs"][topics.SUMMARY]]
         final = [s for s in latched if s.get("final")][-1]
         assert final["rejected_inputs"] == run["last"]["rejected_inputs"] == len(errors)
-        assert final["restarts"] == run["last"]["restarts"] == 0
+        # restarts: the dispatcher's figure (--json) only; the task buffer's is restarts_seen
+        assert "restarts" not in final and final["restarts_seen"] == 0 and run["last"]["restarts"] == 0
 
 
 def test_a_clean_run_prints_no_warning(recorded_runs):

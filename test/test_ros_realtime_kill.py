@@ -3,8 +3,8 @@
 ``dispatcher --rtf 10 --record``; task_buffer, planner, executor, fleet_sim and recorder are
 each SIGKILLed once while work is under way. The dispatcher restarts each; the run ends by
 itself; every task is delivered exactly once (the buffer's store); the restarted fleet_sim is
-rebuilt with the work under way; the summary's ``restarts`` (the task buffer's count, which
-``--json`` reports) is 5. ROS_DOMAIN_ID from the environment: run it under the DDS lock.
+rebuilt with the work under way; ``restarts`` in --json is 5. ROS_DOMAIN_ID from the
+environment: run it under the DDS lock.
 """
 import collections
 import json
@@ -78,8 +78,7 @@ def test_sigkill_of_each_node_in_real_time_loses_nothing_and_the_run_ends(tmp_pa
     """Point 1 (and 5): a real-time run (rtf 10, recorded) where task_buffer, planner, executor,
     fleet_sim and recorder are each SIGKILLed once, while work is under way: the dispatcher
     restarts each, the run ends by itself, every task is delivered exactly once (the store),
-    a restarted fleet_sim is rebuilt with the work under way, and the summary's restarts
-    is 5 (the task buffer's count, which --json reports)."""
+    a restarted fleet_sim is rebuilt with the work under way, and --json's restarts is 5."""
     from mrta_ros.protocol.store import TaskStore
 
     path = str(tmp_path / "u40.json")

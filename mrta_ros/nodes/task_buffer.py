@@ -35,10 +35,11 @@ Every summary it publishes carries ``task_events``: how many task-event records
 this run published before it (kept in the store across a restart), so that a
 recorder can tell when it holds them all. Two figures have one source each:
 ``rejected_inputs`` is the number of records on /mrta/errors (every node's: the
-node counts them on its own subscription), and ``restarts`` the number of node
-restarts it has seen (a new incarnation, by endpoint GID, of the planner, executor,
-fleet_sim or recorder in the ROS graph, plus its own restarts from the store); the
-dispatcher reports these figures from the summary, not from a count of its own.
+node counts other nodes' on its subscription, its own as it publishes them), and
+``restarts_seen`` the node incarnations it has seen replaced (a new endpoint GID of the
+planner, executor, fleet_sim or recorder in the ROS graph, plus its own restarts from the
+store). ``restarts`` (processes the supervisor restarted) is the dispatcher's figure, in its
+--json only; the summary on /mrta/summary does not carry a ``restarts`` of its own.
 
 Parameters: scenario (path; '' = requests only, robots taken from the first
 fleet state), model_config ('' = shipped), lockstep, expect_requests,
@@ -257,7 +258,8 @@ class TaskBufferNode(Node):
         elif kind == "summary":
             self.observe_peers()
             rec = dict(rec, task_events=self.events_published, rejected_inputs=self.error_records,
-                       restarts=self.restarts)
+                       restarts_seen=self.restarts)
+            rec.pop("restarts", None)  # the supervisor's figure (the dispatcher's --json), not ours
         self.pubs[kind].publish(rec)
         if kind == "error":
             self.get_logger().warning(f"[task_buffer] {rec['reason']}")
