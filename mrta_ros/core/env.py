@@ -39,7 +39,7 @@ import numpy as np
 
 from .config import ModelConfig
 from .faults import FAULT_KINDS, Fault, check_robot_fault, on_floor, parse_faults  # noqa: F401 (re-exported)
-from .fleet import Fleet, KinematicFleet, init_fleet_records, motion_fleet, robot_limits  # noqa: F401 (re-exported)
+from .fleet import AwaitFleet, Fleet, KinematicFleet, init_fleet_records, motion_fleet, robot_limits  # noqa: F401 (re-exported)
 from .kinematics import distance, nearest_dock_distance, travel_time
 from .scenario import Scenario
 
@@ -203,11 +203,16 @@ class DispatchEnv:
         """One turn of the event loop at the current time, without moving time.
 
         Returns an :class:`Observation` (a decision epoch), a float (the time to
-        advance the fleet to: the next arrival or the fleet's next event), or None
-        when every task has been committed. Drives both the offline loop below and
-        the task_buffer node, whose fleet lives in another process.
+        advance the fleet to: the next arrival or the fleet's next event), None
+        when every task has been committed, or a ``core.fleet.AwaitFleet`` when a
+        due fault needs the answer of a fleet in another process first (the fault
+        is back at the front of ``faults``; poll again once the answer is loaded).
+        Drives both the offline loop below and the task_buffer node, whose fleet
+        lives in another process.
         """
-        self._apply_due_faults()
+        pending = self._apply_due_faults()
+        if pending is not None:
+            return pending
         self._admit()
         if self._all_committed() and not self.faults:
             return None
@@ -232,6 +237,9 @@ class DispatchEnv:
                 return None
             if isinstance(r, Observation):
                 return r
+            if isinstance(r, AwaitFleet):
+                raise RuntimeError(f"fleet order {r.order['command']!r} needs the fleet's answer: "
+                                   "a fleet in another process is driven by poll(), not step()")
             self.now = self.fleet.advance(self.now, r)
 
     def _try_epoch(self) -> Observation | None:
@@ -332,15 +340,22 @@ class DispatchEnv:
         self._requeue(affected, robot_id)
 
     # --- faults, a changing fleet, cancellation ------------------------------------------
-    def _apply_due_faults(self) -> None:
+    def _apply_due_faults(self) -> AwaitFleet | None:
+        """Apply the faults due by now, in order; stop at one the fleet must be asked about
+        first (it goes back to the front of the plan) and return that ``AwaitFleet``."""
         while self.faults and self.faults[0].time <= self.now:
             f = self.faults.pop(0)
             try:
-                self.apply_fault(f.kind, f.target, xy=f.xy)
+                pending = self.apply_fault(f.kind, f.target, xy=f.xy)
             except ValueError as exc:
                 self.counters["rejected_inputs"] += 1
                 self._event("rejected", task=f.target if f.kind == "cancel" else "",
                             robot=f.target if f.kind != "cancel" else "", detail=str(exc))
+                continue
+            if pending is not None:
+                self.faults.insert(0, f)
+                return AwaitFleet(pending.order, fault=f)
+        return None
 
     def _event(self, event: str, *, task: str = "", robot: str = "", detail: str = "") -> None:
         self.events.append((self.now, event, task, robot, detail))
@@ -351,7 +366,7 @@ class DispatchEnv:
         except ValueError:
             raise ValueError(f"unknown robot {robot_id!r}") from None
 
-    def apply_fault(self, kind: str, target: str, *, xy=None) -> None:
+    def apply_fault(self, kind: str, target: str, *, xy=None) -> AwaitFleet | None:
         """Apply a fault now: fail / recover / add / remove a robot, or cancel a task.
 
         Rules (docs/model.md "Faults"): a failed robot stops where it is; its unstarted
@@ -359,18 +374,21 @@ class DispatchEnv:
         from the original origin before pick-up, or as a recovery task from where the robot
         stopped after pick-up. A removed robot finishes its task under way and takes nothing
         new. Raises ValueError (nothing changed) for an unknown id or an impossible command.
+        Returns None, or the fleet's ``AwaitFleet`` (nothing changed) when it must be asked first.
         """
         f, s = self.fleet, self.scenario
         if kind == "cancel":
-            self.cancel(target)
-            return
+            outcome = self.cancel(target)
+            return outcome if isinstance(outcome, AwaitFleet) else None
         if kind == "add":
             xy = np.asarray(xy if xy is not None else self._free_spot(), dtype=float)
         j = check_robot_fault(kind, target, s.robot_ids, failed=f.failed, removed=f.removed, xy=xy,
                               floor=s.floor)
         if kind == "add":
-            f.add_robot(xy, 1.0, self.now, v_max=self.cfg.v_max_mps, a_max=self.cfg.a_max_mps2,
-                        radius=self.cfg.robot_radius_m)
+            added = f.add_robot(xy, 1.0, self.now, v_max=self.cfg.v_max_mps, a_max=self.cfg.a_max_mps2,
+                                radius=self.cfg.robot_radius_m)
+            if isinstance(added, AwaitFleet):
+                return added
             s.robot_ids.append(target)
             s.robot_xy = np.vstack([s.robot_xy, xy[None]])
             for name, value in (("robot_soc", 1.0), ("robot_v_max", np.nan),
@@ -378,18 +396,28 @@ class DispatchEnv:
                 setattr(s, name, np.append(getattr(s, name), value))
             self._event("added", robot=target)
         elif kind == "fail":
-            self._requeue(f.fail(j, self.now), target)
+            given = f.fail(j, self.now)
+            if isinstance(given, AwaitFleet):
+                return given
+            self._requeue(given, target)
             self.counters["failed_robots"] += 1
             self._event("failed", robot=target)
         elif kind == "recover":
-            f.recover(j, self.now)
+            answer = f.recover(j, self.now)
+            if isinstance(answer, AwaitFleet):
+                return answer
             self._event("recovered", robot=target)
         else:  # remove
-            self._requeue(f.remove(j, self.now), target)
+            given = f.remove(j, self.now)
+            if isinstance(given, AwaitFleet):
+                return given
+            self._requeue(given, target)
             self._event("removed", robot=target)
+        return None
 
-    def cancel(self, task_id: str) -> str:
-        """Cancel a task; returns what happened (dropped | withdrawn | stopped)."""
+    def cancel(self, task_id: str) -> str | AwaitFleet:
+        """Cancel a task; returns what happened (dropped | withdrawn | stopped), or the
+        fleet's ``AwaitFleet`` (nothing changed) when it must be asked first."""
         i = self._task_index.get(task_id)
         if i is None:
             raise ValueError(f"unknown task {task_id!r}")
@@ -404,6 +432,8 @@ class DispatchEnv:
             outcome = "dropped"  # a task that has not arrived yet never will (see _admit)
         else:
             held = self.fleet.withdraw(i, self.now)
+            if isinstance(held, AwaitFleet):
+                return held
             if held is None:
                 raise ValueError(f"task {task_id!r} is in no robot's plan")
             j, outcome, others = held

@@ -17,6 +17,7 @@ task (length M), realised: ``exec_start``, ``start_pos``, ``pickup_time``,
 from __future__ import annotations
 
 import importlib
+from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -25,7 +26,7 @@ from .config import ModelConfig
 from .kinematics import charge_rate_per_s, choose_dock, distance, travel_time
 from .scenario import Scenario
 
-__all__ = ["Fleet", "KinematicFleet", "init_fleet_records", "next_busy_event", "record_task_event",
+__all__ = ["AwaitFleet", "Fleet", "KinematicFleet", "init_fleet_records", "next_busy_event", "record_task_event",
            "robot_limits", "FLEET_ATTRIBUTES", "TASK_EVENTS", "MOTION_MODELS", "motion_fleet"]
 
 #: Per-robot / per-task / total arrays every fleet keeps (read by DispatchEnv and its summary).
@@ -34,12 +35,31 @@ FLEET_ATTRIBUTES = ("free_time", "free_pos", "free_soc", "n_pending", "failed", 
                     "distance_m", "empty_m", "task_time_s")
 
 
+@dataclass(frozen=True)
+class AwaitFleet:
+    """A fault method's "not yet": the fleet must be asked before it can answer.
+
+    A fleet in another process (``protocol.remote_fleet.RemoteFleet``) cannot say
+    which tasks a robot gives back until the real fleet has applied the fault. Its
+    fault methods then return this instead of their result, having changed nothing;
+    ``DispatchEnv.poll`` puts the fault back at the front of its plan and returns
+    this outcome with ``fault`` set, so the caller can send ``order`` (``command``,
+    ``now`` and ``robot`` / ``task`` / ``xy``) to the fleet and poll again once the
+    answer is loaded. Fleets that answer at once (KinematicFleet, SimFleet) never
+    return it.
+    """
+
+    order: dict
+    fault: object = None  # the core.faults.Fault being applied (set by DispatchEnv.poll)
+
+
 @runtime_checkable
 class Fleet(Protocol):
     """What ``DispatchEnv`` calls on its fleet (times in s, positions in m, SOC in [0, 1]).
 
     Fault methods return the tasks the robot gives back as ``(task, state, pos)`` with
-    ``state`` "before_pickup" | "after_pickup" (pos: where the load now is).
+    ``state`` "before_pickup" | "after_pickup" (pos: where the load now is), or an
+    :class:`AwaitFleet` (nothing changed) when the fleet must be asked first.
     ``positions`` (optional, current positions) and ``extra_summary()`` (optional) are
     read with ``getattr`` defaults, as not every fleet has a live position.
     """

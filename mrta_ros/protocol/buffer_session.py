@@ -9,14 +9,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from mrta_ros.core.fleet import record_task_event
+from mrta_ros.core.fleet import AwaitFleet, record_task_event
 from mrta_ros.core.kinematics import distance
 
 from .codec import lookahead_record, scenario_from_fleet_state
 from .holdback import HoldBack
-from .remote_fleet import FAULT_COMMANDS, NeedFleet, RemoteFleet
+from .remote_fleet import FAULT_COMMANDS, RemoteFleet
 
-__all__ = ["BufferSession", "HoldBack", "RemoteFleet", "NeedFleet", "FAULT_COMMANDS"]
+__all__ = ["BufferSession", "HoldBack", "RemoteFleet", "FAULT_COMMANDS"]
 
 
 def _percentiles_ms(values_s) -> tuple:
@@ -132,13 +132,9 @@ class BufferSession:
 
         env = self.env
         before = env.next_arrival
-        plan = list(env.faults)
-        try:
-            r = env.poll()
-        except NeedFleet as need:  # a due fault needs the fleet's answer: order it, retry on the echo
-            fault = plan[len(plan) - len(env.faults) - 1]
-            env.faults.insert(0, fault)
-            order = dict(need.order, kind="fault", target=fault.target)
+        r = env.poll()
+        if isinstance(r, AwaitFleet):  # a due fault needs the fleet's answer: order it, poll again on the echo
+            order = dict(r.order, kind="fault", target=r.fault.target)
             out = self._env_events() + self._send_orders([order])
             self.fault_seq = self.order_seq
             return out

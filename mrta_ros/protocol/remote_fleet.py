@@ -10,30 +10,15 @@ from __future__ import annotations
 import numpy as np
 
 from mrta_ros.core.config import ModelConfig
-from mrta_ros.core.fleet import init_fleet_records, next_busy_event, record_task_event
+from mrta_ros.core.fleet import AwaitFleet, init_fleet_records, next_busy_event, record_task_event
 from mrta_ros.core.kinematics import distance
 from mrta_ros.core.scenario import Scenario
 
-__all__ = ["RemoteFleet", "NeedFleet", "FAULT_COMMANDS"]
+__all__ = ["RemoteFleet", "FAULT_COMMANDS"]
 
 #: Fault orders the task buffer sends the fleet (with a seq); the fleet answers with
 #: the tasks it gives back (fleet_state ``answer``).
 FAULT_COMMANDS = ("fail", "recover", "add", "remove", "withdraw")
-
-
-class NeedFleet(Exception):
-    """A :class:`RemoteFleet` fault method has no answer from the real fleet yet.
-
-    ``DispatchEnv.apply_fault`` / ``cancel`` call the fleet (``fail``, ``remove``,
-    ``withdraw``, ...) before changing anything, so the caller can catch this, send
-    ``order`` to the fleet, and apply the same fault again once the fleet's answer
-    (the tasks it gives back) is loaded with :meth:`RemoteFleet.set_answer`.
-    """
-
-    def __init__(self, order: dict):
-        super().__init__(f"fleet order {order['command']!r} needs the fleet's answer")
-        self.order = order
-
 
 
 class RemoteFleet:
@@ -174,7 +159,9 @@ class RemoteFleet:
             self._answer = None
             self.update(rec)
 
-    def _answered(self, command: str, **order) -> dict:
+    def _answered(self, command: str, **order) -> dict | AwaitFleet:
+        """The fleet's held answer to ``command`` (its state loaded), or, with none held, an
+        :class:`~mrta_ros.core.fleet.AwaitFleet` carrying the order to send (nothing changed)."""
         held = self._answer
         if held is not None and held[0]["command"] == command:
             a, rec = held
@@ -183,7 +170,7 @@ class RemoteFleet:
             if not a.get("found", True) and command != "withdraw":
                 raise ValueError(f"the fleet refused {command}: {a.get('reason', 'no reason given')}")
             return a
-        raise NeedFleet({"command": command, **order})
+        return AwaitFleet({"command": command, **order})
 
     def _given_back(self, answer: dict) -> list:
         """The answer's tasks as SimFleet returns them: (task index, state, position or None);
@@ -197,26 +184,32 @@ class RemoteFleet:
             out.append((i, t["state"], pos))
         return out
 
-    def fail(self, j: int, t: float) -> list:
-        return self._given_back(self._answered("fail", robot=int(j), now=float(t)))
+    def fail(self, j: int, t: float) -> list | AwaitFleet:
+        a = self._answered("fail", robot=int(j), now=float(t))
+        return a if isinstance(a, AwaitFleet) else self._given_back(a)
 
-    def remove(self, j: int, t: float) -> list:
-        return self._given_back(self._answered("remove", robot=int(j), now=float(t)))
+    def remove(self, j: int, t: float) -> list | AwaitFleet:
+        a = self._answered("remove", robot=int(j), now=float(t))
+        return a if isinstance(a, AwaitFleet) else self._given_back(a)
 
-    def recover(self, j: int, t: float) -> None:
-        self._answered("recover", robot=int(j), now=float(t))
+    def recover(self, j: int, t: float) -> AwaitFleet | None:
+        a = self._answered("recover", robot=int(j), now=float(t))
+        return a if isinstance(a, AwaitFleet) else None
 
     def withdraw(self, task: int, t: float):
         a = self._answered("withdraw", task=int(task), now=float(t))
+        if isinstance(a, AwaitFleet):
+            return a
         if not a.get("found", False):
             return None
         self.exec_start[task] = self.pickup_time[task] = np.nan
         self.start_pos[task] = np.nan
         return int(a["robot"]), a["outcome"], self._given_back(a)
 
-    def add_robot(self, xy, soc: float, t: float, *, v_max: float, a_max: float, radius: float) -> int:
+    def add_robot(self, xy, soc: float, t: float, *, v_max: float, a_max: float,
+                  radius: float) -> int | AwaitFleet:
         a = self._answered("add", xy=[float(xy[0]), float(xy[1])], now=float(t))
-        return int(a["robot"])
+        return a if isinstance(a, AwaitFleet) else int(a["robot"])
 
     def pop_orders(self) -> list:
         orders, self._orders = self._orders, []
