@@ -339,6 +339,41 @@ class DispatchEnv:
         return them, go back to the front of the buffer, in order (see ``_requeue``)."""
         self._requeue(affected, robot_id)
 
+    #: per-task numpy arrays a step or a fault mutates (copied by :meth:`clone`)
+    _TASK_ARRAYS = ("la_entry", "commit_time", "robot_of", "est_trto", "est_ttgt", "cancelled")
+
+    def clone(self, *, scenario: Scenario | None = None) -> DispatchEnv:
+        """A fast independent copy, open epoch included (the rollout teacher's what-ifs).
+
+        Equivalent to ``copy.deepcopy(self)`` for everything ``commit`` / ``step`` / ``poll``
+        read or write, but the scenario (and the per-task distances derived from it) is
+        shared: steps never modify it; ``add_task`` and faults do, so do not call those on a
+        clone that shares it. With ``scenario`` given (same task count, same tasks up to
+        ``next_arrival``), the clone runs on that scenario instead (``replace_scenario``):
+        a resampled future. The fleet must provide ``clone()`` (``KinematicFleet`` does);
+        otherwise TypeError.
+        """
+        clone_fleet = getattr(self.fleet, "clone", None)
+        if clone_fleet is None:
+            raise TypeError(f"DispatchEnv.clone needs a fleet with clone(), got {type(self.fleet).__name__} "
+                            "(rollouts run under the kinematic model only)")
+        if scenario is not None and scenario.n_tasks != self.scenario.n_tasks:
+            raise ValueError(f"clone: the replacement scenario has {scenario.n_tasks} tasks, "
+                             f"the environment {self.scenario.n_tasks}")
+        new = type(self).__new__(type(self))
+        new.__dict__.update(self.__dict__)
+        for name in self._TASK_ARRAYS:
+            setattr(new, name, getattr(self, name).copy())
+        new.buffer = list(self.buffer)
+        new.assignments = list(self.assignments)
+        new.faults = list(self.faults)
+        new.events = list(self.events)
+        new.counters = dict(self.counters)
+        new.fleet = clone_fleet()
+        if scenario is not None:
+            new.replace_scenario(scenario)
+        return new
+
     # --- faults, a changing fleet, cancellation ------------------------------------------
     def _apply_due_faults(self) -> AwaitFleet | None:
         """Apply the faults due by now, in order; stop at one the fleet must be asked about

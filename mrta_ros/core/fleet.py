@@ -241,6 +241,25 @@ class KinematicFleet:
         self.commitments: list = [[] for _ in range(n)]
         self.removed = np.zeros(n, dtype=bool)
 
+    #: the per-robot / per-task numpy arrays a step or a fault mutates (copied by :meth:`clone`)
+    _ARRAYS = ("free_time", "free_pos", "free_soc", "n_pending", "next_start", "failed", "dock_free",
+               "distance_m", "empty_m", "task_time_s", "exec_start", "start_pos", "pickup_time",
+               "delivery_time", "removed", "v_max", "a_max", "radius")
+
+    def clone(self) -> KinematicFleet:
+        """An independent copy (arrays copied, the plan's lists copied per robot; ``cfg`` and
+        ``dock_xy`` are shared, as nothing writes them). Equivalent to ``copy.deepcopy`` for
+        everything the fleet's methods read or write, and much faster (the rollout teacher)."""
+        new = type(self).__new__(type(self))
+        new.__dict__.update(self.__dict__)
+        for name in self._ARRAYS:
+            setattr(new, name, getattr(self, name).copy())
+        new.pending = [list(p) for p in self.pending]
+        new.legs = [list(legs) for legs in self.legs]
+        new.commitments = [[list(c) for c in cs] for cs in self.commitments]
+        new.charge_log = list(self.charge_log)
+        return new
+
     # --- the interface the environment uses -------------------------------------------
     def idle(self, now: float) -> np.ndarray:
         return (self.free_time <= now) & ~self.failed

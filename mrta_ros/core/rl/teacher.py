@@ -50,54 +50,22 @@ from ..scenario import Scenario
 FUTURES = ("resample", "scenario")
 BASES = ("matching", "bfo")
 
-# per-robot / per-task numpy arrays of KinematicFleet and DispatchEnv that a step mutates
-_FLEET_ARRAYS = ("free_time", "free_pos", "free_soc", "n_pending", "next_start", "failed", "dock_free",
-                 "distance_m", "empty_m", "task_time_s", "exec_start", "start_pos", "pickup_time",
-                 "delivery_time", "removed", "v_max", "a_max", "radius")
-_ENV_ARRAYS = ("la_entry", "commit_time", "robot_of", "est_trto", "est_ttgt", "cancelled")
-
-
 def clone_fleet(fleet: KinematicFleet) -> KinematicFleet:
-    """An independent copy of a :class:`KinematicFleet` (arrays copied, lists copied per robot)."""
+    """An independent copy of a :class:`KinematicFleet` (``KinematicFleet.clone``)."""
     if type(fleet) is not KinematicFleet:
         raise TypeError(f"clone_fleet needs a KinematicFleet, got {type(fleet).__name__} "
                         "(rollouts run under the kinematic model only)")
-    new = KinematicFleet.__new__(KinematicFleet)
-    new.__dict__.update(fleet.__dict__)
-    for name in _FLEET_ARRAYS:
-        setattr(new, name, getattr(fleet, name).copy())
-    new.pending = [list(p) for p in fleet.pending]
-    new.legs = [list(legs) for legs in fleet.legs]
-    new.commitments = [[list(c) for c in cs] for cs in fleet.commitments]
-    new.charge_log = list(fleet.charge_log)
-    return new
+    return fleet.clone()
 
 
 def clone_env(env: DispatchEnv, *, scenario: Optional[Scenario] = None) -> DispatchEnv:
-    """A fast independent copy of a kinematic :class:`DispatchEnv`, open epoch included.
-
-    Equivalent to ``copy.deepcopy(env)`` for everything a step reads or writes, but the
-    scenario is shared (steps never modify it; ``add_task`` and faults do, so do not call
-    those on a clone that shares it). With ``scenario`` given (same task count, same tasks
-    up to ``env.next_arrival``), the clone runs on that scenario instead: the resampled
-    future of the rollout teacher.
-    """
-    new = DispatchEnv.__new__(DispatchEnv)
-    new.__dict__.update(env.__dict__)
-    for name in _ENV_ARRAYS:
-        setattr(new, name, getattr(env, name).copy())
-    new.buffer = list(env.buffer)
-    new.assignments = list(env.assignments)
-    new.faults = list(env.faults)
-    new.events = list(env.events)
-    new.counters = dict(env.counters)
-    new.fleet = clone_fleet(env.fleet)
-    if scenario is not None:
-        if scenario.n_tasks != env.scenario.n_tasks:
-            raise ValueError(f"clone_env: the replacement scenario has {scenario.n_tasks} tasks, "
-                             f"the environment {env.scenario.n_tasks}")
-        new.replace_scenario(scenario)
-    return new
+    """A fast independent copy of a kinematic :class:`DispatchEnv`, open epoch included
+    (``DispatchEnv.clone``: the scenario is shared; with ``scenario`` given, same task count,
+    same tasks up to ``env.next_arrival``, the clone runs on it: the resampled future)."""
+    if type(env.fleet) is not KinematicFleet:
+        raise TypeError(f"clone_env needs a kinematic DispatchEnv, got a {type(env.fleet).__name__} fleet "
+                        "(rollouts run under the kinematic model only)")
+    return env.clone(scenario=scenario)
 
 
 def resample_future(scenario: Scenario, first: int, now: float, rng: np.random.Generator, *,
