@@ -69,33 +69,28 @@ def resolve_checkpoint(name: str, checkpoint: Optional[str] = None) -> str:
     return checkpoint  # load_checkpoint reports "no such file" with the path given
 
 
-class LearnedPolicy:
-    """MRTAgent behind the policy interface: ``name``, ``choose_task(obs)``, ``choose_robot(obs, slot)``.
+class LearnedPolicy(MRTAgentPolicy):
+    """An :class:`~mrta_ros.core.rl.networks.MRTAgentPolicy` loaded from a checkpoint, under
+    its registry name: the one learned-policy wrapper, with where it came from attached.
 
     Greedy by default (the most probable LA slot, then the most probable
     eligible robot); ``deterministic=False`` samples from ``seed``.
-    Attributes: ``checkpoint`` (path), ``meta`` and ``config`` from the file, ``feature_spec``.
+    Attributes besides MRTAgentPolicy's: ``name``, ``checkpoint`` (absolute path),
+    ``meta`` and ``config`` from the file. A file whose networks do not match its
+    feature spec raises CheckpointError.
     """
 
-    def __init__(self, name: str, checkpoint: str, deterministic: bool = True, seed: int = 0):
+    def __init__(self, name: str, checkpoint: str, deterministic: bool = True, seed: int = 0,
+                 engine: str = "numpy"):
         planner, executor, spec, config, meta = load_checkpoint(checkpoint)
         try:
-            self._policy = MRTAgentPolicy(planner, executor, spec, deterministic=deterministic, seed=seed)
+            super().__init__(planner, executor, spec, deterministic=deterministic, seed=seed, engine=engine)
         except ValueError as e:
             raise CheckpointError(f"checkpoint {checkpoint}: {e}") from None
         self.name = name
         self.checkpoint = os.path.abspath(checkpoint)
-        self.feature_spec = spec
         self.config = config
         self.meta = meta
-
-    def choose_task(self, obs) -> int:
-        """An LA slot with ``obs.task_mask`` True."""
-        return self._policy.choose_task(obs)
-
-    def choose_robot(self, obs, slot: int) -> int:
-        """A robot with ``obs.elig[slot]`` True."""
-        return self._policy.choose_robot(obs, slot)
 
 
 def load_policy(name: str = "mrtagent", checkpoint: Optional[str] = None, *, deterministic: bool = True,
