@@ -19,6 +19,7 @@ Medians in ms; the first 20 decisions are left out (warm-up).
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import sys
@@ -77,7 +78,7 @@ def stage_times(n_robots: int, n: int, policy: str = "bfo") -> dict:
         ts.append(time.perf_counter())
         buf.on_selection(sel)
         ts.append(time.perf_counter())
-        for k, a, b in zip(STAGES, ts, ts[1:]):
+        for k, (a, b) in zip(STAGES, itertools.pairwise(ts), strict=True):
             t[k].append(b - a)
         a = time.perf_counter()
         json.dumps(la, sort_keys=True, separators=(",", ":"), ensure_ascii=False)

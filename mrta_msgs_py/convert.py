@@ -144,7 +144,7 @@ def poses_to_pose_array(xy, yaw, stamp_s: float, frame_id: str = "map") -> PoseA
         qz, qw = np.sin(half), np.cos(half)
     msg = PoseArray(header=header(stamp_s, frame_id))
     poses = []
-    for (x, y), z, w in zip(pts.tolist(), qz.tolist(), qw.tolist()):
+    for (x, y), z, w in zip(pts.tolist(), qz.tolist(), qw.tolist(), strict=True):
         pose = Pose()
         pose.position.x, pose.position.y = x, y
         pose.orientation.z, pose.orientation.w = z, w

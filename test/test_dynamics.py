@@ -534,7 +534,7 @@ def test_kernel_cell_list_equals_all_pairs(seed, n, side, R, lattice):
         k, dmin, touch = _kernels._find_pairs(p, radius, R, *bufs, grid)
         out.append((k, dmin, touch) + tuple(b[:k] for b in bufs))
     assert out[0][:3] == out[1][:3]
-    for a, b in zip(out[0][3:], out[1][3:]):
+    for a, b in zip(out[0][3:], out[1][3:], strict=True):
         np.testing.assert_array_equal(a, b)
     if n >= 2:                                   # and the double loop is the brute force
         I, J = np.triu_indices(n, k=1)

@@ -48,7 +48,7 @@ def test_charging_with_dock_contention_in_simulation():
     assert r["charges"] >= 4 and len(log) == r["charges"]
     for k in range(2):
         spans = sorted((start, end) for (_, dock, _, start, end) in log if dock == k)
-        for (_s0, e0), (s1, _e1) in zip(spans, spans[1:]):
+        for (_s0, e0), (s1, _e1) in zip(spans, spans[1:], strict=False):
             assert s1 >= e0 - 1e-9, "two robots charged at one dock at once"
     assert np.all(env.fleet.soc >= 0.0)
 

@@ -53,7 +53,7 @@ def assert_same(sent, got, path="msg"):
             assert_same(getattr(sent, name), getattr(got, name), f"{path}.{name}")
     elif isinstance(sent, (list, tuple, array.array, np.ndarray)):
         assert len(sent) == len(got), f"{path}: length {len(got)} != {len(sent)}"
-        for i, (a, b) in enumerate(zip(sent, got)):
+        for i, (a, b) in enumerate(zip(sent, got, strict=True)):
             assert_same(a, b, f"{path}[{i}]")
     elif isinstance(sent, float):
         assert (math.isnan(sent) and math.isnan(got)) or sent == got, f"{path}: {got!r} != {sent!r}"
@@ -78,7 +78,7 @@ def test_odometry_definition_is_rosbag2_concatenation():
                 "geometry_msgs/Vector3", "std_msgs/Header", "builtin_interfaces/Time"]
     names = [s.split("\n", 1)[0] for s in sections[1:]]
     assert names == [f"MSG: {n}" for n in expected]
-    for section, name in zip(sections[1:], expected):
+    for section, name in zip(sections[1:], expected, strict=True):
         pkg, leaf = name.split("/")
         assert section.split("\n", 1)[1] == _msg_text(f"{pkg}/msg/{leaf}")
 
@@ -194,7 +194,7 @@ def test_bag_writer_roundtrip_without_ros(tmp_path):
         assert m.publish_time_ns == m.log_time_ns - 7
     for topic, msgs in sent.items():
         assert [m.sequence_count for m in got[topic]] == list(range(len(msgs)))
-        for a, b in zip(msgs, got[topic]):
+        for a, b in zip(msgs, got[topic], strict=True):
             assert_same(a, b.ros_msg)
     info = yaml.safe_load((bag_dir / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     assert info["version"] == METADATA_VERSION and info["storage_identifier"] == "mcap"
@@ -315,7 +315,7 @@ def test_recorder_process_records_every_topic(tmp_path):
             got.setdefault(channel.topic, []).append(ros_msg)
     for name, msgs in sent.items():
         assert len(got.get(name, [])) == len(msgs), f"{name}: got {len(got.get(name, []))}, sent {len(msgs)}"
-        for a, b in zip(msgs, got[name]):
+        for a, b in zip(msgs, got[name], strict=True):
             assert_same(a, b, name)
     events = [records.decode("task_event", m.data) for m in got[topics.TASK_EVENTS]]
     assert events[-1]["trto"] == 3.5 and [e["task_id"] for e in events[:5]] == [f"t{k}" for k in range(5)]

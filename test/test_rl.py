@@ -263,7 +263,8 @@ def test_build_networks_seeded_and_leaves_global_rng():
     after = torch.rand(1)
     p2, e2 = build_networks(SPECS[0], seed=9)
     assert before == after
-    for a, b in zip(list(p1.parameters()) + list(e1.parameters()), list(p2.parameters()) + list(e2.parameters())):
+    for a, b in zip(list(p1.parameters()) + list(e1.parameters()), list(p2.parameters()) + list(e2.parameters()),
+                    strict=True):
         assert torch.equal(a, b)
 
 
@@ -373,7 +374,7 @@ def test_rollout_buffer_and_ppo_update_learn_a_bandit():
     for _it in range(15):
         buf = RolloutBuffer()
         acts, logps, vals = planner.act(False, gen, **planner_batch(obs_pool, spec))
-        for o, a, logp, v in zip(obs_pool, acts, logps, vals):
+        for o, a, logp, v in zip(obs_pool, acts, logps, vals, strict=True):
             reward = 1.0 if int(a) == int(np.argmax(o.tasks[:, 5])) else 0.0
             buf.add(planner_inputs(o, spec).as_dict(), int(a), float(logp), float(v), reward, True)
         buf.finish(0.0, cfg)

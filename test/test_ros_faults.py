@@ -62,8 +62,8 @@ class Graph:
         self.buf = BufferSession(env, lockstep=True)
         if store is not None:
             s = env.scenario
-            store.add_tasks(zip(s.task_ids, s.task_origin.tolist(), s.task_dest.tolist(), s.task_arrival.tolist()),
-                            replayed=True)
+            store.add_tasks(zip(s.task_ids, s.task_origin.tolist(), s.task_dest.tolist(), s.task_arrival.tolist(),
+                                strict=True), replayed=True)
         self.errors, self.events, self.summary = [], [], None
         self.last_replies = []
         self.q = collections.deque()

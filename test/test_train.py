@@ -182,7 +182,7 @@ def test_training_is_reproducible(tmp_path):
     a = load_checkpoint(train(cfg, str(tmp_path / "a"), seed=5))
     b = load_checkpoint(train(cfg, str(tmp_path / "b"), seed=5))
     for net_a, net_b in ((a[0], b[0]), (a[1], b[1])):
-        for (k, va), vb in zip(net_a.state_dict().items(), net_b.state_dict().values()):
+        for (k, va), vb in zip(net_a.state_dict().items(), net_b.state_dict().values(), strict=True):
             assert torch.equal(va, vb), k
 
 

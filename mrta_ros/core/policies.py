@@ -103,7 +103,7 @@ class MatchingPolicy:
         key = obs.pickup_at[rows[r], c] if self.commit_rule == "earliest" else cost[r, cl]
         best = np.lexsort((c, rows[r], key))[0]
         choice = {int(rows[r[best]]): int(c[best])}
-        for ri, ci in zip(r, c):
+        for ri, ci in zip(r, c, strict=True):
             choice.setdefault(int(rows[ri]), int(ci))
         result = (int(rows[r[best]]), choice)
         self._cache = (obs, result)

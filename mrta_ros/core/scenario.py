@@ -74,11 +74,11 @@ class Scenario:
             "floor": [float(self.floor[0]), float(self.floor[1])],
             "robots": robots,
             "docks": [{"id": did, "x": float(x), "y": float(y)}
-                      for did, (x, y) in zip(self.dock_ids, self.dock_xy)],
+                      for did, (x, y) in zip(self.dock_ids, self.dock_xy, strict=True)],
             "tasks": [{"id": tid, "arrival": float(a), "origin": [float(o[0]), float(o[1])],
                        "destination": [float(d[0]), float(d[1])]}
                       for tid, a, o, d in zip(self.task_ids, self.task_arrival,
-                                              self.task_origin, self.task_dest)],
+                                              self.task_origin, self.task_dest, strict=True)],
         }
 
     def to_json(self) -> str:

@@ -139,7 +139,7 @@ class TaskBufferNode(Node):
             s = env.scenario
             with self.store.transaction():
                 self.store.add_tasks(zip(s.task_ids, s.task_origin.tolist(), s.task_dest.tolist(),
-                                         s.task_arrival.tolist()), replayed=True)
+                                         s.task_arrival.tolist(), strict=True), replayed=True)
                 self.store.set_meta("scenario_name", s.name)
         self._emit(self.session.sync_request())
 

@@ -159,7 +159,7 @@ class TaskStore:
         rows = self.db.execute(f"SELECT {', '.join(cols)} FROM tasks ORDER BY n").fetchall()
         out = []
         for r in rows:
-            d = dict(zip(cols, r))
+            d = dict(zip(cols, r, strict=True))
             d["origin"], d["destination"] = [d.pop("origin_x"), d.pop("origin_y")], [d.pop("dest_x"), d.pop("dest_y")]
             d["replayed"] = bool(d["replayed"])
             out.append(d)
@@ -173,7 +173,7 @@ class TaskStore:
         args = ()
         if event is not None:
             q, args = q + " WHERE event = ?", (event,)
-        return [dict(zip(("task_id", "event", "stamp", "robot", "detail"), r))
+        return [dict(zip(("task_id", "event", "stamp", "robot", "detail"), r, strict=True))
                 for r in self.db.execute(q + " ORDER BY n", args)]
 
     @property

@@ -27,7 +27,7 @@ def print_table(rows: list, names: list, *, policy: str, motion: str) -> None:
          f"shown x 10^3 as in the paper")
     emit(f"{'scenario':<28} {'cost':>9} {'TRTO':>8} {'TTGT':>8} {'deliv':>6} {'makespan':>9} "
          f"{'wait':>8} {'wait95':>8} {'chg':>5}")
-    for name, r in zip(names, rows):
+    for name, r in zip(names, rows, strict=True):
         emit(_fmt_row(os.path.basename(name)[:28], r))
     if len(rows) > 1:
         from ..core.evaluate import mean_row

@@ -350,7 +350,7 @@ def executor_batch(observations: Sequence[Any], task_slots: Sequence[int], spec:
     """Padded executor tensors for B (observation, chosen slot) pairs (kwargs of ``ExecutorNet``)."""
     if len(observations) != len(task_slots):
         raise ValueError(f"{len(observations)} observations but {len(task_slots)} task slots")
-    return collate([executor_inputs(o, s, spec).as_dict() for o, s in zip(observations, task_slots)])
+    return collate([executor_inputs(o, s, spec).as_dict() for o, s in zip(observations, task_slots, strict=True)])
 
 
 __all__: List[str] = ["FeatureSpec", "FEATURE_VERSION", "LAYOUTS", "PlannerInputs", "ExecutorInputs",

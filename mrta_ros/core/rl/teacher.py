@@ -248,7 +248,7 @@ def soft_slot_target(cands: List[Tuple[int, int]], costs: np.ndarray, n_slots: i
     candidates; other slots 0. tau -> 0 gives the teacher's hard choice.
     """
     best = np.full(n_slots, np.inf)
-    for (s, _r), j in zip(cands, costs):
+    for (s, _r), j in zip(cands, costs, strict=True):
         best[s] = min(best[s], j)
     ok = np.isfinite(best)
     p = np.zeros(n_slots)

@@ -438,7 +438,7 @@ def behaviour_clone(planner, executor, spec: FeatureSpec, cfg: TrainConfig, mode
         returns += r2
         stats = _fit(nets, data, actions, returns, cfg, rng, agents, tick=tick)
         stats[f"bc/dagger{r}_student_agreement"] = float(np.mean(
-            [s == t for s, t in zip(_student_actions(student, d2["planner"]), a2["planner"])]))
+            [s == t for s, t in zip(_student_actions(student, d2["planner"]), a2["planner"], strict=True)]))
         bar.set_postfix(planner_agree=f"{stats.get('bc/planner_agreement', float('nan')):.2f}",
                         student_agree=f"{stats[f'bc/dagger{r}_student_agreement']:.2f}")
     bar.close()
