@@ -96,3 +96,55 @@ def test_env_and_simulator_reject_a_fault_with_the_same_message(sc):
         with pytest.raises(ValueError) as live:
             sim._fault(kind, {"robot_id": rid, "x": 1.0, "y": 1.0}, 0.0)
         assert str(offline.value) == str(live.value)
+
+
+def test_a_fault_the_remote_fleet_cannot_answer_yet_is_an_explicit_outcome(sc):
+    """RemoteFleet without the fleet's answer: poll() returns AwaitFleet (the order to send, the
+    fault), having changed nothing and put the fault back; with the answer held, poll applies it."""
+    import copy
+
+    from mrta_ros.core.faults import Fault
+    from mrta_ros.core.fleet import AwaitFleet
+
+    cfg = ModelConfig()
+    fault = Fault(0.0, "fail", sc.robot_ids[1])
+    env = DispatchEnv(copy.deepcopy(sc), cfg, fleet=RemoteFleet, faults=[fault])
+    env.open_ended = True
+    env.fleet.index_of = env.task_index
+    r = env.poll()
+    assert r == AwaitFleet({"command": "fail", "robot": 1, "now": 0.0}, fault=fault)
+    assert env.faults == [fault] and env.events == [] and env.counters["failed_robots"] == 0
+    assert not env.fleet.failed.any() and env.next_arrival == 0  # poll stopped before admitting
+    assert env.poll() == r  # asking again without an answer: the same outcome, still nothing changed
+    sim = SimFleet(env.scenario, cfg)
+    sim.fail(1, 0.0)
+    rec = fleet_state_record(sim, robot_ids=sc.robot_ids, task_ids=sc.task_ids, stamp=0.0, seq=1, applied=0)
+    env.fleet.set_answer({"seq": 0, "command": "fail", "tasks": [], "found": True}, rec)
+    r = env.poll()
+    assert not isinstance(r, AwaitFleet)
+    assert env.faults == [] and [e[1] for e in env.events] == ["failed"] and env.counters["failed_robots"] == 1
+    assert env.fleet.failed[1] and not env.fleet.failed[0]
+
+
+def test_offline_stepping_refuses_a_fleet_that_must_be_asked(sc):
+    import copy
+
+    from mrta_ros.core.faults import Fault
+
+    env = DispatchEnv(copy.deepcopy(sc), ModelConfig(), fleet=RemoteFleet,
+                      faults=[Fault(0.0, "fail", sc.robot_ids[0])])
+    with pytest.raises(RuntimeError, match="'fail' needs the fleet's answer"):
+        env.reset()
+
+
+def test_clone_needs_a_clonable_fleet_and_the_same_task_count(sc):
+    assert not hasattr(SimFleet, "clone")
+    with pytest.raises(TypeError, match="needs a fleet with clone"):
+        DispatchEnv(sc, ModelConfig(), motion="lqr_apf").clone()
+    env = DispatchEnv(sc, ModelConfig())
+    env.reset()
+    other = generate_scenario(dist="uniform", n_tasks=sc.n_tasks + 1, n_robots=3, seed=4)
+    with pytest.raises(ValueError, match=f"has {sc.n_tasks + 1} tasks, the environment {sc.n_tasks}"):
+        env.clone(scenario=other)
+    twin = env.clone()
+    assert twin.fleet is not env.fleet and twin.scenario is env.scenario
