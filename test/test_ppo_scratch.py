@@ -116,7 +116,7 @@ def test_increment_reward_charges_no_wait_from_before_the_decision():
     env = DispatchEnv(sc)
     inc, step, times, infos = _episode_rewards(env, BFOPolicy())
     times = times + [times[-1]]
-    for k, (ri, info) in enumerate(zip(inc, infos)):
+    for k, (ri, info) in enumerate(zip(inc, infos, strict=True)):
         if k and times[k + 1] == times[k]:
             assert math.isclose(ri, -(info["trto"] + info["exec_start"] - times[k]), rel_tol=1e-9, abs_tol=1e-9)
     # the step reward charges the accrued wait; summed, both are the cost
@@ -277,7 +277,7 @@ def test_workers_give_the_same_result_as_one_worker(tmp_path):
     a = load_checkpoint(train(cfg, str(tmp_path / "w1"), seed=2))
     b = load_checkpoint(train(TrainConfig(**{**cfg.__dict__, "workers": 2}), str(tmp_path / "w2"), seed=2))
     for net_a, net_b in ((a[0], b[0]), (a[1], b[1])):
-        for (k, va), vb in zip(net_a.state_dict().items(), net_b.state_dict().values()):
+        for (k, va), vb in zip(net_a.state_dict().items(), net_b.state_dict().values(), strict=True):
             assert torch.equal(va, vb), k
 
     def rows(d):
@@ -300,7 +300,7 @@ def test_collector_jobs_are_independent_of_order_and_pool():
     with Collector(2) as c:
         two = c.run(jobs)
     rev = Collector(1).run(jobs[::-1])[::-1]
-    for x, y, z in zip(one, two, rev):
+    for x, y, z in zip(one, two, rev, strict=True):
         assert x["actions"] == y["actions"] == z["actions"]
         assert x["rewards"] == y["rewards"] == z["rewards"]
         assert math.isclose(sum(x["rewards"]), -x["summary"]["cost"], rel_tol=1e-9)
