@@ -39,7 +39,7 @@ import numpy as np
 
 from .config import ModelConfig
 from .faults import FAULT_KINDS, Fault, check_robot_fault, on_floor, parse_faults  # noqa: F401 (re-exported)
-from .fleet import Fleet, KinematicFleet, init_fleet_records, motion_fleet, robot_limits  # noqa: F401 (re-exported)
+from .fleet import AwaitFleet, Fleet, KinematicFleet, init_fleet_records, motion_fleet, robot_limits  # noqa: F401 (re-exported)
 from .kinematics import distance, nearest_dock_distance, travel_time
 from .scenario import Scenario
 
@@ -203,11 +203,16 @@ class DispatchEnv:
         """One turn of the event loop at the current time, without moving time.
 
         Returns an :class:`Observation` (a decision epoch), a float (the time to
-        advance the fleet to: the next arrival or the fleet's next event), or None
-        when every task has been committed. Drives both the offline loop below and
-        the task_buffer node, whose fleet lives in another process.
+        advance the fleet to: the next arrival or the fleet's next event), None
+        when every task has been committed, or a ``core.fleet.AwaitFleet`` when a
+        due fault needs the answer of a fleet in another process first (the fault
+        is back at the front of ``faults``; poll again once the answer is loaded).
+        Drives both the offline loop below and the task_buffer node, whose fleet
+        lives in another process.
         """
-        self._apply_due_faults()
+        pending = self._apply_due_faults()
+        if pending is not None:
+            return pending
         self._admit()
         if self._all_committed() and not self.faults:
             return None
@@ -232,6 +237,9 @@ class DispatchEnv:
                 return None
             if isinstance(r, Observation):
                 return r
+            if isinstance(r, AwaitFleet):
+                raise RuntimeError(f"fleet order {r.order['command']!r} needs the fleet's answer: "
+                                   "a fleet in another process is driven by poll(), not step()")
             self.now = self.fleet.advance(self.now, r)
 
     def _try_epoch(self) -> Observation | None:
@@ -331,16 +339,58 @@ class DispatchEnv:
         return them, go back to the front of the buffer, in order (see ``_requeue``)."""
         self._requeue(affected, robot_id)
 
+    #: per-task numpy arrays a step or a fault mutates (copied by :meth:`clone`)
+    _TASK_ARRAYS = ("la_entry", "commit_time", "robot_of", "est_trto", "est_ttgt", "cancelled")
+
+    def clone(self, *, scenario: Scenario | None = None) -> DispatchEnv:
+        """A fast independent copy, open epoch included (the rollout teacher's what-ifs).
+
+        Equivalent to ``copy.deepcopy(self)`` for everything ``commit`` / ``step`` / ``poll``
+        read or write, but the scenario (and the per-task distances derived from it) is
+        shared: steps never modify it; ``add_task`` and faults do, so do not call those on a
+        clone that shares it. With ``scenario`` given (same task count, same tasks up to
+        ``next_arrival``), the clone runs on that scenario instead (``replace_scenario``):
+        a resampled future. The fleet must provide ``clone()`` (``KinematicFleet`` does);
+        otherwise TypeError.
+        """
+        clone_fleet = getattr(self.fleet, "clone", None)
+        if clone_fleet is None:
+            raise TypeError(f"DispatchEnv.clone needs a fleet with clone(), got {type(self.fleet).__name__} "
+                            "(rollouts run under the kinematic model only)")
+        if scenario is not None and scenario.n_tasks != self.scenario.n_tasks:
+            raise ValueError(f"clone: the replacement scenario has {scenario.n_tasks} tasks, "
+                             f"the environment {self.scenario.n_tasks}")
+        new = type(self).__new__(type(self))
+        new.__dict__.update(self.__dict__)
+        for name in self._TASK_ARRAYS:
+            setattr(new, name, getattr(self, name).copy())
+        new.buffer = list(self.buffer)
+        new.assignments = list(self.assignments)
+        new.faults = list(self.faults)
+        new.events = list(self.events)
+        new.counters = dict(self.counters)
+        new.fleet = clone_fleet()
+        if scenario is not None:
+            new.replace_scenario(scenario)
+        return new
+
     # --- faults, a changing fleet, cancellation ------------------------------------------
-    def _apply_due_faults(self) -> None:
+    def _apply_due_faults(self) -> AwaitFleet | None:
+        """Apply the faults due by now, in order; stop at one the fleet must be asked about
+        first (it goes back to the front of the plan) and return that ``AwaitFleet``."""
         while self.faults and self.faults[0].time <= self.now:
             f = self.faults.pop(0)
             try:
-                self.apply_fault(f.kind, f.target, xy=f.xy)
+                pending = self.apply_fault(f.kind, f.target, xy=f.xy)
             except ValueError as exc:
                 self.counters["rejected_inputs"] += 1
                 self._event("rejected", task=f.target if f.kind == "cancel" else "",
                             robot=f.target if f.kind != "cancel" else "", detail=str(exc))
+                continue
+            if pending is not None:
+                self.faults.insert(0, f)
+                return AwaitFleet(pending.order, fault=f)
+        return None
 
     def _event(self, event: str, *, task: str = "", robot: str = "", detail: str = "") -> None:
         self.events.append((self.now, event, task, robot, detail))
@@ -351,7 +401,7 @@ class DispatchEnv:
         except ValueError:
             raise ValueError(f"unknown robot {robot_id!r}") from None
 
-    def apply_fault(self, kind: str, target: str, *, xy=None) -> None:
+    def apply_fault(self, kind: str, target: str, *, xy=None) -> AwaitFleet | None:
         """Apply a fault now: fail / recover / add / remove a robot, or cancel a task.
 
         Rules (docs/model.md "Faults"): a failed robot stops where it is; its unstarted
@@ -359,18 +409,21 @@ class DispatchEnv:
         from the original origin before pick-up, or as a recovery task from where the robot
         stopped after pick-up. A removed robot finishes its task under way and takes nothing
         new. Raises ValueError (nothing changed) for an unknown id or an impossible command.
+        Returns None, or the fleet's ``AwaitFleet`` (nothing changed) when it must be asked first.
         """
         f, s = self.fleet, self.scenario
         if kind == "cancel":
-            self.cancel(target)
-            return
+            outcome = self.cancel(target)
+            return outcome if isinstance(outcome, AwaitFleet) else None
         if kind == "add":
             xy = np.asarray(xy if xy is not None else self._free_spot(), dtype=float)
         j = check_robot_fault(kind, target, s.robot_ids, failed=f.failed, removed=f.removed, xy=xy,
                               floor=s.floor)
         if kind == "add":
-            f.add_robot(xy, 1.0, self.now, v_max=self.cfg.v_max_mps, a_max=self.cfg.a_max_mps2,
-                        radius=self.cfg.robot_radius_m)
+            added = f.add_robot(xy, 1.0, self.now, v_max=self.cfg.v_max_mps, a_max=self.cfg.a_max_mps2,
+                                radius=self.cfg.robot_radius_m)
+            if isinstance(added, AwaitFleet):
+                return added
             s.robot_ids.append(target)
             s.robot_xy = np.vstack([s.robot_xy, xy[None]])
             for name, value in (("robot_soc", 1.0), ("robot_v_max", np.nan),
@@ -378,18 +431,28 @@ class DispatchEnv:
                 setattr(s, name, np.append(getattr(s, name), value))
             self._event("added", robot=target)
         elif kind == "fail":
-            self._requeue(f.fail(j, self.now), target)
+            given = f.fail(j, self.now)
+            if isinstance(given, AwaitFleet):
+                return given
+            self._requeue(given, target)
             self.counters["failed_robots"] += 1
             self._event("failed", robot=target)
         elif kind == "recover":
-            f.recover(j, self.now)
+            answer = f.recover(j, self.now)
+            if isinstance(answer, AwaitFleet):
+                return answer
             self._event("recovered", robot=target)
         else:  # remove
-            self._requeue(f.remove(j, self.now), target)
+            given = f.remove(j, self.now)
+            if isinstance(given, AwaitFleet):
+                return given
+            self._requeue(given, target)
             self._event("removed", robot=target)
+        return None
 
-    def cancel(self, task_id: str) -> str:
-        """Cancel a task; returns what happened (dropped | withdrawn | stopped)."""
+    def cancel(self, task_id: str) -> str | AwaitFleet:
+        """Cancel a task; returns what happened (dropped | withdrawn | stopped), or the
+        fleet's ``AwaitFleet`` (nothing changed) when it must be asked first."""
         i = self._task_index.get(task_id)
         if i is None:
             raise ValueError(f"unknown task {task_id!r}")
@@ -404,6 +467,8 @@ class DispatchEnv:
             outcome = "dropped"  # a task that has not arrived yet never will (see _admit)
         else:
             held = self.fleet.withdraw(i, self.now)
+            if isinstance(held, AwaitFleet):
+                return held
             if held is None:
                 raise ValueError(f"task {task_id!r} is in no robot's plan")
             j, outcome, others = held
