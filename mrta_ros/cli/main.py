@@ -89,7 +89,7 @@ def cmd_compare(args) -> int:
         jobs.append((name, ckpt or None))
     if args.workers == 1 and args.ray is None:
         costs = {}
-        for label, (name, ckpt) in zip(labels, jobs):
+        for label, (name, ckpt) in zip(labels, jobs, strict=True):
             rows = evaluate_files(files, policy=name, checkpoint=ckpt, motion="kinematic",
                                   model_config=args.model_config, show_progress=not args.no_progress)
             costs[label] = [r["cost"] for r in rows]
