@@ -1,0 +1,526 @@
+"""A compiled (numba) copy of DispatchEnv's kinematic dispatch step, for rollouts.
+
+The engine holds a snapshot of a :class:`~mrta_ros.core.env.DispatchEnv` with a
+:class:`~mrta_ros.core.env.KinematicFleet` at an open decision epoch and replays the
+environment's rules on flat arrays (SPEC.md "Queues and decisions", docs/model.md):
+
+* buffer and LA: tasks in buffer order; the LA is the first L of them; a task's LA-entry
+  time is set the first time it is in the LA; arrivals are admitted when ``now`` reaches
+  them (cancelled ones never are, but their arrival still is an event, as in the env);
+* epochs: the buffer is non-empty, some robot is idle (``free_time <= now``, not failed) and
+  some (LA task, robot) pair is eligible: robot not failed, fewer than Q unstarted
+  commitments, ``soc - (d1 + od + d_dock) / C >= reserve``;
+* commit: ``exec_start = max(now, free_time)``, pick-up ``exec_start + t(d1) + pickup_s``,
+  delivery ``pickup + t(od) + dropoff_s``, SOC drops by ``(d1 + od) / C``; below the
+  threshold the robot reserves the dock where it starts charging earliest (dock reservations
+  ``dock_free``); a commitment that starts later is an unstarted one until then;
+* the stuck rule: at a poll with no eligible pair, an idle robot that can serve no LA task
+  and is not full goes charging;
+* time moves to the next arrival, the next moment a robot becomes free, or the next start
+  of an unstarted commitment; none of these with work left is a deadlock.
+
+The cost of a committed pair is the env's ``-reward``: ``TRTO + alpha * TTGT`` with
+``TRTO = d1`` and ``TTGT = exec_start - la_entry``. Every expression is evaluated in the
+same order as in env.py / kinematics.py, so decisions and costs equal the environment's to
+rounding (test/test_plan.py checks decision for decision, costs to 1e-9).
+
+Faults are not simulated after the snapshot (a planner cannot know them); failed robots
+at the snapshot stay failed. Tasks are indexed locally: the buffer first (in buffer
+order), then the not-yet-arrived tasks given to :func:`snapshot` (in arrival order), so
+buffer order is index order throughout a rollout.
+
+Back end: numba ``njit(cache=True)``; with MRTA_NO_NUMBA=1 (or no numba) the same functions
+run as plain Python (correct, about 100x slower).
+"""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from ..kinematics import nearest_dock_distance
+
+NUMBA_OK = False
+if os.environ.get("MRTA_NO_NUMBA", "") in ("", "0"):
+    try:
+        from numba import njit as _njit
+        NUMBA_OK = True
+    except Exception:  # noqa: BLE001 - no numba or a broken llvmlite: plain Python
+        NUMBA_OK = False
+
+
+def _jit(fn):
+    if not NUMBA_OK:
+        return fn
+    try:
+        return _njit(cache=True, nogil=True)(fn)
+    except RuntimeError:  # no cache locator
+        return _njit(cache=False, nogil=True)(fn)
+
+
+# columns of the robot table ``fl`` and the static task table ``tk``; the config vector ``cf``
+FT, FX, FY, FS, FV, FA = range(6)
+OX, OY, TX, TY, ARR, NEAR = range(6)
+C_CAP, C_THR, C_RATE, C_RES, C_PICK, C_DROP, C_ALPHA, C_L, C_Q = range(9)
+# task status
+NOT_ARRIVED, WAITING, COMMITTED, CANCELLED = 0, 1, 2, 3
+# integer scalars ``si``: next arrival index, head (first index that may still wait),
+# charges, deadlock flag, decisions; float scalars ``sc``: now, accumulated cost
+S_NEXT, S_HEAD, S_CHARGES, S_DEAD, S_DEC = range(5)
+T_NOW, T_COST = range(2)
+ADV_DONE, ADV_DEADLOCK = 0, -1
+BIG = 1e18  # cost of a rollout that deadlocks (never chosen over a finished one)
+
+
+# ------------------------------------------------------------------------------ kernels
+@_jit
+def _tt(d, v, a):
+    """travel_time: trapezoid d/v + v/a if d >= v^2/a, else triangle 2 sqrt(d/a)."""
+    if d >= v * v / a:
+        return d / v + v / a
+    return 2.0 * np.sqrt(d / a)
+
+
+@_jit
+def _plan_charge(j, ready, fl, dk, cf, si):
+    """KinematicFleet.plan_charge: the dock where robot j starts charging earliest."""
+    nd = dk.shape[0]
+    if nd == 0:
+        return
+    best = -1
+    best_start = np.inf
+    best_d = 0.0
+    for k in range(nd):
+        dx = dk[k, 0] - fl[j, FX]
+        dy = dk[k, 1] - fl[j, FY]
+        d = np.sqrt(dx * dx + dy * dy)
+        arrive = ready + _tt(d, fl[j, FV], fl[j, FA])
+        start = max(arrive, dk[k, 2])
+        if best < 0 or start < best_start:
+            best, best_start, best_d = k, start, d
+    soc_arrive = fl[j, FS] - best_d / cf[C_CAP]
+    rate = cf[C_RATE] * fl[j, FV] / cf[C_CAP]
+    end = best_start + (1.0 - soc_arrive) / rate
+    dk[best, 2] = end
+    si[S_CHARGES] += 1
+    fl[j, FT] = end
+    fl[j, FX] = dk[best, 0]
+    fl[j, FY] = dk[best, 1]
+    fl[j, FS] = 1.0
+
+
+@_jit
+def advance(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx, pick, elig):
+    """Run the event loop until a decision epoch; returns the number of real LA tasks there
+    (``la_idx``, ``pick`` = estimated pick-up times, ``elig`` filled), ADV_DONE when every
+    task is committed, ADV_DEADLOCK when no event is left but work is."""
+    M = tk.shape[0]
+    N = fl.shape[0]
+    L = int(cf[C_L])
+    Q = int(cf[C_Q])
+    while True:
+        now = sc[T_NOW]
+        na = si[S_NEXT]
+        while na < M and tk[na, ARR] <= now:
+            if st[na] == NOT_ARRIVED:
+                st[na] = WAITING
+            na += 1
+        si[S_NEXT] = na
+        h = si[S_HEAD]
+        while h < na and st[h] != WAITING:
+            h += 1
+        si[S_HEAD] = h
+        nla = 0
+        i = h
+        while i < na and nla < L:
+            if st[i] == WAITING:
+                la_idx[nla] = i
+                nla += 1
+                if np.isnan(la[i]):
+                    la[i] = now
+            i += 1
+        if na >= M and nla == 0:
+            return ADV_DONE
+        if nla > 0:
+            any_idle = False
+            for j in range(N):
+                if fl[j, FT] <= now and failed[j] == 0:
+                    any_idle = True
+            if any_idle:
+                any_ok = False
+                for s in range(nla):
+                    t = la_idx[s]
+                    dox = tk[t, OX] - tk[t, TX]
+                    doy = tk[t, OY] - tk[t, TY]
+                    od = np.sqrt(dox * dox + doy * doy)
+                    rest = od + tk[t, NEAR]
+                    for j in range(N):
+                        ex = max(now, fl[j, FT])
+                        dx = fl[j, FX] - tk[t, OX]
+                        dy = fl[j, FY] - tk[t, OY]
+                        d1 = np.sqrt(dx * dx + dy * dy)
+                        pick[s, j] = ex + _tt(d1, fl[j, FV], fl[j, FA])
+                        need = (d1 + rest) / cf[C_CAP]
+                        ok = npend[j] < Q and failed[j] == 0 and fl[j, FS] - need >= cf[C_RES]
+                        elig[s, j] = ok
+                        if ok:
+                            any_ok = True
+                if any_ok:
+                    return nla
+                for j in range(N):  # the stuck rule
+                    if fl[j, FT] <= now and failed[j] == 0 and fl[j, FS] < 1.0:
+                        e = False
+                        for s in range(nla):
+                            if elig[s, j]:
+                                e = True
+                        if not e:
+                            _plan_charge(j, now, fl, dk, cf, si)
+        t_next = np.inf
+        if na < M:
+            t_next = tk[na, ARR]
+        for j in range(N):
+            if fl[j, FT] > now and fl[j, FT] < t_next:
+                t_next = fl[j, FT]
+            for q in range(npend[j]):
+                if pend[j, q] > now and pend[j, q] < t_next:
+                    t_next = pend[j, q]
+        if not np.isfinite(t_next):
+            si[S_DEAD] = 1
+            return ADV_DEADLOCK
+        sc[T_NOW] = t_next
+        for j in range(N):  # _sync_pending: drop the starts that have passed
+            n = 0
+            for q in range(npend[j]):
+                if pend[j, q] > t_next:
+                    pend[j, n] = pend[j, q]
+                    n += 1
+            npend[j] = n
+
+
+@_jit
+def commit(t, j, fl, pend, npend, dk, tk, la, st, sc, si, cf):
+    """Commit local task t to robot j at ``now``; returns the pair's cost TRTO + alpha TTGT."""
+    now = sc[T_NOW]
+    ex = max(now, fl[j, FT])
+    dx = fl[j, FX] - tk[t, OX]
+    dy = fl[j, FY] - tk[t, OY]
+    d1 = np.sqrt(dx * dx + dy * dy)
+    ex2 = tk[t, OX] - tk[t, TX]
+    ey2 = tk[t, OY] - tk[t, TY]
+    d2 = np.sqrt(ex2 * ex2 + ey2 * ey2)
+    t1 = _tt(d1, fl[j, FV], fl[j, FA])
+    t2 = _tt(d2, fl[j, FV], fl[j, FA])
+    pickup = ex + t1 + cf[C_PICK]
+    delivery = pickup + t2 + cf[C_DROP]
+    if ex > now:
+        if npend[j] < pend.shape[1]:
+            pend[j, npend[j]] = ex
+            npend[j] += 1
+    fl[j, FT] = delivery
+    fl[j, FX] = tk[t, TX]
+    fl[j, FY] = tk[t, TY]
+    fl[j, FS] -= (d1 + d2) / cf[C_CAP]
+    if fl[j, FS] < cf[C_THR]:
+        _plan_charge(j, delivery, fl, dk, cf, si)
+    st[t] = COMMITTED
+    si[S_DEC] += 1
+    cost = d1 + cf[C_ALPHA] * (ex - la[t])
+    sc[T_COST] += cost
+    return cost
+
+
+@_jit
+def bfo_pair(nla, N, pick, elig):
+    """BFO: the eligible pair with the earliest pick-up, row-major first (slot, robot)."""
+    best = -1
+    bt = np.inf
+    for s in range(nla):
+        for j in range(N):
+            if elig[s, j] and (best < 0 or pick[s, j] < bt):
+                best = s * N + j
+                bt = pick[s, j]
+    return best
+
+
+@_jit
+def top_pairs(nla, N, pick, elig, k, out):
+    """The k eligible pairs in BFO's order (pick-up time, then slot, then robot) into
+    ``out`` (flat s * N + j); returns how many."""
+    n = 0
+    for s in range(nla):
+        for j in range(N):
+            if not elig[s, j]:
+                continue
+            v = pick[s, j]
+            f = s * N + j
+            # insertion into the sorted first n (strictly later ones move back: stable order)
+            pos = n
+            while pos > 0 and pick[out[pos - 1] // N, out[pos - 1] % N] > v:
+                pos -= 1
+            if pos >= k:
+                continue
+            last = n if n < k else k - 1
+            q = last
+            while q > pos:
+                out[q] = out[q - 1]
+                q -= 1
+            out[pos] = f
+            if n < k:
+                n += 1
+    return n
+
+
+@_jit
+def _copy(src_fl, src_pend, src_npend, src_dk, src_la, src_st, src_sc, src_si,
+          fl, pend, npend, dk, la, st, sc, si):
+    fl[:, :] = src_fl
+    pend[:, :] = src_pend
+    npend[:] = src_npend
+    dk[:, :] = src_dk
+    la[:] = src_la
+    st[:] = src_st
+    sc[:] = src_sc
+    si[:] = src_si
+
+
+@_jit
+def bfo_rollout(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx, pick, elig, work):
+    """BFO from the state's open epoch (or its next one) to the end; returns the cost added.
+    ``work[0]`` counts committed pairs."""
+    N = fl.shape[0]
+    c0 = sc[T_COST]
+    while True:
+        nla = advance(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx, pick, elig)
+        if nla == ADV_DEADLOCK:
+            return BIG
+        if nla == ADV_DONE:
+            return sc[T_COST] - c0
+        f = bfo_pair(nla, N, pick, elig)
+        commit(la_idx[f // N], f % N, fl, pend, npend, dk, tk, la, st, sc, si, cf)
+        work[0] += 1
+
+
+@_jit
+def nested_rollout(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx, pick, elig,
+                   k2, work, budget):
+    """The one-step rollout policy over BFO to the end: at each epoch, each of the ``k2``
+    first pairs in BFO's order is committed on a copy and BFO rolled out to the end; the
+    cheapest (ties: BFO's order) is committed. Once ``work[0]`` would pass ``budget`` the
+    rest is plain BFO (the trajectory stays a legal one). Returns the cost added."""
+    N = fl.shape[0]
+    L = la_idx.shape[0]
+    c0 = sc[T_COST]
+    cands = np.empty(max(k2, 1), dtype=np.int64)
+    b_fl = np.empty_like(fl)
+    b_pend = np.empty_like(pend)
+    b_npend = np.empty_like(npend)
+    b_dk = np.empty_like(dk)
+    b_la = np.empty_like(la)
+    b_st = np.empty_like(st)
+    b_sc = np.empty_like(sc)
+    b_si = np.empty_like(si)
+    b_idx = np.empty(L, dtype=np.int64)
+    b_pick = np.empty_like(pick)
+    b_elig = np.empty_like(elig)
+    while True:
+        nla = advance(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx, pick, elig)
+        if nla == ADV_DEADLOCK:
+            return BIG
+        if nla == ADV_DONE:
+            return sc[T_COST] - c0
+        nc = top_pairs(nla, N, pick, elig, k2, cands)
+        choice = cands[0]
+        left = si[S_NEXT] - si[S_HEAD]  # at most this many decisions remain per rollout
+        if nc > 1 and work[0] + nc * left <= budget:
+            best = np.inf
+            for c in range(nc):
+                _copy(fl, pend, npend, dk, la, st, sc, si, b_fl, b_pend, b_npend, b_dk, b_la, b_st,
+                      b_sc, b_si)
+                f = cands[c]
+                v = commit(la_idx[f // N], f % N, b_fl, b_pend, b_npend, b_dk, tk, b_la, b_st, b_sc,
+                           b_si, cf)
+                v += bfo_rollout(b_fl, b_pend, b_npend, failed, b_dk, tk, b_la, b_st, b_sc, b_si, cf,
+                                 b_idx, b_pick, b_elig, work)
+                if v < best:
+                    best = v
+                    choice = f
+        commit(la_idx[choice // N], choice % N, fl, pend, npend, dk, tk, la, st, sc, si, cf)
+        work[0] += 1
+
+
+@_jit
+def score_candidates(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx, cand_t,
+                     cand_r, depth, k2, budget, scores1, scores2, work):
+    """Anytime scores of root candidates (local task, robot) at the state's open epoch.
+
+    Level 1 for every candidate: commit it, BFO to the end (``scores1``). Then, best level-1
+    score first, level 2 while ``work[0]`` (committed pairs, all levels) stays within
+    ``budget``: commit it, then :func:`nested_rollout` with ``k2`` (``scores2``, NaN where not
+    reached). ``depth`` 1 stops after level 1.
+    """
+    K = cand_t.shape[0]
+    L = la_idx.shape[0]
+    N = fl.shape[0]
+    b_fl = np.empty_like(fl)
+    b_pend = np.empty_like(pend)
+    b_npend = np.empty_like(npend)
+    b_dk = np.empty_like(dk)
+    b_la = np.empty_like(la)
+    b_st = np.empty_like(st)
+    b_sc = np.empty_like(sc)
+    b_si = np.empty_like(si)
+    b_idx = np.empty(L, dtype=np.int64)
+    b_pick = np.empty((L, N))
+    b_elig = np.empty((L, N), dtype=np.bool_)
+    for c in range(K):
+        _copy(fl, pend, npend, dk, la, st, sc, si, b_fl, b_pend, b_npend, b_dk, b_la, b_st, b_sc, b_si)
+        v = commit(cand_t[c], cand_r[c], b_fl, b_pend, b_npend, b_dk, tk, b_la, b_st, b_sc, b_si, cf)
+        work[0] += 1
+        scores1[c] = v + bfo_rollout(b_fl, b_pend, b_npend, failed, b_dk, tk, b_la, b_st, b_sc, b_si,
+                                     cf, b_idx, b_pick, b_elig, work)
+        scores2[c] = np.nan
+    if depth < 2:
+        return
+    order = np.argsort(scores1, kind="mergesort")
+    for q in range(K):
+        if work[0] >= budget:
+            return
+        c = order[q]
+        _copy(fl, pend, npend, dk, la, st, sc, si, b_fl, b_pend, b_npend, b_dk, b_la, b_st, b_sc, b_si)
+        v = commit(cand_t[c], cand_r[c], b_fl, b_pend, b_npend, b_dk, tk, b_la, b_st, b_sc, b_si, cf)
+        work[0] += 1
+        scores2[c] = v + nested_rollout(b_fl, b_pend, b_npend, failed, b_dk, tk, b_la, b_st, b_sc, b_si,
+                                        cf, b_idx, b_pick, b_elig, k2, work, budget)
+
+
+# ------------------------------------------------------------------------------ Python side
+class Snapshot:
+    """The engine's state: a kinematic DispatchEnv at an open epoch, as flat arrays.
+
+    ``task_of`` maps local task indices to the environment's. The arrays are mutated by
+    :meth:`advance` / :meth:`commit` (use :meth:`copy` to branch).
+    """
+
+    __slots__ = ("fl", "pend", "npend", "failed", "dk", "tk", "la", "st", "sc", "si", "cf",
+                 "task_of", "la_idx", "pick", "elig", "nla")
+
+    def copy(self) -> "Snapshot":
+        new = Snapshot.__new__(Snapshot)
+        for name in self.__slots__:
+            v = getattr(self, name)
+            setattr(new, name, v.copy() if isinstance(v, np.ndarray) else v)
+        return new
+
+    @property
+    def now(self) -> float:
+        return float(self.sc[T_NOW])
+
+    @property
+    def cost(self) -> float:
+        """Sum of the costs of the pairs committed since the snapshot."""
+        return float(self.sc[T_COST])
+
+    @property
+    def n_robots(self) -> int:
+        return self.fl.shape[0]
+
+    def advance(self) -> int:
+        """To the next epoch: the number of real LA tasks, ADV_DONE (0) or ADV_DEADLOCK (-1)."""
+        self.nla = int(advance(self.fl, self.pend, self.npend, self.failed, self.dk, self.tk, self.la,
+                               self.st, self.sc, self.si, self.cf, self.la_idx, self.pick, self.elig))
+        return self.nla
+
+    def la_tasks(self) -> np.ndarray:
+        """The environment's task indices in the LA at the open epoch."""
+        return self.task_of[self.la_idx[:max(self.nla, 0)]]
+
+    def commit(self, slot: int, robot: int) -> float:
+        """Commit (LA slot, robot) at the open epoch; returns its cost."""
+        if not (0 <= slot < self.nla) or not self.elig[slot, robot]:
+            raise ValueError(f"engine: ({slot}, {robot}) is not an eligible pair of the open epoch")
+        c = float(commit(int(self.la_idx[slot]), int(robot), self.fl, self.pend, self.npend, self.dk,
+                         self.tk, self.la, self.st, self.sc, self.si, self.cf))
+        self.nla = -2  # no epoch open until advance()
+        return c
+
+    def bfo_rollout(self) -> float:
+        """BFO to the end of the snapshot's work (from the open epoch); the cost added."""
+        work = np.zeros(1, dtype=np.int64)
+        return float(bfo_rollout(self.fl, self.pend, self.npend, self.failed, self.dk, self.tk, self.la,
+                                 self.st, self.sc, self.si, self.cf, self.la_idx, self.pick, self.elig,
+                                 work))
+
+
+def snapshot(env, *, future: str = "none", scenario=None) -> Snapshot:
+    """The engine state of ``env`` (kinematic fleet) at its current time / open epoch.
+
+    ``future``: "none" (the known work only: the buffer), "scenario" (the not-yet-arrived
+    tasks of ``env.scenario``, or of ``scenario`` if given, e.g. a resampled future; used by
+    the equality tests and the clairvoyant bound).
+    """
+    from ..env import KinematicFleet
+
+    f, s, cfg = env.fleet, env.scenario, env.cfg
+    if not isinstance(f, KinematicFleet):
+        raise ValueError("the planning engine needs the kinematic fleet (motion 'kinematic'), got "
+                         f"{type(f).__name__}")
+    if future not in ("none", "scenario"):
+        raise ValueError(f"snapshot: future must be 'none' or 'scenario', got {future!r}")
+    src = scenario if scenario is not None else s
+    buf = np.asarray(env.buffer, dtype=np.int64)
+    fut = np.arange(env.next_arrival, src.n_tasks, dtype=np.int64) if future == "scenario" else \
+        np.zeros(0, dtype=np.int64)
+    n_b, n_f = len(buf), len(fut)
+    m = n_b + n_f
+    sn = Snapshot.__new__(Snapshot)
+    tk = np.empty((m, 6))
+    tk[:n_b, OX:OY + 1] = s.task_origin[buf]
+    tk[:n_b, TX:TY + 1] = s.task_dest[buf]
+    tk[:n_b, ARR] = -np.inf
+    tk[:n_b, NEAR] = env._near_dock[buf]
+    if n_f:
+        tk[n_b:, OX:OY + 1] = src.task_origin[fut]
+        tk[n_b:, TX:TY + 1] = src.task_dest[fut]
+        tk[n_b:, ARR] = src.task_arrival[fut]
+        tk[n_b:, NEAR] = env._near_dock[fut] if src is s else \
+            nearest_dock_distance(src.task_dest[fut], src.dock_xy)
+    sn.tk = tk
+    sn.la = np.r_[env.la_entry[buf], np.full(n_f, np.nan)]
+    st = np.full(m, NOT_ARRIVED, dtype=np.int64)
+    st[:n_b] = WAITING
+    if n_f and src is s:
+        st[n_b:][env.cancelled[fut]] = CANCELLED
+    sn.st = st
+    sn.task_of = np.r_[buf, fut].astype(np.int64)
+    n = len(f.free_time)
+    sn.fl = np.column_stack([f.free_time, f.free_pos, f.free_soc, f.v_max, f.a_max]).astype(float)
+    q = max(cfg.max_unstarted, max((len(p) for p in f.pending), default=0)) + 1
+    sn.pend = np.zeros((n, q))
+    for j, p in enumerate(f.pending):
+        sn.pend[j, :len(p)] = p
+    sn.npend = np.array([len(p) for p in f.pending], dtype=np.int64)
+    sn.failed = f.failed.astype(np.int64)
+    sn.dk = np.column_stack([f.dock_xy.reshape(-1, 2), f.dock_free]).astype(float).reshape(-1, 3)
+    sn.sc = np.array([env.now, 0.0])
+    sn.si = np.array([n_b, 0, 0, 0, 0], dtype=np.int64)
+    sn.cf = np.array([cfg.battery_capacity_m, cfg.charge_threshold, cfg.charge_rate_factor,
+                      cfg.reserve_soc, cfg.pickup_s, cfg.dropoff_s, cfg.alpha, cfg.la_length,
+                      cfg.max_unstarted], dtype=float)
+    sn.la_idx = np.zeros(cfg.la_length, dtype=np.int64)
+    sn.pick = np.zeros((cfg.la_length, n))
+    sn.elig = np.zeros((cfg.la_length, n), dtype=np.bool_)
+    sn.nla = -2
+    return sn
+
+
+def local_task(sn: Snapshot, env_task: int) -> int:
+    """The local index of environment task ``env_task`` (it must be in the snapshot)."""
+    hit = np.flatnonzero(sn.task_of == env_task)
+    if not len(hit):
+        raise ValueError(f"task {env_task} is not in the snapshot")
+    return int(hit[0])
+
+
+__all__ = ["Snapshot", "snapshot", "local_task", "advance", "commit", "bfo_pair", "top_pairs",
+           "bfo_rollout", "nested_rollout", "score_candidates", "NUMBA_OK", "ADV_DONE",
+           "ADV_DEADLOCK", "BIG"]

@@ -1,0 +1,246 @@
+"""The ``plan`` policy: anytime rollout planning over the known buffer, online.
+
+At a decision epoch of environment ``env`` (kinematic model) the planner
+
+1. takes root candidates: the first ``candidates`` pairs in BFO's order (estimated pick-up
+   time, then slot, then robot) and the pairs of the Hungarian matching (MatchingPolicy);
+2. scores each by committing it on a snapshot of the environment (engine.py) and rolling a
+   base policy out **to the end of the known work**: the tasks in the buffer now (the LA and
+   the tasks behind it), no future arrival (none is known; ``future="resample"`` adds drawn
+   ones, see below). Level 1: BFO as the base,
+
+       J1(c) = cost(c) + sum of the costs of BFO's pairs until the buffer is empty;
+
+   level 2 (``depth`` 2, best level-1 candidates first, while the work budget lasts): the
+   base is itself a one-step rollout that, at each later epoch, tries the first ``k2`` pairs
+   in BFO's order with a BFO rollout each and commits the cheapest (J2(c));
+3. commits argmin_c min(J1(c), J2(c)): both are costs of legal continuations that start
+   with c, so the minimum is the best one known (ties: candidate order);
+4. if budget is left after every candidate's level 2, widens the root set with the next
+   ``candidates`` pairs in BFO's order (local improvement of the committed choice), and
+   repeats step 2-3 for them.
+
+Cost of a pair = TRTO + alpha TTGT (the environment's -reward), so J is the known work's
+total cost from now on.
+
+Budget (``budget_ms``) and reproducibility
+------------------------------------------
+Work is counted in *engine steps* (pairs committed in rollouts, all levels). In the default
+``mode="work"`` a decision may use ``budget_ms * steps_per_ms`` steps, a fixed number: the
+decisions, hence the costs, are the same on every machine and every run (evaluate, compare
+and the node graph in lockstep use this mode). ``steps_per_ms`` (default STEPS_PER_MS) is
+the engine's throughput measured on the development machine (bench/bench_plan.py reports
+the wall time per decision next to each result). ``mode="wall"`` instead converts the
+budget into steps with the throughput measured on this machine over the previous decisions
+(an exponential average), so a decision takes about ``budget_ms`` of wall time whatever the
+machine; its results then depend on the machine and its load.
+
+Resampled futures (``future="resample"``, ``samples`` n): the not-yet-arrived tasks that
+arrive within ``future_s`` seconds are drawn from the arrival distribution (as the rollout
+teacher's, core/rl/teacher.py) and added to the known work, common to all candidates; J is
+averaged over the n draws.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import List, Optional, Tuple
+
+import numpy as np
+
+from ..env import DispatchEnv, KinematicFleet, Observation
+from ..policies import BFOPolicy, MatchingPolicy
+from . import engine as E
+
+STEPS_PER_MS = 600.0  # engine steps per ms of one core at 10 robots, nested rollouts (bench_plan.py)
+MODES = ("work", "wall")
+PLAN_FUTURES = ("none", "resample")
+
+
+@dataclass(frozen=True)
+class PlanConfig:
+    """Parameters of :class:`PlanPolicy` (module docstring)."""
+
+    budget_ms: float = 100.0     # per decision: work budget (mode work) or wall time (mode wall)
+    candidates: int = 4          # root candidates in BFO's order (plus the matching's pairs)
+    depth: int = 2               # 1: BFO rollouts only; 2: nested (one-step rollout over BFO)
+    k2: int = 3                  # pairs the level-2 rollout policy tries at each epoch
+    widen: bool = True           # spend budget left over on more root candidates
+    mode: str = "work"           # work (deterministic, default) | wall
+    steps_per_ms: float = STEPS_PER_MS  # work mode: engine steps per budget millisecond
+    future: str = "none"         # none (known buffer only) | resample (drawn arrivals added)
+    samples: int = 1             # resample: draws per decision
+    future_s: float = 120.0      # resample: how far ahead arrivals are drawn [s]
+    dist: str = "gaussian"       # resample: arrival distribution
+    seed: int = 0                # resample: rng seed
+
+    def __post_init__(self):
+        if not (np.isfinite(self.budget_ms) and self.budget_ms >= 0):
+            raise ValueError(f"plan: budget_ms must be a finite number >= 0, got {self.budget_ms!r}")
+        if self.candidates < 1 or self.k2 < 1 or self.samples < 1:
+            raise ValueError("plan: candidates, k2 and samples must be >= 1 (got "
+                             f"{self.candidates}, {self.k2}, {self.samples})")
+        if self.depth not in (1, 2):
+            raise ValueError(f"plan: depth must be 1 or 2, got {self.depth!r}")
+        if self.mode not in MODES:
+            raise ValueError(f"plan: mode must be one of {MODES}, got {self.mode!r}")
+        if self.future not in PLAN_FUTURES:
+            raise ValueError(f"plan: future must be one of {PLAN_FUTURES}, got {self.future!r}")
+        if not self.steps_per_ms > 0:
+            raise ValueError(f"plan: steps_per_ms must be > 0, got {self.steps_per_ms!r}")
+        if self.dist not in ("gaussian", "uniform"):
+            raise ValueError(f"plan: dist must be 'gaussian' or 'uniform', got {self.dist!r}")
+
+    @classmethod
+    def parse(cls, spec: str) -> "PlanConfig":
+        """``budget_ms=10,depth=2,mode=wall`` -> PlanConfig (unknown keys are an error)."""
+        fields = {f: type(getattr(cls(), f)) for f in cls.__dataclass_fields__}
+        kw = {}
+        for item in (x.strip() for x in spec.split(",") if x.strip()):
+            key, _, value = item.partition("=")
+            if key not in fields or not value:
+                raise ValueError(f"plan option {item!r}: expected KEY=VALUE with KEY one of "
+                                 f"{', '.join(fields)}")
+            typ = fields[key]
+            try:
+                kw[key] = (value.lower() in ("1", "true", "yes")) if typ is bool else typ(value)
+            except ValueError:
+                raise ValueError(f"plan option {item!r}: {key} must be a {typ.__name__}") from None
+        return cls(**kw)
+
+
+def root_candidates(obs: Observation, k: int, skip: int = 0) -> List[Tuple[int, int]]:
+    """Pairs ``skip .. skip + k - 1`` in BFO's order, then (with skip 0) the matching's pairs."""
+    valid = obs.elig & obs.task_mask[:, None]
+    times = np.where(valid, obs.pickup_at, np.inf).ravel()
+    order = np.argsort(times, kind="stable")
+    out = [(int(f // obs.n_robots), int(f % obs.n_robots)) for f in order[skip:skip + k]
+           if np.isfinite(times[f])]
+    if skip == 0:
+        first, choice = MatchingPolicy()._pairs(obs)
+        for pair in sorted(choice.items(), key=lambda sr: (obs.pickup_at[sr[0], sr[1]], sr[0], sr[1])):
+            if pair not in out:
+                out.append(pair)
+    return out
+
+
+class PlanPolicy:
+    """The ``plan`` policy (module docstring). Needs its environment: ``attach(env)``.
+
+    ``stats``: decisions, engine steps, decisions where the plan departs from BFO, wall time.
+    ``last``: the candidates of the last decision with their J1, J2.
+    """
+
+    def __init__(self, cfg: PlanConfig = PlanConfig(), env: Optional[DispatchEnv] = None):
+        self.cfg = cfg
+        self.name = "plan"
+        self.env = env
+        self.rng = np.random.default_rng(cfg.seed)
+        self._rate = cfg.steps_per_ms  # wall mode: measured steps per ms (exponential average)
+        self._cache = None
+        self.last = ([], np.zeros(0), np.zeros(0))
+        self.stats = {"decisions": 0, "steps": 0, "changed": 0, "seconds": 0.0}
+
+    def attach(self, env: DispatchEnv) -> "PlanPolicy":
+        if not isinstance(env.fleet, KinematicFleet):
+            raise ValueError(f"the plan policy plans on the kinematic model; it cannot drive an "
+                             f"environment with motion {env.motion!r} here (in the node graph the "
+                             "planner node plans on the kinematic model of the reported state)")
+        self.env = env
+        self._cache = None
+        return self
+
+    def _budget_steps(self) -> int:
+        rate = self.cfg.steps_per_ms if self.cfg.mode == "work" else self._rate
+        return int(self.cfg.budget_ms * rate)
+
+    def _snapshots(self, env: DispatchEnv) -> list:
+        if self.cfg.future == "none":
+            return [E.snapshot(env)]
+        from ..rl.teacher import resample_future  # numpy + scipy
+
+        out = []
+        for _ in range(self.cfg.samples):
+            sc = resample_future(env.scenario, env.next_arrival, env.now, self.rng, dist=self.cfg.dist)
+            keep = sc.task_arrival <= env.now + self.cfg.future_s
+            keep[:env.next_arrival] = True
+            n = int(keep.sum())
+            sc.task_arrival, sc.task_origin, sc.task_dest = \
+                sc.task_arrival[:n], sc.task_origin[:n], sc.task_dest[:n]
+            sc.task_ids = list(sc.task_ids[:n])
+            out.append(E.snapshot(env, future="scenario", scenario=sc))
+        return out
+
+    def decide(self, obs: Observation) -> Tuple[int, int]:
+        if self._cache is not None and self._cache[0] is obs:
+            return self._cache[1]
+        env = self.env
+        if env is None or env._obs is not obs:
+            raise ValueError("plan: obs is not the open epoch of the attached environment "
+                             "(call attach(env) with the environment that produced it)")
+        t0 = time.perf_counter()
+        budget = self._budget_steps()
+        cands = root_candidates(obs, self.cfg.candidates)
+        work = np.zeros(1, dtype=np.int64)
+        j1, j2 = self._score(env, cands, budget, work)
+        skip = self.cfg.candidates
+        while (self.cfg.widen and work[0] < budget and len(cands) < int(obs.task_mask.sum()) *
+               obs.n_robots):
+            more = [p for p in root_candidates(obs, self.cfg.candidates, skip) if p not in cands]
+            skip += self.cfg.candidates
+            if not more:
+                if skip >= obs.n_slots * obs.n_robots:
+                    break
+                continue
+            a, b = self._score(env, more, budget, work)
+            cands, j1, j2 = cands + more, np.r_[j1, a], np.r_[j2, b]
+        best_j = np.fmin(j1, j2)
+        best = cands[int(np.argmin(best_j))] if len(cands) > 1 else cands[0]
+        dt = time.perf_counter() - t0
+        if work[0] > 0 and dt > 0:
+            self._rate = 0.8 * self._rate + 0.2 * (work[0] / (dt * 1e3))
+        bfo = BFOPolicy()
+        s0 = bfo.choose_task(obs)
+        self.stats["decisions"] += 1
+        self.stats["steps"] += int(work[0])
+        self.stats["changed"] += int(best != (s0, bfo.choose_robot(obs, s0)))
+        self.stats["seconds"] += dt
+        self.last = (cands, j1, j2)
+        self._cache = (obs, best)
+        return best
+
+    def _score(self, env, cands, budget, work):
+        """J1, J2 of ``cands`` (mean over the snapshots of the futures)."""
+        if len(cands) == 1 and work[0] == 0 and not self.cfg.widen:
+            return np.zeros(1), np.full(1, np.nan)
+        j1 = np.zeros(len(cands))
+        j2 = np.zeros(len(cands))
+        snaps = self._snapshots(env)
+        ct = np.array([c[0] for c in cands], dtype=np.int64)  # LA slot = local index (buffer first)
+        cr = np.array([c[1] for c in cands], dtype=np.int64)
+        for sn in snaps:
+            s1 = np.zeros(len(cands))
+            s2 = np.zeros(len(cands))
+            E.score_candidates(sn.fl, sn.pend, sn.npend, sn.failed, sn.dk, sn.tk, sn.la, sn.st, sn.sc,
+                               sn.si, sn.cf, sn.la_idx, ct, cr, self.cfg.depth, self.cfg.k2,
+                               budget, s1, s2, work)
+            j1 += s1
+            j2 += s2
+        return j1 / len(snaps), j2 / len(snaps)
+
+    def choose_task(self, obs: Observation) -> int:
+        return self.decide(obs)[0]
+
+    def choose_robot(self, obs: Observation, slot: int) -> int:
+        s, r = self.decide(obs)
+        if slot == s:
+            return r
+        return BFOPolicy().choose_robot(obs, slot)
+
+
+def make_plan_policy(spec: str = "") -> PlanPolicy:
+    """``plan`` or ``plan:KEY=VALUE,...`` options (PlanConfig.parse)."""
+    return PlanPolicy(PlanConfig.parse(spec))
+
+
+__all__ = ["PlanConfig", "PlanPolicy", "make_plan_policy", "root_candidates", "STEPS_PER_MS"]
