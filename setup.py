@@ -58,6 +58,7 @@ setup(
         "mrta_ros",
         "mrta_ros.core",
         "mrta_ros.core.rl",
+        "mrta_ros.core.plan",
         "mrta_ros.nodes",
         "mrta_msgs_py",
         "sim_node",

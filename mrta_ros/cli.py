@@ -251,12 +251,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="scenario files or directories (default: the embedded scenario)")
     e.add_argument("--policy", default="bfo",
                    choices=["fifo", "bfo", "matching", "mrtagent", "mrtagent-paper", "rollout",
-                            "rollout-uniform", "pairscore"],
+                            "rollout-uniform", "pairscore", "plan"],
                    help="rollout / rollout-uniform: offline rollout planning over resampled futures "
                         "(kinematic model only; ~20-40 ms a decision); pairscore: the pair-score "
-                        "rule of mrta cem (--checkpoint DIR/cem.json)")
+                        "rule of mrta cem (--checkpoint DIR/cem.json); plan: online planning over "
+                        "the known buffer (docs/planning.md; options as --checkpoint "
+                        "KEY=VALUE,..., e.g. budget_ms=10,depth=1)")
     e.add_argument("--checkpoint", default=None,
-                   help="mrtagent: a checkpoint (default: the shipped one); pairscore: a cem.json")
+                   help="mrtagent: a checkpoint (default: the shipped one); pairscore: a cem.json; "
+                        "plan: its options KEY=VALUE,...")
     e.add_argument("--motion", choices=["kinematic", "lqr_apf"], default="kinematic")
     e.add_argument("--model-config", default=None, help="YAML (default: config/model.yaml)")
     e.add_argument("--inject", default=None, metavar="FAULTS",

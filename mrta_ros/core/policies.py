@@ -132,9 +132,15 @@ ROLLOUT = {"rollout": dict(base="bfo", k=4, horizon=10, future="resample", dist=
 def make_policy(name: str, *, checkpoint: str | None = None, fallback: str = "bfo"):
     """A policy by name: fifo | bfo | matching | mrtagent (learned, from a checkpoint) |
     rollout | rollout-uniform (offline rollout planning; see ROLLOUT) |
-    pairscore (the pair-score rule; ``checkpoint`` = the cem.json of ``mrta cem``)."""
+    pairscore (the pair-score rule; ``checkpoint`` = the cem.json of ``mrta cem``) |
+    plan (online planning over the known buffer, core/plan/planner.py; ``checkpoint``, if
+    given, holds its options KEY=VALUE,... e.g. ``budget_ms=10,depth=1``)."""
     if name in BASELINES:
         return BASELINES[name]()
+    if name == "plan":
+        from .plan.planner import make_plan_policy  # numpy + numba
+
+        return make_plan_policy(checkpoint or "")
     if name in ROLLOUT:
         from .rl.teacher import RolloutTeacher, TeacherConfig  # numpy only, lives beside the trainer
 
@@ -150,4 +156,4 @@ def make_policy(name: str, *, checkpoint: str | None = None, fallback: str = "bf
 
         return load_policy(name, checkpoint=checkpoint)
     raise ValueError(f"unknown policy {name!r} (choose from fifo, bfo, matching, mrtagent, "
-                     "mrtagent-paper, rollout, rollout-uniform, pairscore)")
+                     "mrtagent-paper, rollout, rollout-uniform, pairscore, plan)")

@@ -1,0 +1,176 @@
+"""The planning engine equals DispatchEnv; the plan policy is legal, deterministic and scored
+by the engine exactly as the environment would score its candidates."""
+import copy
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from mrta_ros.core.config import ModelConfig
+from mrta_ros.core.env import DeadlockError, DispatchEnv, Fault
+from mrta_ros.core.evaluate import run_episode
+from mrta_ros.core.plan import engine as E
+from mrta_ros.core.plan.planner import PlanConfig, PlanPolicy, root_candidates
+from mrta_ros.core.policies import BFOPolicy, make_policy
+from mrta_ros.core.rl.teacher import clone_env
+from mrta_ros.core.scenario import generate_scenario
+
+FAULT = st.tuples(st.floats(0, 600), st.sampled_from(["fail", "recover", "add", "remove", "cancel"]),
+                  st.integers(0, 7))
+
+
+def small_battery(q: int, la: int, pick: float) -> ModelConfig:
+    """Small batteries so that charging, dock contention and the reserve rule all happen."""
+    return ModelConfig(battery_capacity_m=400.0, charge_threshold=0.4, charge_rate_factor=4.0,
+                       reserve_soc=0.05, max_unstarted=q, la_length=la, pickup_s=pick, dropoff_s=pick)
+
+
+def random_pair(obs, rng):
+    slot = int(rng.choice(np.flatnonzero(obs.task_mask)))
+    return slot, int(rng.choice(np.flatnonzero(obs.elig[slot])))
+
+
+def setup(seed, n_robots, n_tasks, raw, q, la, pick, low_soc, warm):
+    """An env at an open epoch after every scheduled fault has happened; None if it ended."""
+    sc = generate_scenario(dist="uniform" if seed % 2 else "gaussian", n_tasks=n_tasks,
+                           n_robots=n_robots, seed=seed)
+    rng = np.random.default_rng(seed)
+    sc.robot_soc = np.where(rng.random(n_robots) < low_soc, rng.uniform(0.1, 0.45, n_robots), 1.0)
+    faults = [Fault(t, k, (f"t{i}" if k == "cancel" else (f"x{i}" if k == "add" else f"r{i}")))
+              for t, k, i in raw]
+    faults = [f for f in faults if f.target != "r0" or f.kind in ("recover", "cancel")]
+    env = DispatchEnv(sc, small_battery(q, la, pick), faults=faults)
+    try:
+        obs = env.reset()
+        while obs is not None and (env.faults or warm > 0):
+            warm -= 1
+            obs, _, _ = env.step(*random_pair(obs, rng))
+    except DeadlockError:
+        return None, None, rng
+    return env, obs, rng
+
+
+def lockstep(env, obs, rng, policy):
+    """Drive env and the engine (full future) with the same choices; compare every epoch."""
+    sn = E.snapshot(env, future="scenario")
+    sn.advance()  # the snapshot is at the open epoch: this re-derives it (nothing changes)
+    total_env = total_eng = 0.0
+    n = 0
+    while obs is not None:
+        assert sn.nla > 0
+        assert sn.now == env.now
+        real = obs.task_real
+        assert list(sn.la_tasks()) == list(obs.la_tasks[real])
+        np.testing.assert_array_equal(sn.elig[:sn.nla], obs.elig[real])
+        np.testing.assert_allclose(sn.pick[:sn.nla][sn.elig[:sn.nla]],
+                                   obs.pickup_at[real][obs.elig[real]], rtol=0, atol=1e-9)
+        slot, robot = policy(obs)
+        f = E.bfo_pair(sn.nla, sn.n_robots, sn.pick, sn.elig)
+        if policy is bfo:
+            assert (slot, robot) == (f // sn.n_robots, f % sn.n_robots)
+        c = sn.commit(slot, robot)
+        try:
+            obs, reward, _ = env.step(slot, robot)
+        except DeadlockError:
+            assert sn.advance() == E.ADV_DEADLOCK
+            return n
+        assert c == pytest.approx(-reward, abs=1e-9)
+        total_env -= reward
+        total_eng += c
+        n += 1
+        sn.advance()
+    assert sn.nla == E.ADV_DONE
+    assert sn.cost == pytest.approx(total_env, rel=1e-12, abs=1e-9)
+    return n
+
+
+def bfo(obs):
+    p = BFOPolicy()
+    s = p.choose_task(obs)
+    return s, p.choose_robot(obs, s)
+
+
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 10_000), n_robots=st.integers(1, 6), n_tasks=st.integers(1, 50),
+       raw=st.lists(FAULT, max_size=5), q=st.integers(1, 2), la=st.integers(1, 5),
+       pick=st.sampled_from([0.0, 2.5]), low_soc=st.floats(0, 1), warm=st.integers(0, 20),
+       use_bfo=st.booleans())
+def test_engine_equals_env_decision_for_decision(seed, n_robots, n_tasks, raw, q, la, pick, low_soc,
+                                                 warm, use_bfo):
+    env, obs, rng = setup(seed, n_robots, n_tasks, raw, q, la, pick, low_soc, warm)
+    if obs is None:
+        return
+    lockstep(env, obs, rng, bfo if use_bfo else (lambda o: random_pair(o, rng)))
+
+
+def test_engine_bfo_rollout_equals_a_full_bfo_episode():
+    cfg = small_battery(1, 5, 0.0)
+    sc = generate_scenario(dist="gaussian", n_tasks=120, n_robots=6, seed=3)
+    env = DispatchEnv(sc, cfg)
+    env.reset()
+    cost = E.snapshot(env, future="scenario").bfo_rollout()
+    r = run_episode(sc, BFOPolicy(), cfg)
+    assert r["charges"] > 0  # the small battery makes robots charge
+    assert cost == pytest.approx(r["cost"], rel=1e-12)
+
+
+def known_work_cost(env, slot, robot):
+    """J1 by the environment itself: commit, then BFO until the known buffer is done (the
+    future is moved to t = inf, so the environment ends in DeadlockError once it is)."""
+    sc = copy.copy(env.scenario)
+    sc.task_arrival = env.scenario.task_arrival.copy()
+    sc.task_arrival[env.next_arrival:] = math.inf
+    e = clone_env(env, scenario=sc)
+    total = 0.0
+    pair = (slot, robot)
+    try:
+        while pair is not None:
+            total -= e.commit(*pair)["reward"]
+            obs = e._advance_to_epoch()
+            pair = bfo(obs) if obs is not None else None
+    except DeadlockError:
+        assert not e.buffer
+    return total
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 10_000), n_robots=st.integers(2, 6), n_tasks=st.integers(10, 60),
+       warm=st.integers(0, 40))
+def test_level1_scores_are_the_envs_known_work_cost(seed, n_robots, n_tasks, warm):
+    env, obs, rng = setup(seed, n_robots, n_tasks, [], 1, 5, 0.0, 0.3, warm)
+    if obs is None:
+        return
+    cands = root_candidates(obs, 4)
+    sn = E.snapshot(env)
+    s1, s2 = np.zeros(len(cands)), np.zeros(len(cands))
+    E.score_candidates(sn.fl, sn.pend, sn.npend, sn.failed, sn.dk, sn.tk, sn.la, sn.st, sn.sc, sn.si,
+                       sn.cf, sn.la_idx, np.array([c[0] for c in cands]), np.array([c[1] for c in cands]),
+                       1, 3, 0, s1, s2, np.zeros(1, dtype=np.int64))
+    for c, j in zip(cands, s1):
+        assert j == pytest.approx(known_work_cost(env, *c), rel=1e-12, abs=1e-9)
+    assert np.all(np.isnan(s2))
+
+
+def test_plan_is_legal_deterministic_and_beats_bfo_here():
+    sc = generate_scenario(dist="gaussian", n_tasks=150, n_robots=5, seed=12)
+    runs = [run_episode(sc, PlanPolicy(PlanConfig(budget_ms=5))) for _ in range(2)]
+    assert runs[0]["assignments"] == runs[1]["assignments"]
+    assert runs[0]["delivered"] == sc.n_tasks
+    b = run_episode(sc, BFOPolicy())
+    assert runs[0]["cost"] < b["cost"]
+
+
+def test_plan_registered_and_options_checked():
+    p = make_policy("plan")
+    assert isinstance(p, PlanPolicy) and p.cfg == PlanConfig()
+    q = make_policy("plan", checkpoint="budget_ms=10,depth=1,mode=wall")
+    assert (q.cfg.budget_ms, q.cfg.depth, q.cfg.mode) == (10.0, 1, "wall")
+    with pytest.raises(ValueError, match="budget_ms"):
+        make_policy("plan", checkpoint="budget_ms=-1")
+    with pytest.raises(ValueError, match="KEY=VALUE"):
+        make_policy("plan", checkpoint="horizon=3")
+    sc = generate_scenario(dist="gaussian", n_tasks=5, n_robots=2, seed=0)
+    with pytest.raises(ValueError, match="kinematic"):
+        run_episode(sc, make_policy("plan"), motion="lqr_apf")
