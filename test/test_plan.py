@@ -171,6 +171,9 @@ def test_plan_registered_and_options_checked():
         make_policy("plan", checkpoint="budget_ms=-1")
     with pytest.raises(ValueError, match="KEY=VALUE"):
         make_policy("plan", checkpoint="horizon=3")
-    sc = generate_scenario(dist="gaussian", n_tasks=5, n_robots=2, seed=0)
-    with pytest.raises(ValueError, match="kinematic"):
-        run_episode(sc, make_policy("plan"), motion="lqr_apf")
+
+
+def test_plan_runs_under_lqr_apf_from_the_fleets_estimates():
+    sc = generate_scenario(dist="uniform", n_tasks=12, n_robots=3, seed=5)
+    r = run_episode(sc, make_policy("plan", checkpoint="budget_ms=2"), motion="lqr_apf")
+    assert r["delivered"] == sc.n_tasks

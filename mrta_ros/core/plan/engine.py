@@ -35,6 +35,7 @@ run as plain Python (correct, about 100x slower).
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -451,57 +452,101 @@ class Snapshot:
                                  work))
 
 
-def snapshot(env, *, future: str = "none", scenario=None) -> Snapshot:
-    """The engine state of ``env`` (kinematic fleet) at its current time / open epoch.
+@dataclass
+class PlanView:
+    """What the planner needs to know at an epoch (all of it is known to a deployed planner).
 
-    ``future``: "none" (the known work only: the buffer), "scenario" (the not-yet-arrived
-    tasks of ``env.scenario``, or of ``scenario`` if given, e.g. a resampled future; used by
-    the equality tests and the clairvoyant bound).
+    Tasks: the buffer in order (the LA first), ``origin`` / ``dest`` (B, 2) [m], ``near_dock_m``
+    (B,) destination to nearest dock [m], ``la_entry`` (B,) [s] (NaN behind the LA), ``ids``.
+    Robots: ``free_time`` [s], ``free_pos`` (N, 2) [m], ``free_soc``, ``v_max``, ``a_max``,
+    ``failed``, ``pending`` (per robot the start times [s] of its unstarted commitments).
+    Docks: ``dock_xy`` (D, 2) [m], ``dock_free`` (D,) [s] end of each dock's latest reservation.
     """
-    from ..env import KinematicFleet
 
-    f, s, cfg = env.fleet, env.scenario, env.cfg
-    if not isinstance(f, KinematicFleet):
-        raise ValueError("the planning engine needs the kinematic fleet (motion 'kinematic'), got "
-                         f"{type(f).__name__}")
-    if future not in ("none", "scenario"):
-        raise ValueError(f"snapshot: future must be 'none' or 'scenario', got {future!r}")
-    src = scenario if scenario is not None else s
+    now: float
+    ids: list
+    origin: np.ndarray
+    dest: np.ndarray
+    near_dock_m: np.ndarray
+    la_entry: np.ndarray
+    free_time: np.ndarray
+    free_pos: np.ndarray
+    free_soc: np.ndarray
+    v_max: np.ndarray
+    a_max: np.ndarray
+    failed: np.ndarray
+    pending: list
+    dock_xy: np.ndarray
+    dock_free: np.ndarray
+
+
+def fleet_pending(fleet) -> list:
+    """Start times of each robot's unstarted commitments.
+
+    KinematicFleet keeps them (``pending``): exact. A fleet that only counts them
+    (SimFleet, the task buffer's RemoteFleet: ``n_pending``) gives ``free_time`` for each,
+    i.e. the planner assumes such a robot takes nothing new until it is free (with Q = 1,
+    the default, the robot is not eligible before then anyway).
+    """
+    if hasattr(fleet, "pending"):
+        return [[float(t) for t in p] for p in fleet.pending]
+    return [[float(fleet.free_time[j])] * int(fleet.n_pending[j]) for j in range(len(fleet.free_time))]
+
+
+def view_from_env(env) -> PlanView:
+    """The :class:`PlanView` of ``env`` now (any fleet: kinematic, LQR + APF, remote)."""
+    s, f = env.scenario, env.fleet
     buf = np.asarray(env.buffer, dtype=np.int64)
-    fut = np.arange(env.next_arrival, src.n_tasks, dtype=np.int64) if future == "scenario" else \
-        np.zeros(0, dtype=np.int64)
-    n_b, n_f = len(buf), len(fut)
+    if not hasattr(f, "dock_free"):
+        raise ValueError(f"the plan policy needs the docks' reservations (dock_free); "
+                         f"{type(f).__name__} has none")
+    return PlanView(
+        now=float(env.now), ids=[s.task_ids[i] for i in buf],
+        origin=s.task_origin[buf].reshape(-1, 2), dest=s.task_dest[buf].reshape(-1, 2),
+        near_dock_m=np.asarray(env._near_dock)[buf], la_entry=env.la_entry[buf],
+        free_time=np.asarray(f.free_time, float), free_pos=np.asarray(f.free_pos, float).reshape(-1, 2),
+        free_soc=np.asarray(f.free_soc, float), v_max=np.asarray(f.v_max, float),
+        a_max=np.asarray(f.a_max, float), failed=np.asarray(f.failed, bool),
+        pending=fleet_pending(f), dock_xy=np.asarray(f.dock_xy, float).reshape(-1, 2),
+        dock_free=np.asarray(f.dock_free, float))
+
+
+def snapshot_view(view: PlanView, cfg, *, future=None) -> Snapshot:
+    """The engine state of ``view``; ``future`` = (arrival (F,), origin (F, 2), dest (F, 2),
+    near_dock_m (F,), cancelled (F,) bool) of tasks not arrived yet, in arrival order."""
+    n_b = len(view.ids)
+    n_f = 0 if future is None else len(future[0])
     m = n_b + n_f
     sn = Snapshot.__new__(Snapshot)
     tk = np.empty((m, 6))
-    tk[:n_b, OX:OY + 1] = s.task_origin[buf]
-    tk[:n_b, TX:TY + 1] = s.task_dest[buf]
+    tk[:n_b, OX:OY + 1] = view.origin
+    tk[:n_b, TX:TY + 1] = view.dest
     tk[:n_b, ARR] = -np.inf
-    tk[:n_b, NEAR] = env._near_dock[buf]
-    if n_f:
-        tk[n_b:, OX:OY + 1] = src.task_origin[fut]
-        tk[n_b:, TX:TY + 1] = src.task_dest[fut]
-        tk[n_b:, ARR] = src.task_arrival[fut]
-        tk[n_b:, NEAR] = env._near_dock[fut] if src is s else \
-            nearest_dock_distance(src.task_dest[fut], src.dock_xy)
-    sn.tk = tk
-    sn.la = np.r_[env.la_entry[buf], np.full(n_f, np.nan)]
+    tk[:n_b, NEAR] = view.near_dock_m
     st = np.full(m, NOT_ARRIVED, dtype=np.int64)
     st[:n_b] = WAITING
-    if n_f and src is s:
-        st[n_b:][env.cancelled[fut]] = CANCELLED
+    if n_f:
+        arr, org, dst, near, cancelled = future
+        tk[n_b:, OX:OY + 1] = org
+        tk[n_b:, TX:TY + 1] = dst
+        tk[n_b:, ARR] = arr
+        tk[n_b:, NEAR] = near
+        st[n_b:][np.asarray(cancelled, bool)] = CANCELLED
+    sn.tk = tk
     sn.st = st
-    sn.task_of = np.r_[buf, fut].astype(np.int64)
-    n = len(f.free_time)
-    sn.fl = np.column_stack([f.free_time, f.free_pos, f.free_soc, f.v_max, f.a_max]).astype(float)
-    q = max(cfg.max_unstarted, max((len(p) for p in f.pending), default=0)) + 1
+    sn.la = np.r_[np.asarray(view.la_entry, float), np.full(n_f, np.nan)]
+    sn.task_of = np.arange(m, dtype=np.int64)
+    n = len(view.free_time)
+    sn.fl = np.column_stack([view.free_time, view.free_pos, view.free_soc, view.v_max,
+                             view.a_max]).astype(float).reshape(n, 6)
+    q = max(cfg.max_unstarted, max((len(p) for p in view.pending), default=0)) + 1
     sn.pend = np.zeros((n, q))
-    for j, p in enumerate(f.pending):
+    for j, p in enumerate(view.pending):
         sn.pend[j, :len(p)] = p
-    sn.npend = np.array([len(p) for p in f.pending], dtype=np.int64)
-    sn.failed = f.failed.astype(np.int64)
-    sn.dk = np.column_stack([f.dock_xy.reshape(-1, 2), f.dock_free]).astype(float).reshape(-1, 3)
-    sn.sc = np.array([env.now, 0.0])
+    sn.npend = np.array([len(p) for p in view.pending], dtype=np.int64).reshape(n)
+    sn.failed = np.asarray(view.failed, bool).astype(np.int64)
+    sn.dk = np.column_stack([view.dock_xy, view.dock_free]).astype(float).reshape(-1, 3)
+    sn.sc = np.array([view.now, 0.0])
     sn.si = np.array([n_b, 0, 0, 0, 0], dtype=np.int64)
     sn.cf = np.array([cfg.battery_capacity_m, cfg.charge_threshold, cfg.charge_rate_factor,
                       cfg.reserve_soc, cfg.pickup_s, cfg.dropoff_s, cfg.alpha, cfg.la_length,
@@ -513,6 +558,29 @@ def snapshot(env, *, future: str = "none", scenario=None) -> Snapshot:
     return sn
 
 
+def snapshot(env, *, future: str = "none", scenario=None) -> Snapshot:
+    """The engine state of ``env`` at its current time / open epoch (``task_of``: env indices).
+
+    ``future``: "none" (the known work only: the buffer), "scenario" (also the not-yet-arrived
+    tasks of ``env.scenario``, or of ``scenario`` if given, e.g. a resampled future; used by
+    the equality tests). Exact for a KinematicFleet (see :func:`fleet_pending` otherwise).
+    """
+    if future not in ("none", "scenario"):
+        raise ValueError(f"snapshot: future must be 'none' or 'scenario', got {future!r}")
+    s = env.scenario
+    src = scenario if scenario is not None else s
+    fut = np.arange(env.next_arrival, src.n_tasks, dtype=np.int64) if future == "scenario" else \
+        np.zeros(0, dtype=np.int64)
+    extra = None
+    if len(fut):
+        near = env._near_dock[fut] if src is s else nearest_dock_distance(src.task_dest[fut], src.dock_xy)
+        cancelled = env.cancelled[fut] if src is s else np.zeros(len(fut), bool)
+        extra = (src.task_arrival[fut], src.task_origin[fut], src.task_dest[fut], near, cancelled)
+    sn = snapshot_view(view_from_env(env), env.cfg, future=extra)
+    sn.task_of = np.r_[np.asarray(env.buffer, dtype=np.int64), fut].astype(np.int64)
+    return sn
+
+
 def local_task(sn: Snapshot, env_task: int) -> int:
     """The local index of environment task ``env_task`` (it must be in the snapshot)."""
     hit = np.flatnonzero(sn.task_of == env_task)
@@ -521,6 +589,6 @@ def local_task(sn: Snapshot, env_task: int) -> int:
     return int(hit[0])
 
 
-__all__ = ["Snapshot", "snapshot", "local_task", "advance", "commit", "bfo_pair", "top_pairs",
+__all__ = ["Snapshot", "PlanView", "snapshot", "snapshot_view", "view_from_env", "fleet_pending", "local_task", "advance", "commit", "bfo_pair", "top_pairs",
            "bfo_rollout", "nested_rollout", "score_candidates", "NUMBA_OK", "ADV_DONE",
            "ADV_DEADLOCK", "BIG"]

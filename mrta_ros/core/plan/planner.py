@@ -48,7 +48,7 @@ from typing import List, Optional, Tuple
 
 import numpy as np
 
-from ..env import DispatchEnv, KinematicFleet, Observation
+from ..env import DispatchEnv, Observation
 from ..policies import BFOPolicy, MatchingPolicy
 from . import engine as E
 
@@ -131,8 +131,13 @@ class PlanPolicy:
     ``last``: the candidates of the last decision with their J1, J2.
     """
 
-    def __init__(self, cfg: PlanConfig = PlanConfig(), env: Optional[DispatchEnv] = None):
+    def __init__(self, cfg: PlanConfig = PlanConfig(), env: Optional[DispatchEnv] = None,
+                 model=None):
+        from ..config import ModelConfig
+
         self.cfg = cfg
+        self.cfg_model = model or ModelConfig()  # the model of set_view() epochs (nodes)
+        self._view = None
         self.name = "plan"
         self.env = env
         self.rng = np.random.default_rng(cfg.seed)
@@ -142,21 +147,29 @@ class PlanPolicy:
         self.stats = {"decisions": 0, "steps": 0, "changed": 0, "seconds": 0.0}
 
     def attach(self, env: DispatchEnv) -> "PlanPolicy":
-        if not isinstance(env.fleet, KinematicFleet):
-            raise ValueError(f"the plan policy plans on the kinematic model; it cannot drive an "
-                             f"environment with motion {env.motion!r} here (in the node graph the "
-                             "planner node plans on the kinematic model of the reported state)")
+        """Plan from ``env``'s state at each of its epochs (run_episode calls this)."""
+        if not hasattr(env.fleet, "dock_free"):
+            raise ValueError(f"the plan policy needs the fleet's dock reservations; "
+                             f"{type(env.fleet).__name__} has none")
         self.env = env
+        self._view = None
         self._cache = None
         return self
+
+    def set_view(self, obs: Observation, view: E.PlanView) -> None:
+        """Plan epoch ``obs`` from ``view`` (the planner / executor nodes: a lookahead record's
+        view, mrta_ros.nodes.remote_fleet.plan_view_from_lookahead) instead of an env."""
+        self._view = (obs, view)
 
     def _budget_steps(self) -> int:
         rate = self.cfg.steps_per_ms if self.cfg.mode == "work" else self._rate
         return int(self.cfg.budget_ms * rate)
 
-    def _snapshots(self, env: DispatchEnv) -> list:
+    def _snapshots(self, env, view, cfg) -> list:
         if self.cfg.future == "none":
-            return [E.snapshot(env)]
+            return [E.snapshot_view(view, cfg)]
+        if env is None:
+            raise ValueError("plan: future=resample needs the environment (offline runs only)")
         from ..rl.teacher import resample_future  # numpy + scipy
 
         out = []
@@ -174,15 +187,20 @@ class PlanPolicy:
     def decide(self, obs: Observation) -> Tuple[int, int]:
         if self._cache is not None and self._cache[0] is obs:
             return self._cache[1]
-        env = self.env
-        if env is None or env._obs is not obs:
-            raise ValueError("plan: obs is not the open epoch of the attached environment "
-                             "(call attach(env) with the environment that produced it)")
         t0 = time.perf_counter()
+        if self._view is not None and self._view[0] is obs:
+            env, view, cfg = None, self._view[1], self.cfg_model
+        else:
+            env = self.env
+            if env is None or env._obs is not obs:
+                raise ValueError("plan: obs is not the open epoch of the attached environment "
+                                 "(call attach(env) with the environment that produced it, or "
+                                 "set_view(obs, view))")
+            view, cfg = E.view_from_env(env), env.cfg
         budget = self._budget_steps()
         cands = root_candidates(obs, self.cfg.candidates)
         work = np.zeros(1, dtype=np.int64)
-        j1, j2 = self._score(env, cands, budget, work)
+        j1, j2 = self._score(env, view, cfg, cands, budget, work)
         skip = self.cfg.candidates
         while (self.cfg.widen and work[0] < budget and len(cands) < int(obs.task_mask.sum()) *
                obs.n_robots):
@@ -192,7 +210,7 @@ class PlanPolicy:
                 if skip >= obs.n_slots * obs.n_robots:
                     break
                 continue
-            a, b = self._score(env, more, budget, work)
+            a, b = self._score(env, view, cfg, more, budget, work)
             cands, j1, j2 = cands + more, np.r_[j1, a], np.r_[j2, b]
         best_j = np.fmin(j1, j2)
         best = cands[int(np.argmin(best_j))] if len(cands) > 1 else cands[0]
@@ -209,13 +227,13 @@ class PlanPolicy:
         self._cache = (obs, best)
         return best
 
-    def _score(self, env, cands, budget, work):
+    def _score(self, env, view, cfg, cands, budget, work):
         """J1, J2 of ``cands`` (mean over the snapshots of the futures)."""
         if len(cands) == 1 and work[0] == 0 and not self.cfg.widen:
             return np.zeros(1), np.full(1, np.nan)
         j1 = np.zeros(len(cands))
         j2 = np.zeros(len(cands))
-        snaps = self._snapshots(env)
+        snaps = self._snapshots(env, view, cfg)
         ct = np.array([c[0] for c in cands], dtype=np.int64)  # LA slot = local index (buffer first)
         cr = np.array([c[1] for c in cands], dtype=np.int64)
         for sn in snaps:
