@@ -147,7 +147,7 @@ def test_level1_scores_are_the_envs_known_work_cost(seed, n_robots, n_tasks, war
     s1, s2 = np.zeros(len(cands)), np.zeros(len(cands))
     E.score_candidates(sn.fl, sn.pend, sn.npend, sn.failed, sn.dk, sn.tk, sn.la, sn.st, sn.sc, sn.si,
                        sn.cf, sn.la_idx, np.array([c[0] for c in cands]), np.array([c[1] for c in cands]),
-                       1, 3, 0, s1, s2, np.zeros(1, dtype=np.int64))
+                       1, 3, 0, s1, s2, np.zeros(1, dtype=np.int64), 0)
     for c, j in zip(cands, s1):
         assert j == pytest.approx(known_work_cost(env, *c), rel=1e-12, abs=1e-9)
     assert np.all(np.isnan(s2))
@@ -177,3 +177,22 @@ def test_plan_runs_under_lqr_apf_from_the_fleets_estimates():
     sc = generate_scenario(dist="uniform", n_tasks=12, n_robots=3, seed=5)
     r = run_episode(sc, make_policy("plan", checkpoint="budget_ms=2"), motion="lqr_apf")
     assert r["delivered"] == sc.n_tasks
+
+
+def test_lookahead_record_carries_the_plan_view_exactly():
+    from mrta_msgs_py.records import decode, encode
+    from mrta_ros.nodes.remote_fleet import lookahead_record, plan_view_from_lookahead
+
+    env, obs, rng = setup(10, 3, 60, [(100.0, "fail", 2)], 2, 3, 0.0, 0.5, 25)
+    assert env.fleet.failed.any() and env.fleet.n_pending.any()
+    assert obs is not None and len(env.buffer) > env.cfg.la_length
+    rec = decode("lookahead", encode("lookahead", lookahead_record(env, obs, epoch=1, plan_view=True)))
+    got, want = plan_view_from_lookahead(rec), E.view_from_env(env)
+    for name in want.__dataclass_fields__:
+        a, b = getattr(got, name), getattr(want, name)
+        if isinstance(b, np.ndarray):
+            np.testing.assert_array_equal(a, b, err_msg=name)
+        else:
+            assert a == b, name
+    with pytest.raises(ValueError, match="lookahead_buffer"):
+        plan_view_from_lookahead(lookahead_record(env, obs, epoch=1))

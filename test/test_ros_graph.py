@@ -62,7 +62,7 @@ def run_dispatcher(tmp_path, scenario, policy, domain, *extra):
     return last, json.loads(summary_file.read_text())
 
 
-@pytest.mark.parametrize("policy,domain", [("fifo", 21), ("bfo", 22), ("mrtagent", 23)])
+@pytest.mark.parametrize("policy,domain", [("fifo", 21), ("bfo", 22), ("mrtagent", 23), ("plan", 24)])
 def test_lockstep_graph_equals_offline(tmp_path, small_scenario, policy, domain):
     if policy == "mrtagent" and not _mrtagent_available():
         pytest.skip("no loadable mrtagent checkpoint shipped")

@@ -169,6 +169,34 @@ def declare_policy_node(node, source: str) -> None:
     node.errors = ErrorReporter(node, source)
 
 
+def plan_from_lookahead(node, obs, rec: dict, text: str) -> None:
+    """Give a planning policy (``set_view``: the plan policy) the view a lookahead carries;
+    if the record lacks it, report why on ``node.errors`` (the policy then raises, and the
+    node falls back, see :func:`decide_or_fall_back`)."""
+    if not hasattr(node.policy, "set_view"):
+        return
+    from .remote_fleet import plan_view_from_lookahead
+
+    node.policy.cfg_model = node.cfg
+    try:
+        node.policy.set_view(obs, plan_view_from_lookahead(rec))
+    except ValueError as exc:
+        node.errors(f"lookahead epoch {rec['epoch']}: {exc}", text, rec["stamp"])
+
+
+def decide_or_fall_back(node, decide, obs, rec: dict, text: str):
+    """``decide()``; if the policy cannot decide this epoch (ValueError: e.g. the plan policy
+    without its view), report it and let BFO decide instead, so the fleet never stalls."""
+    try:
+        return decide(node.policy)
+    except ValueError as exc:
+        from mrta_ros.core.policies import BFOPolicy
+
+        node.errors(f"epoch {rec['epoch']}: policy {node.policy_name!r} cannot decide ({exc}); "
+                    "BFO decides instead", text, rec["stamp"])
+        return decide(BFOPolicy())
+
+
 def lookahead_observation(node, rec: dict, text: str):
     """The Observation of a /mrta/lookahead record (``node.cfg``), or None after reporting why
     it cannot be rebuilt on ``node.errors``."""

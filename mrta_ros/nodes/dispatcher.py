@@ -1,6 +1,6 @@
 """dispatcher: brings the mrta_ros graph up as processes (what a launch file would do).
 
-    mrta-dispatcher [--scenario FILE] [--policy {mrtagent,fifo,bfo,matching}] [--checkpoint PATH]
+    mrta-dispatcher [--scenario FILE] [--policy {mrtagent,fifo,bfo,matching,plan}] [--checkpoint PATH]
                     [--record DIR] [--rtf X|max] [--lockstep] [--json] [--summary-file FILE]
                     [--model-config FILE] [--timeout-s S] [--expect-requests]
                     [--inject FAULTS] [--store FILE] [--max-restarts N]
@@ -51,7 +51,7 @@ from mrta_ros.cli import default_scenario_path, emit, print_table
 from mrta_ros.core.config import ConfigError, config_dir, read_ros_parameters
 from mrta_ros.nodes.process import EXECUTORS, PARENT_PID_ENV
 
-POLICIES = ("mrtagent", "fifo", "bfo", "matching")
+POLICIES = ("mrtagent", "fifo", "bfo", "matching", "plan")
 NODES = {  # name -> module
     "fleet_sim": "sim_node.node",
     "task_buffer": "mrta_ros.nodes.task_buffer",
@@ -90,7 +90,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mrta-dispatcher", description="Run the mrta_ros graph on a scenario.")
     p.add_argument("--scenario", default=None, help="scenario JSON (default: the embedded one)")
     p.add_argument("--policy", choices=POLICIES, default=None, help="default: config/dispatcher.yaml (mrtagent)")
-    p.add_argument("--checkpoint", default="", help="learned policy checkpoint (default: shipped)")
+    p.add_argument("--checkpoint", default="", help="learned policy checkpoint (default: shipped); plan: its options "
+                                                         "KEY=VALUE,... (docs/planning.md)")
     p.add_argument("--record", default=None, metavar="DIR", help="record the run (MCAP) into DIR")
     p.add_argument("--rtf", default=None, help="real time factor X, or 'max' (real-time mode only)")
     p.add_argument("--lockstep", action="store_true", help="exact lockstep with the simulator")
@@ -282,6 +283,7 @@ def _run(args) -> int:
         "fleet_sim": ["-p", f"scenario:={scenario}", "-p", f"lockstep:={b(lockstep)}", "-p", f"rtf:={rtf}"],
         "task_buffer": ["-p", f"scenario:={scenario}", "-p", f"lockstep:={b(lockstep)}",
                         "-p", f"expect_requests:={b(args.expect_requests)}",
+                        "-p", f"lookahead_buffer:={b(policy == 'plan')}",
                         "-p", f"inject:='{args.inject}'",
                         "-p", f"store:={os.path.abspath(args.store or os.path.join(log_dir, 'task_buffer.sqlite'))}"],
         "planner": ["-p", f"policy:={policy}"] + (["-p", f"checkpoint:={checkpoint}"] if checkpoint else []),

@@ -11,6 +11,11 @@ The two halves travel on two topics so that each message wakes only the node
 that acts on it (on one topic the task_buffer decoded and dropped every
 planner half, and the executor its own complete selections).
 
+The plan policy plans here too, from the same lookahead and with the same deterministic
+work budget, so it completes the planner's slot with the robot of the same planned pair
+(the selection wire format and the rule "the robot is the executor's choice" stay as they
+are; the price is the planning done twice, once per node).
+
 Parameters: policy, checkpoint, fallback_policy, model_config (as the planner).
 """
 from __future__ import annotations
@@ -21,8 +26,8 @@ from rclpy.node import Node
 
 from mrta_msgs_py import topics
 
-from .common import (RecordPublisher, declare_policy_node, lookahead_observation, record_subscription,
-                     run_node)
+from .common import (RecordPublisher, decide_or_fall_back, declare_policy_node, lookahead_observation,
+                     plan_from_lookahead, record_subscription, run_node)
 
 CACHE_EPOCHS = 16  # lookaheads kept: an epoch is decided within a few messages
 
@@ -65,7 +70,8 @@ class ExecutorNode(Node):
             self.errors(f"planner chose LA slot {slot} at epoch {rec['epoch']}, not a valid slot", text,
                         la["stamp"])
             return
-        robot = int(self.policy.choose_robot(obs, slot))
+        plan_from_lookahead(self, obs, la, "")
+        robot = int(decide_or_fall_back(self, lambda p: p.choose_robot(obs, slot), obs, la, text))
         self.selection_pub.publish({"epoch": rec["epoch"], "slot": slot, "task_id": rec["task_id"],
                                     "robot_id": la["robots"][robot]["id"],
                                     "policy": getattr(self.policy, "name", self.policy_name)})

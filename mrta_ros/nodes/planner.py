@@ -4,9 +4,11 @@ Subscribes /mrta/lookahead, rebuilds the exact Observation
 (``remote_fleet.observation_from_lookahead``), asks ``policy.choose_task(obs)``
 and publishes the planner's half of the decision on /mrta/planner_selection:
 ``{epoch, slot, task_id, policy}`` (no robot_id; the executor completes it).
+The plan policy plans from the view the lookahead carries (buffer behind the LA, dock
+reservations, unstarted commitments; task_buffer parameter lookahead_buffer).
 
-Parameters: policy (mrtagent | fifo | bfo | matching), checkpoint ('' = the
-shipped one), fallback_policy (used, and logged, when the policy cannot be
+Parameters: policy (mrtagent | fifo | bfo | matching | plan), checkpoint ('' = the
+shipped one; plan: its options KEY=VALUE,...), fallback_policy (used, and logged, when the policy cannot be
 loaded), model_config ('' = the shipped model.yaml).
 """
 from __future__ import annotations
@@ -15,8 +17,8 @@ from rclpy.node import Node
 
 from mrta_msgs_py import topics
 
-from .common import (RecordPublisher, declare_policy_node, lookahead_observation, record_subscription,
-                     run_node)
+from .common import (RecordPublisher, decide_or_fall_back, declare_policy_node, lookahead_observation,
+                     plan_from_lookahead, record_subscription, run_node)
 
 
 class PlannerNode(Node):
@@ -30,7 +32,8 @@ class PlannerNode(Node):
         obs = lookahead_observation(self, rec, text)
         if obs is None:
             return
-        slot = int(self.policy.choose_task(obs))
+        plan_from_lookahead(self, obs, rec, text)
+        slot = int(decide_or_fall_back(self, lambda p: p.choose_task(obs), obs, rec, text))
         task_id = rec["tasks"][int(obs.la_tasks[slot])]["id"]
         self.selection_pub.publish({"epoch": rec["epoch"], "slot": slot, "task_id": task_id,
                                     "policy": getattr(self.policy, "name", self.policy_name)})

@@ -45,6 +45,7 @@ from mrta_ros.core.scenario import Scenario
 from sim_node.fleet import next_busy_event
 
 __all__ = ["RemoteFleet", "NeedFleet", "fleet_state_record", "lookahead_record", "observation_from_lookahead",
+           "plan_view_from_lookahead",
            "scenario_from_fleet_state", "TASK_EVENTS", "FAULT_COMMANDS"]
 
 #: Fault orders the task buffer sends the fleet (with a seq); the fleet answers with
@@ -124,7 +125,8 @@ def fleet_state_record(fleet, *, robot_ids, task_ids, stamp: float, seq: int, ap
     nxt = fleet.next_event_after(stamp)
     rec = {"stamp": _f(stamp), "seq": int(seq), "applied": int(applied), "done": bool(done),
            "dt_s": _f(fleet.dt), "floor": [_f(v) for v in fleet.floor],
-           "docks": [[_f(x), _f(y)] for x, y in fleet.dock_xy], "robots": robots,
+           "docks": [[_f(x), _f(y)] for x, y in fleet.dock_xy],
+           "dock_free": [_f(v) for v in fleet.dock_free], "robots": robots,
            "totals": {"charges": int(fleet.charges), "distance_m": [_f(v) for v in fleet.distance_m],
                       "empty_m": [_f(v) for v in fleet.empty_m],
                       "task_time_s": [_f(v) for v in fleet.task_time_s]},
@@ -180,6 +182,7 @@ class RemoteFleet:
         self.removed = np.zeros(n, dtype=bool)
         self._idle = np.ones(n, dtype=bool)
         self.dock_xy = scenario.dock_xy.astype(float)
+        self.dock_free = np.zeros(len(self.dock_xy))  # the simulator's reservation ledger
         self.dt = 0.05
         init_fleet_records(self, n, m)
         self.extra: dict = {}
@@ -221,6 +224,8 @@ class RemoteFleet:
             self.v_max = np.array([r["v_max"] for r in robots], dtype=float)
             self.a_max = np.array([r["a_max"] for r in robots], dtype=float)
         self.states = [r["state"] for r in robots]
+        if "dock_free" in rec:
+            self.dock_free = np.array(rec["dock_free"], dtype=float)
         self.dt = float(rec.get("dt_s", self.dt))
         totals = rec.get("totals")
         if totals:
@@ -360,8 +365,11 @@ class RemoteFleet:
 
 
 # --- the look-ahead -----------------------------------------------------------------------
-def lookahead_record(env, obs: Observation, *, epoch: int) -> dict:
-    """The ``lookahead`` record of the env's open epoch ``obs`` (real LA tasks only)."""
+def lookahead_record(env, obs: Observation, *, epoch: int, plan_view: bool = False) -> dict:
+    """The ``lookahead`` record of the env's open epoch ``obs`` (real LA tasks only).
+
+    ``plan_view``: also what the plan policy needs (:func:`plan_view_from_lookahead`): the
+    tasks behind the LA, the docks' reservations and each robot's unstarted commitments."""
     s, f = env.scenario, env.fleet
     n_real = int(np.sum(obs.task_real))
     la = [int(i) for i in obs.la_tasks[:n_real]]
@@ -374,9 +382,50 @@ def lookahead_record(env, obs: Observation, *, epoch: int) -> dict:
                "eligible": bool(obs.robot_ok[j]), "idle": bool(obs.idle[j]), "failed": bool(f.failed[j]),
                "n_pending": int(f.n_pending[j]), "v_max": float(f.v_max[j]), "a_max": float(f.a_max[j])}
               for j, rid in enumerate(s.robot_ids)]
-    return {"epoch": int(epoch), "stamp": float(obs.now), "padded_to": int(env.cfg.la_length),
-            "floor": [float(v) for v in s.floor], "tasks": tasks, "robots": robots,
-            "elig": obs.elig[:n_real].tolist()}
+    rec = {"epoch": int(epoch), "stamp": float(obs.now), "padded_to": int(env.cfg.la_length),
+           "floor": [float(v) for v in s.floor], "tasks": tasks, "robots": robots,
+           "elig": obs.elig[:n_real].tolist()}
+    if plan_view:
+        from mrta_ros.core.plan.engine import fleet_pending
+
+        rec["behind"] = [{"id": s.task_ids[i],
+                          "origin": [float(s.task_origin[i, 0]), float(s.task_origin[i, 1])],
+                          "destination": [float(s.task_dest[i, 0]), float(s.task_dest[i, 1])],
+                          "arrival": float(s.task_arrival[i]), "near_dock_m": float(env._near_dock[i]),
+                          **({"la_entry": float(env.la_entry[i])} if np.isfinite(env.la_entry[i]) else {})}
+                         for i in env.buffer[n_real:]]
+        rec["docks"] = [[float(x), float(y), float(t)] for (x, y), t in zip(f.dock_xy, f.dock_free)]
+        for r, p in zip(robots, fleet_pending(f)):
+            r["pending"] = p
+    return rec
+
+
+def plan_view_from_lookahead(rec: dict):
+    """The plan policy's PlanView (core/plan/engine.py) of a lookahead record sent with
+    ``plan_view`` (the same numbers as ``view_from_env`` of the buffer's env)."""
+    from mrta_ros.core.plan.engine import PlanView
+
+    if "behind" not in rec or "docks" not in rec:
+        raise ValueError("the plan policy needs the lookahead's behind / docks fields (start the "
+                         "task_buffer with lookahead_buffer:=true; mrta-dispatcher --policy plan does)")
+    tasks = rec["tasks"] + rec["behind"]
+    robots = rec["robots"]
+    n, m = len(tasks), len(robots)
+    docks = np.array(rec["docks"], dtype=float).reshape(-1, 3)
+    return PlanView(
+        now=float(rec["stamp"]), ids=[t["id"] for t in tasks],
+        origin=np.array([t["origin"] for t in tasks], dtype=float).reshape(n, 2),
+        dest=np.array([t["destination"] for t in tasks], dtype=float).reshape(n, 2),
+        near_dock_m=np.array([t["near_dock_m"] for t in tasks], dtype=float),
+        la_entry=np.array([t.get("la_entry", np.nan) for t in tasks], dtype=float),
+        free_time=np.array([r["free_time"] for r in robots], dtype=float),
+        free_pos=np.array([[r["free_x"], r["free_y"]] for r in robots], dtype=float).reshape(m, 2),
+        free_soc=np.array([r["soc"] for r in robots], dtype=float),
+        v_max=np.array([r["v_max"] for r in robots], dtype=float),
+        a_max=np.array([r["a_max"] for r in robots], dtype=float),
+        failed=np.array([r["failed"] for r in robots], dtype=bool),
+        pending=[list(r.get("pending", [])) for r in robots],
+        dock_xy=docks[:, :2], dock_free=docks[:, 2])
 
 
 def observation_from_lookahead(rec: dict, cfg: ModelConfig) -> Observation:
@@ -482,10 +531,12 @@ class BufferSession:
     """
 
     def __init__(self, env, *, lockstep: bool, expect_requests: bool = False,
-                 idle_advance_s: float = 1.0, source: str = "task_buffer", wall=None):
+                 idle_advance_s: float = 1.0, source: str = "task_buffer", wall=None,
+                 plan_view: bool = False):
         import time
 
         self.env = env
+        self.plan_view = bool(plan_view)  # lookaheads carry the plan policy's view
         env.open_ended = True
         self.fleet = env.fleet
         self.lockstep = bool(lockstep)
@@ -594,7 +645,7 @@ class BufferSession:
         if isinstance(r, Observation):
             self.epoch += 1
             self.open_epoch = self.epoch
-            self.la_rec = lookahead_record(env, r, epoch=self.epoch)
+            self.la_rec = lookahead_record(env, r, epoch=self.epoch, plan_view=self.plan_view)
             self._la_wall = self.wall()
             return out + [("lookahead", self.la_rec)]
         if r is None:

@@ -28,7 +28,9 @@ the store and that answer (``BufferSession.resume``). A restarted simulator
 
 Parameters: scenario (path; '' = requests only, robots taken from the first
 fleet state), model_config ('' = shipped), lockstep, expect_requests,
-idle_advance_s, retry_s, metrics_period_s, inject (fault plan), store.
+idle_advance_s, retry_s, metrics_period_s, inject (fault plan), store, lookahead_buffer
+(lookaheads also carry the plan policy's view: the tasks behind the LA, dock reservations,
+unstarted commitments; mrta-dispatcher sets it for --policy plan).
 """
 from __future__ import annotations
 
@@ -60,6 +62,7 @@ class TaskBufferNode(Node):
         self.lockstep = declare(self, "lockstep", True)
         self.expect_requests = declare(self, "expect_requests", False)
         self.idle_advance_s = declare(self, "idle_advance_s", 1.0)
+        self.lookahead_buffer = declare(self, "lookahead_buffer", False)  # plan policy's view
         self.retry_s = declare(self, "retry_s", 2.0)
         metrics_period_s = declare(self, "metrics_period_s", 0.25)
         inject = declare(self, "inject", "")
@@ -115,7 +118,8 @@ class TaskBufferNode(Node):
     def _start(self, scenario) -> None:
         env = DispatchEnv(scenario, self.cfg, fleet=RemoteFleet, motion="lqr_apf", faults=self.faults)
         self.session = BufferSession(env, lockstep=self.lockstep, expect_requests=self.expect_requests,
-                                     idle_advance_s=self.idle_advance_s, wall=self._wall)
+                                     idle_advance_s=self.idle_advance_s, wall=self._wall,
+                                     plan_view=self.lookahead_buffer)
         if self.store is not None:
             s = env.scenario
             with self.store.transaction():

@@ -303,11 +303,12 @@ def bfo_rollout(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx, pic
 
 @_jit
 def nested_rollout(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx, pick, elig,
-                   k2, work, budget):
-    """The one-step rollout policy over BFO to the end: at each epoch, each of the ``k2``
-    first pairs in BFO's order is committed on a copy and BFO rolled out to the end; the
-    cheapest (ties: BFO's order) is committed. Once ``work[0]`` would pass ``budget`` the
-    rest is plain BFO (the trajectory stays a legal one). Returns the cost added."""
+                   k2, work, budget, h2):
+    """The one-step rollout policy over BFO to the end: at each of the next ``h2`` epochs
+    (all of them for h2 <= 0), each of the ``k2`` first pairs in BFO's order is committed on
+    a copy and BFO rolled out to the end; the cheapest (ties: BFO's order) is committed; after
+    those, BFO. Once ``work[0]`` would pass ``budget`` the rest is plain BFO as well (the
+    trajectory stays a legal one). Returns the cost added."""
     N = fl.shape[0]
     L = la_idx.shape[0]
     c0 = sc[T_COST]
@@ -323,12 +324,17 @@ def nested_rollout(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx, 
     b_idx = np.empty(L, dtype=np.int64)
     b_pick = np.empty_like(pick)
     b_elig = np.empty_like(elig)
+    done = 0
     while True:
         nla = advance(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx, pick, elig)
         if nla == ADV_DEADLOCK:
             return BIG
         if nla == ADV_DONE:
             return sc[T_COST] - c0
+        if h2 > 0 and done >= h2:
+            v = bfo_rollout(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx, pick, elig, work)
+            return BIG if v >= BIG else sc[T_COST] - c0
+        done += 1
         nc = top_pairs(nla, N, pick, elig, k2, cands)
         choice = cands[0]
         left = si[S_NEXT] - si[S_HEAD]  # at most this many decisions remain per rollout
@@ -351,7 +357,7 @@ def nested_rollout(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx, 
 
 @_jit
 def score_candidates(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx, cand_t,
-                     cand_r, depth, k2, budget, scores1, scores2, work):
+                     cand_r, depth, k2, budget, scores1, scores2, work, h2):
     """Anytime scores of root candidates (local task, robot) at the state's open epoch.
 
     Level 1 for every candidate: commit it, BFO to the end (``scores1``). Then, best level-1
@@ -391,7 +397,33 @@ def score_candidates(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx
         v = commit(cand_t[c], cand_r[c], b_fl, b_pend, b_npend, b_dk, tk, b_la, b_st, b_sc, b_si, cf)
         work[0] += 1
         scores2[c] = v + nested_rollout(b_fl, b_pend, b_npend, failed, b_dk, tk, b_la, b_st, b_sc, b_si,
-                                        cf, b_idx, b_pick, b_elig, k2, work, budget)
+                                        cf, b_idx, b_pick, b_elig, k2, work, budget, h2)
+
+
+@_jit
+def score_nested(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx, cand_t, cand_r, k2,
+                 scores, work, h2):
+    """Level-2 scores only: commit each candidate, then :func:`nested_rollout` (no budget)."""
+    K = cand_t.shape[0]
+    L = la_idx.shape[0]
+    N = fl.shape[0]
+    b_fl = np.empty_like(fl)
+    b_pend = np.empty_like(pend)
+    b_npend = np.empty_like(npend)
+    b_dk = np.empty_like(dk)
+    b_la = np.empty_like(la)
+    b_st = np.empty_like(st)
+    b_sc = np.empty_like(sc)
+    b_si = np.empty_like(si)
+    b_idx = np.empty(L, dtype=np.int64)
+    b_pick = np.empty((L, N))
+    b_elig = np.empty((L, N), dtype=np.bool_)
+    for c in range(K):
+        _copy(fl, pend, npend, dk, la, st, sc, si, b_fl, b_pend, b_npend, b_dk, b_la, b_st, b_sc, b_si)
+        v = commit(cand_t[c], cand_r[c], b_fl, b_pend, b_npend, b_dk, tk, b_la, b_st, b_sc, b_si, cf)
+        work[0] += 1
+        scores[c] = v + nested_rollout(b_fl, b_pend, b_npend, failed, b_dk, tk, b_la, b_st, b_sc, b_si,
+                                       cf, b_idx, b_pick, b_elig, k2, work, np.iinfo(np.int64).max, h2)
 
 
 # ------------------------------------------------------------------------------ Python side
@@ -590,5 +622,5 @@ def local_task(sn: Snapshot, env_task: int) -> int:
 
 
 __all__ = ["Snapshot", "PlanView", "snapshot", "snapshot_view", "view_from_env", "fleet_pending", "local_task", "advance", "commit", "bfo_pair", "top_pairs",
-           "bfo_rollout", "nested_rollout", "score_candidates", "NUMBA_OK", "ADV_DONE",
+           "bfo_rollout", "nested_rollout", "score_candidates", "score_nested", "NUMBA_OK", "ADV_DONE",
            "ADV_DEADLOCK", "BIG"]

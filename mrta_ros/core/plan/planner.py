@@ -64,7 +64,9 @@ class PlanConfig:
     budget_ms: float = 100.0     # per decision: work budget (mode work) or wall time (mode wall)
     candidates: int = 4          # root candidates in BFO's order (plus the matching's pairs)
     depth: int = 2               # 1: BFO rollouts only; 2: nested (one-step rollout over BFO)
+    nested: int = 3              # level 2: the best root candidates by J1 scored again
     k2: int = 3                  # pairs the level-2 rollout policy tries at each epoch
+    h2: int = 10                 # epochs the level-2 rollout policy plans, then BFO (0: all)
     widen: bool = True           # spend budget left over on more root candidates
     mode: str = "work"           # work (deterministic, default) | wall
     steps_per_ms: float = STEPS_PER_MS  # work mode: engine steps per budget millisecond
@@ -77,9 +79,9 @@ class PlanConfig:
     def __post_init__(self):
         if not (np.isfinite(self.budget_ms) and self.budget_ms >= 0):
             raise ValueError(f"plan: budget_ms must be a finite number >= 0, got {self.budget_ms!r}")
-        if self.candidates < 1 or self.k2 < 1 or self.samples < 1:
-            raise ValueError("plan: candidates, k2 and samples must be >= 1 (got "
-                             f"{self.candidates}, {self.k2}, {self.samples})")
+        if self.candidates < 1 or self.k2 < 1 or self.samples < 1 or self.nested < 1:
+            raise ValueError("plan: candidates, nested, k2 and samples must be >= 1 (got "
+                             f"{self.candidates}, {self.nested}, {self.k2}, {self.samples})")
         if self.depth not in (1, 2):
             raise ValueError(f"plan: depth must be 1 or 2, got {self.depth!r}")
         if self.mode not in MODES:
@@ -144,7 +146,7 @@ class PlanPolicy:
         self._rate = cfg.steps_per_ms  # wall mode: measured steps per ms (exponential average)
         self._cache = None
         self.last = ([], np.zeros(0), np.zeros(0))
-        self.stats = {"decisions": 0, "steps": 0, "changed": 0, "seconds": 0.0}
+        self.stats = {"decisions": 0, "steps": 0, "changed": 0, "nested": 0, "seconds": 0.0}
 
     def attach(self, env: DispatchEnv) -> "PlanPolicy":
         """Plan from ``env``'s state at each of its epochs (run_episode calls this)."""
@@ -198,22 +200,34 @@ class PlanPolicy:
                                  "set_view(obs, view))")
             view, cfg = E.view_from_env(env), env.cfg
         budget = self._budget_steps()
-        cands = root_candidates(obs, self.cfg.candidates)
+        snaps = self._snapshots(env, view, cfg)
         work = np.zeros(1, dtype=np.int64)
-        j1, j2 = self._score(env, view, cfg, cands, budget, work)
+        n_pairs = int((obs.elig & obs.task_mask[:, None]).sum())
+        cands = root_candidates(obs, self.cfg.candidates)
+        j1 = self._level1(snaps, cands, work)
         skip = self.cfg.candidates
-        while (self.cfg.widen and work[0] < budget and len(cands) < int(obs.task_mask.sum()) *
-               obs.n_robots):
+        # breadth first: more root candidates at level 1 while the budget lasts
+        while self.cfg.widen and work[0] < budget and len(cands) < n_pairs:
             more = [p for p in root_candidates(obs, self.cfg.candidates, skip) if p not in cands]
             skip += self.cfg.candidates
-            if not more:
-                if skip >= obs.n_slots * obs.n_robots:
+            if more:
+                cands, j1 = cands + more, np.r_[j1, self._level1(snaps, more, work)]
+            elif skip >= n_pairs:
+                break
+        order = np.argsort(j1, kind="stable")
+        best = cands[int(order[0])]
+        j2 = np.full(len(cands), np.nan)
+        if self.cfg.depth >= 2 and len(cands) > 1:
+            left = len(view.ids)  # decisions a rollout makes at most (known work only)
+            for m2, k2 in ((self.cfg.nested, self.cfg.k2), (2, 2)):
+                m2 = min(m2, len(cands))
+                h = left if self.cfg.h2 <= 0 else min(self.cfg.h2, left)
+                est = len(snaps) * m2 * (1 + left + k2 * h * left)
+                if m2 >= 2 and work[0] + est <= budget:
+                    top = order[:m2]
+                    j2[top] = self._level2(snaps, [cands[c] for c in top], k2, work)
+                    best = cands[int(top[np.argmin(j2[top])])]  # ties: the better J1
                     break
-                continue
-            a, b = self._score(env, view, cfg, more, budget, work)
-            cands, j1, j2 = cands + more, np.r_[j1, a], np.r_[j2, b]
-        best_j = np.fmin(j1, j2)
-        best = cands[int(np.argmin(best_j))] if len(cands) > 1 else cands[0]
         dt = time.perf_counter() - t0
         if work[0] > 0 and dt > 0:
             self._rate = 0.8 * self._rate + 0.2 * (work[0] / (dt * 1e3))
@@ -222,29 +236,39 @@ class PlanPolicy:
         self.stats["decisions"] += 1
         self.stats["steps"] += int(work[0])
         self.stats["changed"] += int(best != (s0, bfo.choose_robot(obs, s0)))
+        self.stats["nested"] += int(np.isfinite(j2).any())
         self.stats["seconds"] += dt
         self.last = (cands, j1, j2)
         self._cache = (obs, best)
         return best
 
-    def _score(self, env, view, cfg, cands, budget, work):
-        """J1, J2 of ``cands`` (mean over the snapshots of the futures)."""
-        if len(cands) == 1 and work[0] == 0 and not self.cfg.widen:
-            return np.zeros(1), np.full(1, np.nan)
-        j1 = np.zeros(len(cands))
-        j2 = np.zeros(len(cands))
-        snaps = self._snapshots(env, view, cfg)
-        ct = np.array([c[0] for c in cands], dtype=np.int64)  # LA slot = local index (buffer first)
-        cr = np.array([c[1] for c in cands], dtype=np.int64)
+    @staticmethod
+    def _pairs(cands):
+        # LA slot s is local task s: the snapshot's tasks are the buffer in order, LA first
+        return (np.array([c[0] for c in cands], dtype=np.int64),
+                np.array([c[1] for c in cands], dtype=np.int64))
+
+    def _level1(self, snaps, cands, work) -> np.ndarray:
+        """J1 of ``cands``, mean over the snapshots (futures)."""
+        ct, cr = self._pairs(cands)
+        out = np.zeros(len(cands))
         for sn in snaps:
-            s1 = np.zeros(len(cands))
-            s2 = np.zeros(len(cands))
+            s1, s2 = np.zeros(len(cands)), np.zeros(len(cands))
             E.score_candidates(sn.fl, sn.pend, sn.npend, sn.failed, sn.dk, sn.tk, sn.la, sn.st, sn.sc,
-                               sn.si, sn.cf, sn.la_idx, ct, cr, self.cfg.depth, self.cfg.k2,
-                               budget, s1, s2, work)
-            j1 += s1
-            j2 += s2
-        return j1 / len(snaps), j2 / len(snaps)
+                               sn.si, sn.cf, sn.la_idx, ct, cr, 1, 1, 0, s1, s2, work, 0)
+            out += s1
+        return out / len(snaps)
+
+    def _level2(self, snaps, cands, k2, work) -> np.ndarray:
+        """J2 of ``cands`` (nested rollout with ``k2``), mean over the snapshots."""
+        ct, cr = self._pairs(cands)
+        out = np.zeros(len(cands))
+        for sn in snaps:
+            s2 = np.zeros(len(cands))
+            E.score_nested(sn.fl, sn.pend, sn.npend, sn.failed, sn.dk, sn.tk, sn.la, sn.st, sn.sc,
+                           sn.si, sn.cf, sn.la_idx, ct, cr, k2, s2, work, self.cfg.h2)
+            out += s2
+        return out / len(snaps)
 
     def choose_task(self, obs: Observation) -> int:
         return self.decide(obs)[0]
