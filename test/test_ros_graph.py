@@ -68,6 +68,10 @@ def test_lockstep_graph_equals_offline(tmp_path, small_scenario, policy, domain)
         pytest.skip("no loadable mrtagent checkpoint shipped")
     offline = run_episode(load_scenario(small_scenario), make_policy(policy), load_model_config(),
                           motion="lqr_apf")
+    if policy == "plan":  # the planner really plans here: it departs from BFO
+        bfo = run_episode(load_scenario(small_scenario), make_policy("bfo"), load_model_config(),
+                          motion="lqr_apf")
+        assert offline["assignments"] != bfo["assignments"]
     last, full = run_dispatcher(tmp_path, small_scenario, policy, domain)
     assert [tuple(a) for a in full["assignments"]] == [tuple(a) for a in offline["assignments"]]
     for key in ("cost", "trto", "ttgt", "delivered", "makespan", "charges", "distance", "wait_mean",
