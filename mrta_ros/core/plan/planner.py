@@ -1,24 +1,31 @@
 """The ``plan`` policy: anytime rollout planning over the known buffer, online.
 
-At a decision epoch of environment ``env`` (kinematic model) the planner
+At a decision epoch (an environment attached with ``attach(env)``, any motion model: the
+planner plans on the kinematic model from the fleet's free-state estimates; or a view given
+with ``set_view``, as the planner / executor nodes do) the planner
 
 1. takes root candidates: the first ``candidates`` pairs in BFO's order (estimated pick-up
    time, then slot, then robot) and the pairs of the Hungarian matching (MatchingPolicy);
-2. scores each by committing it on a snapshot of the environment (engine.py) and rolling a
-   base policy out **to the end of the known work**: the tasks in the buffer now (the LA and
-   the tasks behind it), no future arrival (none is known; ``future="resample"`` adds drawn
-   ones, see below). Level 1: BFO as the base,
+2. level 1: scores each by committing it on a snapshot (engine.py) and rolling BFO out
+   **to the end of the known work**: the tasks in the buffer now (the LA and the tasks
+   behind it), no future arrival (none is known; ``future="resample"`` adds drawn ones)::
 
        J1(c) = cost(c) + sum of the costs of BFO's pairs until the buffer is empty;
 
-   level 2 (``depth`` 2, best level-1 candidates first, while the work budget lasts): the
-   base is itself a one-step rollout that, at each later epoch, tries the first ``k2`` pairs
-   in BFO's order with a BFO rollout each and commits the cheapest (J2(c));
-3. commits argmin_c min(J1(c), J2(c)): both are costs of legal continuations that start
-   with c, so the minimum is the best one known (ties: candidate order);
-4. if budget is left after every candidate's level 2, widens the root set with the next
-   ``candidates`` pairs in BFO's order (local improvement of the committed choice), and
-   repeats step 2-3 for them.
+   with ``widen`` and budget left, the next ``candidates`` pairs in BFO's order are added
+   (measured: more root candidates made the plans worse, docs/planning.md; off by default);
+3. level 2 (``depth`` 2), if the work it needs fits in the budget left: the ``nested`` best
+   candidates by J1 are scored again with a nested rollout: after c, for the next ``h2``
+   epochs a one-step rollout policy tries the first ``k2`` pairs in BFO's order (a BFO
+   rollout to the end each) and commits the cheapest, then BFO to the end (J2(c)). If
+   (nested, k2) does not fit, (2, 2) is tried, else level 2 is skipped;
+4. commits argmin J2 over the level-2 candidates (ties: the better J1), or argmin J1 when
+   level 2 did not run (ties: candidate order).
+
+The budget is a cap on levels 2 and widening: a decision that needs less (small buffer)
+stops early. Level 1 always runs (about (candidates + L) x buffer length engine steps), so
+at a very small budget_ms, or with a long buffer, a decision can take longer than
+budget_ms.
 
 Cost of a pair = TRTO + alpha TTGT (the environment's -reward), so J is the known work's
 total cost from now on.
@@ -67,7 +74,7 @@ class PlanConfig:
     nested: int = 3              # level 2: the best root candidates by J1 scored again
     k2: int = 3                  # pairs the level-2 rollout policy tries at each epoch
     h2: int = 10                 # epochs the level-2 rollout policy plans, then BFO (0: all)
-    widen: bool = True           # spend budget left over on more root candidates
+    widen: bool = False          # spend budget on more root candidates at level 1 (measured: worse)
     mode: str = "work"           # work (deterministic, default) | wall
     steps_per_ms: float = STEPS_PER_MS  # work mode: engine steps per budget millisecond
     future: str = "none"         # none (known buffer only) | resample (drawn arrivals added)
