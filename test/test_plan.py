@@ -196,3 +196,11 @@ def test_lookahead_record_carries_the_plan_view_exactly():
             assert a == b, name
     with pytest.raises(ValueError, match="lookahead_buffer"):
         plan_view_from_lookahead(lookahead_record(env, obs, epoch=1))
+
+
+def test_plan_with_resampled_futures_is_seeded():
+    sc = generate_scenario(dist="uniform", n_tasks=40, n_robots=3, seed=4)
+    opts = "future=resample,future_s=60,samples=2,budget_ms=3,dist=uniform"
+    runs = [run_episode(sc, make_policy("plan", checkpoint=opts)) for _ in range(2)]
+    assert runs[0]["assignments"] == runs[1]["assignments"]
+    assert runs[0]["delivered"] == sc.n_tasks
