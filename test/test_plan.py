@@ -204,3 +204,15 @@ def test_plan_with_resampled_futures_is_seeded():
     runs = [run_episode(sc, make_policy("plan", checkpoint=opts)) for _ in range(2)]
     assert runs[0]["assignments"] == runs[1]["assignments"]
     assert runs[0]["delivered"] == sc.n_tasks
+
+
+def test_plan_wall_mode_runs_and_the_budget_caps_level_two():
+    sc = generate_scenario(dist="gaussian", n_tasks=60, n_robots=4, seed=9)
+    wall = make_policy("plan", checkpoint="mode=wall,budget_ms=2")
+    assert run_episode(sc, wall)["delivered"] == sc.n_tasks
+    none = make_policy("plan", checkpoint="budget_ms=0")  # level 1 only: no nested decision
+    lots = make_policy("plan", checkpoint="budget_ms=1000")
+    run_episode(sc, none)
+    run_episode(sc, lots)
+    assert none.stats["nested"] == 0 < lots.stats["nested"]
+    assert none.stats["steps"] < lots.stats["steps"]
