@@ -8,8 +8,7 @@ import pytest
 from mrta_ros.core.config import ConfigError
 from mrta_ros.core.evaluate import run_episode
 from mrta_ros.core.policies import BFOPolicy
-from mrta_ros.core.rl.pairscore import (FEATURES, CEMConfig, PairScorePolicy, cem_search, chain_distance,
-                                        pair_features)
+from mrta_ros.core.rl.pairscore import FEATURES, CEMConfig, PairScorePolicy, cem_search, chain_distance, pair_features
 from mrta_ros.core.rl.train import TrainConfig, make_teacher
 from mrta_ros.core.scenario import generate_scenario
 
@@ -68,6 +67,7 @@ def test_pairscore_zero_weights_is_bfo():
     assert a["assignments"] == b["assignments"] and a["cost"] == b["cost"]
 
 
+@pytest.mark.slow
 def test_cem_search_small_and_deterministic():
     cfg = CEMConfig(n_tasks=40, n_robots=3, n_scenarios=2, generations=2, popsize=4, elite=2, seed=1)
     rows = []
@@ -90,7 +90,7 @@ def test_train_config_pairscore_teacher():
 
 
 def test_load_pairscore_errors(tmp_path):
-    from mrta_ros.core.policies import make_policy
+    from mrta_ros.core.registry import make_policy
     from mrta_ros.core.rl.pairscore import save_result
 
     path = save_result({"weights": [0.0] * 6, "features": list(FEATURES)}, str(tmp_path / "run"))

@@ -24,11 +24,14 @@ from mrta_msgs_py.records import decode, encode
 from mrta_ros.core.config import ModelConfig, load_model_config
 from mrta_ros.core.env import DispatchEnv, parse_faults
 from mrta_ros.core.evaluate import run_episode
-from mrta_ros.core.policies import make_policy
+from mrta_ros.core.registry import make_policy
 from mrta_ros.core.scenario import generate_scenario, load_scenario
-from mrta_ros.nodes.remote_fleet import BufferSession, RemoteFleet, SimSession, observation_from_lookahead
-from mrta_ros.nodes.store import TaskStore, persist_outputs
+from mrta_ros.protocol.buffer_session import BufferSession
+from mrta_ros.protocol.codec import observation_from_lookahead
+from mrta_ros.protocol.remote_fleet import RemoteFleet
+from mrta_ros.protocol.store import TaskStore, persist_outputs
 from sim_node.fleet import SimFleet
+from sim_node.session import SimSession
 
 PY = sys.executable
 REPLY_KINDS = ("lookahead", "assignment", "fleet_command", "step_done")
@@ -310,7 +313,7 @@ def ros_env(domain: int, tmp_path) -> dict:
 
 def _dispatcher(tmp_path, scenario, domain, *extra, policy="bfo"):
     summary_file = tmp_path / "summary.json"
-    cmd = [PY, "-m", "mrta_ros.nodes.dispatcher", "--scenario", scenario, "--policy", policy, "--lockstep",
+    cmd = [PY, "-m", "mrta_ros.launch.dispatcher", "--scenario", scenario, "--policy", policy, "--lockstep",
            "--json", "--summary-file", str(summary_file), *extra]
     return cmd, summary_file
 
@@ -379,6 +382,7 @@ def _delivered_count(store_path) -> int:
 
 
 @pytest.mark.ros
+@pytest.mark.slow
 def test_sigkill_each_node_mid_episode_loses_no_task_and_delivers_none_twice(tmp_path, sc40):
     """SIGKILL task_buffer, planner, executor and fleet_sim in turn during a lockstep episode
     (40 tasks, 4 robots): the dispatcher logs and restarts each (restarts = 4) and, per the
@@ -452,7 +456,7 @@ def test_truncated_checkpoint_falls_back_to_bfo_and_says_so(tmp_path):
 
 def test_shm_cleaner_removes_only_files_no_live_process_holds(tmp_path):
     """Without the fastdds tool: stale /dev/shm/fastrtps_* files go, held or fresh ones stay."""
-    from mrta_ros.nodes.dispatcher import _clean_shm_by_proc
+    from mrta_ros.launch.dispatcher import _clean_shm_by_proc
 
     stale, held, fresh, other = (tmp_path / n for n in ("fastrtps_dead", "fastrtps_held", "fastrtps_new", "keep"))
     for p in (stale, held, fresh, other):
@@ -467,6 +471,7 @@ def test_shm_cleaner_removes_only_files_no_live_process_holds(tmp_path):
 
 
 @pytest.mark.ros
+@pytest.mark.slow
 def test_a_node_that_keeps_dying_is_given_up_on(tmp_path):
     """A damaged store makes the task_buffer exit at start-up every time: the dispatcher
     restarts it --max-restarts times, then fails with a clear error (not forever)."""

@@ -25,14 +25,26 @@ from collections import OrderedDict
 from rclpy.node import Node
 
 from mrta_msgs_py import topics
-
-from .common import (RecordPublisher, decide_or_fall_back, declare_policy_node, lookahead_observation,
-                     plan_from_lookahead, record_subscription, run_node)
+from mrta_ros.runtime.common import (
+    RecordPublisher,
+    decide_or_fall_back,
+    declare_policy_node,
+    lookahead_observation,
+    plan_from_lookahead,
+    record_subscription,
+    run_node,
+)
 
 CACHE_EPOCHS = 16  # lookaheads kept: an epoch is decided within a few messages
 
 
 class ExecutorNode(Node):
+    """The executor agent on the graph: the planner's half in, the complete /mrta/selection out.
+
+    Caches lookahead records by epoch and completes each planner selection with the policy's
+    ``choose_robot``; parameters in ``runtime.params.NODE_PARAMETERS["executor"]``.
+    """
+
     def __init__(self):
         super().__init__("executor")
         declare_policy_node(self, "executor")
