@@ -621,6 +621,6 @@ def local_task(sn: Snapshot, env_task: int) -> int:
     return int(hit[0])
 
 
-__all__ = ["Snapshot", "PlanView", "snapshot", "snapshot_view", "view_from_env", "fleet_pending", "local_task", "advance", "commit", "bfo_pair", "top_pairs",
-           "bfo_rollout", "nested_rollout", "score_candidates", "score_nested", "NUMBA_OK", "ADV_DONE",
-           "ADV_DEADLOCK", "BIG"]
+__all__ = ["Snapshot", "PlanView", "snapshot", "snapshot_view", "view_from_env", "fleet_pending",
+           "local_task", "advance", "commit", "bfo_pair", "top_pairs", "bfo_rollout", "nested_rollout",
+           "score_candidates", "score_nested", "NUMBA_OK", "ADV_DONE", "ADV_DEADLOCK", "BIG"]
