@@ -535,7 +535,8 @@ def view_from_env(env) -> PlanView:
     return PlanView(
         now=float(env.now), ids=[s.task_ids[i] for i in buf],
         origin=s.task_origin[buf].reshape(-1, 2), dest=s.task_dest[buf].reshape(-1, 2),
-        near_dock_m=np.asarray(env._near_dock)[buf], la_entry=env.la_entry[buf],
+        near_dock_m=np.array([env.near_dock_m(int(i)) for i in buf], dtype=float).reshape(-1),
+        la_entry=env.la_entry[buf],
         free_time=np.asarray(f.free_time, float), free_pos=np.asarray(f.free_pos, float).reshape(-1, 2),
         free_soc=np.asarray(f.free_soc, float), v_max=np.asarray(f.v_max, float),
         a_max=np.asarray(f.a_max, float), failed=np.asarray(f.failed, bool),
@@ -605,7 +606,8 @@ def snapshot(env, *, future: str = "none", scenario=None) -> Snapshot:
         np.zeros(0, dtype=np.int64)
     extra = None
     if len(fut):
-        near = env._near_dock[fut] if src is s else nearest_dock_distance(src.task_dest[fut], src.dock_xy)
+        near = np.array([env.near_dock_m(int(i)) for i in fut]) if src is s else \
+            nearest_dock_distance(src.task_dest[fut], src.dock_xy)
         cancelled = env.cancelled[fut] if src is s else np.zeros(len(fut), bool)
         extra = (src.task_arrival[fut], src.task_origin[fut], src.task_dest[fut], near, cancelled)
     sn = snapshot_view(view_from_env(env), env.cfg, future=extra)

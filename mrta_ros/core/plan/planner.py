@@ -167,7 +167,7 @@ class PlanPolicy:
 
     def set_view(self, obs: Observation, view: E.PlanView) -> None:
         """Plan epoch ``obs`` from ``view`` (the planner / executor nodes: a lookahead record's
-        view, mrta_ros.nodes.remote_fleet.plan_view_from_lookahead) instead of an env."""
+        view, mrta_ros.protocol.codec.plan_view_from_lookahead) instead of an env."""
         self._view = (obs, view)
 
     def _budget_steps(self) -> int:
@@ -201,7 +201,7 @@ class PlanPolicy:
             env, view, cfg = None, self._view[1], self.cfg_model
         else:
             env = self.env
-            if env is None or env._obs is not obs:
+            if env is None or env.observation is not obs:
                 raise ValueError("plan: obs is not the open epoch of the attached environment "
                                  "(call attach(env) with the environment that produced it, or "
                                  "set_view(obs, view))")
