@@ -157,13 +157,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--scenario", nargs="+", default=None,
                    help="scenario files or directories (default: the embedded scenario)")
     e.add_argument("--policy", default="bfo",
-<<<<<<< HEAD
-                   choices=["fifo", "bfo", "matching", "mrtagent", "mrtagent-paper", "rollout",
-                            "rollout-uniform", "pairscore", "plan"],
-=======
                    choices=["fifo", "bfo", "matching", "mrtagent", "mrtagent-paper", "mrtagent-ppo", "rollout",
-                            "rollout-uniform", "pairscore"],
->>>>>>> main
+                            "rollout-uniform", "pairscore", "plan"],
                    help="rollout / rollout-uniform: offline rollout planning over resampled futures "
                         "(kinematic model only; ~20-40 ms a decision); pairscore: the pair-score "
                         "rule of mrta cem (--checkpoint DIR/cem.json); plan: online planning over "

@@ -51,4 +51,5 @@ def make_policy(name: str, *, checkpoint: str | None = None, fallback: str = "bf
 
 
 #: Every name ``make_policy`` accepts.
-POLICY_NAMES = tuple(BASELINES) + ("mrtagent", "mrtagent-paper", "mrtagent-ppo") + tuple(ROLLOUT) + ("pairscore", "plan")
+POLICY_NAMES = (tuple(BASELINES) + ("mrtagent", "mrtagent-paper", "mrtagent-ppo") + tuple(ROLLOUT)
+                + ("pairscore", "plan"))
