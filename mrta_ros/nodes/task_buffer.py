@@ -28,7 +28,9 @@ the store and that answer (``BufferSession.resume``). A restarted simulator
 
 Parameters: scenario (path; '' = requests only, robots taken from the first
 fleet state), model_config ('' = shipped), lockstep, expect_requests,
-idle_advance_s, retry_s, metrics_period_s, inject (fault plan), store.
+idle_advance_s, retry_s, metrics_period_s, inject (fault plan), store, lookahead_buffer
+(lookaheads also carry the plan policy's view: the tasks behind the LA, dock reservations,
+unstarted commitments; mrta-dispatcher sets it for --policy plan).
 """
 from __future__ import annotations
 
@@ -79,6 +81,7 @@ class TaskBufferNode(Node):
         self.lockstep = self.params["lockstep"]
         self.expect_requests = self.params["expect_requests"]
         self.idle_advance_s = self.params["idle_advance_s"]
+        self.lookahead_buffer = self.params["lookahead_buffer"]  # the plan policy's view
         self.retry_s = self.params["retry_s"]
         metrics_period_s = self.params["metrics_period_s"]
         inject = self.params["inject"]
@@ -134,7 +137,8 @@ class TaskBufferNode(Node):
     def _start(self, scenario) -> None:
         env = DispatchEnv(scenario, self.cfg, fleet=RemoteFleet, motion="lqr_apf", faults=self.faults)
         self.session = BufferSession(env, lockstep=self.lockstep, expect_requests=self.expect_requests,
-                                     idle_advance_s=self.idle_advance_s, wall=self._wall)
+                                     idle_advance_s=self.idle_advance_s, wall=self._wall,
+                                     plan_view=self.lookahead_buffer)
         if self.store is not None:
             s = env.scenario
             with self.store.transaction():

@@ -40,10 +40,12 @@ class BufferSession:
     """
 
     def __init__(self, env, *, lockstep: bool, expect_requests: bool = False,
-                 idle_advance_s: float = 1.0, source: str = "task_buffer", wall=None):
+                 idle_advance_s: float = 1.0, source: str = "task_buffer", wall=None,
+                 plan_view: bool = False):
         import time
 
         self.env = env
+        self.plan_view = bool(plan_view)  # lookaheads carry the plan policy's view
         env.open_ended = True
         self.fleet = env.fleet
         self.lockstep = bool(lockstep)
@@ -148,7 +150,7 @@ class BufferSession:
         if isinstance(r, Observation):
             self.epoch += 1
             self.open_epoch = self.epoch
-            self.la_rec = lookahead_record(env, r, epoch=self.epoch)
+            self.la_rec = lookahead_record(env, r, epoch=self.epoch, plan_view=self.plan_view)
             self._la_wall = self.wall()
             return out + [("lookahead", self.la_rec)]
         if r is None:

@@ -49,6 +49,7 @@ class RemoteFleet:
         self.removed = np.zeros(n, dtype=bool)
         self._idle = np.ones(n, dtype=bool)
         self.dock_xy = scenario.dock_xy.astype(float)
+        self.dock_free = np.zeros(len(self.dock_xy))  # the simulator's reservation ledger
         self.dt = 0.05
         init_fleet_records(self, n, m)
         self.extra: dict = {}
@@ -90,6 +91,8 @@ class RemoteFleet:
             self.v_max = np.array([r["v_max"] for r in robots], dtype=float)
             self.a_max = np.array([r["a_max"] for r in robots], dtype=float)
         self.states = [r["state"] for r in robots]
+        if "dock_free" in rec:
+            self.dock_free = np.array(rec["dock_free"], dtype=float)
         self.dt = float(rec.get("dt_s", self.dt))
         totals = rec.get("totals")
         if totals:

@@ -30,7 +30,7 @@ NODE_PARAMETERS = {
     "task_buffer": {
         "scenario": "", "model_config": "", "lockstep": True, "expect_requests": False,
         "idle_advance_s": 1.0, "retry_s": 2.0, "metrics_period_s": 0.25, "inject": "", "store": "",
-        "executor": "single_threaded",
+        "executor": "single_threaded", "lookahead_buffer": False,
     },
     "fleet_sim": {
         "scenario": "", "model_config": "", "lockstep": True, "rtf": 1.0, "state_period_s": 0.1,
