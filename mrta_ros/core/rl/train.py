@@ -124,6 +124,16 @@ class TrainConfig:
     bc_value_coef: float = 0.5      # weight of the value regression (teacher's discounted scaled returns)
     bc_dagger_rounds: int = 0       # DAgger rounds after cloning: the student acts, the teacher labels, refit
     bc_dagger_episodes: int = 0     # student episodes per DAgger round
+    bc_soft_tau: float = 0.0        # > 0 (teachers rollout | plan): planner target = softmax(-J / tau) over
+                                    #   LA slots from the teacher's per-candidate costs J [m + s]; 0 = argmax
+    bc_loss: str = "ce"             # ce: cross-entropy to the (soft) targets | regret (needs bc_soft_tau > 0):
+                                    #   the student's expected regret E_pi[J_s - J_min] / tau (near-ties cost nothing)
+    bc_student_init: bool = False   # with init_checkpoint: the first teacher episodes are already DAgger
+                                    #   (the checkpoint's nets act, the teacher labels their states)
+    # --- the planning teacher (bc_teacher: plan; mrta_ros/core/plan/planner.py)
+    plan_options: str = "budget_ms=10"  # PlanConfig.parse options of the teacher (work mode: deterministic)
+    bc_cache: str = ""              # pickle of the first cloning episodes' labels: written once, reused
+                                    #   by runs with the same key (refits without relabelling)
     # --- the rollout teacher (bc_teacher: rollout; mrta_ros/core/rl/teacher.py)
     teacher_base: str = "matching"  # base policy of the rollouts: matching | bfo
     teacher_k: int = 4              # candidate pairs evaluated per decision
@@ -145,7 +155,7 @@ class TrainConfig:
     def __post_init__(self):
         choices = {"dist": ("gaussian", "uniform"), "first_agent": AGENTS,
                    "train_agents": ("both",) + AGENTS, "layout": ("paper", "pair", "pair3"), "pool": ("sum", "mean"),
-                   "bc_teacher": ("", "bfo", "matching", "fifo", "rollout", "pairscore"), "keep": ("last", "best"),
+                   "bc_teacher": ("", "bfo", "matching", "fifo", "rollout", "pairscore", "plan"), "keep": ("last", "best"), "bc_loss": ("ce", "regret"),
                    "teacher_base": ("matching", "bfo"), "teacher_future": ("resample", "scenario")}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
@@ -175,6 +185,22 @@ class TrainConfig:
             except ValueError as exc:
                 raise ConfigError(f"{exc}; e.g. the weights of `mrta cem`") from None
             object.__setattr__(self, "pairscore_weights", w)
+        if self.bc_teacher == "plan":
+            from ..plan.planner import PlanConfig
+            try:
+                PlanConfig.parse(self.plan_options)
+            except ValueError as exc:
+                raise ConfigError(f"train parameter plan_options={self.plan_options!r}: {exc}") from None
+        if not (isinstance(self.bc_soft_tau, (int, float)) and math.isfinite(self.bc_soft_tau)
+                and self.bc_soft_tau >= 0):
+            raise ConfigError(f"train parameter bc_soft_tau={self.bc_soft_tau!r} must be a number >= 0")
+        if self.bc_soft_tau > 0 and self.bc_teacher not in ("rollout", "plan"):
+            raise ConfigError(f"train parameter bc_soft_tau > 0 needs a teacher with per-candidate costs "
+                              f"(rollout | plan), got bc_teacher={self.bc_teacher!r}")
+        if self.bc_loss == "regret" and not self.bc_soft_tau > 0:
+            raise ConfigError("train parameter bc_loss='regret' needs bc_soft_tau > 0 (the candidates' costs)")
+        if self.bc_student_init and not self.init_checkpoint:
+            raise ConfigError("train parameter bc_student_init needs init_checkpoint (the nets that act)")
         if self.bc_teacher and self.bc_episodes < 1:
             raise ConfigError(f"train parameter bc_teacher={self.bc_teacher!r} needs bc_episodes >= 1")
         for name in ("lr", "time_scale_s", "reward_scale", "bc_lr", "clip", "max_grad_norm"):
@@ -293,6 +319,10 @@ def make_teacher(cfg: TrainConfig):
         return RolloutTeacher(TeacherConfig(base=cfg.teacher_base, k=cfg.teacher_k, horizon=cfg.teacher_horizon,
                                             future=cfg.teacher_future, n_samples=cfg.teacher_samples,
                                             dist=cfg.dist, seed=cfg.seed))
+    if cfg.bc_teacher == "plan":
+        from ..plan.planner import PlanConfig, PlanPolicy
+
+        return PlanPolicy(PlanConfig.parse(cfg.plan_options))
     if cfg.bc_teacher == "pairscore":
         from .pairscore import PairScorePolicy
 
@@ -302,15 +332,43 @@ def make_teacher(cfg: TrainConfig):
     return make_policy(cfg.bc_teacher)
 
 
+def teacher_candidate_costs(teacher) -> Optional[Tuple[list, np.ndarray]]:
+    """(candidate pairs, their costs J [m + s]) of the teacher's last decision, or None.
+
+    RolloutTeacher: its rollout costs. PlanPolicy: J2 (nested rollout) where level 2 scored
+    the candidate, else J1 (BFO rollout to the end of the known work); the committed pair is
+    given the lowest J, so the soft target's mode is the teacher's choice.
+    """
+    last = getattr(teacher, "last", None)
+    if not last or not len(last[0]):
+        return None
+    if len(last) == 2:  # RolloutTeacher: (cands, J)
+        cands, j = last
+        j = np.asarray(j, dtype=np.float64)
+        return (list(cands), j) if len(j) == len(cands) else None
+    cands, j1, j2 = last  # PlanPolicy: (cands, J1, J2)
+    j = np.where(np.isfinite(j2), j2, j1).astype(np.float64)
+    best = getattr(teacher, "_cache", None)
+    if best is not None and best[1] in cands:
+        k = cands.index(best[1])
+        j[k] = min(j[k], float(j.min()))
+    return list(cands), j
+
+
 def collect_teacher_data(teacher, spec: FeatureSpec, cfg: TrainConfig, model: ModelConfig, seeds,
-                         student: Optional[Dict[str, NumpyNet]] = None, tick=None):
+                         student: Optional[Dict[str, NumpyNet]] = None, tick=None,
+                         soft: Optional[list] = None):
     """Teacher-labelled samples on scenarios ``seeds``: (inputs, actions, discounted returns).
 
     Without ``student`` the teacher acts (plain cloning); with it the student acts greedily and
     the teacher only labels the states the student visits (DAgger). Per epoch one planner sample
     (the teacher's slot) and one executor sample (the teacher's robot for the teacher's slot).
     Returns use the actor's rewards: G_t = sum_k gamma^k reward_scale r_{t+k}.
+    With ``soft`` (a list) and cfg.bc_soft_tau > 0, one planner target per sample is appended to
+    it: :func:`teacher.soft_slot_target` of the teacher's candidate costs (one-hot on the
+    teacher's slot when it has none).
     """
+    from .teacher import soft_slot_target
     data = {"planner": [], "executor": []}
     actions = {"planner": [], "executor": []}
     returns: List[np.ndarray] = []
@@ -330,6 +388,15 @@ def collect_teacher_data(teacher, spec: FeatureSpec, cfg: TrainConfig, model: Mo
             data["executor"].append(executor_inputs(obs, slot, spec).as_dict())
             actions["planner"].append(slot)
             actions["executor"].append(robot)
+            if soft is not None and cfg.bc_soft_tau > 0:
+                jc = teacher_candidate_costs(teacher)
+                n_slots = len(obs.task_mask)
+                if jc is None:
+                    p = np.zeros(n_slots)
+                    p[slot] = 1.0
+                else:
+                    p = soft_slot_target(jc[0], jc[1], n_slots, cfg.bc_soft_tau)
+                soft.append(p)
             if student is not None:
                 slot, _ = choose(student["planner"].logits_value(p_in)[0], greedy=True, rng=rng)
                 e_in = executor_inputs(obs, slot, spec).as_dict()
@@ -352,7 +419,12 @@ def _fit(nets: Dict[str, Any], data, actions, returns, cfg: TrainConfig, rng: np
 
     ``soft[name]``, if given, holds one target distribution over the candidates per sample
     (same candidate count for all samples): the loss is then -sum_c p_c log pi_c instead of
-    -log pi_a (agreement is still measured against ``actions``).
+    -log pi_a (agreement is still measured against ``actions``). With cfg.bc_loss "regret" the
+    targets p_c = exp(-(J_c - J_min) / tau) / Z are turned back into regrets
+    rho_c = (J_c - J_min) / tau = log(p_max / p_c) (candidates the teacher did not score get the
+    sample's largest rho) and the loss is the student's expected regret sum_c pi_c rho_c: a
+    decision whose candidates cost the same gives no gradient, so the student keeps its own
+    preference there instead of being pulled to a near-arbitrary argmax.
     """
     ret = torch.as_tensor(np.concatenate(returns), dtype=torch.float32)
     stats = {}
@@ -374,6 +446,8 @@ def _fit(nets: Dict[str, Any], data, actions, returns, cfg: TrainConfig, rng: np
                 dist, value = net(**{kk: vv[t] for kk, vv in x.items()})
                 if p_soft is None:
                     ce = -dist.log_prob(a[t]).mean()
+                elif cfg.bc_loss == "regret":
+                    ce = (dist.probs * regret_from_soft(p_soft[t])).sum(-1).mean()
                 else:
                     ce = -(p_soft[t] * dist.logits).sum(-1).mean()
                 loss = ce + cfg.bc_value_coef * 0.5 * ((value - ret[t]) ** 2).mean()
@@ -391,6 +465,16 @@ def _fit(nets: Dict[str, Any], data, actions, returns, cfg: TrainConfig, rng: np
         stats[f"bc/{name}_agreement"] = agree / seen
     stats["bc/samples"] = float(len(ret))
     return stats
+
+
+def regret_from_soft(p: torch.Tensor) -> torch.Tensor:
+    """rho = log(p_max / p) per row of soft targets p (N, C); rows' zero entries get the row's max rho."""
+    pmax = p.max(-1, keepdim=True).values
+    pos = p > 0
+    # log difference, not log of the ratio: p can be subnormal (pmax / p overflows)
+    rho = torch.where(pos, torch.log(pmax) - torch.log(torch.where(pos, p, pmax)), torch.zeros_like(p))
+    worst = rho.max(-1, keepdim=True).values
+    return torch.where(pos, rho, worst.expand_as(rho))
 
 
 def behaviour_clone(planner, executor, spec: FeatureSpec, cfg: TrainConfig, model: ModelConfig,
@@ -422,8 +506,12 @@ def behaviour_clone(planner, executor, spec: FeatureSpec, cfg: TrainConfig, mode
                dynamic_ncols=True)
     tick = lambda: bar.update(1)  # noqa: E731
     seeds = [scenario_seed(cfg.seed, k, BC_SEED_BASE) for k in range(cfg.bc_episodes)]
-    data, actions, returns = collect_teacher_data(teacher, spec, cfg, model, seeds, tick=tick)
-    stats = _fit(nets, data, actions, returns, cfg, rng, agents, tick=tick)
+    soft_p: Optional[list] = [] if cfg.bc_soft_tau > 0 else None
+    first_student = {k: NumpyNet(v) for k, v in nets.items()} if cfg.bc_student_init else None
+    data, actions, returns = _cached_teacher_data(teacher, spec, cfg, model, seeds, first_student, tick,
+                                                  soft_p)
+    soft = {"planner": soft_p} if soft_p is not None else None
+    stats = _fit(nets, data, actions, returns, cfg, rng, agents, soft=soft, tick=tick)
     bar.set_postfix(planner_agree=f"{stats.get('bc/planner_agreement', float('nan')):.2f}",
                     executor_agree=f"{stats.get('bc/executor_agreement', float('nan')):.2f}")
     next_k = cfg.bc_episodes
@@ -431,12 +519,13 @@ def behaviour_clone(planner, executor, spec: FeatureSpec, cfg: TrainConfig, mode
         seeds = [scenario_seed(cfg.seed, next_k + j, BC_SEED_BASE) for j in range(cfg.bc_dagger_episodes)]
         next_k += cfg.bc_dagger_episodes
         student = {k: NumpyNet(v) for k, v in nets.items()}
-        d2, a2, r2 = collect_teacher_data(teacher, spec, cfg, model, seeds, student=student, tick=tick)
+        d2, a2, r2 = collect_teacher_data(teacher, spec, cfg, model, seeds, student=student, tick=tick,
+                                          soft=soft_p)
         for name in AGENTS:
             data[name] += d2[name]
             actions[name] += a2[name]
         returns += r2
-        stats = _fit(nets, data, actions, returns, cfg, rng, agents, tick=tick)
+        stats = _fit(nets, data, actions, returns, cfg, rng, agents, soft=soft, tick=tick)
         stats[f"bc/dagger{r}_student_agreement"] = float(np.mean(
             [s == t for s, t in zip(_student_actions(student, d2["planner"]), a2["planner"])]))
         bar.set_postfix(planner_agree=f"{stats.get('bc/planner_agreement', float('nan')):.2f}",
@@ -445,6 +534,48 @@ def behaviour_clone(planner, executor, spec: FeatureSpec, cfg: TrainConfig, mode
     if hasattr(teacher, "stats"):
         stats.update({f"bc/teacher_{k}": float(v) for k, v in teacher.stats.items()})
     return stats
+
+
+def _cached_teacher_data(teacher, spec, cfg: TrainConfig, model, seeds, student, tick, soft):
+    """:func:`collect_teacher_data` of the first cloning episodes, through cfg.bc_cache if set.
+
+    The cache file (pickle) is keyed by everything the labels depend on: teacher, its options,
+    the problem, the features, the seeds, soft tau and the acting checkpoint (bc_student_init);
+    a file with another key is an error, not silently reused.
+    """
+    key = {"bc_teacher": cfg.bc_teacher, "plan_options": cfg.plan_options, "pairscore": list(cfg.pairscore_weights),
+           "teacher": [cfg.teacher_base, cfg.teacher_k, cfg.teacher_horizon, cfg.teacher_future,
+                       cfg.teacher_samples], "dist": cfg.dist, "n_tasks": cfg.n_tasks, "n_robots": cfg.n_robots,
+           "la_length": cfg.la_length, "model_config": cfg.model_config, "feature_spec": spec.to_dict(),
+           "seeds": [int(s) for s in seeds], "soft_tau": cfg.bc_soft_tau, "reward_scale": cfg.reward_scale,
+           "gamma": cfg.gamma, "student": cfg.init_checkpoint if student is not None else ""}
+    if cfg.bc_cache and os.path.isfile(cfg.bc_cache):
+        import pickle
+
+        with open(cfg.bc_cache, "rb") as f:
+            doc = pickle.load(f)
+        if doc.get("key") != key:
+            raise ConfigError(f"train parameter bc_cache={cfg.bc_cache!r} holds labels of another setting "
+                              f"({doc.get('key')}); remove it or name another file")
+        if soft is not None:
+            soft.extend(doc["soft"])
+        if tick is not None:
+            for _ in seeds:
+                tick()
+        return doc["data"], doc["actions"], doc["returns"]
+    got_soft: Optional[list] = [] if soft is not None else None
+    data, actions, returns = collect_teacher_data(teacher, spec, cfg, model, seeds, student=student, tick=tick,
+                                                  soft=got_soft)
+    if soft is not None:
+        soft.extend(got_soft)
+    if cfg.bc_cache:
+        import pickle
+
+        os.makedirs(os.path.dirname(os.path.abspath(cfg.bc_cache)), exist_ok=True)
+        with open(cfg.bc_cache, "wb") as f:
+            pickle.dump({"key": key, "data": data, "actions": actions, "returns": returns,
+                         "soft": got_soft or []}, f)
+    return data, actions, returns
 
 
 def _student_actions(student: Dict[str, NumpyNet], planner_inputs_list) -> List[int]:
