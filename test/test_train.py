@@ -278,3 +278,78 @@ def test_shipped_checkpoint_is_below_bfo_on_the_heldout_seeds(dist):
         learned.append(run_episode(sc, policy)["cost"])
         bfo.append(run_episode(sc, BFOPolicy())["cost"])
     assert np.mean(learned) < 0.99 * np.mean(bfo), (np.mean(learned), np.mean(bfo))
+
+
+# --------------------------------------------------------------------------- distilling the planner
+
+def test_regret_from_soft_inverts_the_soft_target():
+    from mrta_ros.core.rl.teacher import soft_slot_target
+    from mrta_ros.core.rl.train import regret_from_soft
+
+    cands = [(0, 1), (2, 0), (2, 3), (4, 2)]
+    costs = np.array([30.0, 10.0, 12.0, 2000.0])  # slot 4: underflows to 0 in float32
+    p = soft_slot_target(cands, costs, 5, tau=5.0)
+    rho = regret_from_soft(torch.as_tensor(p[None], dtype=torch.float32))[0].numpy()
+    assert np.all(np.isfinite(rho))
+    np.testing.assert_allclose(rho[[0, 2]], [(30 - 10) / 5.0, 0.0], atol=1e-4)
+    # slots the teacher did not score (1, 3) and the underflowed one (4) get the row's largest rho
+    assert rho[1] == rho[3] == rho.max() >= rho[0]
+    # a subnormal target probability gives a large finite regret, not inf / nan
+    sub = torch.tensor([[1.0, 1e-45, 0.0]])
+    r = regret_from_soft(sub)[0]
+    assert torch.isfinite(r).all() and r[1] > 100 and r[2] == r[1]
+
+
+def test_plan_teacher_soft_targets_peak_at_its_choice():
+    from mrta_ros.core.plan.planner import PlanConfig, PlanPolicy
+    from mrta_ros.core.rl.teacher import soft_slot_target
+    from mrta_ros.core.rl.train import teacher_candidate_costs
+
+    sc = generate_scenario(dist="gaussian", n_tasks=40, n_robots=4, seed=5)
+    env = DispatchEnv(sc)
+    teacher = PlanPolicy(PlanConfig(budget_ms=2))
+    obs = env.reset()
+    teacher.attach(env)
+    n = 0
+    while obs is not None and n < 15:
+        slot = teacher.choose_task(obs)
+        robot = teacher.choose_robot(obs, slot)
+        cands, j = teacher_candidate_costs(teacher)
+        assert (slot, robot) in cands and j[cands.index((slot, robot))] == j.min()
+        p = soft_slot_target(cands, j, len(obs.task_mask), 10.0)
+        assert abs(p.sum() - 1) < 1e-12 and int(np.argmax(p)) == slot
+        assert np.all(p[~(obs.task_mask & obs.elig.any(axis=1))] == 0)  # only feasible slots
+        obs, _, _ = env.step(slot, robot)
+        n += 1
+    assert n == 15
+
+
+def test_distil_config_errors():
+    with pytest.raises(ConfigError, match="bc_loss"):
+        TrainConfig(bc_teacher="plan", bc_episodes=1, bc_loss="regret")
+    with pytest.raises(ConfigError, match="bc_soft_tau"):
+        TrainConfig(bc_teacher="pairscore", bc_episodes=1, pairscore_weights=(0,) * 6, bc_soft_tau=1.0)
+    with pytest.raises(ConfigError, match="bc_student_init"):
+        TrainConfig(bc_teacher="plan", bc_episodes=1, bc_student_init=True)
+    with pytest.raises(ConfigError, match="plan_options"):
+        TrainConfig(bc_teacher="plan", bc_episodes=1, plan_options="budget=3")
+    for d in ("gaussian", "uniform"):
+        cfg = load_train_config(os.path.join(TRAIN_DIR, f"{d}-plan.yaml"))
+        assert cfg.bc_teacher == "plan" and cfg.init_checkpoint == f"mrtagent-{d}-10" and cfg.n_blocks == 0
+
+
+def test_bc_cache_reuses_labels_and_refuses_another_key(tmp_path):
+    cache = str(tmp_path / "labels.pkl")
+    cfg = TrainConfig(**SMALL, n_blocks=0, bc_teacher="bfo", bc_episodes=2, bc_epochs=1, bc_cache=cache)
+    torch.manual_seed(0)
+    a = build_networks(FeatureSpec(), seed=0)
+    s1 = behaviour_clone(*a, FeatureSpec(), cfg, cfg.model(), np.random.default_rng(0))
+    assert os.path.isfile(cache)
+    torch.manual_seed(0)
+    b = build_networks(FeatureSpec(), seed=0)
+    s2 = behaviour_clone(*b, FeatureSpec(), cfg, cfg.model(), np.random.default_rng(0))
+    assert s1 == s2  # same labels from the file, same fit
+    other = dataclasses.replace(cfg, bc_teacher="fifo")
+    with pytest.raises(ConfigError, match="bc_cache"):
+        behaviour_clone(*build_networks(FeatureSpec(), seed=0), FeatureSpec(), other, other.model(),
+                        np.random.default_rng(0))

@@ -227,6 +227,9 @@ class RolloutTeacher:
         self._cache: Optional[Tuple[Observation, Tuple[int, int]]] = None
         self.last: Tuple[List[Tuple[int, int]], np.ndarray] = ([], np.zeros(0))
         self.stats = {"decisions": 0, "rollout_steps": 0, "changed": 0}
+        # optional overrides (train.py, teacher_base "student"): the rollout policy and the
+        # candidate generator obs -> [(slot, robot), ...] (default: candidate_pairs)
+        self.candidates = None
 
     def attach(self, env: DispatchEnv) -> "RolloutTeacher":
         if not isinstance(env.fleet, KinematicFleet):
@@ -244,7 +247,8 @@ class RolloutTeacher:
         if env is None or env._obs is not obs:
             raise ValueError("RolloutTeacher: obs is not the open epoch of the attached environment "
                              "(call attach(env) with the environment that produced it)")
-        cands = candidate_pairs(obs, self.cfg.k, self.cfg.base)
+        cands = (self.candidates(obs) if self.candidates is not None
+                 else candidate_pairs(obs, self.cfg.k, self.cfg.base))
         costs = np.zeros(1)
         if len(cands) == 1:
             best = cands[0]

@@ -128,6 +128,8 @@ class TrainConfig:
                                     #   LA slots from the teacher's per-candidate costs J [m + s]; 0 = argmax
     bc_loss: str = "ce"             # ce: cross-entropy to the (soft) targets | regret (needs bc_soft_tau > 0):
                                     #   the student's expected regret E_pi[J_s - J_min] / tau (near-ties cost nothing)
+    bc_soft_exec: bool = False      # soft targets (DAgger rounds): slot s costs J(s, r_s), r_s the student
+                                    #   executor's greedy robot for s (unscored pairs: regret = worst)
     bc_student_init: bool = False   # with init_checkpoint: the first teacher episodes are already DAgger
                                     #   (the checkpoint's nets act, the teacher labels their states)
     # --- the planning teacher (bc_teacher: plan; mrta_ros/core/plan/planner.py)
@@ -135,7 +137,8 @@ class TrainConfig:
     bc_cache: str = ""              # pickle of the first cloning episodes' labels: written once, reused
                                     #   by runs with the same key (refits without relabelling)
     # --- the rollout teacher (bc_teacher: rollout; mrta_ros/core/rl/teacher.py)
-    teacher_base: str = "matching"  # base policy of the rollouts: matching | bfo
+    teacher_base: str = "matching"  # base policy of the rollouts: matching | bfo | student (the nets being
+                                    #   trained, greedy; candidates: each slot with the student executor's robot)
     teacher_k: int = 4              # candidate pairs evaluated per decision
     teacher_horizon: int = 10       # base-policy decisions rolled out after each candidate
     teacher_future: str = "resample"  # resample (deployable: future arrivals redrawn) | scenario (privileged)
@@ -156,7 +159,7 @@ class TrainConfig:
         choices = {"dist": ("gaussian", "uniform"), "first_agent": AGENTS,
                    "train_agents": ("both",) + AGENTS, "layout": ("paper", "pair", "pair3"), "pool": ("sum", "mean"),
                    "bc_teacher": ("", "bfo", "matching", "fifo", "rollout", "pairscore", "plan"), "keep": ("last", "best"), "bc_loss": ("ce", "regret"),
-                   "teacher_base": ("matching", "bfo"), "teacher_future": ("resample", "scenario")}
+                   "teacher_base": ("matching", "bfo", "student"), "teacher_future": ("resample", "scenario")}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise ConfigError(f"train parameter {name}={getattr(self, name)!r} must be one of {allowed}")
@@ -316,7 +319,8 @@ def make_teacher(cfg: TrainConfig):
     if cfg.bc_teacher == "rollout":
         from .teacher import RolloutTeacher, TeacherConfig
 
-        return RolloutTeacher(TeacherConfig(base=cfg.teacher_base, k=cfg.teacher_k, horizon=cfg.teacher_horizon,
+        base = "bfo" if cfg.teacher_base == "student" else cfg.teacher_base  # student: set by set_student
+        return RolloutTeacher(TeacherConfig(base=base, k=cfg.teacher_k, horizon=cfg.teacher_horizon,
                                             future=cfg.teacher_future, n_samples=cfg.teacher_samples,
                                             dist=cfg.dist, seed=cfg.seed))
     if cfg.bc_teacher == "plan":
@@ -355,6 +359,37 @@ def teacher_candidate_costs(teacher) -> Optional[Tuple[list, np.ndarray]]:
     return list(cands), j
 
 
+class GreedyNets:
+    """The networks as a greedy policy (choose_task / choose_robot), from their numpy copies."""
+
+    def __init__(self, nets: Dict[str, NumpyNet], spec: FeatureSpec):
+        self.nets, self.spec = nets, spec
+        self._rng = np.random.default_rng(0)  # unused by greedy acting
+
+    def choose_task(self, obs) -> int:
+        return choose(self.nets["planner"].logits_value(planner_inputs(obs, self.spec).as_dict())[0], True,
+                      self._rng)[0]
+
+    def choose_robot(self, obs, slot: int) -> int:
+        return choose(self.nets["executor"].logits_value(executor_inputs(obs, slot, self.spec).as_dict())[0],
+                      True, self._rng)[0]
+
+    def slot_pairs(self, obs) -> List[Tuple[int, int]]:
+        """Every feasible slot with this executor's robot for it, the planner's choice first."""
+        first = self.choose_task(obs)
+        slots = [first] + [s for s in range(len(obs.task_mask)) if s != first]
+        return [(s, self.choose_robot(obs, s)) for s in slots if obs.task_mask[s] and obs.elig[s].any()]
+
+
+def set_student(teacher, cfg: TrainConfig, nets: Dict[str, NumpyNet], spec: FeatureSpec) -> None:
+    """teacher_base "student": the rollout teacher rolls the student out and scores each slot
+    with the student executor's robot (one step of policy improvement over the student)."""
+    if cfg.bc_teacher == "rollout" and cfg.teacher_base == "student":
+        pol = GreedyNets(nets, spec)
+        teacher._base = pol
+        teacher.candidates = pol.slot_pairs
+
+
 def collect_teacher_data(teacher, spec: FeatureSpec, cfg: TrainConfig, model: ModelConfig, seeds,
                          student: Optional[Dict[str, NumpyNet]] = None, tick=None,
                          soft: Optional[list] = None):
@@ -391,6 +426,16 @@ def collect_teacher_data(teacher, spec: FeatureSpec, cfg: TrainConfig, model: Mo
             if soft is not None and cfg.bc_soft_tau > 0:
                 jc = teacher_candidate_costs(teacher)
                 n_slots = len(obs.task_mask)
+                if jc is not None and cfg.bc_soft_exec and student is not None:
+                    own = []
+                    for s_ in range(n_slots):
+                        if obs.task_mask[s_] and obs.elig[s_].any():
+                            e_s = executor_inputs(obs, s_, spec).as_dict()
+                            r_s, _ = choose(student["executor"].logits_value(e_s)[0], greedy=True, rng=rng)
+                            if (s_, r_s) in jc[0]:
+                                own.append(((s_, r_s), jc[1][jc[0].index((s_, r_s))]))
+                    if own:
+                        jc = ([c for c, _ in own], np.array([j for _, j in own]))
                 if jc is None:
                     p = np.zeros(n_slots)
                     p[slot] = 1.0
@@ -508,6 +553,7 @@ def behaviour_clone(planner, executor, spec: FeatureSpec, cfg: TrainConfig, mode
     seeds = [scenario_seed(cfg.seed, k, BC_SEED_BASE) for k in range(cfg.bc_episodes)]
     soft_p: Optional[list] = [] if cfg.bc_soft_tau > 0 else None
     first_student = {k: NumpyNet(v) for k, v in nets.items()} if cfg.bc_student_init else None
+    set_student(teacher, cfg, {k: NumpyNet(v) for k, v in nets.items()}, spec)
     data, actions, returns = _cached_teacher_data(teacher, spec, cfg, model, seeds, first_student, tick,
                                                   soft_p)
     soft = {"planner": soft_p} if soft_p is not None else None
@@ -519,6 +565,7 @@ def behaviour_clone(planner, executor, spec: FeatureSpec, cfg: TrainConfig, mode
         seeds = [scenario_seed(cfg.seed, next_k + j, BC_SEED_BASE) for j in range(cfg.bc_dagger_episodes)]
         next_k += cfg.bc_dagger_episodes
         student = {k: NumpyNet(v) for k, v in nets.items()}
+        set_student(teacher, cfg, student, spec)
         d2, a2, r2 = collect_teacher_data(teacher, spec, cfg, model, seeds, student=student, tick=tick,
                                           soft=soft_p)
         for name in AGENTS:
@@ -547,7 +594,7 @@ def _cached_teacher_data(teacher, spec, cfg: TrainConfig, model, seeds, student,
            "teacher": [cfg.teacher_base, cfg.teacher_k, cfg.teacher_horizon, cfg.teacher_future,
                        cfg.teacher_samples], "dist": cfg.dist, "n_tasks": cfg.n_tasks, "n_robots": cfg.n_robots,
            "la_length": cfg.la_length, "model_config": cfg.model_config, "feature_spec": spec.to_dict(),
-           "seeds": [int(s) for s in seeds], "soft_tau": cfg.bc_soft_tau, "reward_scale": cfg.reward_scale,
+           "seeds": [int(s) for s in seeds], "soft_tau": cfg.bc_soft_tau, "soft_exec": cfg.bc_soft_exec, "reward_scale": cfg.reward_scale,
            "gamma": cfg.gamma, "student": cfg.init_checkpoint if student is not None else ""}
     if cfg.bc_cache and os.path.isfile(cfg.bc_cache):
         import pickle
