@@ -13,7 +13,8 @@ from mrta_ros.core.env import DeadlockError, DispatchEnv, Fault
 from mrta_ros.core.evaluate import run_episode
 from mrta_ros.core.plan import engine as E
 from mrta_ros.core.plan.planner import PlanConfig, PlanPolicy, root_candidates
-from mrta_ros.core.policies import BFOPolicy, make_policy
+from mrta_ros.core.policies import BFOPolicy
+from mrta_ros.core.registry import make_policy
 from mrta_ros.core.rl.teacher import clone_env
 from mrta_ros.core.scenario import generate_scenario
 
@@ -181,7 +182,7 @@ def test_plan_runs_under_lqr_apf_from_the_fleets_estimates():
 
 def test_lookahead_record_carries_the_plan_view_exactly():
     from mrta_msgs_py.records import decode, encode
-    from mrta_ros.nodes.remote_fleet import lookahead_record, plan_view_from_lookahead
+    from mrta_ros.protocol.codec import lookahead_record, plan_view_from_lookahead
 
     env, obs, rng = setup(10, 3, 60, [(100.0, "fail", 2)], 2, 3, 0.0, 0.5, 25)
     assert env.fleet.failed.any() and env.fleet.n_pending.any()
