@@ -368,3 +368,26 @@ def test_bc_cache_reuses_labels_and_refuses_another_key(tmp_path):
     with pytest.raises(ConfigError, match="bc_cache"):
         behaviour_clone(*build_networks(FeatureSpec(), seed=0), FeatureSpec(), other, other.model(),
                         np.random.default_rng(0))
+
+
+def test_student_rollout_teacher_scores_the_students_own_pairs():
+    from mrta_ros.core.rl.train import GreedyNets, make_teacher, set_student
+
+    cfg = TrainConfig(**SMALL, bc_teacher="rollout", bc_episodes=1, teacher_base="student", teacher_horizon=3,
+                      bc_soft_tau=5.0)
+    spec = FeatureSpec()
+    nets = {k: NumpyNet(v) for k, v in zip(("planner", "executor"), build_networks(spec, seed=1))}
+    teacher = make_teacher(cfg)
+    set_student(teacher, cfg, nets, spec)
+    pol = GreedyNets(nets, spec)
+    env = DispatchEnv(generate_scenario(dist="gaussian", n_tasks=30, n_robots=4, seed=3))
+    obs = env.reset()
+    teacher.attach(env)
+    for _ in range(5):
+        slot, robot = teacher.decide(obs)
+        cands, costs = teacher.last
+        feasible = [s for s in range(len(obs.task_mask)) if obs.task_mask[s] and obs.elig[s].any()]
+        assert sorted(c[0] for c in cands) == feasible and cands[0][0] == pol.choose_task(obs)
+        assert all(r == pol.choose_robot(obs, s) for s, r in cands)
+        assert (slot, robot) == cands[int(np.argmin(costs))]
+        obs, _, _ = env.step(slot, robot)
