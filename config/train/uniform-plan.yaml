@@ -4,8 +4,10 @@
 #   * DAgger from the start: the shipped nets act, the planner labels every state they visit
 #     (bc_student_init), then bc_dagger_rounds more rounds with the refitted student;
 #   * soft planner targets: softmax(-J / bc_soft_tau) over LA slots of the planner's per-candidate
-#     costs (J2 of the nested rollout where level 2 ran, else J1), not only its argmax;
-#     executor: the planner's robot for its slot (hard label);
+#     costs (J2 of the nested rollout where level 2 ran, else J1), not only its argmax, fitted by
+#     the student's expected regret (bc_loss regret); only the planner network is refitted
+#     (train_agents planner), the shipped PPO executor is kept;
+#   * measured (docs/training.md): worse than the shipped checkpoint; not shipped;
 #   * no PPO (n_blocks 0); the weights kept are those after the last refit (keep: best on the
 #     10 validation scenarios, seeds 20000..20009, one validation after cloning).
 # Train (docs/training.md):
