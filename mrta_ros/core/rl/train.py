@@ -4,7 +4,7 @@ One straight training loop (CleanRL's ppo.py shape, as a function so it is testa
 
     seeding block (python, numpy, torch), torch.set_num_threads(cfg.torch_threads)
     nets  = build_networks(FeatureSpec(cfg.layout))      or the nets of cfg.init_checkpoint
-    [optional] behaviour cloning of a teacher (cfg.bc_teacher: bfo | matching | fifo | rollout),
+    [optional] behaviour cloning of a teacher (cfg.bc_teacher: bfo | matching | fifo | rollout | pairscore | plan),
                then cfg.bc_dagger_rounds DAgger rounds (student acts, teacher labels)
     for block b in 0 .. n_blocks-1:
         learner = the agent whose turn it is (alternating, cfg.first_agent first;
@@ -315,7 +315,7 @@ def evaluate_greedy(nets: Dict[str, NumpyNet], spec: FeatureSpec, cfg: TrainConf
 # --------------------------------------------------------------------------- behaviour cloning
 
 def make_teacher(cfg: TrainConfig):
-    """The cloning teacher of ``cfg``: a baseline policy, or the rollout teacher (teacher.py)."""
+    """The cloning teacher of ``cfg``: a baseline, the rollout teacher (teacher.py), the rule, or ``plan``."""
     if cfg.bc_teacher == "rollout":
         from .teacher import RolloutTeacher, TeacherConfig
 
