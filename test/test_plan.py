@@ -149,7 +149,7 @@ def test_level1_scores_are_the_envs_known_work_cost(seed, n_robots, n_tasks, war
     E.score_candidates(sn.fl, sn.pend, sn.npend, sn.failed, sn.dk, sn.tk, sn.la, sn.st, sn.sc, sn.si,
                        sn.cf, sn.la_idx, np.array([c[0] for c in cands]), np.array([c[1] for c in cands]),
                        1, 3, 0, s1, s2, np.zeros(1, dtype=np.int64), 0)
-    for c, j in zip(cands, s1):
+    for c, j in zip(cands, s1, strict=True):
         assert j == pytest.approx(known_work_cost(env, *c), rel=1e-12, abs=1e-9)
     assert np.all(np.isnan(s2))
 

@@ -165,8 +165,8 @@ def lookahead_record(env, obs: Observation, *, epoch: int, plan_view: bool = Fal
                           "arrival": float(s.task_arrival[i]), "near_dock_m": env.near_dock_m(i),
                           **({"la_entry": float(env.la_entry[i])} if np.isfinite(env.la_entry[i]) else {})}
                          for i in env.buffer[n_real:]]
-        rec["docks"] = [[float(x), float(y), float(t)] for (x, y), t in zip(f.dock_xy, f.dock_free)]
-        for r, p in zip(robots, fleet_pending(f)):
+        rec["docks"] = [[float(x), float(y), float(t)] for (x, y), t in zip(f.dock_xy, f.dock_free, strict=True)]
+        for r, p in zip(robots, fleet_pending(f), strict=True):
             r["pending"] = p
     return rec
 
