@@ -59,6 +59,11 @@ def die_with_parent(environ=None) -> bool:
         return False
     import ctypes
 
+    # A process started in the background of a non-interactive shell inherits SIGINT ignored
+    # (and Python then installs no handler): the parent-death SIGINT would be lost. It asked to
+    # stop on that signal, so it must not ignore it.
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         libc = ctypes.CDLL(None, use_errno=True)
         if libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGINT), 0, 0, 0) != 0:
