@@ -59,6 +59,7 @@ setup(
         "mrta_ros.core",
         "mrta_ros.core.rl",
         "mrta_ros.nodes",
+        "mrta_ros.protocol",
         "mrta_msgs_py",
         "sim_node",
     ],

@@ -39,6 +39,18 @@ __all__ = [
     "ERRORS",
     "STEP_DONE",
     "SUMMARY",
+    "MARKERS",
+    "DIAGNOSTICS",
+    "NAV2_TOPICS",
+    "NAV2_GOAL",
+    "NAV2_ODOM",
+    "NAV2_AMCL_POSE",
+    "NAV2_BATTERY",
+    "robot_namespace",
+    "goal_pose_topic",
+    "nav2_odom_topic",
+    "amcl_pose_topic",
+    "battery_state_topic",
     "NODES",
     "odom_topic",
     "battery_topic",
@@ -50,7 +62,8 @@ __all__ = [
 ]
 
 #: The nodes of the graph (publisher / subscriber names in ``TopicSpec``).
-NODES = ("task_buffer", "planner", "executor", "fleet_sim", "recorder", "dispatcher")
+NODES = ("task_buffer", "planner", "executor", "fleet_sim", "recorder", "dispatcher", "fleet_adapter",
+         "markers")
 
 
 class TopicSpec(NamedTuple):
@@ -94,6 +107,8 @@ CANCEL = "/mrta/cancel"
 ERRORS = "/mrta/errors"
 STEP_DONE = "/mrta/step_done"
 SUMMARY = "/mrta/summary"
+MARKERS = "/mrta/markers"
+DIAGNOSTICS = "/diagnostics"
 
 _STRING = "std_msgs/msg/String"
 
@@ -108,7 +123,7 @@ TOPICS: Dict[str, TopicSpec] = {s.name: s for s in (
           ["fleet_sim"], ["task_buffer", "planner", "executor", "recorder", "dispatcher"]),
     _spec(POSES, "geometry_msgs/msg/PoseArray", _qos.STATE, None,
           "All robot poses in frame map, poses[i] = robot i (index order of the scenario).",
-          ["fleet_sim"], ["recorder", "external"]),
+          ["fleet_sim", "fleet_adapter"], ["recorder", "external"]),
     _spec(ODOM_TEMPLATE, "nav_msgs/msg/Odometry", _qos.STATE, None,
           "One robot's pose in map and velocity in <robot_id>/base_link.",
           ["fleet_sim"], ["recorder", "external"]),
@@ -122,13 +137,13 @@ TOPICS: Dict[str, TopicSpec] = {s.name: s for s in (
     _spec(FLEET_STATE, _STRING, _qos.EVENTS, "fleet_state",
           "Each robot's realised state and predicted free-state, for building epochs; with "
           "seq/applied numbers, task events and totals it is the task buffer's proxy of the fleet.",
-          ["fleet_sim"], ["task_buffer", "recorder"]),
+          ["fleet_sim", "fleet_adapter"], ["task_buffer", "recorder", "markers"]),
     _spec(TASK_REQUESTS, _STRING, _qos.EVENTS, "task_request",
           "New tasks, one or a batch (the dispatcher replays a scenario; any client may publish).",
-          ["dispatcher", "external"], ["task_buffer", "recorder"]),
+          ["dispatcher", "external"], ["task_buffer", "recorder", "markers"]),
     _spec(LOOKAHEAD, _STRING, _qos.EVENTS, "lookahead",
           "A decision epoch: LA tasks, robot free-states, pair feasibility.",
-          ["task_buffer"], ["planner", "executor", "recorder"]),
+          ["task_buffer"], ["planner", "executor", "recorder", "markers"]),
     _spec(PLANNER_SELECTION, _STRING, _qos.EVENTS, "selection",
           "The planner's half of an epoch's decision: the LA task (slot, task_id), for the executor.",
           ["planner"], ["executor", "recorder"]),
@@ -139,14 +154,15 @@ TOPICS: Dict[str, TopicSpec] = {s.name: s for s in (
     _spec(ASSIGNMENTS, _STRING, _qos.EVENTS, "assignment",
           "A committed (task, robot) pair with its order seq, from the task buffer (the single "
           "owner of task state) to the fleet.",
-          ["task_buffer"], ["fleet_sim", "recorder"]),
+          ["task_buffer"], ["fleet_sim", "fleet_adapter", "recorder", "markers"]),
     _spec(TASK_EVENTS, _STRING, _qos.EVENTS, "task_event",
           "Task life-cycle events with TRTO/TTGT/execution start/delivery when known.",
-          ["task_buffer", "fleet_sim"], ["recorder", "dispatcher"]),
+          ["task_buffer", "fleet_sim"], ["recorder", "dispatcher", "markers"]),
     _spec(FLEET_COMMANDS, _STRING, _qos.EVENTS, "fleet_command",
           "Fail, recover, add or remove a robot (without seq: a request to the task buffer); "
           "the task buffer's orders to the fleet with seq: the same faults, withdraw, charge, restore.",
-          ["task_buffer", "dispatcher", "external"], ["task_buffer", "fleet_sim", "recorder"]),
+          ["task_buffer", "dispatcher", "fleet_adapter", "external"],
+          ["task_buffer", "fleet_sim", "fleet_adapter", "recorder"]),
     _spec(CANCEL, _STRING, _qos.EVENTS, "cancel",
           "Cancel a task by id (waiting: dropped; committed: withdrawn; under way: stopped).",
           ["dispatcher", "external"], ["task_buffer", "recorder"]),
@@ -156,10 +172,46 @@ TOPICS: Dict[str, TopicSpec] = {s.name: s for s in (
     _spec(STEP_DONE, _STRING, _qos.EVENTS, "step_done",
           "Lockstep handshake: a node has finished its work at a sim time; from the task "
           "buffer, the advance / finish / send-state request to the fleet simulator.",
-          ["task_buffer", "planner", "executor"], ["fleet_sim", "recorder"]),
+          ["task_buffer", "planner", "executor"], ["fleet_sim", "fleet_adapter", "recorder"]),
     _spec(SUMMARY, _STRING, _qos.LATCHED, "summary",
           "End-of-run figures (latched: transient local, depth 1).",
           ["task_buffer", "recorder"], ["dispatcher", "external"]),
+    _spec(MARKERS, "visualization_msgs/msg/MarkerArray", _qos.STATE, None,
+          "The dispatch for RViz / Foxglove: floor, docks, waiting and LA tasks, assigned "
+          "robot -> origin -> destination lines, robot labels (id, SOC), failed robots. Built only "
+          "while subscribed.",
+          ["markers"], ["recorder", "external"]),
+    _spec(DIAGNOSTICS, "diagnostic_msgs/msg/DiagnosticArray", _qos.STATE, None,
+          "The standard ROS diagnostics topic: the Nav2 stand-in's ground truth (collisions, "
+          "minimum separation) and the fleet adapter's per-robot health (ok / degraded / failed).",
+          ["fleet_sim", "fleet_adapter"], ["recorder", "external"]),
+)}
+
+# --------------------------------------------------------------------------
+# Nav2's standard per-robot interface (docs/real_robots.md)
+# --------------------------------------------------------------------------
+# What a robot running Nav2 offers under its namespace <ns> (default /<robot_id>): the
+# fleet_adapter sends each leg as a goal and tracks the robot from odom or amcl_pose and
+# battery_state. Templates over {ns}, kept apart from TOPICS (whose per-robot templates are
+# the simulator's /fleet/{robot_id}/...), because a namespace is the user's choice.
+NAV2_GOAL = "{ns}/goal_pose"
+NAV2_ODOM = "{ns}/odom"
+NAV2_AMCL_POSE = "{ns}/amcl_pose"
+NAV2_BATTERY = "{ns}/battery_state"
+
+NAV2_TOPICS: Dict[str, TopicSpec] = {s.name: s for s in (
+    _spec(NAV2_GOAL, "geometry_msgs/msg/PoseStamped", _qos.STATE, None,
+          "A leg's goal in frame map (bt_navigator turns it into a NavigateToPose goal).",
+          ["fleet_adapter"], ["fleet_sim", "external"]),
+    _spec(NAV2_ODOM, "nav_msgs/msg/Odometry", _qos.STATE, None,
+          "The robot's pose (in map, or in odom aligned with map) and twist.",
+          ["fleet_sim", "external"], ["fleet_adapter", "external"]),
+    _spec(NAV2_AMCL_POSE, "geometry_msgs/msg/PoseWithCovarianceStamped", _qos.STATE, None,
+          "The localiser's pose in map (AMCL); speed is then estimated from successive poses.",
+          ["external"], ["fleet_adapter"]),
+    _spec(NAV2_BATTERY, "sensor_msgs/msg/BatteryState", _qos.STATE, None,
+          "percentage = SOC in [0, 1]; power_supply_status CHARGING while on a dock.",
+          ["fleet_sim", "external"], ["fleet_adapter", "external"]),
 )}
 
 _MSG_CLASSES: Dict[str, type] = {}
@@ -199,6 +251,38 @@ def battery_topic(robot_id: str) -> str:
     return BATTERY_TEMPLATE.format(robot_id=check_robot_id(robot_id))
 
 
+def robot_namespace(robot_id: str, namespace: Optional[str] = None) -> str:
+    """A robot's Nav2 namespace: ``namespace`` if given (absolute, no trailing '/'; '' or '/'
+    = the root namespace, topics ``/goal_pose`` ...), else ``/<robot_id>``."""
+    if namespace is None:
+        return "/" + check_robot_id(robot_id)
+    ns = str(namespace).rstrip("/")
+    if ns and not re.fullmatch(r"(/[A-Za-z][A-Za-z0-9_]*)+", ns):
+        raise ValueError(f"namespace {namespace!r} of robot {robot_id!r} is not an absolute ROS "
+                         "namespace (/a/b, tokens: a letter, then letters, digits, underscores)")
+    return ns
+
+
+def goal_pose_topic(ns: str) -> str:
+    """``<ns>/goal_pose`` (``ns`` from :func:`robot_namespace`)."""
+    return NAV2_GOAL.format(ns=ns)
+
+
+def nav2_odom_topic(ns: str) -> str:
+    """``<ns>/odom``."""
+    return NAV2_ODOM.format(ns=ns)
+
+
+def amcl_pose_topic(ns: str) -> str:
+    """``<ns>/amcl_pose``."""
+    return NAV2_AMCL_POSE.format(ns=ns)
+
+
+def battery_state_topic(ns: str) -> str:
+    """``<ns>/battery_state``."""
+    return NAV2_BATTERY.format(ns=ns)
+
+
 def robot_topics(robot_id: str) -> Dict[str, TopicSpec]:
     """The concrete per-robot topics of ``robot_id``: name -> TopicSpec (with the concrete name)."""
     check_robot_id(robot_id)
@@ -234,7 +318,7 @@ def _self_check() -> None:
     kinds = {s.kind for s in TOPICS.values() if s.kind is not None}  # selection: two topics, one kind
     if kinds != set(KINDS):
         raise RuntimeError(f"topic kinds {sorted(kinds)} do not match record kinds {sorted(KINDS)}")
-    for spec in TOPICS.values():
+    for spec in list(TOPICS.values()) + list(NAV2_TOPICS.values()):
         unknown = set(spec.publishers + spec.subscribers) - set(NODES) - {"external"}
         if unknown:
             raise RuntimeError(f"{spec.name}: unknown node names {sorted(unknown)}")

@@ -1,0 +1,1 @@
+"""The pure distributed loop (no rclpy): record codecs, fleet proxies, sessions."""

@@ -1,0 +1,263 @@
+"""The fleet adapter's pure session (mrta_ros.protocol.nav2_adapter): no rclpy, no DDS.
+
+A scripted "robot" answers each goal by reporting poses; the tests check when legs end
+(tolerance + speed), dwell, the charging end rule read from the battery, stale / stuck
+faults, bad data and late join, through the same (kind, record) outputs the node publishes.
+"""
+import math
+
+import numpy as np
+import pytest
+
+from conftest import scenario_doc
+from mrta_ros.core.config import ModelConfig
+from mrta_ros.core.scenario import scenario_from_dict
+from mrta_ros.protocol.nav2_adapter import (AdapterParams, Nav2Fleet, Nav2Session, RobotConfig,
+                                            robot_configs)
+
+P = AdapterParams(pos_tol_m=0.25, speed_tol_mps=0.15, stale_s=5.0, stuck_s=20.0, progress_m=0.5,
+                  goal_resend_s=4.0, error_every_s=1.0, degraded_s=10.0)
+
+
+def make(robots=((1.0, 1.0), (10.0, 10.0)), docks=((0.0, 6.0),), cfg=None, configs=(), params=P):
+    sc = scenario_from_dict(scenario_doc(list(robots), [], list(docks)))
+    cfg = cfg or ModelConfig()
+    fleet = Nav2Fleet(sc, cfg, list(configs), params)
+    s = Nav2Session(fleet, sc.robot_ids, list(configs), params=params)
+    return s
+
+
+def kinds(out, kind):
+    return [rec for k, rec in out if k == kind]
+
+
+def goals(out):
+    return {g["robot_id"]: (g["x"], g["y"]) for g in kinds(out, "goal")}
+
+
+def assign(s, seq, task, robot, origin, dest):
+    return s.on_assignment({"seq": seq, "epoch": seq, "task_id": task, "robot_id": robot, "origin": list(origin),
+                            "destination": list(dest), "stamp": s.now, "policy": "test"})
+
+
+def events(state):
+    return [(e["event"], e["task_id"]) for e in state.get("events", [])]
+
+
+def report_all(s, now, speed=0.0):
+    """Every robot reports where the session believes it is (keeps them fresh)."""
+    out = []
+    for j, rid in enumerate(s.robot_ids):
+        x, y = s.fleet.dyn.state[j, :2]
+        out += s.on_pose(rid, x, y, speed, 0.0, now, now)
+    return out
+
+
+def test_leg_ends_within_tolerance_and_below_speed_only():
+    s = make()
+    s.start(0.0)
+    st = assign(s, 0, "t0", "r0", (5.0, 1.0), (5.0, 5.0))
+    assert ("started", "t0") in events(st)
+    assert goals(s.pop()) == {"r0": (5.0, 1.0)}
+    report_all(s, 1.0)
+    # near the origin but too fast: the leg goes on
+    s.on_pose("r0", 4.9, 1.0, 0.5, 0.0, 2.0, 2.0)
+    out = s.tick(2.0)
+    assert not kinds(out, "fleet_state") and s.fleet.phase[0] == 1  # TO_ORIGIN
+    # slow but just outside the tolerance: still on the leg
+    s.on_pose("r0", 5.0 - 0.26, 1.0, 0.0, 0.0, 3.0, 3.0)
+    assert not kinds(s.tick(3.0), "fleet_state")
+    # within 0.25 m and below 0.15 m/s: picked up (dwell 0), the next leg's goal goes out
+    s.on_pose("r0", 5.0 - 0.2, 1.0, 0.1, 0.0, 4.0, 4.0)
+    out = s.tick(4.0)
+    (st,) = kinds(out, "fleet_state")
+    assert ("picked_up", "t0") in events(st)
+    assert goals(out) == {"r0": (5.0, 5.0)}
+    s.on_pose("r0", 5.0, 5.0, 0.0, 0.0, 5.0, 5.0)
+    (st,) = kinds(s.tick(5.0), "fleet_state")
+    ev = {e["event"]: e for e in st["events"]}
+    assert ev["delivered"]["stamp"] == 5.0 and st["robots"][0]["state"] == "idle"
+
+
+def test_dwell_per_robot():
+    s = make(configs=[RobotConfig("r0", pickup_s=3.0, dropoff_s=2.0)])
+    s.start(0.0)
+    assign(s, 0, "t0", "r0", (1.0, 1.0), (1.0, 4.0))  # origin where it stands
+    out = s.tick(0.5)
+    assert not [e for st in kinds(out, "fleet_state") for e in events(st) if e[0] == "picked_up"]
+    report_all(s, 3.4)
+    assert not kinds(s.tick(3.4), "fleet_state")  # dwell until 0.5 + 3
+    out = s.tick(3.6)
+    (st,) = kinds(out, "fleet_state")
+    assert ("picked_up", "t0") in events(st) and st["events"][0]["stamp"] == 3.6
+    s.on_pose("r0", 1.0, 4.0, 0.0, 0.0, 5.0, 5.0)
+    s.tick(5.0)
+    report_all(s, 6.9)
+    assert not kinds(s.tick(6.9), "fleet_state")
+    (st,) = kinds(s.tick(7.1), "fleet_state")
+    assert ("delivered", "t0") in events(st)
+
+
+def test_robot_config_from_parameters():
+    (rc,) = robot_configs(["r0"], {"r0.namespace": "/fleet_a/r0", "r0.pose_source": "amcl_pose",
+                                   "r0.pickup_s": 2, "r1.namespace": "/x"})
+    assert rc == RobotConfig("r0", namespace="/fleet_a/r0", pose_source="amcl_pose", pickup_s=2.0)
+    with pytest.raises(ValueError, match="unknown setting 'speed'"):
+        robot_configs(["r0"], {"r0.speed": 1.0})
+    with pytest.raises(ValueError, match="pose_source"):
+        RobotConfig("r0", pose_source="gps")
+
+
+def test_charging_ends_when_the_battery_reads_full():
+    cfg = ModelConfig()
+    s = make(robots=((1.0, 1.0, 0.2), (10.0, 10.0)), cfg=cfg)  # r0 below the threshold: start() plans a charge
+    s.start(0.0)
+    out = s.pop()
+    assert goals(out) == {"r0": (0.0, 6.0)}  # to the dock
+    s.on_pose("r0", 0.0, 6.0, 0.0, 0.0, 3.0, 3.0)
+    s.on_battery("r0", 0.25, False, 3.0, 3.0)
+    s.tick(3.0)
+    assert s.fleet.state_names()[0] == "charging"
+    for t, soc in ((4.0, 0.6), (5.0, 0.998)):
+        s.on_pose("r0", 0.0, 6.0, 0.0, 0.0, t, t)
+        s.on_battery("r0", soc, True, t, t)
+        s.tick(t)
+        assert s.fleet.state_names()[0] == "charging", soc
+    s.on_battery("r0", 0.9995, True, 6.0, 6.0)  # >= full_soc 0.999: the model's rule (to 1.0)
+    s.tick(6.0)
+    assert s.fleet.state_names()[0] != "charging"
+    assert s.fleet.charge_log and s.fleet.charge_log[-1][-1] == 6.0
+
+
+def test_stale_pose_fails_the_robot_and_fresh_poses_recover_it():
+    s = make()
+    s.start(0.0)
+    assign(s, 0, "t0", "r0", (5.0, 1.0), (5.0, 5.0))
+    report_all(s, 4.0)
+    s.on_pose("r1", 10.0, 10.0, 0.0, 0.0, 9.5, 9.5)
+    out = s.tick(9.5)  # r0: last pose at 4.0, 5.5 s > stale_s
+    assert kinds(out, "fleet_command") == [{"command": "fail", "robot_id": "r0"}]
+    assert any("no valid pose for 5.5 s" in e["reason"] for e in kinds(out, "error"))
+    assert not kinds(s.tick(9.6), "fleet_command")  # asked once
+    # the task buffer orders the fail (with seq): the fleet gives the task back
+    st = s.on_command({"command": "fail", "robot_id": "r0", "seq": 1, "stamp": 9.6})
+    assert st["answer"]["tasks"] == [{"task_id": "t0", "state": "before_pickup", "position": [1.0, 1.0]}]
+    s.on_pose("r0", 1.0, 1.0, 0.0, 0.0, 10.0, 10.0)
+    out = s.tick(10.0)
+    assert kinds(out, "fleet_command") == [{"command": "recover", "robot_id": "r0"}]
+    s.on_command({"command": "recover", "robot_id": "r0", "seq": 2, "stamp": 10.0})
+    s.tick(10.1)
+    assert not s.fleet.failed[0] and s.health_report(10.1)[0] == ("r0", 0, "ok")
+
+
+def test_stuck_robot_fails_and_recovers_when_it_moves():
+    s = make()
+    s.start(0.0)
+    assign(s, 0, "t0", "r0", (11.5, 1.0), (11.5, 5.0))
+    s.pop()
+    t, x = 0.0, 1.0
+    while t < 10.0:  # progress: 1 m/s, the last at t = 10 (0.5 m short of the origin)
+        t += 1.0
+        x += 1.0
+        s.on_pose("r0", x, 1.0, 1.0, 0.0, t, t)
+        s.on_pose("r1", 10.0, 10.0, 0.0, 0.0, t, t)
+        assert not kinds(s.tick(t), "fleet_command")
+    resent = 0
+    while t < 10.0 + P.stuck_s + 0.5:  # stands still, fresh poses (not stale): stuck
+        t += 0.5
+        s.on_pose("r0", x, 1.0, 0.0, 0.0, t, t)
+        s.on_pose("r1", 10.0, 10.0, 0.0, 0.0, t, t)
+        out = s.tick(t)
+        resent += len(goals(out))
+        if kinds(out, "fleet_command"):
+            break
+    assert kinds(out, "fleet_command") == [{"command": "fail", "robot_id": "r0"}]
+    assert t == pytest.approx(10.0 + P.stuck_s + 0.5)  # last progress at 10 s; first sample > stuck_s later
+    assert resent >= 3  # goal_resend_s 4: the robot at rest got its goal again meanwhile
+    s.on_command({"command": "fail", "robot_id": "r0", "seq": 1, "stamp": t})
+    s.on_pose("r0", x + 0.2, 1.0, 0.0, 0.0, t + 1, t + 1)
+    assert not kinds(s.tick(t + 1), "fleet_command")  # moved less than progress_m
+    s.on_pose("r0", x + 0.6, 1.0, 0.0, 0.0, t + 2, t + 2)
+    s.on_pose("r1", 10.0, 10.0, 0.0, 0.0, t + 2, t + 2)
+    assert kinds(s.tick(t + 2), "fleet_command") == [{"command": "recover", "robot_id": "r0"}]
+
+
+@pytest.mark.parametrize("bad,reason", [
+    (dict(x=math.nan), "not finite"),
+    (dict(y=-5.0), "off the floor"),
+    (dict(vx=math.inf), "not finite"),
+    (dict(stamp=1.0), "went backwards"),
+])
+def test_bad_pose_is_dropped_with_an_error_and_degrades(bad, reason):
+    s = make()
+    s.start(0.0)
+    s.on_pose("r0", 2.0, 1.0, 0.0, 0.0, 2.0, 2.0)
+    before = s.fleet.dyn.state[0].copy()
+    kw = dict(x=3.0, y=1.0, vx=0.0, vy=0.0, stamp=3.0)
+    kw.update(bad)
+    out = s.on_pose("r0", kw["x"], kw["y"], kw["vx"], kw["vy"], kw["stamp"], 3.0)
+    (err,) = kinds(out, "error")
+    assert reason in err["reason"] and err["reason"].startswith("[r0]") and err["input"]
+    assert np.array_equal(s.fleet.dyn.state[0], before)  # nothing accepted changed
+    assert s.health_report(3.0)[0][1] == 1 and s.degraded(3.0) == ["r0"]
+    assert s.degraded(3.0 + P.degraded_s + 0.1) == []
+    # a flood is reported at most every error_every_s, with the count
+    for k in range(5):
+        s.on_pose("r0", kw["x"], kw["y"], kw["vx"], kw["vy"], kw["stamp"], 3.1 + 0.1 * k)
+    out = s.on_pose("r0", kw["x"], kw["y"], kw["vx"], kw["vy"], kw["stamp"], 4.2)
+    (err,) = kinds(out, "error")
+    assert "(5 more since the last report)" in err["reason"]
+
+
+def test_bad_battery_keeps_the_last_valid_soc():
+    s = make()
+    s.start(0.0)
+    s.on_battery("r1", 0.7, False, 1.0, 1.0)
+    for p in (1.5, -0.1, math.nan):
+        out = s.on_battery("r1", p, False, 2.0 + p if math.isfinite(p) else 3.0, 3.0)
+        s._out.clear()
+        s.health["r1"].errors.clear()
+    out = s.on_battery("r1", 1.2, False, 4.0, 4.0)
+    assert "outside [0, 1]" in kinds(out, "error")[0]["reason"]
+    assert s.fleet.soc[1] == 0.7 and "r1" in s.degraded(4.0)
+
+
+def test_all_garbage_poses_go_stale_and_fail():
+    s = make()
+    s.start(0.0)
+    for k in range(1, 14):
+        t = 0.5 * k
+        s.on_pose("r0", math.nan, 1.0, 0.0, 0.0, t, t)
+        s.on_pose("r1", 10.0, 10.0, 0.0, 0.0, t, t)
+        out = s.tick(t)
+        if kinds(out, "fleet_command"):
+            break
+    assert kinds(out, "fleet_command") == [{"command": "fail", "robot_id": "r0"}]
+    assert t == 5.5  # never a valid pose: stale from the start after stale_s
+
+
+def test_late_joiner_is_added_at_its_first_valid_pose():
+    s = make(configs=[RobotConfig("r9", v_max_mps=1.0, pickup_s=1.0)])
+    s.start(0.0)
+    report_all(s, 1.0)
+    assert s.health_report(1.0)[-1] == ("r9", 1, "configured, not yet in the fleet")
+    out = s.on_pose("r9", 6.0, 6.0, 0.0, 0.0, 2.0, 2.0)
+    assert kinds(out, "fleet_command") == [{"command": "add", "robot_id": "r9", "x": 6.0, "y": 6.0}]
+    assert not kinds(s.on_pose("r9", 6.0, 6.0, 0.0, 0.0, 2.5, 2.5), "fleet_command")  # once
+    st = s.on_command({"command": "add", "robot_id": "r9", "x": 6.0, "y": 6.0, "soc": 1.0, "seq": 0, "stamp": 3.0})
+    assert st["answer"]["found"] and [r["id"] for r in st["robots"]] == ["r0", "r1", "r9"]
+    assert st["robots"][2]["v_max"] == 1.0 and (st["robots"][2]["x"], st["robots"][2]["y"]) == (6.0, 6.0)
+    assert s.fleet.pickup_s[2] == 1.0
+    assign(s, 1, "t0", "r9", (7.0, 6.0), (7.0, 8.0))
+    assert goals(s.pop()) == {"r9": (7.0, 6.0)}
+
+
+def test_goal_heading_and_amcl_velocity_estimate():
+    s = make()
+    s.start(0.0)
+    s.on_pose("r0", 1.0, 1.0, None, None, 1.0, 1.0, topic="amcl_pose")
+    s.on_pose("r0", 2.0, 1.0, None, None, 2.0, 2.0, topic="amcl_pose")
+    assert tuple(s.fleet.dyn.state[0, 2:]) == (1.0, 0.0)  # 1 m in 1 s
+    assign(s, 0, "t0", "r0", (2.0, 5.0), (3.0, 5.0))
+    (g,) = kinds(s.pop(), "goal")
+    assert g["yaw"] == pytest.approx(math.pi / 2)
