@@ -27,6 +27,8 @@ EXECUTABLES = {
     "executor": "mrta_ros.nodes.executor",
     "recorder": "mrta_ros.nodes.recorder",
     "fleet_sim": "sim_node.node",
+    "fleet_adapter": "mrta_ros.nodes.fleet_adapter",
+    "markers": "mrta_ros.nodes.markers",
 }
 
 WRAPPER = """#!/bin/sh
@@ -84,6 +86,7 @@ setup(
     entry_points={
         "console_scripts": [
             "mrta = mrta_ros.cli:main",
+            "mrta-render-markers = mrta_ros.render_markers:main",
         ] + [
             "mrta-" + name.replace("_", "-") + " = " + module + ":main"
             for name, module in EXECUTABLES.items()

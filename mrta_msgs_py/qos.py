@@ -21,6 +21,7 @@ __all__ = [
     "ERRORS",
     "STATE",
     "CLOCK",
+    "NAV2_IN",
     "LATCHED",
     "describe",
 ]
@@ -67,6 +68,12 @@ STATE = _profile(STATE_DEPTH, ReliabilityPolicy.RELIABLE)
 #: ClockQoS is best-effort too; a reliable publisher serves them and also
 #: reliable subscribers such as ``ros2 topic echo`` or a bag recorder.
 CLOCK = _profile(STATE_DEPTH, ReliabilityPolicy.RELIABLE)
+
+#: The fleet adapter's subscriptions to a robot's Nav2 topics (odom, amcl_pose,
+#: battery_state): BEST_EFFORT, VOLATILE, KEEP_LAST 10. A best-effort subscriber
+#: matches every publisher (reliable or best-effort, volatile or transient-local such
+#: as AMCL's), and a lost sample is superseded by the next.
+NAV2_IN = _profile(STATE_DEPTH, ReliabilityPolicy.BEST_EFFORT)
 
 #: /mrta/summary: RELIABLE, TRANSIENT_LOCAL, KEEP_LAST 1 ("latched"): a
 #: subscriber that joins after the run still gets the last summary. A

@@ -22,7 +22,8 @@ Also publishes /fleet/poses, /fleet/<id>/odom, /fleet/<id>/battery (at most
 every ``publish_period_s`` of sim time, each only while it has a subscriber) and
 /clock (with every state).
 Parameters: scenario (robots and docks; required), model_config, lockstep,
-rtf, state_period_s, publish_period_s, frame_id.
+rtf, state_period_s, publish_period_s, frame_id, interface (``direct``, or ``nav2``:
+the robots speak Nav2's per-robot topics instead, see ``sim_node/nav2_iface.py``).
 """
 from __future__ import annotations
 
@@ -45,6 +46,15 @@ from .fleet import CHARGING, SimFleet
 class FleetSimNode(Node):
     def __init__(self):
         super().__init__("fleet_sim")
+        self.nav2 = None
+        interface = declare(self, "interface", "direct")
+        if interface not in ("direct", "nav2"):
+            raise ValueError(f"fleet_sim: parameter 'interface' must be 'direct' or 'nav2', got {interface!r}")
+        if interface == "nav2":  # robots that speak Nav2's per-robot topics (sim_node/nav2_iface.py)
+            from .nav2_iface import Nav2Wire
+
+            self.nav2 = Nav2Wire(self)
+            return
         path = declare(self, "scenario", "")
         if not path:
             raise ValueError("fleet_sim: parameter 'scenario' (robots and docks) is required")
@@ -180,6 +190,11 @@ class FleetSimNode(Node):
                     self._publish(state)
         if time.perf_counter() - self._last_state_wall >= self.state_period_s:
             self._publish(s.state())
+
+
+    def on_shutdown(self) -> None:
+        if self.nav2 is not None:
+            self.nav2.on_shutdown()
 
 
 def main(argv=None) -> int:

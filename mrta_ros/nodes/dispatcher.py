@@ -59,6 +59,8 @@ NODES = {  # name -> module
     "executor": "mrta_ros.nodes.executor",
 }
 JSON_DROP = ("assignments", "final", "lockstep")
+FLEETS = ("sim", "nav2")
+NAV2_NODES = {"fleet_adapter": "mrta_ros.nodes.fleet_adapter"}  # with --fleet nav2 (docs/real_robots.md)
 
 
 class DispatchError(RuntimeError):
@@ -94,6 +96,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--record", default=None, metavar="DIR", help="record the run (MCAP) into DIR")
     p.add_argument("--rtf", default=None, help="real time factor X, or 'max' (real-time mode only)")
     p.add_argument("--lockstep", action="store_true", help="exact lockstep with the simulator")
+    p.add_argument("--fleet", choices=FLEETS, default="sim",
+                   help="sim: fleet_sim speaks the dispatch protocol; nav2: fleet_adapter drives "
+                        "fleet_sim's Nav2 stand-in (<ns>/goal_pose, odom, battery_state), real time only")
+    p.add_argument("--nav2-faults", default="", metavar="FAULTS",
+                   help="--fleet nav2 test knobs for the stand-in robots, e.g. silent:r1@620,garbage:r2@640 "
+                        "(sim seconds; sim_node/nav2_iface.py)")
+    p.add_argument("--markers", action="store_true",
+                   help="also start the markers node (/mrta/markers for RViz / Foxglove, docs/visualisation.md)")
     p.add_argument("--json", action="store_true", help="last stdout line: one JSON object")
     p.add_argument("--summary-file", default=None, help="write the full summary (with assignments) here")
     p.add_argument("--model-config", default="", help="model YAML (default: config/model.yaml)")
@@ -261,6 +271,18 @@ def _run(args) -> int:
     rtf = args.rtf if args.rtf is not None else str(own.get("rtf", 1.0))
     rtf = 0.0 if rtf == "max" else float(rtf)
     lockstep = bool(args.lockstep)
+    nav2 = args.fleet == "nav2"
+    if nav2 and (lockstep or rtf <= 0):
+        raise DispatchError("--fleet nav2 runs in real time: use --rtf X (> 0), not --lockstep or 'max'")
+    if args.nav2_faults:
+        if not nav2:
+            raise DispatchError("--nav2-faults needs --fleet nav2")
+        from sim_node.nav2_iface import parse_nav2_faults
+
+        try:
+            parse_nav2_faults(args.nav2_faults)
+        except ValueError as exc:
+            raise DispatchError(f"--nav2-faults: {exc}") from None
     model_config = os.path.abspath(args.model_config) if args.model_config else ""
     if args.inject:
         from mrta_ros.core.env import parse_faults
@@ -284,6 +306,9 @@ def _run(args) -> int:
                         "-p", f"expect_requests:={b(args.expect_requests)}",
                         "-p", f"inject:='{args.inject}'",
                         "-p", f"store:={os.path.abspath(args.store or os.path.join(log_dir, 'task_buffer.sqlite'))}"],
+        "fleet_adapter": ["-p", f"scenario:={scenario}", "-p", "use_sim_time:=true",
+                          "-p", f"stale_s:={max(10.0, 2.0 * rtf)}"],  # 2 s wall at high rtf
+        "markers": ["-p", f"scenario:={scenario}"],
         "planner": ["-p", f"policy:={policy}"] + (["-p", f"checkpoint:={checkpoint}"] if checkpoint else []),
         "executor": ["-p", f"policy:={policy}"] + (["-p", f"checkpoint:={checkpoint}"] if checkpoint else []),
     }
@@ -322,7 +347,12 @@ def _run(args) -> int:
                                                "-p", f"robot_ids:={robots}"], env, log_dir))
             node.wait_for(lambda: node.count_subscribers("/mrta/fleet_state") >= 1, children,
                           float(own.get("recorder_wait_s", 15.0)), what="the recorder to subscribe")
-        for name, module in NODES.items():
+        if nav2:
+            params["fleet_sim"] += ["-p", "interface:=nav2", "-p", f"nav2_faults:='{args.nav2_faults}'"]
+        graph = dict(NODES, **(NAV2_NODES if nav2 else {}))
+        if args.markers:
+            graph["markers"] = "mrta_ros.nodes.markers"
+        for name, module in graph.items():
             children.append(Child(name, cmd(name, module), env, log_dir))
         summary = node.follow(children, n_tasks=sc.n_tasks, timeout_s=args.timeout_s,
                               startup_s=float(own.get("startup_timeout_s", 60.0)), max_restarts=max_restarts)
@@ -346,7 +376,8 @@ def _run(args) -> int:
     row = {k: v for k, v in summary.items() if k not in JSON_DROP}
     row.setdefault("min_separation", float("nan"))
     print_table([row], [os.path.basename(scenario)], policy=row.get("policy", policy),
-                motion="lqr_apf" + (" (lockstep)" if lockstep else f" (real time, rtf {rtf or 'max'})"))
+                motion=("nav2 stand-in, " if nav2 else "") + "lqr_apf"
+                + (" (lockstep)" if lockstep else f" (real time, rtf {rtf or 'max'})"))
     emit(f"latency request/admission -> commit: p50 {row['latency_p50_ms']:.2f} ms, "
          f"p99 {row['latency_p99_ms']:.2f} ms; epoch round trip p50 {row.get('epoch_rtt_p50_ms', 0):.2f} ms")
     if args.json:

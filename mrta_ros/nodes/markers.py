@@ -1,0 +1,66 @@
+"""markers node: /mrta/markers (visualization_msgs/MarkerArray) for RViz and Foxglove.
+
+Folds /mrta/fleet_state, /mrta/task_requests, /mrta/lookahead, /mrta/assignments and
+/mrta/task_events into a ``mrta_msgs_py.markers.Scene`` and, ``rate_hz`` times per
+second of wall time and only while /mrta/markers has a subscriber, publishes
+``scene_markers`` (layers: mrta_msgs_py/markers.py; how to view: docs/visualisation.md).
+
+Parameters: scenario (optional: the replayed tasks' origins and destinations, which the
+task buffer reads from the file and never publishes), rate_hz (2.0), wait_red_s (120:
+a waiting task is drawn red from this wait on), frame_id (map).
+"""
+from __future__ import annotations
+
+from rclpy.node import Node
+
+from mrta_msgs_py import topics
+from mrta_msgs_py.markers import Scene, scene_markers
+from mrta_ros.core.config import load_model_config
+from mrta_ros.nodes.common import (ErrorReporter, create_publisher, declare, record_subscription, run_node,
+                                   steady_timer)
+
+
+class MarkersNode(Node):
+    def __init__(self):
+        super().__init__("markers")
+        self.scene = Scene()
+        path = declare(self, "scenario", "")
+        if path:
+            from mrta_ros.core.scenario import load_scenario
+
+            sc = load_scenario(path)
+            self.scene.add_tasks({"id": tid, "origin": sc.task_origin[i].tolist(),
+                                  "destination": sc.task_dest[i].tolist(), "arrival": float(sc.task_arrival[i])}
+                                 for i, tid in enumerate(sc.task_ids))
+        rate_hz = float(declare(self, "rate_hz", 2.0))
+        if not 0 < rate_hz <= 30:
+            raise ValueError(f"markers: rate_hz must be in (0, 30], got {rate_hz!r}")
+        self.wait_red_s = float(declare(self, "wait_red_s", 120.0))
+        self.frame_id = declare(self, "frame_id", "map")
+        self.radius_m = load_model_config(declare(self, "model_config", "") or None).robot_radius_m
+        spec = topics.TOPICS[topics.MARKERS]
+        self.pub = create_publisher(self, spec.msg_class, topics.MARKERS, spec.qos)
+        self.errors = ErrorReporter(self, "markers")
+        s = self.scene
+        self.subs = [record_subscription(self, name, lambda rec, text, fn=fn: fn(rec), self.errors,
+                                         stamp=lambda: s.now)
+                     for name, fn in ((topics.FLEET_STATE, s.on_fleet_state), (topics.TASK_REQUESTS, s.on_task_request),
+                                      (topics.LOOKAHEAD, s.on_lookahead), (topics.ASSIGNMENTS, s.on_assignment),
+                                      (topics.TASK_EVENTS, s.on_task_event))]
+        self.timer = steady_timer(self, 1.0 / rate_hz, self.on_tick)
+        self.published = 0
+
+    def on_tick(self) -> None:
+        if not self.pub.get_subscription_count():
+            return  # nobody looks: build nothing
+        self.pub.publish(scene_markers(self.scene, self.scene.now, self.frame_id, wait_red_s=self.wait_red_s,
+                                       robot_radius_m=self.radius_m))
+        self.published += 1
+
+
+def main(argv=None) -> int:
+    return run_node(MarkersNode, argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,246 @@
+"""A Nav2 stand-in: the simulated robots behave as Nav2 robots on the wire.
+
+``fleet_sim`` with ``interface: nav2`` runs :class:`Nav2StandIn` instead of the
+dispatch protocol: no task logic at all, only what a Nav2 robot offers under its
+namespace ``<ns>`` (``/<robot_id>``):
+
+- subscribes ``<ns>/goal_pose`` (geometry_msgs/PoseStamped, frame ``map``): the
+  robot drives there (the same LQR + APF dynamics as the direct interface,
+  ``FleetDynamics``), as bt_navigator would after turning it into a NavigateToPose;
+- publishes ``<ns>/odom`` (nav_msgs/Odometry, pose in ``map``) every
+  ``nav2_odom_period_s`` and ``<ns>/battery_state`` (sensor_msgs/BatteryState)
+  every ``nav2_battery_period_s`` [s sim];
+- battery: SOC falls by the distance driven / capacity; a robot at rest within
+  ``dock_tol_m`` of a dock charges at the model's rate up to 1.0 (status CHARGING),
+  as a robot on a charging contact does;
+- /clock with every tick (Gazebo's role), /diagnostics every second of wall time:
+  the ground truth the adapter cannot see (collisions, minimum separation).
+
+Test knobs (``nav2_faults``, e.g. ``silent:r3@200,garbage:r4@150``, sim seconds):
+``silent`` stops a robot's odom from that time (the robot still drives);
+``garbage`` makes it publish bad data from then on, cycling through a NaN pose,
+an off-floor pose, a stamp 100 s in the past and a battery percentage of 1.7.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from mrta_ros.core.env import robot_limits
+from mrta_ros.core.kinematics import charge_rate_per_s
+
+from .dynamics import DynamicsParams, FleetDynamics
+
+__all__ = ["Nav2StandIn", "parse_nav2_faults", "Nav2Wire"]
+
+FAULT_KINDS = ("silent", "garbage")
+
+
+def parse_nav2_faults(text: str) -> dict:
+    """``"silent:r3@200,garbage:r4@150"`` -> {robot_id: (kind, t_s)}."""
+    out = {}
+    for item in filter(None, (p.strip() for p in (text or "").split(","))):
+        try:
+            kind, rest = item.split(":", 1)
+            rid, t = rest.split("@", 1)
+            t_s = float(t)
+        except ValueError:
+            raise ValueError(f"nav2_faults item {item!r} is not kind:robot@seconds") from None
+        if kind not in FAULT_KINDS or not math.isfinite(t_s) or t_s < 0:
+            raise ValueError(f"nav2_faults item {item!r}: kind must be one of {FAULT_KINDS}, time >= 0")
+        out[rid] = (kind, t_s)
+    return out
+
+
+class Nav2StandIn:
+    """Simulated robots answering goals (see the module docstring). Pure: no rclpy."""
+
+    def __init__(self, scenario, cfg, *, params: DynamicsParams | None = None, dock_tol_m: float = 0.3,
+                 faults: dict | None = None):
+        self.cfg = cfg
+        self.robot_ids = list(scenario.robot_ids)
+        self.params = params or DynamicsParams()
+        self.v_max, self.a_max, self.radius = robot_limits(scenario, cfg)
+        self.dyn = FleetDynamics(scenario.robot_xy.astype(float), params=self.params, v_max_mps=self.v_max,
+                                 a_max_mps2=self.a_max, radius_m=self.radius)
+        self.floor = np.asarray(scenario.floor, dtype=float)
+        self.dock_xy = scenario.dock_xy.astype(float).reshape(-1, 2)
+        self.soc = scenario.robot_soc.astype(float).copy()
+        self.rate = charge_rate_per_s(cfg, self.v_max)
+        self.charging = np.zeros(len(self.robot_ids), dtype=bool)
+        self.dock_tol_m = float(dock_tol_m)
+        self.faults = dict(faults or {})
+        self._last_dist = np.zeros(len(self.robot_ids))
+        self._garbage_k = 0
+
+    @property
+    def now(self) -> float:
+        return self.dyn.time_s
+
+    def on_goal(self, robot_id: str, x: float, y: float) -> None:
+        j = self.robot_ids.index(robot_id)
+        xy = np.clip(np.array([x, y], dtype=float), 0.0, self.floor)
+        self.dyn.set_goal(j, xy)
+
+    def run_for(self, sim_s: float) -> None:
+        """Advance by ``sim_s`` [s] (whole steps)."""
+        target = self.now + float(sim_s)
+        while self.now + self.dyn.params.dt_s <= target + 1e-9:
+            self.step()
+
+    def step(self) -> None:
+        d = self.dyn
+        d.step()
+        moved = d.distance_m - self._last_dist
+        self._last_dist = d.distance_m.copy()
+        self.soc = np.maximum(0.0, self.soc - moved / self.cfg.battery_capacity_m)
+        if len(self.dock_xy):
+            p = d.state[:, :2]
+            near = (np.linalg.norm(p[:, None, :] - self.dock_xy[None, :, :], axis=2) <= self.dock_tol_m).any(1)
+            slow = np.hypot(d.state[:, 2], d.state[:, 3]) < 0.1
+            self.charging = near & slow
+            self.soc[self.charging] = np.minimum(1.0, self.soc[self.charging]
+                                                 + self.rate[self.charging] * d.params.dt_s)
+
+    def _fault(self, j: int):
+        f = self.faults.get(self.robot_ids[j])
+        return f[0] if f is not None and self.now >= f[1] else None
+
+    def odom(self, j: int):
+        """(x, y, vx, vy, stamp_s) to publish for robot j, or None (silent)."""
+        x, y, vx, vy = (float(v) for v in self.dyn.state[j])
+        t = self.now
+        kind = self._fault(j)
+        if kind == "silent":
+            return None
+        if kind == "garbage":
+            self._garbage_k += 1
+            k = self._garbage_k % 3
+            if k == 0:
+                return (math.nan, y, vx, vy, t)
+            if k == 1:
+                return (-50.0, y, vx, vy, t)
+            return (x, y, vx, vy, max(0.0, t - 100.0))
+        return (x, y, vx, vy, t)
+
+    def battery(self, j: int):
+        """(percentage, charging, stamp_s) to publish for robot j, or None."""
+        kind = self._fault(j)
+        if kind == "garbage":
+            return (1.7, False, self.now)
+        return (float(min(1.0, max(0.0, self.soc[j]))), bool(self.charging[j]), self.now)
+
+    def diagnostics(self) -> dict:
+        d = self.dyn
+        return {"collisions": int(d.collisions),
+                "min_separation_m": float(d.min_separation_m) if np.isfinite(d.min_separation_m) else -1.0,
+                "sim_time_s": float(self.now), "robots": len(self.robot_ids)}
+
+
+class Nav2Wire:
+    """The rclpy side: fleet_sim's node with ``interface: nav2`` (built by FleetSimNode)."""
+
+    def __init__(self, node):
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+        from geometry_msgs.msg import PoseStamped
+
+        from mrta_msgs_py import topics
+        from mrta_msgs_py.convert import battery_state, clock, odometry, time_to_s
+        from mrta_ros.core.config import load_model_config
+        from mrta_ros.core.scenario import load_scenario
+        from mrta_ros.nodes.common import ErrorReporter, create_publisher, declare, steady_timer
+
+        self._conv = (battery_state, clock, odometry, time_to_s)
+        self._diag_types = (DiagnosticArray, DiagnosticStatus, KeyValue)
+        self.node = node
+        path = declare(node, "scenario", "")
+        if not path:
+            raise ValueError("fleet_sim: parameter 'scenario' (robots and docks) is required")
+        cfg = load_model_config(declare(node, "model_config", "") or None)
+        self.rtf = float(declare(node, "rtf", 1.0))
+        if not self.rtf > 0:
+            raise ValueError("fleet_sim interface nav2: rtf must be > 0 (robots run in real time)")
+        self.odom_period_s = float(declare(node, "nav2_odom_period_s", 0.5))
+        self.battery_period_s = float(declare(node, "nav2_battery_period_s", 1.0))
+        self.frame_id = declare(node, "frame_id", "map")
+        faults = parse_nav2_faults(declare(node, "nav2_faults", ""))
+        sc = load_scenario(path)
+        self.sim = Nav2StandIn(sc, cfg, dock_tol_m=float(declare(node, "dock_tol_m", 0.3)), faults=faults)
+        self.errors = ErrorReporter(node, "fleet_sim")
+        spec, nav = topics.TOPICS, topics.NAV2_TOPICS
+        msg = topics.msg_class
+        self.clock_pub = create_publisher(node, msg(spec[topics.CLOCK].msg_type), topics.CLOCK, spec[topics.CLOCK].qos)
+        self.diag_pub = create_publisher(node, DiagnosticArray, topics.DIAGNOSTICS, spec[topics.DIAGNOSTICS].qos)
+        self.odom_pubs, self.battery_pubs, self.subs = [], [], []
+        for rid in self.sim.robot_ids:
+            ns = topics.robot_namespace(rid)
+            self.odom_pubs.append(create_publisher(node, msg(nav[topics.NAV2_ODOM].msg_type),
+                                                   topics.nav2_odom_topic(ns), nav[topics.NAV2_ODOM].qos))
+            self.battery_pubs.append(create_publisher(node, msg(nav[topics.NAV2_BATTERY].msg_type),
+                                                      topics.battery_state_topic(ns), nav[topics.NAV2_BATTERY].qos))
+            self.subs.append(node.create_subscription(
+                PoseStamped, topics.goal_pose_topic(ns), lambda m, rid=rid: self.on_goal(rid, m),
+                nav[topics.NAV2_GOAL].qos))
+        self._last_odom = self._last_batt = -math.inf
+        self._last_diag_wall = 0.0
+        self._last_tick = time.perf_counter()
+        self.timer = steady_timer(node, 0.01, self.on_tick)
+        node.get_logger().info(f"fleet_sim: {len(self.sim.robot_ids)} Nav2 stand-in robots, rtf {self.rtf}"
+                               + (f", faults {faults}" if faults else ""))
+
+    def on_goal(self, rid: str, msg) -> None:
+        p = msg.pose.position
+        if msg.header.frame_id != self.frame_id or not (math.isfinite(p.x) and math.isfinite(p.y)):
+            self.errors(f"[{rid}] goal_pose refused: frame {msg.header.frame_id!r} (want {self.frame_id!r}), "
+                        f"position ({p.x}, {p.y})", "", self.sim.now)
+            return
+        self.sim.on_goal(rid, p.x, p.y)
+
+    def on_tick(self) -> None:
+        battery_state, clock, odometry, _ = self._conv
+        now_wall = time.perf_counter()
+        elapsed, self._last_tick = now_wall - self._last_tick, now_wall
+        s = self.sim
+        s.run_for(self.rtf * min(elapsed, 0.5))
+        t = s.now
+        self.clock_pub.publish(clock(t))
+        if t - self._last_odom >= self.odom_period_s:
+            self._last_odom = t
+            for j, rid in enumerate(s.robot_ids):
+                o = s.odom(j)
+                if o is None:
+                    continue
+                x, y, vx, vy, stamp = o
+                msg = odometry(rid, 0.0, 0.0, 0.0, 0.0, stamp, self.frame_id)
+                msg.pose.pose.position.x, msg.pose.pose.position.y = x, y  # garbage passes through
+                msg.twist.twist.linear.x, msg.twist.twist.linear.y = vx, vy
+                self.odom_pubs[j].publish(msg)
+        if t - self._last_batt >= self.battery_period_s:
+            self._last_batt = t
+            for j, rid in enumerate(s.robot_ids):
+                soc, charging, stamp = s.battery(j)
+                msg = battery_state(0.5, charging, stamp, rid)
+                msg.percentage = soc
+                self.battery_pubs[j].publish(msg)
+        if now_wall - self._last_diag_wall >= 1.0:
+            self._last_diag_wall = now_wall
+            self.diag_pub.publish(self.diagnostics_msg())
+
+    def diagnostics_msg(self):
+        DiagnosticArray, DiagnosticStatus, KeyValue = self._diag_types
+        _, _, _, _ = self._conv
+        from mrta_msgs_py.convert import header
+
+        values = self.sim.diagnostics()
+        status = DiagnosticStatus(level=DiagnosticStatus.OK, name="fleet_sim", message="nav2 stand-in",
+                                  hardware_id="fleet_sim",
+                                  values=[KeyValue(key=k, value=repr(v)) for k, v in sorted(values.items())])
+        return DiagnosticArray(header=header(self.sim.now, ""), status=[status])
+
+    def on_shutdown(self) -> None:
+        d = self.sim.diagnostics()
+        self.node.get_logger().info(f"fleet_sim (nav2 stand-in): collisions {d['collisions']}, "
+                                    f"min separation {d['min_separation_m']:.3f} m at t={d['sim_time_s']:.1f} s")
+        self.diag_pub.publish(self.diagnostics_msg())
