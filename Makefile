@@ -19,7 +19,7 @@ export ROS_DOMAIN_ID ?= 42
 export AMENT_PREFIX_PATH := $(CURDIR)/$(VENV)$(if $(AMENT_PREFIX_PATH),:$(AMENT_PREFIX_PATH))
 export PYTHONDONTWRITEBYTECODE := 1
 
-.PHONY: setup run test test-fast bench clean
+.PHONY: setup run test test-fast bench clean viz-picture
 
 setup: $(VENV)/.installed
 
@@ -47,6 +47,16 @@ test-fast: setup
 
 bench: setup
 	$(PY) bench/bench_decide.py
+
+# docs/visualisation.md's picture: a recorded --fleet nav2 run (60 tasks, 6 robots) with the
+# markers node, then /mrta/markers of one instant drawn with matplotlib. Starts rclpy nodes.
+VIZ_DIR ?= runs/viz
+viz-picture: setup
+	rm -rf $(VIZ_DIR) && mkdir -p $(VIZ_DIR)
+	$(PY) -c "from mrta_ros.core.scenario import generate_scenario as g; g(dist='gaussian', n_tasks=60, n_robots=6, seed=3).save('$(VIZ_DIR)/s60.json')"
+	$(VENV)/bin/mrta-dispatcher --scenario $(VIZ_DIR)/s60.json --policy bfo --fleet nav2 --rtf 10 --markers \
+	    --nav2-faults silent:r5@620 --record $(VIZ_DIR)/bag --timeout-s 600
+	$(VENV)/bin/mrta-render-markers $(VIZ_DIR)/bag --at 660 --out docs/markers.png
 
 clean:
 	rm -rf build *.egg-info runs
