@@ -451,12 +451,12 @@ class Nav2Session(SimSession):
         vals = (x, y, vx, vy)
         text = text or f"{topic} x={x!r} y={y!r} vx={vx!r} vy={vy!r} stamp={stamp_s!r}"
         if not all(math.isfinite(float(v)) for v in vals):
-            self._error(rid, "pose", f"{topic} pose/twist not finite: {vals!r}", text, now)
+            self._error(rid, "not_finite", f"{topic} pose/twist not finite: {vals!r}", text, now)
             return self.pop()
         w, hgt = self.fleet.floor
         m = self.params.off_floor_m
         if not (-m <= x <= w + m and -m <= y <= hgt + m):
-            self._error(rid, "pose", f"{topic} pose ({x!r}, {y!r}) is off the floor [0, {w}] x [0, {hgt}] "
+            self._error(rid, "off_floor", f"{topic} pose ({x!r}, {y!r}) is off the floor [0, {w}] x [0, {hgt}] "
                                      f"by more than {m} m", text, now)
             return self.pop()
         if not self._check_stamp(rid, topic, float(stamp_s), now, text):
