@@ -261,3 +261,83 @@ def test_goal_heading_and_amcl_velocity_estimate():
     assign(s, 0, "t0", "r0", (2.0, 5.0), (3.0, 5.0))
     (g,) = kinds(s.pop(), "goal")
     assert g["yaw"] == pytest.approx(math.pi / 2)
+
+
+# --- the Nav2 stand-in (sim_node/nav2_iface.py) ------------------------------------------
+
+def standin(robots=((1.0, 1.0, 0.5),), docks=((6.0, 1.0),), faults=None):
+    from sim_node.nav2_iface import Nav2StandIn
+
+    sc = scenario_from_dict(scenario_doc(list(robots), [], list(docks)))
+    return Nav2StandIn(sc, ModelConfig(), faults=faults)
+
+
+def test_standin_drives_to_a_goal_drains_and_charges_on_a_dock():
+    cfg = ModelConfig()
+    s = standin()
+    s.on_goal("r0", 6.0, 1.0)
+    s.run_for(20.0)
+    x, y, vx, vy, stamp = s.odom(0)
+    assert math.hypot(x - 6.0, y - 1.0) < 0.1 and math.hypot(vx, vy) < 0.1 and stamp == pytest.approx(20.0)
+    driven = s.dyn.distance_m[0]
+    assert driven == pytest.approx(5.0, abs=0.2)
+    soc, charging, _ = s.battery(0)
+    assert charging  # at rest on the dock
+    # SOC: 0.5 - driven / capacity, plus the model's rate while standing on the dock
+    rate = cfg.charge_rate_factor * cfg.v_max_mps / cfg.battery_capacity_m
+    s.run_for(5.0)
+    assert s.battery(0)[0] == pytest.approx(soc + 5.0 * rate, abs=rate * 0.06)
+    s.run_for(100.0)
+    assert s.battery(0)[0] == 1.0
+    s.on_goal("r0", 1.0, 1.0)
+    s.run_for(1.0)
+    assert not s.battery(0)[1]  # driving away: discharging
+
+
+def test_standin_faults():
+    from sim_node.nav2_iface import parse_nav2_faults
+
+    assert parse_nav2_faults("silent:r3@200, garbage:r4@150.5") == {"r3": ("silent", 200.0), "r4": ("garbage", 150.5)}
+    for bad in ("silent:r3", "noise:r1@3", "silent:r1@-1", "silent@3"):
+        with pytest.raises(ValueError, match="nav2_faults item"):
+            parse_nav2_faults(bad)
+    s = standin(robots=((1.0, 1.0), (3.0, 3.0)), faults={"r0": ("silent", 1.0), "r1": ("garbage", 1.0)})
+    assert s.odom(0) is not None
+    s.run_for(1.0)
+    assert s.odom(0) is None
+    bad = [s.odom(1) for _ in range(3)]
+    assert sum(math.isnan(o[0]) for o in bad) == 1 and sum(o[0] == -50.0 for o in bad) == 1
+    assert sum(o[4] < s.now for o in bad) == 1
+    assert s.battery(1)[0] == 1.7
+
+
+def test_adapter_and_standin_close_the_loop_in_one_process():
+    """Nav2Session's goals drive the stand-in; its odom and battery feed the session back:
+    one task is started, picked up and delivered at the right places."""
+    from sim_node.nav2_iface import Nav2StandIn
+
+    sc = scenario_from_dict(scenario_doc([(1.0, 1.0)], [], [(0.0, 6.0)]))
+    robot = Nav2StandIn(sc, ModelConfig())
+    s = Nav2Session(Nav2Fleet(sc, ModelConfig(), [], P), sc.robot_ids, params=P)
+    s.start(0.0)
+    assign(s, 0, "t0", "r0", (5.0, 2.0), (9.0, 9.0))
+    seen, out = [], s.pop()
+    for k in range(1, 400):
+        for kind, rec in out:
+            if kind == "goal":
+                robot.on_goal(rec["robot_id"], rec["x"], rec["y"])
+            elif kind == "fleet_state":
+                seen += [(e["event"], e["stamp"]) for e in rec["events"]]
+            assert kind in ("goal", "fleet_state"), (kind, rec)
+        if any(e == "delivered" for e, _ in seen):
+            break
+        robot.run_for(0.25)
+        x, y, vx, vy, stamp = robot.odom(0)
+        out = s.on_pose("r0", x, y, vx, vy, stamp, robot.now)
+        soc, charging, stamp = robot.battery(0)
+        out += s.on_battery("r0", soc, charging, stamp, robot.now)
+        out += s.tick(robot.now)
+    assert [e for e, _ in seen] == ["picked_up", "delivered"]
+    assert math.hypot(*(robot.dyn.state[0, :2] - np.array([9.0, 9.0]))) < P.pos_tol_m
+    d = math.hypot(4.0, 1.0) + math.hypot(4.0, 7.0)
+    assert s.fleet.distance_m[0] == pytest.approx(d, rel=0.05)
