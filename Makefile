@@ -8,7 +8,7 @@ TORCH := torch==2.13.0
 ROS := ros-jazzy-rclpy ros-jazzy-common-interfaces ros-jazzy-rmw-fastrtps-cpp
 DEPS := numpy scipy numba==0.68.1 pyyaml jsonschema tqdm matplotlib mcap mcap-ros2-support \
         pytest hypothesis setuptools wheel
-SOURCES := $(shell find mrta_ros mrta_msgs_py sim_node config launch resource -type f \
+SOURCES := $(shell find mrta_ros mrta_msgs_py sim_node nav2_adapter config launch resource -type f \
              -not -path '*/__pycache__/*' 2>/dev/null) setup.py package.xml pyproject.toml
 
 # Environment every rclpy process here needs: logs somewhere writable, DDS on

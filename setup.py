@@ -27,7 +27,7 @@ EXECUTABLES = {
     "executor": "mrta_ros.nodes.executor",
     "recorder": "mrta_ros.nodes.recorder",
     "fleet_sim": "sim_node.node",
-    "fleet_adapter": "mrta_ros.nodes.fleet_adapter",
+    "fleet_adapter": "nav2_adapter.node",
     "markers": "mrta_ros.nodes.markers",
 }
 
@@ -61,9 +61,9 @@ setup(
         "mrta_ros.core",
         "mrta_ros.core.rl",
         "mrta_ros.nodes",
-        "mrta_ros.protocol",
         "mrta_msgs_py",
         "sim_node",
+        "nav2_adapter",
     ],
     package_data={
         "mrta_ros": ["data/*.json", "data/checkpoints/*.pt"],

@@ -1,4 +1,4 @@
-# fleet_adapter node (mrta_ros.nodes.fleet_adapter): drives a fleet of Nav2 robots
+# fleet_adapter node (nav2_adapter.node): drives a fleet of Nav2 robots
 # (docs/real_robots.md). Times are session seconds (sim seconds under use_sim_time).
 /**:
   ros__parameters:

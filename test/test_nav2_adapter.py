@@ -1,4 +1,4 @@
-"""The fleet adapter's pure session (mrta_ros.protocol.nav2_adapter): no rclpy, no DDS.
+"""The fleet adapter's pure session (nav2_adapter.session): no rclpy, no DDS.
 
 A scripted "robot" answers each goal by reporting poses; the tests check when legs end
 (tolerance + speed), dwell, the charging end rule read from the battery, stale / stuck
@@ -12,7 +12,7 @@ import pytest
 from conftest import scenario_doc
 from mrta_ros.core.config import ModelConfig
 from mrta_ros.core.scenario import scenario_from_dict
-from mrta_ros.protocol.nav2_adapter import (AdapterParams, Nav2Fleet, Nav2Session, RobotConfig,
+from nav2_adapter.session import (AdapterParams, Nav2Fleet, Nav2Session, RobotConfig,
                                             robot_configs)
 
 P = AdapterParams(pos_tol_m=0.25, speed_tol_mps=0.15, stale_s=5.0, stuck_s=20.0, progress_m=0.5,

@@ -60,7 +60,7 @@ NODES = {  # name -> module
 }
 JSON_DROP = ("assignments", "final", "lockstep")
 FLEETS = ("sim", "nav2")
-NAV2_NODES = {"fleet_adapter": "mrta_ros.nodes.fleet_adapter"}  # with --fleet nav2 (docs/real_robots.md)
+NAV2_NODES = {"fleet_adapter": "nav2_adapter.node"}  # with --fleet nav2 (docs/real_robots.md)
 
 
 class DispatchError(RuntimeError):

@@ -4,7 +4,7 @@ Takes fleet_sim's place in the graph: the task buffer gets the same
 /mrta/fleet_state records (free-state, task events, totals, fault answers) and
 sends the same /mrta/assignments and /mrta/fleet_commands orders, so the buffer,
 planner and executor are unchanged. All logic is the pure
-``mrta_ros.protocol.nav2_adapter.Nav2Session``; this node converts messages and
+``nav2_adapter.session.Nav2Session``; this node converts messages and
 publishes what it returns:
 
 - each leg as geometry_msgs/PoseStamped on ``<ns>/goal_pose`` (frame ``frame_id``,
@@ -44,7 +44,7 @@ from mrta_ros.core.config import load_model_config
 from mrta_ros.core.scenario import load_scenario
 from mrta_ros.nodes.common import (ErrorReporter, RecordPublisher, create_publisher, declare,
                                    record_subscription, run_node, steady_timer)
-from mrta_ros.protocol.nav2_adapter import AdapterParams, Nav2Fleet, Nav2Session, RobotConfig, robot_configs
+from .session import AdapterParams, Nav2Fleet, Nav2Session, RobotConfig, robot_configs
 
 SOURCE = "fleet_adapter"
 

@@ -1,1 +1,0 @@
-"""The pure distributed loop (no rclpy): record codecs, fleet proxies, sessions."""
