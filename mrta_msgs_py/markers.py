@@ -205,7 +205,9 @@ def scene_markers(scene: Scene, stamp_s: float, frame_id: str = "map", *, wait_r
 def draw_markers(markers, ax, *, title: Optional[str] = None) -> None:
     """Draw a MarkerArray (rclpy or decoded from a bag: only the fields are read) on a
     matplotlib axis, in the map frame's x-y plane."""
-    def rgba(c):
+    def rgba(c):  # white (for RViz's dark background) is drawn black on paper
+        if min(c.r, c.g, c.b) > 0.9:
+            return (0.0, 0.0, 0.0, 1.0)
         return (c.r, c.g, c.b, max(0.15, c.a))
 
     for m in markers.markers:
