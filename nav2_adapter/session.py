@@ -141,7 +141,12 @@ class PoseTracker:
     Figures: ``distance_m`` (path length between accepted poses), ``collisions``
     (observed contacts: a pair's distance below r_i + r_j after being above),
     ``min_separation_m``, ``max_speed_mps`` (observed), ``steps`` (evaluations).
+    Separations are taken only between poses of the same instant (message stamps within
+    ``sync_tol_s``): two robots sampled at different times would seem closer (or further)
+    than they ever were.
     """
+
+    sync_tol_s = 1e-3
 
     def __init__(self, xy, *, v_max, a_max, radius, pos_tol_m: float, speed_tol_mps: float):
         xy = np.asarray(xy, dtype=float).reshape(-1, 2)
@@ -155,6 +160,7 @@ class PoseTracker:
         self.a_max_mps2 = np.asarray(a_max, dtype=float).copy()
         self.radius_m = np.asarray(radius, dtype=float).copy()
         self.distance_m = np.zeros(n)
+        self.stamp_s = np.full(n, np.nan)  # message stamp of each robot's latest pose
         self.pos_tol_m, self.speed_tol_mps = float(pos_tol_m), float(speed_tol_mps)
         self.t = 0.0
         self.steps = 0
@@ -206,6 +212,7 @@ class PoseTracker:
         self.a_max_mps2 = np.r_[self.a_max_mps2, a_max_mps2]
         self.radius_m = np.r_[self.radius_m, radius_m]
         self.distance_m = np.r_[self.distance_m, 0.0]
+        self.stamp_s = np.r_[self.stamp_s, np.nan]
         self.peak_speed_mps = np.r_[self.peak_speed_mps, 0.0]
         return self.n - 1
 
@@ -216,27 +223,34 @@ class PoseTracker:
         return ((np.einsum("ij,ij->i", e, e) <= self.pos_tol_m ** 2)
                 & (np.einsum("ij,ij->i", v, v) <= self.speed_tol_mps ** 2))
 
-    def observe(self, j: int, x: float, y: float, vx: float, vy: float) -> None:
+    def observe(self, j: int, x: float, y: float, vx: float, vy: float, stamp_s: float = math.nan) -> None:
         if self.seen[j]:
             self.distance_m[j] += math.hypot(x - self.state[j, 0], y - self.state[j, 1])
         self.seen[j] = True
         self.state[j] = (x, y, vx, vy)
+        self.stamp_s[j] = stamp_s
         self.peak_speed_mps[j] = max(self.peak_speed_mps[j], math.hypot(vx, vy))
 
     def check_separation(self, active) -> None:
-        """Count observed contacts among the robots ``active`` (bool (N,)) that have reported."""
-        idx = np.flatnonzero(np.asarray(active, bool) & self.seen)
+        """Count observed contacts among the robots ``active`` (bool (N,)) that have reported,
+        over the pairs whose latest poses are of the same instant."""
+        idx = np.flatnonzero(np.asarray(active, bool) & self.seen & np.isfinite(self.stamp_s))
         if len(idx) < 2:
             return
         p = self.state[idx, :2]
         d = np.sqrt(((p[:, None, :] - p[None, :, :]) ** 2).sum(-1))
+        st = self.stamp_s[idx]
         iu = np.triu_indices(len(idx), 1)
-        dd = d[iu]
+        same = np.abs(st[:, None] - st[None, :])[iu] <= self.sync_tol_s
+        if not same.any():
+            return
+        dd = d[iu][same]
         self.min_separation_m = min(self.min_separation_m, float(dd.min()))
-        touch = dd < (self.radius_m[idx][:, None] + self.radius_m[idx][None, :])[iu]
-        now = {(int(idx[a]), int(idx[b])) for a, b, t in zip(iu[0], iu[1], touch) if t}
+        rsum = (self.radius_m[idx][:, None] + self.radius_m[idx][None, :])[iu][same]
+        pairs = [(int(idx[a]), int(idx[b])) for a, b in zip(iu[0][same], iu[1][same])]
+        now = {pair for pair, t in zip(pairs, dd < rsum) if t}
         self.collisions += len(now - self._touching)
-        self._touching = now
+        self._touching = (self._touching - set(pairs)) | now
 
 
 class Nav2Fleet(SimFleet):
@@ -272,8 +286,8 @@ class Nav2Fleet(SimFleet):
         return float(default) if math.isnan(value) else float(value)
 
     # --- observations -------------------------------------------------------------------
-    def observe_pose(self, j: int, x: float, y: float, vx: float, vy: float) -> None:
-        self.dyn.observe(j, x, y, vx, vy)
+    def observe_pose(self, j: int, x: float, y: float, vx: float, vy: float, stamp_s: float = math.nan) -> None:
+        self.dyn.observe(j, x, y, vx, vy, stamp_s)
 
     def observe_battery(self, j: int, soc: float, charging: bool) -> None:
         self.soc[j] = soc
@@ -476,7 +490,7 @@ class Nav2Session(SimSession):
                 self._joining[rid] = (float(x), float(y))
                 self._request(rid, "add", now, x=float(min(max(x, 0.0), w)), y=float(min(max(y, 0.0), hgt)))
             return self.pop()
-        self.fleet.observe_pose(j, float(x), float(y), float(vx), float(vy))
+        self.fleet.observe_pose(j, float(x), float(y), float(vx), float(vy), float(stamp_s))
         return self.pop()
 
     def on_battery(self, rid: str, percentage: float, charging: bool, stamp_s: float, now: float,

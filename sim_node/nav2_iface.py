@@ -229,9 +229,9 @@ class Nav2Wire:
             self.diag_pub.publish(self.diagnostics_msg())
 
     def diagnostics_msg(self):
-        DiagnosticArray, DiagnosticStatus, KeyValue = self._diag_types
-        _, _, _, _ = self._conv
         from mrta_msgs_py.convert import header
+
+        DiagnosticArray, DiagnosticStatus, KeyValue = self._diag_types
 
         values = self.sim.diagnostics()
         status = DiagnosticStatus(level=DiagnosticStatus.OK, name="fleet_sim", message="nav2 stand-in",

@@ -341,3 +341,26 @@ def test_adapter_and_standin_close_the_loop_in_one_process():
     assert math.hypot(*(robot.dyn.state[0, :2] - np.array([9.0, 9.0]))) < P.pos_tol_m
     d = math.hypot(4.0, 1.0) + math.hypot(4.0, 7.0)
     assert s.fleet.distance_m[0] == pytest.approx(d, rel=0.05)
+
+
+def test_separation_only_between_poses_of_the_same_instant():
+    s = make(robots=((1.0, 1.0), (5.0, 1.0)))
+    s.start(0.0)
+    s.on_pose("r0", 3.0, 1.0, 2.0, 0.0, 1.0, 1.0)
+    s.on_pose("r1", 3.5, 1.0, 0.0, 0.0, 2.0, 2.0)  # 0.5 m apart, but sampled a second apart
+    s.tick(2.0)
+    assert s.fleet.dyn.collisions == 0 and not math.isfinite(s.fleet.dyn.min_separation_m)
+    s.on_pose("r0", 4.0, 1.0, 0.0, 0.0, 2.0, 2.1)  # now both at stamp 2.0: 0.5 m < 2 x 0.5 m
+    s.tick(2.1)
+    assert s.fleet.dyn.collisions == 1 and s.fleet.dyn.min_separation_m == pytest.approx(0.5)
+    s.on_pose("r1", 3.5, 1.0, 0.0, 0.0, 3.0, 3.0)  # r1 alone at a new instant: the pair is not re-judged
+    s.tick(3.0)
+    s.on_pose("r0", 4.0, 1.0, 0.0, 0.0, 3.0, 3.0)  # still touching: the same contact
+    s.tick(3.0)
+    assert s.fleet.dyn.collisions == 1
+    for t, x in ((4.0, 6.0), (5.0, 4.0)):  # apart, then touching again: a second contact
+        s.on_pose("r0", x, 1.0, 0.0, 0.0, t, t)
+        s.on_pose("r1", 3.5, 1.0, 0.0, 0.0, t, t)
+        s.tick(t)
+    assert s.fleet.dyn.collisions == 2
+    assert s.fleet.extra_summary()["collisions"] == 2
