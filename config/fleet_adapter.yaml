@@ -25,6 +25,6 @@
     # per robot (all optional): namespace (default /<id>), pose_source odom | amcl_pose,
     # v_max_mps / a_max_mps2 / radius_m (default: the scenario's, then config/model.yaml),
     # pickup_s / dropoff_s dwell (default: the model's)
-    r0:
-      namespace: /r0
-      pose_source: odom
+    # r0:
+    #   namespace: /r0
+    #   pose_source: amcl_pose

@@ -164,7 +164,7 @@ def scene_markers(scene: Scene, stamp_s: float, frame_id: str = "map", *, wait_r
         out.append(m)
     pos = {r["id"]: (r["x"], r["y"]) for r in scene.robots}
     seg = _marker("assigned", Marker.LINE_LIST, stamp_s, frame_id, (0.12, 0, 0))
-    for tid, t in scene.tasks.items():
+    for t in scene.tasks.values():
         if t["status"] not in ("assigned", "started", "picked_up") or t["robot"] not in pos or "origin" not in t:
             continue
         (rx, ry), (ox, oy), (dx, dy) = pos[t["robot"]], t["origin"], t["destination"]

@@ -34,16 +34,22 @@ import math
 import time
 
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 
 from mrta_msgs_py import topics
-from mrta_msgs_py.convert import (header, odometry_to_state, poses_to_pose_array,
-                                  time_to_s, yaw_to_quaternion)
+from mrta_msgs_py.convert import header, odometry_to_state, poses_to_pose_array, time_to_s, yaw_to_quaternion
 from mrta_msgs_py.qos import NAV2_IN
 from mrta_ros.core.config import load_model_config
 from mrta_ros.core.scenario import load_scenario
-from mrta_ros.nodes.common import (ErrorReporter, RecordPublisher, create_publisher, declare,
-                                   record_subscription, run_node, steady_timer)
+from mrta_ros.runtime.common import (
+    ErrorReporter,
+    RecordPublisher,
+    create_publisher,
+    record_subscription,
+    run_node,
+    steady_timer,
+)
+from mrta_ros.runtime.params import declare_parameters
+
 from .session import AdapterParams, Nav2Fleet, Nav2Session, RobotConfig, robot_configs
 
 SOURCE = "fleet_adapter"
@@ -52,23 +58,23 @@ SOURCE = "fleet_adapter"
 class FleetAdapterNode(Node):
     def __init__(self):
         super().__init__(SOURCE)
-        path = declare(self, "scenario", "")
+        values = declare_parameters(self, SOURCE)
+        path = values["scenario"]
         if not path:
             raise ValueError("fleet_adapter: parameter 'scenario' (floor, docks, robots) is required")
-        cfg = load_model_config(declare(self, "model_config", "") or None)
-        defaults = AdapterParams()
-        self.params = AdapterParams(**{k: float(declare(self, k, float(v))) for k, v in defaults.__dict__.items()})
-        self.state_period_s = float(declare(self, "state_period_s", 0.1))
-        self.frame_id = declare(self, "frame_id", "map")
+        cfg = load_model_config(values["model_config"] or None)
+        self.params = AdapterParams(**{k: float(values[k]) for k in AdapterParams.__dataclass_fields__})
+        self.state_period_s = float(values["state_period_s"])
+        self.frame_id = values["frame_id"]
         sc = load_scenario(path)
-        ids = self.declare_parameter("robots", Parameter.Type.STRING_ARRAY).value or list(sc.robot_ids)
+        ids = values["robots"] or list(sc.robot_ids)
         flat = {}
-        for rid in ids:
+        for rid in ids:  # per robot, ROS 2 nested parameters <id>.<name> (declared for the listed ids)
             topics.check_robot_id(rid)
             for name, default in (("namespace", ""), ("pose_source", "odom")):
-                flat[f"{rid}.{name}"] = declare(self, f"{rid}.{name}", default)
+                flat[f"{rid}.{name}"] = self.declare_parameter(f"{rid}.{name}", default).value
             for name in ("v_max_mps", "a_max_mps2", "radius_m", "pickup_s", "dropoff_s"):
-                flat[f"{rid}.{name}"] = float(declare(self, f"{rid}.{name}", math.nan))
+                flat[f"{rid}.{name}"] = float(self.declare_parameter(f"{rid}.{name}", math.nan).value)
         configs = robot_configs(ids, flat)
         fleet = Nav2Fleet(sc, cfg, configs, self.params)
         self.session = Nav2Session(fleet, sc.robot_ids, configs, params=self.params)

@@ -53,10 +53,20 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sim_node.fleet import (CHARGING, DWELL, EMPTY, IDLE, MOVING, TO_DEST, TO_ORIGIN, WAIT_DOCK,
-                            DWELL_DROP, DWELL_PICK, SimFleet)
-
-from mrta_ros.nodes.remote_fleet import SimSession
+from sim_node.fleet import (
+    CHARGING,
+    DWELL,
+    DWELL_DROP,
+    DWELL_PICK,
+    EMPTY,
+    IDLE,
+    MOVING,
+    TO_DEST,
+    TO_ORIGIN,
+    WAIT_DOCK,
+    SimFleet,
+)
+from sim_node.session import SimSession
 
 __all__ = ["AdapterParams", "RobotConfig", "PoseTracker", "Nav2Fleet", "Nav2Session", "robot_configs",
            "POSE_SOURCES"]

@@ -28,7 +28,7 @@ import time
 
 import numpy as np
 
-from mrta_ros.core.env import robot_limits
+from mrta_ros.core.fleet import robot_limits
 from mrta_ros.core.kinematics import charge_rate_per_s
 
 from .dynamics import DynamicsParams, FleetDynamics
@@ -140,9 +140,10 @@ class Nav2StandIn:
 
 
 class Nav2Wire:
-    """The rclpy side: fleet_sim's node with ``interface: nav2`` (built by FleetSimNode)."""
+    """The rclpy side: fleet_sim's node with ``interface: nav2`` (built by FleetSimNode with its
+    declared parameters, ``runtime.params.NODE_PARAMETERS["fleet_sim"]``)."""
 
-    def __init__(self, node):
+    def __init__(self, node, params: dict):
         from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
         from geometry_msgs.msg import PoseStamped
 
@@ -150,24 +151,24 @@ class Nav2Wire:
         from mrta_msgs_py.convert import battery_state, clock, odometry, time_to_s
         from mrta_ros.core.config import load_model_config
         from mrta_ros.core.scenario import load_scenario
-        from mrta_ros.nodes.common import ErrorReporter, create_publisher, declare, steady_timer
+        from mrta_ros.runtime.common import ErrorReporter, create_publisher, steady_timer
 
         self._conv = (battery_state, clock, odometry, time_to_s)
         self._diag_types = (DiagnosticArray, DiagnosticStatus, KeyValue)
         self.node = node
-        path = declare(node, "scenario", "")
+        path = params["scenario"]
         if not path:
             raise ValueError("fleet_sim: parameter 'scenario' (robots and docks) is required")
-        cfg = load_model_config(declare(node, "model_config", "") or None)
-        self.rtf = float(declare(node, "rtf", 1.0))
+        cfg = load_model_config(params["model_config"] or None)
+        self.rtf = float(params["rtf"])
         if not self.rtf > 0:
             raise ValueError("fleet_sim interface nav2: rtf must be > 0 (robots run in real time)")
-        self.odom_period_s = float(declare(node, "nav2_odom_period_s", 0.5))
-        self.battery_period_s = float(declare(node, "nav2_battery_period_s", 1.0))
-        self.frame_id = declare(node, "frame_id", "map")
-        faults = parse_nav2_faults(declare(node, "nav2_faults", ""))
+        self.odom_period_s = float(params["nav2_odom_period_s"])
+        self.battery_period_s = float(params["nav2_battery_period_s"])
+        self.frame_id = params["frame_id"]
+        faults = parse_nav2_faults(params["nav2_faults"])
         sc = load_scenario(path)
-        self.sim = Nav2StandIn(sc, cfg, dock_tol_m=float(declare(node, "dock_tol_m", 0.3)), faults=faults)
+        self.sim = Nav2StandIn(sc, cfg, dock_tol_m=float(params["dock_tol_m"]), faults=faults)
         self.errors = ErrorReporter(node, "fleet_sim")
         spec, nav = topics.TOPICS, topics.NAV2_TOPICS
         msg = topics.msg_class

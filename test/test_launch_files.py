@@ -11,8 +11,8 @@ import types
 
 import pytest
 import yaml
-
 from conftest import REPO
+
 from mrta_msgs_py import topics
 
 LAUNCH = os.path.join(REPO, "launch", "mrta.launch.py")

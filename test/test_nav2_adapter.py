@@ -8,12 +8,11 @@ import math
 
 import numpy as np
 import pytest
-
 from conftest import scenario_doc
+
 from mrta_ros.core.config import ModelConfig
 from mrta_ros.core.scenario import scenario_from_dict
-from nav2_adapter.session import (AdapterParams, Nav2Fleet, Nav2Session, RobotConfig,
-                                            robot_configs)
+from nav2_adapter.session import AdapterParams, Nav2Fleet, Nav2Session, RobotConfig, robot_configs
 
 P = AdapterParams(pos_tol_m=0.25, speed_tol_mps=0.15, stale_s=5.0, stuck_s=20.0, progress_m=0.5,
                   goal_resend_s=4.0, error_every_s=1.0, degraded_s=10.0)
@@ -322,7 +321,7 @@ def test_adapter_and_standin_close_the_loop_in_one_process():
     s.start(0.0)
     assign(s, 0, "t0", "r0", (5.0, 2.0), (9.0, 9.0))
     seen, out = [], s.pop()
-    for k in range(1, 400):
+    for _ in range(1, 400):
         for kind, rec in out:
             if kind == "goal":
                 robot.on_goal(rec["robot_id"], rec["x"], rec["y"])

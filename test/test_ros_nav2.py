@@ -38,7 +38,7 @@ def ros_env(tmp_path) -> dict:
 
 def dispatch(tmp_path, name, *args, timeout_s=900):
     summary_file = tmp_path / f"{name}.json"
-    proc = subprocess.run([PY, "-m", "mrta_ros.nodes.dispatcher", "--json", "--summary-file", str(summary_file),
+    proc = subprocess.run([PY, "-m", "mrta_ros.launch.dispatcher", "--json", "--summary-file", str(summary_file),
                            "--timeout-s", str(timeout_s - 60), *args],
                           env=ros_env(tmp_path / name), capture_output=True, text=True, timeout=timeout_s)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-5000:]

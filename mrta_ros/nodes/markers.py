@@ -16,15 +16,16 @@ from rclpy.node import Node
 from mrta_msgs_py import topics
 from mrta_msgs_py.markers import Scene, scene_markers
 from mrta_ros.core.config import load_model_config
-from mrta_ros.nodes.common import (ErrorReporter, create_publisher, declare, record_subscription, run_node,
-                                   steady_timer)
+from mrta_ros.runtime.common import ErrorReporter, create_publisher, record_subscription, run_node, steady_timer
+from mrta_ros.runtime.params import declare_parameters
 
 
 class MarkersNode(Node):
     def __init__(self):
         super().__init__("markers")
         self.scene = Scene()
-        path = declare(self, "scenario", "")
+        values = declare_parameters(self, "markers")
+        path = values["scenario"]
         if path:
             from mrta_ros.core.scenario import load_scenario
 
@@ -32,12 +33,12 @@ class MarkersNode(Node):
             self.scene.add_tasks({"id": tid, "origin": sc.task_origin[i].tolist(),
                                   "destination": sc.task_dest[i].tolist(), "arrival": float(sc.task_arrival[i])}
                                  for i, tid in enumerate(sc.task_ids))
-        rate_hz = float(declare(self, "rate_hz", 2.0))
+        rate_hz = float(values["rate_hz"])
         if not 0 < rate_hz <= 30:
             raise ValueError(f"markers: rate_hz must be in (0, 30], got {rate_hz!r}")
-        self.wait_red_s = float(declare(self, "wait_red_s", 120.0))
-        self.frame_id = declare(self, "frame_id", "map")
-        self.radius_m = load_model_config(declare(self, "model_config", "") or None).robot_radius_m
+        self.wait_red_s = float(values["wait_red_s"])
+        self.frame_id = values["frame_id"]
+        self.radius_m = load_model_config(values["model_config"] or None).robot_radius_m
         spec = topics.TOPICS[topics.MARKERS]
         self.pub = create_publisher(self, spec.msg_class, topics.MARKERS, spec.qos)
         self.errors = ErrorReporter(self, "markers")
