@@ -70,8 +70,8 @@ class TaskBufferNode(Node):
     ``runtime.params.NODE_PARAMETERS["task_buffer"]``.
     """
 
-    def __init__(self):
-        super().__init__("task_buffer")
+    def __init__(self, **node_kwargs):  # node_kwargs: rclpy Node options (cli_args in composed mode)
+        super().__init__("task_buffer", **node_kwargs)
         self.params = declare_parameters(self, "task_buffer")
         use_sim_time(self)
         self.scenario_path = self.params["scenario"]
