@@ -36,6 +36,19 @@ NODE_PARAMETERS = {
         "scenario": "", "model_config": "", "lockstep": True, "rtf": 1.0, "state_period_s": 0.1,
         "publish_period_s": 0.1, "max_chunk_wall_s": 0.02, "frame_id": "map",
         "executor": "single_threaded",
+        # interface nav2: the robots speak Nav2's per-robot topics (sim_node/nav2_iface.py)
+        "interface": "direct", "nav2_odom_period_s": 0.5, "nav2_battery_period_s": 1.0, "nav2_faults": "",
+        "dock_tol_m": 0.3,
+    },
+    "fleet_adapter": {  # nav2_adapter/node.py; tolerances and timeouts: nav2_adapter.session.AdapterParams
+        "scenario": "", "model_config": "", "frame_id": "map", "state_period_s": 0.1,
+        "pos_tol_m": 0.25, "speed_tol_mps": 0.15, "full_soc": 0.999, "stale_s": 10.0, "stuck_s": 120.0,
+        "progress_m": 0.5, "goal_resend_s": 10.0, "off_floor_m": 1.0, "degraded_s": 30.0,
+        "error_every_s": 5.0, "tick_s": 0.05, "robots": STRING_ARRAY, "executor": "single_threaded",
+    },
+    "markers": {
+        "scenario": "", "model_config": "", "rate_hz": 2.0, "wait_red_s": 120.0, "frame_id": "map",
+        "executor": "single_threaded",
     },
     "recorder": {
         "output_dir": "", "robot_ids": STRING_ARRAY, "topics": STRING_ARRAY, "compression": "zstd",
