@@ -257,8 +257,8 @@ class PoseTracker:
         dd = d[iu][same]
         self.min_separation_m = min(self.min_separation_m, float(dd.min()))
         rsum = (self.radius_m[idx][:, None] + self.radius_m[idx][None, :])[iu][same]
-        pairs = [(int(idx[a]), int(idx[b])) for a, b in zip(iu[0][same], iu[1][same])]
-        now = {pair for pair, t in zip(pairs, dd < rsum) if t}
+        pairs = [(int(idx[a]), int(idx[b])) for a, b in zip(iu[0][same], iu[1][same], strict=True)]
+        now = {pair for pair, t in zip(pairs, dd < rsum, strict=True) if t}
         self.collisions += len(now - self._touching)
         self._touching = (self._touching - set(pairs)) | now
 

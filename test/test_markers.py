@@ -52,7 +52,8 @@ def test_layers(scene):
     assert (c.r, c.g) == (0.5, 0.5)
     assert [(p.x, p.y) for p in ns["lookahead"].points] == [(2, 8)]
     # t0 (assigned, not picked up): r0 -> origin (orange), origin -> destination; t3 picked up: r2 -> dest
-    segs = [((a.x, a.y), (b.x, b.y)) for a, b in zip(ns["assigned"].points[::2], ns["assigned"].points[1::2])]
+    pts = ns["assigned"].points
+    segs = [((a.x, a.y), (b.x, b.y)) for a, b in zip(pts[::2], pts[1::2], strict=True)]
     assert segs == [((1, 2), (1, 1)), ((1, 1), (5, 5)), ((4, 4), (7, 7))]
     labels = [m.text for m in arr.markers if m.type == Marker.TEXT_VIEW_FACING]
     assert labels == ["r0 80%", "r1 31% FAILED", "r2 80%"]
