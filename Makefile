@@ -8,7 +8,7 @@ TORCH := torch==2.13.0
 ROS := ros-jazzy-rclpy ros-jazzy-common-interfaces ros-jazzy-rmw-fastrtps-cpp
 DEPS := numpy scipy numba==0.68.1 pyyaml jsonschema tqdm matplotlib mcap mcap-ros2-support rosbags==0.11.9 \
         pytest hypothesis setuptools wheel import-linter==2.17 ruff==0.17.7
-SOURCES := $(shell find mrta_ros mrta_msgs_py sim_node config resource -type f \
+SOURCES := $(shell find mrta_ros mrta_msgs_py sim_node nav2_adapter config launch resource -type f \
              -not -path '*/__pycache__/*' 2>/dev/null) setup.py package.xml pyproject.toml
 
 # Environment every rclpy process here needs: logs somewhere writable, DDS on
@@ -23,7 +23,7 @@ export PYTHONDONTWRITEBYTECODE := 1
 # `make setup` / `make run` go without it; `make test` installs it (its Ray tests run in CI).
 RAY := ray==2.60.0
 
-.PHONY: setup setup-ray run lint test test-fast bench clean
+.PHONY: setup setup-ray run lint test test-fast bench clean viz-picture
 
 setup: $(VENV)/.installed
 
@@ -62,6 +62,16 @@ test-fast: setup
 
 bench: setup
 	$(PY) bench/bench_decide.py
+
+# docs/visualisation.md's picture: a recorded --fleet nav2 run (60 tasks, 6 robots) with the
+# markers node, then /mrta/markers of one instant drawn with matplotlib. Starts rclpy nodes.
+VIZ_DIR ?= runs/viz
+viz-picture: setup
+	rm -rf $(VIZ_DIR) && mkdir -p $(VIZ_DIR)
+	$(PY) -c "from mrta_ros.core.scenario import generate_scenario as g; g(dist='gaussian', n_tasks=60, n_robots=6, seed=3).save('$(VIZ_DIR)/s60.json')"
+	$(VENV)/bin/mrta-dispatcher --scenario $(VIZ_DIR)/s60.json --policy bfo --fleet nav2 --rtf 10 --markers \
+	    --nav2-faults silent:r5@620 --record $(VIZ_DIR)/bag --timeout-s 600
+	$(VENV)/bin/mrta-render-markers $(VIZ_DIR)/bag --at 660 --out docs/markers.png
 
 clean:
 	rm -rf build *.egg-info runs

@@ -27,6 +27,8 @@ EXECUTABLES = {
     "executor": "mrta_ros.nodes.executor",
     "recorder": "mrta_ros.nodes.recorder",
     "fleet_sim": "sim_node.node",
+    "fleet_adapter": "nav2_adapter.node",
+    "markers": "mrta_ros.nodes.markers",
 }
 
 WRAPPER = """#!/bin/sh
@@ -58,6 +60,7 @@ setup(
         "mrta_ros",
         "mrta_ros.core",
         "mrta_ros.core.rl",
+        "mrta_ros.core.plan",
         "mrta_ros.nodes",
         "mrta_ros.protocol",
         "mrta_ros.runtime",
@@ -66,6 +69,7 @@ setup(
         "mrta_ros.reports",
         "mrta_msgs_py",
         "sim_node",
+        "nav2_adapter",
     ],
     package_data={
         "mrta_ros": ["data/*.json", "data/checkpoints/*.pt"],
@@ -74,7 +78,8 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),
-        ("share/" + PACKAGE + "/config", sorted(glob("config/*.yaml"))),
+        ("share/" + PACKAGE + "/config", sorted(glob("config/*.yaml") + glob("config/*.rviz") + glob("config/*.json"))),
+        ("share/" + PACKAGE + "/launch", sorted(glob("launch/*.launch.py"))),
         ("share/" + PACKAGE + "/config/train", sorted(glob("config/train/*.yaml"))),
         ("lib/" + PACKAGE, _write_wrappers()),
     ],
@@ -88,6 +93,7 @@ setup(
     entry_points={
         "console_scripts": [
             "mrta = mrta_ros.cli.main:main",
+            "mrta-render-markers = mrta_ros.cli.render_markers:main",
         ] + [
             "mrta-" + name.replace("_", "-") + " = " + module + ":main"
             for name, module in EXECUTABLES.items()

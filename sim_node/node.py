@@ -26,7 +26,9 @@ every ``publish_period_s`` of sim time, each only while it has a subscriber) and
 battery as /<id>/odom and /<id>/battery_state (``topics.ROBOT_NS_TOPICS``, Nav2's
 per-robot layout). Odometry frames follow REP 105: ``<id>/odom`` -> ``<id>/base_link``.
 Parameters: scenario (robots and docks; required), model_config, lockstep,
-rtf, state_period_s, publish_period_s, frame_id (of /fleet/poses), robot_namespaces.
+rtf, state_period_s, publish_period_s, frame_id (of /fleet/poses), robot_namespaces, interface
+(``direct``, or ``nav2``: the robots speak Nav2's per-robot topics instead, see
+``sim_node/nav2_iface.py``).
 """
 from __future__ import annotations
 
@@ -66,6 +68,18 @@ class FleetSimNode(Node):
         super().__init__("fleet_sim")
         use_sim_time(self)  # its clock is the /clock it publishes itself, as with any simulator
         self.params = declare_parameters(self, "fleet_sim")
+        self.nav2 = None
+        interface = self.params["interface"]
+        if interface not in ("direct", "nav2"):
+            raise ValueError(f"fleet_sim: parameter 'interface' must be 'direct' or 'nav2', got {interface!r}")
+        if interface == "nav2" and self.params["robot_namespaces"]:
+            raise ValueError("fleet_sim: parameter 'robot_namespaces' is for interface direct; with interface "
+                             "nav2 the robots already publish <ns>/odom and <ns>/battery_state")
+        if interface == "nav2":  # robots that speak Nav2's per-robot topics (sim_node/nav2_iface.py)
+            from .nav2_iface import Nav2Wire
+
+            self.nav2 = Nav2Wire(self, self.params)
+            return
         path = self.params["scenario"]
         if not path:
             raise ValueError("fleet_sim: parameter 'scenario' (robots and docks) is required")
@@ -230,6 +244,11 @@ class FleetSimNode(Node):
                     self._publish(state)
         if time.perf_counter() - self._last_state_wall >= self.state_period_s:
             self._publish(s.state())
+
+
+    def on_shutdown(self) -> None:
+        if self.nav2 is not None:
+            self.nav2.on_shutdown()
 
 
 def main(argv=None) -> int:

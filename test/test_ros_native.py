@@ -237,7 +237,7 @@ class Probe:
         res = self.call(node_name, GetParameters, "get_parameters", GetParameters.Request(names=list(names)))
         from rclpy.parameter import parameter_value_to_python
 
-        return {n: parameter_value_to_python(v) for n, v in zip(names, res.values)}
+        return {n: parameter_value_to_python(v) for n, v in zip(names, res.values, strict=True)}
 
     def describe(self, node_name, names):
         from rcl_interfaces.srv import DescribeParameters

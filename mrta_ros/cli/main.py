@@ -89,7 +89,7 @@ def cmd_compare(args) -> int:
         jobs.append((name, ckpt or None))
     if args.workers == 1 and args.ray is None:
         costs = {}
-        for label, (name, ckpt) in zip(labels, jobs):
+        for label, (name, ckpt) in zip(labels, jobs, strict=True):
             rows = evaluate_files(files, policy=name, checkpoint=ckpt, motion="kinematic",
                                   model_config=args.model_config, show_progress=not args.no_progress)
             costs[label] = [r["cost"] for r in rows]
@@ -193,12 +193,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="scenario files or directories (default: the embedded scenario)")
     e.add_argument("--policy", default="bfo",
                    choices=["fifo", "bfo", "matching", "mrtagent", "mrtagent-paper", "mrtagent-ppo", "rollout",
-                            "rollout-uniform", "pairscore"],
+                            "rollout-uniform", "pairscore", "plan"],
                    help="rollout / rollout-uniform: offline rollout planning over resampled futures "
                         "(kinematic model only; ~20-40 ms a decision); pairscore: the pair-score "
-                        "rule of mrta cem (--checkpoint DIR/cem.json)")
+                        "rule of mrta cem (--checkpoint DIR/cem.json); plan: online planning over "
+                        "the known buffer (docs/planning.md; options as --checkpoint "
+                        "KEY=VALUE,..., e.g. budget_ms=10,depth=1)")
     e.add_argument("--checkpoint", default=None,
-                   help="mrtagent: a checkpoint (default: the shipped one); pairscore: a cem.json")
+                   help="mrtagent: a checkpoint (default: the shipped one); pairscore: a cem.json; "
+                        "plan: its options KEY=VALUE,...")
     e.add_argument("--motion", choices=["kinematic", "lqr_apf"], default="kinematic")
     e.add_argument("--model-config", default=None, help="YAML (default: config/model.yaml)")
     e.add_argument("--inject", default=None, metavar="FAULTS",

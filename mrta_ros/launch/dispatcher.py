@@ -1,6 +1,6 @@
 """dispatcher: brings the mrta_ros graph up as processes (what a launch file would do).
 
-    mrta-dispatcher [--scenario FILE] [--policy {mrtagent,fifo,bfo,matching}] [--checkpoint PATH]
+    mrta-dispatcher [--scenario FILE] [--policy {mrtagent,fifo,bfo,matching,plan}] [--checkpoint PATH]
                     [--record DIR] [--rtf X|max] [--lockstep] [--json] [--summary-file FILE]
                     [--model-config FILE] [--timeout-s S] [--expect-requests]
                     [--inject FAULTS] [--store FILE] [--max-restarts N] [--compose]
@@ -55,7 +55,7 @@ from mrta_ros.nodes.composed import COMPOSABLE
 from mrta_ros.reports.output import emit, print_table
 from mrta_ros.runtime.process import EXECUTORS, PARENT_PID_ENV
 
-POLICIES = ("mrtagent", "fifo", "bfo", "matching")
+POLICIES = ("mrtagent", "fifo", "bfo", "matching", "plan")
 NODES = {  # name -> module
     "fleet_sim": "sim_node.node",
     "task_buffer": "mrta_ros.nodes.task_buffer",
@@ -63,6 +63,8 @@ NODES = {  # name -> module
     "executor": "mrta_ros.nodes.executor",
 }
 JSON_DROP = ("assignments", "final", "lockstep")
+FLEETS = ("sim", "nav2")
+NAV2_NODES = {"fleet_adapter": "nav2_adapter.node"}  # with --fleet nav2 (docs/real_robots.md)
 
 
 class DispatchError(RuntimeError):
@@ -94,10 +96,19 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mrta-dispatcher", description="Run the mrta_ros graph on a scenario.")
     p.add_argument("--scenario", default=None, help="scenario JSON (default: the embedded one)")
     p.add_argument("--policy", choices=POLICIES, default=None, help="default: config/dispatcher.yaml (mrtagent)")
-    p.add_argument("--checkpoint", default="", help="learned policy checkpoint (default: shipped)")
+    p.add_argument("--checkpoint", default="", help="learned policy checkpoint (default: shipped); plan: its options "
+                                                         "KEY=VALUE,... (docs/planning.md)")
     p.add_argument("--record", default=None, metavar="DIR", help="record the run (MCAP) into DIR")
     p.add_argument("--rtf", default=None, help="real time factor X, or 'max' (real-time mode only)")
     p.add_argument("--lockstep", action="store_true", help="exact lockstep with the simulator")
+    p.add_argument("--fleet", choices=FLEETS, default="sim",
+                   help="sim: fleet_sim speaks the dispatch protocol; nav2: fleet_adapter drives "
+                        "fleet_sim's Nav2 stand-in (<ns>/goal_pose, odom, battery_state), real time only")
+    p.add_argument("--nav2-faults", default="", metavar="FAULTS",
+                   help="--fleet nav2 test knobs for the stand-in robots, e.g. silent:r1@620,garbage:r2@640 "
+                        "(sim seconds; sim_node/nav2_iface.py)")
+    p.add_argument("--markers", action="store_true",
+                   help="also start the markers node (/mrta/markers for RViz / Foxglove, docs/visualisation.md)")
     p.add_argument("--json", action="store_true", help="last stdout line: one JSON object")
     p.add_argument("--summary-file", default=None, help="write the full summary (with assignments) here")
     p.add_argument("--model-config", default="", help="model YAML (default: config/model.yaml)")
@@ -270,6 +281,18 @@ def _run(args) -> int:
     rtf = args.rtf if args.rtf is not None else str(own.get("rtf", 1.0))
     rtf = 0.0 if rtf == "max" else float(rtf)
     lockstep = bool(args.lockstep)
+    nav2 = args.fleet == "nav2"
+    if nav2 and (lockstep or rtf <= 0):
+        raise DispatchError("--fleet nav2 runs in real time: use --rtf X (> 0), not --lockstep or 'max'")
+    if args.nav2_faults:
+        if not nav2:
+            raise DispatchError("--nav2-faults needs --fleet nav2")
+        from sim_node.nav2_iface import parse_nav2_faults
+
+        try:
+            parse_nav2_faults(args.nav2_faults)
+        except ValueError as exc:
+            raise DispatchError(f"--nav2-faults: {exc}") from None
     model_config = os.path.abspath(args.model_config) if args.model_config else ""
     if args.inject:
         from mrta_ros.core.env import parse_faults
@@ -293,9 +316,13 @@ def _run(args) -> int:
                      + (["-p", "robot_namespaces:=true"] if args.robot_namespaces else []),
         "task_buffer": ["-p", f"scenario:={scenario}", "-p", f"lockstep:={b(lockstep)}",
                         "-p", f"expect_requests:={b(args.expect_requests)}",
+                        "-p", f"lookahead_buffer:={b(policy == 'plan')}",
                         "-p", f"inject:='{args.inject}'",
                         "-p", f"store:={os.path.abspath(args.store or os.path.join(log_dir, 'task_buffer.sqlite'))}"]
                        + (["-p", "wait_for_recorder:=true"] if args.record else []),
+        "fleet_adapter": ["-p", f"scenario:={scenario}", "-p", "use_sim_time:=true",
+                          "-p", f"stale_s:={max(10.0, 2.0 * rtf)}"],  # 2 s wall at high rtf
+        "markers": ["-p", f"scenario:={scenario}"],
         "planner": ["-p", f"policy:={policy}"] + (["-p", f"checkpoint:={checkpoint}"] if checkpoint else []),
         "executor": ["-p", f"policy:={policy}"] + (["-p", f"checkpoint:={checkpoint}"] if checkpoint else []),
     }
@@ -341,7 +368,12 @@ def _run(args) -> int:
 
             node.wait_for(lambda: node.count_subscribers(topics.FLEET_STATE) >= 1, children,
                           float(own.get("recorder_wait_s", 15.0)), what="the recorder to subscribe")
-        for name, module in NODES.items():
+        if nav2:
+            params["fleet_sim"] += ["-p", "interface:=nav2", "-p", f"nav2_faults:='{args.nav2_faults}'"]
+        graph = dict(NODES, **(NAV2_NODES if nav2 else {}))
+        if args.markers:
+            graph["markers"] = "mrta_ros.nodes.markers"
+        for name, module in graph.items():
             if args.compose and name in COMPOSABLE:
                 continue
             children.append(Child(name, cmd(name, module), env, log_dir))
@@ -371,7 +403,8 @@ def _run(args) -> int:
     row = {k: v for k, v in summary.items() if k not in JSON_DROP}
     row.setdefault("min_separation", float("nan"))
     print_table([row], [os.path.basename(scenario)], policy=row.get("policy", policy),
-                motion="lqr_apf" + (" (lockstep)" if lockstep else f" (real time, rtf {rtf or 'max'})"))
+                motion=("nav2 stand-in, " if nav2 else "") + "lqr_apf"
+                + (" (lockstep)" if lockstep else f" (real time, rtf {rtf or 'max'})"))
     emit(f"latency request/admission -> commit: p50 {row['latency_p50_ms']:.2f} ms, "
          f"p99 {row['latency_p99_ms']:.2f} ms; epoch round trip p50 {row.get('epoch_rtt_p50_ms', 0):.2f} ms")
     if args.json:

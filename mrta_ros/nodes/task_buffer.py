@@ -46,8 +46,10 @@ fleet state), model_config ('' = shipped), lockstep, expect_requests,
 idle_advance_s, retry_s, metrics_period_s, inject (fault plan), store,
 wait_for_recorder (task events, errors and summaries wait until the recorder has
 subscribed: the dispatcher sets it with ``--record``, so the bag holds the whole run).
-Each request waits for the node it is for (look-ahead: planner and executor;
-orders and step requests: fleet_sim), by node name.
+lookahead_buffer (lookaheads also carry the plan policy's view: the tasks behind the LA, dock reservations,
+unstarted commitments; mrta-dispatcher sets it for --policy plan). Each request waits
+for the node it is for (look-ahead: planner and executor; orders and step requests:
+fleet_sim), by node name.
 """
 from __future__ import annotations
 
@@ -103,6 +105,7 @@ class TaskBufferNode(Node):
         self.lockstep = self.params["lockstep"]
         self.expect_requests = self.params["expect_requests"]
         self.idle_advance_s = self.params["idle_advance_s"]
+        self.lookahead_buffer = self.params["lookahead_buffer"]  # the plan policy's view
         self.retry_s = self.params["retry_s"]
         metrics_period_s = self.params["metrics_period_s"]
         inject = self.params["inject"]
@@ -177,12 +180,13 @@ class TaskBufferNode(Node):
     def _start(self, scenario) -> None:
         env = DispatchEnv(scenario, self.cfg, fleet=RemoteFleet, motion="lqr_apf", faults=self.faults)
         self.session = BufferSession(env, lockstep=self.lockstep, expect_requests=self.expect_requests,
-                                     idle_advance_s=self.idle_advance_s, wall=self._wall)
+                                     idle_advance_s=self.idle_advance_s, wall=self._wall,
+                                     plan_view=self.lookahead_buffer)
         if self.store is not None:
             s = env.scenario
             with self.store.transaction():
                 self.store.add_tasks(zip(s.task_ids, s.task_origin.tolist(), s.task_dest.tolist(),
-                                         s.task_arrival.tolist()), replayed=True)
+                                         s.task_arrival.tolist(), strict=True), replayed=True)
                 self.store.set_meta("scenario_name", s.name)
         self._emit(self.session.sync_request())
 

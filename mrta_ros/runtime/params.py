@@ -30,7 +30,7 @@ STRING_ARRAY = Parameter.Type.STRING_ARRAY
 
 #: The policies a planner / executor node can run (``core.registry.make_policy`` names that need no
 #: environment: not the offline rollout planners), and its fallbacks (the exact baselines).
-POLICY_CHOICES = ("fifo", "bfo", "matching", "mrtagent", "mrtagent-paper", "pairscore")
+POLICY_CHOICES = ("fifo", "bfo", "matching", "mrtagent", "mrtagent-paper", "mrtagent-ppo", "pairscore", "plan")
 FALLBACK_CHOICES = ("fifo", "bfo", "matching")
 
 _POLICY_NODE = {
@@ -48,11 +48,24 @@ NODE_PARAMETERS = {
     "task_buffer": {
         "scenario": "", "model_config": "", "lockstep": True, "expect_requests": False,
         "idle_advance_s": 1.0, "retry_s": 2.0, "metrics_period_s": 0.25, "inject": "", "store": "",
-        "wait_for_recorder": False, "executor": "single_threaded",
+        "wait_for_recorder": False, "executor": "single_threaded", "lookahead_buffer": False,
     },
     "fleet_sim": {
         "scenario": "", "model_config": "", "lockstep": True, "rtf": 1.0, "state_period_s": 0.1,
         "publish_period_s": 0.1, "max_chunk_wall_s": 0.02, "frame_id": "map", "robot_namespaces": False,
+        "executor": "single_threaded",
+        # interface nav2: the robots speak Nav2's per-robot topics (sim_node/nav2_iface.py)
+        "interface": "direct", "nav2_odom_period_s": 0.5, "nav2_battery_period_s": 1.0, "nav2_faults": "",
+        "dock_tol_m": 0.3,
+    },
+    "fleet_adapter": {  # nav2_adapter/node.py; tolerances and timeouts: nav2_adapter.session.AdapterParams
+        "scenario": "", "model_config": "", "frame_id": "map", "state_period_s": 0.1,
+        "pos_tol_m": 0.25, "speed_tol_mps": 0.15, "full_soc": 0.999, "stale_s": 10.0, "stuck_s": 120.0,
+        "progress_m": 0.5, "goal_resend_s": 10.0, "off_floor_m": 1.0, "degraded_s": 30.0,
+        "error_every_s": 5.0, "tick_s": 0.05, "robots": STRING_ARRAY, "executor": "single_threaded",
+    },
+    "markers": {
+        "scenario": "", "model_config": "", "rate_hz": 2.0, "wait_red_s": 120.0, "frame_id": "map",
         "executor": "single_threaded",
     },
     "recorder": {
@@ -110,6 +123,7 @@ NODE_SPECS = {
         "store": Spec("durable sqlite store; '' = none; a restarted task buffer resumes from it"),
         "wait_for_recorder": Spec("task events, errors and summaries wait until the recorder subscribes"),
         "executor": _EXECUTOR,
+        "lookahead_buffer": Spec("lookaheads also carry the plan policy's view (set for --policy plan)"),
     },
     "fleet_sim": {
         "scenario": Spec("scenario JSON: robots and docks (required)"),
@@ -123,7 +137,40 @@ NODE_SPECS = {
                                  low=0.0, high=3600.0),
         "max_chunk_wall_s": Spec("[s wall] rtf 0: physics per timer tick", live=True, low=0.001, high=1.0),
         "frame_id": Spec("frame of /fleet/poses (odometry: <robot>/odom -> <robot>/base_link)"),
-        "robot_namespaces": Spec("also publish /<robot>/odom and /<robot>/battery_state"),
+        "robot_namespaces": Spec("also publish /<robot>/odom and /<robot>/battery_state (interface direct)"),
+        "executor": _EXECUTOR,
+        "interface": Spec("direct (the dispatch protocol) or nav2 (robots on <ns>/goal_pose, odom, battery_state)",
+                          choices=("direct", "nav2")),
+        "nav2_odom_period_s": Spec("[s sim] nav2: odom per robot this often", low=0.0, high=3600.0),
+        "nav2_battery_period_s": Spec("[s sim] nav2: battery_state per robot this often", low=0.0, high=3600.0),
+        "nav2_faults": Spec("nav2 test knobs, e.g. silent:r3@200,garbage:r4@150 (sim seconds)"),
+        "dock_tol_m": Spec("[m] nav2: a robot at rest this close to a dock charges", low=0.0, high=100.0),
+    },
+    "fleet_adapter": {
+        "scenario": Spec("scenario JSON: floor, robots and docks of the Nav2 fleet"),
+        "model_config": _MODEL,
+        "frame_id": Spec("frame of the goals it sends"),
+        "state_period_s": Spec("[s wall] a fleet_state at least this often", low=0.01, high=60.0),
+        "pos_tol_m": Spec("[m] a robot this close to its goal has arrived", low=0.0, high=100.0),
+        "speed_tol_mps": Spec("[m/s] a robot slower than this is at rest", low=0.0, high=100.0),
+        "full_soc": Spec("SOC at which charging counts as done", low=0.0, high=1.0),
+        "stale_s": Spec("[s sim] a robot silent this long is failed", low=0.0, high=1e6),
+        "stuck_s": Spec("[s sim] a robot without progress this long is failed", low=0.0, high=1e6),
+        "progress_m": Spec("[m] distance that counts as progress", low=0.0, high=1000.0),
+        "goal_resend_s": Spec("[s sim] resend an unreached goal after this", low=0.0, high=1e6),
+        "off_floor_m": Spec("[m] a pose this far off the floor is garbage", low=0.0, high=1000.0),
+        "degraded_s": Spec("[s sim] how long a degraded robot is kept before it fails", low=0.0, high=1e6),
+        "error_every_s": Spec("[s wall] at most one repeated error record this often", low=0.0, high=3600.0),
+        "tick_s": Spec("[s wall] the adapter's timer period", low=0.001, high=10.0),
+        "robots": Spec("robot ids (default: the scenario's)"),
+        "executor": _EXECUTOR,
+    },
+    "markers": {
+        "scenario": Spec("scenario JSON: floor and docks to draw"),
+        "model_config": _MODEL,
+        "rate_hz": Spec("[Hz] marker updates", low=0.01, high=100.0),
+        "wait_red_s": Spec("[s sim] a task waiting longer than this is drawn red", low=0.0, high=1e6),
+        "frame_id": Spec("frame of the markers"),
         "executor": _EXECUTOR,
     },
     "recorder": {
