@@ -1,5 +1,16 @@
-"""Shared test helpers. Tests import the *installed* package (make test runs from test/)."""
+"""Shared test helpers. Tests import the *installed* package (make test runs from test/).
+
+DDS isolation: every test that starts rclpy nodes takes its ROS domain id from
+:func:`new_domain_id` (the ``ros_domain`` fixture), an id of its own in the block
+``base + 1 .. base + DOMAIN_BLOCK`` where ``base`` is the caller's ``ROS_DOMAIN_ID``
+(the Makefile's default 42 when unset; CI's .ci/run sets 57, so CI uses 58..97). The
+caller's own id (where a ``make run`` may live) and the Makefile default 42 are never
+handed out. Subprocess environments come from :func:`ros_env`; no test changes
+``os.environ`` for the tests after it.
+"""
+import itertools
 import os
+import signal
 
 import pytest
 
@@ -46,3 +57,132 @@ def live_processes(environ_entry: str, cmd_contains=()) -> list:
 @pytest.fixture
 def repo_root():
     return REPO
+
+
+MAKEFILE_DEFAULT_DOMAIN = 42
+DOMAIN_BLOCK = 40  # ids handed out per session: base+1 .. base+40
+MAX_DOMAIN_ID = 232  # Fast DDS on Linux: 7400 + 250 * id + offsets must stay below 65536
+_domain_offsets = itertools.count(1)
+
+
+def _base_domain() -> int:
+    raw = os.environ.get("ROS_DOMAIN_ID", "").strip() or str(MAKEFILE_DEFAULT_DOMAIN)
+    try:
+        return int(raw)
+    except ValueError:
+        raise RuntimeError(f"ROS_DOMAIN_ID={raw!r} is not an integer") from None
+
+
+def new_domain_id() -> int:
+    """A ROS domain id no other test of this session uses: the next one of the block above the
+    caller's ``ROS_DOMAIN_ID``, skipping the Makefile's default 42 (a concurrent ``make run``)."""
+    base = _base_domain()
+    for k in _domain_offsets:
+        if k > DOMAIN_BLOCK:
+            raise RuntimeError(f"more than {DOMAIN_BLOCK} ROS domain ids asked for in one session; "
+                               "raise conftest.DOMAIN_BLOCK (and say so in docs/testing.md)")
+        domain = base + k
+        if domain == MAKEFILE_DEFAULT_DOMAIN:
+            continue
+        if domain > MAX_DOMAIN_ID:
+            raise RuntimeError(f"ROS_DOMAIN_ID={base}: the test block {base + 1}..{base + DOMAIN_BLOCK} "
+                               f"goes past {MAX_DOMAIN_ID}; use a base of at most "
+                               f"{MAX_DOMAIN_ID - DOMAIN_BLOCK - 1}")
+        return domain
+    raise AssertionError("unreachable")
+
+
+@pytest.fixture
+def ros_domain() -> int:
+    """This test's own ROS domain id (see :func:`new_domain_id`)."""
+    return new_domain_id()
+
+
+def ros_env(domain: int, log_dir=None, **extra) -> dict:
+    """The environment for a node subprocess on ``domain``: a copy of this process's, never
+    this process's own (``os.environ`` stays as it was)."""
+    env = dict(os.environ)
+    env.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")
+    if log_dir is not None:
+        os.makedirs(str(log_dir), exist_ok=True)
+        env["ROS_LOG_DIR"] = str(log_dir)
+    env.update({k: str(v) for k, v in extra.items()})
+    return env
+
+
+def _start_time(pid: int):
+    """Field 22 of /proc/PID/stat (start time in clock ticks): a pid and its start time name
+    one process, even after the pid is reused."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            return int(f.read().rsplit(b")", 1)[1].split()[19])
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def started_by(pid: int, domain: int) -> list:
+    """Live processes that our child ``pid`` (a dispatcher) started through dispatcher.Child
+    (their environment holds MRTA_PARENT_PID=pid) on our own ``domain``: only processes this
+    test started, found even after being re-parented (the nodes run in their own sessions)."""
+    mine = live_processes(f"MRTA_PARENT_PID={pid}")
+    on_domain = set(live_processes(f"ROS_DOMAIN_ID={domain}"))
+    return [p for p in mine if p in on_domain]
+
+
+class OwnProcesses:
+    """The processes a test started (directly, or through its dispatcher child): recorded by
+    pid and start time, so teardown signals exactly those and never a process whose pid was
+    reused, nor anybody else's process."""
+
+    def __init__(self):
+        self._known = {}
+
+    def add(self, *pids) -> None:
+        for pid in pids:
+            t = _start_time(pid)
+            if t is not None:
+                self._known.setdefault(pid, t)
+
+    def track_children_of(self, pid: int, domain: int) -> list:
+        found = started_by(pid, domain)
+        self.add(*found)
+        return found
+
+    def alive(self) -> list:
+        return [p for p, t in self._known.items() if _start_time(p) == t and live_processes_state(p) != b"Z"]
+
+    def kill_all(self) -> list:
+        """SIGKILL every recorded process still alive; returns their pids."""
+        killed = []
+        for pid in self.alive():
+            try:
+                os.kill(pid, signal.SIGKILL)
+                killed.append(pid)
+            except OSError:
+                pass
+        return killed
+
+
+def live_processes_state(pid: int):
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            return f.read().rsplit(b")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return None
+
+
+def wait_for(cond, limit_s: float, what: str, poll_s: float = 0.05, check=None):
+    """Wait until ``cond()`` is true. ``limit_s`` [s wall] only ends a hung test: it is not an
+    assertion about speed, so make it generous. ``check()`` runs each round (e.g. asserting
+    a child is still alive) to fail early with its message."""
+    import time
+
+    end = time.monotonic() + limit_s
+    while True:
+        if cond():
+            return
+        if check is not None:
+            check()
+        if time.monotonic() > end:
+            pytest.fail(f"hung: {what} (gave up after {limit_s:.0f} s)")
+        time.sleep(poll_s)

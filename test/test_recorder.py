@@ -4,7 +4,7 @@ Layers: pure tests of ``message_definition`` / ``msg_dependencies`` /
 ``qos_profiles_yaml`` / ``BagWriter`` (no ROS graph; CDR from
 rclpy.serialization, which needs no rclpy.init), then one ``ros``
 integration test that runs ``python -m mrta_ros.nodes.recorder`` as a
-subprocess on ROS_DOMAIN_ID 31, publishes every kind of fleet message from
+subprocess on a ROS domain of its own (conftest.new_domain_id), publishes every kind of fleet message from
 this process, SIGINTs the recorder and reads the bag back with
 mcap / mcap_ros2.
 """
@@ -25,11 +25,12 @@ from mcap_ros2.decoder import DecoderFactory
 from mcap_ros2.reader import read_ros2_messages
 from rclpy.serialization import serialize_message
 
+from conftest import ros_env, wait_for
 from mrta_msgs_py import convert, qos, records, topics
 from mrta_ros.nodes.recorder import (DELIMITER, METADATA_VERSION, BagWriter, message_definition,
                                      msg_dependencies, package_share_dir, qos_profiles_yaml)
 
-DOMAIN_ID = 31
+HUNG_S = 300.0  # [s wall]: only ends a hung test
 
 
 def _msg_text(msg_type):
@@ -227,15 +228,16 @@ def test_bag_writer_rejects_bad_options(tmp_path):
 # integration: a real recorder process over DDS
 
 
-def _ros_env(domain_id):
-    env = dict(os.environ)
-    env.update(ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-               ROS_LOG_DIR=env.get("ROS_LOG_DIR", "/tmp/roslog"), PYTHONUNBUFFERED="1")
-    return env
+def _acked(pub) -> None:
+    """Every message ``pub`` (reliable) sent is acknowledged by every matched reader: received
+    by the recorder, which drains its queue on SIGINT / SIGTERM."""
+    from rclpy.duration import Duration
+
+    assert pub.wait_for_all_acked(Duration(seconds=HUNG_S)), f"hung: {pub.topic_name} not acknowledged"
 
 
 @pytest.mark.ros
-def test_recorder_process_records_every_topic(tmp_path):
+def test_recorder_process_records_every_topic(tmp_path, ros_domain):
     import rclpy
     from rclpy.context import Context
     from rclpy.node import Node
@@ -244,7 +246,7 @@ def test_recorder_process_records_every_topic(tmp_path):
     bag_dir = tmp_path / "bag"
     robot_ids = ["r0", "r1"]
     ctx = Context()
-    rclpy.init(context=ctx, domain_id=DOMAIN_ID)
+    rclpy.init(context=ctx, domain_id=ros_domain)
     node = Node("recorder_test_publisher", context=ctx)
     proc = None
     try:
@@ -259,14 +261,12 @@ def test_recorder_process_records_every_topic(tmp_path):
             [sys.executable, "-m", "mrta_ros.nodes.recorder", "--ros-args",
              "-p", f"output_dir:={bag_dir}", "-p", "robot_ids:=['r0','r1']",
              "-p", "compression:=zstd"],
-            env=_ros_env(DOMAIN_ID), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+            env=ros_env(ros_domain, tmp_path / "roslog"), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+            text=True)
         wanted = [topics.POSES, topics.odom_topic("r0"), topics.battery_topic("r0"), topics.CLOCK,
                   topics.TASK_EVENTS, topics.SUMMARY]
-        deadline = time.monotonic() + 30.0
-        while any(pubs[n].get_subscription_count() == 0 for n in wanted):
-            assert proc.poll() is None, f"recorder exited early:\n{proc.communicate()[0]}"
-            assert time.monotonic() < deadline, "recorder subscriptions never matched"
-            time.sleep(0.05)
+        for n in wanted:
+            _wait_matched(pubs[n], proc)
 
         sent = {
             topics.POSES: [convert.poses_to_pose_array([[1.0, 2.0], [3.5, -4.0]], [0.0, 0.5], 1.0)],
@@ -284,9 +284,10 @@ def test_recorder_process_records_every_topic(tmp_path):
             for msg in msgs:
                 pubs[name].publish(msg)
                 time.sleep(0.01)
-        time.sleep(1.5)  # reliable delivery on loopback; the recorder drains its queue on SIGINT
+        for name in list(sent) + [topics.SUMMARY]:
+            _acked(pubs[name])
         proc.send_signal(signal.SIGINT)
-        out, _ = proc.communicate(timeout=30)
+        out, _ = proc.communicate(timeout=HUNG_S)
         assert proc.returncode == 0, out
     finally:
         if proc is not None and proc.poll() is None:
@@ -332,16 +333,16 @@ def test_recorder_process_records_every_topic(tmp_path):
     assert info["starting_time"]["nanoseconds_since_epoch"] == min(starts)
 
 
-def _wait_matched(pub, proc, timeout_s=30.0):
-    deadline = time.monotonic() + timeout_s
-    while pub.get_subscription_count() == 0:
+def _wait_matched(pub, proc):
+    def alive():
         assert proc.poll() is None, f"recorder exited early:\n{proc.communicate()[0]}"
-        assert time.monotonic() < deadline, f"no subscription on {pub.topic_name}"
-        time.sleep(0.05)
+
+    wait_for(lambda: pub.get_subscription_count() > 0, HUNG_S, f"no subscription on {pub.topic_name}",
+             check=alive)
 
 
 @pytest.mark.ros
-def test_recorder_extra_topic_sigterm_and_duration_limit(tmp_path):
+def test_recorder_extra_topic_sigterm_and_duration_limit(tmp_path, ros_domain):
     """A non-mrta extra topic is found by type in the graph; SIGTERM finalises like
     SIGINT; max_duration_s ends a run by itself with exit 0."""
     import rclpy
@@ -350,7 +351,7 @@ def test_recorder_extra_topic_sigterm_and_duration_limit(tmp_path):
     from std_msgs.msg import String
 
     ctx = Context()
-    rclpy.init(context=ctx, domain_id=DOMAIN_ID + 1)
+    rclpy.init(context=ctx, domain_id=ros_domain)
     node = Node("recorder_test_extra", context=ctx)
     procs = []
     try:
@@ -358,22 +359,22 @@ def test_recorder_extra_topic_sigterm_and_duration_limit(tmp_path):
         cmd = [sys.executable, "-m", "mrta_ros.nodes.recorder", "--ros-args"]
         proc = subprocess.Popen(cmd + ["-p", f"output_dir:={tmp_path / 'a'}",
                                        "-p", "topics:=['/extra/chatter']"],
-                                env=_ros_env(DOMAIN_ID + 1), stdout=subprocess.PIPE,
+                                env=ros_env(ros_domain, tmp_path / "roslog"), stdout=subprocess.PIPE,
                                 stderr=subprocess.STDOUT, text=True)
         procs.append(proc)
         _wait_matched(chatter, proc)
         for k in range(3):
             chatter.publish(String(data=f"hello {k}"))
-        time.sleep(1.0)
+        _acked(chatter)
         proc.send_signal(signal.SIGTERM)
-        out, _ = proc.communicate(timeout=30)
+        out, _ = proc.communicate(timeout=HUNG_S)
         assert proc.returncode == 0, out
 
         limited = subprocess.Popen(cmd + ["-p", f"output_dir:={tmp_path / 'b'}", "-p", "max_duration_s:=1.0"],
-                                   env=_ros_env(DOMAIN_ID + 1), stdout=subprocess.PIPE,
+                                   env=ros_env(ros_domain, tmp_path / "roslog"), stdout=subprocess.PIPE,
                                    stderr=subprocess.STDOUT, text=True)
         procs.append(limited)
-        out, _ = limited.communicate(timeout=60)
+        out, _ = limited.communicate(timeout=HUNG_S)
         assert limited.returncode == 0, out
     finally:
         for p in procs:

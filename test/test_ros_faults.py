@@ -4,7 +4,7 @@ First without DDS: the task_buffer's and fleet_sim's protocol state machines
 (``BufferSession`` / ``SimSession``) in one process, every record through the
 wire codec, with crashes simulated by replacing a session (a fresh simulator, or
 a task buffer rebuilt from its sqlite store). Then the real node processes over
-DDS (ROS_DOMAIN_ID 41..44): ``dispatcher --lockstep --inject`` equals
+DDS (each test on a domain of its own, conftest.new_domain_id): ``dispatcher --lockstep --inject`` equals
 ``mrta evaluate --motion lqr_apf --inject``, and SIGKILLing each node in turn in
 the middle of an episode loses no task and delivers none twice.
 """
@@ -20,6 +20,7 @@ import time
 import numpy as np
 import pytest
 
+from conftest import OwnProcesses, ros_env, wait_for
 from mrta_msgs_py.records import decode, encode
 from mrta_ros.core.config import ModelConfig, load_model_config
 from mrta_ros.core.env import DispatchEnv, parse_faults
@@ -299,16 +300,11 @@ def test_task_buffer_restart_from_its_store(tmp_path, sc40, n_delivered):
 
 
 # --- the real graph over DDS ---------------------------------------------------------------------
-def ros_env(domain: int, tmp_path) -> dict:
-    env = dict(os.environ)
-    env["ROS_DOMAIN_ID"] = str(domain)
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env["ROS_LOG_DIR"] = str(tmp_path / "roslog")
-    os.makedirs(env["ROS_LOG_DIR"], exist_ok=True)
-    return env
+# subprocess timeouts below only end a hung run; no --timeout-s: how fast a run goes is not asserted
+HUNG_S = 900
 
 
-def _dispatcher(tmp_path, scenario, domain, *extra, policy="bfo"):
+def _dispatcher(tmp_path, scenario, *extra, policy="bfo"):
     summary_file = tmp_path / "summary.json"
     cmd = [PY, "-m", "mrta_ros.nodes.dispatcher", "--scenario", scenario, "--policy", policy, "--lockstep",
            "--json", "--summary-file", str(summary_file), *extra]
@@ -316,7 +312,7 @@ def _dispatcher(tmp_path, scenario, domain, *extra, policy="bfo"):
 
 
 @pytest.mark.ros
-def test_dispatcher_inject_equals_offline(tmp_path, sc60):
+def test_dispatcher_inject_equals_offline(tmp_path, sc60, ros_domain):
     """dispatcher --lockstep --inject X: the same assignments and cost as the offline
     evaluator with --motion lqr_apf --inject X (the fault figures included)."""
     path = str(tmp_path / "s60.json")
@@ -324,8 +320,9 @@ def test_dispatcher_inject_equals_offline(tmp_path, sc60):
     cfg = load_model_config()
     offline = run_episode(load_scenario(path), make_policy("bfo"), cfg,
                           env=DispatchEnv(load_scenario(path), cfg, motion="lqr_apf", faults=parse_faults(SPEC)))
-    cmd, summary_file = _dispatcher(tmp_path, path, 41, "--inject", SPEC, "--timeout-s", "100")
-    proc = subprocess.run(cmd, env=ros_env(41, tmp_path), capture_output=True, text=True, timeout=150)
+    cmd, summary_file = _dispatcher(tmp_path, path, "--inject", SPEC)
+    proc = subprocess.run(cmd, env=ros_env(ros_domain, tmp_path / "roslog"), capture_output=True, text=True,
+                          timeout=HUNG_S)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     last = json.loads(proc.stdout.strip().splitlines()[-1])
     full = json.loads(summary_file.read_text())
@@ -379,34 +376,58 @@ def _delivered_count(store_path) -> int:
 
 
 @pytest.mark.ros
-def test_sigkill_each_node_mid_episode_loses_no_task_and_delivers_none_twice(tmp_path, sc40):
+def test_sigkill_each_node_mid_episode_loses_no_task_and_delivers_none_twice(tmp_path, sc40, ros_domain):
     """SIGKILL task_buffer, planner, executor and fleet_sim in turn during a lockstep episode
     (40 tasks, 4 robots): the dispatcher logs and restarts each (restarts = 4) and, per the
-    buffer's store, every accepted task is delivered exactly once."""
+    buffer's store, every accepted task is delivered exactly once.
+
+    No race with the episode: in lockstep nothing moves without the simulator, so when the
+    store shows the next kill's number of deliveries the test freezes fleet_sim (SIGSTOP),
+    checks the episode is still open, kills the node, waits for the dispatcher to start a
+    new one and only then lets the simulator go on (SIGCONT)."""
     path = str(tmp_path / "s40.json")
     sc40.save(path)
     store = str(tmp_path / "store.sqlite")
-    cmd, summary_file = _dispatcher(tmp_path, path, 42, "--store", store, "--timeout-s", "150",
-                                    "--inject", "cancel:t33@200")
-    proc = subprocess.Popen(cmd, env=ros_env(42, tmp_path), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+    cmd, summary_file = _dispatcher(tmp_path, path, "--store", store, "--inject", "cancel:t33@200")
+    own = OwnProcesses()
+    proc = subprocess.Popen(cmd, env=ros_env(ros_domain, tmp_path / "roslog"), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    own.add(proc.pid)
     plan = [("task_buffer", 4), ("planner", 12), ("executor", 20), ("fleet_sim", 28)]
     killed = []
+
+    def alive():
+        if proc.poll() is not None:
+            pytest.fail(f"the dispatcher ended early ({proc.returncode}) after kills {killed}")
+
+    def children():
+        kids = _children(proc.pid)
+        own.add(*kids.values())
+        return kids
+
     try:
-        deadline = time.monotonic() + 150
-        while plan and proc.poll() is None and time.monotonic() < deadline:
-            name, at = plan[0]
-            if _delivered_count(store) >= at:
-                pid = _children(proc.pid).get(name)
-                if pid is not None:
-                    os.kill(pid, signal.SIGKILL)
-                    killed.append((name, _delivered_count(store)))
-                    plan.pop(0)
-            time.sleep(0.02)
-        out, err = proc.communicate(timeout=180)
+        for name, at in plan:
+            wait_for(lambda: _delivered_count(store) >= at and "fleet_sim" in children(), HUNG_S,
+                     f"{at} deliveries before killing {name}", poll_s=0.005, check=alive)
+            sim = children()["fleet_sim"]
+            os.kill(sim, signal.SIGSTOP)
+            try:
+                n = _delivered_count(store)
+                assert n < 39, f"the episode was over ({n} delivered) before {name} was killed"
+                victim = children()[name]
+                os.kill(victim, signal.SIGKILL)
+                killed.append((name, n))
+                if name != "fleet_sim":  # a new one is started (the simulator's is seen after SIGCONT)
+                    wait_for(lambda: children().get(name) not in (None, victim), HUNG_S,
+                             f"the dispatcher restarting {name}", check=alive)
+            finally:
+                if name != "fleet_sim":
+                    os.kill(sim, signal.SIGCONT)
+        out, err = proc.communicate(timeout=HUNG_S)
     finally:
-        if proc.poll() is None:
-            proc.kill()
+        hung = proc.poll() is None
+        own.kill_all()  # the test's own processes only: the dispatcher and the nodes it started
+        if hung:
             proc.communicate()
     assert [k for k, _ in killed] == ["task_buffer", "planner", "executor", "fleet_sim"], (killed, err[-3000:])
     assert proc.returncode == 0, out[-2000:] + err[-4000:]
@@ -420,7 +441,7 @@ def test_sigkill_each_node_mid_episode_loses_no_task_and_delivers_none_twice(tmp
 
 
 @pytest.mark.ros
-def test_truncated_checkpoint_falls_back_to_bfo_and_says_so(tmp_path):
+def test_truncated_checkpoint_falls_back_to_bfo_and_says_so(tmp_path, ros_domain):
     """planner and executor given a truncated checkpoint refuse it with a clear error, use
     fallback_policy (bfo) and the run equals the offline bfo run."""
     from mrta_ros.core.rl.agent import resolve_checkpoint
@@ -433,10 +454,9 @@ def test_truncated_checkpoint_falls_back_to_bfo_and_says_so(tmp_path):
     sc = generate_scenario(dist="gaussian", n_tasks=20, n_robots=3, seed=2)
     sc.save(path)
     offline = run_episode(load_scenario(path), make_policy("bfo"), load_model_config(), motion="lqr_apf")
-    cmd, summary_file = _dispatcher(tmp_path, path, 43, "--checkpoint", str(bad), "--timeout-s", "100",
-                                    policy="mrtagent")
-    env = ros_env(43, tmp_path)
-    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=150)
+    cmd, summary_file = _dispatcher(tmp_path, path, "--checkpoint", str(bad), policy="mrtagent")
+    env = ros_env(ros_domain, tmp_path / "roslog")
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=HUNG_S)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
     full = json.loads(summary_file.read_text())
     assert full["policy"] == "bfo"
@@ -467,15 +487,16 @@ def test_shm_cleaner_removes_only_files_no_live_process_holds(tmp_path):
 
 
 @pytest.mark.ros
-def test_a_node_that_keeps_dying_is_given_up_on(tmp_path):
+def test_a_node_that_keeps_dying_is_given_up_on(tmp_path, ros_domain):
     """A damaged store makes the task_buffer exit at start-up every time: the dispatcher
     restarts it --max-restarts times, then fails with a clear error (not forever)."""
     path = str(tmp_path / "s10.json")
     generate_scenario(dist="gaussian", n_tasks=10, n_robots=2, seed=1).save(path)
     junk = tmp_path / "junk.sqlite"
     junk.write_bytes(b"not a database" * 200)
-    cmd, _ = _dispatcher(tmp_path, path, 44, "--store", str(junk), "--max-restarts", "2", "--timeout-s", "100")
-    proc = subprocess.run(cmd, env=ros_env(44, tmp_path), capture_output=True, text=True, timeout=150)
+    cmd, _ = _dispatcher(tmp_path, path, "--store", str(junk), "--max-restarts", "2")
+    proc = subprocess.run(cmd, env=ros_env(ros_domain, tmp_path / "roslog"), capture_output=True, text=True,
+                          timeout=HUNG_S)
     assert proc.returncode == 1
     assert proc.stderr.count("node task_buffer died with exit code") == 2, proc.stderr[-3000:]
     assert "node task_buffer keeps dying (exit code" in proc.stderr and "already restarted 2 times" in proc.stderr

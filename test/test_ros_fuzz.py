@@ -1,4 +1,4 @@
-"""Bad input thrown at the live nodes (hypothesis), over DDS (ROS_DOMAIN_ID 45).
+"""Bad input thrown at the live nodes (hypothesis), over DDS (a domain of its own: conftest).
 
 The graph runs a small lockstep episode with ``--expect-requests`` (so it stays
 up after the replay). The test node publishes malformed or impossible records on
@@ -8,11 +8,11 @@ numbers, huge payloads, coordinates off the floor, duplicate ids, unknown
 robots, cancels of unknown or delivered tasks, out-of-order sequence numbers.
 Each must be answered by an error record on /mrta/errors whose ``input`` is that
 input (truncated), every node keeps running, and the task store (every accepted
-task and its state) is unchanged. The run is bounded to about 60 s and prints
-how many inputs it tried.
+task and its state) is unchanged. The run tries a fixed number of inputs
+(N_EXAMPLES, no time budget) and prints how many it tried; each reply is waited
+for as long as it takes (a limit only ends a hung test).
 """
 import json
-import os
 import signal
 import sqlite3
 import subprocess
@@ -23,15 +23,14 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from conftest import live_processes
+from conftest import OwnProcesses, new_domain_id, ros_env, started_by, wait_for
 from mrta_ros.core.scenario import generate_scenario
 
 pytestmark = pytest.mark.ros
 
 PY = sys.executable
-DOMAIN = 45
-BUDGET_S = 55.0  # [s wall] of fuzzing
-REPLY_TIMEOUT_S = 2.0  # [s wall] for the error record of one input
+N_EXAMPLES = 300  # bad inputs tried
+HUNG_S = 120.0  # [s wall] without the error record of one input: the graph is hung
 N_TASKS, N_ROBOTS = 12, 3
 
 NUMBERS = ["NaN", "Infinity", "-Infinity", "1e400", "-1e999"]
@@ -115,87 +114,92 @@ def live_graph(tmp_path_factory):
     scenario = str(tmp / "s.json")
     generate_scenario(dist="gaussian", n_tasks=N_TASKS, n_robots=N_ROBOTS, seed=11).save(scenario)
     store = str(tmp / "store.sqlite")
-    _kill_nodes_on_domain(DOMAIN)  # leftovers of an earlier run would join this graph
-    env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-               ROS_LOG_DIR=str(tmp / "roslog"))
-    os.makedirs(env["ROS_LOG_DIR"], exist_ok=True)
+    domain = new_domain_id()  # a domain no other test uses: nothing left from elsewhere joins this graph
+    own = OwnProcesses()
     proc = subprocess.Popen([PY, "-m", "mrta_ros.nodes.dispatcher", "--scenario", scenario, "--policy", "bfo",
                              "--lockstep", "--expect-requests", "--store", store, "--max-restarts", "0"],
-                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    os.environ.update(ROS_DOMAIN_ID=str(DOMAIN), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-                      ROS_LOG_DIR=env["ROS_LOG_DIR"])
+                            env=ros_env(domain, tmp / "roslog"), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    own.add(proc.pid)
     import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
     from std_msgs.msg import String
 
     from mrta_msgs_py import topics
 
-    rclpy.init()
-    node = rclpy.create_node("fuzzer")
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    node = rclpy.create_node("fuzzer", context=ctx)
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(node)
     errors = []
-    node.create_subscription(String, topics.ERRORS, lambda m: errors.append(json.loads(m.data)),
-                             topics.TOPICS[topics.ERRORS].qos)
+    err_sub = node.create_subscription(String, topics.ERRORS, lambda m: errors.append(json.loads(m.data)),
+                                       topics.TOPICS[topics.ERRORS].qos)
     pubs = {spec.kind: node.create_publisher(String, name, spec.qos) for name, spec in topics.TOPICS.items()
             if spec.kind in ("task_request", "fleet_command", "cancel", "selection", "assignment")
             and name != topics.PLANNER_SELECTION}  # selections: the task_buffer's input, /mrta/selection
-    # wait until the replay is delivered (the store says so) and every publisher is matched
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline:
-        rclpy.spin_once(node, timeout_sec=0.1)
-        assert proc.poll() is None, proc.communicate()[1][-3000:]
+    g = {"proc": proc, "node": node, "executor": executor, "pubs": pubs, "errors": errors, "store": store,
+         "domain": domain, "ctx": ctx, "own": own}
+
+    def ready():
+        executor.spin_once(timeout_sec=0.1)
+        own.track_children_of(proc.pid, domain)
         try:
             done = sum(1 for r in _store_state(store) if r[6] == "delivered") == N_TASKS
         except sqlite3.Error:
             done = False
-        if done and all(p.get_subscription_count() >= 1 for p in pubs.values()):
-            break
-    else:
-        _stop(proc, node)
-        pytest.fail("the graph did not deliver its replay in time")
-    time.sleep(1.0)
+        # the replay is delivered (the store says so), every publisher of ours is matched and
+        # our error subscription is matched by all four nodes
+        return done and all(p.get_subscription_count() >= 1 for p in pubs.values()) \
+            and err_sub.get_publisher_count() >= 4
+
+    def alive():
+        if proc.poll() is not None:
+            _stop(g)
+            pytest.fail(proc.communicate()[1][-3000:])
+
+    wait_for(ready, 600, "the graph did not deliver its replay", poll_s=0.0, check=alive)
+    g["nodes"] = sorted(started_by(proc.pid, domain))
     print(f"\nfuzz: graph up and replay delivered after {time.monotonic() - t_setup:.1f} s")
-    yield {"proc": proc, "node": node, "pubs": pubs, "errors": errors, "store": store}
+    yield g
     t_down = time.monotonic()
-    _stop(proc, node)
+    _stop(g)
     print(f"fuzz: graph stopped in {time.monotonic() - t_down:.1f} s")
 
 
-def _stop(proc, node) -> None:
-    """Stop the fuzzer's node and the dispatcher, then whatever node is left on the domain."""
+def _stop(g) -> None:
+    """Stop the fuzzer's node and the dispatcher, then whatever of our own processes is left
+    (the dispatcher's nodes, found by MRTA_PARENT_PID and our domain; nobody else's)."""
     import rclpy
 
-    node.destroy_node()
-    rclpy.try_shutdown()
+    proc = g["proc"]
+    g["executor"].shutdown()
+    g["node"].destroy_node()
+    rclpy.try_shutdown(context=g["ctx"])
+    g["own"].track_children_of(proc.pid, g["domain"])
     if proc.poll() is None:
         proc.send_signal(signal.SIGINT)
         try:
-            proc.communicate(timeout=40)
+            proc.communicate(timeout=120)
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.communicate()
-    _kill_nodes_on_domain(DOMAIN)
+    g["own"].kill_all()
 
 
-def _kill_nodes_on_domain(domain: int) -> None:
-    """SIGKILL every mrta_ros node process on ROS domain ``domain`` (the dispatcher starts its
-    nodes in their own sessions: a dispatcher that had to be killed leaves them running, and
-    they would talk to the next graph on this domain)."""
-    for pid in live_processes(f"ROS_DOMAIN_ID={domain}", (b"mrta_ros", b"sim_node")):
-        try:
-            os.kill(pid, signal.SIGKILL)
-        except OSError:
-            pass
-
-
-def _wait_error(g, text, t_end):
-    import rclpy
-
+def _wait_error(g, text):
     want = text.split("\x00", 1)[0][:200]  # a String travels as a C string: it ends at a NUL
-    while time.monotonic() < t_end:
-        for e in g["errors"]:
-            if e["input"][:200] == want:
-                return e
-        rclpy.spin_once(g["node"], timeout_sec=0.01)
-    return None
+    found = []
+
+    def answered():
+        g["executor"].spin_once(timeout_sec=0.01)
+        found.extend(e for e in g["errors"] if e["input"][:200] == want)
+        return bool(found)
+
+    wait_for(answered, HUNG_S, f"no error record for {text[:80]!r}", poll_s=0.0,
+             check=lambda: g["proc"].poll() is None or pytest.fail("the dispatcher died"))
+    return found[0]
 
 
 def test_malformed_inputs_are_rejected_and_change_nothing(live_graph):
@@ -204,31 +208,24 @@ def test_malformed_inputs_are_rejected_and_change_nothing(live_graph):
     g = live_graph
     before = _store_state(g["store"])
     assert len(before) == N_TASKS
-    t_stop = time.monotonic() + BUDGET_S
     tried = []
-    missed = []
+    t0 = time.monotonic()
 
-    @settings(max_examples=400, deadline=None, database=None,
+    @settings(max_examples=N_EXAMPLES, deadline=None, database=None,
               suppress_health_check=list(HealthCheck))
     @given(bad_inputs())
     def fuzz(item):
-        if time.monotonic() > t_stop:
-            return
         kind, text = item
         g["errors"].clear()
         g["pubs"][kind].publish(String(data=text))
         tried.append(kind)
-        err = _wait_error(g, text, time.monotonic() + REPLY_TIMEOUT_S)
-        if err is None:
-            missed.append((kind, text[:200]))
-        else:
-            assert err["reason"], err
+        err = _wait_error(g, text)
+        assert err["reason"], err
 
-    while time.monotonic() < t_stop:  # rounds of 400 examples until the time budget is spent
-        fuzz()
+    fuzz()
     counts = {k: tried.count(k) for k in sorted(set(tried))}
-    print(f"\nfuzz: tried {len(tried)} bad inputs in {BUDGET_S:.0f} s: {counts}; unanswered {len(missed)}")
-    assert len(tried) >= 50
-    assert not missed, missed[:20]
-    assert g["proc"].poll() is None, "the dispatcher (or a node) died"
+    print(f"\nfuzz: tried {len(tried)} bad inputs in {time.monotonic() - t0:.0f} s: {counts}")
+    assert len(tried) >= N_EXAMPLES // 2  # hypothesis ran (it may stop early on a small space)
+    assert g["proc"].poll() is None, "the dispatcher died"
+    assert sorted(started_by(g["proc"].pid, g["domain"])) == g["nodes"], "a node died or was restarted"
     assert _store_state(g["store"]) == before  # nothing already accepted changed

@@ -6,10 +6,13 @@
 (c) ament_index finds the package share directory, config and executables;
 (d) the dispatcher's --json last line has the documented keys.
 
-Each test uses its own ROS_DOMAIN_ID (21..29, 71..74). Run against the installed package
+Each test has its own ROS_DOMAIN_ID (conftest.new_domain_id: a block above the caller's
+ROS_DOMAIN_ID). Waits are on explicit conditions (matched subscriptions, started nodes,
+received records); their limits only end a hung test. Run against the installed package
 (``make setup``, then from test/).
 """
 import json
+import math
 import os
 import subprocess
 import sys
@@ -17,7 +20,7 @@ import time
 
 import pytest
 
-from conftest import live_processes
+from conftest import OwnProcesses, new_domain_id, ros_env, started_by, wait_for
 from mrta_ros.core.config import load_model_config
 from mrta_ros.core.evaluate import SUMMARY_KEYS, run_episode
 from mrta_ros.core.policies import make_policy
@@ -28,14 +31,6 @@ pytestmark = pytest.mark.ros
 PY = sys.executable
 
 
-def ros_env(domain: int) -> dict:
-    env = dict(os.environ)
-    env["ROS_DOMAIN_ID"] = str(domain)
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env.setdefault("ROS_LOG_DIR", os.path.join(os.environ.get("TMPDIR", "/tmp"), "mrta_ros_test_logs"))
-    return env
-
-
 @pytest.fixture(scope="module")
 def small_scenario(tmp_path_factory):
     path = tmp_path_factory.mktemp("graph") / "s30.json"
@@ -43,32 +38,23 @@ def small_scenario(tmp_path_factory):
     return str(path)
 
 
-def _mrtagent_available() -> bool:
-    try:
-        make_policy("mrtagent")
-        return True
-    except Exception:  # noqa: BLE001 - no torch or no checkpoint: skip that case
-        return False
-
-
 def run_dispatcher(tmp_path, scenario, policy, domain, *extra):
     summary_file = tmp_path / f"summary_{policy}.json"
+    # timeout: only ends a hung run (no --timeout-s: how fast it runs is not asserted)
     proc = subprocess.run([PY, "-m", "mrta_ros.nodes.dispatcher", "--scenario", scenario, "--policy", policy,
-                           "--lockstep", "--json", "--summary-file", str(summary_file), "--timeout-s", "100",
-                           *extra],
-                          env=ros_env(domain), capture_output=True, text=True, timeout=150)
+                           "--lockstep", "--json", "--summary-file", str(summary_file), *extra],
+                          env=ros_env(domain, tmp_path / "roslog"), capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     last = json.loads(proc.stdout.strip().splitlines()[-1])
     return last, json.loads(summary_file.read_text())
 
 
-@pytest.mark.parametrize("policy,domain", [("fifo", 21), ("bfo", 22), ("mrtagent", 23)])
-def test_lockstep_graph_equals_offline(tmp_path, small_scenario, policy, domain):
-    if policy == "mrtagent" and not _mrtagent_available():
-        pytest.skip("no loadable mrtagent checkpoint shipped")
+@pytest.mark.parametrize("policy", ["fifo", "bfo", "mrtagent"])
+def test_lockstep_graph_equals_offline(tmp_path, small_scenario, policy, ros_domain):
+    # the shipped checkpoint must load: a failure to load it is a failure, not a skip
     offline = run_episode(load_scenario(small_scenario), make_policy(policy), load_model_config(),
                           motion="lqr_apf")
-    last, full = run_dispatcher(tmp_path, small_scenario, policy, domain)
+    last, full = run_dispatcher(tmp_path, small_scenario, policy, ros_domain)
     assert [tuple(a) for a in full["assignments"]] == [tuple(a) for a in offline["assignments"]]
     for key in ("cost", "trto", "ttgt", "delivered", "makespan", "charges", "distance", "wait_mean",
                 "collisions"):
@@ -78,27 +64,28 @@ def test_lockstep_graph_equals_offline(tmp_path, small_scenario, policy, domain)
     expected = set(offline) - {"assignments"} | {"latency_p50_ms", "latency_p99_ms"}
     assert expected <= set(last), sorted(expected - set(last))
     assert set(SUMMARY_KEYS) <= set(last)
-    assert last["latency_p99_ms"] >= last["latency_p50_ms"] > 0
+    # latencies were measured (their computation is tested exactly in test_remote_fleet)
+    assert last["latency_p50_ms"] > 0 and math.isfinite(last["latency_p99_ms"])
 
 
-def test_lockstep_graph_equals_offline_with_the_events_executor(tmp_path, small_scenario):
+def test_lockstep_graph_equals_offline_with_the_events_executor(tmp_path, small_scenario, ros_domain):
     """The nodes' opt-in executor (``executor:=events``, rclpy's EventsExecutor) gives the same run."""
     offline = run_episode(load_scenario(small_scenario), make_policy("bfo"), load_model_config(),
                           motion="lqr_apf")
-    last, full = run_dispatcher(tmp_path, small_scenario, "bfo", 47, "--executor", "events")
+    last, full = run_dispatcher(tmp_path, small_scenario, "bfo", ros_domain, "--executor", "events")
     assert [tuple(a) for a in full["assignments"]] == [tuple(a) for a in offline["assignments"]]
     assert full["cost"] == offline["cost"]
 
 
-def test_a_bad_executor_parameter_is_a_clear_error(tmp_path):
+def test_a_bad_executor_parameter_is_a_clear_error(tmp_path, ros_domain):
     proc = subprocess.run([PY, "-m", "mrta_ros.nodes.planner", "--ros-args", "-p", "policy:=bfo",
-                           "-p", "executor:=threaded"], env=ros_env(48), capture_output=True, text=True,
-                          timeout=60)
+                           "-p", "executor:=threaded"], env=ros_env(ros_domain, tmp_path / "roslog"),
+                          capture_output=True, text=True, timeout=300)
     assert proc.returncode != 0
     assert "parameter 'executor': 'threaded' is not one of single_threaded, events" in proc.stderr
 
 
-def test_external_task_request_is_served_and_bad_ones_change_nothing(tmp_path):
+def test_external_task_request_is_served_and_bad_ones_change_nothing(tmp_path, ros_domain):
     import rclpy
     from std_msgs.msg import String
 
@@ -106,14 +93,14 @@ def test_external_task_request_is_served_and_bad_ones_change_nothing(tmp_path):
     from mrta_msgs_py.records import decode
     from mrta_ros.nodes.dispatcher import Child, stop_children
 
-    domain = 24
+    domain = ros_domain
     doc = {"floor": [20, 20], "robots": [{"id": "r0", "x": 2.0, "y": 2.0, "soc": 1.0},
                                          {"id": "r1", "x": 15.0, "y": 15.0, "soc": 1.0}],
            "docks": [{"id": "d0", "x": 0.0, "y": 0.0}], "tasks": []}
     scenario_from_dict(doc)
     world = tmp_path / "world.json"
     world.write_text(json.dumps(doc))
-    env = ros_env(domain)
+    env = ros_env(domain, tmp_path / "roslog")
     nodes = [("sim_node.node", ["-p", f"scenario:={world}", "-p", "lockstep:=true"]),
              ("mrta_ros.nodes.task_buffer", ["-p", "scenario:=''", "-p", "lockstep:=true",
                                              "-p", "expect_requests:=true"]),
@@ -125,29 +112,35 @@ def test_external_task_request_is_served_and_bad_ones_change_nothing(tmp_path):
     node = rclpy.create_node("test_client")
     events, errors = [], []
     spec = topics.TOPICS
-    node.create_subscription(String, topics.TASK_EVENTS, lambda m: events.append(decode("task_event", m.data)),
-                             spec[topics.TASK_EVENTS].qos)
-    node.create_subscription(String, topics.ERRORS, lambda m: errors.append(decode("error", m.data)),
-                             spec[topics.ERRORS].qos)
+    ev_sub = node.create_subscription(String, topics.TASK_EVENTS,
+                                      lambda m: events.append(decode("task_event", m.data)),
+                                      spec[topics.TASK_EVENTS].qos)
+    err_sub = node.create_subscription(String, topics.ERRORS, lambda m: errors.append(decode("error", m.data)),
+                                       spec[topics.ERRORS].qos)
     pub = node.create_publisher(String, topics.TASK_REQUESTS, spec[topics.TASK_REQUESTS].qos)
 
-    def spin_until(cond, timeout_s):
-        deadline = time.monotonic() + timeout_s
-        while not cond() and time.monotonic() < deadline:
+    def spin_until(cond, what, limit_s=300):
+        """Spin until ``cond()``; the limit only ends a hung test."""
+        end = time.monotonic() + limit_s
+        while not cond():
             rclpy.spin_once(node, timeout_sec=0.05)
             for c in children:
                 assert c.proc.poll() is None, f"a node died: {c.name}\n{c.tail()}"
-        return cond()
+            if time.monotonic() > end:
+                pytest.fail(f"hung: {what}; events {[e['event'] for e in events]}")
 
     try:
-        assert spin_until(lambda: pub.get_subscription_count() >= 1 and
-                          node.count_publishers(topics.TASK_EVENTS) >= 1, 60), "task_buffer never subscribed"
-        spin_until(lambda: False, 1.0)  # let the buffer finish its first handshake
+        # the requests go only once the buffer reads them and every writer we listen to is
+        # matched: task events from the task_buffer, errors from all four nodes
+        # (requests before the buffer's first fleet state are queued by the buffer itself)
+        spin_until(lambda: pub.get_subscription_count() >= 1 and ev_sub.get_publisher_count() >= 1
+                   and err_sub.get_publisher_count() >= 4, "the nodes never matched our endpoints")
         pub.publish(String(data='{"id": "bad", "origin": [1, 2]}'))  # no destination
         pub.publish(String(data='{"id": "far", "origin": [1, 2], "destination": [300, 4]}'))  # off the floor
         pub.publish(String(data='{"id": "good", "origin": [5.0, 5.0], "destination": [12.0, 9.0]}'))
         delivered = lambda: any(e["task_id"] == "good" and e["event"] == "delivered" for e in events)  # noqa: E731
-        assert spin_until(delivered, 60), [e["event"] for e in events]
+        spin_until(delivered, "task 'good' never delivered")
+        spin_until(lambda: len(errors) >= 2, "the two bad requests were not both answered")
         seen = [e["event"] for e in events if e["task_id"] == "good"]
         for step in ("accepted", "lookahead", "assigned", "started", "picked_up", "delivered"):
             assert step in seen, seen
@@ -161,88 +154,102 @@ def test_external_task_request_is_served_and_bad_ones_change_nothing(tmp_path):
         stop_children(children, 10.0)
 
 
-def test_ament_index_finds_share_config_and_executables():
+def test_ament_index_finds_share_config_and_executables(monkeypatch):
     from ament_index_python.packages import get_package_prefix, get_package_share_directory
 
     prefix = sys.prefix
     env_path = os.environ.get("AMENT_PREFIX_PATH", "")
-    os.environ["AMENT_PREFIX_PATH"] = prefix + (os.pathsep + env_path if env_path else "")
-    try:
-        share = get_package_share_directory("mrta_ros")
-        assert os.path.isfile(os.path.join(share, "package.xml"))
-        for name in ("model.yaml", "task_buffer.yaml", "planner.yaml", "executor.yaml", "fleet_sim.yaml",
-                     "dispatcher.yaml"):
-            assert os.path.isfile(os.path.join(share, "config", name)), name
-        lib = os.path.join(get_package_prefix("mrta_ros"), "lib", "mrta_ros")
-        for exe in ("dispatcher", "task_buffer", "planner", "executor", "recorder", "fleet_sim"):
-            path = os.path.join(lib, exe)
-            assert os.path.isfile(path) and os.access(path, os.X_OK), path
-    finally:
-        os.environ["AMENT_PREFIX_PATH"] = env_path
+    monkeypatch.setenv("AMENT_PREFIX_PATH", prefix + (os.pathsep + env_path if env_path else ""))
+    share = get_package_share_directory("mrta_ros")
+    assert os.path.isfile(os.path.join(share, "package.xml"))
+    for name in ("model.yaml", "task_buffer.yaml", "planner.yaml", "executor.yaml", "fleet_sim.yaml",
+                 "dispatcher.yaml"):
+        assert os.path.isfile(os.path.join(share, "config", name)), name
+    lib = os.path.join(get_package_prefix("mrta_ros"), "lib", "mrta_ros")
+    for exe in ("dispatcher", "task_buffer", "planner", "executor", "recorder", "fleet_sim"):
+        path = os.path.join(lib, exe)
+        assert os.path.isfile(path) and os.access(path, os.X_OK), path
 
 
-def _started_by(pid: int) -> list:
-    """Live processes that ``pid`` started through dispatcher.Child (MRTA_PARENT_PID)."""
-    return live_processes(f"MRTA_PARENT_PID={pid}")
+def _running_dispatcher(small_scenario, domain, tmp_path, own):
+    """A dispatcher in real time (rtf 1: it would run for minutes), returned once its four
+    nodes are up (each has its publishers in the graph) and the simulation is running (the
+    fleet simulator's /clock ticks arrive): past start-up, on an explicit condition rather
+    than a sleep."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
 
+    from mrta_msgs_py import topics
 
-def _wait(cond, timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while not cond() and time.monotonic() < deadline:
-        time.sleep(0.2)
-    return cond()
-
-
-def _running_dispatcher(small_scenario, domain):
-    """A dispatcher in real time (rtf 1: it would run for minutes) once its four nodes are up."""
     proc = subprocess.Popen([PY, "-m", "mrta_ros.nodes.dispatcher", "--scenario", small_scenario, "--policy",
-                             "bfo", "--rtf", "1"], env=ros_env(domain), stdout=subprocess.PIPE,
+                             "bfo", "--rtf", "1"], env=ros_env(domain, tmp_path / "roslog"), stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
-    assert _wait(lambda: len(_started_by(proc.pid)) == 4 or proc.poll() is not None, 60), \
-        f"the dispatcher did not start its four nodes: {_started_by(proc.pid)}"
-    assert proc.poll() is None, proc.communicate()[1][-2000:]
-    time.sleep(3.0)  # the nodes are past start-up and running the graph
+    own.add(proc.pid)
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    node = rclpy.create_node("graph_probe", context=ctx)
+    ticks = []
+    clock = topics.TOPICS[topics.CLOCK]
+    node.create_subscription(clock.msg_class, topics.CLOCK, ticks.append, clock.qos)
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(node)
+
+    def up():
+        executor.spin_once(timeout_sec=0.05)
+        own.track_children_of(proc.pid, domain)
+        return (len(started_by(proc.pid, domain)) == 4 and node.count_publishers(topics.ERRORS) >= 4
+                and len(ticks) >= 2)
+
+    def alive():
+        assert proc.poll() is None, proc.communicate()[1][-2000:]
+
+    try:
+        wait_for(up, 300, "the dispatcher's four nodes up and the clock ticking", poll_s=0.0, check=alive)
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
     return proc
 
 
-@pytest.mark.parametrize("sig,domain", [("SIGTERM", 71), ("SIGHUP", 73)])
-def test_sigterm_or_sighup_to_the_dispatcher_stops_the_whole_graph(small_scenario, sig, domain):
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGHUP"])
+def test_sigterm_or_sighup_to_the_dispatcher_stops_the_whole_graph(small_scenario, sig, ros_domain, tmp_path):
     # what kill, systemctl stop and docker stop send (SIGHUP: the terminal went away); before,
     # the dispatcher died at once and its nodes ran on
     import signal
 
-    proc = _running_dispatcher(small_scenario, domain)
-    nodes = _started_by(proc.pid)
+    own = OwnProcesses()
     try:
+        proc = _running_dispatcher(small_scenario, ros_domain, tmp_path, own)
+        nodes = started_by(proc.pid, ros_domain)
         proc.send_signal(getattr(signal, sig))
-        _, err = proc.communicate(timeout=60)
+        _, err = proc.communicate(timeout=300)
         assert proc.returncode == 128 + getattr(signal, sig), err[-2000:]
         assert f"interrupted ({sig})" in err
         assert "had to be killed" not in err, err[-2000:]  # each node stopped on its SIGINT
-        assert _wait(lambda: not _started_by(proc.pid), 5), f"nodes left running: {_started_by(proc.pid)}"
+        # the dispatcher waits for its nodes before it exits: none is left once it has
+        assert started_by(proc.pid, ros_domain) == [], "nodes left running"
+        assert len(nodes) == 4
     finally:
-        for pid in _started_by(proc.pid):
-            os.kill(pid, signal.SIGKILL)
-        if proc.poll() is None:
-            proc.kill()
-    assert len(nodes) == 4
+        own.kill_all()
 
 
-def test_a_killed_dispatcher_leaves_no_node_running(small_scenario):
+def test_a_killed_dispatcher_leaves_no_node_running(small_scenario, ros_domain, tmp_path):
     # nobody is left to stop the nodes: each asked the kernel for a SIGINT when its parent dies
-    import signal
-
-    proc = _running_dispatcher(small_scenario, 72)
+    own = OwnProcesses()
     try:
+        proc = _running_dispatcher(small_scenario, ros_domain, tmp_path, own)
         proc.kill()
-        proc.communicate(timeout=30)
-        assert _wait(lambda: not _started_by(proc.pid), 30), f"nodes left running: {_started_by(proc.pid)}"
+        proc.communicate(timeout=60)
+        # the nodes are told at once and stop on their own; the limit only ends a hung test
+        wait_for(lambda: not started_by(proc.pid, ros_domain), 300, "nodes of a killed dispatcher still running",
+                 poll_s=0.2)
     finally:
-        for pid in _started_by(proc.pid):
-            os.kill(pid, signal.SIGKILL)
+        own.kill_all()
 
 
-def test_task_events_held_back_when_the_node_stops_are_published():
+def test_task_events_held_back_when_the_node_stops_are_published(ros_domain):
     # an epoch still open at the stop: what HoldBack held goes out in on_shutdown, which
     # common.run_node calls after the spin loop, while the context is still valid
     import rclpy
@@ -253,8 +260,7 @@ def test_task_events_held_back_when_the_node_stops_are_published():
     from mrta_msgs_py.records import decode
     from mrta_ros.nodes.task_buffer import TaskBufferNode
 
-    os.environ.setdefault("ROS_LOG_DIR", ros_env(74)["ROS_LOG_DIR"])
-    rclpy.init(domain_id=74)
+    rclpy.init(domain_id=ros_domain)
     buf = client = None
     try:
         buf = TaskBufferNode()
@@ -266,20 +272,22 @@ def test_task_events_held_back_when_the_node_stops_are_published():
         executor.add_node(buf)
         executor.add_node(client)
 
-        def spin_until(cond, timeout_s):
-            deadline = time.monotonic() + timeout_s
-            while not cond() and time.monotonic() < deadline:
-                executor.spin_once(timeout_sec=0.05)
-            return cond()
+        def spin_until(cond, what):
+            wait_for(lambda: executor.spin_once(timeout_sec=0.05) or cond(), 300, what, poll_s=0.0)
 
-        assert spin_until(lambda: buf.pubs["task_event"].pub.get_subscription_count() >= 1, 30)
+        spin_until(lambda: buf.pubs["task_event"].pub.get_subscription_count() >= 1, "client never matched")
         buf.hold.max_s = 1e9  # the node's timer would release them after 50 ms: not before the stop here
         events = [{"task_id": f"t{k}", "event": "accepted", "stamp": 1.5 + k} for k in range(3)]
         assert buf.hold.route([("task_event", e) for e in events], deciding=True, now=buf._wall()) == []
-        assert spin_until(lambda: False, 0.3) is False and got == []  # held, not published
+        # held, not published: a marker sent on the same reliable writer arrives alone (the
+        # writer keeps its order, so anything published before it would have come first)
+        marker = {"task_id": "marker", "event": "accepted", "stamp": 0.5}
+        buf.pubs["task_event"].publish(marker)
+        spin_until(lambda: len(got) >= 1, "the marker never arrived")
+        assert got == [marker]
         buf.on_shutdown()
-        assert spin_until(lambda: len(got) == 3, 10), got
-        assert got == events and not buf.hold.held
+        spin_until(lambda: len(got) == 4, "the held events never arrived")
+        assert got == [marker] + events and not buf.hold.held
     finally:
         for node in (client, buf):
             if node is not None:
