@@ -15,30 +15,36 @@ def dist(p, q):
 
 
 class Robot:
-    def __init__(self, pos, soc):
+    def __init__(self, pos, soc, v, a):
         self.pos = tuple(pos)  # where it will be when free
         self.soc = soc  # SOC when free
+        self.v, self.a = v, a  # its own limits (SPEC: per-robot values over the model's)
         self.free = 0.0  # when free of all work, charging included
         self.starts = []  # exec starts of commitments
 
 
-def reference_run(doc, cfg, policy):
-    """Run ``policy`` ('fifo' or 'bfo') on a scenario document; returns (cost, trto, ttgt, pairs)."""
-    v, a, cap = cfg.v_max_mps, cfg.a_max_mps2, cfg.battery_capacity_m
-    rate = cfg.charge_rate_factor * v / cap
+def reference_run(doc, cfg, policy, log=None):
+    """Run ``policy`` ('fifo' or 'bfo') on a scenario document; returns (cost, trto, ttgt, pairs).
+
+    Robots may carry their own ``v_max`` / ``a_max`` (else the model's); a robot charges at
+    ``charge_rate_factor`` times its own discharge rate at its own top speed. If ``log`` is a
+    dict, it is filled with task id -> (robot id, TRTO [m], TTGT [s], execution start [s])."""
+    cap = cfg.battery_capacity_m
     docks = [(d["x"], d["y"]) for d in doc["docks"]]
     dock_free = [0.0] * len(docks)
-    robots = [Robot((r["x"], r["y"]), r["soc"]) for r in doc["robots"]]
+    robots = [Robot((r["x"], r["y"]), r["soc"], r.get("v_max", cfg.v_max_mps), r.get("a_max", cfg.a_max_mps2))
+              for r in doc["robots"]]
     tasks = doc["tasks"]
 
     def charge(r, ready):
         best = None
         for k, dk in enumerate(docks):
             d = dist(r.pos, dk)
-            start = max(ready + t_travel(d, v, a), dock_free[k])
+            start = max(ready + t_travel(d, r.v, r.a), dock_free[k])
             if best is None or start < best[0]:
                 best = (start, k, d)
         start, k, d = best
+        rate = cfg.charge_rate_factor * r.v / cap  # SOC per second
         end = start + (1.0 - (r.soc - d / cap)) / rate
         dock_free[k] = end
         r.free, r.pos, r.soc = end, docks[k], 1.0
@@ -59,7 +65,7 @@ def reference_run(doc, cfg, policy):
         return r.soc - need >= cfg.reserve_soc
 
     def pickup(r, t, now):
-        return max(now, r.free) + t_travel(dist(r.pos, t["origin"]), v, a)
+        return max(now, r.free) + t_travel(dist(r.pos, t["origin"]), r.v, r.a)
 
     now, nxt, buf, entry = 0.0, 0, [], {}
     trto = ttgt = 0.0
@@ -88,9 +94,11 @@ def reference_run(doc, cfg, policy):
             trto += d1
             ttgt += start - entry[i]
             pairs.append((t["id"], doc["robots"][j]["id"]))
+            if log is not None:
+                log[t["id"]] = (doc["robots"][j]["id"], d1, start - entry[i], start)
             if start > now:
                 r.starts.append(start)
-            r.free = start + t_travel(d1, v, a) + t_travel(d2, v, a) + cfg.pickup_s + cfg.dropoff_s
+            r.free = start + t_travel(d1, r.v, r.a) + t_travel(d2, r.v, r.a) + cfg.pickup_s + cfg.dropoff_s
             r.pos = tuple(t["destination"])
             r.soc -= (d1 + d2) / cap
             if r.soc < cfg.charge_threshold:

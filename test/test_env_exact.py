@@ -98,7 +98,66 @@ def test_busy_robot_can_be_chosen_when_sooner():
     assert r["trto"] == pytest.approx(1.0 + 0.0)
 
 
+def test_step_rewards_by_hand_with_alpha_two():
+    """The FIFO charging episode stepped by hand, alpha = 2 (FIFO's choices do not use alpha):
+    (t0, r0) TRTO 1, TTGT 0; (t1, r1) 1, 0; (t2, r0) at T: from d0 (6, 0) to (6, 8) = 8 m,
+    TTGT T - 20; (t3, r1) at T + 11: from d0 to (6, 2) = 2 m, starts at r1's charge end
+    T + 16, TTGT T + 16 - 21. Reward = -(TRTO + 2 TTGT)."""
+    from mrta_ros.core.env import DispatchEnv
+
+    cfg = CFG.replace(alpha=2.0)
+    env = DispatchEnv(charging_episode(), cfg)
+    obs, pol, rewards = env.reset(), FIFOPolicy(), []
+    while obs is not None:
+        slot = pol.choose_task(obs)
+        obs, reward, _ = env.step(slot, pol.choose_robot(obs, slot))
+        rewards.append(reward)
+    want = [-1.0, -1.0, -(8.0 + 2 * (T - 20)), -(2.0 + 2 * (T + 16 - 21))]
+    assert rewards == [pytest.approx(w, abs=1e-12) for w in want]
+    assert env.summary()["cost"] == pytest.approx(-sum(want), abs=1e-12)
+
+
+def test_step_ttgt_counts_from_look_ahead_entry_not_arrival():
+    """L = 1, one robot at (0, 0): t0 (arrival 0, (1, 0) -> (5, 0)) is served at once,
+    pick-up at t(1) = 2, delivery at 2 + t(4) = 7 at (5, 0). t1 arrives at 1 and enters the
+    LA at once; t2 arrives at 2 but waits outside the LA (L = 1) until t1 is committed at 7
+    (robot idle again): t1 -> r0 at 7 (from (5, 0) to (5, 1): TRTO 1, TTGT 7 - 1 = 6,
+    reward -7), delivered at 7 + t(1) + t(2) = 12. t2 enters the LA at 7 (not at its
+    arrival 2) and is committed when the robot is idle at 12: TRTO 0 (it starts at t1's
+    destination), TTGT 12 - 7 = 5, reward -5 (from arrival it would be -10)."""
+    from mrta_ros.core.env import DispatchEnv
+
+    sc = scenario_from_dict(scenario_doc(
+        robots=[(0, 0)], docks=[(0, 6)],
+        tasks=[(0.0, (1, 0), (5, 0)), (1.0, (5, 1), (5, 3)), (2.0, (5, 3), (5, 5))]))
+    cfg = CFG.replace(la_length=1, battery_capacity_m=1000.0)
+    env = DispatchEnv(sc, cfg)
+    obs, pol, steps = env.reset(), FIFOPolicy(), []
+    while obs is not None:
+        slot = pol.choose_task(obs)
+        obs, reward, info = env.step(slot, pol.choose_robot(obs, slot))
+        steps.append((info["task"], env.commit_time[info["task"]], info["ttgt"], reward))
+    assert [s[0] for s in steps] == [0, 1, 2]
+    assert [s[1] for s in steps] == [0.0, 7.0, 12.0]
+    assert env.la_entry.tolist() == [0.0, 1.0, 7.0]
+    assert [(s[2], s[3]) for s in steps] == [(0.0, -1.0), (6.0, -7.0), (5.0, -5.0)]
+
+
 def test_matching_commits_earliest_matched_pair():
-    r = run_episode(charging_episode(), MatchingPolicy(), CFG)
-    assert r["delivered"] == 4
-    assert r["cost"] <= run_episode(charging_episode(), FIFOPolicy(), CFG)["cost"] + 1e-9
+    """r0 (0, 0) and r1 (6, 0) idle at t=0; t0 from (4, 0) to (4, 10), t1 from (9, 0) to
+    (9, 10), both arriving at 0 (TTGT 0, so a pair costs its TRTO). BFO takes the earliest
+    pick-up, t0/r1 (2 m, t(2) = 3), then t1 -> r0 (9 m): TRTO 11. The matching is
+    {t0-r0 4, t1-r1 3} = 7 < {t0-r1 2, t1-r0 9} = 11 (no tie); of its pairs it commits the
+    earlier pick-up, t1/r1 at t(3) = 4 (t0/r0: t(4) = 5), then t0: r0 (4 m, TTGT 0) against
+    the busy r1 (free at 4 + t(10) = 15 at (9, 10): hypot(5, 10) + 15). TRTO 7, cost 7."""
+    sc = scenario_from_dict(scenario_doc(
+        robots=[(0, 0), (6, 0)], docks=[(20, 0)], floor=(30, 30),
+        tasks=[(0.0, (4, 0), (4, 10)), (0.0, (9, 0), (9, 10))]))
+    cfg = CFG.replace(battery_capacity_m=1000.0)
+    r = run_episode(sc, MatchingPolicy(), cfg)
+    assert r["assignments"] == [("t1", "r1", 0.0), ("t0", "r0", 0.0)]
+    assert r["trto"] == 7.0 and r["ttgt"] == 0.0 and r["cost"] == 7.0
+    b = run_episode(sc, BFOPolicy(), cfg)
+    assert b["assignments"] == [("t0", "r1", 0.0), ("t1", "r0", 0.0)] and b["cost"] == 11.0
+    # the rejected alternative commit rule (cheapest matched pair first) takes t1/r1 (3 m) too
+    assert run_episode(sc, MatchingPolicy("cheapest"), cfg)["assignments"] == r["assignments"]

@@ -48,9 +48,13 @@ def make(name, seed=0):
 
 
 def play(sc, policy, cfg=CFG):
-    """Run an episode and check, at every commit, that the choice was allowed."""
+    """Run an episode and check, at every commit, that the choice was allowed and that the
+    reward is -(TRTO + alpha TTGT) of that pair from first principles: TRTO the distance from
+    where the robot is free to the origin, TTGT from the task's LA entry to max(now, the
+    robot's free time). Returns the environment and the rewards."""
     env = DispatchEnv(sc, cfg)
     obs = env.reset()
+    rewards = []
     while obs is not None:
         slot = policy.choose_task(obs)
         robot = policy.choose_robot(obs, slot)
@@ -65,15 +69,20 @@ def play(sc, policy, cfg=CFG):
                 + nearest_dock_distance(sc.task_dest[task], sc.dock_xy)) / cfg.battery_capacity_m
         assert f.free_soc[robot] - need >= cfg.reserve_soc
         assert obs.idle.any()
+        x0, y0 = f.free_pos[robot]
+        ox, oy = sc.task_origin[task]
+        trto = math.hypot(ox - x0, oy - y0)
+        ttgt = max(env.now, float(f.free_time[robot])) - float(env.la_entry[task])
         obs, reward, info = env.step(slot, robot)
-        assert reward == pytest.approx(-(info["trto"] + cfg.alpha * info["ttgt"]))
-    return env
+        assert reward == pytest.approx(-(trto + cfg.alpha * ttgt), rel=1e-12, abs=1e-9)
+        rewards.append(reward)
+    return env, rewards
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(sc=scenarios, pol=policies, seed=st.integers(0, 1000))
 def test_every_task_assigned_once_and_delivered(sc, pol, seed):
-    env = play(sc, make(pol, seed))
+    env, rewards = play(sc, make(pol, seed))
     t = env.task_table()
     assert len(env.assignments) == sc.n_tasks
     assert sorted(a[0] for a in env.assignments) == sorted(sc.task_ids)
@@ -85,14 +94,16 @@ def test_every_task_assigned_once_and_delivered(sc, pol, seed):
     assert np.all(t["ttgt"] >= 0)
     s = env.summary()
     assert s["delivered"] == s["assigned"] == sc.n_tasks
-    assert s["cost"] == pytest.approx(s["trto"] + CFG.alpha * s["ttgt"])
+    # the episode cost (summed from the realised task table) is minus the sum of the rewards
+    # (each computed at its commit): under the kinematic model the two must agree
+    assert s["cost"] == pytest.approx(-sum(rewards), rel=1e-9, abs=1e-6)
 
 
 @settings(max_examples=40, deadline=None)
 @given(sc=scenarios, pol=policies, seed=st.integers(0, 1000))
 def test_soc_never_below_reserve(sc, pol, seed):
     """Rebuild each robot's SOC from the task table and the charge log."""
-    env = play(sc, make(pol, seed))
+    env, _ = play(sc, make(pol, seed))
     t, f = env.task_table(), env.fleet
     for j in range(sc.n_robots):
         events = [(t["exec_start"][i], 0, i) for i in np.flatnonzero(t["robot"] == j)]

@@ -1,4 +1,5 @@
 """Faults offline: robot failure / recovery, a changing fleet, cancellation (both fleets)."""
+import collections
 import math
 
 import numpy as np
@@ -69,23 +70,32 @@ def test_failed_robot_is_masked_until_it_recovers():
 
 
 def test_cancellation_outcomes():
+    """At a moment with a waiting, an unstarted committed, an under-way and a delivered task:
+    dropped, withdrawn, stopped, and two refusals; then the episode ends with the rest."""
     sc = generate_scenario(dist="gaussian", n_tasks=60, n_robots=3, seed=2)
     env = DispatchEnv(sc)
     obs = env.reset()
     pol = BFOPolicy()
-    while env.now < 620 and obs is not None:
+    f = env.fleet
+
+    def moment():
+        unstarted = [c[0] for j in range(3) for c in f.commitments[j] if c[1] > env.now]
+        under_way = [c[0] for j in range(3) for c in f.commitments[j] if c[1] <= env.now < c[3]]
+        delivered = [i for i in range(sc.n_tasks) if f.delivery_time[i] <= env.now]
+        return unstarted, under_way, delivered
+
+    while obs is not None and not (env.buffer and all(moment())):
         slot = pol.choose_task(obs)
         obs, _, _ = env.step(slot, pol.choose_robot(obs, slot))
+    unstarted, under_way, delivered = moment()
+    assert obs is not None and env.buffer and unstarted and under_way and delivered, "no such moment"
     waiting = env.scenario.task_ids[env.buffer[-1]]
     assert env.cancel(waiting) == "dropped"
-    f = env.fleet
-    unstarted = [c[0] for j in range(3) for c in f.commitments[j] if c[1] > env.now]
-    under_way = [c[0] for j in range(3) for c in f.commitments[j] if c[1] <= env.now < c[3]]
-    delivered = [i for i in range(sc.n_tasks) if f.delivery_time[i] <= env.now]
-    if unstarted:
-        assert env.cancel(sc.task_ids[unstarted[0]]) == "withdrawn"
-    assert under_way and env.cancel(sc.task_ids[under_way[0]]) == "stopped"
-    assert delivered
+    j = next(j for j in range(3) for c in f.commitments[j] if c[0] == unstarted[0])
+    assert env.cancel(sc.task_ids[unstarted[0]]) == "withdrawn"
+    assert unstarted[0] not in [c[0] for c in f.commitments[j]]  # out of the robot's plan
+    assert np.isnan(f.exec_start[unstarted[0]]) and env.robot_of[unstarted[0]] == -1
+    assert env.cancel(sc.task_ids[under_way[0]]) == "stopped"
     with pytest.raises(ValueError, match="already delivered"):
         env.cancel(sc.task_ids[delivered[0]])
     with pytest.raises(ValueError, match="unknown task 'nope'"):
@@ -96,8 +106,56 @@ def test_cancellation_outcomes():
         slot = pol.choose_task(obs)
         obs, _, _ = env.step(slot, pol.choose_robot(obs, slot))
     s = env.summary()
-    assert s["delivered"] == 60 - s["cancelled"]
-    assert s["cancelled"] == 2 + bool(unstarted)
+    assert s["cancelled"] == 3 and s["delivered"] == 57
+    assert [e[4] for e in env.events if e[1] == "cancelled"] == ["dropped", "withdrawn", "stopped"]
+    gone = {waiting, sc.task_ids[unstarted[0]], sc.task_ids[under_way[0]]}
+    assert {tid for i, tid in enumerate(sc.task_ids) if np.isfinite(f.delivery_time[i])} == set(sc.task_ids) - gone
+
+
+def test_remove_fault_exactly():
+    """r0 (0, 0) takes t0 (pick-up at t(10) = 11, delivery at 22 at (10, 10)); at 1 s it also
+    takes t1 from (10, 11) (unstarted, pick-up at 22 + t(1) = 24 against r1's 1 + t(30.68)).
+    remove:r0@5: r0 finishes t0, t1 goes back and r1 (39, 1) takes it at 5 s: TRTO
+    hypot(29, 10), TTGT 5 - 1 = 4, delivered at 5 + t(hypot(29, 10)) + t(4) = 11 + hypot(29, 10)."""
+    d1 = math.hypot(29.0, 10.0)
+    sc = scenario_from_dict(scenario_doc(robots=[(0, 0), (39, 1)], docks=[(30, 0)],
+                                         tasks=[(0.0, (10, 0), (10, 10)), (1.0, (10, 11), (10, 15))],
+                                         floor=(40, 20)))
+    env = DispatchEnv(sc, CFG1, faults=parse_faults("remove:r0@5"))
+    r = run_episode(env.scenario, FIFOPolicy(), CFG1, env=env)
+    assert r["assignments"] == [("t0", "r0", 0.0), ("t1", "r0", 1.0), ("t1", "r1", 5.0)]
+    t = env.task_table()
+    assert t["delivery"].tolist() == [22.0, pytest.approx(11.0 + d1, abs=1e-12)]
+    assert r["trto"] == pytest.approx(10.0 + d1, abs=1e-12) and r["ttgt"] == pytest.approx(4.0, abs=1e-12)
+    assert r["reassigned"] == 1 and r["failed_robots"] == 0 and r["delivered"] == 2
+    assert [e[1:] for e in env.events] == [("reassigned", "t1", "r0", "unstarted"), ("removed", "", "r0", "")]
+    f = env.fleet
+    assert f.removed[0] and f.failed[0] and f.free_pos[0].tolist() == [10.0, 10.0]
+    assert f.distance_m[0] == pytest.approx(20.0, abs=1e-12)  # t0 only: the plan for t1 is gone
+    with pytest.raises(ValueError, match="has been removed"):
+        env.apply_fault("recover", "r0")
+
+
+def test_added_robot_placement():
+    """add without a place: the 2 m grid point nearest the floor centre at least 2 m from every
+    robot (ties in grid order); with /X/Y: exactly there; off the floor: refused."""
+    sc = scenario_from_dict(scenario_doc(robots=[(9, 9)], docks=[(0, 0)],
+                                         tasks=[(0.0, (2, 2), (3, 3))], floor=(20, 20)))
+    env = DispatchEnv(sc, CFG1)
+    env.reset()
+    env.apply_fault("add", "a1")  # (9, 9) is taken; (11, 9) is the next of the four at sqrt 2
+    env.apply_fault("add", "a2", xy=(3.0, 4.0))
+    assert env.scenario.robot_ids == ["r0", "a1", "a2"]
+    assert env.scenario.robot_xy.tolist() == [[9.0, 9.0], [11.0, 9.0], [3.0, 4.0]]
+    assert env.fleet.free_pos.tolist() == [[9.0, 9.0], [11.0, 9.0], [3.0, 4.0]]
+    assert env.fleet.free_soc.tolist()[1:] == [1.0, 1.0] and env.fleet.free_time.tolist()[1:] == [0.0, 0.0]
+    env.apply_fault("add", "a3")  # (11, 9) now taken too: (9, 11)
+    assert env.scenario.robot_xy[-1].tolist() == [9.0, 11.0]
+    with pytest.raises(ValueError, match="off the floor"):
+        env.apply_fault("add", "a4", xy=(21.0, 3.0))
+    with pytest.raises(ValueError, match="already exists"):
+        env.apply_fault("add", "a2", xy=(5.0, 5.0))
+    assert env.scenario.n_robots == 4
 
 
 FAULT = st.tuples(st.floats(0, 1200), st.sampled_from(["fail", "recover", "add", "remove", "cancel"]),
@@ -119,11 +177,17 @@ def test_every_accepted_task_delivered_exactly_once_under_faults(seed, n_robots,
     live = ~env.cancelled
     assert np.all(np.isfinite(t["delivery"][live]))
     assert r["delivered"] == live.sum()
-    # the last assignment of every live task is the one that delivered it; nothing twice
-    last = {}
-    for task, robot, c in r["assignments"]:
-        last[task] = robot
-    assert set(last) >= {sc.task_ids[i] for i in np.flatnonzero(live)}
+    # exactly once: a task is committed once, plus once more per time it came back
+    # (reassigned); a cancelled one was still held (withdrawn / stopped) or was not (dropped)
+    commits = collections.Counter(task for task, _, _ in r["assignments"])
+    back = collections.Counter(task for (_, event, task, _, _) in env.events if event == "reassigned")
+    held_at_cancel = {task for (_, event, task, _, d) in env.events if event == "cancelled" and d != "dropped"}
+    for i, tid in enumerate(sc.task_ids):
+        assert commits[tid] == back[tid] + (1 if live[i] or tid in held_at_cancel else 0), tid
+    # the last commitment of every live task is the robot that delivered it
+    last = {task: robot for task, robot, _ in r["assignments"]}
+    assert {tid: last[tid] for i, tid in enumerate(sc.task_ids) if live[i]} == \
+        {tid: env.scenario.robot_ids[env.robot_of[i]] for i, tid in enumerate(sc.task_ids) if live[i]}
     # no commitment to a robot while it was failed or after it was removed
     down = {}
     for (time_s, event, task, robot, _) in env.events:
@@ -134,7 +198,10 @@ def test_every_accepted_task_delivered_exactly_once_under_faults(seed, n_robots,
     for task, robot, c in r["assignments"]:
         for start, end in down.get(robot, []):
             assert not (start <= c < (end if end is not None else math.inf)), (task, robot, c)
-    assert r["reassigned"] >= 0 and r["rejected_inputs"] >= 0
+    # the counters are the event log's
+    events = collections.Counter(e[1] for e in env.events)
+    assert r["reassigned"] == events["reassigned"] and r["rejected_inputs"] == events["rejected"]
+    assert r["failed_robots"] == events["failed"] and r["cancelled"] == events["cancelled"] == (~live).sum()
 
 
 def test_faults_under_the_simulator():

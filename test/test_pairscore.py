@@ -8,7 +8,7 @@ import pytest
 from mrta_ros.core.config import ConfigError
 from mrta_ros.core.evaluate import run_episode
 from mrta_ros.core.policies import BFOPolicy
-from mrta_ros.core.rl.pairscore import (FEATURES, CEMConfig, PairScorePolicy, cem_search, chain_distance,
+from mrta_ros.core.rl.pairscore import (CEM_SEED_BASE, FEATURES, CEMConfig, PairScorePolicy, cem_search, chain_distance,
                                         pair_features)
 from mrta_ros.core.rl.train import TrainConfig, make_teacher
 from mrta_ros.core.scenario import generate_scenario
@@ -75,8 +75,23 @@ def test_cem_search_small_and_deterministic():
     r2 = cem_search(cfg)
     assert r1["weights"] == r2["weights"] and len(r1["history"]) == 2 == len(rows)
     assert r1["features"] == list(FEATURES) and np.isfinite(r1["cost"]) and r1["bfo_cost"] > 0
-    # the best draw of a generation is never worse than the median
-    assert all(h["best_cost"] <= h["median_cost"] for h in r1["history"])
+    # generation 0 redone by hand: the same draws (seeded), each scored by run_episode on the
+    # same training scenarios; best, median and the elite mean must be those numbers
+    scenarios = [generate_scenario(dist="gaussian", n_tasks=40, n_robots=3, seed=CEM_SEED_BASE + 10_000 + k)
+                 for k in range(2)]
+
+    def cost_of(policy):
+        return sum(run_episode(sc, policy)["cost"] for sc in scenarios) / 2
+
+    draws = 0.5 * np.random.default_rng(1).standard_normal((4, len(FEATURES)))
+    costs = [cost_of(PairScorePolicy(w)) for w in draws]
+    h0 = r1["history"][0]
+    assert h0["best_cost"] == pytest.approx(min(costs), rel=1e-12)
+    assert h0["median_cost"] == pytest.approx(sorted(costs)[1] / 2 + sorted(costs)[2] / 2, rel=1e-12)
+    elite = [draws[i] for i in sorted(range(4), key=lambda i: costs[i])[:2]]
+    np.testing.assert_allclose(h0["mean_weights"], (elite[0] + elite[1]) / 2, rtol=1e-12)
+    assert r1["bfo_cost"] == pytest.approx(cost_of(BFOPolicy()), rel=1e-12)
+    assert r1["cost"] == pytest.approx(cost_of(PairScorePolicy(r1["weights"])), rel=1e-12)
     with pytest.raises(ValueError, match="elite"):
         CEMConfig(popsize=2, elite=3)
 

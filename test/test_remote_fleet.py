@@ -209,3 +209,15 @@ def test_hold_back_holds_events_while_deciding_and_keeps_their_order():
     assert h.route([ev[3], ("summary", {})], deciding=False, now=11.0) == [ev[3], ("summary", {})]
     assert h.route([("summary", {"final": True})], deciding=True, now=12.0) == []
     assert h.release() == [("summary", {"final": True})] and not h.due(99.0)
+
+
+def test_latency_percentiles_exact():
+    """The summary's latency_p50_ms / latency_p99_ms: linear-interpolated percentiles of the
+    samples [s], in ms; none -> 0, 0. For 1..100 ms: p50 = 50.5, p99 = 99.01 (rank 0.99 * 99
+    = 98.01 between 99 and 100)."""
+    from mrta_ros.nodes.remote_fleet import _percentiles_ms
+
+    p50, p99 = _percentiles_ms([k / 1000 for k in range(100, 0, -1)])
+    assert p50 == pytest.approx(50.5, abs=1e-9) and p99 == pytest.approx(99.01, abs=1e-9)
+    assert _percentiles_ms([]) == (0.0, 0.0)
+    assert _percentiles_ms([0.004]) == (pytest.approx(4.0), pytest.approx(4.0))
