@@ -24,7 +24,7 @@ def read_log(run_dir: str) -> Dict[str, np.ndarray]:
     """Columns of RUN_DIR/log.csv: episode, cost (float arrays) and agent (str array)."""
     path = os.path.join(run_dir, "log.csv")
     if not os.path.isfile(path):
-        raise FileNotFoundError(f"{path}: no training log (is {run_dir!r} a run directory of `mrta train`?)")
+        raise ValueError(f"{path}: no training log (is {run_dir!r} a run directory of `mrta train`?)")
     with open(path, newline="", encoding="utf-8") as f:
         rows = list(csv.DictReader(f))
     if not rows:
