@@ -7,6 +7,12 @@ import sys
 import numpy as np
 import pytest
 
+from mrta_ros.core.config import load_model_config
+from mrta_ros.core.evaluate import run_episode
+from mrta_ros.core.policies import make_policy
+from mrta_ros.core.scenario import load_scenario
+from reference_model import reference_run
+
 BIN = os.path.dirname(sys.executable)
 KEYS = {"cost", "trto", "ttgt", "assigned", "delivered", "makespan", "wait_mean", "wait_p95",
         "charges", "distance", "empty_distance", "decisions", "decide_seconds"}
@@ -33,7 +39,12 @@ def test_scenario_then_evaluate_json(tmp_path):
         row = json.loads(lines[0])
         assert KEYS <= set(row)
         assert row["delivered"] == row["assigned"] == 40
-        assert row["cost"] == pytest.approx(row["trto"] + row["ttgt"])
+        # the command's figures are the library's; for FIFO / BFO also the independent reference's
+        lib = run_episode(load_scenario(str(out)), make_policy(policy), load_model_config())
+        assert (row["cost"], row["trto"], row["ttgt"]) == (lib["cost"], lib["trto"], lib["ttgt"])
+        if policy != "matching":
+            cost, trto, ttgt, _ = reference_run(doc, load_model_config(), policy)
+            assert row["cost"] == pytest.approx(cost, rel=1e-12) and row["trto"] == pytest.approx(trto, rel=1e-12)
 
 
 def test_evaluate_directory_gives_rows_and_mean(tmp_path):

@@ -8,14 +8,15 @@ from mrta_ros.core.evaluate import run_episode
 from mrta_ros.core.policies import BFOPolicy, FIFOPolicy
 from mrta_ros.core.scenario import generate_scenario
 
-# Realised cost under lqr_apf vs the kinematic model on the same scenario and policy:
-# LQR tracking and yielding make trips slower than the trapezoid, so realised TTGT grows.
-# Measured on these scenarios: +5 % to +20 %; the bound below is what we state.
-REALISED_TOLERANCE = 0.30
+# Realised cost under lqr_apf over the kinematic model's, same scenario and policy. The two
+# runs may commit different pairs (realised free times differ), so the cost moves either way:
+# measured by this test (record_property "realised_over_kinematic") 0.995 (10 robots) and
+# 1.018 (30 robots). The bound stated here: within 5 %.
+REALISED_TOLERANCE = 0.05
 
 
 @pytest.mark.parametrize("n_robots", [10, 30])
-def test_100_task_episode_all_delivered_no_collisions(n_robots):
+def test_100_task_episode_all_delivered_no_collisions(n_robots, record_property):
     sc = generate_scenario(dist="uniform", n_tasks=100, n_robots=n_robots, seed=21)
     kin = run_episode(sc, BFOPolicy())
     env = DispatchEnv(sc, motion="lqr_apf")
@@ -27,12 +28,14 @@ def test_100_task_episode_all_delivered_no_collisions(n_robots):
     assert sim["max_accel"] <= 1.0 + 1e-9
     assert sim["sim_steps"] > 0 and sim["sim_seconds"] > 0
     ratio = sim["cost"] / kin["cost"]
+    record_property("realised_over_kinematic", ratio)
     assert 1.0 - REALISED_TOLERANCE < ratio < 1.0 + REALISED_TOLERANCE, ratio
     # realised execution never starts before its task arrived, and trips take time
     t = env.task_table()
     assert np.all(t["exec_start"] >= t["la_entry"]) and np.all(t["la_entry"] >= sc.task_arrival)
     assert np.all(t["pickup"] > t["exec_start"] - 1e-9) and np.all(t["delivery"] > t["pickup"])
-    assert np.isfinite(sim["makespan"]) and sim["makespan"] >= kin["makespan"] * 0.9
+    # LQR trips take at least the trapezoid's time (test_dynamics): measured 1.0006 and 1.0007
+    assert np.isfinite(sim["makespan"]) and 1.0 <= sim["makespan"] / kin["makespan"] < 1.0 + REALISED_TOLERANCE
 
 
 def test_charging_with_dock_contention_in_simulation():

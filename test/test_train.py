@@ -162,7 +162,36 @@ def test_short_training_run_writes_everything(tmp_path):
     assert config["train"]["n_tasks"] == 40
     out = tmp_path / "curve.png"
     plot_training([str(run), str(run)], str(out))
-    assert out.stat().st_size > 10_000
+    check_png(out, (504, 960))  # figsize 8 x 4.2 in at 120 dpi
+
+
+def check_png(path, shape_hw):
+    """A PNG of exactly that size [px] that is a drawing, not a blank canvas."""
+    import matplotlib.image as mpimg
+
+    img = mpimg.imread(str(path))
+    assert img.shape[:2] == shape_hw, img.shape
+    colours = np.unique((img[..., :3] * 255).astype(np.uint8).reshape(-1, 3), axis=0)
+    assert len(colours) > 50, len(colours)  # lines, bands, text: many colours
+
+
+def test_moving_average_and_read_log_exact(tmp_path):
+    from mrta_ros.core.rl.plots import _moving_average, read_log
+
+    np.testing.assert_allclose(_moving_average(np.array([1.0, 2.0, 3.0, 4.0, 10.0]), 3),
+                               [1.0, 1.5, 2.0, 3.0, 17.0 / 3])
+    with pytest.raises(ValueError, match="no training log"):  # a clear CLI error, not a traceback
+        read_log(str(tmp_path))
+    (tmp_path / "log.csv").write_text("episode,agent\n")
+    with pytest.raises(ValueError, match="no rows yet"):
+        read_log(str(tmp_path))
+    (tmp_path / "log.csv").write_text("episode,agent\n0,planner\n")
+    with pytest.raises(ValueError, match="column 'charts/episode_cost' missing"):
+        read_log(str(tmp_path))
+    (tmp_path / "log.csv").write_text("episode,agent,charts/episode_cost\n0,planner,12.5\n1,executor,11\n")
+    log = read_log(str(tmp_path))
+    assert log["episode"].tolist() == [0, 1] and log["cost"].tolist() == [12.5, 11.0]
+    assert log["agent"].tolist() == ["planner", "executor"]
 
 
 def test_training_is_reproducible(tmp_path):
