@@ -320,7 +320,18 @@ def _checkpoint_error():
 
 
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args, unknown = parser.parse_known_args(argv)
+    if args.command == "run":
+        # everything after 'run' but --offline goes to the dispatcher (argparse's REMAINDER
+        # would refuse a leading option such as `mrta run --policy bfo`); a leading '--' is dropped
+        rest = [a for a in argv[argv.index("run") + 1:] if a != "--offline"]
+        args.rest = rest[1:] if rest[:1] == ["--"] else rest
+        if args.offline and args.rest:
+            parser.error(f"mrta run --offline takes no dispatcher flags (got {' '.join(args.rest)})")
+    elif unknown:
+        parser.error(f"unrecognized arguments: {' '.join(unknown)}")
     try:
         return args.func(args) or 0
     except (CLIError, ScenarioError, ConfigError, ValueError, _checkpoint_error()) as exc:
