@@ -252,6 +252,36 @@ def test_fleet_commands_from_an_operator_apply_as_faults():
     assert not any(r == "r0" and t0 <= c < t0 + 50 for _, r, c in s["assignments"])
 
 
+def test_remove_command_from_an_operator():
+    """remove requested on /mrta/fleet_commands (during an open epoch here): the robot
+    finishes its task under way, takes nothing new, its unstarted work goes to others; every task is still delivered once; a
+    second remove of it is refused with a reason."""
+    sc = generate_scenario(dist="gaussian", n_tasks=30, n_robots=3, seed=4)
+    g = Graph(sc, "bfo", ModelConfig())
+    sent = []
+
+    def hook(g, step, kind, rec):
+        b = g.buf
+        if not sent and b.env.now >= 560:
+            sent.append(b.env.now)
+            for cmd in ({"command": "remove", "robot_id": "r1"}, {"command": "remove", "robot_id": "r1"}):
+                g.send(b.on_command(wire("fleet_command", cmd)))
+        return None
+
+    s = g.run(hook)
+    assert sent and s["final"] and s["delivered"] == 30 and s["rejected_inputs"] == 1
+    # applied at the buffer's next turn: a decision already in flight at that instant may
+    # still go to r1 (then it is its task under way, which it finishes), nothing after it
+    t0 = sent[0]
+    removed = [e for e in g.buf.env.events if e[1] == "removed"]
+    assert [(e[0], e[3]) for e in removed] == [(t0, "r1")]
+    assert not any(r == "r1" and c > t0 for _, r, c in s["assignments"])
+    assert any(r == "r1" and c < t0 for _, r, c in s["assignments"])
+    assert any("has been removed" in e for e in g.errors)
+    delivered = collections.Counter(e["task_id"] for e in g.events if e["event"] == "delivered")
+    assert sorted(delivered) == sorted(sc.task_ids) and set(delivered.values()) == {1}
+
+
 PLAN40 = "fail:r1@150,recover:r1@260,cancel:t33@200"
 
 

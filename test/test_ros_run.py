@@ -1,0 +1,109 @@
+"""The main job and the dispatcher's remaining flags over real DDS (a domain per test):
+
+- ``mrta run`` (lockstep, recorded to runs/latest) with extra dispatcher flags, among them
+  ``--model-config`` with non-default L, Q, alpha and dwell times: the run equals the
+  offline lqr_apf run under that model; the recording holds every task's delivery once,
+  whose per-task TRTO / TTGT add up to the summary's; /mrta/metrics in the bag is the
+  running account (the model's alpha, the model's L, non-decreasing, ending at most at the
+  summary's cost);
+- ``--rtf max`` and a real-time run (rtf 1) of a tiny scenario each run to completion.
+"""
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from conftest import ros_env
+from mrta_ros.core.config import load_model_config
+from mrta_ros.core.evaluate import run_episode
+from mrta_ros.core.policies import make_policy
+from mrta_ros.core.scenario import generate_scenario, load_scenario, scenario_from_dict
+
+pytestmark = pytest.mark.ros
+
+HUNG_S = 900  # [s wall] only ends a hung run
+BIN = os.path.dirname(sys.executable)
+
+
+def _mrta():
+    exe = os.path.join(BIN, "mrta")
+    return [exe] if os.path.exists(exe) else [sys.executable, "-m", "mrta_ros.cli"]
+
+
+def test_mrta_run_records_and_uses_the_model_config(tmp_path, ros_domain):
+    from mcap_ros2.reader import read_ros2_messages
+
+    from mrta_msgs_py import convert, records, topics
+
+    scenario = tmp_path / "s.json"
+    sc = generate_scenario(dist="gaussian", n_tasks=25, n_robots=3, seed=9)
+    sc.save(str(scenario))
+    yml = tmp_path / "model.yaml"
+    yml.write_text("/**:\n  ros__parameters:\n    la_length: 2\n    max_unstarted: 2\n    alpha: 0.5\n"
+                   "    pickup_s: 3.0\n    dropoff_s: 1.5\n")
+    cfg = load_model_config(str(yml))
+    offline = run_episode(load_scenario(str(scenario)), make_policy("bfo"), cfg, motion="lqr_apf")
+    summary_file = tmp_path / "summary.json"
+    (tmp_path / "runs" / "latest").mkdir(parents=True)
+    (tmp_path / "runs" / "latest" / "stale.txt").write_text("from an earlier run")
+    proc = subprocess.run(_mrta() + ["run", "--scenario", str(scenario), "--policy", "bfo", "--json",
+                                     "--summary-file", str(summary_file), "--model-config", str(yml)],
+                          cwd=tmp_path, env=ros_env(ros_domain, tmp_path / "roslog"), capture_output=True,
+                          text=True, timeout=HUNG_S)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
+    full = json.loads(summary_file.read_text())
+    assert [tuple(a) for a in full["assignments"]] == [tuple(a) for a in offline["assignments"]]
+    for key in ("cost", "trto", "ttgt", "delivered", "makespan", "charges", "distance"):
+        assert full[key] == offline[key], key
+    latest = tmp_path / "runs" / "latest"
+    assert not (latest / "stale.txt").exists()  # the previous latest run is replaced
+    bags = sorted(latest.glob("*.mcap"))
+    assert (latest / "metadata.yaml").is_file() and len(bags) == 1
+    events, metrics = [], []
+    for m in read_ros2_messages(str(bags[0])):
+        if m.channel.topic == topics.TASK_EVENTS:
+            events.append(records.decode("task_event", m.ros_msg.data))
+        elif m.channel.topic == topics.METRICS:
+            metrics.append(convert.metrics_values(m.ros_msg))
+    delivered = [e for e in events if e["event"] == "delivered"]
+    assert sorted(e["task_id"] for e in delivered) == sorted(sc.task_ids)  # each exactly once
+    assert sum(e["trto"] for e in delivered) == pytest.approx(full["trto"], rel=1e-9)
+    assert sum(e["ttgt"] for e in delivered) == pytest.approx(full["ttgt"], rel=1e-9)
+    assert metrics, "no /mrta/metrics recorded"
+    for m in metrics:
+        assert m["tasks"] == 25 and 0 <= m["delivered"] <= 25 and m["lookahead"] <= 2
+        assert m["cost"] == pytest.approx(m["sum_trto_m"] + 0.5 * m["sum_ttgt_s"], rel=1e-9, abs=1e-9)
+    for a, b in zip(metrics, metrics[1:]):
+        assert b["now_s"] >= a["now_s"] and b["delivered"] >= a["delivered"] and b["cost"] >= a["cost"] - 1e-9
+    assert metrics[-1]["cost"] <= full["cost"] + 1e-6
+
+
+def _tiny(tmp_path):
+    """Two robots, four short tasks arriving in the first 2 s: seconds of real time."""
+    doc = {"floor": [20.0, 20.0],
+           "robots": [{"id": "r0", "x": 2.0, "y": 2.0, "soc": 1.0}, {"id": "r1", "x": 10.0, "y": 2.0, "soc": 1.0}],
+           "docks": [{"id": "d0", "x": 0.0, "y": 0.0}],
+           "tasks": [{"id": f"t{k}", "arrival": 0.5 * k, "origin": [2.0 + 2 * k, 4.0],
+                      "destination": [2.0 + 2 * k, 7.0]} for k in range(4)]}
+    scenario_from_dict(doc)
+    path = tmp_path / "tiny.json"
+    path.write_text(json.dumps(doc))
+    return str(path)
+
+
+@pytest.mark.parametrize("rtf", ["max", "1"])
+def test_real_time_runs_to_completion(tmp_path, ros_domain, rtf):
+    path = _tiny(tmp_path)
+    summary_file = tmp_path / "summary.json"
+    proc = subprocess.run([sys.executable, "-m", "mrta_ros.nodes.dispatcher", "--scenario", path, "--policy", "bfo",
+                           "--rtf", rtf, "--json", "--summary-file", str(summary_file)],
+                          env=ros_env(ros_domain, tmp_path / "roslog"), capture_output=True, text=True,
+                          timeout=HUNG_S)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
+    last = json.loads(proc.stdout.strip().splitlines()[-1])
+    full = json.loads(summary_file.read_text())
+    assert last["delivered"] == full["delivered"] == 4 and full["final"] and not full["lockstep"]
+    assert sorted(t for t, _, _ in full["assignments"])[:4] == ["t0", "t1", "t2", "t3"]
+    assert last["collisions"] == 0 and last["restarts"] == 0
