@@ -7,7 +7,7 @@ PIP := $(PY) -m pip
 TORCH := torch==2.13.0
 ROS := ros-jazzy-rclpy ros-jazzy-common-interfaces ros-jazzy-rmw-fastrtps-cpp
 DEPS := numpy scipy numba==0.68.1 pyyaml jsonschema tqdm matplotlib mcap mcap-ros2-support \
-        pytest hypothesis setuptools wheel
+        pytest hypothesis setuptools wheel mutmut==3.8.1
 SOURCES := $(shell find mrta_ros mrta_msgs_py sim_node config resource -type f \
              -not -path '*/__pycache__/*' 2>/dev/null) setup.py package.xml pyproject.toml
 
@@ -19,7 +19,7 @@ export ROS_DOMAIN_ID ?= 42
 export AMENT_PREFIX_PATH := $(CURDIR)/$(VENV)$(if $(AMENT_PREFIX_PATH),:$(AMENT_PREFIX_PATH))
 export PYTHONDONTWRITEBYTECODE := 1
 
-.PHONY: setup run test test-fast bench clean
+.PHONY: setup run test test-fast mutation bench clean
 
 setup: $(VENV)/.installed
 
@@ -45,8 +45,18 @@ test: setup
 test-fast: setup
 	cd test && ../$(PY) -m pytest -q -p no:cacheprovider -m "not slow" $(PYTEST_ARGS)
 
+# Mutation testing of the pure core (not part of `make test`: CPU-heavy, tens of minutes a
+# module on 2 cores). MODULES: mutant-name globs, one module at a time; results stay in
+# mutants/ (mutmut continues where it stopped) and `mutmut results` lists the survivors.
+# Config: [tool.mutmut] in pyproject.toml. Report: docs/testing.md.
+MODULES ?= mrta_ros.core.kinematics* mrta_ros.core.policies* mrta_ros.core.scenario* \
+           mrta_ros.core.fleet* mrta_ros.core.faults* mrta_ros.core.env* mrta_msgs_py.records*
+mutation: setup
+	for m in $(MODULES); do nice -n 5 $(VENV)/bin/mutmut run "$$m" || exit 1; done
+	$(VENV)/bin/mutmut results
+
 bench: setup
 	$(PY) bench/bench_decide.py
 
 clean:
-	rm -rf build *.egg-info runs
+	rm -rf build *.egg-info runs mutants

@@ -15,6 +15,7 @@ from mrta_ros.core.scenario import generate_scenario
 REALISED_TOLERANCE = 0.05
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("n_robots", [10, 30])
 def test_100_task_episode_all_delivered_no_collisions(n_robots, record_property):
     sc = generate_scenario(dist="uniform", n_tasks=100, n_robots=n_robots, seed=21)

@@ -68,6 +68,7 @@ def test_pairscore_zero_weights_is_bfo():
     assert a["assignments"] == b["assignments"] and a["cost"] == b["cost"]
 
 
+@pytest.mark.slow
 def test_cem_search_small_and_deterministic():
     cfg = CEMConfig(n_tasks=40, n_robots=3, n_scenarios=2, generations=2, popsize=4, elite=2, seed=1)
     rows = []

@@ -405,6 +405,7 @@ def _delivered_count(store_path) -> int:
         return 0
 
 
+@pytest.mark.slow
 @pytest.mark.ros
 def test_sigkill_each_node_mid_episode_loses_no_task_and_delivers_none_twice(tmp_path, sc40, ros_domain):
     """SIGKILL task_buffer, planner, executor and fleet_sim in turn during a lockstep episode
@@ -516,6 +517,7 @@ def test_shm_cleaner_removes_only_files_no_live_process_holds(tmp_path):
     assert held.exists() and fresh.exists() and other.exists() and not stale.exists()
 
 
+@pytest.mark.slow
 @pytest.mark.ros
 def test_a_node_that_keeps_dying_is_given_up_on(tmp_path, ros_domain):
     """A damaged store makes the task_buffer exit at start-up every time: the dispatcher

@@ -202,6 +202,7 @@ def _wait_error(g, text):
     return found[0]
 
 
+@pytest.mark.slow
 def test_malformed_inputs_are_rejected_and_change_nothing(live_graph):
     from std_msgs.msg import String
 

@@ -49,7 +49,8 @@ def run_dispatcher(tmp_path, scenario, policy, domain, *extra):
     return last, json.loads(summary_file.read_text())
 
 
-@pytest.mark.parametrize("policy", ["fifo", "bfo", "mrtagent"])
+@pytest.mark.parametrize("policy", [pytest.param("fifo", marks=pytest.mark.slow), "bfo",
+                                    pytest.param("mrtagent", marks=pytest.mark.slow)])
 def test_lockstep_graph_equals_offline(tmp_path, small_scenario, policy, ros_domain):
     # the shipped checkpoint must load: a failure to load it is a failure, not a skip
     offline = run_episode(load_scenario(small_scenario), make_policy(policy), load_model_config(),
@@ -68,6 +69,7 @@ def test_lockstep_graph_equals_offline(tmp_path, small_scenario, policy, ros_dom
     assert last["latency_p50_ms"] > 0 and math.isfinite(last["latency_p99_ms"])
 
 
+@pytest.mark.slow
 def test_lockstep_graph_equals_offline_with_the_events_executor(tmp_path, small_scenario, ros_domain):
     """The nodes' opt-in executor (``executor:=events``, rclpy's EventsExecutor) gives the same run."""
     offline = run_episode(load_scenario(small_scenario), make_policy("bfo"), load_model_config(),
@@ -213,6 +215,7 @@ def _running_dispatcher(small_scenario, domain, tmp_path, own):
     return proc
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", ["SIGTERM", "SIGHUP"])
 def test_sigterm_or_sighup_to_the_dispatcher_stops_the_whole_graph(small_scenario, sig, ros_domain, tmp_path):
     # what kill, systemctl stop and docker stop send (SIGHUP: the terminal went away); before,
@@ -235,6 +238,7 @@ def test_sigterm_or_sighup_to_the_dispatcher_stops_the_whole_graph(small_scenari
         own.kill_all()
 
 
+@pytest.mark.slow
 def test_a_killed_dispatcher_leaves_no_node_running(small_scenario, ros_domain, tmp_path):
     # nobody is left to stop the nodes: each asked the kernel for a SIGINT when its parent dies
     own = OwnProcesses()

@@ -32,6 +32,7 @@ def _mrta():
     return [exe] if os.path.exists(exe) else [sys.executable, "-m", "mrta_ros.cli"]
 
 
+@pytest.mark.slow
 def test_mrta_run_records_and_uses_the_model_config(tmp_path, ros_domain):
     from mcap_ros2.reader import read_ros2_messages
 

@@ -159,6 +159,7 @@ def test_teacher_config_errors_name_the_field():
         TrainConfig(bc_teacher="rollout", bc_episodes=1, bc_dagger_rounds=1)
 
 
+@pytest.mark.slow
 def test_teacher_is_not_worse_than_its_base_on_average():
     """Policy improvement: over a few small busy scenarios the teacher's mean cost is <= matching's."""
     costs_t, costs_m = [], []
@@ -169,6 +170,7 @@ def test_teacher_is_not_worse_than_its_base_on_average():
     assert np.mean(costs_t) <= np.mean(costs_m)
 
 
+@pytest.mark.slow
 def test_tiny_distillation_improves_over_untrained():
     """Clone the rollout teacher (+ one DAgger round) on small scenarios: far better than the initial nets."""
     cfg = TrainConfig(n_tasks=40, n_robots=4, layout="pair", time_scale_s=20.0, bc_teacher="rollout",

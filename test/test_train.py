@@ -125,6 +125,7 @@ def _small_cost(planner, executor, spec, seeds=range(40_000, 40_006)):
     return evaluate_greedy(nets, spec, cfg, cfg.model(), seeds)
 
 
+@pytest.mark.slow
 def test_behaviour_cloning_beats_untrained_net():
     """BC of BFO on small scenarios: the cloned net's cost is far below the untrained one's."""
     torch.set_num_threads(1)
@@ -144,6 +145,7 @@ def test_behaviour_cloning_beats_untrained_net():
     assert after < 1.1 * bfo, (before, after, bfo)
 
 
+@pytest.mark.slow
 def test_short_training_run_writes_everything(tmp_path):
     cfg = TrainConfig(n_blocks=2, block_episodes=2, **SMALL)
     path = train(cfg, str(tmp_path / "run"), seed=3)
@@ -194,6 +196,7 @@ def test_moving_average_and_read_log_exact(tmp_path):
     assert log["agent"].tolist() == ["planner", "executor"]
 
 
+@pytest.mark.slow
 def test_training_is_reproducible(tmp_path):
     cfg = TrainConfig(n_blocks=1, block_episodes=2, **SMALL)
     a = load_checkpoint(train(cfg, str(tmp_path / "a"), seed=5))
@@ -203,6 +206,7 @@ def test_training_is_reproducible(tmp_path):
             assert torch.equal(va, vb), k
 
 
+@pytest.mark.slow
 def test_executor_retraining_keeps_planner_frozen(tmp_path):
     base = train(TrainConfig(n_blocks=1, block_episodes=1, layout="pair", **SMALL), str(tmp_path / "base"))
     cfg = TrainConfig(n_blocks=2, block_episodes=1, train_agents="executor", init_checkpoint=base,
@@ -235,6 +239,7 @@ def test_checkpoints_command_lists_existing_files(capsys):
         assert name in {os.path.basename(p) for p in lines}, name
 
 
+@pytest.mark.slow
 def test_train_command(tmp_path, capsys):
     cfg = tmp_path / "t.yaml"
     cfg.write_text("/**:\n  ros__parameters:\n    n_tasks: 30\n    n_robots: 3\n    val_episodes: 0\n")
@@ -292,6 +297,7 @@ def test_default_checkpoints_and_errors(tmp_path):
         agent.load_policy("mrtagnet")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("dist", ["gaussian", "uniform"])
 def test_shipped_checkpoint_is_below_bfo_on_the_heldout_seeds(dist):
     """A guard against shipping a broken checkpoint (e.g. a diverged fit): on the 10 held-out
