@@ -186,3 +186,22 @@ def wait_for(cond, limit_s: float, what: str, poll_s: float = 0.05, check=None):
         if time.monotonic() > end:
             pytest.fail(f"hung: {what} (gave up after {limit_s:.0f} s)")
         time.sleep(poll_s)
+
+
+# Under mutation testing (mutmut runs the tests from its copy in mutants/, see make mutation)
+# every hypothesis test draws a fifth of its examples (at least 8): a surviving mutant runs
+# every covering test, and the full counts would make a run take hours on 2 cores. The normal
+# suite is unchanged.
+UNDER_MUTATION = os.path.basename(REPO) == "mutants"
+
+
+def pytest_collection_modifyitems(config, items):
+    if not UNDER_MUTATION:
+        return
+    from hypothesis import settings
+
+    for item in items:
+        fn = getattr(item, "obj", None)
+        current = getattr(fn, "_hypothesis_internal_use_settings", None)
+        if current is not None and current.max_examples > 8:
+            fn._hypothesis_internal_use_settings = settings(current, max_examples=max(8, current.max_examples // 5))
