@@ -390,9 +390,9 @@ class KinematicFleet:
         self.charge_log = [c for c in self.charge_log if not (c[0] == j and c[3] >= cut)]
         for task, state, _ in affected:
             start = self.exec_start[task]
-            if np.isfinite(start) and start < cut:
+            if np.isfinite(start):  # commit() counted it whole: keep only what was done before cut
                 self.task_time_s[j] -= self.delivery_time[task] - start
-                self.task_time_s[j] += cut - start
+                self.task_time_s[j] += max(0.0, cut - start)
             self.exec_start[task] = self.pickup_time[task] = self.delivery_time[task] = np.nan
             self.start_pos[task] = np.nan
         self.free_time[j] = max(cut, self.now)
