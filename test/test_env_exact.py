@@ -6,6 +6,7 @@ charge rate factor 1 (0.05 SOC/s), reserve 0.05, L = 5, Q = 1, alpha = 1.
 """
 import math
 
+import numpy as np
 import pytest
 
 from conftest import scenario_doc
@@ -136,11 +137,41 @@ def test_step_ttgt_counts_from_look_ahead_entry_not_arrival():
     while obs is not None:
         slot = pol.choose_task(obs)
         obs, reward, info = env.step(slot, pol.choose_robot(obs, slot))
-        steps.append((info["task"], env.commit_time[info["task"]], info["ttgt"], reward))
+        steps.append((info["task"], env.commit_time[info["task"]], info["ttgt"], reward, info["trto"]))
     assert [s[0] for s in steps] == [0, 1, 2]
     assert [s[1] for s in steps] == [0.0, 7.0, 12.0]
     assert env.la_entry.tolist() == [0.0, 1.0, 7.0]
     assert [(s[2], s[3]) for s in steps] == [(0.0, -1.0), (6.0, -7.0), (5.0, -5.0)]
+    assert [s[4] for s in steps] == [1.0, 1.0, 0.0]  # the step's TRTO
+
+
+def test_build_observation_exactly():
+    """Two real LA tasks padded to L = 3 (slot 2 repeats slot 0), two robots; every field."""
+    from mrta_ros.core.env import build_observation
+
+    cfg = CFG.replace(la_length=3, max_unstarted=1)
+    o = build_observation(now=10.0, cfg=cfg, floor=(12, 12), la_tasks=[4, 7], origin=[[0, 0], [3, 4]],
+                          dest=[[0, 2], [3, 0]], la_entry=[2.0, 6.0], near_dock_m=[1.0, 2.0],
+                          free_pos=[[0, 1], [3, 0]], free_time=[8.0, 15.0], free_soc=[1.0, 0.3],
+                          n_pending=[0, 0], failed=[False, False], idle=[True, False], v_max=[1.0, 1.0],
+                          a_max=[1.0, 1.0])
+    assert o.la_tasks.tolist() == [4, 7, 4] and o.task_real.tolist() == [True, True, False]
+    # columns: origin x, y, destination x, y, origin-destination distance, wait since LA entry
+    assert o.tasks.tolist() == [[0, 0, 0, 2, 2, 8], [3, 4, 3, 0, 4, 4], [0, 0, 0, 2, 2, 8]]
+    assert o.robots.tolist() == [[0, 1, 0, 1.0], [3, 0, 5, 0.3]]  # free position, time until free, SOC
+    assert o.exec_start.tolist() == [10.0, 15.0]
+    # TRTO: |(0,1)-(0,0)| = 1, |(3,0)-(0,0)| = 3, |(0,1)-(3,4)| = 3 sqrt2, |(3,0)-(3,4)| = 4
+    s2 = 3 * math.sqrt(2)
+    assert o.trto_m.tolist() == [[1, 3], [pytest.approx(s2), 4], [1, 3]]
+    # pick-up at exec start + t(d): t(1) = 2, t(3) = 4, t(3 sqrt2) = 3 sqrt2 + 1, t(4) = 5
+    assert o.pickup_at.tolist() == [[12, 19], [pytest.approx(11 + s2), 20], [12, 19]]
+    assert o.pickup_s.tolist() == [[2, 9], [pytest.approx(1 + s2), 10], [2, 9]]
+    assert o.ttgt_s.tolist() == [[8, 13], [4, 9], [8, 13]]  # exec start - LA entry
+    # SOC need (d1 + od + near dock) / 20: r1 at 0.3 fails the reserve for both tasks
+    assert o.elig.tolist() == [[True, False], [True, False], [True, False]]
+    assert o.task_mask.tolist() == [True, True, False] and o.idle.tolist() == [True, False]
+    assert o.floor.tolist() == [12.0, 12.0] and o.alpha == cfg.alpha and o.now == 10.0
+
 
 
 def test_matching_commits_earliest_matched_pair():

@@ -47,6 +47,39 @@ def test_failure_before_pickup_redispatches_from_the_origin():
     # r0 stopped 5 s into a trapezoid of 10 m at v=1, a=1: 0.5 + 1 * 4 = 4.5 m driven
     assert env.fleet.free_pos[0] == pytest.approx([4.5, 0.0])
     assert env.fleet.distance_m[0] == pytest.approx(4.5)
+    assert env.fleet.empty_m[0] == pytest.approx(4.5)  # all of it on the way to the origin (no load)
+    assert env.fleet.task_time_s[0] == pytest.approx(5.0)  # from its start (0) to the failure
+
+
+def test_failure_in_the_braking_half_of_a_short_trip():
+    """0.64 m < v^2 / a = 1 m: a triangle profile of 2 sqrt(0.64) = 1.6 s. Failed at 1.2 s,
+    0.4 s before the end: 0.64 - 0.5 * 0.4^2 = 0.56 m done."""
+    sc = scenario_from_dict(scenario_doc(robots=[(0, 0), (20, 1)], docks=[(30, 0)],
+                                         tasks=[(0.0, (0.64, 0), (0.64, 10))], floor=(40, 20)))
+    env = DispatchEnv(sc, CFG1, faults=[Fault(1.2, "fail", "r0")])
+    run_episode(env.scenario, FIFOPolicy(), CFG1, env=env)
+    assert env.fleet.free_pos[0] == pytest.approx([0.56, 0.0], abs=1e-12)
+    assert env.fleet.distance_m[0] == pytest.approx(0.56, abs=1e-12)
+
+
+def test_failure_while_charging_and_of_an_idle_robot():
+    """Capacity 20 m, threshold 0.5, charge factor 1 (0.05 SOC/s), v = a = 1: r0 (0, 0) takes
+    t0 (0, 1) -> (0, 12), delivered at t(1) + t(11) = 2 + 12 = 14 with SOC 1 - 12/20 = 0.4 <
+    0.5, so it drives 2 m to d0 (0, 14), arriving at 14 + t(2) = 17 with SOC 0.3, and charges
+    0.7 / 0.05 = 14 s, until 31. Failed at 24 (half-way): it stays at the dock with SOC
+    0.3 + 0.7 / 2 = 0.65; the charge had started, so it stays in the log and is counted.
+    r1 (idle, never used) fails where it stands."""
+    cfg = CFG1.replace(battery_capacity_m=20.0, charge_threshold=0.5, charge_rate_factor=1.0, reserve_soc=0.0)
+    sc = scenario_from_dict(scenario_doc(robots=[(0, 0), (20, 19)], docks=[(0, 14)],
+                                         tasks=[(0.0, (0, 1), (0, 12))], floor=(40, 20)))
+    env = DispatchEnv(sc, cfg, faults=[Fault(24.0, "fail", "r0"), Fault(25.0, "fail", "r1")])
+    r = run_episode(env.scenario, FIFOPolicy(), cfg, env=env)
+    f = env.fleet
+    assert r["assignments"] == [("t0", "r0", 0.0)] and r["delivered"] == 1
+    assert f.free_pos[0].tolist() == [0.0, 14.0]
+    assert f.free_soc[0] == pytest.approx(0.65, abs=1e-12)
+    assert [(c[0], c[1], c[3]) for c in f.charge_log] == [(0, 0, 17.0)] and r["charges"] == 1
+    assert f.free_pos[1].tolist() == [20.0, 19.0] and f.free_soc[1] == 1.0
 
 
 def test_failure_after_pickup_is_a_recovery_task_from_where_it_stopped():
@@ -132,6 +165,13 @@ def test_remove_fault_exactly():
     f = env.fleet
     assert f.removed[0] and f.failed[0] and f.free_pos[0].tolist() == [10.0, 10.0]
     assert f.distance_m[0] == pytest.approx(20.0, abs=1e-12)  # t0 only: the plan for t1 is gone
+    assert f.empty_m.tolist() == [10.0, pytest.approx(d1, abs=1e-12)]
+    # task time: r0 only t0 (0 .. 22), r1 t1 (5 .. 11 + d1); utilisation over 2 robots x makespan
+    assert f.task_time_s.tolist() == [22.0, pytest.approx(6.0 + d1, abs=1e-12)]
+    assert r["makespan"] == pytest.approx(11.0 + d1, abs=1e-12)
+    assert r["utilisation"] == pytest.approx((28.0 + d1) / (2 * (11.0 + d1)), abs=1e-12)
+    assert r["delivery_wait_p95"] == pytest.approx(np.percentile([22.0, 10.0 + d1], 95), abs=1e-12)
+    assert t["arrival"].tolist() == [0.0, 1.0]
     with pytest.raises(ValueError, match="has been removed"):
         env.apply_fault("recover", "r0")
 
@@ -149,6 +189,8 @@ def test_added_robot_placement():
     assert env.scenario.robot_xy.tolist() == [[9.0, 9.0], [11.0, 9.0], [3.0, 4.0]]
     assert env.fleet.free_pos.tolist() == [[9.0, 9.0], [11.0, 9.0], [3.0, 4.0]]
     assert env.fleet.free_soc.tolist()[1:] == [1.0, 1.0] and env.fleet.free_time.tolist()[1:] == [0.0, 0.0]
+    for name in ("distance_m", "empty_m", "task_time_s"):
+        assert getattr(env.fleet, name).tolist() == [0.0, 0.0, 0.0], name
     env.apply_fault("add", "a3")  # (11, 9) now taken too: (9, 11)
     assert env.scenario.robot_xy[-1].tolist() == [9.0, 11.0]
     with pytest.raises(ValueError, match="off the floor"):
@@ -156,6 +198,17 @@ def test_added_robot_placement():
     with pytest.raises(ValueError, match="already exists"):
         env.apply_fault("add", "a2", xy=(5.0, 5.0))
     assert env.scenario.n_robots == 4
+    # no grid point 2 m clear of every robot: the floor centre
+    full = scenario_from_dict(scenario_doc(robots=[(1, 1), (3, 1), (1, 3), (3, 3)], docks=[(0, 0)],
+                                           tasks=[(0.0, (2, 1), (2, 3))], floor=(4, 4)))
+    env = DispatchEnv(full, CFG1)
+    env.reset()
+    env.apply_fault("add", "c")
+    assert env.scenario.robot_xy[-1].tolist() == [2.0, 2.0]
+
+
+def test_fault_ids_may_contain_colons():
+    assert parse_faults("cancel:ns:t1@3,fail:a:b@4") == [Fault(3.0, "cancel", "ns:t1"), Fault(4.0, "fail", "a:b")]
 
 
 FAULT = st.tuples(st.floats(0, 1200), st.sampled_from(["fail", "recover", "add", "remove", "cancel"]),
