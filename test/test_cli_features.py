@@ -6,17 +6,16 @@ library called in this process (the same numbers), and the policies' figures whe
 exact answer exists."""
 import json
 
-import numpy as np
 import pytest
+from test_cli import mrta
+from test_train import check_png
 
 from mrta_ros.cli import default_scenario_path
 from mrta_ros.core.config import load_model_config
 from mrta_ros.core.env import DispatchEnv, parse_faults
 from mrta_ros.core.evaluate import run_episode
-from mrta_ros.core.policies import make_policy
+from mrta_ros.core.registry import make_policy
 from mrta_ros.core.scenario import generate_scenario, load_scenario
-from test_cli import mrta
-from test_train import check_png
 
 FIGURES = ("cost", "trto", "ttgt", "delivered", "makespan", "charges", "distance")
 

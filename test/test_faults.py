@@ -4,10 +4,10 @@ import math
 
 import numpy as np
 import pytest
+from conftest import scenario_doc
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from conftest import scenario_doc
 from mrta_ros.core.config import ModelConfig
 from mrta_ros.core.env import DispatchEnv, Fault, parse_faults
 from mrta_ros.core.evaluate import run_episode
@@ -243,7 +243,7 @@ def test_every_accepted_task_delivered_exactly_once_under_faults(seed, n_robots,
         {tid: env.scenario.robot_ids[env.robot_of[i]] for i, tid in enumerate(sc.task_ids) if live[i]}
     # no commitment to a robot while it was failed or after it was removed
     down = {}
-    for (time_s, event, task, robot, _) in env.events:
+    for (time_s, event, _task, robot, _) in env.events:
         if event in ("failed", "removed"):
             down.setdefault(robot, []).append([time_s, math.inf if event == "removed" else None])
         if event == "recovered":

@@ -7,8 +7,7 @@ import numpy as np
 import pytest
 
 from mrta_ros.core.config import ModelConfig
-from mrta_ros.core.kinematics import (charge_rate_per_s, choose_dock, distance, nearest_dock_distance,
-                                      travel_time)
+from mrta_ros.core.kinematics import charge_rate_per_s, choose_dock, distance, nearest_dock_distance, travel_time
 
 
 def test_travel_time_both_profiles():

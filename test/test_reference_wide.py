@@ -10,17 +10,16 @@ Pairs, totals and each task's TRTO / TTGT / execution start must agree (to round
 """
 import math
 
-import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from reference_model import reference_run
 
 from mrta_ros.core.config import ModelConfig
 from mrta_ros.core.env import DispatchEnv
 from mrta_ros.core.evaluate import run_episode
 from mrta_ros.core.policies import BFOPolicy, FIFOPolicy
 from mrta_ros.core.scenario import generate_scenario, scenario_from_dict
-from reference_model import reference_run
 
 configs = st.builds(
     ModelConfig,

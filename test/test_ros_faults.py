@@ -19,17 +19,20 @@ import time
 
 import numpy as np
 import pytest
-
 from conftest import OwnProcesses, ros_env, wait_for
+
 from mrta_msgs_py.records import decode, encode
 from mrta_ros.core.config import ModelConfig, load_model_config
 from mrta_ros.core.env import DispatchEnv, parse_faults
 from mrta_ros.core.evaluate import run_episode
-from mrta_ros.core.policies import make_policy
+from mrta_ros.core.registry import make_policy
 from mrta_ros.core.scenario import generate_scenario, load_scenario
-from mrta_ros.nodes.remote_fleet import BufferSession, RemoteFleet, SimSession, observation_from_lookahead
-from mrta_ros.nodes.store import TaskStore, persist_outputs
+from mrta_ros.protocol.buffer_session import BufferSession
+from mrta_ros.protocol.codec import observation_from_lookahead
+from mrta_ros.protocol.remote_fleet import RemoteFleet
+from mrta_ros.protocol.store import TaskStore, persist_outputs
 from sim_node.fleet import SimFleet
+from sim_node.session import SimSession
 
 PY = sys.executable
 REPLY_KINDS = ("lookahead", "assignment", "fleet_command", "step_done")
@@ -254,8 +257,8 @@ def test_fleet_commands_from_an_operator_apply_as_faults():
 
 def test_remove_command_from_an_operator():
     """remove requested on /mrta/fleet_commands (during an open epoch here): the robot
-    finishes its task under way, takes nothing new, its unstarted work goes to others; every task is still delivered once; a
-    second remove of it is refused with a reason."""
+    finishes its task under way, takes nothing new, its unstarted work goes to others; every
+    task is still delivered once; a second remove of it is refused with a reason."""
     sc = generate_scenario(dist="gaussian", n_tasks=30, n_robots=3, seed=4)
     g = Graph(sc, "bfo", ModelConfig())
     sent = []
@@ -336,7 +339,7 @@ HUNG_S = 900
 
 def _dispatcher(tmp_path, scenario, *extra, policy="bfo"):
     summary_file = tmp_path / "summary.json"
-    cmd = [PY, "-m", "mrta_ros.nodes.dispatcher", "--scenario", scenario, "--policy", policy, "--lockstep",
+    cmd = [PY, "-m", "mrta_ros.launch.dispatcher", "--scenario", scenario, "--policy", policy, "--lockstep",
            "--json", "--summary-file", str(summary_file), *extra]
     return cmd, summary_file
 
@@ -438,7 +441,7 @@ def test_sigkill_each_node_mid_episode_loses_no_task_and_delivers_none_twice(tmp
 
     try:
         for name, at in plan:
-            wait_for(lambda: _delivered_count(store) >= at and "fleet_sim" in children(), HUNG_S,
+            wait_for(lambda at=at: _delivered_count(store) >= at and "fleet_sim" in children(), HUNG_S,
                      f"{at} deliveries before killing {name}", poll_s=0.005, check=alive)
             sim = children()["fleet_sim"]
             os.kill(sim, signal.SIGSTOP)
@@ -449,7 +452,7 @@ def test_sigkill_each_node_mid_episode_loses_no_task_and_delivers_none_twice(tmp
                 os.kill(victim, signal.SIGKILL)
                 killed.append((name, n))
                 if name != "fleet_sim":  # a new one is started (the simulator's is seen after SIGCONT)
-                    wait_for(lambda: children().get(name) not in (None, victim), HUNG_S,
+                    wait_for(lambda name=name, victim=victim: children().get(name) not in (None, victim), HUNG_S,
                              f"the dispatcher restarting {name}", check=alive)
             finally:
                 if name != "fleet_sim":
@@ -503,7 +506,7 @@ def test_truncated_checkpoint_falls_back_to_bfo_and_says_so(tmp_path, ros_domain
 
 def test_shm_cleaner_removes_only_files_no_live_process_holds(tmp_path):
     """Without the fastdds tool: stale /dev/shm/fastrtps_* files go, held or fresh ones stay."""
-    from mrta_ros.nodes.dispatcher import _clean_shm_by_proc
+    from mrta_ros.launch.dispatcher import _clean_shm_by_proc
 
     stale, held, fresh, other = (tmp_path / n for n in ("fastrtps_dead", "fastrtps_held", "fastrtps_new", "keep"))
     for p in (stale, held, fresh, other):

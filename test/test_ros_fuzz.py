@@ -20,10 +20,10 @@ import sys
 import time
 
 import pytest
+from conftest import OwnProcesses, new_domain_id, ros_env, started_by, wait_for
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from conftest import OwnProcesses, new_domain_id, ros_env, started_by, wait_for
 from mrta_ros.core.scenario import generate_scenario
 
 pytestmark = pytest.mark.ros
@@ -116,7 +116,7 @@ def live_graph(tmp_path_factory):
     store = str(tmp / "store.sqlite")
     domain = new_domain_id()  # a domain no other test uses: nothing left from elsewhere joins this graph
     own = OwnProcesses()
-    proc = subprocess.Popen([PY, "-m", "mrta_ros.nodes.dispatcher", "--scenario", scenario, "--policy", "bfo",
+    proc = subprocess.Popen([PY, "-m", "mrta_ros.launch.dispatcher", "--scenario", scenario, "--policy", "bfo",
                              "--lockstep", "--expect-requests", "--store", store, "--max-restarts", "0"],
                             env=ros_env(domain, tmp / "roslog"), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)

@@ -19,11 +19,11 @@ import sys
 import time
 
 import pytest
+from conftest import OwnProcesses, ros_env, started_by, wait_for
 
-from conftest import OwnProcesses, new_domain_id, ros_env, started_by, wait_for
 from mrta_ros.core.config import load_model_config
 from mrta_ros.core.evaluate import SUMMARY_KEYS, run_episode
-from mrta_ros.core.policies import make_policy
+from mrta_ros.core.registry import make_policy
 from mrta_ros.core.scenario import generate_scenario, load_scenario, scenario_from_dict
 
 pytestmark = pytest.mark.ros
@@ -41,7 +41,7 @@ def small_scenario(tmp_path_factory):
 def run_dispatcher(tmp_path, scenario, policy, domain, *extra):
     summary_file = tmp_path / f"summary_{policy}.json"
     # timeout: only ends a hung run (no --timeout-s: how fast it runs is not asserted)
-    proc = subprocess.run([PY, "-m", "mrta_ros.nodes.dispatcher", "--scenario", scenario, "--policy", policy,
+    proc = subprocess.run([PY, "-m", "mrta_ros.launch.dispatcher", "--scenario", scenario, "--policy", policy,
                            "--lockstep", "--json", "--summary-file", str(summary_file), *extra],
                           env=ros_env(domain, tmp_path / "roslog"), capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout + proc.stderr
@@ -93,7 +93,7 @@ def test_external_task_request_is_served_and_bad_ones_change_nothing(tmp_path, r
 
     from mrta_msgs_py import topics
     from mrta_msgs_py.records import decode
-    from mrta_ros.nodes.dispatcher import Child, stop_children
+    from mrta_ros.launch.dispatcher import Child, stop_children
 
     domain = ros_domain
     doc = {"floor": [20, 20], "robots": [{"id": "r0", "x": 2.0, "y": 2.0, "soc": 1.0},
@@ -184,7 +184,7 @@ def _running_dispatcher(small_scenario, domain, tmp_path, own):
 
     from mrta_msgs_py import topics
 
-    proc = subprocess.Popen([PY, "-m", "mrta_ros.nodes.dispatcher", "--scenario", small_scenario, "--policy",
+    proc = subprocess.Popen([PY, "-m", "mrta_ros.launch.dispatcher", "--scenario", small_scenario, "--policy",
                              "bfo", "--rtf", "1"], env=ros_env(domain, tmp_path / "roslog"), stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     own.add(proc.pid)

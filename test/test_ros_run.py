@@ -15,11 +15,11 @@ import subprocess
 import sys
 
 import pytest
-
 from conftest import new_domain_id, ros_env
+
 from mrta_ros.core.config import load_model_config
 from mrta_ros.core.evaluate import run_episode
-from mrta_ros.core.policies import make_policy
+from mrta_ros.core.registry import make_policy
 from mrta_ros.core.scenario import generate_scenario, load_scenario, scenario_from_dict
 
 pytestmark = pytest.mark.ros
@@ -116,7 +116,7 @@ def _tiny(tmp_path):
 def test_real_time_runs_to_completion(tmp_path, ros_domain, rtf):
     path = _tiny(tmp_path)
     summary_file = tmp_path / "summary.json"
-    proc = subprocess.run([sys.executable, "-m", "mrta_ros.nodes.dispatcher", "--scenario", path, "--policy", "bfo",
+    proc = subprocess.run([sys.executable, "-m", "mrta_ros.launch.dispatcher", "--scenario", path, "--policy", "bfo",
                            "--rtf", rtf, "--json", "--summary-file", str(summary_file)],
                           env=ros_env(ros_domain, tmp_path / "roslog"), capture_output=True, text=True,
                           timeout=HUNG_S)

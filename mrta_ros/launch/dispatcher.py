@@ -10,7 +10,7 @@ the recorder first, waiting until it subscribes), each as
 ``python -m <module> --ros-args --params-file config/<node>.yaml -p ...``,
 forwarding the flags as parameters. It then follows the run over ROS
 (/mrta/metrics for the progress bar, /mrta/errors, /mrta/summary), prints the
-summary table (``mrta_ros.cli.print_table``) and with ``--json`` one JSON
+summary table (``mrta_ros.reports.output.print_table``) and with ``--json`` one JSON
 object as the last line of stdout: the keys of ``mrta evaluate --json`` plus
 ``latency_p50_ms`` / ``latency_p99_ms``.
 
@@ -47,9 +47,10 @@ import tempfile
 import threading
 import time
 
-from mrta_ros.cli import default_scenario_path, emit, print_table
 from mrta_ros.core.config import ConfigError, config_dir, read_ros_parameters
-from mrta_ros.nodes.process import EXECUTORS, PARENT_PID_ENV
+from mrta_ros.core.scenario import default_scenario_path
+from mrta_ros.reports.output import emit, print_table
+from mrta_ros.runtime.process import EXECUTORS, PARENT_PID_ENV
 
 POLICIES = ("mrtagent", "fifo", "bfo", "matching")
 NODES = {  # name -> module
@@ -272,7 +273,8 @@ def _run(args) -> int:
     max_restarts = int(args.max_restarts if args.max_restarts is not None else own.get("max_restarts", 3))
     env = _ros_env()
     log_dir = (os.path.join(args.record, "logs") if args.record
-               else tempfile.mkdtemp(prefix="mrta_dispatch_", dir=env["ROS_LOG_DIR"] if os.path.isdir(env["ROS_LOG_DIR"]) else None))
+               else tempfile.mkdtemp(prefix="mrta_dispatch_",
+                                     dir=env["ROS_LOG_DIR"] if os.path.isdir(env["ROS_LOG_DIR"]) else None))
     os.makedirs(log_dir, exist_ok=True)
     os.makedirs(env["ROS_LOG_DIR"], exist_ok=True)
     b = lambda v: "true" if v else "false"  # noqa: E731
@@ -320,7 +322,9 @@ def _run(args) -> int:
             children.append(Child("recorder", [sys.executable, "-m", "mrta_ros.nodes.recorder", "--ros-args",
                                                "-p", f"output_dir:={os.path.abspath(args.record)}",
                                                "-p", f"robot_ids:={robots}"], env, log_dir))
-            node.wait_for(lambda: node.count_subscribers("/mrta/fleet_state") >= 1, children,
+            from mrta_msgs_py import topics  # rclpy: imported only when the graph starts
+
+            node.wait_for(lambda: node.count_subscribers(topics.FLEET_STATE) >= 1, children,
                           float(own.get("recorder_wait_s", 15.0)), what="the recorder to subscribe")
         for name, module in NODES.items():
             children.append(Child(name, cmd(name, module), env, log_dir))
