@@ -80,6 +80,36 @@ def test_failure_while_charging_and_of_an_idle_robot():
     assert f.free_soc[0] == pytest.approx(0.65, abs=1e-12)
     assert [(c[0], c[1], c[3]) for c in f.charge_log] == [(0, 0, 17.0)] and r["charges"] == 1
     assert f.free_pos[1].tolist() == [20.0, 19.0] and f.free_soc[1] == 1.0
+    # failed at 12, during the task (to (0, 12) from (0, 1), 11 m from 2 s: t(11) = 12 s, so
+    # 10 s in: 0.5 + 9 = 9.5 m done): the charge planned for after it is dropped and uncounted;
+    # r1, placed at (2, 12) this time, takes the recovery task from (0, 10.5)
+    env = DispatchEnv(scenario_from_dict(scenario_doc(robots=[(0, 0), (2, 12)], docks=[(0, 14)],
+                                                      tasks=[(0.0, (0, 1), (0, 12))], floor=(40, 20))),
+                      cfg, faults=[Fault(12.0, "fail", "r0")])
+    r = run_episode(env.scenario, FIFOPolicy(), cfg, env=env)
+    assert [a[:2] for a in r["assignments"]] == [("t0", "r0"), ("t0", "r1")] and r["delivered"] == 1
+    assert env.fleet.free_pos[0].tolist() == [0.0, pytest.approx(10.5, abs=1e-12)]
+    assert env.fleet.charge_log == [] and env.fleet.charges == 0
+    # failed at 40, idle at the dock after its charge (ended 31): where it rests, full
+    env = DispatchEnv(scenario_from_dict(scenario_doc(robots=[(0, 0), (20, 19)], docks=[(0, 14)],
+                                                      tasks=[(0.0, (0, 1), (0, 12))], floor=(40, 20))),
+                      cfg, faults=[Fault(40.0, "fail", "r0")])
+    run_episode(env.scenario, FIFOPolicy(), cfg, env=env)
+    assert env.fleet.free_pos[0].tolist() == [0.0, 14.0] and env.fleet.free_soc[0] == 1.0
+    assert env.fleet.charges == 1
+
+
+def test_a_full_robot_that_can_serve_nothing_is_a_deadlock():
+    """Capacity 20 m, reserve 0.05: from (0, 0) the task at (19, 0) -> (19, 1) needs
+    19 + 1 + sqrt2 (to the dock) > 19 m. The robot is full, so charging cannot help: the
+    episode ends in a DeadlockError naming the task (it is not sent to the dock to wait)."""
+    from mrta_ros.core.env import DeadlockError
+
+    cfg = CFG1.replace(battery_capacity_m=20.0, reserve_soc=0.05)
+    sc = scenario_from_dict(scenario_doc(robots=[(0, 0)], docks=[(18, 0)], tasks=[(0.0, (19, 0), (19, 1))],
+                                         floor=(20, 20)))
+    with pytest.raises(DeadlockError, match=r"tasks \['t0'\]"):
+        run_episode(sc, FIFOPolicy(), cfg)
 
 
 def test_failure_after_pickup_is_a_recovery_task_from_where_it_stopped():
