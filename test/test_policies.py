@@ -45,11 +45,11 @@ def test_matching_commit_rules_and_its_robot_choices():
     """Costs (alpha 1, TTGT 0) = TRTO [[1, 3], [3, 2], [50, 50]]: the matching of the three
     valid slots with the two robots is {0-0, 1-1} (cost 3 < 6; slot 2 unmatched). Earliest
     commits slot 1 / robot 1 (pick-up 5 < 10), cheapest slot 0 / robot 0 (cost 1 < 2)."""
-    o = obs([True, True, True], np.ones((3, 2)), [[10, 2], [8, 5], [7, 3]], trto=[[1, 3], [3, 2], [50, 50]])
+    o = obs([True, True, True], np.ones((3, 2)), [[10, 2], [8, 5], [7, 9]], trto=[[1, 3], [3, 2], [50, 50]])
     m = MatchingPolicy()
     assert m.choose_task(o) == 1 and m.choose_robot(o, 1) == 1
     assert m.choose_robot(o, 0) == 0  # its matched robot, not the earliest pick-up (robot 1)
-    assert m.choose_robot(o, 2) == 1  # unmatched: the earliest pick-up
+    assert m.choose_robot(o, 2) == 0  # unmatched: its earliest pick-up (7 < 9)
     c = MatchingPolicy("cheapest")
     assert c.choose_task(o) == 0 and c.choose_robot(o, 0) == 0
     with pytest.raises(ValueError, match="commit_rule must be 'earliest' or 'cheapest', got 'soonest'"):
