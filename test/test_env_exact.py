@@ -136,12 +136,22 @@ def test_step_ttgt_counts_from_look_ahead_entry_not_arrival():
     while obs is not None:
         slot = pol.choose_task(obs)
         obs, reward, info = env.step(slot, pol.choose_robot(obs, slot))
-        steps.append((info["task"], env.commit_time[info["task"]], info["ttgt"], reward, info["trto"]))
+        steps.append((info["task"], env.commit_time[info["task"]], info["ttgt"], reward, info["trto"],
+                      info["robot"]))
     assert [s[0] for s in steps] == [0, 1, 2]
     assert [s[1] for s in steps] == [0.0, 7.0, 12.0]
     assert env.la_entry.tolist() == [0.0, 1.0, 7.0]
     assert [(s[2], s[3]) for s in steps] == [(0.0, -1.0), (6.0, -7.0), (5.0, -5.0)]
     assert [s[4] for s in steps] == [1.0, 1.0, 0.0]  # the step's TRTO
+    assert [s[5] for s in steps] == [0, 0, 0]  # the robot
+    from mrta_ros.core.env import InvalidAction
+
+    env = DispatchEnv(sc, cfg)
+    env.reset()
+    with pytest.raises(InvalidAction, match=r"LA slot 3 is not a valid choice \(valid: \[0\]\)"):
+        env.step(3, 0)
+    with pytest.raises(InvalidAction, match=r"robot 1 is not eligible for LA slot 0"):
+        env.step(0, 1)
 
 
 def test_build_observation_exactly():

@@ -48,7 +48,17 @@ def test_failure_before_pickup_redispatches_from_the_origin():
     assert env.fleet.free_pos[0] == pytest.approx([4.5, 0.0])
     assert env.fleet.distance_m[0] == pytest.approx(4.5)
     assert env.fleet.empty_m[0] == pytest.approx(4.5)  # all of it on the way to the origin (no load)
+    assert env.events[0][1:] == ("reassigned", "t0", "r0", "before_pickup")
     assert env.fleet.task_time_s[0] == pytest.approx(5.0)  # from its start (0) to the failure
+
+
+def test_failure_in_the_cruise_phase():
+    """v = 2, a = 1: 10 m to the origin is a trapezoid (v^2 / a = 4 m), accelerating for
+    ta = 2 s over 2 m, then cruising. Failed at 4 s: 0.5 v ta + v (4 - ta) = 2 + 4 = 6 m."""
+    cfg = ModelConfig(v_max_mps=2.0, a_max_mps2=1.0)
+    env = DispatchEnv(two_robot_line(), cfg, faults=[Fault(4.0, "fail", "r0")])
+    run_episode(env.scenario, FIFOPolicy(), cfg, env=env)
+    assert env.fleet.free_pos[0] == pytest.approx([6.0, 0.0], abs=1e-12)
 
 
 def test_failure_in_the_braking_half_of_a_short_trip():
@@ -79,6 +89,7 @@ def test_failure_while_charging_and_of_an_idle_robot():
     assert f.free_pos[0].tolist() == [0.0, 14.0]
     assert f.free_soc[0] == pytest.approx(0.65, abs=1e-12)
     assert [(c[0], c[1], c[3]) for c in f.charge_log] == [(0, 0, 17.0)] and r["charges"] == 1
+    assert f.empty_m[0] == pytest.approx(1.0 + 2.0, abs=1e-12)  # to the origin, then to the dock
     assert f.free_pos[1].tolist() == [20.0, 19.0] and f.free_soc[1] == 1.0
     # failed at 12, during the task (to (0, 12) from (0, 1), 11 m from 2 s: t(11) = 12 s, so
     # 10 s in: 0.5 + 9 = 9.5 m done): the charge planned for after it is dropped and uncounted;
@@ -202,6 +213,8 @@ def test_remove_fault_exactly():
     assert r["utilisation"] == pytest.approx((28.0 + d1) / (2 * (11.0 + d1)), abs=1e-12)
     assert r["delivery_wait_p95"] == pytest.approx(np.percentile([22.0, 10.0 + d1], 95), abs=1e-12)
     assert t["arrival"].tolist() == [0.0, 1.0]
+    assert r["delivery_wait_mean"] == pytest.approx((22.0 + 10.0 + d1) / 2, abs=1e-12)
+    assert (r["robots"], r["tasks"], r["restarts"], r["cancelled"]) == (2, 2, 0, 0)
     with pytest.raises(ValueError, match="has been removed"):
         env.apply_fault("recover", "r0")
 
@@ -235,6 +248,33 @@ def test_added_robot_placement():
     env.reset()
     env.apply_fault("add", "c")
     assert env.scenario.robot_xy[-1].tolist() == [2.0, 2.0]
+
+
+def test_injected_add_place_rejections_and_cancel_before_arrival():
+    """add:a5@1/3/4 puts the robot at (3, 4) ('added' event); a cancel of an unknown task and a
+    fail of an unknown robot are rejected with the target in the task / robot field; a task
+    cancelled before it arrives (the very next arrival) is dropped."""
+    sc = scenario_from_dict(scenario_doc(robots=[(9, 9)], docks=[(0, 0)],
+                                         tasks=[(0.0, (2, 2), (3, 3)), (30.0, (5, 5), (6, 6)),
+                                                (40.0, (5, 6), (6, 7))], floor=(20, 20)))
+    env = DispatchEnv(sc, CFG1, faults=parse_faults("add:a5@1/3/4,cancel:zz@2,fail:r9@3,cancel:t1@4"))
+    r = run_episode(env.scenario, FIFOPolicy(), CFG1, env=env)
+    assert env.scenario.robot_xy[-1].tolist() == [3.0, 4.0]
+    events = [e[1:4] for e in env.events]
+    assert events == [("added", "", "a5"), ("rejected", "zz", ""), ("rejected", "", "r9"), ("cancelled", "t1", "")]
+    assert [e[4] for e in env.events if e[1] == "cancelled"] == ["dropped"]
+    assert r["cancelled"] == 1 and r["rejected_inputs"] == 2 and r["delivered"] == 2
+
+
+def test_a_robot_that_cannot_serve_goes_charging_first():
+    """SOC 0.35 >= threshold 0.3, but the task needs (2 + 18 + |(20, 4) - (0, 2)|) / 100 > 0.3
+    above the reserve: the idle robot goes charging at once: 2 m to d0 (t(2) = 3 s, SOC 0.33),
+    0.67 / 0.01 = 67 s, free at 70 at (0, 2); then TRTO hypot(2, 2), TTGT 70."""
+    cfg = CFG1.replace(battery_capacity_m=100.0, charge_threshold=0.3, charge_rate_factor=1.0, reserve_soc=0.05)
+    doc = scenario_doc(robots=[(2, 2, 0.35)], docks=[(0, 2)], tasks=[(0.0, (2, 4), (20, 4))], floor=(30, 10))
+    r = run_episode(scenario_from_dict(doc), FIFOPolicy(), cfg)
+    assert r["charges"] == 1 and r["trto"] == pytest.approx(math.hypot(2, 2), abs=1e-12)
+    assert r["ttgt"] == pytest.approx(70.0, abs=1e-12)
 
 
 def test_fault_ids_may_contain_colons():
