@@ -5,7 +5,11 @@ import sys
 
 from mrta_ros.runtime.process import PARENT_PID_ENV, die_with_parent
 
-CHILD = ("import time\n"
+# The child first restores Python's own SIGINT handler: started from a background job
+# (`make test &`), a process inherits SIGINT ignored, and the raised SIGINT would then do
+# nothing (the nodes install their own handlers in run_node, so they do not depend on it).
+CHILD = ("import signal, time\n"
+         "signal.signal(signal.SIGINT, signal.default_int_handler)\n"
          "from mrta_ros.runtime.process import die_with_parent\n"
          "print(die_with_parent(), flush=True)\n"
          "time.sleep(0.5)\n"
