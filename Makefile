@@ -19,7 +19,11 @@ export ROS_DOMAIN_ID ?= 42
 export AMENT_PREFIX_PATH := $(CURDIR)/$(VENV)$(if $(AMENT_PREFIX_PATH),:$(AMENT_PREFIX_PATH))
 export PYTHONDONTWRITEBYTECODE := 1
 
-.PHONY: setup run lint test test-fast mutation bench clean
+# Optional extra: Ray, for --ray (core/parallel.py). ~250 MB and ~15 s to install here, so
+# `make setup` / `make run` go without it; `make test` installs it (its Ray tests run in CI).
+RAY := ray==2.60.0
+
+.PHONY: setup setup-ray run lint test test-fast mutation bench clean
 
 setup: $(VENV)/.installed
 
@@ -36,6 +40,12 @@ $(VENV)/.installed: $(VENV)/.deps $(SOURCES)
 	$(PIP) install -q --no-deps --no-build-isolation --force-reinstall .
 	touch $@
 
+setup-ray: $(VENV)/.ray
+
+$(VENV)/.ray: $(VENV)/.deps
+	$(PIP) install -q $(RAY)
+	touch $@
+
 run: setup
 	$(VENV)/bin/mrta run
 
@@ -44,8 +54,8 @@ lint: setup
 	$(VENV)/bin/lint-imports --no-cache
 	$(VENV)/bin/ruff check --no-cache .
 
-test: lint
-	cd test && ../$(PY) -m pytest -q -p no:cacheprovider $(PYTEST_ARGS)
+test: lint setup-ray
+	cd test && MRTA_REQUIRE_RAY=1 ../$(PY) -m pytest -q -p no:cacheprovider $(PYTEST_ARGS)
 
 test-fast: setup
 	cd test && ../$(PY) -m pytest -q -p no:cacheprovider -m "not slow" $(PYTEST_ARGS)

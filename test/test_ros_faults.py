@@ -63,8 +63,8 @@ class Graph:
         self.buf = BufferSession(env, lockstep=True)
         if store is not None:
             s = env.scenario
-            store.add_tasks(zip(s.task_ids, s.task_origin.tolist(), s.task_dest.tolist(), s.task_arrival.tolist()),
-                            replayed=True)
+            store.add_tasks(zip(s.task_ids, s.task_origin.tolist(), s.task_dest.tolist(), s.task_arrival.tolist(),
+                                strict=True), replayed=True)
         self.errors, self.events, self.summary = [], [], None
         self.last_replies = []
         self.q = collections.deque()
@@ -374,7 +374,8 @@ def _children(pid: int) -> dict:
     """The dispatcher's child node processes: node name -> pid."""
     out = {}
     modules = {"sim_node.node": "fleet_sim", "mrta_ros.nodes.task_buffer": "task_buffer",
-               "mrta_ros.nodes.planner": "planner", "mrta_ros.nodes.executor": "executor"}
+               "mrta_ros.nodes.planner": "planner", "mrta_ros.nodes.executor": "executor",
+               "mrta_ros.nodes.composed": "composed"}
     for d in os.listdir("/proc"):
         if not d.isdigit():
             continue
@@ -472,6 +473,60 @@ def test_sigkill_each_node_mid_episode_loses_no_task_and_delivers_none_twice(tmp
     st = TaskStore(store)
     assert delivered_once(st, sc40.task_ids) == 39  # t33 cancelled
     assert len(st.tasks()) == 40
+
+
+@pytest.mark.slow
+@pytest.mark.ros
+def test_sigkill_of_the_composed_process_loses_no_task_and_delivers_none_twice(tmp_path, sc40, ros_domain):
+    """--compose: SIGKILL the one process of task_buffer + planner + executor mid-episode; the
+    dispatcher restarts it as a whole, the buffer resumes from its store, and every accepted task
+    is delivered exactly once (the composed mode's side of the isolation trade). As above, the
+    simulator is frozen (SIGSTOP) while the kill lands, so it lands mid-episode."""
+    path = str(tmp_path / "s40.json")
+    sc40.save(path)
+    store = str(tmp_path / "store.sqlite")
+    cmd, _ = _dispatcher(tmp_path, path, "--compose", "--store", store)
+    own = OwnProcesses()
+    proc = subprocess.Popen(cmd, env=ros_env(ros_domain, tmp_path / "roslog"), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    own.add(proc.pid)
+    killed = None
+
+    def alive():
+        if proc.poll() is not None:
+            pytest.fail(f"the dispatcher ended early ({proc.returncode})")
+
+    def children():
+        kids = _children(proc.pid)
+        own.add(*kids.values())
+        assert not {"task_buffer", "planner", "executor"} & set(kids), kids
+        return kids
+
+    try:
+        wait_for(lambda: _delivered_count(store) >= 12 and {"composed", "fleet_sim"} <= set(children()), HUNG_S,
+                 "12 deliveries before killing the composed process", poll_s=0.005, check=alive)
+        sim = children()["fleet_sim"]
+        os.kill(sim, signal.SIGSTOP)
+        try:
+            killed = _delivered_count(store)
+            assert killed < 40, f"the episode was over ({killed} delivered) before the kill"
+            victim = children()["composed"]
+            os.kill(victim, signal.SIGKILL)
+            wait_for(lambda: children().get("composed") not in (None, victim), HUNG_S,
+                     "the dispatcher restarting the composed process", check=alive)
+        finally:
+            os.kill(sim, signal.SIGCONT)
+        out, err = proc.communicate(timeout=HUNG_S)
+    finally:
+        hung = proc.poll() is None
+        own.kill_all()
+        if hung:
+            proc.communicate()
+    assert proc.returncode == 0, out[-2000:] + err[-4000:]
+    assert "node composed died with exit code -9; restarting it" in err
+    assert json.loads(out.strip().splitlines()[-1])["restarts"] == 1
+    st = TaskStore(store)
+    assert delivered_once(st, sc40.task_ids) == 40
 
 
 @pytest.mark.ros

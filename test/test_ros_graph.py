@@ -50,11 +50,16 @@ def run_dispatcher(tmp_path, scenario, policy, domain, *extra):
 
 
 @pytest.mark.parametrize("policy", [pytest.param("fifo", marks=pytest.mark.slow), "bfo",
-                                    pytest.param("mrtagent", marks=pytest.mark.slow)])
+                                    pytest.param("mrtagent", marks=pytest.mark.slow),
+                                    pytest.param("plan", marks=pytest.mark.slow)])
 def test_lockstep_graph_equals_offline(tmp_path, small_scenario, policy, ros_domain):
     # the shipped checkpoint must load: a failure to load it is a failure, not a skip
     offline = run_episode(load_scenario(small_scenario), make_policy(policy), load_model_config(),
                           motion="lqr_apf")
+    if policy == "plan":  # the planner really plans here: it departs from BFO
+        bfo = run_episode(load_scenario(small_scenario), make_policy("bfo"), load_model_config(),
+                          motion="lqr_apf")
+        assert offline["assignments"] != bfo["assignments"]
     last, full = run_dispatcher(tmp_path, small_scenario, policy, ros_domain)
     assert [tuple(a) for a in full["assignments"]] == [tuple(a) for a in offline["assignments"]]
     for key in ("cost", "trto", "ttgt", "delivered", "makespan", "charges", "distance", "wait_mean",
@@ -77,6 +82,32 @@ def test_lockstep_graph_equals_offline_with_the_events_executor(tmp_path, small_
     last, full = run_dispatcher(tmp_path, small_scenario, "bfo", ros_domain, "--executor", "events")
     assert [tuple(a) for a in full["assignments"]] == [tuple(a) for a in offline["assignments"]]
     assert full["cost"] == offline["cost"]
+
+
+@pytest.mark.parametrize("executor", ["single_threaded", pytest.param("events", marks=pytest.mark.slow)])
+def test_composed_lockstep_equals_offline(tmp_path, small_scenario, executor, ros_domain):
+    """--compose: task_buffer, planner and executor as nodes of one process, on one executor."""
+    offline = run_episode(load_scenario(small_scenario), make_policy("bfo"), load_model_config(),
+                          motion="lqr_apf")
+    record = tmp_path / "rec"
+    last, full = run_dispatcher(tmp_path, small_scenario, "bfo", ros_domain, "--compose", "--executor", executor,
+                                "--record", str(record))
+    assert [tuple(a) for a in full["assignments"]] == [tuple(a) for a in offline["assignments"]]
+    for key in ("cost", "trto", "ttgt", "delivered", "makespan", "charges", "distance", "wait_mean"):
+        assert full[key] == offline[key], key
+    logs = sorted(os.listdir(record / "logs"))  # one log per process the dispatcher started
+    assert "composed.log" in logs and "fleet_sim.log" in logs and "recorder.log" in logs
+    assert not {"task_buffer.log", "planner.log", "executor.log"} & set(logs), logs
+
+
+def test_composed_rejects_bad_node_arguments():
+    from mrta_ros.nodes.composed import parse_nodes
+
+    assert list(parse_nodes('{"executor": [], "task_buffer": ["--ros-args"]}')) == ["task_buffer", "executor"]
+    for text, msg in (("[1]", "must be an object"), ('{"fleet_sim": []}', "'fleet_sim' is not a composable node"),
+                      ('{"planner": "x"}', "must be a list of strings"), ("{", "is not JSON")):
+        with pytest.raises(ValueError, match=msg):
+            parse_nodes(text)
 
 
 def test_a_bad_executor_parameter_is_a_clear_error(tmp_path, ros_domain):

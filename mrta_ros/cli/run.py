@@ -5,7 +5,6 @@ from __future__ import annotations
 import os
 import sys
 
-from ..core.config import load_model_config
 from ..core.scenario import default_scenario_path, load_scenario
 from ..reports.output import emit, print_table
 
@@ -14,28 +13,21 @@ __all__ = ["cmd_run", "evaluate_files", "LATEST_RUN"]
 
 def evaluate_files(files: list, *, policy: str, checkpoint, motion: str, model_config,
                    inject=None, show_progress: bool = True) -> list:
-    from ..core.env import DispatchEnv
-    from ..core.evaluate import run_episode
-    from ..core.registry import make_policy
+    from ..core.episodes import evaluate_file
 
-    cfg = load_model_config(model_config)
     rows = []
     for path in files:
-        sc = load_scenario(path)
-        pol = make_policy(policy, checkpoint=checkpoint)
         bar = None
         if show_progress:
             from tqdm import tqdm
 
-            bar = tqdm(total=sc.n_tasks, desc=os.path.basename(path)[:24], unit="task",
+            bar = tqdm(total=load_scenario(path).n_tasks, desc=os.path.basename(path)[:24], unit="task",
                        file=sys.stderr, disable=None, leave=False)
-        env = DispatchEnv(sc, cfg, motion=motion, faults=inject)
-        row = run_episode(sc, pol, cfg, env=env,
-                          progress=(lambda n, bar=bar: bar.update(n - bar.n)) if bar else None)
+        rows.append(evaluate_file(path, policy=policy, checkpoint=checkpoint, motion=motion,
+                                  model_config=model_config, inject=inject,
+                                  progress=(lambda n, bar=bar: bar.update(n - bar.n)) if bar else None))
         if bar:
             bar.close()
-        row.pop("assignments", None)
-        rows.append(row)
     return rows
 
 

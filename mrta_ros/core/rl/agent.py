@@ -7,6 +7,8 @@ Shipped checkpoints live in the package (``mrta_ros/data/checkpoints/*.pt``)::
     mrtagent-gaussian-30.pt        executor retrained for 30 robots, planner frozen
     mrtagent-paper-gaussian-10.pt  "mrtagent-paper": the paper's recipe (paper features, PPO only)
     mrtagent-paper-uniform-10.pt
+    mrtagent-ppo-gaussian-10.pt    "mrtagent-ppo": PPO from scratch, no teacher (config/train/gaussian-ppo.yaml)
+    mrtagent-ppo-uniform-10.pt     the same recipe on uniform arrivals
 
 ``load_policy(name, checkpoint=None)`` takes the default file for ``name`` or
 ``checkpoint``: a path, or the file name / stem of a shipped checkpoint
@@ -22,7 +24,8 @@ from typing import List, Optional
 from .checkpoint import CheckpointError, load_checkpoint
 from .networks import MRTAgentPolicy
 
-DEFAULT_CHECKPOINTS = {"mrtagent": "mrtagent-gaussian-10.pt", "mrtagent-paper": "mrtagent-paper-gaussian-10.pt"}
+DEFAULT_CHECKPOINTS = {"mrtagent": "mrtagent-gaussian-10.pt", "mrtagent-paper": "mrtagent-paper-gaussian-10.pt",
+                       "mrtagent-ppo": "mrtagent-ppo-gaussian-10.pt"}
 CHECKPOINT_DIR = ("data", "checkpoints")
 
 
@@ -69,38 +72,34 @@ def resolve_checkpoint(name: str, checkpoint: Optional[str] = None) -> str:
     return checkpoint  # load_checkpoint reports "no such file" with the path given
 
 
-class LearnedPolicy:
-    """MRTAgent behind the policy interface: ``name``, ``choose_task(obs)``, ``choose_robot(obs, slot)``.
+class LearnedPolicy(MRTAgentPolicy):
+    """An :class:`~mrta_ros.core.rl.networks.MRTAgentPolicy` loaded from a checkpoint, under
+    its registry name: the one learned-policy wrapper, with where it came from attached.
 
     Greedy by default (the most probable LA slot, then the most probable
     eligible robot); ``deterministic=False`` samples from ``seed``.
-    Attributes: ``checkpoint`` (path), ``meta`` and ``config`` from the file, ``feature_spec``.
+    Attributes besides MRTAgentPolicy's: ``name``, ``checkpoint`` (absolute path),
+    ``meta`` and ``config`` from the file. A file whose networks do not match its
+    feature spec raises CheckpointError.
     """
 
-    def __init__(self, name: str, checkpoint: str, deterministic: bool = True, seed: int = 0):
+    def __init__(self, name: str, checkpoint: str, deterministic: bool = True, seed: int = 0,
+                 engine: str = "numpy"):
         planner, executor, spec, config, meta = load_checkpoint(checkpoint)
         try:
-            self._policy = MRTAgentPolicy(planner, executor, spec, deterministic=deterministic, seed=seed)
+            super().__init__(planner, executor, spec, deterministic=deterministic, seed=seed, engine=engine)
         except ValueError as e:
             raise CheckpointError(f"checkpoint {checkpoint}: {e}") from None
         self.name = name
         self.checkpoint = os.path.abspath(checkpoint)
-        self.feature_spec = spec
         self.config = config
         self.meta = meta
-
-    def choose_task(self, obs) -> int:
-        """An LA slot with ``obs.task_mask`` True."""
-        return self._policy.choose_task(obs)
-
-    def choose_robot(self, obs, slot: int) -> int:
-        """A robot with ``obs.elig[slot]`` True."""
-        return self._policy.choose_robot(obs, slot)
 
 
 def load_policy(name: str = "mrtagent", checkpoint: Optional[str] = None, *, deterministic: bool = True,
                 seed: int = 0) -> LearnedPolicy:
-    """The learned policy ``name`` ("mrtagent" | "mrtagent-paper") from ``checkpoint`` or the shipped default."""
+    """The learned policy ``name`` ("mrtagent" | "mrtagent-paper" | "mrtagent-ppo") from ``checkpoint`` or
+    the shipped default."""
     if name not in DEFAULT_CHECKPOINTS:
         raise ValueError(f"unknown learned policy {name!r} (choose from {sorted(DEFAULT_CHECKPOINTS)})")
     return LearnedPolicy(name, resolve_checkpoint(name, checkpoint), deterministic=deterministic, seed=seed)

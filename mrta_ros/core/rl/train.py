@@ -4,7 +4,7 @@ One straight training loop (CleanRL's ppo.py shape, as a function so it is testa
 
     seeding block (python, numpy, torch), torch.set_num_threads(cfg.torch_threads)
     nets  = build_networks(FeatureSpec(cfg.layout))      or the nets of cfg.init_checkpoint
-    [optional] behaviour cloning of a teacher (cfg.bc_teacher: bfo | matching | fifo | rollout),
+    [optional] behaviour cloning of a teacher (cfg.bc_teacher: bfo | matching | fifo | rollout | pairscore | plan),
                then cfg.bc_dagger_rounds DAgger rounds (student acts, teacher labels)
     for block b in 0 .. n_blocks-1:
         learner = the agent whose turn it is (alternating, cfg.first_agent first;
@@ -65,14 +65,20 @@ from ..config import ConfigError, ModelConfig, dataclass_from_params, load_model
 from ..env import DispatchEnv
 from ..scenario import generate_scenario
 from .checkpoint import load_checkpoint, save_checkpoint
+from .collect import Collector, EpisodeJob, step_discounts
+from .critic import build_critics
 from .features import FeatureSpec, collate, executor_inputs, planner_inputs
 from .networks import MASKED_LOGIT, NumpyNet, build_networks
+from .normalise import ObsNormaliser, ReturnNormaliser, fold
+from .normalise import apply as apply_norm
 from .ppo import PPOConfig, RolloutBuffer, ppo_update
 
 AGENTS = ("planner", "executor")
 TRAIN_SEED_BASE = 1_000_000
 BC_SEED_BASE = 2_000_000
 VAL_SEED_BASE = 20_000
+NORM_SEED_BASE = 2_500_000
+NORM_WARMUP_EPISODES = 2
 SEED_STRIDE = 10_000
 LOG_KEYS = ("global_step", "episode", "block", "agent", "scenario_seed", "charts/episode_cost",
             "charts/episode_trto", "charts/episode_ttgt", "charts/SPS", "charts/learning_rate",
@@ -124,14 +130,38 @@ class TrainConfig:
     bc_value_coef: float = 0.5      # weight of the value regression (teacher's discounted scaled returns)
     bc_dagger_rounds: int = 0       # DAgger rounds after cloning: the student acts, the teacher labels, refit
     bc_dagger_episodes: int = 0     # student episodes per DAgger round
+    bc_soft_tau: float = 0.0        # > 0 (teachers rollout | plan): planner target = softmax(-J / tau) over
+                                    #   LA slots from the teacher's per-candidate costs J [m + s]; 0 = argmax
+    bc_loss: str = "ce"             # ce: cross-entropy to the (soft) targets | regret (needs bc_soft_tau > 0):
+                                    #   the student's expected regret E_pi[J_s - J_min] / tau (near-ties cost nothing)
+    bc_soft_exec: bool = False      # soft targets (DAgger rounds): slot s costs J(s, r_s), r_s the student
+                                    #   executor's greedy robot for s (unscored pairs: regret = worst)
+    bc_student_init: bool = False   # with init_checkpoint: the first teacher episodes are already DAgger
+                                    #   (the checkpoint's nets act, the teacher labels their states)
+    # --- the planning teacher (bc_teacher: plan; mrta_ros/core/plan/planner.py)
+    plan_options: str = "budget_ms=10"  # PlanConfig.parse options of the teacher (work mode: deterministic)
+    bc_cache: str = ""              # pickle of the first cloning episodes' labels: written once, reused
+                                    #   by runs with the same key (refits without relabelling)
     # --- the rollout teacher (bc_teacher: rollout; mrta_ros/core/rl/teacher.py)
-    teacher_base: str = "matching"  # base policy of the rollouts: matching | bfo
+    teacher_base: str = "matching"  # base policy of the rollouts: matching | bfo | student (the nets being
+                                    #   trained, greedy; candidates: each slot with the student executor's robot)
     teacher_k: int = 4              # candidate pairs evaluated per decision
     teacher_horizon: int = 10       # base-policy decisions rolled out after each candidate
     teacher_future: str = "resample"  # resample (deployable: future arrivals redrawn) | scenario (privileged)
     teacher_samples: int = 1        # resampled futures per decision
     # --- the pair-score teacher (bc_teacher: pairscore; weights from `mrta cem`, pairscore.FEATURES order)
     pairscore_weights: tuple = ()   # trto, delay, wait, regret, od, chain
+    # --- learning from scratch that works (issue 12 part 2; defaults = the paper's choices)
+    reward: str = "step"            # step (paper: -(TRTO + alpha TTGT) of the pair) | increment (rewards.py)
+    critic: str = "shared"          # shared (paper: the agent's value head, vf_coef) | separate (critic.py)
+    critic_lr: float = 1e-3         # Adam learning rate of a separate critic
+    critic_embed: int = 32          # a separate critic's entity embedding width
+    critic_hidden: int = 64         # a separate critic's head width
+    gamma_per_s: float = 0.0        # > 0: semi-Markov discount gamma_per_s ** dt [dt in s] (replaces gamma)
+    obs_norm: bool = False          # running observation normalisation (folded into the saved weights)
+    reward_norm: bool = False       # rewards / running std of the discounted return (replaces reward_scale)
+    episodes_per_update: int = 1    # episodes collected with one policy before each PPO update
+    workers: int = 1                # processes rolling those episodes out (same result for any count)
     # --- initialisation from a checkpoint (e.g. the 30-robot executor retraining)
     init_checkpoint: str = ""       # '' = fresh nets; else nets + feature spec from this path or shipped name
     # --- validation and which weights are kept
@@ -144,14 +174,17 @@ class TrainConfig:
 
     def __post_init__(self):
         choices = {"dist": ("gaussian", "uniform"), "first_agent": AGENTS,
-                   "train_agents": ("both",) + AGENTS, "layout": ("paper", "pair", "pair3"), "pool": ("sum", "mean"),
-                   "bc_teacher": ("", "bfo", "matching", "fifo", "rollout", "pairscore"), "keep": ("last", "best"),
-                   "teacher_base": ("matching", "bfo"), "teacher_future": ("resample", "scenario")}
+                   "train_agents": ("both",) + AGENTS, "layout": ("paper", "pair", "pair3", "rel"), "pool": ("sum", "mean"),
+                   "bc_teacher": ("", "bfo", "matching", "fifo", "rollout", "pairscore", "plan"), "keep": ("last", "best"),
+                   "bc_loss": ("ce", "regret"), "teacher_base": ("matching", "bfo", "student"),
+                   "teacher_future": ("resample", "scenario"),
+                   "reward": ("step", "increment"), "critic": ("shared", "separate")}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise ConfigError(f"train parameter {name}={getattr(self, name)!r} must be one of {allowed}")
         for name in ("n_tasks", "n_robots", "la_length", "block_episodes", "embed_dim",
-                     "minibatch_size", "update_epochs", "bc_epochs", "bc_minibatch", "torch_threads"):
+                     "minibatch_size", "update_epochs", "bc_epochs", "bc_minibatch", "torch_threads",
+                     "critic_embed", "critic_hidden", "episodes_per_update", "workers"):
             v = getattr(self, name)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
                 raise ConfigError(f"train parameter {name}={v!r} must be an integer >= 1")
@@ -175,9 +208,27 @@ class TrainConfig:
             except ValueError as exc:
                 raise ConfigError(f"{exc}; e.g. the weights of `mrta cem`") from None
             object.__setattr__(self, "pairscore_weights", w)
+        if self.bc_teacher == "plan":
+            from ..plan.planner import PlanConfig
+            try:
+                PlanConfig.parse(self.plan_options)
+            except ValueError as exc:
+                raise ConfigError(f"train parameter plan_options={self.plan_options!r}: {exc}") from None
+        if not (isinstance(self.bc_soft_tau, (int, float)) and math.isfinite(self.bc_soft_tau)
+                and self.bc_soft_tau >= 0):
+            raise ConfigError(f"train parameter bc_soft_tau={self.bc_soft_tau!r} must be a number >= 0")
+        if self.bc_soft_tau > 0 and self.bc_teacher not in ("rollout", "plan"):
+            raise ConfigError(f"train parameter bc_soft_tau > 0 needs a teacher with per-candidate costs "
+                              f"(rollout | plan), got bc_teacher={self.bc_teacher!r}")
+        if self.bc_loss == "regret" and not self.bc_soft_tau > 0:
+            raise ConfigError("train parameter bc_loss='regret' needs bc_soft_tau > 0 (the candidates' costs)")
+        if self.bc_student_init and not self.init_checkpoint:
+            raise ConfigError("train parameter bc_student_init needs init_checkpoint (the nets that act)")
         if self.bc_teacher and self.bc_episodes < 1:
             raise ConfigError(f"train parameter bc_teacher={self.bc_teacher!r} needs bc_episodes >= 1")
-        for name in ("lr", "time_scale_s", "reward_scale", "bc_lr", "clip", "max_grad_norm"):
+        if not (isinstance(self.gamma_per_s, (int, float)) and 0.0 <= self.gamma_per_s <= 1.0):
+            raise ConfigError(f"train parameter gamma_per_s={self.gamma_per_s!r} must be in [0, 1] (0 = off)")
+        for name in ("lr", "time_scale_s", "reward_scale", "bc_lr", "clip", "max_grad_norm", "critic_lr"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ConfigError(f"train parameter {name}={v!r} must be a positive number")
@@ -286,13 +337,18 @@ def evaluate_greedy(nets: Dict[str, NumpyNet], spec: FeatureSpec, cfg: TrainConf
 # --------------------------------------------------------------------------- behaviour cloning
 
 def make_teacher(cfg: TrainConfig):
-    """The cloning teacher of ``cfg``: a baseline policy, or the rollout teacher (teacher.py)."""
+    """The cloning teacher of ``cfg``: a baseline, the rollout teacher (teacher.py), the rule, or ``plan``."""
     if cfg.bc_teacher == "rollout":
         from .teacher import RolloutTeacher, TeacherConfig
 
-        return RolloutTeacher(TeacherConfig(base=cfg.teacher_base, k=cfg.teacher_k, horizon=cfg.teacher_horizon,
+        base = "bfo" if cfg.teacher_base == "student" else cfg.teacher_base  # student: set by set_student
+        return RolloutTeacher(TeacherConfig(base=base, k=cfg.teacher_k, horizon=cfg.teacher_horizon,
                                             future=cfg.teacher_future, n_samples=cfg.teacher_samples,
                                             dist=cfg.dist, seed=cfg.seed))
+    if cfg.bc_teacher == "plan":
+        from ..plan.planner import PlanConfig, PlanPolicy
+
+        return PlanPolicy(PlanConfig.parse(cfg.plan_options))
     if cfg.bc_teacher == "pairscore":
         from .pairscore import PairScorePolicy
 
@@ -302,15 +358,74 @@ def make_teacher(cfg: TrainConfig):
     return BASELINES[cfg.bc_teacher]()
 
 
+def teacher_candidate_costs(teacher) -> Optional[Tuple[list, np.ndarray]]:
+    """(candidate pairs, their costs J [m + s]) of the teacher's last decision, or None.
+
+    RolloutTeacher: its rollout costs. PlanPolicy: J2 (nested rollout) where level 2 scored
+    the candidate, else J1 (BFO rollout to the end of the known work); the committed pair is
+    given the lowest J, so the soft target's mode is the teacher's choice.
+    """
+    last = getattr(teacher, "last", None)
+    if not last or not len(last[0]):
+        return None
+    if len(last) == 2:  # RolloutTeacher: (cands, J)
+        cands, j = last
+        j = np.asarray(j, dtype=np.float64)
+        return (list(cands), j) if len(j) == len(cands) else None
+    cands, j1, j2 = last  # PlanPolicy: (cands, J1, J2)
+    j = np.where(np.isfinite(j2), j2, j1).astype(np.float64)
+    best = getattr(teacher, "_cache", None)
+    if best is not None and best[1] in cands:
+        k = cands.index(best[1])
+        j[k] = min(j[k], float(j.min()))
+    return list(cands), j
+
+
+class GreedyNets:
+    """The networks as a greedy policy (choose_task / choose_robot), from their numpy copies."""
+
+    def __init__(self, nets: Dict[str, NumpyNet], spec: FeatureSpec):
+        self.nets, self.spec = nets, spec
+        self._rng = np.random.default_rng(0)  # unused by greedy acting
+
+    def choose_task(self, obs) -> int:
+        return choose(self.nets["planner"].logits_value(planner_inputs(obs, self.spec).as_dict())[0], True,
+                      self._rng)[0]
+
+    def choose_robot(self, obs, slot: int) -> int:
+        return choose(self.nets["executor"].logits_value(executor_inputs(obs, slot, self.spec).as_dict())[0],
+                      True, self._rng)[0]
+
+    def slot_pairs(self, obs) -> List[Tuple[int, int]]:
+        """Every feasible slot with this executor's robot for it, the planner's choice first."""
+        first = self.choose_task(obs)
+        slots = [first] + [s for s in range(len(obs.task_mask)) if s != first]
+        return [(s, self.choose_robot(obs, s)) for s in slots if obs.task_mask[s] and obs.elig[s].any()]
+
+
+def set_student(teacher, cfg: TrainConfig, nets: Dict[str, NumpyNet], spec: FeatureSpec) -> None:
+    """teacher_base "student": the rollout teacher rolls the student out and scores each slot
+    with the student executor's robot (one step of policy improvement over the student)."""
+    if cfg.bc_teacher == "rollout" and cfg.teacher_base == "student":
+        pol = GreedyNets(nets, spec)
+        teacher._base = pol
+        teacher.candidates = pol.slot_pairs
+
+
 def collect_teacher_data(teacher, spec: FeatureSpec, cfg: TrainConfig, model: ModelConfig, seeds,
-                         student: Optional[Dict[str, NumpyNet]] = None, tick=None):
+                         student: Optional[Dict[str, NumpyNet]] = None, tick=None,
+                         soft: Optional[list] = None):
     """Teacher-labelled samples on scenarios ``seeds``: (inputs, actions, discounted returns).
 
     Without ``student`` the teacher acts (plain cloning); with it the student acts greedily and
     the teacher only labels the states the student visits (DAgger). Per epoch one planner sample
     (the teacher's slot) and one executor sample (the teacher's robot for the teacher's slot).
     Returns use the actor's rewards: G_t = sum_k gamma^k reward_scale r_{t+k}.
+    With ``soft`` (a list) and cfg.bc_soft_tau > 0, one planner target per sample is appended to
+    it: :func:`teacher.soft_slot_target` of the teacher's candidate costs (one-hot on the
+    teacher's slot when it has none).
     """
+    from .teacher import soft_slot_target
     data = {"planner": [], "executor": []}
     actions = {"planner": [], "executor": []}
     returns: List[np.ndarray] = []
@@ -330,6 +445,25 @@ def collect_teacher_data(teacher, spec: FeatureSpec, cfg: TrainConfig, model: Mo
             data["executor"].append(executor_inputs(obs, slot, spec).as_dict())
             actions["planner"].append(slot)
             actions["executor"].append(robot)
+            if soft is not None and cfg.bc_soft_tau > 0:
+                jc = teacher_candidate_costs(teacher)
+                n_slots = len(obs.task_mask)
+                if jc is not None and cfg.bc_soft_exec and student is not None:
+                    own = []
+                    for s_ in range(n_slots):
+                        if obs.task_mask[s_] and obs.elig[s_].any():
+                            e_s = executor_inputs(obs, s_, spec).as_dict()
+                            r_s, _ = choose(student["executor"].logits_value(e_s)[0], greedy=True, rng=rng)
+                            if (s_, r_s) in jc[0]:
+                                own.append(((s_, r_s), jc[1][jc[0].index((s_, r_s))]))
+                    if own:
+                        jc = ([c for c, _ in own], np.array([j for _, j in own]))
+                if jc is None:
+                    p = np.zeros(n_slots)
+                    p[slot] = 1.0
+                else:
+                    p = soft_slot_target(jc[0], jc[1], n_slots, cfg.bc_soft_tau)
+                soft.append(p)
             if student is not None:
                 slot, _ = choose(student["planner"].logits_value(p_in)[0], greedy=True, rng=rng)
                 e_in = executor_inputs(obs, slot, spec).as_dict()
@@ -352,7 +486,12 @@ def _fit(nets: Dict[str, Any], data, actions, returns, cfg: TrainConfig, rng: np
 
     ``soft[name]``, if given, holds one target distribution over the candidates per sample
     (same candidate count for all samples): the loss is then -sum_c p_c log pi_c instead of
-    -log pi_a (agreement is still measured against ``actions``).
+    -log pi_a (agreement is still measured against ``actions``). With cfg.bc_loss "regret" the
+    targets p_c = exp(-(J_c - J_min) / tau) / Z are turned back into regrets
+    rho_c = (J_c - J_min) / tau = log(p_max / p_c) (candidates the teacher did not score get the
+    sample's largest rho) and the loss is the student's expected regret sum_c pi_c rho_c: a
+    decision whose candidates cost the same gives no gradient, so the student keeps its own
+    preference there instead of being pulled to a near-arbitrary argmax.
     """
     ret = torch.as_tensor(np.concatenate(returns), dtype=torch.float32)
     stats = {}
@@ -374,6 +513,8 @@ def _fit(nets: Dict[str, Any], data, actions, returns, cfg: TrainConfig, rng: np
                 dist, value = net(**{kk: vv[t] for kk, vv in x.items()})
                 if p_soft is None:
                     ce = -dist.log_prob(a[t]).mean()
+                elif cfg.bc_loss == "regret":
+                    ce = (dist.probs * regret_from_soft(p_soft[t])).sum(-1).mean()
                 else:
                     ce = -(p_soft[t] * dist.logits).sum(-1).mean()
                 loss = ce + cfg.bc_value_coef * 0.5 * ((value - ret[t]) ** 2).mean()
@@ -391,6 +532,16 @@ def _fit(nets: Dict[str, Any], data, actions, returns, cfg: TrainConfig, rng: np
         stats[f"bc/{name}_agreement"] = agree / seen
     stats["bc/samples"] = float(len(ret))
     return stats
+
+
+def regret_from_soft(p: torch.Tensor) -> torch.Tensor:
+    """rho = log(p_max / p) per row of soft targets p (N, C); rows' zero entries get the row's max rho."""
+    pmax = p.max(-1, keepdim=True).values
+    pos = p > 0
+    # log difference, not log of the ratio: p can be subnormal (pmax / p overflows)
+    rho = torch.where(pos, torch.log(pmax) - torch.log(torch.where(pos, p, pmax)), torch.zeros_like(p))
+    worst = rho.max(-1, keepdim=True).values
+    return torch.where(pos, rho, worst.expand_as(rho))
 
 
 def behaviour_clone(planner, executor, spec: FeatureSpec, cfg: TrainConfig, model: ModelConfig,
@@ -422,8 +573,13 @@ def behaviour_clone(planner, executor, spec: FeatureSpec, cfg: TrainConfig, mode
                dynamic_ncols=True)
     tick = lambda: bar.update(1)  # noqa: E731
     seeds = [scenario_seed(cfg.seed, k, BC_SEED_BASE) for k in range(cfg.bc_episodes)]
-    data, actions, returns = collect_teacher_data(teacher, spec, cfg, model, seeds, tick=tick)
-    stats = _fit(nets, data, actions, returns, cfg, rng, agents, tick=tick)
+    soft_p: Optional[list] = [] if cfg.bc_soft_tau > 0 else None
+    first_student = {k: NumpyNet(v) for k, v in nets.items()} if cfg.bc_student_init else None
+    set_student(teacher, cfg, {k: NumpyNet(v) for k, v in nets.items()}, spec)
+    data, actions, returns = _cached_teacher_data(teacher, spec, cfg, model, seeds, first_student, tick,
+                                                  soft_p)
+    soft = {"planner": soft_p} if soft_p is not None else None
+    stats = _fit(nets, data, actions, returns, cfg, rng, agents, soft=soft, tick=tick)
     bar.set_postfix(planner_agree=f"{stats.get('bc/planner_agreement', float('nan')):.2f}",
                     executor_agree=f"{stats.get('bc/executor_agreement', float('nan')):.2f}")
     next_k = cfg.bc_episodes
@@ -431,20 +587,64 @@ def behaviour_clone(planner, executor, spec: FeatureSpec, cfg: TrainConfig, mode
         seeds = [scenario_seed(cfg.seed, next_k + j, BC_SEED_BASE) for j in range(cfg.bc_dagger_episodes)]
         next_k += cfg.bc_dagger_episodes
         student = {k: NumpyNet(v) for k, v in nets.items()}
-        d2, a2, r2 = collect_teacher_data(teacher, spec, cfg, model, seeds, student=student, tick=tick)
+        set_student(teacher, cfg, student, spec)
+        d2, a2, r2 = collect_teacher_data(teacher, spec, cfg, model, seeds, student=student, tick=tick,
+                                          soft=soft_p)
         for name in AGENTS:
             data[name] += d2[name]
             actions[name] += a2[name]
         returns += r2
-        stats = _fit(nets, data, actions, returns, cfg, rng, agents, tick=tick)
+        stats = _fit(nets, data, actions, returns, cfg, rng, agents, soft=soft, tick=tick)
         stats[f"bc/dagger{r}_student_agreement"] = float(np.mean(
-            [s == t for s, t in zip(_student_actions(student, d2["planner"]), a2["planner"])]))
+            [s == t for s, t in zip(_student_actions(student, d2["planner"]), a2["planner"], strict=True)]))
         bar.set_postfix(planner_agree=f"{stats.get('bc/planner_agreement', float('nan')):.2f}",
                         student_agree=f"{stats[f'bc/dagger{r}_student_agreement']:.2f}")
     bar.close()
     if hasattr(teacher, "stats"):
         stats.update({f"bc/teacher_{k}": float(v) for k, v in teacher.stats.items()})
     return stats
+
+
+def _cached_teacher_data(teacher, spec, cfg: TrainConfig, model, seeds, student, tick, soft):
+    """:func:`collect_teacher_data` of the first cloning episodes, through cfg.bc_cache if set.
+
+    The cache file (pickle) is keyed by everything the labels depend on: teacher, its options,
+    the problem, the features, the seeds, soft tau and the acting checkpoint (bc_student_init);
+    a file with another key is an error, not silently reused.
+    """
+    key = {"bc_teacher": cfg.bc_teacher, "plan_options": cfg.plan_options, "pairscore": list(cfg.pairscore_weights),
+           "teacher": [cfg.teacher_base, cfg.teacher_k, cfg.teacher_horizon, cfg.teacher_future,
+                       cfg.teacher_samples], "dist": cfg.dist, "n_tasks": cfg.n_tasks, "n_robots": cfg.n_robots,
+           "la_length": cfg.la_length, "model_config": cfg.model_config, "feature_spec": spec.to_dict(),
+           "seeds": [int(s) for s in seeds], "soft_tau": cfg.bc_soft_tau, "soft_exec": cfg.bc_soft_exec, "reward_scale": cfg.reward_scale,
+           "gamma": cfg.gamma, "student": cfg.init_checkpoint if student is not None else ""}
+    if cfg.bc_cache and os.path.isfile(cfg.bc_cache):
+        import pickle
+
+        with open(cfg.bc_cache, "rb") as f:
+            doc = pickle.load(f)
+        if doc.get("key") != key:
+            raise ConfigError(f"train parameter bc_cache={cfg.bc_cache!r} holds labels of another setting "
+                              f"({doc.get('key')}); remove it or name another file")
+        if soft is not None:
+            soft.extend(doc["soft"])
+        if tick is not None:
+            for _ in seeds:
+                tick()
+        return doc["data"], doc["actions"], doc["returns"]
+    got_soft: Optional[list] = [] if soft is not None else None
+    data, actions, returns = collect_teacher_data(teacher, spec, cfg, model, seeds, student=student, tick=tick,
+                                                  soft=got_soft)
+    if soft is not None:
+        soft.extend(got_soft)
+    if cfg.bc_cache:
+        import pickle
+
+        os.makedirs(os.path.dirname(os.path.abspath(cfg.bc_cache)), exist_ok=True)
+        with open(cfg.bc_cache, "wb") as f:
+            pickle.dump({"key": key, "data": data, "actions": actions, "returns": returns,
+                         "soft": got_soft or []}, f)
+    return data, actions, returns
 
 
 def _student_actions(student: Dict[str, NumpyNet], planner_inputs_list) -> List[int]:
@@ -509,7 +709,23 @@ def train(cfg: TrainConfig, out_dir: str, seed: Optional[int] = None) -> str:
         json.dump(config_doc, f, indent=2)
 
     nets = {"planner": planner, "executor": executor}
-    np_nets = {k: NumpyNet(v) for k, v in nets.items()}
+    critics = build_critics(spec, cfg.critic_embed, cfg.critic_hidden, cfg.seed) if cfg.critic == "separate" else {}
+    critic_opts = {k: torch.optim.Adam(v.parameters(), lr=cfg.critic_lr, eps=1e-5) for k, v in critics.items()}
+    dims = {"planner": {"task_feats": spec.task_dim, "robot_feats": spec.robot_dim},
+            "executor": {"chosen_task_feat": spec.task_dim, "robot_feats": spec.executor_robot_dim}}
+    norms = {k: ObsNormaliser(k, dims[k]) for k in AGENTS} if cfg.obs_norm else {}
+    snaps: Dict[str, Any] = {}
+    ret_norm = ReturnNormaliser() if cfg.reward_norm else None
+
+    def acting(name):
+        """The numpy copy that acts: on raw features (the normaliser folded in, as it is saved)."""
+        if name in snaps:
+            return NumpyNet(fold(nets[name], name, snaps[name]))
+        return NumpyNet(nets[name])
+
+    def deployable():
+        return {k: fold(v, k, snaps[k]) if k in snaps else v for k, v in nets.items()}
+
     opts = {k: torch.optim.Adam(v.parameters(), lr=cfg.lr, eps=1e-5) for k, v in nets.items()}
     val_seeds = [VAL_SEED_BASE + i for i in range(cfg.val_episodes)]
     writer = _tensorboard(out_dir)
@@ -517,22 +733,27 @@ def train(cfg: TrainConfig, out_dir: str, seed: Optional[int] = None) -> str:
     val_rows: List[Dict[str, Any]] = []
     best = {"cost": float("inf"), "block": None}
     curve: List[float] = []  # training episode costs so far
+    block_ev: List[float] = []  # explained variance of the current block's updates
+    extra = lambda: {"obs_norm": {k: n.to_dict() for k, n in norms.items()},  # noqa: E731
+                     "reward_norm_scale": ret_norm.scale if ret_norm else None}
 
     def validate(block, agent, episode):
         if not val_seeds:
             return float("nan")
         cost = evaluate_greedy(np_nets, spec, cfg, model, val_seeds)
-        val_rows.append({"block": block, "agent": agent, "episode": episode, "val_cost": cost})
+        ev = float(np.nanmean(block_ev)) if block_ev and np.isfinite(block_ev).any() else float("nan")
+        val_rows.append({"block": block, "agent": agent, "episode": episode, "val_cost": cost,
+                         "explained_variance": ev})
         with open(os.path.join(out_dir, "val.csv"), "w", newline="", encoding="utf-8") as vf:
-            w = csv.DictWriter(vf, fieldnames=["block", "agent", "episode", "val_cost"])
+            w = csv.DictWriter(vf, fieldnames=["block", "agent", "episode", "val_cost", "explained_variance"])
             w.writeheader()
             w.writerows(val_rows)
         if writer is not None:
             writer.add_scalar("charts/val_cost", cost, episode)
         if cost < best["cost"]:
             best.update(cost=cost, block=block)
-            _save(os.path.join(out_dir, "best.pt"), nets, spec, config_doc,
-                  _meta(cfg, init_meta, val_rows, curve, best, t_start, "best"))
+            _save(os.path.join(out_dir, "best.pt"), deployable(), spec, config_doc,
+                  _meta(cfg, init_meta, val_rows, curve, best, t_start, "best", extra=extra()))
         return cost
 
     bc_stats: Dict[str, float] = {}
@@ -540,7 +761,22 @@ def train(cfg: TrainConfig, out_dir: str, seed: Optional[int] = None) -> str:
         # cloning fits the agents that will learn; with a fresh start both (the frozen one too)
         bc_agents = AGENTS if (cfg.train_agents == "both" or not cfg.init_checkpoint) else (cfg.train_agents,)
         bc_stats = behaviour_clone(planner, executor, spec, cfg, model, rng, agents=bc_agents)
-        np_nets = {k: NumpyNet(v) for k, v in nets.items()}
+    collector = Collector(cfg.workers)
+
+    def job(ep, learner, nets_now, base=TRAIN_SEED_BASE):
+        return EpisodeJob(nets=nets_now, spec=spec, model=model, dist=cfg.dist, n_tasks=cfg.n_tasks,
+                          n_robots=cfg.n_robots, scenario_seed=scenario_seed(cfg.seed, ep, base), learner=learner,
+                          run_seed=cfg.seed, episode=ep, frozen_greedy=cfg.frozen_greedy, reward=cfg.reward)
+
+    if norms:
+        # the moments start from NORM_WARMUP_EPISODES episodes of the untrained agents (each agent
+        # sampling in one of them), seeds 2_500_000 + 10_000 seed + k
+        raw = {k: NumpyNet(v) for k, v in nets.items()}
+        for k, res in enumerate(collector.run([job(k, AGENTS[k % 2], raw, NORM_SEED_BASE)
+                                               for k in range(NORM_WARMUP_EPISODES)])):
+            norms[AGENTS[k % 2]].update(res["inputs"])
+        snaps = {k: n.snapshot() for k, n in norms.items()}
+    np_nets = {k: acting(k) for k in AGENTS}
     validate(-1, "init", 0)
 
     from tqdm import tqdm
@@ -549,58 +785,109 @@ def train(cfg: TrainConfig, out_dir: str, seed: Optional[int] = None) -> str:
                dynamic_ncols=True)
     log_path = os.path.join(out_dir, "log.csv")
     global_step = 0
-    with open(log_path, "w", newline="", encoding="utf-8") as log_file:
-        log = csv.DictWriter(log_file, fieldnames=LOG_KEYS)
-        log.writeheader()
-        episode = 0
-        for block, learner in enumerate(schedule(cfg)):
-            for _ in range(cfg.block_episodes):
-                t0 = time.perf_counter()
-                s_seed = scenario_seed(cfg.seed, episode)
-                sc = generate_scenario(dist=cfg.dist, n_tasks=cfg.n_tasks, n_robots=cfg.n_robots, seed=s_seed)
-                buf = RolloutBuffer()
-                summary = rollout(DispatchEnv(sc, model), np_nets, spec, learner, rng, cfg.frozen_greedy, buf)
-                stats = {}
-                if len(buf):
-                    buf.finish(0.0, ppo_cfg)
-                    stats = ppo_update(nets[learner], opts[learner], buf, ppo_cfg, rng)
-                    np_nets[learner] = NumpyNet(nets[learner])
-                global_step += len(buf)
-                sps = len(buf) / max(1e-9, time.perf_counter() - t0)
-                row = {"global_step": global_step, "episode": episode, "block": block, "agent": learner,
-                       "scenario_seed": s_seed, "charts/episode_cost": summary["cost"],
-                       "charts/episode_trto": summary["trto"], "charts/episode_ttgt": summary["ttgt"],
-                       "charts/SPS": sps, "charts/learning_rate": cfg.lr}
-                for k in ("pg_loss", "v_loss", "entropy", "approx_kl", "clipfrac", "explained_variance",
-                          "grad_norm"):
-                    row[f"losses/{k}"] = stats.get(k, float("nan"))
-                log.writerow(row)
-                if writer is not None:
-                    for k, v in row.items():
-                        if "/" in k:
-                            writer.add_scalar(k, v, episode)
-                curve.append(summary["cost"])
-                episode += 1
-                bar.update(1)
-                bar.set_postfix(agent=learner, cost=f"{summary['cost'] / 1e3:.2f}k",
-                                val=f"{val_rows[-1]['val_cost'] / 1e3:.2f}k" if val_rows else "-")
-            log_file.flush()
-            validate(block, learner, episode)
+    try:
+        with open(log_path, "w", newline="", encoding="utf-8") as log_file:
+            log = csv.DictWriter(log_file, fieldnames=LOG_KEYS)
+            log.writeheader()
+            episode = 0
+            for block, learner in enumerate(schedule(cfg)):
+                block_ev.clear()
+                done_in_block = 0
+                while done_in_block < cfg.block_episodes:
+                    t0 = time.perf_counter()
+                    n_ep = min(cfg.episodes_per_update, cfg.block_episodes - done_in_block)
+                    results = collector.run([job(episode + i, learner, np_nets) for i in range(n_ep)])
+                    stats = _update(results, learner, nets, critics, opts, critic_opts, snaps, ret_norm,
+                                    ppo_cfg, cfg, rng)
+                    if learner in norms:
+                        for res in results:
+                            norms[learner].update(res["inputs"])
+                        snaps[learner] = norms[learner].snapshot()
+                    np_nets[learner] = acting(learner)
+                    block_ev.append(stats.get("explained_variance", float("nan")))
+                    n_steps = sum(len(r["actions"]) for r in results)
+                    sps = n_steps / max(1e-9, time.perf_counter() - t0)
+                    for res in results:
+                        summary = res["summary"]
+                        global_step += len(res["actions"])
+                        row = {"global_step": global_step, "episode": episode, "block": block, "agent": learner,
+                               "scenario_seed": scenario_seed(cfg.seed, episode),
+                               "charts/episode_cost": summary["cost"],
+                               "charts/episode_trto": summary["trto"], "charts/episode_ttgt": summary["ttgt"],
+                               "charts/SPS": sps, "charts/learning_rate": cfg.lr}
+                        for k in ("pg_loss", "v_loss", "entropy", "approx_kl", "clipfrac", "explained_variance",
+                                  "grad_norm"):
+                            row[f"losses/{k}"] = stats.get(k, float("nan"))
+                        log.writerow(row)
+                        if writer is not None:
+                            for k, v in row.items():
+                                if "/" in k:
+                                    writer.add_scalar(k, v, episode)
+                        curve.append(summary["cost"])
+                        episode += 1
+                        done_in_block += 1
+                        bar.update(1)
+                        bar.set_postfix(agent=learner, cost=f"{summary['cost'] / 1e3:.2f}k",
+                                        val=f"{val_rows[-1]['val_cost'] / 1e3:.2f}k" if val_rows else "-")
+                log_file.flush()
+                validate(block, learner, episode)
+    finally:
+        collector.close()
     bar.close()
     if writer is not None:
         writer.close()
-    meta_last = _meta(cfg, init_meta, val_rows, curve, best, t_start, "last", bc_stats)
+    meta_last = _meta(cfg, init_meta, val_rows, curve, best, t_start, "last", bc_stats, extra=extra())
     last_path = os.path.join(out_dir, "last.pt")
-    _save(last_path, nets, spec, config_doc, meta_last)
+    _save(last_path, deployable(), spec, config_doc, meta_last)
     model_path = os.path.join(out_dir, "model.pt")
     best_path = os.path.join(out_dir, "best.pt")
     if cfg.keep == "best" and os.path.isfile(best_path):
-        p, e, _s, _c, _m = load_checkpoint(best_path)
-        _save(model_path, {"planner": p, "executor": e}, spec, config_doc,
-              _meta(cfg, init_meta, val_rows, curve, best, t_start, "best", bc_stats))
+        p, e, _s, _c, m_best = load_checkpoint(best_path)
+        meta = _meta(cfg, init_meta, val_rows, curve, best, t_start, "best", bc_stats,
+                     extra={k: m_best.get(k) for k in ("obs_norm", "reward_norm_scale")})
+        _save(model_path, {"planner": p, "executor": e}, spec, config_doc, meta)
     else:
-        _save(model_path, nets, spec, config_doc, meta_last)
+        _save(model_path, deployable(), spec, config_doc, meta_last)
+    for name, c in critics.items():  # the critics are training state, never shipped
+        torch.save(c.state_dict(), os.path.join(out_dir, f"critic-{name}.pt"))
     return model_path
+
+
+def _update(results, learner, nets, critics, opts, critic_opts, snaps, ret_norm, ppo_cfg: PPOConfig,
+            cfg: TrainConfig, rng: np.random.Generator) -> Dict[str, float]:
+    """One PPO update of ``learner`` from the trajectories ``results`` (collect.run_job, in order).
+
+    The buffer holds the learner's inputs normalised with the snapshot the acting copy folded in,
+    per-step discounts (collect.step_discounts), dones at each episode's end, and values from the
+    separate critic or the learner's own value head, computed in one batch before GAE.
+    """
+    buf = RolloutBuffer()
+    snap = snaps.get(learner)
+    for res in results:
+        T = len(res["actions"])
+        gam = step_discounts(res["times"], cfg.gamma, cfg.gamma_per_s)
+        if ret_norm is not None and T:
+            ret_norm.update(res["rewards"], gam)
+        for t in range(T):
+            x = res["inputs"][t] if snap is None else apply_norm(res["inputs"][t], snap)
+            buf.add(x, res["actions"][t], res["logps"][t], 0.0, res["rewards"][t], t == T - 1,
+                    gamma=float(gam[t]), glob=res["globs"][t] if critics else None)
+    if not len(buf):
+        return {}
+    x = buf.collated()
+    with torch.no_grad():
+        if critics:
+            values = critics[learner](torch.as_tensor(np.stack(buf.globs)), **x)
+        else:
+            values = nets[learner](**x)[1]
+    buf.values = [float(v) for v in values.numpy()]
+    buf.finish(0.0, ppo_cfg, scale=ret_norm.scale if ret_norm is not None else None)
+    if critics:
+        critics[learner].train()
+        out = ppo_update(nets[learner], opts[learner], buf, ppo_cfg, rng, critics[learner], critic_opts[learner])
+        critics[learner].eval()
+        return out
+    return ppo_update(nets[learner], opts[learner], buf, ppo_cfg, rng)
 
 
 def _save(path, nets, spec, config_doc, meta) -> None:
@@ -609,7 +896,7 @@ def _save(path, nets, spec, config_doc, meta) -> None:
 
 
 def _meta(cfg: TrainConfig, init_meta: dict, val_rows: list, curve: list, best: dict, t_start: float,
-          weights: str, bc_stats: Optional[dict] = None) -> Dict[str, Any]:
+          weights: str, bc_stats: Optional[dict] = None, extra: Optional[dict] = None) -> Dict[str, Any]:
     """Provenance stored in the checkpoint: seeds, commit, timing, the training-curve summary."""
     be = cfg.block_episodes
     block_means = [float(np.mean(curve[i:i + be])) for i in range(0, len(curve), be)]
@@ -621,9 +908,17 @@ def _meta(cfg: TrainConfig, init_meta: dict, val_rows: list, curve: list, best: 
         "dist": cfg.dist, "n_tasks": cfg.n_tasks, "n_robots": cfg.n_robots,
         "block_mean_cost": block_means, "schedule": schedule(cfg),
         "val": [[r["block"], r["val_cost"]] for r in val_rows],
+        "val_explained_variance": [[r["block"], r.get("explained_variance")] for r in val_rows],
         "best_block": best.get("block"), "best_val_cost": best.get("cost"),
         "bc": dict(bc_stats or {}), "init_checkpoint": cfg.init_checkpoint,
         "init_meta_date": str(init_meta.get("date", "")) if init_meta else "",
+        "teacher": cfg.bc_teacher or None,
+        "from_scratch": not cfg.bc_teacher and not cfg.init_checkpoint,
+        "recipe": {k: getattr(cfg, k) for k in ("layout", "reward", "critic", "gamma", "gamma_per_s", "gae_lambda",
+                                                 "obs_norm", "reward_norm", "vf_coef", "lr", "critic_lr",
+                                                 "minibatch_size", "update_epochs", "n_blocks", "block_episodes",
+                                                 "first_agent", "train_agents", "episodes_per_update")},
+        **(extra or {}),
     }
 
 
