@@ -94,7 +94,7 @@ def test_mrta_run_recording_holds_every_delivery_and_the_metrics(mrta_run):
     for m in metrics:  # the running account, under the model's alpha 0.5 and L 2
         assert m["tasks"] == 25 and 0 <= m["delivered"] <= 25 and m["lookahead"] <= 2
         assert m["cost"] == pytest.approx(m["sum_trto_m"] + 0.5 * m["sum_ttgt_s"], rel=1e-9, abs=1e-9)
-    for a, b in zip(metrics, metrics[1:]):
+    for a, b in zip(metrics, metrics[1:], strict=False):
         assert b["now_s"] >= a["now_s"] and b["delivered"] >= a["delivered"] and b["cost"] >= a["cost"] - 1e-9
     assert metrics[-1]["cost"] <= full["cost"] + 1e-6
 
