@@ -1,4 +1,5 @@
 """Faults offline: robot failure / recovery, a changing fleet, cancellation (both fleets)."""
+import collections
 import math
 
 import numpy as np
@@ -46,6 +47,80 @@ def test_failure_before_pickup_redispatches_from_the_origin():
     # r0 stopped 5 s into a trapezoid of 10 m at v=1, a=1: 0.5 + 1 * 4 = 4.5 m driven
     assert env.fleet.free_pos[0] == pytest.approx([4.5, 0.0])
     assert env.fleet.distance_m[0] == pytest.approx(4.5)
+    assert env.fleet.empty_m[0] == pytest.approx(4.5)  # all of it on the way to the origin (no load)
+    assert env.events[0][1:] == ("reassigned", "t0", "r0", "before_pickup")
+    assert env.fleet.task_time_s[0] == pytest.approx(5.0)  # from its start (0) to the failure
+
+
+def test_failure_in_the_cruise_phase():
+    """v = 2, a = 1: 10 m to the origin is a trapezoid (v^2 / a = 4 m), accelerating for
+    ta = 2 s over 2 m, then cruising. Failed at 4 s: 0.5 v ta + v (4 - ta) = 2 + 4 = 6 m."""
+    cfg = ModelConfig(v_max_mps=2.0, a_max_mps2=1.0)
+    env = DispatchEnv(two_robot_line(), cfg, faults=[Fault(4.0, "fail", "r0")])
+    run_episode(env.scenario, FIFOPolicy(), cfg, env=env)
+    assert env.fleet.free_pos[0] == pytest.approx([6.0, 0.0], abs=1e-12)
+
+
+def test_failure_in_the_braking_half_of_a_short_trip():
+    """0.64 m < v^2 / a = 1 m: a triangle profile of 2 sqrt(0.64) = 1.6 s. Failed at 1.2 s,
+    0.4 s before the end: 0.64 - 0.5 * 0.4^2 = 0.56 m done."""
+    sc = scenario_from_dict(scenario_doc(robots=[(0, 0), (20, 1)], docks=[(30, 0)],
+                                         tasks=[(0.0, (0.64, 0), (0.64, 10))], floor=(40, 20)))
+    env = DispatchEnv(sc, CFG1, faults=[Fault(1.2, "fail", "r0")])
+    run_episode(env.scenario, FIFOPolicy(), CFG1, env=env)
+    assert env.fleet.free_pos[0] == pytest.approx([0.56, 0.0], abs=1e-12)
+    assert env.fleet.distance_m[0] == pytest.approx(0.56, abs=1e-12)
+
+
+def test_failure_while_charging_and_of_an_idle_robot():
+    """Capacity 20 m, threshold 0.5, charge factor 1 (0.05 SOC/s), v = a = 1: r0 (0, 0) takes
+    t0 (0, 1) -> (0, 12), delivered at t(1) + t(11) = 2 + 12 = 14 with SOC 1 - 12/20 = 0.4 <
+    0.5, so it drives 2 m to d0 (0, 14), arriving at 14 + t(2) = 17 with SOC 0.3, and charges
+    0.7 / 0.05 = 14 s, until 31. Failed at 24 (half-way): it stays at the dock with SOC
+    0.3 + 0.7 / 2 = 0.65; the charge had started, so it stays in the log and is counted.
+    r1 (idle, never used) fails where it stands."""
+    cfg = CFG1.replace(battery_capacity_m=20.0, charge_threshold=0.5, charge_rate_factor=1.0, reserve_soc=0.0)
+    sc = scenario_from_dict(scenario_doc(robots=[(0, 0), (20, 19)], docks=[(0, 14)],
+                                         tasks=[(0.0, (0, 1), (0, 12))], floor=(40, 20)))
+    env = DispatchEnv(sc, cfg, faults=[Fault(24.0, "fail", "r0"), Fault(25.0, "fail", "r1")])
+    r = run_episode(env.scenario, FIFOPolicy(), cfg, env=env)
+    f = env.fleet
+    assert r["assignments"] == [("t0", "r0", 0.0)] and r["delivered"] == 1
+    assert f.free_pos[0].tolist() == [0.0, 14.0]
+    assert f.free_soc[0] == pytest.approx(0.65, abs=1e-12)
+    assert [(c[0], c[1], c[3]) for c in f.charge_log] == [(0, 0, 17.0)] and r["charges"] == 1
+    assert f.empty_m[0] == pytest.approx(1.0 + 2.0, abs=1e-12)  # to the origin, then to the dock
+    assert f.free_pos[1].tolist() == [20.0, 19.0] and f.free_soc[1] == 1.0
+    # failed at 12, during the task (to (0, 12) from (0, 1), 11 m from 2 s: t(11) = 12 s, so
+    # 10 s in: 0.5 + 9 = 9.5 m done): the charge planned for after it is dropped and uncounted;
+    # r1, placed at (2, 12) this time, takes the recovery task from (0, 10.5)
+    env = DispatchEnv(scenario_from_dict(scenario_doc(robots=[(0, 0), (2, 12)], docks=[(0, 14)],
+                                                      tasks=[(0.0, (0, 1), (0, 12))], floor=(40, 20))),
+                      cfg, faults=[Fault(12.0, "fail", "r0")])
+    r = run_episode(env.scenario, FIFOPolicy(), cfg, env=env)
+    assert [a[:2] for a in r["assignments"]] == [("t0", "r0"), ("t0", "r1")] and r["delivered"] == 1
+    assert env.fleet.free_pos[0].tolist() == [0.0, pytest.approx(10.5, abs=1e-12)]
+    assert env.fleet.charge_log == [] and env.fleet.charges == 0
+    # failed at 40, idle at the dock after its charge (ended 31): where it rests, full
+    env = DispatchEnv(scenario_from_dict(scenario_doc(robots=[(0, 0), (20, 19)], docks=[(0, 14)],
+                                                      tasks=[(0.0, (0, 1), (0, 12))], floor=(40, 20))),
+                      cfg, faults=[Fault(40.0, "fail", "r0")])
+    run_episode(env.scenario, FIFOPolicy(), cfg, env=env)
+    assert env.fleet.free_pos[0].tolist() == [0.0, 14.0] and env.fleet.free_soc[0] == 1.0
+    assert env.fleet.charges == 1
+
+
+def test_a_full_robot_that_can_serve_nothing_is_a_deadlock():
+    """Capacity 20 m, reserve 0.05: from (0, 0) the task at (19, 0) -> (19, 1) needs
+    19 + 1 + sqrt2 (to the dock) > 19 m. The robot is full, so charging cannot help: the
+    episode ends in a DeadlockError naming the task (it is not sent to the dock to wait)."""
+    from mrta_ros.core.env import DeadlockError
+
+    cfg = CFG1.replace(battery_capacity_m=20.0, reserve_soc=0.05)
+    sc = scenario_from_dict(scenario_doc(robots=[(0, 0)], docks=[(18, 0)], tasks=[(0.0, (19, 0), (19, 1))],
+                                         floor=(20, 20)))
+    with pytest.raises(DeadlockError, match=r"tasks \['t0'\]"):
+        run_episode(sc, FIFOPolicy(), cfg)
 
 
 def test_failure_after_pickup_is_a_recovery_task_from_where_it_stopped():
@@ -69,23 +144,32 @@ def test_failed_robot_is_masked_until_it_recovers():
 
 
 def test_cancellation_outcomes():
+    """At a moment with a waiting, an unstarted committed, an under-way and a delivered task:
+    dropped, withdrawn, stopped, and two refusals; then the episode ends with the rest."""
     sc = generate_scenario(dist="gaussian", n_tasks=60, n_robots=3, seed=2)
     env = DispatchEnv(sc)
     obs = env.reset()
     pol = BFOPolicy()
-    while env.now < 620 and obs is not None:
+    f = env.fleet
+
+    def moment():
+        unstarted = [c[0] for j in range(3) for c in f.commitments[j] if c[1] > env.now]
+        under_way = [c[0] for j in range(3) for c in f.commitments[j] if c[1] <= env.now < c[3]]
+        delivered = [i for i in range(sc.n_tasks) if f.delivery_time[i] <= env.now]
+        return unstarted, under_way, delivered
+
+    while obs is not None and not (env.buffer and all(moment())):
         slot = pol.choose_task(obs)
         obs, _, _ = env.step(slot, pol.choose_robot(obs, slot))
+    unstarted, under_way, delivered = moment()
+    assert obs is not None and env.buffer and unstarted and under_way and delivered, "no such moment"
     waiting = env.scenario.task_ids[env.buffer[-1]]
     assert env.cancel(waiting) == "dropped"
-    f = env.fleet
-    unstarted = [c[0] for j in range(3) for c in f.commitments[j] if c[1] > env.now]
-    under_way = [c[0] for j in range(3) for c in f.commitments[j] if c[1] <= env.now < c[3]]
-    delivered = [i for i in range(sc.n_tasks) if f.delivery_time[i] <= env.now]
-    if unstarted:
-        assert env.cancel(sc.task_ids[unstarted[0]]) == "withdrawn"
-    assert under_way and env.cancel(sc.task_ids[under_way[0]]) == "stopped"
-    assert delivered
+    j = next(j for j in range(3) for c in f.commitments[j] if c[0] == unstarted[0])
+    assert env.cancel(sc.task_ids[unstarted[0]]) == "withdrawn"
+    assert unstarted[0] not in [c[0] for c in f.commitments[j]]  # out of the robot's plan
+    assert np.isnan(f.exec_start[unstarted[0]]) and env.robot_of[unstarted[0]] == -1
+    assert env.cancel(sc.task_ids[under_way[0]]) == "stopped"
     with pytest.raises(ValueError, match="already delivered"):
         env.cancel(sc.task_ids[delivered[0]])
     with pytest.raises(ValueError, match="unknown task 'nope'"):
@@ -96,8 +180,105 @@ def test_cancellation_outcomes():
         slot = pol.choose_task(obs)
         obs, _, _ = env.step(slot, pol.choose_robot(obs, slot))
     s = env.summary()
-    assert s["delivered"] == 60 - s["cancelled"]
-    assert s["cancelled"] == 2 + bool(unstarted)
+    assert s["cancelled"] == 3 and s["delivered"] == 57
+    assert [e[4] for e in env.events if e[1] == "cancelled"] == ["dropped", "withdrawn", "stopped"]
+    gone = {waiting, sc.task_ids[unstarted[0]], sc.task_ids[under_way[0]]}
+    assert {tid for i, tid in enumerate(sc.task_ids) if np.isfinite(f.delivery_time[i])} == set(sc.task_ids) - gone
+
+
+def test_remove_fault_exactly():
+    """r0 (0, 0) takes t0 (pick-up at t(10) = 11, delivery at 22 at (10, 10)); at 1 s it also
+    takes t1 from (10, 11) (unstarted, pick-up at 22 + t(1) = 24 against r1's 1 + t(30.68)).
+    remove:r0@5: r0 finishes t0, t1 goes back and r1 (39, 1) takes it at 5 s: TRTO
+    hypot(29, 10), TTGT 5 - 1 = 4, delivered at 5 + t(hypot(29, 10)) + t(4) = 11 + hypot(29, 10)."""
+    d1 = math.hypot(29.0, 10.0)
+    sc = scenario_from_dict(scenario_doc(robots=[(0, 0), (39, 1)], docks=[(30, 0)],
+                                         tasks=[(0.0, (10, 0), (10, 10)), (1.0, (10, 11), (10, 15))],
+                                         floor=(40, 20)))
+    env = DispatchEnv(sc, CFG1, faults=parse_faults("remove:r0@5"))
+    r = run_episode(env.scenario, FIFOPolicy(), CFG1, env=env)
+    assert r["assignments"] == [("t0", "r0", 0.0), ("t1", "r0", 1.0), ("t1", "r1", 5.0)]
+    t = env.task_table()
+    assert t["delivery"].tolist() == [22.0, pytest.approx(11.0 + d1, abs=1e-12)]
+    assert r["trto"] == pytest.approx(10.0 + d1, abs=1e-12) and r["ttgt"] == pytest.approx(4.0, abs=1e-12)
+    assert r["reassigned"] == 1 and r["failed_robots"] == 0 and r["delivered"] == 2
+    assert [e[1:] for e in env.events] == [("reassigned", "t1", "r0", "unstarted"), ("removed", "", "r0", "")]
+    f = env.fleet
+    assert f.removed[0] and f.failed[0] and f.free_pos[0].tolist() == [10.0, 10.0]
+    assert f.distance_m[0] == pytest.approx(20.0, abs=1e-12)  # t0 only: the plan for t1 is gone
+    assert f.empty_m.tolist() == [10.0, pytest.approx(d1, abs=1e-12)]
+    # task time: r0 only t0 (0 .. 22), r1 t1 (5 .. 11 + d1); utilisation over 2 robots x makespan
+    assert f.task_time_s.tolist() == [22.0, pytest.approx(6.0 + d1, abs=1e-12)]
+    assert r["makespan"] == pytest.approx(11.0 + d1, abs=1e-12)
+    assert r["utilisation"] == pytest.approx((28.0 + d1) / (2 * (11.0 + d1)), abs=1e-12)
+    assert r["delivery_wait_p95"] == pytest.approx(np.percentile([22.0, 10.0 + d1], 95), abs=1e-12)
+    assert t["arrival"].tolist() == [0.0, 1.0]
+    assert r["delivery_wait_mean"] == pytest.approx((22.0 + 10.0 + d1) / 2, abs=1e-12)
+    assert (r["robots"], r["tasks"], r["restarts"], r["cancelled"]) == (2, 2, 0, 0)
+    with pytest.raises(ValueError, match="has been removed"):
+        env.apply_fault("recover", "r0")
+
+
+def test_added_robot_placement():
+    """add without a place: the 2 m grid point nearest the floor centre at least 2 m from every
+    robot (ties in grid order); with /X/Y: exactly there; off the floor: refused."""
+    sc = scenario_from_dict(scenario_doc(robots=[(9, 9)], docks=[(0, 0)],
+                                         tasks=[(0.0, (2, 2), (3, 3))], floor=(20, 20)))
+    env = DispatchEnv(sc, CFG1)
+    env.reset()
+    env.apply_fault("add", "a1")  # (9, 9) is taken; (11, 9) is the next of the four at sqrt 2
+    env.apply_fault("add", "a2", xy=(3.0, 4.0))
+    assert env.scenario.robot_ids == ["r0", "a1", "a2"]
+    assert env.scenario.robot_xy.tolist() == [[9.0, 9.0], [11.0, 9.0], [3.0, 4.0]]
+    assert env.fleet.free_pos.tolist() == [[9.0, 9.0], [11.0, 9.0], [3.0, 4.0]]
+    assert env.fleet.free_soc.tolist()[1:] == [1.0, 1.0] and env.fleet.free_time.tolist()[1:] == [0.0, 0.0]
+    for name in ("distance_m", "empty_m", "task_time_s"):
+        assert getattr(env.fleet, name).tolist() == [0.0, 0.0, 0.0], name
+    env.apply_fault("add", "a3")  # (11, 9) now taken too: (9, 11)
+    assert env.scenario.robot_xy[-1].tolist() == [9.0, 11.0]
+    with pytest.raises(ValueError, match="off the floor"):
+        env.apply_fault("add", "a4", xy=(21.0, 3.0))
+    with pytest.raises(ValueError, match="already exists"):
+        env.apply_fault("add", "a2", xy=(5.0, 5.0))
+    assert env.scenario.n_robots == 4
+    # no grid point 2 m clear of every robot: the floor centre
+    full = scenario_from_dict(scenario_doc(robots=[(1, 1), (3, 1), (1, 3), (3, 3)], docks=[(0, 0)],
+                                           tasks=[(0.0, (2, 1), (2, 3))], floor=(4, 4)))
+    env = DispatchEnv(full, CFG1)
+    env.reset()
+    env.apply_fault("add", "c")
+    assert env.scenario.robot_xy[-1].tolist() == [2.0, 2.0]
+
+
+def test_injected_add_place_rejections_and_cancel_before_arrival():
+    """add:a5@1/3/4 puts the robot at (3, 4) ('added' event); a cancel of an unknown task and a
+    fail of an unknown robot are rejected with the target in the task / robot field; a task
+    cancelled before it arrives (the very next arrival) is dropped."""
+    sc = scenario_from_dict(scenario_doc(robots=[(9, 9)], docks=[(0, 0)],
+                                         tasks=[(0.0, (2, 2), (3, 3)), (30.0, (5, 5), (6, 6)),
+                                                (40.0, (5, 6), (6, 7))], floor=(20, 20)))
+    env = DispatchEnv(sc, CFG1, faults=parse_faults("add:a5@1/3/4,cancel:zz@2,fail:r9@3,cancel:t1@4"))
+    r = run_episode(env.scenario, FIFOPolicy(), CFG1, env=env)
+    assert env.scenario.robot_xy[-1].tolist() == [3.0, 4.0]
+    events = [e[1:4] for e in env.events]
+    assert events == [("added", "", "a5"), ("rejected", "zz", ""), ("rejected", "", "r9"), ("cancelled", "t1", "")]
+    assert [e[4] for e in env.events if e[1] == "cancelled"] == ["dropped"]
+    assert r["cancelled"] == 1 and r["rejected_inputs"] == 2 and r["delivered"] == 2
+
+
+def test_a_robot_that_cannot_serve_goes_charging_first():
+    """SOC 0.35 >= threshold 0.3, but the task needs (2 + 18 + |(20, 4) - (0, 2)|) / 100 > 0.3
+    above the reserve: the idle robot goes charging at once: 2 m to d0 (t(2) = 3 s, SOC 0.33),
+    0.67 / 0.01 = 67 s, free at 70 at (0, 2); then TRTO hypot(2, 2), TTGT 70."""
+    cfg = CFG1.replace(battery_capacity_m=100.0, charge_threshold=0.3, charge_rate_factor=1.0, reserve_soc=0.05)
+    doc = scenario_doc(robots=[(2, 2, 0.35)], docks=[(0, 2)], tasks=[(0.0, (2, 4), (20, 4))], floor=(30, 10))
+    r = run_episode(scenario_from_dict(doc), FIFOPolicy(), cfg)
+    assert r["charges"] == 1 and r["trto"] == pytest.approx(math.hypot(2, 2), abs=1e-12)
+    assert r["ttgt"] == pytest.approx(70.0, abs=1e-12)
+
+
+def test_fault_ids_may_contain_colons():
+    assert parse_faults("cancel:ns:t1@3,fail:a:b@4") == [Fault(3.0, "cancel", "ns:t1"), Fault(4.0, "fail", "a:b")]
 
 
 FAULT = st.tuples(st.floats(0, 1200), st.sampled_from(["fail", "recover", "add", "remove", "cancel"]),
@@ -119,11 +300,17 @@ def test_every_accepted_task_delivered_exactly_once_under_faults(seed, n_robots,
     live = ~env.cancelled
     assert np.all(np.isfinite(t["delivery"][live]))
     assert r["delivered"] == live.sum()
-    # the last assignment of every live task is the one that delivered it; nothing twice
-    last = {}
-    for task, robot, _c in r["assignments"]:
-        last[task] = robot
-    assert set(last) >= {sc.task_ids[i] for i in np.flatnonzero(live)}
+    # exactly once: a task is committed once, plus once more per time it came back
+    # (reassigned); a cancelled one was still held (withdrawn / stopped) or was not (dropped)
+    commits = collections.Counter(task for task, _, _ in r["assignments"])
+    back = collections.Counter(task for (_, event, task, _, _) in env.events if event == "reassigned")
+    held_at_cancel = {task for (_, event, task, _, d) in env.events if event == "cancelled" and d != "dropped"}
+    for i, tid in enumerate(sc.task_ids):
+        assert commits[tid] == back[tid] + (1 if live[i] or tid in held_at_cancel else 0), tid
+    # the last commitment of every live task is the robot that delivered it
+    last = {task: robot for task, robot, _ in r["assignments"]}
+    assert {tid: last[tid] for i, tid in enumerate(sc.task_ids) if live[i]} == \
+        {tid: env.scenario.robot_ids[env.robot_of[i]] for i, tid in enumerate(sc.task_ids) if live[i]}
     # no commitment to a robot while it was failed or after it was removed
     down = {}
     for (time_s, event, _task, robot, _) in env.events:
@@ -134,7 +321,10 @@ def test_every_accepted_task_delivered_exactly_once_under_faults(seed, n_robots,
     for task, robot, c in r["assignments"]:
         for start, end in down.get(robot, []):
             assert not (start <= c < (end if end is not None else math.inf)), (task, robot, c)
-    assert r["reassigned"] >= 0 and r["rejected_inputs"] >= 0
+    # the counters are the event log's
+    events = collections.Counter(e[1] for e in env.events)
+    assert r["reassigned"] == events["reassigned"] and r["rejected_inputs"] == events["rejected"]
+    assert r["failed_robots"] == events["failed"] and r["cancelled"] == events["cancelled"] == (~live).sum()
 
 
 def test_faults_under_the_simulator():

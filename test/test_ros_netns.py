@@ -32,6 +32,7 @@ import sys
 import time
 
 import pytest
+from conftest import new_domain_id
 
 from mrta_ros.core.config import config_dir, load_model_config
 from mrta_ros.core.evaluate import run_episode
@@ -43,7 +44,7 @@ pytestmark = pytest.mark.ros
 PY = sys.executable
 HERE = os.path.dirname(os.path.abspath(__file__))
 SUBNET = "10.216.0"
-DOMAIN = 22
+DOMAIN = new_domain_id()  # inside its own namespaces, but never a domain another test or run uses
 
 
 def _ip(*args, check=True):
