@@ -249,7 +249,9 @@ def test_lockstep_across_namespaces_equals_offline_through_a_link_cut(hosts, tmp
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
-    n_tasks = 40
+    # long enough that the cut lands mid-run on a fast machine too (40 tasks could finish in
+    # 1.5 s, between two 0.25 s metrics samples, and the cut never happened)
+    n_tasks = 200
     scenario = str(tmp_path / "s.json")
     sc = generate_scenario(dist="gaussian", n_tasks=n_tasks, n_robots=4, seed=7)
     sc.save(scenario)
@@ -277,7 +279,7 @@ def test_lockstep_across_namespaces_equals_offline_through_a_link_cut(hosts, tmp
                                      env, str(tmp_path / f"{name}.log")))
         progress = str(out / "progress.json")
         before = _wait_file(progress, procs, 120, "5 deliveries",
-                            lambda d: 5 <= d.get("delivered", 0) < n_tasks)
+                            lambda d: 5 <= d.get("delivered", 0) < n_tasks // 2)
         hosts.link("fleet", up=False)
         time.sleep(1.0)  # what was in flight lands
         cut_start = _wait_file(progress, procs, 10, "metrics while cut")
