@@ -7,7 +7,7 @@ PIP := $(PY) -m pip
 TORCH := torch==2.13.0
 ROS := ros-jazzy-rclpy ros-jazzy-common-interfaces ros-jazzy-rmw-fastrtps-cpp
 DEPS := numpy scipy numba==0.68.1 pyyaml jsonschema tqdm matplotlib mcap mcap-ros2-support rosbags==0.11.9 \
-        pytest hypothesis setuptools wheel import-linter==2.17 ruff==0.17.7
+        pytest hypothesis setuptools wheel import-linter==2.17 ruff==0.17.7 mutmut==3.8.1
 SOURCES := $(shell find mrta_ros mrta_msgs_py sim_node nav2_adapter config launch resource -type f \
              -not -path '*/__pycache__/*' 2>/dev/null) setup.py package.xml pyproject.toml
 
@@ -23,7 +23,7 @@ export PYTHONDONTWRITEBYTECODE := 1
 # `make setup` / `make run` go without it; `make test` installs it (its Ray tests run in CI).
 RAY := ray==2.60.0
 
-.PHONY: setup setup-ray run lint test test-fast bench clean viz-picture
+.PHONY: setup setup-ray run lint test test-fast mutation bench clean viz-picture
 
 setup: $(VENV)/.installed
 
@@ -60,6 +60,16 @@ test: lint setup-ray
 test-fast: setup
 	cd test && ../$(PY) -m pytest -q -p no:cacheprovider -m "not slow" $(PYTEST_ARGS)
 
+# Mutation testing of the pure core (not part of `make test`: CPU-heavy, tens of minutes a
+# module on 2 cores). MODULES: mutant-name globs, one module at a time; results stay in
+# mutants/ (mutmut continues where it stopped) and `mutmut results` lists the survivors.
+# Config: [tool.mutmut] in pyproject.toml. Report: docs/testing.md.
+MODULES ?= mrta_ros.core.kinematics* mrta_ros.core.policies* mrta_ros.core.scenario* \
+           mrta_ros.core.fleet* mrta_ros.core.faults* mrta_ros.core.env* mrta_msgs_py.records*
+mutation: setup
+	for m in $(MODULES); do nice -n 5 $(VENV)/bin/mutmut run "$$m" || exit 1; done
+	$(VENV)/bin/mutmut results
+
 bench: setup
 	$(PY) bench/bench_decide.py
 
@@ -74,4 +84,4 @@ viz-picture: setup
 	$(VENV)/bin/mrta-render-markers $(VIZ_DIR)/bag --at 660 --out docs/markers.png
 
 clean:
-	rm -rf build *.egg-info runs
+	rm -rf build *.egg-info runs mutants

@@ -309,3 +309,15 @@ def test_real_time_restart_during_charging_keeps_the_dock():
             assert summary["delivered"] == 60
             return
     pytest.fail("no restart found a robot charging")
+
+
+def test_latency_percentiles_exact():
+    """The summary's latency_p50_ms / latency_p99_ms: linear-interpolated percentiles of the
+    samples [s], in ms; none -> 0, 0. For 1..100 ms: p50 = 50.5, p99 = 99.01 (rank 0.99 * 99
+    = 98.01 between 99 and 100)."""
+    from mrta_ros.protocol.buffer_session import _percentiles_ms
+
+    p50, p99 = _percentiles_ms([k / 1000 for k in range(100, 0, -1)])
+    assert p50 == pytest.approx(50.5, abs=1e-9) and p99 == pytest.approx(99.01, abs=1e-9)
+    assert _percentiles_ms([]) == (0.0, 0.0)
+    assert _percentiles_ms([0.004]) == (pytest.approx(4.0), pytest.approx(4.0))

@@ -28,12 +28,13 @@ import time
 
 import pytest
 import yaml
+from conftest import new_domain_id
 
 from mrta_msgs_py import convert, records, topics
 from mrta_ros.core.scenario import generate_scenario
 
 PY = sys.executable
-DOMAIN = int(os.environ.get("ROS_DOMAIN_ID", "18"))
+DOMAIN = new_domain_id()  # this module's own id in the caller's block (conftest)
 N_TASKS = 40
 INJECT = "cancel:zz@10,fail:r9@20"  # two inputs the task buffer must reject (unknown task / robot)
 

@@ -3,8 +3,8 @@
 ``dispatcher --rtf 10 --record``; task_buffer, planner, executor, fleet_sim and recorder are
 each SIGKILLed once while work is under way. The dispatcher restarts each; the run ends by
 itself; every task is delivered exactly once (the buffer's store); the restarted fleet_sim is
-rebuilt with the work under way; ``restarts`` in --json is 5. ROS_DOMAIN_ID from the
-environment: run it under the DDS lock.
+rebuilt with the work under way; ``restarts`` in --json is 5. its own ROS_DOMAIN_ID from
+conftest.new_domain_id: run it under the DDS lock.
 """
 import collections
 import json
@@ -15,11 +15,12 @@ import sys
 import time
 
 import pytest
+from conftest import new_domain_id
 
 from mrta_ros.core.scenario import generate_scenario
 
 PY = sys.executable
-DOMAIN = int(os.environ.get("ROS_DOMAIN_ID", "18"))
+DOMAIN = new_domain_id()  # this module's own id in the caller's block (conftest)
 N_TASKS = 40
 
 pytestmark = pytest.mark.ros
