@@ -8,7 +8,8 @@
     state_period_s: 0.1       # [s wall] real time: fleet_state at least this often
     publish_period_s: 0.1     # [s sim] /fleet/poses, odom, battery at most this often (each only while subscribed)
     max_chunk_wall_s: 0.02    # [s wall] rtf 0: physics per timer tick
-    frame_id: map
+    frame_id: map             # frame of /fleet/poses (odometry: <robot>/odom -> <robot>/base_link, REP 105)
+    robot_namespaces: false   # also /<robot>/odom and /<robot>/battery_state (Nav2's per-robot layout)
     interface: direct         # direct (the dispatch protocol) | nav2 (robots on <ns>/goal_pose, odom, battery_state)
     nav2_odom_period_s: 0.5   # [s sim] nav2: odom per robot this often
     nav2_battery_period_s: 1.0  # [s sim] nav2: battery_state per robot this often

@@ -15,15 +15,20 @@ The thin rclpy wrapper around ``sim_node.session.SimSession``:
   order's echo carries the fleet's ``answer`` (the tasks it gives back).
   Commands without seq are requests for the task buffer and are ignored here;
 - every state carries ``boot`` (this process's incarnation), so a task buffer
-  notices a restarted simulator and restores it from its latest snapshot
-  (``restore``); a ``resync`` step request is answered with the whole task history.
+  notices a restarted simulator and restores it (``restore``; in real time with the
+  work under way, which it continues); a real-time simulator publishes a state as
+  soon as the task buffer subscribes, unasked; a ``resync`` step request is answered
+  with the whole task history.
 
 Also publishes /fleet/poses, /fleet/<id>/odom, /fleet/<id>/battery (at most
 every ``publish_period_s`` of sim time, each only while it has a subscriber) and
-/clock (with every state).
+/clock (with every state); with ``robot_namespaces`` also the same odometry and
+battery as /<id>/odom and /<id>/battery_state (``topics.ROBOT_NS_TOPICS``, Nav2's
+per-robot layout). Odometry frames follow REP 105: ``<id>/odom`` -> ``<id>/base_link``.
 Parameters: scenario (robots and docks; required), model_config, lockstep,
-rtf, state_period_s, publish_period_s, frame_id, interface (``direct``, or ``nav2``:
-the robots speak Nav2's per-robot topics instead, see ``sim_node/nav2_iface.py``).
+rtf, state_period_s, publish_period_s, frame_id (of /fleet/poses), robot_namespaces, interface
+(``direct``, or ``nav2``: the robots speak Nav2's per-robot topics instead, see
+``sim_node/nav2_iface.py``).
 """
 from __future__ import annotations
 
@@ -43,8 +48,9 @@ from mrta_ros.runtime.common import (
     record_subscription,
     run_node,
     steady_timer,
+    use_sim_time,
 )
-from mrta_ros.runtime.params import declare_parameters
+from mrta_ros.runtime.params import declare_parameters, watch_parameters
 
 from .fleet import CHARGING, SimFleet
 from .session import SimSession
@@ -60,11 +66,15 @@ class FleetSimNode(Node):
 
     def __init__(self):
         super().__init__("fleet_sim")
+        use_sim_time(self)  # its clock is the /clock it publishes itself, as with any simulator
         self.params = declare_parameters(self, "fleet_sim")
         self.nav2 = None
         interface = self.params["interface"]
         if interface not in ("direct", "nav2"):
             raise ValueError(f"fleet_sim: parameter 'interface' must be 'direct' or 'nav2', got {interface!r}")
+        if interface == "nav2" and self.params["robot_namespaces"]:
+            raise ValueError("fleet_sim: parameter 'robot_namespaces' is for interface direct; with interface "
+                             "nav2 the robots already publish <ns>/odom and <ns>/battery_state")
         if interface == "nav2":  # robots that speak Nav2's per-robot topics (sim_node/nav2_iface.py)
             from .nav2_iface import Nav2Wire
 
@@ -80,16 +90,19 @@ class FleetSimNode(Node):
         self.publish_period_s = float(self.params["publish_period_s"])
         self.max_chunk_wall_s = float(self.params["max_chunk_wall_s"])
         self.frame_id = self.params["frame_id"]
+        self.robot_namespaces = bool(self.params["robot_namespaces"])
+        watch_parameters(self, "fleet_sim", self._apply_parameter)  # rtf and the periods, live
         sc = load_scenario(path)
         self.session = SimSession(SimFleet(sc, self.cfg), sc.robot_ids, sc.task_ids, lockstep=self.lockstep)
         self.robot_ids = list(sc.robot_ids)
         self.errors = ErrorReporter(self, "fleet_sim")
-        self.state_pub = RecordPublisher(self, topics.FLEET_STATE, min_subscribers=1)  # task_buffer
+        self.state_pub = RecordPublisher(self, topics.FLEET_STATE, wait_for=("task_buffer",))
         msg = topics.msg_class
         spec = topics.TOPICS
         self.clock_pub = create_publisher(self, msg(spec[topics.CLOCK].msg_type), topics.CLOCK, spec[topics.CLOCK].qos)
         self.poses_pub = create_publisher(self, msg(spec[topics.POSES].msg_type), topics.POSES, spec[topics.POSES].qos)
         self.odom_pubs, self.battery_pubs = [], []
+        self.ns_odom_pubs, self.ns_battery_pubs = [], []
         self._robot_publishers()
         self._last_pose_t = -np.inf
         self.subs = [
@@ -102,6 +115,10 @@ class FleetSimNode(Node):
         self.started = self.lockstep  # real time: the clock starts with the buffer's first request
         if not self.lockstep:
             self.timer = steady_timer(self, min(self.state_period_s, 0.01), self.on_tick)
+            # Real time: say who we are at once (a new boot), without waiting to be asked: a
+            # restarted simulator is then restored by the task buffer, which may be waiting for
+            # states and asking nothing (held until the task buffer subscribes; no /clock).
+            self.state_pub.publish(self.session.state())
         mode = "lockstep" if self.lockstep else f"real time, rtf {self.rtf or 'max'}"
         self.get_logger().info(f"fleet_sim: {len(self.robot_ids)} robots, {mode}")
 
@@ -113,7 +130,20 @@ class FleetSimNode(Node):
                                                    topics.odom_topic(rid), spec[topics.ODOM_TEMPLATE].qos))
             self.battery_pubs.append(create_publisher(self, msg(spec[topics.BATTERY_TEMPLATE].msg_type),
                                                       topics.battery_topic(rid), spec[topics.BATTERY_TEMPLATE].qos))
+            if self.robot_namespaces:
+                ns = topics.ROBOT_NS_TOPICS
+                self.ns_odom_pubs.append(create_publisher(self, msg(ns[topics.NS_ODOM_TEMPLATE].msg_type),
+                                                          topics.ns_odom_topic(rid), ns[topics.NS_ODOM_TEMPLATE].qos))
+                self.ns_battery_pubs.append(create_publisher(
+                    self, msg(ns[topics.NS_BATTERY_TEMPLATE].msg_type), topics.ns_battery_topic(rid),
+                    ns[topics.NS_BATTERY_TEMPLATE].qos))
         self.robot_ids = list(self.session.robot_ids)
+
+    def _apply_parameter(self, name: str, value) -> None:
+        """A live set (runtime.params.NODE_SPECS["fleet_sim"]): rtf and the periods."""
+        setattr(self, name, float(value))
+        if name == "rtf":
+            self.get_logger().info(f"rtf set to {self.rtf or 'max'}")
 
     def _now(self) -> float:
         return self.session.now
@@ -141,12 +171,21 @@ class FleetSimNode(Node):
             self.poses_pub.publish(poses_to_pose_array(xy, None, stamp, self.frame_id))
         charging = f.phase == CHARGING
         soc = np.clip(f.soc, 0.0, 1.0)
+        ns = self.robot_namespaces
         for j, rid in enumerate(self.robot_ids):
-            if self.odom_pubs[j].get_subscription_count():
-                self.odom_pubs[j].publish(odometry(rid, xy[j, 0], xy[j, 1], vel[j, 0], vel[j, 1], stamp,
-                                                   self.frame_id))
-            if self.battery_pubs[j].get_subscription_count():
-                self.battery_pubs[j].publish(battery_state(soc[j], bool(charging[j]), stamp, rid))
+            odom_pubs = [p for p in ((self.odom_pubs[j], self.ns_odom_pubs[j]) if ns else (self.odom_pubs[j],))
+                         if p.get_subscription_count()]
+            if odom_pubs:
+                odom = odometry(rid, xy[j, 0], xy[j, 1], vel[j, 0], vel[j, 1], stamp,
+                                topics.odom_frame(rid), topics.base_frame(rid))
+                for p in odom_pubs:
+                    p.publish(odom)
+            battery_pubs = [p for p in ((self.battery_pubs[j], self.ns_battery_pubs[j]) if ns
+                                        else (self.battery_pubs[j],)) if p.get_subscription_count()]
+            if battery_pubs:
+                battery = battery_state(soc[j], bool(charging[j]), stamp, rid)
+                for p in battery_pubs:
+                    p.publish(battery)
 
     def _guard(self, fn, rec, text):
         try:
@@ -213,7 +252,7 @@ class FleetSimNode(Node):
 
 
 def main(argv=None) -> int:
-    return run_node(FleetSimNode, argv)
+    return run_node(FleetSimNode, argv, name="fleet_sim")
 
 
 if __name__ == "__main__":

@@ -228,9 +228,11 @@ class SimSession:
         return {"found": True}
 
     def restore(self, snap: dict) -> None:
-        """A restarted simulator resumes from the task buffer's latest fleet snapshot: time,
-        robot positions (at rest), SOC, failed / removed; no work (the buffer re-dispatches
-        what was not delivered)."""
+        """A restarted simulator resumes from the task buffer's snapshot: time, robot
+        positions, SOC, failed / removed, the fleet's totals; and, when the snapshot carries
+        each robot's state (real time), the work under way (``SimFleet.rebuild``). Without
+        it (lockstep) the robots are at rest with no work: the buffer re-dispatches what was
+        not delivered."""
         f = self.fleet
         now = float(snap["stamp"])
         for j in range(len(f.jobs)):
@@ -258,7 +260,42 @@ class SimSession:
         f.now = self.now = now
         self.last_request = max(self.last_request, int(snap.get("request", 0)))
         self.done = False
+        totals = snap.get("totals") or {}
+        n = len(f.jobs)
+        for name in ("distance_m", "empty_m", "task_time_s"):
+            values = totals.get(name)
+            if isinstance(values, list) and len(values) == n:
+                setattr(f, name, np.asarray(values, dtype=float))
+        if isinstance(totals.get("charges"), int):
+            f.charges = int(totals["charges"])
+        if any("state" in r for r in snap["robots"]):
+            self._rebuild(snap, now)
         f.refresh()
+
+    def _rebuild(self, snap: dict, now: float) -> None:
+        """The work under way in ``snap`` (real time): velocities, tasks, charging stops."""
+        f = self.fleet
+        details = {t["task_id"]: t for t in snap.get("tasks", [])}
+        plans = {}
+        for r in snap["robots"]:
+            j = self._robot_index[r["id"]]
+            if "vx" in r and "vy" in r and not f.failed[j]:
+                f.dyn.state[j, 2:4] = (float(r["vx"]), float(r["vy"]))
+
+            def task(tid):
+                t = details[tid]
+                i = self._task(tid)
+                if "exec_start" in t:
+                    f.exec_start[i] = float(t["exec_start"])
+                    f.start_pos[i] = t.get("start", [np.nan, np.nan])
+                if "pickup" in t:
+                    f.pickup_time[i] = float(t["pickup"])
+                return i, t["origin"], t["destination"]
+
+            plans[j] = {"state": r.get("state"), "dock": r.get("dock"),
+                        "task": task(r["task_id"]) if r.get("task_id") in details else None,
+                        "queued": [task(t) for t in r.get("queued", []) if t in details]}
+        f.rebuild(plans, now)
 
     def run_for(self, sim_s: float) -> list:
         """Real time: advance ``sim_s`` [s]; returns a state per event stop (robot idle / task start)."""

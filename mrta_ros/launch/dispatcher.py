@@ -23,14 +23,15 @@ records every task and state change in ``--store`` (sqlite, default
 ``<log dir>/task_buffer.sqlite``) and resumes from it after a crash.
 
 A child that dies early is logged with its exit code and the tail of its log
-and restarted (the summary's ``restarts`` counts them); one that dies more than
+and restarted (``restarts`` in --json counts them; the task buffer's ``restarts_seen``
+counts the node incarnations it saw replaced); one that dies more than
 ``--max-restarts`` times (default 3) is given up on and the run fails (exit
 status 1). After a child dies, Fast DDS shared-memory files of dead processes
 are cleaned (``fastdds shm clean``, or a /proc scan without the tool). At the
 end, on Ctrl-C (SIGINT) and on SIGTERM or SIGHUP (``kill``, ``systemctl stop``,
 ``docker stop``, a closed terminal) every child gets SIGINT, then SIGTERM, then
-SIGKILL (``stop_timeout_s`` each), and the exit status is 128 + the signal's
-number (130 for Ctrl-C, 143 for SIGTERM). Every child also asks the kernel for
+SIGKILL (``stop_timeout_s`` each), the recorder only once the others have exited,
+and the exit status is 128 + the signal's number (130 for Ctrl-C, 143 for SIGTERM). Every child also asks the kernel for
 a SIGINT when the dispatcher dies (``process.die_with_parent``), so not even a
 SIGKILLed dispatcher leaves nodes running. ROS_DOMAIN_ID is taken from the
 environment (default 0, like ROS).
@@ -121,6 +122,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "cancel:t7@300 (the task_buffer applies them)")
     p.add_argument("--store", default="", metavar="FILE",
                    help="task_buffer's durable store (sqlite; default <log dir>/task_buffer.sqlite)")
+    p.add_argument("--robot-namespaces", action="store_true",
+                   help="also publish (and record) /<robot>/odom and /<robot>/battery_state, Nav2's layout")
     p.add_argument("--compose", action="store_true",
                    help="task_buffer, planner and executor as nodes of one process on one executor "
                         "(mrta_ros.nodes.composed); fleet_sim and the recorder stay separate processes")
@@ -309,12 +312,14 @@ def _run(args) -> int:
     common = ["-p", f"model_config:={model_config}"] if model_config else []
     spun = ["-p", f"executor:={args.executor}"] if args.executor else []
     params = {
-        "fleet_sim": ["-p", f"scenario:={scenario}", "-p", f"lockstep:={b(lockstep)}", "-p", f"rtf:={rtf}"],
+        "fleet_sim": ["-p", f"scenario:={scenario}", "-p", f"lockstep:={b(lockstep)}", "-p", f"rtf:={rtf}"]
+                     + (["-p", "robot_namespaces:=true"] if args.robot_namespaces else []),
         "task_buffer": ["-p", f"scenario:={scenario}", "-p", f"lockstep:={b(lockstep)}",
                         "-p", f"expect_requests:={b(args.expect_requests)}",
                         "-p", f"lookahead_buffer:={b(policy == 'plan')}",
                         "-p", f"inject:='{args.inject}'",
-                        "-p", f"store:={os.path.abspath(args.store or os.path.join(log_dir, 'task_buffer.sqlite'))}"],
+                        "-p", f"store:={os.path.abspath(args.store or os.path.join(log_dir, 'task_buffer.sqlite'))}"]
+                       + (["-p", "wait_for_recorder:=true"] if args.record else []),
         "fleet_adapter": ["-p", f"scenario:={scenario}", "-p", "use_sim_time:=true",
                           "-p", f"stale_s:={max(10.0, 2.0 * rtf)}"],  # 2 s wall at high rtf
         "markers": ["-p", f"scenario:={scenario}"],
@@ -341,7 +346,10 @@ def _run(args) -> int:
         A second Ctrl-C or SIGTERM is ignored from here on: it must not leave the children half
         stopped, and ``stop_children`` ends with SIGKILL anyway."""
         _set_handlers(STOP_SIGNALS, signal.SIG_IGN)
-        killed = stop_children(children, float(own.get("stop_timeout_s", 10.0)))
+        timeout_s = float(own.get("stop_timeout_s", 10.0))
+        # The recorder last: it must still be listening while the others publish their last records.
+        killed = stop_children([c for c in children if c.name != "recorder"], timeout_s)
+        killed = stop_children([c for c in children if c.name == "recorder"], timeout_s) or killed
         if killed:
             _clean_shm()
         return killed
@@ -353,7 +361,9 @@ def _run(args) -> int:
             robots = "[" + ",".join(sc.robot_ids) + "]"
             children.append(Child("recorder", [sys.executable, "-m", "mrta_ros.nodes.recorder", "--ros-args",
                                                "-p", f"output_dir:={os.path.abspath(args.record)}",
-                                               "-p", f"robot_ids:={robots}"], env, log_dir))
+                                               "-p", f"robot_ids:={robots}"]
+                                  + (["-p", "robot_namespaces:=true"] if args.robot_namespaces else []),
+                                  env, log_dir))
             from mrta_msgs_py import topics  # rclpy: imported only when the graph starts
 
             node.wait_for(lambda: node.count_subscribers(topics.FLEET_STATE) >= 1, children,
@@ -373,7 +383,7 @@ def _run(args) -> int:
                                                "--nodes-json", json.dumps(nodes)], env, log_dir))
         summary = node.follow(children, n_tasks=sc.n_tasks, timeout_s=args.timeout_s,
                               startup_s=float(own.get("startup_timeout_s", 60.0)), max_restarts=max_restarts)
-        summary["restarts"] = sum(c.restarts for c in children)
+        summary["restarts"] = sum(c.restarts for c in children)  # processes restarted: ours to count
     except (KeyboardInterrupt, Terminated) as exc:
         signum = getattr(exc, "signum", signal.SIGINT)
         emit(f"interrupted ({signal.Signals(signum).name}): stopping the graph", stream=sys.stderr)
@@ -416,6 +426,9 @@ def _make_monitor_class():
 
         def __init__(self):
             super().__init__("dispatcher")
+            from mrta_ros.runtime.common import use_sim_time
+
+            use_sim_time(self)
             self.summary = None
             self.metrics = {}
             self.errors = []

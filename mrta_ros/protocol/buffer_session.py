@@ -81,6 +81,8 @@ class BufferSession:
         self.boot = None  # the simulator incarnation the proxy follows
         self.snapshot = None  # latest fleet snapshot (restore order for a restarted simulator)
         self.restarts_seen = 0  # simulator restarts handled
+        self.last_rec = None  # the newest fleet_state taken (real time: a restart rebuilds from it)
+        self.dead_boots: set = set()  # incarnations replaced by a restart: their late states are ignored
 
     # --- helpers ---------------------------------------------------------------------
     def _event(self, task_id, event, stamp, **extra) -> tuple:
@@ -293,13 +295,18 @@ class BufferSession:
         only when it answers what was asked (seq newer, every order applied)."""
         boot = rec.get("boot")
         if boot is not None and boot != self.boot:
+            if boot in self.dead_boots:
+                return []  # still in flight from a simulator that has since been replaced
             if self.boot is not None:
+                self.dead_boots.add(self.boot)
                 return self._fleet_restarted(rec)
             self.boot = boot
         seq = rec.get("seq", self.last_state_seq + 1)
         if seq <= self.last_state_seq:
             return []
         events = self._take_events(rec) if seq > self._events_seq else []
+        if seq > self._events_seq:
+            self.last_rec = rec  # the newest state taken: what a restarted simulator is rebuilt from
         self._events_seq = max(self._events_seq, seq)
         fresh = rec.get("applied", -1) >= self.order_seq and self.open_epoch is None
         if not fresh or (self.lockstep and not self.waiting_state) or self.finished:
@@ -331,11 +338,21 @@ class BufferSession:
         return events + self.turn()
 
     def _fleet_restarted(self, rec: dict) -> list:
-        """The simulator restarted (new ``boot``): what it held is gone. Every committed task
-        not delivered goes back to the front of the buffer (after pick-up: a recovery task
-        from where the robot was last seen), and the new simulator is ordered to resume
-        from the latest snapshot (``restore``)."""
+        """The simulator restarted (new ``boot``): what it held is gone.
+
+        Real time: the new simulator is ordered to rebuild the fleet from the newest state
+        the dead one published (``restore`` with each robot's pose, velocity, SOC, state, task
+        under way, queued tasks and dock, the tasks' details from the buffer and the
+        fleet's totals) and continues: that work stays where it was. Only a task committed
+        after that state (the fleet may never have got it) goes back to the buffer.
+
+        Lockstep: every committed task not delivered goes back to the front of the buffer
+        (after pick-up: a recovery task from where the robot was last seen), and the new
+        simulator resumes from the latest snapshot at rest.
+        """
         env, f = self.env, self.fleet
+        if not self.lockstep and self.last_rec is not None:
+            return self._fleet_rebuilt(rec)
         self.boot = rec["boot"]
         self.restarts_seen += 1
         self.last_state_seq = self._events_seq = int(rec.get("seq", 0))
@@ -372,6 +389,68 @@ class BufferSession:
                                              f"tasks back to the buffer; restoring it to t={snap['stamp']:.3f} s"),
                                      ("fleet_command", cmd)]
 
+    def _fleet_rebuilt(self, rec: dict) -> list:
+        """``_fleet_restarted`` in real time: rebuild from ``self.last_rec`` (see there)."""
+        env, f, s = self.env, self.fleet, self.env.scenario
+        last = self.last_rec
+        self.boot = rec["boot"]
+        self.restarts_seen += 1
+        self.last_state_seq = self._events_seq = int(rec.get("seq", 0))
+        live = (env.robot_of >= 0) & ~env.cancelled & ~np.isfinite(f.delivery_time)
+
+        def mine(tid, rid):
+            i = env.find_task(tid)
+            return i is not None and live[i] and s.robot_ids[int(env.robot_of[i])] == rid
+
+        robots, tasks, kept = [], [], set()
+        for r in last["robots"]:
+            snap = {k: r[k] for k in ("id", "x", "y", "vx", "vy", "soc", "state") if k in r}
+            snap.update(failed=bool(r.get("failed", False)), removed=bool(r.get("removed", False)))
+            if "task_id" in r and mine(r["task_id"], r["id"]):
+                snap["task_id"] = r["task_id"]
+            snap["queued"] = [t for t in r.get("queued", []) if mine(t, r["id"])]
+            if "dock" in r:
+                snap["dock"] = r["dock"]
+            for tid in ([snap["task_id"]] if "task_id" in snap else []) + snap["queued"]:
+                i = env.task_index(tid)
+                kept.add(i)
+                t = {"task_id": tid, "origin": [float(v) for v in s.task_origin[i]],
+                     "destination": [float(v) for v in s.task_dest[i]]}
+                if np.isfinite(f.exec_start[i]):
+                    t["exec_start"] = float(f.exec_start[i])
+                    t["start"] = [float(v) for v in f.start_pos[i]]
+                if np.isfinite(f.pickup_time[i]):
+                    t["pickup"] = float(f.pickup_time[i])
+                tasks.append(t)
+            robots.append(snap)
+        by_robot: dict = {}
+        for i in np.flatnonzero(live):
+            if int(i) in kept:
+                continue
+            j = int(env.robot_of[i])
+            f.exec_start[i] = f.pickup_time[i] = np.nan
+            f.start_pos[i] = np.nan
+            by_robot.setdefault(s.robot_ids[j], []).append((int(i), "unstarted", None))
+        for rid, affected in by_robot.items():
+            env.requeue(affected, rid)
+        env.close_epoch()
+        self.open_epoch = None
+        self.fault_seq = None
+        f._answer = None
+        f.pop_orders()
+        self.resume_float = False
+        self.order_seq += 1
+        snapshot = {"stamp": float(last["stamp"]), "request": int(self.request_seq), "robots": robots,
+                    "tasks": tasks, "totals": last.get("totals", {})}
+        cmd = {"command": "restore", "robot_id": robots[0]["id"] if robots else "r0", "seq": self.order_seq,
+               "stamp": float(last["stamp"]), "snapshot": snapshot}
+        self.waiting_state = True
+        n_lost = sum(len(a) for a in by_robot.values())
+        return self._env_events() + [("log", f"fleet_sim restarted (boot {self.boot}): rebuilding it at "
+                                             f"t={last['stamp']:.3f} s with {len(kept)} tasks under way or "
+                                             f"queued; {n_lost} committed after that state back to the buffer"),
+                                     ("fleet_command", cmd)]
+
     @classmethod
     def resume(cls, rec: dict, tasks: list, meta: dict, cfg, *, faults=(), **kwargs):
         """Rebuild a task buffer after its own crash.
@@ -398,6 +477,7 @@ class BufferSession:
         f = sess.fleet
         f.update(rec)
         sess.boot = rec.get("boot")
+        sess.last_rec = rec
         env.now = float(rec["stamp"])
         sess.order_seq = int(rec.get("applied", -1))
         sess.request_seq = int(rec.get("request", 0))
@@ -577,7 +657,8 @@ class BufferSession:
         return [("summary", s)]
 
     def metrics(self) -> dict:
-        """Running figures for /mrta/metrics (realised so far)."""
+        """Running figures for /mrta/metrics (realised so far); the keys are
+        ``mrta_msgs_py.convert.METRICS_KEYS``, documented in docs/topics.md."""
         env, f = self.env, self.fleet
         started = np.isfinite(f.exec_start)
         trto = (float(np.sum(distance(f.start_pos[started], env.scenario.task_origin[started])))
@@ -586,8 +667,8 @@ class BufferSession:
         delivered = int(np.sum(np.isfinite(f.delivery_time)))
         horizon = max(env.now, 1e-9)
         return {"now_s": float(env.now), "cost": trto + env.cfg.alpha * ttgt, "sum_trto_m": trto,
-                "sum_ttgt_s": ttgt, "buffer": len(env.buffer),
-                "lookahead": min(len(env.buffer), env.cfg.la_length), "tasks": int(env.scenario.n_tasks),
+                "sum_ttgt_s": ttgt, "buffer_len": len(env.buffer),
+                "lookahead_len": min(len(env.buffer), env.cfg.la_length), "tasks": int(env.scenario.n_tasks),
                 "assigned": int(np.sum(env.robot_of >= 0)), "delivered": delivered,
                 "utilisation": float(np.sum(f.task_time_s) / (len(f.robot_ids) * horizon)) if len(f.robot_ids) else 0.0,
                 "epoch": int(self.epoch), "finished": bool(self.finished)}

@@ -85,6 +85,8 @@ def fleet_state_record(fleet, *, robot_ids, task_ids, stamp: float, seq: int, ap
             rec["removed"], rec["state"] = True, "removed"
         if head is not None and head.kind == "task":
             rec["task_id"] = task_ids[head.task]
+        elif head is not None and head.kind == "charge":
+            rec["dock"] = int(head.dock)
         robots.append(rec)
     out_events = []
     for _, event, j, task in events:

@@ -1,7 +1,7 @@
 """What every mrta_ros node shares: record publishers/subscribers, timers, policy loading, main().
 
 - :class:`RecordPublisher`: a std_msgs/String publisher of one JSON record kind,
-  held back until ``min_subscribers`` are matched (messages published before
+  held back until the nodes it names have subscribed (messages published before
   discovery completes are dropped by DDS), then flushed in order.
 - :func:`record_subscription`: decode + validate on receipt; a bad record is
   answered with an ``error`` record on /mrta/errors and the callback never sees it.
@@ -34,7 +34,7 @@ from std_msgs.msg import String
 from mrta_msgs_py import topics
 from mrta_msgs_py.records import WireError, decode, encode, error_record
 
-from .params import declare_parameters
+from .params import declare_parameters, watch_parameters
 from .process import EXECUTORS, die_with_parent, stop_on_signals
 
 __all__ = ["RecordPublisher", "record_subscription", "create_publisher", "steady_timer", "load_policy", "run_node",
@@ -44,7 +44,10 @@ STEADY = Clock(clock_type=ClockType.STEADY_TIME)
 
 
 def use_sim_time(node) -> None:
-    """Switch the node to /clock time unless the parameter was set on the command line."""
+    """Switch the node to /clock time unless the parameter was set on the command line.
+    Every node of the graph calls it (task_buffer, planner, executor, fleet_sim, recorder,
+    the dispatcher's monitor), so ``use_sim_time`` reads true on each; their timers are
+    wall-clock ones (:func:`steady_timer`), so nothing waits on /clock."""
     if not node.has_parameter("use_sim_time"):
         node.declare_parameter("use_sim_time", True)
     elif not node.get_parameter("use_sim_time").value:
@@ -71,23 +74,35 @@ def steady_timer(node, period_s: float, callback):
 
 
 class RecordPublisher:
-    """Publishes ``kind`` records on ``topic`` once ``min_subscribers`` have matched."""
+    """Publishes ``kind`` records on ``topic`` once the nodes named in ``wait_for`` subscribe.
 
-    def __init__(self, node, topic: str, *, min_subscribers: int = 0, retry_s: float = 0.005):
+    Held back, in order, until then (DDS drops what is published before a subscription
+    matches). Waiting by node name, not by a count of subscriptions: the recorder, the
+    dispatcher or a node's own subscription must not stand in for the node that acts on
+    the record (a look-ahead that went out before the planner had subscribed was lost to
+    it, and its repeats then made the executor answer one epoch twice)."""
+
+    def __init__(self, node, topic: str, *, wait_for=(), retry_s: float = 0.005):
         spec = topics.TOPICS[topic]
         self.kind = spec.kind
         self.topic = topic
         self.node = node
         self.pub = create_publisher(node, String, topic, spec.qos)
-        self.min_subscribers = int(min_subscribers)
+        self.wait_for = frozenset(wait_for)
         self._queue: deque = deque()
-        self._matched = self.min_subscribers <= 0
+        self._matched = not self.wait_for
         self._timer = steady_timer(node, retry_s, self._flush) if not self._matched else None
 
     @property
+    def holding(self) -> bool:
+        """True while records wait for the ``wait_for`` nodes to subscribe (not yet sent)."""
+        return bool(self._queue)
+
+    @property
     def matched(self) -> bool:
-        if not self._matched and self.pub.get_subscription_count() >= self.min_subscribers:
-            self._matched = True
+        if not self._matched and self.pub.get_subscription_count() >= len(self.wait_for):
+            names = {info.node_name for info in self.node.get_subscriptions_info_by_topic(self.topic)}
+            self._matched = self.wait_for <= names
         return self._matched
 
     def publish(self, record: dict) -> None:
@@ -109,15 +124,21 @@ class RecordPublisher:
 
 
 class ErrorReporter:
-    """Publishes ``error`` records on /mrta/errors and logs them."""
+    """Publishes ``error`` records on /mrta/errors and logs them (``wait_for``: as
+    :class:`RecordPublisher`)."""
 
-    def __init__(self, node, source: str):
+    def __init__(self, node, source: str, *, wait_for=()):
         self.node = node
         self.source = source
-        self.pub = RecordPublisher(node, topics.ERRORS)
+        self.pub = RecordPublisher(node, topics.ERRORS, wait_for=wait_for)
+
+    #: called with each record reported (the task buffer counts its own errors this way)
+    on_report = None
 
     def __call__(self, reason: str, input_text: str = "", stamp_s: float = 0.0) -> None:
         self.node.get_logger().warning(f"[{self.source}] {reason}")
+        if self.on_report is not None:
+            self.on_report()
         self.pub.publish(error_record(self.source, reason, input_text, max(0.0, float(stamp_s))))
 
 
@@ -155,9 +176,12 @@ def load_policy(node, name: str, checkpoint: str, fallback: str):
 def declare_policy_node(node, source: str) -> None:
     """The planner's and executor's shared parameters and state: ``policy``, ``checkpoint``,
     ``fallback_policy``, ``model_config``; sets ``node.policy_name``, ``node.cfg``,
-    ``node.policy`` (through :func:`load_policy`) and ``node.errors``."""
+    ``node.policy`` (through :func:`load_policy`) and ``node.errors``. ``policy``,
+    ``checkpoint`` and ``fallback_policy`` can be set live (``ros2 param set``): the next
+    decision uses the policy loaded by the same rule."""
     from mrta_ros.core.config import load_model_config
 
+    use_sim_time(node)
     params = declare_parameters(node, source)
     node.policy_name = params["policy"]
     checkpoint = params["checkpoint"]
@@ -165,6 +189,16 @@ def declare_policy_node(node, source: str) -> None:
     node.cfg = load_model_config(params["model_config"] or None)
     node.policy = load_policy(node, node.policy_name, checkpoint, fallback)
     node.errors = ErrorReporter(node, source)
+
+    def apply(name, value):
+        """policy / checkpoint / fallback_policy set live: load it now, by the start-up rule
+        (a policy that cannot be loaded: fallback_policy, logged)."""
+        values = {k: node.get_parameter(k).value for k in ("policy", "checkpoint", "fallback_policy")}
+        values[name] = value  # the post-set callback runs with the new value already in place
+        node.policy_name = values["policy"]
+        node.policy = load_policy(node, values["policy"], values["checkpoint"], values["fallback_policy"])
+
+    watch_parameters(node, source, apply)
 
 
 def plan_from_lookahead(node, obs, rec: dict, text: str) -> None:
@@ -212,6 +246,21 @@ def lookahead_observation(node, rec: dict, text: str):
 STOP_POLL_S = 0.25
 
 
+def executor_class(node):
+    """The rclpy executor class the node's ``executor`` parameter names (declared here if the
+    node has not); ``ValueError`` naming the parameter for any other value."""
+    if not node.has_parameter("executor"):
+        node.declare_parameter("executor", "single_threaded")
+    name = node.get_parameter("executor").value
+    if name not in EXECUTORS:
+        raise ValueError(f"parameter 'executor': {name!r} is not one of {', '.join(EXECUTORS)}")
+    if name == "single_threaded":
+        from rclpy.executors import SingleThreadedExecutor as Executor
+    else:
+        from rclpy.experimental import EventsExecutor as Executor
+    return Executor
+
+
 def spin(nodes, stop: threading.Event | None = None) -> None:
     """Spin ``nodes`` (one node, or several in one process: composed mode) on one executor, the
     one the first node's ``executor`` parameter names, until the context shuts down or ``stop``
@@ -228,19 +277,9 @@ def spin(nodes, stop: threading.Event | None = None) -> None:
     this loops over ``spin_once`` for both and stops on its own flag.
     """
     nodes = list(nodes) if isinstance(nodes, (list, tuple)) else [nodes]
-    for node in nodes:
-        if not node.has_parameter("executor"):
-            node.declare_parameter("executor", "single_threaded")
-        name = node.get_parameter("executor").value
-        if name not in EXECUTORS:
-            raise ValueError(f"parameter 'executor': {name!r} is not one of {', '.join(EXECUTORS)}")
-    name = nodes[0].get_parameter("executor").value
-    if name == "single_threaded":
-        from rclpy.executors import SingleThreadedExecutor as Executor
-    else:
-        from rclpy.experimental import EventsExecutor as Executor
+    classes = [executor_class(node) for node in nodes]
     context = nodes[0].context
-    executor = Executor(context=context)
+    executor = classes[0](context=context)
     for node in nodes:
         executor.add_node(node)
     try:
@@ -252,9 +291,27 @@ def spin(nodes, stop: threading.Event | None = None) -> None:
         executor.shutdown()
 
 
-def run_node(make_node, argv=None, loop=None) -> int:
+def _startup_errors() -> tuple:
+    """What a node started wrongly raises while it is built: a missing or bad parameter
+    (our ``ValueError``s, rclpy's parameter type errors), a file that cannot be read, a bad
+    model config, scenario or store."""
+    import sqlite3
+
+    from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException, ParameterException
+
+    return (ValueError, OSError, KeyError, sqlite3.DatabaseError, ParameterException,
+            InvalidParameterTypeException, InvalidParameterValueException)
+
+
+def _program() -> str:
+    return os.path.basename(sys.argv[0]) if sys.argv and sys.argv[0] not in ("", "-c", "-m") else "mrta_ros"
+
+
+def run_node(make_node, argv=None, loop=None, *, name: str | None = None) -> int:
     """The Jazzy main(): init, spin, clean shutdown on SIGINT (Ctrl-C), SIGTERM or external
-    shutdown.
+    shutdown. Returns the exit status: 0, or 2 when the node is started wrongly (a missing or
+    bad parameter, an unreadable file): then one line ``<name>: error: <what is wrong>`` on
+    stderr, no traceback.
 
     rclpy's signal handlers are replaced by ones that only ask the spin loop to stop, so that
     the context is still valid when it has: then the node's ``on_shutdown()``, if it has one,
@@ -263,23 +320,41 @@ def run_node(make_node, argv=None, loop=None) -> int:
 
     ``loop(node, stop)`` replaces :func:`spin` (the recorder runs its own loop and drain).
     """
-    return run_nodes([make_node], argv, loop=None if loop is None else (lambda nodes, stop: loop(nodes[0], stop)))
+    return run_nodes([make_node], argv, loop=None if loop is None else (lambda nodes, stop: loop(nodes[0], stop)),
+                     name=name)
 
 
-def run_nodes(makers, argv=None, loop=None) -> int:
+def run_nodes(makers, argv=None, loop=None, *, name: str | None = None) -> int:
     """:func:`run_node` for several nodes in one process (composed mode): each of ``makers``
     makes one node, in order; all are spun on one executor (:func:`spin`); at the end each
     node's ``on_shutdown()`` runs while the context is valid, then all are destroyed.
-    ``loop(nodes, stop)`` replaces :func:`spin`."""
+    ``loop(nodes, stop)`` replaces :func:`spin`. A start-up error: one line, exit status 2."""
+    name = name or _program()
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    rclpy.init(args=sys.argv if argv is None else [sys.argv[0]] + list(argv),
-               signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        rclpy.init(args=sys.argv if argv is None else [sys.argv[0]] + list(argv),
+                   signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as exc:  # noqa: BLE001 - rcl's argument parser: malformed --ros-args
+        print(f"{name}: error: bad ROS arguments: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}",
+              file=sys.stderr)
+        return 2
     nodes = []
+    status = 0
     with stop_on_signals() as stop:
         try:
             die_with_parent()  # started by the dispatcher: stop (SIGINT) when it dies, even if it is killed
-            for make in makers:
-                nodes.append(make())
+            try:
+                for make in makers:
+                    nodes.append(make())
+                if loop is None:
+                    for node in nodes:
+                        executor_class(node)  # a bad 'executor' parameter is a start-up error too
+            except _startup_errors() as exc:
+                text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+                text = text[len(name) + 2:] if text.startswith(f"{name}: ") else text
+                print(f"{name}: error: {text}", file=sys.stderr)
+                status = 2
+                return status
             # Everything built so far (modules, policy, the nodes) lives as long as the process:
             # move it out of the collector's reach, so that a full collection scans only what
             # the run allocates.
@@ -296,4 +371,4 @@ def run_nodes(makers, argv=None, loop=None) -> int:
             for node in reversed(nodes):
                 node.destroy_node()
             rclpy.try_shutdown()
-    return 0
+    return status
