@@ -270,6 +270,8 @@ class TaskBufferNode(Node):
         elif kind == "summary" and rec.get("final"):
             self.get_logger().info(f"summary: cost {rec['cost']:.3f}, delivered {rec['delivered']}, "
                                    f"decisions {rec['decisions']}")
+            self._last_metrics = None  # the final figures always go out on /mrta/metrics too
+            self.publish_metrics()
 
     # --- callbacks -------------------------------------------------------------------
     def on_fleet_state(self, rec: dict, text: str) -> None:
