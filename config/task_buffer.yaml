@@ -11,4 +11,5 @@
     metrics_period_s: 0.25    # [s wall] /mrta/metrics period (only when a figure changed)
     wait_for_recorder: false  # task events, errors, summaries wait for the recorder (the dispatcher sets it with --record)
     lookahead_buffer: false   # lookaheads also carry the plan policy's view (the dispatcher sets it for --policy plan)
+    fleet_node: fleet_sim     # the node driving the fleet (orders wait for it); the dispatcher sets fleet_adapter for --fleet nav2
     executor: single_threaded # single_threaded (rclpy.spin) | events (rclpy EventsExecutor, experimental); see docs/architecture.md

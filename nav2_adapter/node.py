@@ -79,8 +79,8 @@ class FleetAdapterNode(Node):
         fleet = Nav2Fleet(sc, cfg, configs, self.params)
         self.session = Nav2Session(fleet, sc.robot_ids, configs, params=self.params)
         self.errors = ErrorReporter(self, SOURCE)
-        self.state_pub = RecordPublisher(self, topics.FLEET_STATE, min_subscribers=1)  # task_buffer
-        self.command_pub = RecordPublisher(self, topics.FLEET_COMMANDS, min_subscribers=2)  # buffer + ourselves
+        self.state_pub = RecordPublisher(self, topics.FLEET_STATE, wait_for=("task_buffer",))
+        self.command_pub = RecordPublisher(self, topics.FLEET_COMMANDS, wait_for=("task_buffer",))
         spec, nav, msg = topics.TOPICS, topics.NAV2_TOPICS, topics.msg_class
         self.poses_pub = create_publisher(self, msg(spec[topics.POSES].msg_type), topics.POSES, spec[topics.POSES].qos)
         self.diag_pub = create_publisher(self, msg(spec[topics.DIAGNOSTICS].msg_type), topics.DIAGNOSTICS,

@@ -10,16 +10,23 @@ namespace ``<ns>`` (``/<robot_id>``):
 - publishes ``<ns>/odom`` (nav_msgs/Odometry, pose in ``map``) every
   ``nav2_odom_period_s`` and ``<ns>/battery_state`` (sensor_msgs/BatteryState)
   every ``nav2_battery_period_s`` [s sim];
+- walls: the floor [0, W] x [0, H] is walled, as a warehouse is (and as Nav2's costmap
+  keeps a robot on its map): a robot the collision-avoidance terms push past an edge is
+  put back on it, its outward speed zeroed; the largest such excursion is reported with
+  the ground truth (``max_off_floor_m``; the direct interface has no walls, and its
+  robots leave the floor by a few cm at most on the default scenario);
 - battery: SOC falls by the distance driven / capacity; a robot at rest within
   ``dock_tol_m`` of a dock charges at the model's rate up to 1.0 (status CHARGING),
   as a robot on a charging contact does;
 - /clock with every tick (Gazebo's role), /diagnostics every second of wall time:
   the ground truth the adapter cannot see (collisions, minimum separation).
 
-Test knobs (``nav2_faults``, e.g. ``silent:r3@200,garbage:r4@150``, sim seconds):
-``silent`` stops a robot's odom from that time (the robot still drives);
-``garbage`` makes it publish bad data from then on, cycling through a NaN pose,
-an off-floor pose, a stamp 100 s in the past and a battery percentage of 1.7.
+Test knobs (``nav2_faults``, e.g. ``silent:r3@200,garbage:r4@150,stuck:r1@50-600``, sim
+seconds; ``@t0`` from t0 on, ``@t0-t1`` from t0 until t1): ``silent`` stops a robot's odom
+(the robot still drives); ``garbage`` makes it publish bad data, cycling through a NaN
+pose, an off-floor pose, a stamp 100 s in the past and a battery percentage of 1.7;
+``stuck`` wedges it (it brakes and stands, its odom goes on), and at t1 it drives on to
+the goal it had, as a Nav2 robot whose obstacle went away.
 """
 from __future__ import annotations
 
@@ -35,22 +42,25 @@ from .dynamics import DynamicsParams, FleetDynamics
 
 __all__ = ["Nav2StandIn", "parse_nav2_faults", "Nav2Wire"]
 
-FAULT_KINDS = ("silent", "garbage")
+FAULT_KINDS = ("silent", "garbage", "stuck")
 
 
 def parse_nav2_faults(text: str) -> dict:
-    """``"silent:r3@200,garbage:r4@150"`` -> {robot_id: (kind, t_s)}."""
+    """``"silent:r3@200,stuck:r1@50-600"`` -> {robot_id: (kind, t0_s)} or, with an end,
+    {robot_id: (kind, t0_s, t1_s)}: active on [t0, t1)."""
     out = {}
     for item in filter(None, (p.strip() for p in (text or "").split(","))):
         try:
             kind, rest = item.split(":", 1)
             rid, t = rest.split("@", 1)
-            t_s = float(t)
+            times = tuple(float(v) for v in t.split("-", 1))
         except ValueError:
-            raise ValueError(f"nav2_faults item {item!r} is not kind:robot@seconds") from None
-        if kind not in FAULT_KINDS or not math.isfinite(t_s) or t_s < 0:
-            raise ValueError(f"nav2_faults item {item!r}: kind must be one of {FAULT_KINDS}, time >= 0")
-        out[rid] = (kind, t_s)
+            raise ValueError(f"nav2_faults item {item!r} is not kind:robot@seconds[-seconds]") from None
+        if (kind not in FAULT_KINDS or not all(math.isfinite(v) for v in times) or times[0] < 0
+                or len(times) == 2 and times[1] <= times[0]):
+            raise ValueError(f"nav2_faults item {item!r}: kind must be one of {FAULT_KINDS}, "
+                             "times >= 0, an end after its start")
+        out[rid] = (kind, *times)
     return out
 
 
@@ -74,6 +84,8 @@ class Nav2StandIn:
         self.faults = dict(faults or {})
         self._last_dist = np.zeros(len(self.robot_ids))
         self._garbage_k = 0
+        self.max_off_floor_m = 0.0  # [m] the largest excursion past a wall, put back
+        self._stuck = [j for j, rid in enumerate(self.robot_ids) if self.faults.get(rid, ("",))[0] == "stuck"]
 
     @property
     def now(self) -> float:
@@ -92,7 +104,9 @@ class Nav2StandIn:
 
     def step(self) -> None:
         d = self.dyn
+        self._wedge()
         d.step()
+        self._walls()
         moved = d.distance_m - self._last_dist
         self._last_dist = d.distance_m.copy()
         self.soc = np.maximum(0.0, self.soc - moved / self.cfg.battery_capacity_m)
@@ -104,9 +118,34 @@ class Nav2StandIn:
             self.soc[self.charging] = np.minimum(1.0, self.soc[self.charging]
                                                  + self.rate[self.charging] * d.params.dt_s)
 
+    def _walls(self) -> None:
+        """Robots stay on the floor: p <- clip(p, 0, floor), outward velocity components -> 0."""
+        z = self.dyn.state
+        p = z[:, :2]
+        below, above = p < 0.0, p > self.floor
+        if below.any() or above.any():
+            excess = max(float(np.max(-p, initial=0.0)), float(np.max(p - self.floor, initial=0.0)))
+            self.max_off_floor_m = max(self.max_off_floor_m, excess)
+            v = z[:, 2:4]
+            v[below & (v < 0.0)] = 0.0
+            v[above & (v > 0.0)] = 0.0
+            np.clip(p, 0.0, self.floor, out=p)
+
+    def _wedge(self) -> None:
+        """``stuck`` faults: frozen while active; freed, a robot drives on to the goal it had."""
+        d = self.dyn
+        for j in self._stuck:
+            stuck = self._fault(j) == "stuck"
+            if stuck != bool(d.frozen[j]):
+                goal, en_route = d.goals[j].copy(), bool(d.en_route[j])
+                d.set_frozen(j, stuck)
+                if not stuck and en_route:
+                    d.set_goal(j, goal)
+
     def _fault(self, j: int):
         f = self.faults.get(self.robot_ids[j])
-        return f[0] if f is not None and self.now >= f[1] else None
+        active = f is not None and self.now >= f[1] and (len(f) < 3 or self.now < f[2])
+        return f[0] if active else None
 
     def odom(self, j: int):
         """(x, y, vx, vy, stamp_s) to publish for robot j, or None (silent)."""
@@ -136,7 +175,8 @@ class Nav2StandIn:
         d = self.dyn
         return {"collisions": int(d.collisions),
                 "min_separation_m": float(d.min_separation_m) if np.isfinite(d.min_separation_m) else -1.0,
-                "sim_time_s": float(self.now), "robots": len(self.robot_ids)}
+                "sim_time_s": float(self.now), "robots": len(self.robot_ids),
+                "max_off_floor_m": float(self.max_off_floor_m)}
 
 
 class Nav2Wire:
@@ -243,5 +283,6 @@ class Nav2Wire:
     def on_shutdown(self) -> None:
         d = self.sim.diagnostics()
         self.node.get_logger().info(f"fleet_sim (nav2 stand-in): collisions {d['collisions']}, "
-                                    f"min separation {d['min_separation_m']:.3f} m at t={d['sim_time_s']:.1f} s")
+                                    f"min separation {d['min_separation_m']:.3f} m at t={d['sim_time_s']:.1f} s, "
+                                    f"largest excursion past a wall {d['max_off_floor_m']:.3f} m (put back)")
         self.diag_pub.publish(self.diagnostics_msg())

@@ -104,6 +104,10 @@ def test_launch_file_names_existing_executables_and_parameter_files(monkeypatch)
     # the same graph as the dispatcher: every node it starts, with the same fleet_sim interfaces
     interfaces = sorted(n.kwargs["parameters"][1]["interface"] for n in ours if n.kwargs["executable"] == "fleet_sim")
     assert interfaces == ["direct", "nav2"]
+    # the task buffer waits for the node driving the fleet: fleet_sim, or fleet_adapter under fleet:=nav2
+    buffers = {type(n.kwargs["condition"]).__name__: n.kwargs["parameters"][1]["fleet_node"]
+               for n in ours if n.kwargs["executable"] == "task_buffer"}
+    assert buffers == {"UnlessCondition": "fleet_sim", "IfCondition": "fleet_adapter"}
 
 
 @pytest.mark.parametrize("rel", ["launch/mrta.launch.py", "config/mrta.rviz", "config/mrta_foxglove.json",

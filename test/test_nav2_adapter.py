@@ -363,3 +363,41 @@ def test_separation_only_between_poses_of_the_same_instant():
         s.tick(t)
     assert s.fleet.dyn.collisions == 2
     assert s.fleet.extra_summary()["collisions"] == 2
+
+
+def test_standin_floor_is_walled():
+    """A robot pushed past an edge (here: put there, moving outwards) is put back on the floor
+    with its outward speed zeroed, and the excursion is reported; a robot inside is untouched."""
+    s = standin(robots=((6.0, 6.0), (2.0, 2.0)), docks=())
+    free = standin(robots=((6.0, 6.0), (2.0, 2.0)), docks=())
+    for sim in (s, free):
+        sim.dyn.state[0] = (6.0, 12.4, 0.3, 0.5)  # 0.4 m past the top wall of the 12 m floor
+        sim.on_goal("r1", 3.0, 2.0)
+    s.step()
+    free.dyn.step()  # the same step without walls
+    x, y, vx, vy = s.dyn.state[0]
+    assert y == 12.0 and vy == 0.0 and vx == pytest.approx(free.dyn.state[0, 2])
+    assert x == pytest.approx(free.dyn.state[0, 0])
+    assert s.max_off_floor_m == pytest.approx(free.dyn.state[0, 1] - 12.0) and s.max_off_floor_m > 0.3
+    assert list(s.dyn.state[1]) == list(free.dyn.state[1])
+    assert s.diagnostics()["max_off_floor_m"] == s.max_off_floor_m
+
+
+def test_standin_stuck_robot_stands_and_drives_on_when_freed():
+    from sim_node.nav2_iface import parse_nav2_faults
+
+    assert parse_nav2_faults("stuck:r0@2-6") == {"r0": ("stuck", 2.0, 6.0)}
+    for bad in ("stuck:r0@6-2", "stuck:r0@2-x"):
+        with pytest.raises(ValueError, match="nav2_faults item"):
+            parse_nav2_faults(bad)
+    s = standin(robots=((1.0, 1.0),), docks=(), faults=parse_nav2_faults("stuck:r0@2-6"))
+    s.on_goal("r0", 10.0, 1.0)
+    s.run_for(2.0)
+    x2 = s.odom(0)[0]
+    assert x2 > 1.5  # driving before the fault
+    s.run_for(4.0)  # wedged: it brakes and stands; its odom goes on
+    x6, _, vx, vy, stamp = s.odom(0)
+    assert math.hypot(vx, vy) < 1e-6 and stamp == pytest.approx(6.0) and x6 - x2 < 3.0
+    s.run_for(20.0)
+    x, y = s.odom(0)[:2]
+    assert math.hypot(x - 10.0, y - 1.0) < 0.1  # drove on to the goal it had

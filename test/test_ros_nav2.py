@@ -8,7 +8,7 @@ fleet_adapter (``mrta-dispatcher --fleet nav2``), real node processes, no mocks 
     publishing garbage (NaN / off-floor poses, stamps going backwards, battery 1.7) gets
     error records with the reasons and is failed; every task is still delivered once.
 
-ROS_DOMAIN_ID: MRTA_TEST_DOMAIN (default 20). Run under the shared DDS lock.
+Each run gets its own ROS domain (conftest.new_domain_id). Run under the shared DDS lock.
 """
 import glob
 import json
@@ -18,33 +18,24 @@ import subprocess
 import sys
 
 import pytest
+from conftest import new_domain_id, ros_env
 
 from mrta_ros.core.scenario import generate_scenario
 
 pytestmark = pytest.mark.ros
 
 PY = sys.executable
-DOMAIN = int(os.environ.get("MRTA_TEST_DOMAIN", "20"))
-
-NAV2_MERGE_BUG = ("known bug from merging issues 13 and 14: RecordPublisher takes wait_for=(node names), "
-                  "not min_subscribers, and the task_buffer waits for fleet_sim to subscribe assignments; "
-                  "the fleet_adapter is not ported to that yet")
 
 
-def ros_env(tmp_path) -> dict:
-    env = dict(os.environ)
-    env["ROS_DOMAIN_ID"] = str(DOMAIN)
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env["ROS_LOG_DIR"] = str(tmp_path / "ros_log")
-    os.makedirs(env["ROS_LOG_DIR"], exist_ok=True)
-    return env
+def nav2_env(tmp_path) -> dict:
+    return ros_env(new_domain_id(), tmp_path / "ros_log")
 
 
 def dispatch(tmp_path, name, *args, timeout_s=900):
     summary_file = tmp_path / f"{name}.json"
     proc = subprocess.run([PY, "-m", "mrta_ros.launch.dispatcher", "--json", "--summary-file", str(summary_file),
                            "--timeout-s", str(timeout_s - 60), *args],
-                          env=ros_env(tmp_path / name), capture_output=True, text=True, timeout=timeout_s)
+                          env=nav2_env(tmp_path / name), capture_output=True, text=True, timeout=timeout_s)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-5000:]
     full = json.loads(summary_file.read_text())
     logs = {os.path.basename(p)[:-4]: open(p, encoding="utf-8", errors="replace").read()
@@ -66,7 +57,6 @@ def standin_collisions(logs) -> int:
     return int(m.group(1))
 
 
-@pytest.mark.xfail(strict=False, reason=NAV2_MERGE_BUG)
 def test_default_scenario_nav2_delivers_once_without_collisions_near_direct_cost(tmp_path):
     nav2, full, _, logs = dispatch(tmp_path, "nav2", "--fleet", "nav2", "--rtf", "20", "--policy", "bfo")
     direct, _, _, _ = dispatch(tmp_path, "direct", "--rtf", "20", "--policy", "bfo")
@@ -79,7 +69,6 @@ def test_default_scenario_nav2_delivers_once_without_collisions_near_direct_cost
     assert abs(ratio - 1.0) <= 0.10, (nav2["cost"], direct["cost"])
 
 
-@pytest.mark.xfail(strict=False, reason=NAV2_MERGE_BUG)
 def test_silent_and_garbage_robots_are_failed_and_their_tasks_delivered(tmp_path):
     path = tmp_path / "s30.json"
     generate_scenario(dist="gaussian", n_tasks=30, n_robots=4, seed=7).save(str(path))
@@ -96,3 +85,4 @@ def test_silent_and_garbage_robots_are_failed_and_their_tasks_delivered(tmp_path
     # nothing the fleet had accepted was lost: r1 / r2's work went back to the buffer and was delivered
     assert last["reassigned"] >= 1
     assert standin_collisions(logs) == 0
+

@@ -318,6 +318,7 @@ def _run(args) -> int:
                         "-p", f"expect_requests:={b(args.expect_requests)}",
                         "-p", f"lookahead_buffer:={b(policy == 'plan')}",
                         "-p", f"inject:='{args.inject}'",
+                        "-p", f"fleet_node:={'fleet_adapter' if nav2 else 'fleet_sim'}",
                         "-p", f"store:={os.path.abspath(args.store or os.path.join(log_dir, 'task_buffer.sqlite'))}"]
                        + (["-p", "wait_for_recorder:=true"] if args.record else []),
         "fleet_adapter": ["-p", f"scenario:={scenario}", "-p", "use_sim_time:=true",

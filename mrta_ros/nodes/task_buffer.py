@@ -37,7 +37,7 @@ recorder can tell when it holds them all. Two figures have one source each:
 ``rejected_inputs`` is the number of records on /mrta/errors (every node's: the
 node counts other nodes' on its subscription, its own as it publishes them), and
 ``restarts_seen`` the node incarnations it has seen replaced (a new endpoint GID of the
-planner, executor, fleet_sim or recorder in the ROS graph, plus its own restarts from the
+planner, executor, fleet node or recorder in the ROS graph, plus its own restarts from the
 store). ``restarts`` (processes the supervisor restarted) is the dispatcher's figure, in its
 --json only; the summary on /mrta/summary does not carry a ``restarts`` of its own.
 
@@ -47,9 +47,10 @@ idle_advance_s, retry_s, metrics_period_s, inject (fault plan), store,
 wait_for_recorder (task events, errors and summaries wait until the recorder has
 subscribed: the dispatcher sets it with ``--record``, so the bag holds the whole run).
 lookahead_buffer (lookaheads also carry the plan policy's view: the tasks behind the LA, dock reservations,
-unstarted commitments; mrta-dispatcher sets it for --policy plan). Each request waits
-for the node it is for (look-ahead: planner and executor; orders and step requests:
-fleet_sim), by node name.
+unstarted commitments; mrta-dispatcher sets it for --policy plan). fleet_node (the
+name of the node driving the fleet: fleet_sim, or fleet_adapter under ``--fleet nav2``).
+Each request waits for the node it is for (look-ahead: planner and executor; orders and
+step requests: the fleet_node), by node name.
 """
 from __future__ import annotations
 
@@ -81,6 +82,7 @@ from mrta_ros.runtime.params import declare_parameters, watch_parameters
 
 _EXPECTS_REPLY = ("lookahead", "assignment", "fleet_command", "step_done")
 #: How the task buffer sees each other node's incarnation: node -> (endpoint kind, topic).
+#: The fleet's entry is under the name in the ``fleet_node`` parameter (fleet_sim or fleet_adapter).
 PEERS = {"planner": ("publisher", topics.PLANNER_SELECTION), "executor": ("publisher", topics.SELECTION),
          "fleet_sim": ("publisher", topics.FLEET_STATE), "recorder": ("subscription", topics.FLEET_STATE)}
 PEER_POLL_S = 0.5  # [s wall] how often the graph is looked at for new incarnations
@@ -114,13 +116,17 @@ class TaskBufferNode(Node):
         except ValueError as exc:
             raise ValueError(f"task_buffer: parameter 'inject': {exc}") from None
         recorder = ("recorder",) if self.params["wait_for_recorder"] else ()
+        fleet = self.params["fleet_node"].strip()
+        if not fleet:
+            raise ValueError("task_buffer: parameter 'fleet_node' (the node driving the fleet) must not be empty")
+        self.peers = {fleet if name == "fleet_sim" else name: spec for name, spec in PEERS.items()}
         self.errors = ErrorReporter(self, "task_buffer", wait_for=recorder)
         self.errors.on_report = self._count_error
         self.pubs = {
             "lookahead": RecordPublisher(self, topics.LOOKAHEAD, wait_for=("planner", "executor")),
-            "assignment": RecordPublisher(self, topics.ASSIGNMENTS, wait_for=("fleet_sim",)),
-            "fleet_command": RecordPublisher(self, topics.FLEET_COMMANDS, wait_for=("fleet_sim",)),
-            "step_done": RecordPublisher(self, topics.STEP_DONE, wait_for=("fleet_sim",)),
+            "assignment": RecordPublisher(self, topics.ASSIGNMENTS, wait_for=(fleet,)),
+            "fleet_command": RecordPublisher(self, topics.FLEET_COMMANDS, wait_for=(fleet,)),
+            "step_done": RecordPublisher(self, topics.STEP_DONE, wait_for=(fleet,)),
             "task_event": RecordPublisher(self, topics.TASK_EVENTS, wait_for=recorder),
             "summary": RecordPublisher(self, topics.SUMMARY, wait_for=recorder),
             "error": self.errors.pub,
@@ -378,7 +384,7 @@ class TaskBufferNode(Node):
         """Note the endpoint GID of each peer node (``PEERS``); a GID not seen before, from a
         node already seen, is a restart of that node."""
         changed = False
-        for name, (kind, topic) in PEERS.items():
+        for name, (kind, topic) in self.peers.items():
             infos = (self.get_publishers_info_by_topic(topic) if kind == "publisher"
                      else self.get_subscriptions_info_by_topic(topic))
             for info in infos:

@@ -49,6 +49,7 @@ NODE_PARAMETERS = {
         "scenario": "", "model_config": "", "lockstep": True, "expect_requests": False,
         "idle_advance_s": 1.0, "retry_s": 2.0, "metrics_period_s": 0.25, "inject": "", "store": "",
         "wait_for_recorder": False, "executor": "single_threaded", "lookahead_buffer": False,
+        "fleet_node": "fleet_sim",
     },
     "fleet_sim": {
         "scenario": "", "model_config": "", "lockstep": True, "rtf": 1.0, "state_period_s": 0.1,
@@ -124,6 +125,8 @@ NODE_SPECS = {
         "wait_for_recorder": Spec("task events, errors and summaries wait until the recorder subscribes"),
         "executor": _EXECUTOR,
         "lookahead_buffer": Spec("lookaheads also carry the plan policy's view (set for --policy plan)"),
+        "fleet_node": Spec("name of the node that drives the fleet: orders and step requests wait for it to "
+                           "subscribe, and its restarts are counted (fleet_sim; fleet_adapter under --fleet nav2)"),
     },
     "fleet_sim": {
         "scenario": Spec("scenario JSON: robots and docks (required)"),
