@@ -15,4 +15,5 @@
     nav2_battery_period_s: 1.0  # [s sim] nav2: battery_state per robot this often
     nav2_faults: ""           # nav2 test knobs: silent:r3@200,garbage:r4@150 (sim seconds)
     dock_tol_m: 0.3           # nav2: a robot at rest this close to a dock charges
+    wait_for_recorder: false  # first answer waits for the recorder on every topic we publish (the dispatcher sets it with --record)
     executor: single_threaded # single_threaded (rclpy.spin) | events (rclpy EventsExecutor, experimental); see docs/architecture.md

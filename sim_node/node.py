@@ -25,8 +25,13 @@ every ``publish_period_s`` of sim time, each only while it has a subscriber) and
 /clock (with every state); with ``robot_namespaces`` also the same odometry and
 battery as /<id>/odom and /<id>/battery_state (``topics.ROBOT_NS_TOPICS``, Nav2's
 per-robot layout). Odometry frames follow REP 105: ``<id>/odom`` -> ``<id>/base_link``.
+With ``wait_for_recorder`` (the dispatcher sets it with ``--record``) time stands until the
+recorder has subscribed to every topic this node publishes: requests that come earlier wait
+(in order) and the first fleet_state is held, so the bag has the odometry from t=0 (a short
+lockstep run under load was once over before the recorder's odometry subscriptions had been
+discovered: a bag without /fleet/<id>/odom).
 Parameters: scenario (robots and docks; required), model_config, lockstep,
-rtf, state_period_s, publish_period_s, frame_id (of /fleet/poses), robot_namespaces, interface
+rtf, state_period_s, publish_period_s, frame_id (of /fleet/poses), robot_namespaces, wait_for_recorder, interface
 (``direct``, or ``nav2``: the robots speak Nav2's per-robot topics instead, see
 ``sim_node/nav2_iface.py``).
 """
@@ -96,7 +101,9 @@ class FleetSimNode(Node):
         self.session = SimSession(SimFleet(sc, self.cfg), sc.robot_ids, sc.task_ids, lockstep=self.lockstep)
         self.robot_ids = list(sc.robot_ids)
         self.errors = ErrorReporter(self, "fleet_sim")
-        self.state_pub = RecordPublisher(self, topics.FLEET_STATE, wait_for=("task_buffer",))
+        self.wait_for_recorder = bool(self.params["wait_for_recorder"])
+        self.state_pub = RecordPublisher(self, topics.FLEET_STATE,
+                                         wait_for=("task_buffer",) + (("recorder",) if self.wait_for_recorder else ()))
         msg = topics.msg_class
         spec = topics.TOPICS
         self.clock_pub = create_publisher(self, msg(spec[topics.CLOCK].msg_type), topics.CLOCK, spec[topics.CLOCK].qos)
@@ -112,6 +119,11 @@ class FleetSimNode(Node):
         ]
         self._last_state_wall = 0.0
         self._last_tick = time.perf_counter()
+        #: requests that came before the recorder had subscribed to all our topics (wait_for_recorder)
+        self._early: list = []
+        self._recorder_ready = not self.wait_for_recorder
+        if not self._recorder_ready:
+            self._gate_timer = steady_timer(self, 0.01, self._release_early)
         self.started = self.lockstep  # real time: the clock starts with the buffer's first request
         if not self.lockstep:
             self.timer = steady_timer(self, min(self.state_period_s, 0.01), self.on_tick)
@@ -197,10 +209,43 @@ class FleetSimNode(Node):
                 # restarted simulator has a new boot) and what was applied
                 self._publish(self.session.state())
 
+    # --- the recorder gate (wait_for_recorder) ---------------------------------------
+    def _recorded_publishers(self) -> list:
+        pubs = [self.clock_pub, self.poses_pub, self.state_pub.pub, *self.odom_pubs, *self.battery_pubs]
+        return pubs + (self.ns_odom_pubs + self.ns_battery_pubs if self.robot_namespaces else [])
+
+    def _ready(self) -> bool:
+        """True once the recorder has subscribed to every topic we publish: until then, time
+        stands (requests wait in ``_early``), so the bag has the odometry from the first state
+        (VOLATILE topics: what goes out before a subscription matches reaches nobody)."""
+        if not self._recorder_ready:
+            self._recorder_ready = all(
+                p.get_subscription_count() and any(i.node_name == "recorder" for i in
+                                                   self.get_subscriptions_info_by_topic(p.topic_name))
+                for p in self._recorded_publishers())
+        return self._recorder_ready
+
+    def _gated(self, fn, rec: dict, text: str) -> bool:
+        """Queue a request while the recorder is not ready; True if queued."""
+        if self._early or not self._ready():
+            self._early.append((fn, rec, text))
+            return True
+        return False
+
+    def _release_early(self) -> None:
+        if not self._ready():
+            return
+        self.destroy_timer(self._gate_timer)
+        early, self._early = self._early, []
+        for fn, rec, text in early:
+            fn(rec, text)
+
     # --- callbacks -------------------------------------------------------------------
     def on_step(self, rec: dict, text: str) -> None:
         if rec["node"] != "task_buffer":
             return  # other nodes' step_done reports are for the recorder
+        if self._gated(self.on_step, rec, text):
+            return
         if not self.lockstep and ("until" in rec or rec.get("finish")):
             self.errors("advance / finish requests are for lockstep mode; sending the state only", text,
                         self._now())
@@ -211,10 +256,14 @@ class FleetSimNode(Node):
         self._guard(self.session.on_step, rec, text)
 
     def on_assignment(self, rec: dict, text: str) -> None:
+        if self._gated(self.on_assignment, rec, text):
+            return
         self._start_clock()
         self._guard(self.session.on_assignment, rec, text)
 
     def on_command(self, rec: dict, text: str) -> None:
+        if self._gated(self.on_command, rec, text):
+            return
         if "seq" in rec:
             self._start_clock()
         n = len(self.session.robot_ids)

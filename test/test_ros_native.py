@@ -142,8 +142,6 @@ def test_metrics_keys_are_the_documented_ones(recorded_runs):
     assert tuple(re.findall(r"^\| `(\w+)` \|", section, flags=re.M)) == convert.METRICS_KEYS
 
 
-@pytest.mark.xfail(strict=False, reason="seen failing once in the merged full run (no /fleet/r0/odom "
-                   "in the recording) after the issue-13 and -14 merges; not yet diagnosed")
 def test_odometry_frames_and_namespaced_topics(recorded_runs):
     """Points 9 and 11: odometry in <robot>/odom with child <robot>/base_link (REP 105), on
     /fleet/<robot>/odom and, with --robot-namespaces, on /<robot>/odom too; the battery on
@@ -184,6 +182,61 @@ def test_a_clean_run_prints_no_warning(recorded_runs):
                if "[WARN]" in line or "[ERROR]" in line or "stale selection" in line]
         # the two injected rejections are the only warnings the dispatcher may echo
         assert all("unknown task 'zz'" in line or "unknown robot 'r9'" in line for line in bad), bad
+
+
+def test_a_late_recorder_still_gets_the_odometry_from_the_first_state(tmp_path, scenario):
+    """Point 2 / 9, the cause of a bag without /fleet/<id>/odom: fleet_sim publishes odometry
+    only to matched subscribers, and a short lockstep run could be over before it had
+    discovered the recorder's subscriptions. With wait_for_recorder (the dispatcher's --record)
+    time stands until the recorder has subscribed to every topic fleet_sim publishes: here the
+    recorder starts 4 s after the rest of a lockstep graph is up, and the bag still has every robot's
+    odometry from t=0, and every task event."""
+    env = ros_env(tmp_path)
+    names = ("fleet_sim", "task_buffer", "planner", "executor", "recorder")
+    logs = {n: open(tmp_path / f"{n}.log", "wb") for n in names}
+    procs = {}
+    probe = Probe()
+    try:
+        procs["fleet_sim"] = _node("sim_node.node", f"scenario:={scenario}", "wait_for_recorder:=true",
+                                   env=env, log=logs["fleet_sim"])
+        procs["task_buffer"] = _node("mrta_ros.nodes.task_buffer", f"scenario:={scenario}", "wait_for_recorder:=true",
+                                     env=env, log=logs["task_buffer"])
+        procs["planner"] = _node("mrta_ros.nodes.planner", "policy:=bfo", env=env, log=logs["planner"])
+        procs["executor"] = _node("mrta_ros.nodes.executor", "policy:=bfo", env=env, log=logs["executor"])
+        deadline = time.monotonic() + 180
+        while not {"fleet_sim", "task_buffer", "planner", "executor"} <= set(probe.node.get_node_names()):
+            assert time.monotonic() < deadline, "the four nodes did not come up"
+            probe.spin(0.1)
+        probe.spin(4.0)  # without the gate, the whole lockstep run is over in about 2.5 s
+        procs["recorder"] = _node("mrta_ros.nodes.recorder", f"output_dir:={tmp_path / 'bag'}",
+                                  "robot_ids:=['r0','r1','r2','r3']", env=env, log=logs["recorder"])
+        deadline = time.monotonic() + 180
+        while not any(s.get("final") for s in probe.summaries):
+            for name, p in procs.items():
+                assert p.poll() is None, f"{name} exited:\n" + (tmp_path / f"{name}.log").read_text()[-2000:]
+            assert time.monotonic() < deadline, "no final summary"
+            probe.spin(0.1)
+    finally:
+        for name in names:  # the recorder last: it drains what the others published
+            p = procs.get(name)
+            if p is not None and p.poll() is None:
+                p.send_signal(signal.SIGINT)
+                try:
+                    p.wait(timeout=30)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
+        for f in logs.values():
+            f.close()
+        probe.close()
+    msgs = read_bag(str(tmp_path / "bag"))
+    states = [json.loads(m.data)["stamp"] for m in msgs[topics.FLEET_STATE]]
+    assert states and states[0] == 0.0
+    for rid in ("r0", "r1", "r2", "r3"):
+        odom = [m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in msgs[topics.odom_topic(rid)]]
+        assert odom and odom[0] == 0.0, (rid, odom[:3])
+    events = [records.decode("task_event", m.data) for m in msgs[topics.TASK_EVENTS]]
+    assert sum(1 for e in events if e["event"] == "delivered") == N_TASKS
 
 
 # --- a graph composed by hand -----------------------------------------------------------------

@@ -313,7 +313,8 @@ def _run(args) -> int:
     spun = ["-p", f"executor:={args.executor}"] if args.executor else []
     params = {
         "fleet_sim": ["-p", f"scenario:={scenario}", "-p", f"lockstep:={b(lockstep)}", "-p", f"rtf:={rtf}"]
-                     + (["-p", "robot_namespaces:=true"] if args.robot_namespaces else []),
+                     + (["-p", "robot_namespaces:=true"] if args.robot_namespaces else [])
+                     + (["-p", "wait_for_recorder:=true"] if args.record else []),
         "task_buffer": ["-p", f"scenario:={scenario}", "-p", f"lockstep:={b(lockstep)}",
                         "-p", f"expect_requests:={b(args.expect_requests)}",
                         "-p", f"lookahead_buffer:={b(policy == 'plan')}",

@@ -57,7 +57,7 @@ NODE_PARAMETERS = {
         "executor": "single_threaded",
         # interface nav2: the robots speak Nav2's per-robot topics (sim_node/nav2_iface.py)
         "interface": "direct", "nav2_odom_period_s": 0.5, "nav2_battery_period_s": 1.0, "nav2_faults": "",
-        "dock_tol_m": 0.3,
+        "dock_tol_m": 0.3, "wait_for_recorder": False,
     },
     "fleet_adapter": {  # nav2_adapter/node.py; tolerances and timeouts: nav2_adapter.session.AdapterParams
         "scenario": "", "model_config": "", "frame_id": "map", "state_period_s": 0.1,
@@ -148,6 +148,8 @@ NODE_SPECS = {
         "nav2_battery_period_s": Spec("[s sim] nav2: battery_state per robot this often", low=0.0, high=3600.0),
         "nav2_faults": Spec("nav2 test knobs, e.g. silent:r3@200,garbage:r4@150 (sim seconds)"),
         "dock_tol_m": Spec("[m] nav2: a robot at rest this close to a dock charges", low=0.0, high=100.0),
+        "wait_for_recorder": Spec("interface direct: answer the first request only once the recorder has "
+                                  "subscribed to every topic this node publishes (set with --record)"),
     },
     "fleet_adapter": {
         "scenario": Spec("scenario JSON: floor, robots and docks of the Nav2 fleet"),
