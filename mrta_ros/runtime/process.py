@@ -6,22 +6,31 @@
   main loops stop on it, while their ROS context is still valid).
 - :func:`die_with_parent`: a node started by the dispatcher (or by anything else that starts
   nodes through ``dispatcher.Child``, such as the tests and benchmarks) asks the kernel for a
-  SIGINT when its parent dies, so that no node outlives a dispatcher that was killed.
+  SIGINT when its parent dies, so that no node outlives a dispatcher that was killed; and,
+  should its clean stop then hang, it exits anyway ``MRTA_STOP_GRACE_S`` (60 s) later, with
+  every thread's traceback in its log.
 """
 from __future__ import annotations
 
 import contextlib
+import faulthandler
 import os
 import signal
 import sys
 import threading
+import time
 
-__all__ = ["EXECUTORS", "PARENT_PID_ENV", "die_with_parent", "stop_on_signals"]
+__all__ = ["EXECUTORS", "PARENT_PID_ENV", "STOP_GRACE_ENV", "die_with_parent", "stop_on_signals"]
 
 EXECUTORS = ("single_threaded", "events")
 
 #: Set by ``dispatcher.Child`` in each child's environment: the pid of the process that started it.
 PARENT_PID_ENV = "MRTA_PARENT_PID"
+
+#: Seconds a child may take for its clean stop once its parent is gone (default 60).
+STOP_GRACE_ENV = "MRTA_STOP_GRACE_S"
+DEFAULT_STOP_GRACE_S = 60.0
+_BEAT_S = 0.5  # [s] how often the parent watch re-arms the watchdog
 
 _PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 
@@ -70,8 +79,32 @@ def die_with_parent(environ=None) -> bool:
             return False
     except (OSError, AttributeError):
         return False
+    _watch_parent(parent, environ)
     # The parent may have died between our fork and the prctl call: then we were re-parented
     # already and no signal will come.
     if os.getppid() != parent:
         signal.raise_signal(signal.SIGINT)
     return True
+
+
+def _watch_parent(parent: int, environ) -> None:
+    """The backstop for a clean stop that hangs (a node blocked in a call that never returns,
+    which no Python signal handler can interrupt): a daemon thread keeps faulthandler's
+    watchdog (a C thread: it needs no GIL) re-armed every ``_BEAT_S`` while the parent lives,
+    and stops re-arming when it is gone. A process still there ``grace`` seconds later writes
+    every thread's traceback to stderr (its log) and exits (status 1)."""
+    try:
+        grace_s = float(environ.get(STOP_GRACE_ENV, DEFAULT_STOP_GRACE_S))
+    except ValueError:
+        grace_s = DEFAULT_STOP_GRACE_S
+    if not grace_s > 0:
+        return
+
+    def beat() -> None:
+        while os.getppid() == parent:
+            faulthandler.dump_traceback_later(grace_s + _BEAT_S, exit=True)
+            time.sleep(_BEAT_S)
+
+    if os.getppid() == parent:
+        faulthandler.dump_traceback_later(grace_s + _BEAT_S, exit=True)
+        threading.Thread(target=beat, name="mrta-parent-watch", daemon=True).start()
