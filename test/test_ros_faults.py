@@ -479,9 +479,9 @@ def test_sigkill_each_node_mid_episode_loses_no_task_and_delivers_none_twice(tmp
 @pytest.mark.ros
 def test_sigkill_of_the_composed_process_loses_no_task_and_delivers_none_twice(tmp_path, sc40, ros_domain):
     """--compose: SIGKILL the one process of task_buffer + planner + executor mid-episode; the
-    dispatcher restarts it as a whole, the buffer resumes from its store, and every accepted task
-    is delivered exactly once (the composed mode's side of the isolation trade). As above, the
-    simulator is frozen (SIGSTOP) while the kill lands, so it lands mid-episode."""
+    dispatcher restarts it as a whole (restarts = 3: its three nodes), the buffer resumes from its
+    store, and every accepted task is delivered exactly once (the composed mode's side of the
+    isolation trade). As above, the simulator is frozen (SIGSTOP) while the kill lands, so it lands mid-episode."""
     path = str(tmp_path / "s40.json")
     sc40.save(path)
     store = str(tmp_path / "store.sqlite")
@@ -524,7 +524,8 @@ def test_sigkill_of_the_composed_process_loses_no_task_and_delivers_none_twice(t
             proc.communicate()
     assert proc.returncode == 0, out[-2000:] + err[-4000:]
     assert "node composed died with exit code -9; restarting it" in err
-    assert json.loads(out.strip().splitlines()[-1])["restarts"] == 1
+    # restarts counts nodes (the task buffer's one figure): the process held three, all restarted
+    assert json.loads(out.strip().splitlines()[-1])["restarts"] == 3
     st = TaskStore(store)
     assert delivered_once(st, sc40.task_ids) == 40
 

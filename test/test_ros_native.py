@@ -171,8 +171,8 @@ def test_rejected_inputs_and_restarts_have_one_source(recorded_runs):
         latched = [json.loads(m.data) for m in run["msgs"][topics.SUMMARY]]
         final = [s for s in latched if s.get("final")][-1]
         assert final["rejected_inputs"] == run["last"]["rejected_inputs"] == len(errors)
-        # restarts: the dispatcher's figure (--json) only; the task buffer's is restarts_seen
-        assert "restarts" not in final and final["restarts_seen"] == 0 and run["last"]["restarts"] == 0
+        # restarts: one figure, the task buffer's, the same on /mrta/summary and in --json
+        assert "restarts_seen" not in final and final["restarts"] == run["last"]["restarts"] == 0
 
 
 def test_a_clean_run_prints_no_warning(recorded_runs):

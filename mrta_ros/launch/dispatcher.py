@@ -23,8 +23,7 @@ records every task and state change in ``--store`` (sqlite, default
 ``<log dir>/task_buffer.sqlite``) and resumes from it after a crash.
 
 A child that dies early is logged with its exit code and the tail of its log
-and restarted (``restarts`` in --json counts them; the task buffer's ``restarts_seen``
-counts the node incarnations it saw replaced); one that dies more than
+and restarted; one that dies more than
 ``--max-restarts`` times (default 3) is given up on and the run fails (exit
 status 1). After a child dies, Fast DDS shared-memory files of dead processes
 are cleaned (``fastdds shm clean``, or a /proc scan without the tool). At the
@@ -385,7 +384,6 @@ def _run(args) -> int:
                                                "--nodes-json", json.dumps(nodes)], env, log_dir))
         summary = node.follow(children, n_tasks=sc.n_tasks, timeout_s=args.timeout_s,
                               startup_s=float(own.get("startup_timeout_s", 60.0)), max_restarts=max_restarts)
-        summary["restarts"] = sum(c.restarts for c in children)  # processes restarted: ours to count
     except (KeyboardInterrupt, Terminated) as exc:
         signum = getattr(exc, "signum", signal.SIGINT)
         emit(f"interrupted ({signal.Signals(signum).name}): stopping the graph", stream=sys.stderr)

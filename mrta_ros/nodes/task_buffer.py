@@ -36,10 +36,11 @@ this run published before it (kept in the store across a restart), so that a
 recorder can tell when it holds them all. Two figures have one source each:
 ``rejected_inputs`` is the number of records on /mrta/errors (every node's: the
 node counts other nodes' on its subscription, its own as it publishes them), and
-``restarts_seen`` the node incarnations it has seen replaced (a new endpoint GID of the
-planner, executor, fleet node or recorder in the ROS graph, plus its own restarts from the
-store). ``restarts`` (processes the supervisor restarted) is the dispatcher's figure, in its
---json only; the summary on /mrta/summary does not carry a ``restarts`` of its own.
+``restarts`` the node restarts of the run: every node incarnation replaced (a new endpoint
+GID of a node already seen in the ROS graph: planner, executor, fleet_sim, the fleet node,
+recorder, markers; ``PEERS``), plus its own restarts (kept in the store). The dispatcher's
+``--json`` reports this figure as it is; its supervisor keeps no count of its own beyond
+``--max-restarts``.
 
 Parameters: scenario (path; '' = requests only, robots taken from the first
 fleet state), model_config ('' = shipped), lockstep, expect_requests,
@@ -81,10 +82,12 @@ from mrta_ros.runtime.common import (
 from mrta_ros.runtime.params import declare_parameters, watch_parameters
 
 _EXPECTS_REPLY = ("lookahead", "assignment", "fleet_command", "step_done")
-#: How the task buffer sees each other node's incarnation: node -> (endpoint kind, topic).
-#: The fleet's entry is under the name in the ``fleet_node`` parameter (fleet_sim or fleet_adapter).
+#: How the task buffer sees each node's incarnation: node -> (endpoint kind, topic). fleet_sim
+#: by its /clock (both interfaces publish it); the node in the ``fleet_node`` parameter (when it
+#: is not fleet_sim: fleet_adapter) by its /mrta/fleet_state.
 PEERS = {"planner": ("publisher", topics.PLANNER_SELECTION), "executor": ("publisher", topics.SELECTION),
-         "fleet_sim": ("publisher", topics.FLEET_STATE), "recorder": ("subscription", topics.FLEET_STATE)}
+         "fleet_sim": ("publisher", topics.CLOCK), "recorder": ("subscription", topics.SUMMARY),
+         "markers": ("publisher", topics.MARKERS)}
 PEER_POLL_S = 0.5  # [s wall] how often the graph is looked at for new incarnations
 HOLD_MAX_S = 0.05  # task events are held while an epoch is open, but never longer (protocol.holdback.HoldBack)
 
@@ -119,7 +122,7 @@ class TaskBufferNode(Node):
         fleet = self.params["fleet_node"].strip()
         if not fleet:
             raise ValueError("task_buffer: parameter 'fleet_node' (the node driving the fleet) must not be empty")
-        self.peers = {fleet if name == "fleet_sim" else name: spec for name, spec in PEERS.items()}
+        self.peers = dict(PEERS, **({fleet: ("publisher", topics.FLEET_STATE)} if fleet != "fleet_sim" else {}))
         self.errors = ErrorReporter(self, "task_buffer", wait_for=recorder)
         self.errors.on_report = self._count_error
         self.pubs = {
@@ -128,7 +131,7 @@ class TaskBufferNode(Node):
             "fleet_command": RecordPublisher(self, topics.FLEET_COMMANDS, wait_for=(fleet,)),
             "step_done": RecordPublisher(self, topics.STEP_DONE, wait_for=(fleet,)),
             "task_event": RecordPublisher(self, topics.TASK_EVENTS, wait_for=recorder),
-            "summary": RecordPublisher(self, topics.SUMMARY, wait_for=recorder),
+            "summary": RecordPublisher(self, topics.SUMMARY, wait_for=recorder, on_send=self._current_restarts),
             "error": self.errors.pub,
         }
         self.metrics_pub = create_publisher(self, topics.msg_class(topics.TOPICS[topics.METRICS].msg_type),
@@ -266,10 +269,7 @@ class TaskBufferNode(Node):
         elif kind == "error":
             self._count_error()
         elif kind == "summary":
-            self.observe_peers()
-            rec = dict(rec, task_events=self.events_published, rejected_inputs=self.error_records,
-                       restarts_seen=self.restarts)
-            rec.pop("restarts", None)  # the supervisor's figure (the dispatcher's --json), not ours
+            rec = dict(rec, task_events=self.events_published, rejected_inputs=self.error_records)
         self.pubs[kind].publish(rec)
         if kind == "error":
             self.get_logger().warning(f"[task_buffer] {rec['reason']}")
@@ -375,9 +375,16 @@ class TaskBufferNode(Node):
         if self.store is not None:
             self.store.set_meta("error_records", self.error_records)
 
+    def _current_restarts(self, rec: dict) -> dict:
+        """The summary as it goes out (held for the recorder, maybe restarted meanwhile):
+        ``restarts`` counted then."""
+        self.observe_peers()
+        return dict(rec, restarts=self.restarts)
+
     @property
     def restarts(self) -> int:
-        """Node restarts seen in this run: ours, and every peer's new incarnation."""
+        """Node restarts in this run (the summary's ``restarts``): ours, and every peer's new
+        incarnation."""
         return self.own_restarts + sum(max(0, len(g) - 1) for g in self.incarnations.values())
 
     def observe_peers(self) -> None:

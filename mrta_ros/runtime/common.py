@@ -82,13 +82,16 @@ class RecordPublisher:
     the record (a look-ahead that went out before the planner had subscribed was lost to
     it, and its repeats then made the executor answer one epoch twice)."""
 
-    def __init__(self, node, topic: str, *, wait_for=(), retry_s: float = 0.005):
+    def __init__(self, node, topic: str, *, wait_for=(), retry_s: float = 0.005, on_send=None):
         spec = topics.TOPICS[topic]
         self.kind = spec.kind
         self.topic = topic
         self.node = node
         self.pub = create_publisher(node, String, topic, spec.qos)
         self.wait_for = frozenset(wait_for)
+        #: ``on_send(record) -> record``, applied when a record actually goes out (a held one:
+        #: when its subscribers have matched), for figures that must be current then
+        self.on_send = on_send
         self._queue: deque = deque()
         self._matched = not self.wait_for
         self._timer = steady_timer(node, retry_s, self._flush) if not self._matched else None
@@ -106,17 +109,22 @@ class RecordPublisher:
         return self._matched
 
     def publish(self, record: dict) -> None:
-        text = encode(self.kind, record)
+        if self.on_send is None:
+            record = encode(self.kind, record)  # checked now, by the sender
         if self._queue or not self.matched:
-            self._queue.append(text)
+            self._queue.append(record)
             return
+        self._send(record)
+
+    def _send(self, record) -> None:
+        text = record if self.on_send is None else encode(self.kind, self.on_send(record))
         self.pub.publish(String(data=text))
 
     def _flush(self) -> None:
         if not self.matched:
             return
         while self._queue:
-            self.pub.publish(String(data=self._queue.popleft()))
+            self._send(self._queue.popleft())
         if self._timer is not None:
             self._timer.cancel()
             self.node.destroy_timer(self._timer)
