@@ -21,7 +21,8 @@ assigned       LINE_LIST       per committed task robot -> origin (orange) and
                                origin -> destination (green); a started task's
                                first segment starts at the robot
 robots         SPHERE_LIST     robots: grey idle, blue busy, purple charging, red failed
-labels         TEXT_VIEW_FACING  "<id> <SOC %>" above each robot (+ " FAILED")
+labels         TEXT_VIEW_FACING  "<id> <SOC %>" above each robot (+ " FAILED", or
+                               " DEGRADED": the fleet adapter's /diagnostics WARN)
 failed         LINE_LIST       a red cross over each failed robot
 =============  ==============  ===================================================
 """
@@ -65,6 +66,14 @@ class Scene:
         self.robots: list = []
         self.tasks: Dict[str, dict] = {}  # id -> {origin, destination, arrival, status, robot}
         self.la_ids: list = []
+        self.degraded: set = set()  # robot ids the fleet adapter reports degraded (bad data)
+
+    def on_diagnostics(self, statuses) -> None:
+        """The fleet adapter's per-robot health from /diagnostics: (name, level, hardware_id)
+        triples; ``fleet_adapter/<id>`` at level 1 (WARN) is degraded, any other level clears it."""
+        for name, level, rid in statuses:
+            if name.startswith("fleet_adapter/"):
+                (self.degraded.add if int(level) == 1 else self.degraded.discard)(rid)
 
     def add_tasks(self, tasks) -> None:
         """Task geometry: dicts with id, origin, destination[, arrival] (a scenario or a request)."""
@@ -189,7 +198,8 @@ def scene_markers(scene: Scene, stamp_s: float, frame_id: str = "map", *, wait_r
             m.colors.append(_c(colour))
             label = _marker("labels", Marker.TEXT_VIEW_FACING, stamp_s, frame_id, (0, 0, 0.9), WHITE, mid=k)
             label.pose.position = _p(r["x"], r["y"] + 1.2, 1.0)
-            label.text = f"{r['id']} {100 * r['soc']:.0f}%" + (" FAILED" if failed else "")
+            label.text = f"{r['id']} {100 * r['soc']:.0f}%" + (" FAILED" if failed else
+                                                               " DEGRADED" if r["id"] in scene.degraded else "")
             out.append(label)
             if failed:
                 d = 1.2 * robot_radius_m

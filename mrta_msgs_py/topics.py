@@ -197,7 +197,7 @@ TOPICS: Dict[str, TopicSpec] = {s.name: s for s in (
     _spec(DIAGNOSTICS, "diagnostic_msgs/msg/DiagnosticArray", _qos.STATE, None,
           "The standard ROS diagnostics topic: the Nav2 stand-in's ground truth (collisions, "
           "minimum separation) and the fleet adapter's per-robot health (ok / degraded / failed).",
-          ["fleet_sim", "fleet_adapter"], ["recorder", "external"]),
+          ["fleet_sim", "fleet_adapter"], ["recorder", "markers", "external"]),
 )}
 
 # --------------------------------------------------------------------------

@@ -80,3 +80,16 @@ def test_draw_markers(scene, tmp_path):
     assert len(ax.lines) == 1 + 3 + 2 and len(ax.collections) == 4 and len(ax.texts) == 3
     fig.savefig(tmp_path / "m.png")
     plt.close(fig)
+
+
+def test_degraded_robots_are_labelled_from_the_adapters_diagnostics(scene):
+    def labels():
+        return {m.text.split()[0]: m.text for m in scene_markers(scene, 40.0).markers
+                if m.type == Marker.TEXT_VIEW_FACING}
+
+    assert labels()["r0"] == "r0 80%"
+    scene.on_diagnostics([("fleet_adapter/r0", 1, "r0"), ("fleet_adapter/r2", 0, "r2"), ("fleet_sim", 1, "fleet_sim")])
+    got = labels()
+    assert got["r0"] == "r0 80% DEGRADED" and got["r2"] == "r2 80%" and got["r1"] == "r1 31% FAILED"
+    scene.on_diagnostics([("fleet_adapter/r0", 0, "r0")])  # ok again
+    assert labels()["r0"] == "r0 80%"

@@ -6,16 +6,24 @@ fleet_adapter (``mrta-dispatcher --fleet nav2``), real node processes, no mocks 
     within 10 % of the direct interface on the same scenario, policy and rtf;
 (b) a robot whose odom stops mid-run is failed by the adapter (stale_s) and a robot
     publishing garbage (NaN / off-floor poses, stamps going backwards, battery 1.7) gets
-    error records with the reasons and is failed; every task is still delivered once.
+    error records with the reasons and is failed; every task is still delivered once;
+(c) with --compose, a robot wedged mid-leg is failed after stuck_s without progress, its
+    work delivered by the others, and recovered when it drives on;
+(d) composed node by node: a fleet_adapter started after the rest, Nav2 robots after it,
+    and a robot not in the scenario that joins at its first pose;
+(e) the markers node builds /mrta/markers only while it has a subscriber.
 
 Each run gets its own ROS domain (conftest.new_domain_id). Run under the shared DDS lock.
 """
+import collections
 import glob
 import json
 import os
 import re
+import signal
 import subprocess
 import sys
+import time
 
 import pytest
 from conftest import new_domain_id, ros_env
@@ -86,3 +94,175 @@ def test_silent_and_garbage_robots_are_failed_and_their_tasks_delivered(tmp_path
     assert last["reassigned"] >= 1
     assert standin_collisions(logs) == 0
 
+
+def test_stuck_robot_is_failed_its_tasks_delivered_and_recovered_when_it_moves(tmp_path):
+    """--fleet nav2 --compose (task_buffer, planner and executor as one process, the
+    fleet_adapter and the stand-in beside it) and stuck_s over DDS: r1 wedged (the stand-in's
+    ``stuck`` knob: it stands, its odom goes on) from t=520 s, on its first leg (bfo gives it
+    the first task at ~513 s), until t=700 s. The adapter fails it after stuck_s (120 s)
+    without progress, its work is delivered by the others (every task once), and when it
+    drives on it is recovered."""
+    path = tmp_path / "s30.json"
+    generate_scenario(dist="gaussian", n_tasks=30, n_robots=4, seed=7).save(str(path))
+    last, full, stderr, logs = dispatch(tmp_path, "stuck", "--scenario", str(path), "--fleet", "nav2", "--rtf", "20",
+                                        "--policy", "bfo", "--nav2-faults", "stuck:r1@520-700", "--compose",
+                                        timeout_s=600)
+    delivered_once(full, 30)
+    adapter = logs.get("fleet_adapter", "") + stderr
+    assert re.search(r"\[r1\] no progress towards its goal for \d+\.\d s \(stuck_s 120\): failed", adapter), \
+        adapter[-3000:]
+    assert last["failed_robots"] == 1 and last["reassigned"] >= 1
+    assert "[r1] moves again: recover requested" in logs.get("fleet_adapter", ""), adapter[-3000:]
+    assert standin_collisions(logs) == 0
+
+
+# --- graphs composed by hand ----------------------------------------------------------------------
+def _node(module, *params, env, log):
+    cmd = [PY, "-m", module, "--ros-args"]
+    for p in params:
+        cmd += ["-p", p]
+    return subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+
+
+class _Probe:
+    """A test node on ``domain``: spins, collects what its subscriptions get."""
+
+    def __init__(self, domain):
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.rclpy = rclpy
+        self.ctx = rclpy.context.Context()
+        rclpy.init(context=self.ctx, domain_id=domain)
+        self.node = rclpy.create_node("nav2_probe", context=self.ctx)
+        self.executor = SingleThreadedExecutor(context=self.ctx)
+        self.executor.add_node(self.node)
+
+    def spin(self, seconds):
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def spin_until(self, cond, limit_s, what, procs=None, logs_dir=None):
+        end = time.monotonic() + limit_s
+        while not cond():
+            for name, p in (procs or {}).items():
+                assert p.poll() is None, f"{name} exited {p.returncode}:\n" + \
+                    (logs_dir / f"{name}.log").read_text(errors="replace")[-2000:]
+            assert time.monotonic() < end, f"hung: {what} (gave up after {limit_s:.0f} s)"
+            self.spin(0.05)
+
+    def node_names(self):
+        return set(self.node.get_node_names())
+
+    def close(self):
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.rclpy.try_shutdown(context=self.ctx)
+
+
+def _stop(procs, logs):
+    for p in procs.values():
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+    for p in procs.values():
+        try:
+            p.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+    for f in logs.values():
+        f.close()
+
+
+def test_late_adapter_late_fleet_and_a_late_robot_join(tmp_path):
+    """Composed node by node: task_buffer, planner and executor first; the fleet_adapter once
+    they are up; the Nav2 robots (the stand-in) seconds after it. The stand-in has a fifth robot,
+    r4, that is in the adapter's ``robots`` but not in the scenario the task buffer and adapter
+    were given: it joins at its first pose (an ``add`` request). Every task delivered once, r4
+    among the robots that delivered."""
+    from std_msgs.msg import String
+
+    from mrta_msgs_py import topics
+
+    sc = generate_scenario(dist="gaussian", n_tasks=30, n_robots=4, seed=7)
+    four, five = tmp_path / "four.json", tmp_path / "five.json"
+    sc.save(str(four))
+    doc = json.loads(four.read_text())
+    doc["robots"].append({"id": "r4", "x": 32.0, "y": 30.0, "soc": 1.0})
+    doc["tasks"] = []
+    five.write_text(json.dumps(doc))
+    domain = new_domain_id()
+    env = ros_env(domain, tmp_path / "ros_log")
+    names = ("task_buffer", "planner", "executor", "fleet_adapter", "fleet_sim")
+    logs = {n: open(tmp_path / f"{n}.log", "wb") for n in names}
+    procs = {}
+    probe = _Probe(domain)
+    summaries, events = [], []
+    probe.node.create_subscription(String, topics.SUMMARY, lambda m: summaries.append(json.loads(m.data)),
+                                   topics.TOPICS[topics.SUMMARY].qos)
+    probe.node.create_subscription(String, topics.TASK_EVENTS, lambda m: events.append(json.loads(m.data)),
+                                   topics.TOPICS[topics.TASK_EVENTS].qos)
+    try:
+        procs["task_buffer"] = _node("mrta_ros.nodes.task_buffer", f"scenario:={four}", "lockstep:=false",
+                                     "fleet_node:=fleet_adapter", env=env, log=logs["task_buffer"])
+        procs["planner"] = _node("mrta_ros.nodes.planner", "policy:=bfo", env=env, log=logs["planner"])
+        procs["executor"] = _node("mrta_ros.nodes.executor", "policy:=bfo", env=env, log=logs["executor"])
+        probe.spin_until(lambda: {"task_buffer", "planner", "executor"} <= probe.node_names(), 120,
+                         "task_buffer, planner and executor up", procs, tmp_path)
+        probe.spin(2.0)  # the task buffer's first requests wait for the fleet node
+        procs["fleet_adapter"] = _node("nav2_adapter.node", f"scenario:={four}", "use_sim_time:=true",
+                                       "robots:=[r0,r1,r2,r3,r4]", "stale_s:=40.0", env=env,
+                                       log=logs["fleet_adapter"])
+        probe.spin_until(lambda: "fleet_adapter" in probe.node_names(), 120, "fleet_adapter up", procs, tmp_path)
+        probe.spin(3.0)  # no robot reports yet (and no /clock: the adapter's time stands)
+        procs["fleet_sim"] = _node("sim_node.node", f"scenario:={five}", "interface:=nav2", "lockstep:=false",
+                                   "rtf:=20.0", env=env, log=logs["fleet_sim"])
+        probe.spin_until(lambda: any(s.get("final") for s in summaries), 400, "the final summary", procs, tmp_path)
+    finally:
+        _stop(procs, logs)
+        probe.close()
+    final = [s for s in summaries if s.get("final")][-1]
+    delivered = collections.Counter(e["task_id"] for e in events if e["event"] == "delivered")
+    assert final["delivered"] == 30 and len(delivered) == 30 and set(delivered.values()) == {1}, final
+    by = {e["robot_id"] for e in events if e["event"] == "delivered"}
+    assert "r4" in by, by
+    adapter = (tmp_path / "fleet_adapter.log").read_text(errors="replace")
+    assert "requesting add from the task buffer" in adapter, adapter[-3000:]
+
+
+def test_markers_are_built_only_while_subscribed(tmp_path):
+    """The markers node publishes (and builds) /mrta/markers only while it has a subscriber:
+    4 s without one, a subscription until 5 frames arrived, 4 s without again (at 10 Hz, 80
+    frames would be built if it ignored subscribers); its closing line counts what it built."""
+    from visualization_msgs.msg import MarkerArray
+
+    from mrta_msgs_py import topics
+
+    path = tmp_path / "s.json"
+    generate_scenario(dist="gaussian", n_tasks=5, n_robots=2, seed=3).save(str(path))
+    domain = new_domain_id()
+    log = open(tmp_path / "markers.log", "wb")
+    procs = {"markers": _node("mrta_ros.nodes.markers", f"scenario:={path}", "rate_hz:=10.0",
+                              env=ros_env(domain, tmp_path / "ros_log"), log=log)}
+    probe = _Probe(domain)
+    got = []
+    try:
+        probe.spin_until(lambda: probe.node.count_publishers(topics.MARKERS) >= 1, 120, "the markers node up",
+                         procs, tmp_path)
+        probe.spin(4.0)
+        sub = probe.node.create_subscription(MarkerArray, topics.MARKERS, got.append, topics.TOPICS[topics.MARKERS].qos)
+        probe.spin_until(lambda: len(got) >= 5, 120, "5 marker frames", procs, tmp_path)
+        probe.node.destroy_subscription(sub)
+        n_got = len(got)
+        probe.spin(4.0)
+    finally:
+        _stop(procs, {"markers": log})
+        probe.close()
+    text = (tmp_path / "markers.log").read_text(errors="replace")
+    m = re.search(r"markers: (\d+) frames published \(only while subscribed\)", text)
+    assert m, text[-2000:]
+    built = int(m.group(1))
+    # the frames in flight when the subscription matched or went away: a few at most
+    assert n_got <= built <= n_got + 4, (n_got, built)
+    assert got[0].markers  # a real frame: the floor, docks, robots

@@ -1,7 +1,8 @@
 """markers node: /mrta/markers (visualization_msgs/MarkerArray) for RViz and Foxglove.
 
-Folds /mrta/fleet_state, /mrta/task_requests, /mrta/lookahead, /mrta/assignments and
-/mrta/task_events into a ``mrta_msgs_py.markers.Scene`` and, ``rate_hz`` times per
+Folds /mrta/fleet_state, /mrta/task_requests, /mrta/lookahead, /mrta/assignments,
+/mrta/task_events and the fleet adapter's per-robot health on /diagnostics (degraded robots
+are labelled) into a ``mrta_msgs_py.markers.Scene`` and, ``rate_hz`` times per
 second of wall time and only while /mrta/markers has a subscriber, publishes
 ``scene_markers`` (layers: mrta_msgs_py/markers.py; how to view: docs/visualisation.md).
 
@@ -48,6 +49,11 @@ class MarkersNode(Node):
                      for name, fn in ((topics.FLEET_STATE, s.on_fleet_state), (topics.TASK_REQUESTS, s.on_task_request),
                                       (topics.LOOKAHEAD, s.on_lookahead), (topics.ASSIGNMENTS, s.on_assignment),
                                       (topics.TASK_EVENTS, s.on_task_event))]
+        diag = topics.TOPICS[topics.DIAGNOSTICS]
+        self.diag_sub = self.create_subscription(
+            diag.msg_class, topics.DIAGNOSTICS,
+            lambda m: s.on_diagnostics((st.name, int.from_bytes(st.level, "little") if isinstance(st.level, bytes)
+                                        else int(st.level), st.hardware_id) for st in m.status), diag.qos)
         self.timer = steady_timer(self, 1.0 / rate_hz, self.on_tick)
         self.published = 0
 
@@ -57,6 +63,9 @@ class MarkersNode(Node):
         self.pub.publish(scene_markers(self.scene, self.scene.now, self.frame_id, wait_red_s=self.wait_red_s,
                                        robot_radius_m=self.radius_m))
         self.published += 1
+
+    def on_shutdown(self) -> None:
+        self.get_logger().info(f"markers: {self.published} frames published (only while subscribed)")
 
 
 def main(argv=None) -> int:
