@@ -285,6 +285,16 @@ def _copy(src_fl, src_pend, src_npend, src_dk, src_la, src_st, src_sc, src_si,
 
 
 @_jit
+def _scratch(fl, pend, npend, dk, la, st, sc, si, L):
+    """Uninitialised arrays shaped like the state's, for one branch (filled by :func:`_copy`),
+    plus the ``la_idx`` / ``pick`` / ``elig`` work arrays of an LA of ``L``."""
+    N = fl.shape[0]
+    return (np.empty_like(fl), np.empty_like(pend), np.empty_like(npend), np.empty_like(dk),
+            np.empty_like(la), np.empty_like(st), np.empty_like(sc), np.empty_like(si),
+            np.empty(L, dtype=np.int64), np.empty((L, N)), np.empty((L, N), dtype=np.bool_))
+
+
+@_jit
 def bfo_rollout(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx, pick, elig, work):
     """BFO from the state's open epoch (or its next one) to the end; returns the cost added.
     ``work[0]`` counts committed pairs."""
@@ -313,17 +323,8 @@ def nested_rollout(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx, 
     L = la_idx.shape[0]
     c0 = sc[T_COST]
     cands = np.empty(max(k2, 1), dtype=np.int64)
-    b_fl = np.empty_like(fl)
-    b_pend = np.empty_like(pend)
-    b_npend = np.empty_like(npend)
-    b_dk = np.empty_like(dk)
-    b_la = np.empty_like(la)
-    b_st = np.empty_like(st)
-    b_sc = np.empty_like(sc)
-    b_si = np.empty_like(si)
-    b_idx = np.empty(L, dtype=np.int64)
-    b_pick = np.empty_like(pick)
-    b_elig = np.empty_like(elig)
+    b_fl, b_pend, b_npend, b_dk, b_la, b_st, b_sc, b_si, b_idx, b_pick, b_elig = _scratch(
+        fl, pend, npend, dk, la, st, sc, si, L)
     done = 0
     while True:
         nla = advance(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx, pick, elig)
@@ -356,6 +357,18 @@ def nested_rollout(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx, 
 
 
 @_jit
+def _level2(t, j, fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, b_fl, b_pend, b_npend, b_dk,
+            b_la, b_st, b_sc, b_si, b_idx, b_pick, b_elig, k2, work, budget, h2):
+    """One level-2 score: on the scratch copy ``b_*`` of the state, commit (t, j), then
+    :func:`nested_rollout` to the end; returns the cost added."""
+    _copy(fl, pend, npend, dk, la, st, sc, si, b_fl, b_pend, b_npend, b_dk, b_la, b_st, b_sc, b_si)
+    v = commit(t, j, b_fl, b_pend, b_npend, b_dk, tk, b_la, b_st, b_sc, b_si, cf)
+    work[0] += 1
+    return v + nested_rollout(b_fl, b_pend, b_npend, failed, b_dk, tk, b_la, b_st, b_sc, b_si, cf,
+                              b_idx, b_pick, b_elig, k2, work, budget, h2)
+
+
+@_jit
 def score_candidates(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx, cand_t,
                      cand_r, depth, k2, budget, scores1, scores2, work, h2):
     """Anytime scores of root candidates (local task, robot) at the state's open epoch.
@@ -367,18 +380,8 @@ def score_candidates(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx
     """
     K = cand_t.shape[0]
     L = la_idx.shape[0]
-    N = fl.shape[0]
-    b_fl = np.empty_like(fl)
-    b_pend = np.empty_like(pend)
-    b_npend = np.empty_like(npend)
-    b_dk = np.empty_like(dk)
-    b_la = np.empty_like(la)
-    b_st = np.empty_like(st)
-    b_sc = np.empty_like(sc)
-    b_si = np.empty_like(si)
-    b_idx = np.empty(L, dtype=np.int64)
-    b_pick = np.empty((L, N))
-    b_elig = np.empty((L, N), dtype=np.bool_)
+    b_fl, b_pend, b_npend, b_dk, b_la, b_st, b_sc, b_si, b_idx, b_pick, b_elig = _scratch(
+        fl, pend, npend, dk, la, st, sc, si, L)
     for c in range(K):
         _copy(fl, pend, npend, dk, la, st, sc, si, b_fl, b_pend, b_npend, b_dk, b_la, b_st, b_sc, b_si)
         v = commit(cand_t[c], cand_r[c], b_fl, b_pend, b_npend, b_dk, tk, b_la, b_st, b_sc, b_si, cf)
@@ -393,11 +396,9 @@ def score_candidates(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx
         if work[0] >= budget:
             return
         c = order[q]
-        _copy(fl, pend, npend, dk, la, st, sc, si, b_fl, b_pend, b_npend, b_dk, b_la, b_st, b_sc, b_si)
-        v = commit(cand_t[c], cand_r[c], b_fl, b_pend, b_npend, b_dk, tk, b_la, b_st, b_sc, b_si, cf)
-        work[0] += 1
-        scores2[c] = v + nested_rollout(b_fl, b_pend, b_npend, failed, b_dk, tk, b_la, b_st, b_sc, b_si,
-                                        cf, b_idx, b_pick, b_elig, k2, work, budget, h2)
+        scores2[c] = _level2(cand_t[c], cand_r[c], fl, pend, npend, failed, dk, tk, la, st, sc, si,
+                             cf, b_fl, b_pend, b_npend, b_dk, b_la, b_st, b_sc, b_si, b_idx, b_pick,
+                             b_elig, k2, work, budget, h2)
 
 
 @_jit
@@ -406,24 +407,12 @@ def score_nested(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx, ca
     """Level-2 scores only: commit each candidate, then :func:`nested_rollout` (no budget)."""
     K = cand_t.shape[0]
     L = la_idx.shape[0]
-    N = fl.shape[0]
-    b_fl = np.empty_like(fl)
-    b_pend = np.empty_like(pend)
-    b_npend = np.empty_like(npend)
-    b_dk = np.empty_like(dk)
-    b_la = np.empty_like(la)
-    b_st = np.empty_like(st)
-    b_sc = np.empty_like(sc)
-    b_si = np.empty_like(si)
-    b_idx = np.empty(L, dtype=np.int64)
-    b_pick = np.empty((L, N))
-    b_elig = np.empty((L, N), dtype=np.bool_)
+    b_fl, b_pend, b_npend, b_dk, b_la, b_st, b_sc, b_si, b_idx, b_pick, b_elig = _scratch(
+        fl, pend, npend, dk, la, st, sc, si, L)
     for c in range(K):
-        _copy(fl, pend, npend, dk, la, st, sc, si, b_fl, b_pend, b_npend, b_dk, b_la, b_st, b_sc, b_si)
-        v = commit(cand_t[c], cand_r[c], b_fl, b_pend, b_npend, b_dk, tk, b_la, b_st, b_sc, b_si, cf)
-        work[0] += 1
-        scores[c] = v + nested_rollout(b_fl, b_pend, b_npend, failed, b_dk, tk, b_la, b_st, b_sc, b_si,
-                                       cf, b_idx, b_pick, b_elig, k2, work, np.iinfo(np.int64).max, h2)
+        scores[c] = _level2(cand_t[c], cand_r[c], fl, pend, npend, failed, dk, tk, la, st, sc, si,
+                            cf, b_fl, b_pend, b_npend, b_dk, b_la, b_st, b_sc, b_si, b_idx, b_pick,
+                            b_elig, k2, work, np.iinfo(np.int64).max, h2)
 
 
 # ------------------------------------------------------------------------------ Python side
