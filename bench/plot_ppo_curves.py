@@ -33,6 +33,17 @@ def _baselines(dist, n_tasks, n_robots, seeds):
     return out
 
 
+def _finish(ax, baselines: dict, title: str, ylabel: str) -> None:
+    """Dashed baseline levels, y range from the best baseline to above FIFO, title and labels."""
+    for k, (name, lvl) in enumerate(sorted(baselines.items())):
+        ax.axhline(lvl / 1e3, ls="--", lw=1.0, color=f"C{k + 2}", label=f"{name} ({lvl / 1e3:.2f})")
+    ax.set_ylim(0.9 * min(baselines.values()) / 1e3, 1.15 * baselines["fifo"] / 1e3)
+    ax.set_title(title)
+    ax.set_xlabel("episode")
+    ax.set_ylabel(ylabel)
+    ax.legend(fontsize=8)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("runs", nargs="+")
@@ -70,24 +81,14 @@ def main(argv=None) -> int:
                 start = k
         ax.plot(ep, cost / 1e3, lw=0.4, color="0.6")
         ax.plot(ep, _moving_average(cost, args.smooth) / 1e3, lw=1.6, color="k", label="PPO (training episodes)")
-        for k, (name, lvl) in enumerate(sorted(b_train.items())):
-            ax.axhline(lvl / 1e3, ls="--", lw=1.0, color=f"C{k + 2}", label=f"{name} ({lvl / 1e3:.2f})")
-        ax.set_ylim(0.9 * min(b_train.values()) / 1e3, 1.15 * b_train["fifo"] / 1e3)
-        ax.set_title(f"{os.path.basename(run.rstrip('/'))}: training ({cfg['dist']}; blue = planner learns)")
-        ax.set_xlabel("episode")
-        ax.set_ylabel("episode cost x 10^3")
-        ax.legend(fontsize=8)
+        _finish(ax, b_train, f"{os.path.basename(run.rstrip('/'))}: training ({cfg['dist']}; "
+                "blue = planner learns)", "episode cost x 10^3")
         ax = axes[1, col]
         vx = np.array([int(r["episode"]) for r in val])
         vy = np.array([float(r["val_cost"]) for r in val])
         ax.plot(vx, vy / 1e3, "o-", color="k", ms=3, label="PPO, both greedy")
-        for k, (name, lvl) in enumerate(sorted(b_val.items())):
-            ax.axhline(lvl / 1e3, ls="--", lw=1.0, color=f"C{k + 2}", label=f"{name} ({lvl / 1e3:.2f})")
-        ax.set_ylim(0.9 * min(b_val.values()) / 1e3, 1.15 * b_val["fifo"] / 1e3)
-        ax.set_title(f"greedy validation ({len(val_seeds)} scenarios, seeds 20000..)")
-        ax.set_xlabel("episode")
-        ax.set_ylabel("mean cost x 10^3")
-        ax.legend(fontsize=8)
+        _finish(ax, b_val, f"greedy validation ({len(val_seeds)} scenarios, seeds 20000..)",
+                "mean cost x 10^3")
         print(f"{run}: train baselines {b_train} (every {args.stride}th scenario); val baselines {b_val}; "
               f"last 40 training episodes {cost[-40:].mean():.1f}; val first/best/last "
               f"{vy[0]:.1f}/{vy.min():.1f}/{vy[-1]:.1f}; val best / BFO {vy.min() / b_val['bfo']:.4f}")
