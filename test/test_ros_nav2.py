@@ -7,7 +7,7 @@ fleet_adapter (``mrta-dispatcher --fleet nav2``), real node processes, no mocks 
 (b) a robot whose odom stops mid-run is failed by the adapter (stale_s) and a robot
     publishing garbage (NaN / off-floor poses, stamps going backwards, battery 1.7) gets
     error records with the reasons and is failed; every task is still delivered once;
-(c) with --compose, a robot wedged mid-leg is failed after stuck_s without progress, its
+(c) with --compose, a robot wedged on its leg is failed after stuck_s without progress, its
     work delivered by the others, and recovered when it drives on;
 (d) composed node by node: a fleet_adapter started after the rest, Nav2 robots after it,
     and a robot not in the scenario that joins at its first pose;
@@ -98,16 +98,19 @@ def test_silent_and_garbage_robots_are_failed_and_their_tasks_delivered(tmp_path
 def test_stuck_robot_is_failed_its_tasks_delivered_and_recovered_when_it_moves(tmp_path):
     """--fleet nav2 --compose (task_buffer, planner and executor as one process, the
     fleet_adapter and the stand-in beside it) and stuck_s over DDS: r1 wedged (the stand-in's
-    ``stuck`` knob: it stands, its odom goes on) from t=520 s, on its first leg (bfo gives it
-    the first task at ~513 s), until t=700 s. The adapter fails it after stuck_s (120 s)
-    without progress, its work is delivered by the others (every task once), and when it
-    drives on it is recovered."""
-    path = tmp_path / "s30.json"
-    generate_scenario(dist="gaussian", n_tasks=30, n_robots=4, seed=7).save(str(path))
+    ``stuck`` knob: it stands, its odom goes on) from the start until t=850 s of the stand-in's
+    clock. The knob runs on the stand-in's /clock, which starts before the session time the
+    adapter counts from the task buffer's first request (a start-up offset of some tens of
+    seconds, more under load), hence the wide window: r1 gets its first task at ~500 s of
+    session time (bfo, offline), the adapter fails it stuck_s (120 s) later without progress,
+    its work is delivered by the others (every task once), and when it is freed it drives on
+    to its goal and is recovered, well before the last of the 60 tasks (~950 s offline)."""
+    path = tmp_path / "s60.json"
+    generate_scenario(dist="gaussian", n_tasks=60, n_robots=4, seed=7).save(str(path))
     last, full, stderr, logs = dispatch(tmp_path, "stuck", "--scenario", str(path), "--fleet", "nav2", "--rtf", "20",
-                                        "--policy", "bfo", "--nav2-faults", "stuck:r1@520-700", "--compose",
+                                        "--policy", "bfo", "--nav2-faults", "stuck:r1@0-850", "--compose",
                                         timeout_s=600)
-    delivered_once(full, 30)
+    delivered_once(full, 60)
     adapter = logs.get("fleet_adapter", "") + stderr
     assert re.search(r"\[r1\] no progress towards its goal for \d+\.\d s \(stuck_s 120\): failed", adapter), \
         adapter[-3000:]
