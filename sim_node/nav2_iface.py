@@ -25,8 +25,10 @@ Test knobs (``nav2_faults``, e.g. ``silent:r3@200,garbage:r4@150,stuck:r1@50-600
 seconds; ``@t0`` from t0 on, ``@t0-t1`` from t0 until t1): ``silent`` stops a robot's odom
 (the robot still drives); ``garbage`` makes it publish bad data, cycling through a NaN
 pose, an off-floor pose, a stamp 100 s in the past and a battery percentage of 1.7;
-``stuck`` wedges it (it brakes and stands, its odom goes on), and at t1 it drives on to
-the goal it had, as a Nav2 robot whose obstacle went away.
+``stuck`` wedges it (it brakes and stands, its odom goes on; goals it gets meanwhile are
+kept), and at t1 it is freed and driven ``UNWEDGE_M`` towards the floor's centre, as an
+operator would drive it clear (a robot the adapter failed was sent a goal where it stood,
+so it would not move of itself), then it obeys goals again.
 """
 from __future__ import annotations
 
@@ -43,6 +45,7 @@ from .dynamics import DynamicsParams, FleetDynamics
 __all__ = ["Nav2StandIn", "parse_nav2_faults", "Nav2Wire"]
 
 FAULT_KINDS = ("silent", "garbage", "stuck")
+UNWEDGE_M = 1.5  # [m] how far a freed ``stuck`` robot is driven clear
 
 
 def parse_nav2_faults(text: str) -> dict:
@@ -132,15 +135,19 @@ class Nav2StandIn:
             np.clip(p, 0.0, self.floor, out=p)
 
     def _wedge(self) -> None:
-        """``stuck`` faults: frozen while active; freed, a robot drives on to the goal it had."""
+        """``stuck`` faults: frozen while active; freed, a robot is driven UNWEDGE_M towards
+        the floor's centre (p + UNWEDGE_M (c - p) / |c - p|, on the floor)."""
         d = self.dyn
         for j in self._stuck:
             stuck = self._fault(j) == "stuck"
             if stuck != bool(d.frozen[j]):
-                goal, en_route = d.goals[j].copy(), bool(d.en_route[j])
                 d.set_frozen(j, stuck)
-                if not stuck and en_route:
-                    d.set_goal(j, goal)
+                if not stuck:
+                    p = d.state[j, :2]
+                    away = self.floor / 2.0 - p
+                    norm = float(np.hypot(*away))
+                    step = away / norm if norm > 1e-9 else np.array([1.0, 0.0])
+                    d.set_goal(j, np.clip(p + UNWEDGE_M * step, 0.0, self.floor))
 
     def _fault(self, j: int):
         f = self.faults.get(self.robot_ids[j])

@@ -383,8 +383,8 @@ def test_standin_floor_is_walled():
     assert s.diagnostics()["max_off_floor_m"] == s.max_off_floor_m
 
 
-def test_standin_stuck_robot_stands_and_drives_on_when_freed():
-    from sim_node.nav2_iface import parse_nav2_faults
+def test_standin_stuck_robot_stands_and_is_driven_clear_when_freed():
+    from sim_node.nav2_iface import UNWEDGE_M, parse_nav2_faults
 
     assert parse_nav2_faults("stuck:r0@2-6") == {"r0": ("stuck", 2.0, 6.0)}
     for bad in ("stuck:r0@6-2", "stuck:r0@2-x"):
@@ -400,4 +400,10 @@ def test_standin_stuck_robot_stands_and_drives_on_when_freed():
     assert math.hypot(vx, vy) < 1e-6 and stamp == pytest.approx(6.0) and x6 - x2 < 3.0
     s.run_for(20.0)
     x, y = s.odom(0)[:2]
-    assert math.hypot(x - 10.0, y - 1.0) < 0.1  # drove on to the goal it had
+    # freed: driven UNWEDGE_M towards the floor's centre (6, 6), clear of where it stood
+    c = (6.0 - x6, 6.0 - 1.0)
+    n = math.hypot(*c)
+    assert math.hypot(x - (x6 + UNWEDGE_M * c[0] / n), y - (1.0 + UNWEDGE_M * c[1] / n)) < 0.1
+    s.on_goal("r0", 10.0, 1.0)  # then it obeys goals again
+    s.run_for(20.0)
+    assert math.hypot(s.odom(0)[0] - 10.0, s.odom(0)[1] - 1.0) < 0.1

@@ -37,8 +37,9 @@ recorder can tell when it holds them all. Two figures have one source each:
 ``rejected_inputs`` is the number of records on /mrta/errors (every node's: the
 node counts other nodes' on its subscription, its own as it publishes them), and
 ``restarts`` the node restarts of the run: every node incarnation replaced (a new endpoint
-GID of a node already seen in the ROS graph: planner, executor, fleet_sim, the fleet node,
-recorder, markers; ``PEERS``), plus its own restarts (kept in the store). The dispatcher's
+GID of a node already seen in the ROS graph: planner, executor, recorder, markers, the Nav2
+stand-in; ``PEERS``; a new ``boot`` of the fleet node in its fleet states), plus its own
+restarts (kept in the store). The dispatcher's
 ``--json`` reports this figure as it is; its supervisor keeps no count of its own beyond
 ``--max-restarts``.
 
@@ -82,12 +83,14 @@ from mrta_ros.runtime.common import (
 from mrta_ros.runtime.params import declare_parameters, watch_parameters
 
 _EXPECTS_REPLY = ("lookahead", "assignment", "fleet_command", "step_done")
-#: How the task buffer sees each node's incarnation: node -> (endpoint kind, topic). fleet_sim
-#: by its /clock (both interfaces publish it); the node in the ``fleet_node`` parameter (when it
-#: is not fleet_sim: fleet_adapter) by its /mrta/fleet_state.
+#: How the task buffer sees each node's incarnation in the ROS graph: node -> (endpoint kind,
+#: topic); a new endpoint GID is a new incarnation. The fleet node (``fleet_node``) is not
+#: among them: its incarnations are the ``boot`` ids of its fleet states, which come with the
+#: records themselves (the graph's node names lag behind them: a fleet_sim restarted 1.8 s
+#: before the final summary was not yet in it). fleet_sim by its /clock when it is not the
+#: fleet node (the Nav2 stand-in under ``--fleet nav2``).
 PEERS = {"planner": ("publisher", topics.PLANNER_SELECTION), "executor": ("publisher", topics.SELECTION),
-         "fleet_sim": ("publisher", topics.CLOCK), "recorder": ("subscription", topics.SUMMARY),
-         "markers": ("publisher", topics.MARKERS)}
+         "recorder": ("subscription", topics.SUMMARY), "markers": ("publisher", topics.MARKERS)}
 PEER_POLL_S = 0.5  # [s wall] how often the graph is looked at for new incarnations
 HOLD_MAX_S = 0.05  # task events are held while an epoch is open, but never longer (protocol.holdback.HoldBack)
 
@@ -122,7 +125,8 @@ class TaskBufferNode(Node):
         fleet = self.params["fleet_node"].strip()
         if not fleet:
             raise ValueError("task_buffer: parameter 'fleet_node' (the node driving the fleet) must not be empty")
-        self.peers = dict(PEERS, **({fleet: ("publisher", topics.FLEET_STATE)} if fleet != "fleet_sim" else {}))
+        self.fleet_node = fleet
+        self.peers = dict(PEERS, **({"fleet_sim": ("publisher", topics.CLOCK)} if fleet != "fleet_sim" else {}))
         self.errors = ErrorReporter(self, "task_buffer", wait_for=recorder)
         self.errors.on_report = self._count_error
         self.pubs = {
@@ -281,6 +285,8 @@ class TaskBufferNode(Node):
 
     # --- callbacks -------------------------------------------------------------------
     def on_fleet_state(self, rec: dict, text: str) -> None:
+        if rec.get("boot") is not None:
+            self._note_incarnation(self.fleet_node, str(rec["boot"]))
         if self.resuming:
             if rec.get("history"):
                 self._resume(rec)
@@ -390,21 +396,23 @@ class TaskBufferNode(Node):
     def observe_peers(self) -> None:
         """Note the endpoint GID of each peer node (``PEERS``); a GID not seen before, from a
         node already seen, is a restart of that node."""
-        changed = False
         for name, (kind, topic) in self.peers.items():
             infos = (self.get_publishers_info_by_topic(topic) if kind == "publisher"
                      else self.get_subscriptions_info_by_topic(topic))
             for info in infos:
-                if info.node_name != name:
-                    continue
-                gid = bytes(info.endpoint_gid).hex()
-                seen = self.incarnations.setdefault(name, [])
-                if gid not in seen:
-                    seen.append(gid)
-                    changed = True
-                    if len(seen) > 1:
-                        self.get_logger().warning(f"[{name}] restarted (incarnation {len(seen)})")
-        if changed and self.store is not None:
+                if info.node_name == name:
+                    self._note_incarnation(name, bytes(info.endpoint_gid).hex())
+
+    def _note_incarnation(self, name: str, key: str) -> None:
+        """``key`` (an endpoint GID, a fleet boot) not seen before from ``name``: a new
+        incarnation; after the first, a restart. Kept in the store."""
+        seen = self.incarnations.setdefault(name, [])
+        if key in seen:
+            return
+        seen.append(key)
+        if len(seen) > 1:
+            self.get_logger().warning(f"[{name}] restarted (incarnation {len(seen)})")
+        if self.store is not None:
             self.store.set_meta("incarnations", self.incarnations)
 
     def publish_metrics(self) -> None:
