@@ -8,7 +8,7 @@ fleet_adapter (``mrta-dispatcher --fleet nav2``), real node processes, no mocks 
     publishing garbage (NaN / off-floor poses, stamps going backwards, battery 1.7) gets
     error records with the reasons and is failed; every task is still delivered once;
 (c) with --compose, a robot wedged on its leg is failed after stuck_s without progress, its
-    work delivered by the others, and recovered when it drives on;
+    work delivered by the others, and recovered when it moves again;
 (d) composed node by node: a fleet_adapter started after the rest, Nav2 robots after it,
     and a robot not in the scenario that joins at its first pose;
 (e) the markers node builds /mrta/markers only while it has a subscriber.
@@ -103,8 +103,9 @@ def test_stuck_robot_is_failed_its_tasks_delivered_and_recovered_when_it_moves(t
     adapter counts from the task buffer's first request (a start-up offset of some tens of
     seconds, more under load), hence the wide window: r1 gets its first task at ~500 s of
     session time (bfo, offline), the adapter fails it stuck_s (120 s) later without progress,
-    its work is delivered by the others (every task once), and when it is freed it drives on
-    to its goal and is recovered, well before the last of the 60 tasks (~950 s offline)."""
+    its work is delivered by the others (every task once), and when it is freed (driven 1.5 m
+    clear) it moves again and is recovered, well before the last of the 60 tasks (~950 s
+    offline)."""
     path = tmp_path / "s60.json"
     generate_scenario(dist="gaussian", n_tasks=60, n_robots=4, seed=7).save(str(path))
     last, full, stderr, logs = dispatch(tmp_path, "stuck", "--scenario", str(path), "--fleet", "nav2", "--rtf", "20",
