@@ -141,14 +141,28 @@ def cmd_plot(args) -> int:
 
 # --- tables --------------------------------------------------------------------------
 def cmd_tables(args) -> int:
-    from tqdm import tqdm
+    """docs/results.md: every episode cached per (policy, checkpoint content, scenario)."""
+    from ..reports.tables import Spec, make_tables
 
-    from ..reports.tables import make_tables
-
-    bar = tqdm(desc="episodes", unit="ep", file=sys.stderr, disable=None)
-    text = make_tables(cfg=load_model_config(args.model_config), motion=args.motion, quick=args.quick,
-                       progress=lambda n: bar.update(n - bar.n))
-    bar.close()
+    overrides = {}
+    for item in args.checkpoint or []:
+        key, _, path = item.partition("=")
+        name, _, dist = key.partition(":")
+        if not path or name not in ("mrtagent", "mrtagent-ppo") or dist not in ("gaussian", "uniform",
+                                                                                "gaussian-30"):
+            raise CLIError(f"--checkpoint {item!r}: expected NAME:DIST=FILE with NAME mrtagent or "
+                           "mrtagent-ppo and DIST gaussian, uniform or gaussian-30")
+        overrides[(name, dist)] = path
+    spec = Spec()
+    if args.quick:
+        spec = Spec(seeds=spec.seeds[:2], decision_seeds=spec.decision_seeds[:2], tasks=60, tasks_long=120,
+                    robots_big=12, plan_budgets_ms=(10, 1), extra_plan_ms=1, sample_seeds=(0,),
+                    paper=False)
+    command = "mrta tables -o " + args.output + (" --quick" if args.quick else "")
+    text = make_tables(cfg=load_model_config(args.model_config), spec=spec, workers=args.workers,
+                       cache_dir=None if args.no_cache else args.cache_dir, fresh=args.fresh,
+                       checkpoints=overrides, command=command,
+                       stream=None if args.no_progress else sys.stderr)
     with open(args.output, "w", encoding="utf-8") as f:
         f.write(text)
     emit(f"wrote {args.output}", stream=sys.stderr)
@@ -193,7 +207,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="scenario files or directories (default: the embedded scenario)")
     e.add_argument("--policy", default="bfo",
                    choices=["fifo", "bfo", "matching", "mrtagent", "mrtagent-paper", "mrtagent-ppo", "rollout",
-                            "rollout-uniform", "pairscore", "plan"],
+                            "rollout-uniform", "pairscore", "plan", "clairvoyant"],
                    help="rollout / rollout-uniform: offline rollout planning over resampled futures "
                         "(kinematic model only; ~20-40 ms a decision); pairscore: the pair-score "
                         "rule of mrta cem (--checkpoint DIR/cem.json); plan: online planning over "
@@ -242,11 +256,25 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("-o", "--output", required=True)
     pl.set_defaults(func=cmd_plot)
 
-    tb = sub.add_parser("tables", help="re-run the paper's experiments into a markdown file")
+    tb = sub.add_parser("tables", help="re-run the paper's experiments into a markdown file",
+                        description="mrta tables -o docs/results.md --workers 2: every table paired "
+                                    "with BFO over held-out scenarios; results cached per (policy, "
+                                    "checkpoint content, scenario), so a rerun computes only what "
+                                    "changed (e.g. a new default checkpoint in core/rl/agent.py TRAINED)")
     tb.add_argument("-o", "--output", required=True, help="markdown file (e.g. docs/results.md)")
-    tb.add_argument("--motion", choices=["kinematic", "lqr_apf"], default="kinematic")
-    tb.add_argument("--quick", action="store_true", help="2 datasets per table, no paper columns")
+    tb.add_argument("--quick", action="store_true",
+                    help="a small smoke run (2 seeds, small scenarios, no paper columns)")
     tb.add_argument("--model-config", default=None)
+    tb.add_argument("--cache-dir", default=os.path.join("runs", "tables_cache"),
+                    help="where each episode's result is kept [runs/tables_cache]")
+    tb.add_argument("--no-cache", action="store_true", help="keep results in memory only")
+    tb.add_argument("--fresh", action="store_true", help="recompute every episode (overwrites the cache)")
+    tb.add_argument("--checkpoint", action="append", metavar="NAME:DIST=FILE",
+                    help="repeatable: the checkpoint of a learned row instead of core/rl/agent.py "
+                         "TRAINED, e.g. mrtagent:gaussian=runs/x/model.pt")
+    tb.add_argument("--no-progress", action="store_true")
+    tb.add_argument("--workers", type=_workers_arg, default=1, metavar="N",
+                    help="local worker processes (results identical to 1) [1]")
     tb.set_defaults(func=cmd_tables)
 
     if importlib.util.find_spec("mrta_ros.cli.rl") is not None:

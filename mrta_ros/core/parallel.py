@@ -101,4 +101,27 @@ def parallel_map(fn: Callable, items: Iterable, *, workers: int = 1, ray: Option
     return list(_pool(workers).map(fn, items, chunksize=chunk))
 
 
-__all__ = ["parallel_map", "shutdown", "check_workers"]
+def parallel_imap(fn: Callable, items: Iterable, *, workers: int = 1):
+    """Yield ``(index, fn(items[index]))`` as each item finishes (any order): for callers that
+    store or report each result as it comes (``mrta tables``'s cache and progress). Local
+    processes only (the same kept pool as :func:`parallel_map`); ``workers=1``: in order, in
+    this process."""
+    from concurrent.futures import as_completed
+
+    workers = check_workers(workers)
+    items = list(items)
+    if workers == 1 or len(items) <= 1:
+        for i, x in enumerate(items):
+            yield i, fn(x)
+        return
+    pool = _pool(workers)
+    futures = {pool.submit(fn, x): i for i, x in enumerate(items)}
+    try:
+        for fut in as_completed(futures):
+            yield futures[fut], fut.result()
+    finally:
+        for fut in futures:
+            fut.cancel()
+
+
+__all__ = ["parallel_map", "parallel_imap", "shutdown", "check_workers"]

@@ -25,13 +25,19 @@ def make_policy(name: str, *, checkpoint: str | None = None, fallback: str = "bf
     rollout | rollout-uniform (offline rollout planning; see ROLLOUT) |
     pairscore (the pair-score rule; ``checkpoint`` = the cem.json of ``mrta cem``) |
     plan (online planning over the known buffer, core/plan/planner.py; ``checkpoint``, if
-    given, holds its options KEY=VALUE,... e.g. ``budget_ms=10,depth=1``)."""
+    given, holds its options KEY=VALUE,... e.g. ``budget_ms=10,depth=1``) |
+    clairvoyant (offline only: plan given the scenario's true future, core/plan/clairvoyant.py;
+    options as plan's; the headroom line of docs/results.md, refused by the node graph)."""
     if name in BASELINES:
         return BASELINES[name]()
     if name == "plan":
         from .plan.planner import make_plan_policy  # numpy + numba
 
         return make_plan_policy(checkpoint or "")
+    if name == "clairvoyant":
+        from .plan.clairvoyant import make_clairvoyant_policy  # numpy + numba
+
+        return make_clairvoyant_policy(checkpoint or "")
     if name in ROLLOUT:
         from .rl.teacher import RolloutTeacher, TeacherConfig  # numpy only, lives beside the trainer
 
@@ -47,9 +53,9 @@ def make_policy(name: str, *, checkpoint: str | None = None, fallback: str = "bf
 
         return load_policy(name, checkpoint=checkpoint)
     raise ValueError(f"unknown policy {name!r} (choose from fifo, bfo, matching, mrtagent, "
-                     "mrtagent-paper, mrtagent-ppo, rollout, rollout-uniform, pairscore, plan)")
+                     "mrtagent-paper, mrtagent-ppo, rollout, rollout-uniform, pairscore, plan, clairvoyant)")
 
 
 #: Every name ``make_policy`` accepts.
 POLICY_NAMES = (tuple(BASELINES) + ("mrtagent", "mrtagent-paper", "mrtagent-ppo") + tuple(ROLLOUT)
-                + ("pairscore", "plan"))
+                + ("pairscore", "plan", "clairvoyant"))

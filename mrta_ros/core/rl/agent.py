@@ -24,8 +24,17 @@ from typing import List, Optional
 from .checkpoint import CheckpointError, load_checkpoint
 from .networks import MRTAgentPolicy
 
-DEFAULT_CHECKPOINTS = {"mrtagent": "mrtagent-gaussian-10.pt", "mrtagent-paper": "mrtagent-paper-gaussian-10.pt",
-                       "mrtagent-ppo": "mrtagent-ppo-gaussian-10.pt"}
+#: Per learned policy name, its shipped checkpoint per training distribution (and robot count).
+#: The gaussian one is the name's default (``DEFAULT_CHECKPOINTS``: what ``--policy mrtagent``
+#: and the dispatcher load without ``--checkpoint``); ``mrta tables`` takes its learned rows
+#: from here, so changing an entry and rerunning ``mrta tables`` regenerates exactly those rows.
+TRAINED = {
+    "mrtagent": {"gaussian": "mrtagent-gaussian-10.pt", "uniform": "mrtagent-uniform-10.pt",
+                 "gaussian-30": "mrtagent-gaussian-30.pt"},
+    "mrtagent-paper": {"gaussian": "mrtagent-paper-gaussian-10.pt", "uniform": "mrtagent-paper-uniform-10.pt"},
+    "mrtagent-ppo": {"gaussian": "mrtagent-ppo-gaussian-10.pt", "uniform": "mrtagent-ppo-uniform-10.pt"},
+}
+DEFAULT_CHECKPOINTS = {name: files["gaussian"] for name, files in TRAINED.items()}
 CHECKPOINT_DIR = ("data", "checkpoints")
 
 
@@ -106,4 +115,4 @@ def load_policy(name: str = "mrtagent", checkpoint: Optional[str] = None, *, det
 
 
 __all__ = ["load_policy", "LearnedPolicy", "shipped_checkpoints", "checkpoint_dir", "resolve_checkpoint",
-           "DEFAULT_CHECKPOINTS", "CheckpointError"]
+           "DEFAULT_CHECKPOINTS", "TRAINED", "CheckpointError"]
