@@ -2,12 +2,14 @@
 
 Shipped checkpoints live in the package (``mrta_ros/data/checkpoints/*.pt``)::
 
-    mrtagent-gaussian-10.pt        "mrtagent": pair3 features, cloned CEM pair-score rule + PPO (docs/training.md)
+    mrtagent-gaussian-10.pt        pair3 features, cloned CEM pair-score rule + PPO (docs/training.md;
+                                   the default of "mrtagent" until session 6)
     mrtagent-uniform-10.pt         the same recipe on uniform arrivals
     mrtagent-gaussian-30.pt        executor retrained for 30 robots, planner frozen
     mrtagent-paper-gaussian-10.pt  "mrtagent-paper": the paper's recipe (paper features, PPO only)
     mrtagent-paper-uniform-10.pt
-    mrtagent-ppo-gaussian-10.pt    "mrtagent-ppo": PPO from scratch, no teacher (config/train/gaussian-ppo.yaml)
+    mrtagent-ppo-gaussian-10.pt    "mrtagent" and "mrtagent-ppo": PPO from scratch, no teacher
+                                   (config/train/gaussian-ppo.yaml); the default since session 6
     mrtagent-ppo-uniform-10.pt     the same recipe on uniform arrivals
 
 ``load_policy(name, checkpoint=None)`` takes the default file for ``name`` or
@@ -28,13 +30,19 @@ from .networks import MRTAgentPolicy
 #: The gaussian one is the name's default (``DEFAULT_CHECKPOINTS``: what ``--policy mrtagent``
 #: and the dispatcher load without ``--checkpoint``); ``mrta tables`` takes its learned rows
 #: from here, so changing an entry and rerunning ``mrta tables`` regenerates exactly those rows.
+#: Session 6: ``mrtagent`` is the PPO-from-scratch checkpoint (paired over 30 held-out files
+#: per distribution it beats the session-5 default, docs/results.md "Which checkpoint is the
+#: default"); the session-5 default stays shipped (``PREVIOUS_DEFAULT``, ``--checkpoint
+#: mrtagent-gaussian-10``).
 TRAINED = {
-    "mrtagent": {"gaussian": "mrtagent-gaussian-10.pt", "uniform": "mrtagent-uniform-10.pt",
+    "mrtagent": {"gaussian": "mrtagent-ppo-gaussian-10.pt", "uniform": "mrtagent-ppo-uniform-10.pt",
                  "gaussian-30": "mrtagent-gaussian-30.pt"},
     "mrtagent-paper": {"gaussian": "mrtagent-paper-gaussian-10.pt", "uniform": "mrtagent-paper-uniform-10.pt"},
     "mrtagent-ppo": {"gaussian": "mrtagent-ppo-gaussian-10.pt", "uniform": "mrtagent-ppo-uniform-10.pt"},
 }
 DEFAULT_CHECKPOINTS = {name: files["gaussian"] for name, files in TRAINED.items()}
+#: The default of ``mrtagent`` until session 6 (pair3 features, cloned CEM rule + PPO).
+PREVIOUS_DEFAULT = {"gaussian": "mrtagent-gaussian-10.pt", "uniform": "mrtagent-uniform-10.pt"}
 CHECKPOINT_DIR = ("data", "checkpoints")
 
 
@@ -115,4 +123,4 @@ def load_policy(name: str = "mrtagent", checkpoint: Optional[str] = None, *, det
 
 
 __all__ = ["load_policy", "LearnedPolicy", "shipped_checkpoints", "checkpoint_dir", "resolve_checkpoint",
-           "DEFAULT_CHECKPOINTS", "TRAINED", "CheckpointError"]
+           "DEFAULT_CHECKPOINTS", "TRAINED", "PREVIOUS_DEFAULT", "CheckpointError"]
