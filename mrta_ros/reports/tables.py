@@ -169,7 +169,7 @@ def _weight(job: Job) -> float:
             if item.startswith("budget_ms="):
                 budget = float(item.split("=", 1)[1])
         base = 3.0 + 0.45 * budget
-        return scale * (2.5 * base if job.policy == "clairvoyant" else base)
+        return scale * (base + 8.0 if job.policy == "clairvoyant" else base)
     if job.policy.startswith("rollout"):
         return 15.0 * scale
     return (1.0 if job.learned else 0.3) * scale

@@ -18,17 +18,19 @@ At an epoch of a kinematic :class:`~mrta_ros.core.env.DispatchEnv` without fault
    the future tasks too);
 3. the decision is the argmin (J2 where level 2 ran, else J1), as ``plan``'s, but scored
    over the whole future: this is the "future-aware plan" trajectory T_F;
-4. never worse than ``plan``: at :meth:`attach` T_F, T_F1 (the same with level 1 only, when
-   ``depth`` is 2) and the trajectory T_P of ``plan`` with the same PlanConfig are computed
-   on clones of the environment (the future is known, so each complete episode's cost is
-   known exactly), and the episode replays the cheapest (ties: T_P)::
+4. never worse than ``plan``: at :meth:`attach` T_F1 (steps 1-3 with level 1 only: every
+   root candidate scored by a BFO rollout to the episode's end), with option ``full=true``
+   also T_F (levels 1 and 2 as the budget allows), and the trajectory T_P of ``plan`` with
+   the same PlanConfig are computed on clones of the environment (the future is known, so
+   each complete episode's cost is known exactly), and the episode replays the cheapest
+   (ties: T_P)::
 
-       cost(clairvoyant) = min(cost(T_F), cost(T_F1), cost(T_P)) <= cost(plan)
+       cost(clairvoyant) = min(cost(T_F1), [cost(T_F),] cost(T_P)) <= cost(plan)
 
    on the same scenario with the same budget. ``stats["source"]`` says which one ran
-   ("future", "future-depth1" or "plan"). Measured on one 505-task file: at 100 ms T_P beat
-   T_F (0.895 vs 0.908 x BFO): scoring candidates over the whole episode's BFO tail does not
-   make the nested search better; at 10 ms T_F (level 1 only there) beat T_P (0.898 vs 0.903). A fortified rollout (follow
+   ("future-depth1", "future" or "plan"). Measured on one 505-task gaussian file (seed
+   10000): at 100 ms T_P beat T_F (0.895 vs 0.908 x BFO; T_F costs as much as T_P again, so
+   it is off by default); at 10 ms T_F, level 1 only there, beat T_P (0.898 vs 0.903). A fortified rollout (follow
    T_P unless a scored trajectory beats what is left of it) was tried first: ``plan``'s own
    trajectory beats every single "candidate + rollout" trajectory nearly everywhere, so it
    never left T_P and measured nothing.
@@ -37,8 +39,8 @@ Refused (ValueError, clear message): a fleet other than the kinematic one, an en
 with faults or cancellations (the engine does not simulate faults after the snapshot, so
 the scores would not be exact), and :meth:`set_view` (the planner / executor nodes: the
 node graph never has the future). Options as ``plan``'s (``budget_ms=10,...``; ``future``
-is not an option here). Cost: about three ``plan`` runs per episode (the incumbent, then its
-own search over rollouts to the episode's end), then a replay.
+is not an option here). Cost: one ``plan`` run per episode plus the level-1 search over
+rollouts to the episode's end (a few seconds at 505 x 10), then a replay.
 """
 from __future__ import annotations
 
@@ -62,7 +64,9 @@ class ClairvoyantPolicy(PlanPolicy):
     ``stats`` adds ``plan_cost`` (T_P's episode cost), ``future_cost`` (T_F's) and ``source``.
     """
 
-    def __init__(self, cfg: PlanConfig = PlanConfig(), env: Optional[DispatchEnv] = None, model=None):
+    def __init__(self, cfg: PlanConfig = PlanConfig(), env: Optional[DispatchEnv] = None, model=None,
+                 full: bool = False):
+        self.full = bool(full)
         if cfg.future != "none":
             raise ValueError("clairvoyant: the option 'future' does not apply (it plans with the "
                              "scenario's true future)")
@@ -95,14 +99,14 @@ class ClairvoyantPolicy(PlanPolicy):
         t0 = time.perf_counter()
         plan = PlanPolicy(self.cfg)
         runs = {"plan": self._record(env, lambda twin: plan.attach(twin).decide)}
-        runs["future"] = self._record(env, lambda twin: (lambda obs: self._future_choice(twin, obs)))
-        if self.cfg.depth >= 2:
-            runs["future-depth1"] = self._record(
-                env, lambda twin: (lambda obs: self._future_choice(twin, obs, depth=1)))
+        runs["future-depth1"] = self._record(
+            env, lambda twin: (lambda obs: self._future_choice(twin, obs, depth=1)))
+        if self.full and self.cfg.depth >= 2:
+            runs["future"] = self._record(env, lambda twin: (lambda obs: self._future_choice(twin, obs)))
         costs = {k: float(sum(c for _, _, c in t)) for k, (t, _) in runs.items()}
         src = min(costs, key=lambda k: (costs[k], k != "plan"))  # ties: plan
-        self.stats.update(plan_cost=costs["plan"], future_cost=costs["future"],
-                          future_depth1_cost=costs.get("future-depth1", float("nan")), source=src)
+        self.stats.update(plan_cost=costs["plan"], future_cost=costs.get("future", float("nan")),
+                          future_depth1_cost=costs["future-depth1"], source=src)
         self._inc = runs[src][0]
         #: the summaries of the recorded episodes (the "plan" one is plan's own episode on this
         #: scenario with this PlanConfig: mrta tables stores it as the plan row's result)
@@ -174,8 +178,15 @@ class ClairvoyantPolicy(PlanPolicy):
 
 
 def make_clairvoyant_policy(spec: str = "") -> ClairvoyantPolicy:
-    """``clairvoyant`` or ``clairvoyant:KEY=VALUE,...`` (PlanConfig.parse; offline only)."""
-    return ClairvoyantPolicy(PlanConfig.parse(spec))
+    """``clairvoyant`` or ``clairvoyant:KEY=VALUE,...``: PlanConfig.parse's options plus
+    ``full=true`` (also T_F, the nested search over the whole future; offline only)."""
+    items = [x.strip() for x in spec.split(",") if x.strip()]
+    full = [x for x in items if x.partition("=")[0] == "full"]
+    rest = ",".join(x for x in items if x not in full)
+    value = full[-1].partition("=")[2].lower() if full else "false"
+    if value not in ("1", "true", "yes", "0", "false", "no"):
+        raise ValueError(f"clairvoyant option {full[-1]!r}: full must be true or false")
+    return ClairvoyantPolicy(PlanConfig.parse(rest), full=value in ("1", "true", "yes"))
 
 
 __all__ = ["ClairvoyantPolicy", "make_clairvoyant_policy", "OFFLINE_ONLY"]
