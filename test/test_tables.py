@@ -193,3 +193,22 @@ def test_tables_rows_follow_the_trained_table(monkeypatch):
     assert {j.options for j in after - before} == {"some-new-gaussian-10"}
     assert os.path.basename(agent.DEFAULT_CHECKPOINTS["mrtagent"]) == "mrtagent-ppo-gaussian-10.pt"
     assert np.all([j.seed == 1 for j in after])
+
+
+def test_summary_block_rewrites_only_the_marked_block(tmp_path):
+    seeds = (1, 2, 3)
+    store = _store_with({"bfo": [100.0, 200.0, 400.0], "matching": [90.0, 210.0, 360.0]}, seeds)
+    tab = T.Tables(T.Spec(seeds=seeds), store, T.trained_checkpoints())
+    _, st = tab._table([("matching", T.Job("matching"))], "gaussian")
+    block = T.summary_block({("gaussian", "gaussian"): st}, T.Spec(seeds=seeds))
+    assert "| matching | 0.950 (t -1.0, 2/3) |  |  |  |" in block
+    doc = tmp_path / "README.md"
+    doc.write_text(f"before\n{T.BLOCK_BEGIN}\nold figures\n{T.BLOCK_END}\nafter\n")
+    T.update_block(str(doc), block)
+    text = doc.read_text()
+    assert text.startswith("before\n") and text.endswith("\nafter\n") and "old figures" not in text
+    assert "0.950 (t -1.0, 2/3)" in text
+    bare = tmp_path / "bare.md"
+    bare.write_text("no block here\n")
+    with pytest.raises(ValueError, match="bare.md: no"):
+        T.update_block(str(bare), block)

@@ -154,15 +154,19 @@ def cmd_tables(args) -> int:
                            "mrtagent-ppo and DIST gaussian, uniform or gaussian-30")
         overrides[(name, dist)] = path
     spec = Spec()
+    if args.quick and args.update:
+        raise CLIError("--update with --quick would put smoke-run figures into the docs")
     if args.quick:
         spec = Spec(seeds=spec.seeds[:2], decision_seeds=spec.decision_seeds[:2], tasks=60, tasks_long=120,
                     robots_big=12, plan_budgets_ms=(10, 1), extra_plan_ms=1, sample_seeds=(0,),
                     paper=False)
-    command = "mrta tables -o " + args.output + (" --quick" if args.quick else "")
+    command = ("mrta tables -o " + args.output + (" --quick" if args.quick else "")
+               + "".join(f" --update {p}" for p in args.update or []))
     text = make_tables(cfg=load_model_config(args.model_config), spec=spec, workers=args.workers,
                        cache_dir=None if args.no_cache else args.cache_dir, fresh=args.fresh,
                        checkpoints=overrides, command=command,
-                       stream=None if args.no_progress else sys.stderr)
+                       stream=None if args.no_progress else sys.stderr,
+                       update_docs=args.update or [], results_path=args.output)
     with open(args.output, "w", encoding="utf-8") as f:
         f.write(text)
     emit(f"wrote {args.output}", stream=sys.stderr)
@@ -272,6 +276,9 @@ def build_parser() -> argparse.ArgumentParser:
     tb.add_argument("--checkpoint", action="append", metavar="NAME:DIST=FILE",
                     help="repeatable: the checkpoint of a learned row instead of core/rl/agent.py "
                          "TRAINED, e.g. mrtagent:gaussian=runs/x/model.pt")
+    tb.add_argument("--update", action="append", metavar="FILE",
+                    help="repeatable: rewrite the generated summary block of FILE (README.md, "
+                         "docs/training.md) with the headline figures")
     tb.add_argument("--no-progress", action="store_true")
     tb.add_argument("--workers", type=_workers_arg, default=1, metavar="N",
                     help="local worker processes (results identical to 1) [1]")

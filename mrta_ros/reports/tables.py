@@ -528,6 +528,7 @@ class Tables:
                 if es.get("realised"):
                     out += [f"Collisions over these {len(res)} simulated episodes: "
                             f"{int(sum(r['collisions'] for r in res))}.", ""]
+        self.summary = summary
         out += [f"_{self.store.computed + self.store.cached} episodes ({self.store.computed} run now, "
                 f"{self.store.cached} from the cache) in {elapsed_s:.0f} s._", ""]
         out += differences(summary, self.spec)
@@ -615,19 +616,74 @@ def differences(summary: dict, spec: Spec) -> List[str]:
     return lines
 
 
+BLOCK_BEGIN = "<!-- mrta tables: summary (generated; edit reports/tables.py, not this block) -->"
+BLOCK_END = "<!-- /mrta tables: summary -->"
+
+
+def summary_block(summary: dict, spec: Spec, results_path: str = "docs/results.md") -> str:
+    """The headline table of the paper's 'comp' cells, for README.md / docs/training.md."""
+    cells = [("gaussian", "gaussian"), ("uniform", "uniform"), ("gaussian", "uniform"), ("uniform", "gaussian")]
+    prefixes = [("clairvoyant", "clairvoyant (never deployable)")]
+    prefixes += [(f"plan ({b} ms)", f"plan ({b} ms)") for b in spec.plan_budgets_ms]
+    prefixes += [("rollout", "rollout (offline)"), ("mrtagent (default", "mrtagent (the default)"),
+                 ("mrtagent-ppo", "mrtagent-ppo"), ("mrtagent, sampled", None), ("matching", "matching"),
+                 ("FIFO", "FIFO")]
+    n = len(spec.seeds)
+    lines = [BLOCK_BEGIN, "",
+             f"Cost as a ratio to BFO on the same file (mean over {n} held-out files per cell, paired t, "
+             f"files below BFO), from [{os.path.basename(results_path)}]({results_path}) (`mrta tables`):",
+             "", "| policy | " + " | ".join(f"trained {tr}, tested {te}" for tr, te in cells) + " |",
+             "|---|" + "---:|" * len(cells)]
+    for prefix, name in prefixes:
+        if name is None:
+            continue
+        row = []
+        for cell in cells:
+            st = next((v for k, v in summary.get(cell, {}).items() if k.startswith(prefix)
+                       and not (prefix == "mrtagent (default" and "sampled" in k)), None)
+            row.append("" if st is None else f"{st['ratio_mean']:.3f} (t {st['t']:.1f}, {st['wins']}/{st['n']})")
+        lines.append(f"| {name} | " + " | ".join(row) + " |")
+    lines += ["", BLOCK_END]
+    return "\n".join(lines)
+
+
+def update_block(path: str, block: str) -> None:
+    """Replace the text between BLOCK_BEGIN and BLOCK_END in ``path`` (both must be there)."""
+    with open(path, encoding="utf-8") as f:
+        text = f.read()
+    a, b = text.find(BLOCK_BEGIN), text.find(BLOCK_END)
+    if a < 0 or b < a:
+        raise ValueError(f"{path}: no '{BLOCK_BEGIN}' ... '{BLOCK_END}' block to update")
+    text = text[:a] + block + text[b + len(BLOCK_END):]
+    with open(path, "w", encoding="utf-8") as f:
+        f.write(text)
+
+
 def make_tables(*, cfg: Optional[ModelConfig] = None, motion: str = "kinematic", spec: Optional[Spec] = None,
                 workers: int = 1, cache_dir: Optional[str] = "runs/tables_cache", fresh: bool = False,
                 checkpoints: Optional[dict] = None, stream=sys.stderr,
-                command: str = "mrta tables -o docs/results.md") -> str:
-    """Run (or read from the cache) every episode of the document and return its markdown."""
+                command: str = "mrta tables -o docs/results.md", update_docs: Sequence[str] = (),
+                results_path: str = "docs/results.md") -> str:
+    """Run (or read from the cache) every episode of the document and return its markdown;
+    ``update_docs``: files whose summary block (BLOCK_BEGIN .. BLOCK_END) is rewritten with
+    the headline figures (README.md, docs/training.md)."""
     cfg = cfg or ModelConfig()
     spec = spec or Spec()
+    for path in update_docs:  # fail before hours of episodes, not after
+        with open(path, encoding="utf-8") as f:
+            if BLOCK_BEGIN not in f.read():
+                raise ValueError(f"{path}: no '{BLOCK_BEGIN}' block to update")
     store = ResultStore(cache_dir, cfg, fresh=fresh)
     tables = Tables(spec, store, trained_checkpoints(checkpoints), motion=motion)
     t0 = time.perf_counter()
     store.compute(tables.jobs(), workers=workers, stream=stream)
-    return tables.markdown(time.perf_counter() - t0, command)
+    text = tables.markdown(time.perf_counter() - t0, command)
+    for path in update_docs:
+        rel = os.path.relpath(results_path, os.path.dirname(os.path.abspath(path)) or ".")
+        update_block(path, summary_block(tables.summary, spec, rel))
+    return text
 
 
 __all__ = ["Job", "Spec", "ResultStore", "Tables", "make_tables", "paired_row", "job_key", "run_job",
+           "summary_block", "update_block",
            "CACHE_VERSION", "HELDOUT", "CONFIRM"]
