@@ -8,7 +8,11 @@ as a baseline in the same run a numpy BFO-like decision: the masked argmin of
 the (L, N) pick-up time matrix. Prints p50 / p99 [us] and the ratio to the
 baseline. Not a test: nothing is asserted.
 
-    PYTHONPATH=. python bench/bench_policy.py [--reps 2000] [--la 5] [--layout paper|pair|pair3] [--clock wall|cpu]
+    PYTHONPATH=. python bench/bench_policy.py [--reps 2000] [--la 5] [--layout paper|pair|pair3|rel] [--clock wall|cpu]
+    PYTHONPATH=. python bench/bench_policy.py --checkpoint mrtagent-ppo-gaussian-10 --robots 10 --clock cpu
+
+``--checkpoint`` (a shipped name or a path) times that checkpoint's networks and feature layout
+(e.g. the default of ``mrtagent``) instead of fresh networks of ``--layout``.
 """
 from __future__ import annotations
 
@@ -20,7 +24,7 @@ from types import SimpleNamespace
 import numpy as np
 import torch
 
-from mrta_ros.core.rl.features import FeatureSpec
+from mrta_ros.core.rl.features import LAYOUTS, FeatureSpec
 from mrta_ros.core.rl.networks import MRTAgentPolicy, build_networks
 
 
@@ -61,15 +65,23 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--reps", type=int, default=2000)
     ap.add_argument("--la", type=int, default=5)
-    ap.add_argument("--layout", choices=["paper", "pair", "pair3"], default="paper")
+    ap.add_argument("--layout", choices=list(LAYOUTS), default="paper")
+    ap.add_argument("--checkpoint", default=None, help="time this checkpoint (shipped name or path)")
     ap.add_argument("--robots", type=int, nargs="+", default=[10, 100, 1000])
     ap.add_argument("--clock", choices=["wall", "cpu"], default="wall",
                     help="wall = perf_counter (what a caller sees); cpu = this thread's CPU time "
                          "(excludes time the OS gave to other processes: use on a busy machine)")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
-    spec = FeatureSpec(args.layout)
-    planner, executor = build_networks(spec, seed=0)
+    if args.checkpoint:
+        from mrta_ros.core.rl.agent import resolve_checkpoint
+        from mrta_ros.core.rl.checkpoint import load_checkpoint
+
+        planner, executor, spec, _, _ = load_checkpoint(resolve_checkpoint("mrtagent", args.checkpoint))
+        args.layout = f"{spec.layout} (checkpoint {args.checkpoint})"
+    else:
+        spec = FeatureSpec(args.layout)
+        planner, executor = build_networks(spec, seed=0)
     policies = {e: MRTAgentPolicy(planner, executor, spec, deterministic=True, engine=e)
                 for e in MRTAgentPolicy.ENGINES}
     rng = np.random.default_rng(0)
