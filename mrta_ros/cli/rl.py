@@ -83,7 +83,10 @@ def cmd_checkpoints(args) -> int:
     for p in paths:
         _emit(os.path.abspath(p))
         if getattr(args, "meta", False):
-            _emit("    " + checkpoint_summary(p))
+            from ..core.rl.agent import DEFAULT_CHECKPOINTS
+
+            names = [n for n, f in DEFAULT_CHECKPOINTS.items() if f == os.path.basename(p)]
+            _emit("    " + checkpoint_summary(p) + (f"; default of: {', '.join(names)}" if names else ""))
     if not paths:
         _emit("mrta checkpoints: no checkpoint is shipped with this installation", stream=sys.stderr)
         return 1
