@@ -316,9 +316,7 @@ class Spec:
 def trained_checkpoints(overrides: Optional[dict] = None) -> dict:
     """{policy name: {"gaussian": file, "uniform": file, ["gaussian-30": file]}} from
     core.rl.agent.TRAINED, with ``overrides`` {("mrtagent", "gaussian"): PATH, ...}."""
-    from ..core.rl.agent import TRAINED
-
-    from ..core.rl.agent import PREVIOUS_DEFAULT
+    from ..core.rl.agent import PREVIOUS_DEFAULT, TRAINED
 
     out = {name: dict(v) for name, v in TRAINED.items() if name in ("mrtagent", "mrtagent-ppo")}
     out["previous"] = dict(PREVIOUS_DEFAULT)
@@ -427,7 +425,8 @@ class Tables:
         """A paired table: one line per row; returns (lines, {label: stats})."""
         kw = kw or {}
         ref = self.store.costs(self._on(Job("bfo"), dist, **kw), key)
-        head = f"| policy | mean {key.upper() if key != 'cost' else 'cost'} x 10^3 | ratio to BFO: mean | median | paired t | wins vs BFO |"
+        what = key.upper() if key != "cost" else "cost"
+        head = f"| policy | mean {what} x 10^3 | ratio to BFO: mean | median | paired t | wins vs BFO |"
         lines = [head, "|---|---:|---:|---:|---:|---:|"]
         if paper:
             lines[0] += " paper (mean of its 5 datasets) |"
@@ -572,7 +571,7 @@ def _stem(path: str) -> str:
 def _ranges(seeds: Sequence[int]) -> str:
     seeds = sorted(seeds)
     parts, start = [], seeds[0]
-    for a, b in zip(seeds, seeds[1:] + [None]):
+    for a, b in zip(seeds, seeds[1:] + [None], strict=True):
         if b != a + 1:
             parts.append(f"{start}..{a}" if a != start else str(a))
             start = b

@@ -1,9 +1,9 @@
 """The ``clairvoyant`` policy: the ``plan`` planner given the scenario's true future (offline only).
 
 Never deployable: it reads the arrivals that have not happened yet (the scenario file). It
-exists to draw the headroom line of docs/results.md: how much a planner with the same
-budget could gain from knowing the future, i.e. how far ``plan`` is from what its search can
-reach at all.
+exists to draw the headroom line of docs/results.md: what this planner, with the same
+budget, gains from knowing the future (a bound on what better information is worth to this
+search, not the optimum of the problem).
 
 At an epoch of a kinematic :class:`~mrta_ros.core.env.DispatchEnv` without faults:
 
@@ -30,10 +30,9 @@ At an epoch of a kinematic :class:`~mrta_ros.core.env.DispatchEnv` without fault
    on the same scenario with the same budget. ``stats["source"]`` says which one ran
    ("future-depth1", "future" or "plan"). Measured on one 505-task gaussian file (seed
    10000): at 100 ms T_P beat T_F (0.895 vs 0.908 x BFO; T_F costs as much as T_P again, so
-   it is off by default); at 10 ms T_F, level 1 only there, beat T_P (0.898 vs 0.903). A fortified rollout (follow
-   T_P unless a scored trajectory beats what is left of it) was tried first: ``plan``'s own
-   trajectory beats every single "candidate + rollout" trajectory nearly everywhere, so it
-   never left T_P and measured nothing.
+   it is off by default); at 10 ms T_F, level 1 only there, beat T_P (0.898 vs 0.903).
+   A fortified rollout (follow T_P unless a scored trajectory beats what is left of it) was
+   tried first: on three 60-task, 4-robot instances it never left T_P, so it measured nothing.
 
 Refused (ValueError, clear message): a fleet other than the kinematic one, an environment
 with faults or cancellations (the engine does not simulate faults after the snapshot, so
@@ -64,8 +63,9 @@ class ClairvoyantPolicy(PlanPolicy):
     ``stats`` adds ``plan_cost`` (T_P's episode cost), ``future_cost`` (T_F's) and ``source``.
     """
 
-    def __init__(self, cfg: PlanConfig = PlanConfig(), env: Optional[DispatchEnv] = None, model=None,
+    def __init__(self, cfg: Optional[PlanConfig] = None, env: Optional[DispatchEnv] = None, model=None,
                  full: bool = False):
+        cfg = cfg or PlanConfig()
         self.full = bool(full)
         if cfg.future != "none":
             raise ValueError("clairvoyant: the option 'future' does not apply (it plans with the "
