@@ -449,7 +449,9 @@ class Tables:
             line = (f"| {label} | {_k(st['mean'])} | {st['ratio_mean']:.3f} | {st['ratio_median']:.3f} | "
                     + ("- | - |" if is_bfo else f"{st['t']:.1f} | {st['wins']}/{st['n']} |"))
             if paper:
-                pol = None if tmpl is None else ("mrtagent" if tmpl.policy == "mrtagent" else tmpl.policy)
+                pol = None if tmpl is None else tmpl.policy
+                if pol == "mrtagent" and not (label.startswith("mrtagent (default") or "30" in tmpl.options):
+                    pol = None  # the paper's MRTAgent figure stands beside the default only
                 line += f" {np.mean(paper[pol]):.2f} |" if pol in paper else " |"
             lines.append(line)
         return lines + [""], stats
@@ -516,8 +518,9 @@ class Tables:
                 if es.get("realised"):
                     out += ["Same decision code, executed on simulated trajectories (`--motion lqr_apf`); "
                             "plan plans on the kinematic model from the fleet's estimates.", ""]
-                lines, _ = self._table(es["rows"], "gaussian", kw=es["kw"],
-                                       paper=PAPER[es["paper"]] if sp.paper and es["paper"] else None)
+                lines, st = self._table(es["rows"], "gaussian", kw=es["kw"],
+                                        paper=PAPER[es["paper"]] if sp.paper and es["paper"] else None)
+                summary[("extra", es["title"])] = st
                 out += lines + self._per_file(es["rows"], "gaussian", kw=es["kw"])
                 jobs = [j for _, t in es["rows"] for j in self._on(t, "gaussian", **es["kw"])]
                 res = [self.store.get(j) for j in jobs]
@@ -528,8 +531,11 @@ class Tables:
                     out += [f"Collisions over these {len(res)} simulated episodes: "
                             f"{int(sum(r['collisions'] for r in res))}.", ""]
         self.summary = summary
-        out += [f"_{self.store.computed + self.store.cached} episodes ({self.store.computed} run now, "
-                f"{self.store.cached} from the cache) in {elapsed_s:.0f} s._", ""]
+        every = [self.store.get(j) for j in dict.fromkeys(self.jobs())]
+        cpu_min = sum(r.get("wall_s", 0.0) for r in every) / 60
+        out += [f"_{len(every)} episodes ({self.store.computed} run now, {self.store.cached} from the cache; "
+                f"this command took {elapsed_s:.0f} s; the episodes' own wall times sum to {cpu_min:.0f} min, "
+                "measured when each was computed, on a shared machine)._", ""]
         out += differences(summary, self.spec)
         return "\n".join(out)
 
@@ -599,6 +605,12 @@ def differences(summary: dict, spec: Spec) -> List[str]:
                              f"(t {st['t']:.1f}, {st['wins']}/{st['n']})")
         if parts:
             lines.append(f"* trained on {train}, tested on {test}: mean ratio to BFO " + "; ".join(parts) + ".")
+    for cell, st in summary.items():
+        if cell[0] != "extra":
+            continue
+        parts = [f"{label.split(' (')[0]} {v['ratio_mean']:.3f} (t {v['t']:.1f}, {v['wins']}/{v['n']})"
+                 for label, v in st.items() if not label.startswith(("BFO", "FIFO", "mrtagent-ppo"))]
+        lines.append(f"* {cell[1].split(':')[0].split(' (')[0]}: " + "; ".join(parts) + ".")
     lines += ["", """* **Same problem, not the same simulator.** We implement SPEC.md exactly (v_max 2 m/s, a_max
   1 m/s^2, trapezoidal decision-time estimates, docs/model.md); the paper does not publish its code, time
   step or robot limits, so every total differs from the paper's, for every policy, and FIFO is much worse
@@ -625,7 +637,9 @@ def summary_block(summary: dict, spec: Spec, results_path: str = "docs/results.m
     prefixes = [("clairvoyant", "clairvoyant (never deployable)")]
     prefixes += [(f"plan ({b} ms)", f"plan ({b} ms)") for b in spec.plan_budgets_ms]
     prefixes += [("rollout", "rollout (offline)"), ("mrtagent (default", "mrtagent (the default)"),
-                 ("mrtagent-ppo", "mrtagent-ppo"), ("mrtagent, sampled", None), ("matching", "matching"),
+                 ("mrtagent-ppo", "mrtagent-ppo"), ("mrtagent, sampled", None),
+                 ("*the default until session 6", "the session-5 default (pair-score clone)"),
+                 ("matching", "matching"),
                  ("FIFO", "FIFO")]
     n = len(spec.seeds)
     lines = [BLOCK_BEGIN, "",
@@ -638,8 +652,8 @@ def summary_block(summary: dict, spec: Spec, results_path: str = "docs/results.m
             continue
         row = []
         for cell in cells:
-            st = next((v for k, v in summary.get(cell, {}).items() if k.startswith(prefix)
-                       and not (prefix == "mrtagent (default" and "sampled" in k)), None)
+            st = next((v for k, v in summary.get(cell, {}).items()
+                       if (prefix[1:] in k if prefix.startswith("*") else k.startswith(prefix))), None)
             row.append("" if st is None else f"{st['ratio_mean']:.3f} (t {st['t']:.1f}, {st['wins']}/{st['n']})")
         lines.append(f"| {name} | " + " | ".join(row) + " |")
     lines += ["", BLOCK_END]
