@@ -212,3 +212,15 @@ def test_summary_block_rewrites_only_the_marked_block(tmp_path):
     bare.write_text("no block here\n")
     with pytest.raises(ValueError, match="bare.md: no"):
         T.update_block(str(bare), block)
+
+
+def test_a_checkpoint_path_override_runs_that_file(tmp_path):
+    """``mrta tables --checkpoint mrtagent:gaussian=PATH``: the rows load PATH itself (not a
+    shipped file of the same stem); a missing file is a clear error before any episode."""
+    spec = T.Spec(seeds=(1,), decision_seeds=(1,))
+    path = str(tmp_path / "mine-gaussian-10.pt")
+    ck = T.trained_checkpoints({("mrtagent", "gaussian"): path})
+    jobs = T.Tables(spec, T.ResultStore(None, ModelConfig()), ck).jobs()
+    assert any(j.options == path for j in jobs) and not any(j.options == "mine-gaussian-10" for j in jobs)
+    with pytest.raises(ValueError, match="mine-gaussian-10.pt.*no such file"):
+        T.ResultStore(None, ModelConfig()).compute([j for j in jobs if j.options == path][:1])

@@ -112,7 +112,11 @@ def checkpoint_path(job: Job) -> Optional[str]:
         return None
     from ..core.rl.agent import resolve_checkpoint
 
-    return resolve_checkpoint(job.policy, job.options or None)
+    path = resolve_checkpoint(job.policy, job.options or None)
+    if not os.path.isfile(path):
+        raise ValueError(f"checkpoint {job.options!r} of {job.policy}: no such file (a shipped name "
+                         "as in `mrta checkpoints`, or a path)")
+    return path
 
 
 def job_key(job: Job, cfg: ModelConfig) -> str:
@@ -342,12 +346,12 @@ class Tables:
         rows += [(f"rollout (futures resampled as {train})",
                   Job("rollout" if train == "gaussian" else "rollout-uniform")),
                  (f"mrtagent (default: {_stem(self.ck['mrtagent'][train])})",
-                  Job("mrtagent", _stem(self.ck["mrtagent"][train]))),
+                  Job("mrtagent", _opt(self.ck["mrtagent"][train]))),
                  ("mrtagent, sampled", None),
                  (f"mrtagent-ppo ({_stem(self.ck['mrtagent-ppo'][train])})",
-                  Job("mrtagent-ppo", _stem(self.ck["mrtagent-ppo"][train]))),
+                  Job("mrtagent-ppo", _opt(self.ck["mrtagent-ppo"][train]))),
                  (f"{_stem(self.ck['previous'][train])} (the default until session 6)",
-                  Job("mrtagent", _stem(self.ck["previous"][train]))),
+                  Job("mrtagent", _opt(self.ck["previous"][train]))),
                  ("matching", Job("matching")), ("BFO", Job("bfo")), ("FIFO", Job("fifo"))]
         return rows
 
@@ -359,14 +363,14 @@ class Tables:
 
     def extra_sets(self) -> List[dict]:
         sp = self.spec
-        g30 = _stem(self.ck["mrtagent"].get("gaussian-30", "mrtagent-gaussian-30"))
-        gm = _stem(self.ck["mrtagent"]["gaussian"])
-        gp = _stem(self.ck["mrtagent-ppo"]["gaussian"])
+        g30 = _opt(self.ck["mrtagent"].get("gaussian-30", "mrtagent-gaussian-30"))
+        gm = _opt(self.ck["mrtagent"]["gaussian"])
+        gp = _opt(self.ck["mrtagent-ppo"]["gaussian"])
         plan = (f"plan ({sp.extra_plan_ms} ms)", Job("plan", f"budget_ms={sp.extra_plan_ms}"))
         base = [("matching", Job("matching")), ("BFO", Job("bfo")), ("FIFO", Job("fifo"))]
-        ten = [plan, (f"mrtagent (default: {gm})", Job("mrtagent", gm)),
-               (f"mrtagent-ppo ({gp})", Job("mrtagent-ppo", gp))] + base
-        big = [plan, (f"mrtagent ({g30})", Job("mrtagent", g30))] + base
+        ten = [plan, (f"mrtagent (default: {_stem(gm)})", Job("mrtagent", gm)),
+               (f"mrtagent-ppo ({_stem(gp)})", Job("mrtagent-ppo", gp))] + base
+        big = [plan, (f"mrtagent ({_stem(g30)})", Job("mrtagent", g30))] + base
         out = [dict(title="30 robots: executor retrained for 30 robots, planner frozen (gaussian)",
                     rows=big, kw=dict(robots=sp.robots_big), paper="30"),
                dict(title="25 of those 30 robots available, without retraining (5 masked: failed at t = 0)",
@@ -389,13 +393,13 @@ class Tables:
             seen = []
             for key, what in (("previous", "the default until session 6"), ("mrtagent-ppo", "mrtagent-ppo"),
                               ("mrtagent", "the current default of mrtagent")):
-                stem = _stem(self.ck[key][train])
-                if stem in seen:
-                    out[-1] = (out[-1][0] + f"; {what}", out[-1][1], train) if out[-1][1].options == stem \
+                opt = _opt(self.ck[key][train])
+                if opt in seen:
+                    out[-1] = (out[-1][0] + f"; {what}", out[-1][1], train) if out[-1][1].options == opt \
                         else out[-1]
                     continue
-                seen.append(stem)
-                out.append((f"`{stem}` ({what})", Job("mrtagent", stem), train))
+                seen.append(opt)
+                out.append((f"`{_stem(opt)}` ({what})", Job("mrtagent", opt), train))
         return out
 
     # -- all jobs ---------------------------------------------------------------------
@@ -407,7 +411,7 @@ class Tables:
                 for _, tmpl in self.comp_rows(train):
                     if tmpl is not None:
                         out += self._on(tmpl, test)
-                stem = _stem(self.ck["mrtagent"][train])
+                stem = _opt(self.ck["mrtagent"][train])
                 for s in sp.sample_seeds:
                     out += self._on(Job("mrtagent", stem), test, sample=s)
         for test in DISTS:
@@ -434,7 +438,7 @@ class Tables:
         stats = {}
         for label, tmpl in rows:
             if tmpl is None:  # the sampled row: per file the mean over sampling seeds
-                stem = _stem(self.ck["mrtagent"][sampled_train])
+                stem = _opt(self.ck["mrtagent"][sampled_train])
                 per_seed = np.array([self.store.costs(self._on(Job("mrtagent", stem), dist, sample=s, **kw), key)
                                      for s in self.spec.sample_seeds])
                 c = per_seed.mean(axis=0)
@@ -556,7 +560,7 @@ class Tables:
                     "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
             for label, tmpl, train in self.decision_rows(test):
                 c = self.store.costs(self._on(tmpl, test, sp.decision_seeds))
-                prev = _stem(self.ck["previous"][train])
+                prev = _opt(self.ck["previous"][train])
                 ref = self.store.costs(self._on(Job("mrtagent", prev), test, sp.decision_seeds))
                 vs = paired_row(c, ref)
                 vb = paired_row(c, ref_bfo)
@@ -567,6 +571,13 @@ class Tables:
                            + f" {vb['ratio_mean']:.3f} | {vb['t']:.1f} | {vb['wins']}/{vb['n']} |")
             out.append("")
         return out
+
+
+def _opt(path: str) -> str:
+    """A checkpoint as a job option: a shipped file by its stem (``mrtagent-ppo-gaussian-10``),
+    anything with a directory as an absolute path."""
+    path = str(path)
+    return _stem(path) if not os.path.dirname(path) else os.path.abspath(path)
 
 
 def _stem(path: str) -> str:
