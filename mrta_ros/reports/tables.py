@@ -570,6 +570,20 @@ class Tables:
                               f"{vs['wins']}/{vs['n']} |")
                            + f" {vb['ratio_mean']:.3f} | {vb['t']:.1f} | {vb['wins']}/{vb['n']} |")
             out.append("")
+        pooled = []  # each candidate against the session-5 default of its training distribution,
+        for train in DISTS:  # over the files of both test distributions together
+            prev = _opt(self.ck["previous"][train])
+            for label, tmpl, tr in self.decision_rows(train):
+                if tr != train or tmpl.options == prev:
+                    continue
+                c = np.concatenate([self.store.costs(self._on(tmpl, te, sp.decision_seeds)) for te in DISTS])
+                r = np.concatenate([self.store.costs(self._on(Job("mrtagent", prev), te, sp.decision_seeds))
+                                    for te in DISTS])
+                st = paired_row(c, r)
+                pooled.append(f"{label} (trained on {train}) against `{_stem(prev)}` over all {st['n']} files: "
+                              f"{st['diff_pct']:+.2f} % (sd {st['sd_pct']:.2f} %, t {st['t']:.1f}, "
+                              f"{st['wins']}/{st['n']} below)")
+        out += ["Both test distributions together: " + "; ".join(pooled) + ".", ""]
         return out
 
 
