@@ -35,7 +35,7 @@ STAGES = ("on_tasks", "encode_lookahead", "decode_lookahead", "observation", "ch
           "selection_codec", "on_selection")
 
 
-def stage_times(n_robots: int, n: int, policy: str = "bfo") -> dict:
+def stage_times(n_robots: int, n: int, policy: str = "bfo", keyframe_every: int | None = None) -> dict:
     """Per decision [s], an array for each of STAGES and of the stdlib references
     (``json_dumps``, ``json_loads``); and ``lookahead_bytes``, the last lookahead's size."""
     from bench.bench_ros_latency import world
@@ -46,18 +46,22 @@ def stage_times(n_robots: int, n: int, policy: str = "bfo") -> dict:
     from mrta_ros.core.scenario import scenario_from_dict
     from mrta_ros.protocol.buffer_session import BufferSession
     from mrta_ros.protocol.codec import observation_from_lookahead
+    from mrta_ros.protocol.delta import LookaheadDecoder
     from mrta_ros.protocol.remote_fleet import RemoteFleet
 
     doc = world(n_robots, tempfile.mktemp(suffix=".json"))
     env = DispatchEnv(scenario_from_dict(doc), ModelConfig(), fleet=RemoteFleet)
-    buf = BufferSession(env, lockstep=False, expect_requests=True)
+    kw = {} if keyframe_every is None else {"keyframe_every": keyframe_every}
+    buf = BufferSession(env, lockstep=False, expect_requests=True, **kw)
+    decoder = LookaheadDecoder()  # the planner's and executor's decoder (runtime.common.lookahead_observation)
     buf.waiting_state = False
     pol = make_policy(policy)
     rng = np.random.default_rng(1)
-    t = {k: [] for k in STAGES + ("json_dumps", "json_loads")}
+    t = {k: [] for k in STAGES + ("json_dumps", "json_loads", "cpu")}
     size = 0
     for i in range(n):
         o, d = rng.uniform(1, 63, 2).tolist(), rng.uniform(1, 63, 2).tolist()
+        cpu0 = time.thread_time()
         ts = [time.perf_counter()]
         res = buf.on_tasks([{"id": f"b{i}", "origin": o, "destination": d, "arrival": 0.0}])
         ts.append(time.perf_counter())
@@ -65,8 +69,9 @@ def stage_times(n_robots: int, n: int, policy: str = "bfo") -> dict:
         text = encode("lookahead", la)
         ts.append(time.perf_counter())
         la = decode("lookahead", text)
+        table = decoder.apply(la)
         ts.append(time.perf_counter())
-        obs = observation_from_lookahead(la, env.cfg)
+        obs = observation_from_lookahead(la, env.cfg, table)
         ts.append(time.perf_counter())
         slot = pol.choose_task(obs)
         ts.append(time.perf_counter())
@@ -74,10 +79,11 @@ def stage_times(n_robots: int, n: int, policy: str = "bfo") -> dict:
         ts.append(time.perf_counter())
         half = decode("selection", encode("selection", {"epoch": la["epoch"], "slot": slot, "policy": policy,
                                                          "task_id": la["tasks"][slot]["id"]}))
-        sel = decode("selection", encode("selection", dict(half, robot_id=la["robots"][robot]["id"])))
+        sel = decode("selection", encode("selection", dict(half, robot_id=table.ids[robot])))
         ts.append(time.perf_counter())
         buf.on_selection(sel)
         ts.append(time.perf_counter())
+        t["cpu"].append(time.thread_time() - cpu0)
         for k, (a, b) in zip(STAGES, itertools.pairwise(ts), strict=True):
             t[k].append(b - a)
         a = time.perf_counter()
@@ -95,12 +101,17 @@ def stage_times(n_robots: int, n: int, policy: str = "bfo") -> dict:
     return out
 
 
-def stages(n_robots: int, n: int, policy: str) -> dict:
-    """Median [ms] of each stage (the first 20 decisions left out), and ``critical_path``."""
-    t = stage_times(n_robots, n, policy)
+def stages(n_robots: int, n: int, policy: str, keyframe_every: int | None = None) -> dict:
+    """Median [ms] of each stage (the first 20 decisions left out), ``critical_path`` (the sum
+    of the medians), and of the per-decision sum of the stages: ``p50``, ``p99``, ``max``."""
+    t = stage_times(n_robots, n, policy, keyframe_every)
     out = {k: float(np.median(t[k][20:])) * 1e3 for k in STAGES + ("json_dumps", "json_loads")}
     out["lookahead_bytes"] = t["lookahead_bytes"]
     out["critical_path"] = sum(out[k] for k in STAGES)
+    total = sum(t[k][20:] for k in STAGES) * 1e3
+    out["p50"], out["p99"], out["max"] = (float(np.percentile(total, q)) for q in (50, 99, 100))
+    cpu = t["cpu"][20:] * 1e3
+    out["cpu_p50"], out["cpu_p99"], out["cpu_max"] = (float(np.percentile(cpu, q)) for q in (50, 99, 100))
     return out
 
 
@@ -109,14 +120,21 @@ def main(argv=None) -> int:
     ap.add_argument("--robots", type=int, nargs="+", default=[10, 100])
     ap.add_argument("--decisions", type=int, default=300)
     ap.add_argument("--policy", default="bfo")
+    ap.add_argument("--keyframe-every", type=int, default=None,
+                    help="lookahead keyframe period (default: the task_buffer's, protocol.delta.KEYFRAME_EVERY); "
+                         "1 = every lookahead a keyframe (every robot), as before deltas")
     args = ap.parse_args(argv)
-    rows = {n: stages(n, args.decisions, args.policy) for n in args.robots}
-    keys = STAGES + ("critical_path", "json_dumps", "json_loads")
-    print(f"in-process decision stages, policy {args.policy}, median ms over {args.decisions - 20} decisions")
+    rows = {n: stages(n, args.decisions, args.policy, args.keyframe_every) for n in args.robots}
+    keys = STAGES + ("critical_path", "p50", "p99", "max", "cpu_p50", "cpu_p99", "cpu_max", "json_dumps",
+                     "json_loads")
+    print(f"in-process decision stages, policy {args.policy}, keyframe_every "
+          f"{args.keyframe_every or 'default'}, median ms over {args.decisions - 20} decisions "
+          "(p50 / p99 / max: of the per-decision sum, wall; cpu_*: the same of the thread's CPU time, "
+          "which a busy machine's preemption does not inflate)")
     print(f"{'stage':>18} " + " ".join(f"{n:>8} robots" for n in args.robots))
     for k in keys:
         if k == "json_dumps":
-            print("reference, same run: the standard library alone on the same lookahead")
+            print("reference, same run: the standard library alone on the same (last) lookahead")
         print(f"{k:>18} " + " ".join(f"{rows[n][k]:>15.3f}" for n in args.robots))
     print(f"{'lookahead bytes':>18} " + " ".join(f"{rows[n]['lookahead_bytes']:>15d}" for n in args.robots))
     return 0

@@ -218,7 +218,26 @@ def _check_task_request(obj: dict) -> None:
 
 
 def _check_lookahead(obj: dict) -> None:
-    tasks, robots, elig = obj["tasks"], obj["robots"], obj["elig"]
+    tasks, robots = obj["tasks"], obj["robots"]
+    if "base" in obj:  # a delta (mrta_ros.protocol.delta): only the changed robots, elig as bits
+        if "elig" in obj or "elig_bits" not in obj or "n_robots" not in obj or "frame" not in obj:
+            raise WireError("lookahead", "$", "a delta (with base) carries frame, n_robots and elig_bits, not elig")
+        if obj["base"] != obj["frame"] - 1:
+            raise WireError("lookahead", "$.base", f"base {obj['base']} is not frame - 1 = {obj['frame'] - 1}")
+        if len(robots) > obj["n_robots"]:
+            raise WireError("lookahead", "$.robots", f"{len(robots)} robots exceed n_robots = {obj['n_robots']}")
+        width = 2 * ((obj["n_robots"] + 7) // 8)
+        if len(obj["elig_bits"]) != len(tasks):
+            raise WireError("lookahead", "$.elig_bits",
+                            f"elig_bits has {len(obj['elig_bits'])} rows, expected one per LA task ({len(tasks)})")
+        for i, row in enumerate(obj["elig_bits"]):
+            if len(row) != width:
+                raise WireError("lookahead", f"$.elig_bits[{i}]",
+                                f"{len(row)} hex digits, expected {width} for {obj['n_robots']} robots")
+    elif "elig" not in obj:
+        raise WireError("lookahead", "$", "'elig' is a required property (a keyframe: no base)")
+    elif "elig_bits" in obj or "n_robots" in obj:
+        raise WireError("lookahead", "$", "elig_bits and n_robots belong to a delta (with base) only")
     if len(tasks) > obj["padded_to"]:
         raise WireError("lookahead", "$.tasks",
                         f"{len(tasks)} tasks exceed padded_to = {obj['padded_to']} (the LA length)")
@@ -228,6 +247,9 @@ def _check_lookahead(obj: dict) -> None:
         if task["la_entry"] < task["arrival"]:
             raise WireError("lookahead", f"$.tasks[{i}].la_entry",
                             f"la_entry {task['la_entry']!r} is before arrival {task['arrival']!r}")
+    if "base" in obj:
+        return
+    elig = obj["elig"]
     if len(elig) != len(tasks):
         raise WireError("lookahead", "$.elig",
                         f"elig has {len(elig)} rows, expected one per LA task ({len(tasks)})")

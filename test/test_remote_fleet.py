@@ -22,6 +22,7 @@ from mrta_ros.protocol.codec import (
     observation_from_lookahead,
     scenario_from_fleet_state,
 )
+from mrta_ros.protocol.delta import LookaheadDecoder
 from mrta_ros.protocol.remote_fleet import RemoteFleet
 from sim_node.fleet import SimFleet
 from sim_node.session import SimSession
@@ -49,6 +50,7 @@ def run_distributed(sc, policy_name, cfg, *, check_obs=None):
     env = DispatchEnv(copy.deepcopy(sc), cfg, fleet=RemoteFleet)
     buf = BufferSession(env, lockstep=True)
     planner, executor = make_policy(policy_name), make_policy(policy_name)
+    decoder = LookaheadDecoder()  # keyframes and deltas, as the planner and executor nodes decode them
     queue = [("fleet_state", sim.state())]
     summary = None
     steps = 0
@@ -65,13 +67,15 @@ def run_distributed(sc, policy_name, cfg, *, check_obs=None):
         elif kind == "fleet_command":
             out = [("fleet_state", sim.on_command(rec))]
         elif kind == "lookahead":
-            obs = observation_from_lookahead(rec, cfg)
+            table = decoder.apply(rec)
+            assert table is not None, decoder.reason
+            obs = observation_from_lookahead(rec, cfg, table)
             if check_obs:
                 check_obs(env.observation, obs)
             slot = planner.choose_task(obs)
             robot = executor.choose_robot(obs, slot)
             sel = {"epoch": rec["epoch"], "slot": slot, "task_id": rec["tasks"][int(obs.la_tasks[slot])]["id"],
-                   "robot_id": rec["robots"][robot]["id"], "policy": policy_name}
+                   "robot_id": table.ids[robot], "policy": policy_name}
             out = buf.on_selection(wire("selection", sel))
         elif kind == "summary":
             summary = rec
@@ -225,6 +229,7 @@ def _real_time_loop(sc, cfg, *, kill_at_delivered=None, chunk_s=0.5, max_iter=20
     import copy
 
     policy = make_policy("bfo")
+    decoder = LookaheadDecoder()
 
     def new_sim():
         s = copy.deepcopy(sc)
@@ -249,11 +254,13 @@ def _real_time_loop(sc, cfg, *, kill_at_delivered=None, chunk_s=0.5, max_iter=20
                 if state is not None:
                     q += buf.on_fleet_state(wire("fleet_state", state))
             elif kind == "lookahead":
-                obs = observation_from_lookahead(rec, cfg)
+                table = decoder.apply(rec)
+                assert table is not None, decoder.reason
+                obs = observation_from_lookahead(rec, cfg, table)
                 slot = policy.choose_task(obs)
                 q += buf.on_selection(wire("selection", {
                     "epoch": rec["epoch"], "slot": slot, "task_id": rec["tasks"][int(obs.la_tasks[slot])]["id"],
-                    "robot_id": rec["robots"][policy.choose_robot(obs, slot)]["id"], "policy": "bfo"}))
+                    "robot_id": table.ids[policy.choose_robot(obs, slot)], "policy": "bfo"}))
             elif kind == "task_event":
                 events.append(rec)
             elif kind == "summary" and rec.get("final"):

@@ -29,6 +29,7 @@ from mrta_ros.core.registry import make_policy
 from mrta_ros.core.scenario import generate_scenario, load_scenario
 from mrta_ros.protocol.buffer_session import BufferSession
 from mrta_ros.protocol.codec import observation_from_lookahead
+from mrta_ros.protocol.delta import LookaheadDecoder
 from mrta_ros.protocol.remote_fleet import RemoteFleet
 from mrta_ros.protocol.store import TaskStore, persist_outputs
 from sim_node.fleet import SimFleet
@@ -67,6 +68,7 @@ class Graph:
                                 strict=True), replayed=True)
         self.errors, self.events, self.summary = [], [], None
         self.last_replies = []
+        self.decoder = LookaheadDecoder()
         self.q = collections.deque()
         self.buffer_restarts = 0
 
@@ -100,8 +102,10 @@ class Graph:
             if not self.q:
                 if self.summary is not None or idle > 50:
                     break
-                idle += 1
-                self.q.extend(self.last_replies)
+                idle += 1  # the node repeats a lookahead as a keyframe (protocol.delta)
+                self.q.extend(("lookahead", self.buf.lookahead_keyframe())
+                              if k == "lookahead" and self.buf.open_epoch is not None else (k, r)
+                              for k, r in self.last_replies)
                 continue
             kind, rec = self.q.popleft()
             rec = wire(kind, rec)
@@ -121,12 +125,15 @@ class Graph:
             elif kind == "fleet_command":
                 self._sim(self.sim.on_command, rec)
             elif kind == "lookahead":
-                obs = observation_from_lookahead(rec, self.cfg)
+                table = self.decoder.apply(rec)  # as the planner / executor nodes decode it
+                if table is None:
+                    continue  # a delta without its base: wait for the repeat (a keyframe)
+                obs = observation_from_lookahead(rec, self.cfg, table)
                 slot = self.policy.choose_task(obs)
                 robot = self.policy.choose_robot(obs, slot)
                 self.q.append(("selection", {"epoch": rec["epoch"], "slot": slot,
                                              "task_id": rec["tasks"][int(obs.la_tasks[slot])]["id"],
-                                             "robot_id": rec["robots"][robot]["id"], "policy": self.policy_name}))
+                                             "robot_id": table.ids[robot], "policy": self.policy_name}))
             elif kind == "selection":
                 self.send(self.buf.on_selection(rec))
             elif kind == "summary":

@@ -48,7 +48,7 @@ class ExecutorNode(Node):
     def __init__(self, **node_kwargs):  # node_kwargs: rclpy Node options (cli_args in composed mode)
         super().__init__("executor", **node_kwargs)
         declare_policy_node(self, "executor")
-        self.cache: OrderedDict = OrderedDict()  # epoch -> (record, Observation)
+        self.cache: OrderedDict = OrderedDict()  # epoch -> (record, Observation, robot ids)
         self.waiting: dict = {}  # epoch -> planner selection that came before its lookahead
         self.selection_pub = RecordPublisher(self, topics.SELECTION, wait_for=("task_buffer",))
         self.la_sub = record_subscription(self, topics.LOOKAHEAD, self.on_lookahead, self.errors)
@@ -58,7 +58,7 @@ class ExecutorNode(Node):
         obs = lookahead_observation(self, rec, text)
         if obs is None:
             return
-        self.cache[rec["epoch"]] = (rec, obs)
+        self.cache[rec["epoch"]] = (rec, obs, list(self.la_ids))
         while len(self.cache) > CACHE_EPOCHS:
             self.cache.popitem(last=False)
         early = self.waiting.pop(rec["epoch"], None)
@@ -76,7 +76,7 @@ class ExecutorNode(Node):
             for old in [e for e in self.waiting if e < rec["epoch"] - CACHE_EPOCHS]:
                 del self.waiting[old]
             return
-        la, obs = cached
+        la, obs, ids = cached
         slot = rec["slot"]
         if slot >= obs.n_slots or not obs.task_mask[slot]:
             self.errors(f"planner chose LA slot {slot} at epoch {rec['epoch']}, not a valid slot", text,
@@ -85,7 +85,7 @@ class ExecutorNode(Node):
         plan_from_lookahead(self, obs, la, "")
         robot = int(decide_or_fall_back(self, lambda p: p.choose_robot(obs, slot), obs, la, text))
         self.selection_pub.publish({"epoch": rec["epoch"], "slot": slot, "task_id": rec["task_id"],
-                                    "robot_id": la["robots"][robot]["id"],
+                                    "robot_id": ids[robot],
                                     "policy": getattr(self.policy, "name", self.policy_name)})
 
 

@@ -181,7 +181,8 @@ class TaskBufferNode(Node):
         env = DispatchEnv(scenario, self.cfg, fleet=RemoteFleet, motion="lqr_apf", faults=self.faults)
         self.session = BufferSession(env, lockstep=self.lockstep, expect_requests=self.expect_requests,
                                      idle_advance_s=self.idle_advance_s, wall=self._wall,
-                                     plan_view=self.lookahead_buffer)
+                                     plan_view=self.lookahead_buffer,
+                                     keyframe_every=int(self.params["keyframe_every"]))
         if self.store is not None:
             s = env.scenario
             with self.store.transaction():
@@ -337,7 +338,10 @@ class TaskBufferNode(Node):
                 return
             if self._last_reply and self._wall() - self._last_reply_wall > self.retry_s:
                 self.get_logger().info(f"no answer in {self.retry_s} s: repeating {[k for k, _ in self._last_reply]}")
-                self._emit(list(self._last_reply))
+                # a lookahead is repeated as a keyframe: a receiver that lost a delta, or
+                # joined late, has every robot again (protocol.delta)
+                self._emit([("lookahead", s.lookahead_keyframe()) if kind == "lookahead" and s.open_epoch is not None
+                            else (kind, rec) for kind, rec in self._last_reply])
             return
         if not self.lockstep or s.expect_requests:
             self._emit(s.idle_kick())

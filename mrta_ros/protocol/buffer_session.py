@@ -12,7 +12,8 @@ import numpy as np
 from mrta_ros.core.fleet import AwaitFleet, record_task_event
 from mrta_ros.core.kinematics import distance
 
-from .codec import lookahead_record, scenario_from_fleet_state
+from .codec import scenario_from_fleet_state
+from .delta import KEYFRAME_EVERY, LookaheadEncoder
 from .holdback import HoldBack
 from .remote_fleet import FAULT_COMMANDS, RemoteFleet
 
@@ -41,7 +42,7 @@ class BufferSession:
 
     def __init__(self, env, *, lockstep: bool, expect_requests: bool = False,
                  idle_advance_s: float = 1.0, source: str = "task_buffer", wall=None,
-                 plan_view: bool = False):
+                 plan_view: bool = False, keyframe_every: int = KEYFRAME_EVERY):
         import time
 
         self.env = env
@@ -56,6 +57,7 @@ class BufferSession:
         self.epoch = 0  # last announced epoch
         self.open_epoch = None
         self.la_rec = None
+        self.la_encoder = LookaheadEncoder(keyframe_every)  # keyframes and deltas (protocol.delta)
         self.order_seq = -1  # last order (assignment / charge) issued
         self.request_seq = 0  # last step request issued
         self.last_request = None
@@ -152,7 +154,7 @@ class BufferSession:
         if isinstance(r, Observation):
             self.epoch += 1
             self.open_epoch = self.epoch
-            self.la_rec = lookahead_record(env, r, epoch=self.epoch, plan_view=self.plan_view)
+            self.la_rec = self.la_encoder.record(env, r, epoch=self.epoch, plan_view=self.plan_view)
             self._la_wall = self.wall()
             return out + [("lookahead", self.la_rec)]
         if r is None:
@@ -602,7 +604,17 @@ class BufferSession:
         return out
 
     def _reannounce(self, reason: str, text: str) -> list:
-        return [self._error(reason + f"; epoch {self.open_epoch} stays open", text), ("lookahead", self.la_rec)]
+        return [self._error(reason + f"; epoch {self.open_epoch} stays open", text),
+                ("lookahead", self.lookahead_keyframe())]
+
+    def lookahead_keyframe(self) -> dict:
+        """The open epoch's lookahead again, as a keyframe (every robot): what a repeat sends,
+        so that a planner or executor that lost a delta, or joined late, can decide."""
+        if self.open_epoch is None:
+            raise RuntimeError("no epoch is open: there is no lookahead to repeat")
+        self.la_rec = self.la_encoder.record(self.env, self.env.observation, epoch=self.open_epoch,
+                                             plan_view=self.plan_view, keyframe=True)
+        return self.la_rec
 
     def on_tasks(self, tasks: list, text: str = "") -> list:
         """Requested tasks (``records.task_request_tasks`` dicts): accept or reject each."""

@@ -43,7 +43,8 @@ from mrta_ros.core.env import Observation, build_observation
 from mrta_ros.core.kinematics import nearest_dock_distance
 from mrta_ros.core.scenario import Scenario
 
-__all__ = ["fleet_state_record", "lookahead_record", "observation_from_lookahead", "plan_view_from_lookahead",
+__all__ = ["fleet_state_record", "lookahead_record", "lookahead_columns", "robot_dicts", "elig_bits",
+           "elig_from_bits", "LA_ROBOT_FIELDS", "observation_from_lookahead", "plan_view_from_lookahead",
            "scenario_from_fleet_state", "nearest_dock_m", "TASK_EVENTS"]
 
 TASK_EVENTS = ("started", "picked_up", "delivered")
@@ -138,11 +139,57 @@ def scenario_from_fleet_state(rec: dict, *, name: str = "requests") -> Scenario:
 
 
 
-def lookahead_record(env, obs: Observation, *, epoch: int, plan_view: bool = False) -> dict:
+#: The per-robot fields of a lookahead record, in the order of :func:`lookahead_columns`.
+LA_ROBOT_FIELDS = ("free_x", "free_y", "free_time", "soc", "eligible", "idle", "failed", "n_pending",
+                   "v_max", "a_max")
+
+
+def lookahead_columns(env, obs: Observation) -> dict:
+    """The lookahead's per-robot fields as columns (one numpy array per field of
+    ``LA_ROBOT_FIELDS``, one entry per robot the env knows): what :func:`lookahead_record`
+    writes per robot, computed without a Python loop (``protocol.delta`` compares them)."""
+    f, n = env.fleet, len(env.scenario.robot_ids)
+    return {"free_x": np.array(f.free_pos[:n, 0], dtype=float), "free_y": np.array(f.free_pos[:n, 1], dtype=float),
+            "free_time": np.array(f.free_time[:n], dtype=float), "soc": np.array(f.free_soc[:n], dtype=float),
+            "eligible": np.array(obs.robot_ok[:n], dtype=bool), "idle": np.array(obs.idle[:n], dtype=bool),
+            "failed": np.array(f.failed[:n], dtype=bool), "n_pending": np.array(f.n_pending[:n], dtype=int),
+            "v_max": np.array(f.v_max[:n], dtype=float), "a_max": np.array(f.a_max[:n], dtype=float)}
+
+
+def robot_dicts(ids, cols: dict, rows=None) -> list:
+    """The lookahead's robot objects of ``rows`` (robot indices; None = all) from
+    :func:`lookahead_columns`; ``tolist`` gives the same Python floats as ``float(x)``."""
+    if rows is None:
+        rows = range(len(ids))
+    rows = list(rows)
+    picked = {k: np.asarray(v)[rows].tolist() for k, v in cols.items()}
+    return [{"id": ids[j], **{k: picked[k][r] for k in LA_ROBOT_FIELDS}} for r, j in enumerate(rows)]
+
+
+def elig_bits(elig: np.ndarray) -> list:
+    """``elig`` rows (bool, one column per robot) as hex strings: bit j of a row is
+    ``(byte[j // 8] >> (j % 8)) & 1`` (``numpy.packbits(..., bitorder="little")``)."""
+    packed = np.packbits(np.asarray(elig, dtype=bool).reshape(len(elig), -1), axis=1, bitorder="little")
+    return [row.tobytes().hex() for row in packed]
+
+
+def elig_from_bits(rows: list, n_robots: int) -> np.ndarray:
+    """Inverse of :func:`elig_bits`: a (len(rows), n_robots) bool array."""
+    if not rows:
+        return np.zeros((0, n_robots), dtype=bool)
+    raw = np.frombuffer(bytes.fromhex("".join(rows)), dtype=np.uint8).reshape(len(rows), -1)
+    return np.unpackbits(raw, axis=1, count=n_robots, bitorder="little").astype(bool)
+
+
+def lookahead_record(env, obs: Observation, *, epoch: int, plan_view: bool = False, columns=None,
+                     rows=None) -> dict:
     """The ``lookahead`` record of the env's open epoch ``obs`` (real LA tasks only).
 
     ``plan_view``: also what the plan policy needs (:func:`plan_view_from_lookahead`): the
-    tasks behind the LA, the docks' reservations and each robot's unstarted commitments."""
+    tasks behind the LA, the docks' reservations and each robot's unstarted commitments.
+    ``rows`` (robot indices, a delta record of ``protocol.delta.LookaheadEncoder``): only
+    those robots, and ``elig`` as ``elig_bits`` (one hex string per LA task, every robot);
+    ``columns``: :func:`lookahead_columns`, if already computed."""
     s, f = env.scenario, env.fleet
     n_real = int(np.sum(obs.task_real))
     la = [int(i) for i in obs.la_tasks[:n_real]]
@@ -150,15 +197,18 @@ def lookahead_record(env, obs: Observation, *, epoch: int, plan_view: bool = Fal
               "destination": [float(s.task_dest[i, 0]), float(s.task_dest[i, 1])],
               "arrival": float(s.task_arrival[i]), "la_entry": float(env.la_entry[i]),
               "near_dock_m": env.near_dock_m(i)} for i in la]
-    robots = [{"id": rid, "free_x": float(f.free_pos[j, 0]), "free_y": float(f.free_pos[j, 1]),
-               "free_time": float(f.free_time[j]), "soc": float(f.free_soc[j]),
-               "eligible": bool(obs.robot_ok[j]), "idle": bool(obs.idle[j]), "failed": bool(f.failed[j]),
-               "n_pending": int(f.n_pending[j]), "v_max": float(f.v_max[j]), "a_max": float(f.a_max[j])}
-              for j, rid in enumerate(s.robot_ids)]
+    cols = lookahead_columns(env, obs) if columns is None else columns
+    robots = robot_dicts(s.robot_ids, cols, rows)
     rec = {"epoch": int(epoch), "stamp": float(obs.now), "padded_to": int(env.cfg.la_length),
-           "floor": [float(v) for v in s.floor], "tasks": tasks, "robots": robots,
-           "elig": obs.elig[:n_real].tolist()}
+           "floor": [float(v) for v in s.floor], "tasks": tasks, "robots": robots}
+    if rows is None:
+        rec["elig"] = obs.elig[:n_real].tolist()
+    else:
+        rec["elig_bits"] = elig_bits(obs.elig[:n_real])
+        rec["n_robots"] = len(s.robot_ids)
     if plan_view:
+        if rows is not None:
+            raise ValueError("a plan-view lookahead is always a keyframe (every robot's pending list)")
         from mrta_ros.core.plan.engine import fleet_pending  # numba: only when planning
 
         rec["behind"] = [{"id": s.task_ids[i],
@@ -201,13 +251,16 @@ def plan_view_from_lookahead(rec: dict):
         dock_xy=docks[:, :2], dock_free=docks[:, 2])
 
 
-def observation_from_lookahead(rec: dict, cfg: ModelConfig) -> Observation:
+def observation_from_lookahead(rec: dict, cfg: ModelConfig, table=None) -> Observation:
     """The Observation a decoded lookahead describes (``la_tasks`` = 0..n-1, padded).
 
     Calls ``build_observation`` with the same inputs the buffer's env used, so
-    every pair matrix is bit-identical; only task indices are local.
+    every pair matrix is bit-identical; only task indices are local. ``table``: the
+    robots as a ``protocol.delta.RobotTable`` (what a ``LookaheadDecoder`` holds after
+    this record, keyframe or delta); without it they are read from ``rec["robots"]``
+    (then the record must be a keyframe: every robot).
     """
-    tasks, robots = rec["tasks"], rec["robots"]
+    tasks = rec["tasks"]
     n = len(tasks)
     if n == 0:
         raise ValueError("lookahead has no tasks: not a decision epoch")
@@ -220,20 +273,18 @@ def observation_from_lookahead(rec: dict, cfg: ModelConfig) -> Observation:
         near = np.array([t["near_dock_m"] for t in tasks], dtype=float)
     else:
         raise ValueError("lookahead tasks lack near_dock_m (needed for the battery rule)")
-    m = len(robots)
+    if table is None:
+        if "base" in rec:
+            raise ValueError(f"lookahead frame {rec.get('frame')} is a delta (of frame {rec['base']}): "
+                             "its robots are only the changed ones; decode it with protocol.delta.LookaheadDecoder")
+        from .delta import RobotTable
+
+        table = RobotTable.from_dicts(rec["robots"])
+    c = table.observation_inputs(cfg)
     return build_observation(
         now=float(rec["stamp"]), cfg=cfg, floor=rec.get("floor", [0.0, 0.0]), la_tasks=np.arange(n),
         origin=origin, dest=dest, la_entry=np.array([t["la_entry"] for t in tasks], dtype=float),
-        near_dock_m=near,
-        free_pos=np.array([[r["free_x"], r["free_y"]] for r in robots], dtype=float).reshape(m, 2),
-        free_time=np.array([r["free_time"] for r in robots], dtype=float),
-        free_soc=np.array([r["soc"] for r in robots], dtype=float),
-        n_pending=np.array([r.get("n_pending", 0 if r["eligible"] else cfg.max_unstarted)
-                            for r in robots], dtype=int),
-        failed=np.array([r["failed"] for r in robots], dtype=bool),
-        idle=np.array([r["idle"] for r in robots], dtype=bool),
-        v_max=np.array([r.get("v_max", cfg.v_max_mps) for r in robots], dtype=float),
-        a_max=np.array([r.get("a_max", cfg.a_max_mps2) for r in robots], dtype=float))
+        near_dock_m=near, **c)
 
 
 def nearest_dock_m(dest, dock_xy) -> float:

@@ -231,14 +231,28 @@ def decide_or_fall_back(node, decide, obs, rec: dict, text: str):
 
 def lookahead_observation(node, rec: dict, text: str):
     """The Observation of a /mrta/lookahead record (``node.cfg``), or None after reporting why
-    it cannot be rebuilt on ``node.errors``."""
+    it cannot be rebuilt on ``node.errors``. Keyframes and deltas go through the node's
+    ``protocol.delta.LookaheadDecoder`` (``node.la_decoder``, made here on first use); a delta
+    whose base the node lacks (a lost record, a late join) is logged and skipped: the task
+    buffer repeats the epoch as a keyframe after ``retry_s``. ``node.la_ids`` is then the
+    robot ids of the table (index -> id)."""
     from mrta_ros.protocol.codec import observation_from_lookahead
+    from mrta_ros.protocol.delta import LookaheadDecoder
 
+    decoder = getattr(node, "la_decoder", None)
+    if decoder is None:
+        decoder = node.la_decoder = LookaheadDecoder()
+    table = decoder.apply(rec)
+    if table is None:
+        node.get_logger().warning(decoder.reason)
+        return None
     try:
-        return observation_from_lookahead(rec, node.cfg)
+        obs = observation_from_lookahead(rec, node.cfg, table)
     except ValueError as exc:
         node.errors(f"lookahead epoch {rec['epoch']}: {exc}", text, rec["stamp"])
         return None
+    node.la_ids = table.ids
+    return obs
 
 
 #: [s] how long an executor wait lasts at most, so that a stop request is seen this soon

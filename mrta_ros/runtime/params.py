@@ -49,6 +49,7 @@ NODE_PARAMETERS = {
         "scenario": "", "model_config": "", "lockstep": True, "expect_requests": False,
         "idle_advance_s": 1.0, "retry_s": 2.0, "metrics_period_s": 0.25, "inject": "", "store": "",
         "wait_for_recorder": False, "executor": "single_threaded", "lookahead_buffer": False,
+        "keyframe_every": 256,
     },
     "fleet_sim": {
         "scenario": "", "model_config": "", "lockstep": True, "rtf": 1.0, "state_period_s": 0.1,
@@ -124,6 +125,8 @@ NODE_SPECS = {
         "wait_for_recorder": Spec("task events, errors and summaries wait until the recorder subscribes"),
         "executor": _EXECUTOR,
         "lookahead_buffer": Spec("lookaheads also carry the plan policy's view (set for --policy plan)"),
+        "keyframe_every": Spec("a lookahead keyframe (every robot) at least every this many lookaheads; "
+                               "the others are deltas (docs/topics.md)", low=1, high=1e9),
     },
     "fleet_sim": {
         "scenario": Spec("scenario JSON: robots and docks (required)"),

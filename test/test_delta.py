@@ -1,0 +1,225 @@
+"""Lookahead keyframes and deltas (mrta_ros.protocol.delta), without ROS.
+
+A decoder fed a stream through the wire codec holds exactly the sender's robot table
+(so the Observation is the env's, bit for bit); a lost delta or a late join makes it
+wait, and the next keyframe (periodic, or the task_buffer's repeat) makes it whole.
+"""
+import copy
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from mrta_msgs_py.records import WireError, decode, encode
+from mrta_ros.core.config import ModelConfig
+from mrta_ros.core.env import DispatchEnv
+from mrta_ros.core.evaluate import run_episode
+from mrta_ros.core.registry import make_policy
+from mrta_ros.core.scenario import generate_scenario
+from mrta_ros.protocol.codec import elig_bits, elig_from_bits, lookahead_columns, observation_from_lookahead
+from mrta_ros.protocol.delta import LookaheadDecoder, LookaheadEncoder, changed_rows
+
+OBS_FIELDS = ("tasks", "task_real", "task_mask", "la_entry", "robots", "robot_ok", "idle", "elig",
+              "exec_start", "pickup_at", "pickup_s", "trto_m", "ttgt_s", "floor")
+
+
+def wire(rec):
+    return decode("lookahead", encode("lookahead", rec))
+
+
+def epochs(sc, cfg, policy="bfo"):
+    """(env, obs) at each decision epoch of an offline episode (the env's own fleet)."""
+    env = DispatchEnv(copy.deepcopy(sc), cfg)
+    pol = make_policy(policy)
+    obs = env.reset()
+    while obs is not None:
+        yield env, obs
+        slot = pol.choose_task(obs)
+        obs, _, _ = env.step(slot, pol.choose_robot(obs, slot))
+
+
+def same_obs(a, b):
+    for name in OBS_FIELDS:
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+
+
+@pytest.fixture(scope="module")
+def sc():
+    return generate_scenario(dist="gaussian", n_tasks=40, n_robots=12, seed=3)
+
+
+def test_elig_bits_round_trip_exactly():
+    rng = np.random.default_rng(0)
+    for n in (1, 7, 8, 9, 1000, 1024):
+        e = rng.random((5, n)) < 0.5
+        assert np.array_equal(elig_from_bits(elig_bits(e), n), e)
+        assert all(len(row) == 2 * ((n + 7) // 8) for row in elig_bits(e))
+
+
+def test_changed_rows_is_bitwise_and_counts_added_robots():
+    old = {"a": np.array([0.0, 1.0, np.nan]), "b": np.array([True, False, True])}
+    new = {"a": np.array([-0.0, 1.0, np.nan, 5.0]), "b": np.array([True, True, True, False])}
+    assert changed_rows(old, new).tolist() == [0, 1, 3]  # -0.0 differs from 0.0; NaN equals NaN
+
+
+def test_deltas_rebuild_the_env_observation_bit_for_bit(sc):
+    cfg = ModelConfig()
+    enc, dec = LookaheadEncoder(keyframe_every=10), LookaheadDecoder()
+    kinds = []
+    for k, (env, obs) in enumerate(epochs(sc, cfg)):
+        rec = wire(enc.record(env, obs, epoch=k + 1))
+        kinds.append("base" in rec)
+        table = dec.apply(rec)
+        assert table is not None, dec.reason
+        same_obs(observation_from_lookahead(rec, cfg, table), obs)
+        if "base" in rec:  # a delta lists only the robots that changed
+            cols = lookahead_columns(env, obs)
+            assert {r["id"] for r in rec["robots"]} <= set(env.scenario.robot_ids)
+            ids = list(env.scenario.robot_ids)
+            assert all(r["free_time"] == cols["free_time"][ids.index(r["id"])] for r in rec["robots"])
+    assert kinds[0] is False and sum(kinds) > len(kinds) // 2  # the first is a keyframe, most are deltas
+    assert [not d for d in kinds][::10] == [True] * len(kinds[::10])  # a keyframe every 10 frames
+
+
+def test_deltas_are_small():
+    sc = generate_scenario(dist="gaussian", n_tasks=30, n_robots=300, seed=5)
+    cfg = ModelConfig()
+    enc = LookaheadEncoder()
+    sizes = [len(encode("lookahead", enc.record(env, obs, epoch=k + 1))) for k, (env, obs) in
+             zip(range(12), epochs(sc, cfg), strict=False)]
+    assert max(sizes[1:]) * 10 < sizes[0]  # the keyframe lists 300 robots, a delta a few
+
+
+def test_a_lost_delta_waits_for_the_next_keyframe_then_recovers(sc):
+    cfg = ModelConfig()
+    enc, dec = LookaheadEncoder(keyframe_every=5), LookaheadDecoder()
+    outcomes = []
+    for k, (env, obs) in enumerate(epochs(sc, cfg)):
+        rec = wire(enc.record(env, obs, epoch=k + 1))
+        if k == 2:
+            continue  # lost on the way
+        table = dec.apply(rec)
+        outcomes.append(table is not None)
+        if table is not None:
+            same_obs(observation_from_lookahead(rec, cfg, table), obs)
+        else:
+            assert "waiting for a keyframe" in dec.reason
+        if k == 9:
+            break
+    # frames 3 and 4 are deltas on the lost frame 2: refused; frame 5 is a keyframe
+    assert outcomes == [True, True, False, False, True, True, True, True, True]
+    assert dec.missed == 2
+
+
+def test_a_late_joiner_gets_a_full_table_from_the_repeat_keyframe(sc):
+    """A planner that starts mid-run sees deltas it cannot use; the task_buffer's repeat of
+    the open epoch (BufferSession.lookahead_keyframe, sent after retry_s) is a keyframe."""
+    from mrta_ros.protocol.buffer_session import BufferSession
+    from mrta_ros.protocol.remote_fleet import RemoteFleet
+    from sim_node.fleet import SimFleet
+    from sim_node.session import SimSession
+
+    cfg = ModelConfig()
+    sim = SimSession(SimFleet(copy.deepcopy(sc), cfg), sc.robot_ids, sc.task_ids, lockstep=True)
+    buf = BufferSession(DispatchEnv(copy.deepcopy(sc), cfg, fleet=RemoteFleet), lockstep=True)
+    pol = make_policy("bfo")
+    early, late = LookaheadDecoder(), None
+    q = [("fleet_state", sim.state())]
+    joined = repeated = 0
+    while q:
+        kind, rec = q.pop(0)
+        rec = decode(kind, encode(kind, rec))
+        if kind == "fleet_state":
+            q += buf.on_fleet_state(rec)
+        elif kind == "step_done":
+            q.append(("fleet_state", sim.on_step(rec)))
+        elif kind == "assignment":
+            q.append(("fleet_state", sim.on_assignment(rec)))
+        elif kind == "lookahead":
+            if rec["epoch"] == 6 and late is None:
+                late = LookaheadDecoder()  # joins now: this first record it sees is a delta
+                assert "base" in rec
+                assert late.apply(rec) is None
+                rec = wire(buf.lookahead_keyframe())  # the repeat
+                assert "base" not in rec
+                repeated += 1
+            table = early.apply(rec)
+            assert table is not None, early.reason
+            if late is not None:
+                t2 = late.apply(rec)
+                assert t2 is not None, late.reason
+                joined += 1
+                assert t2.ids == table.ids
+                for k, v in table.cols.items():
+                    assert np.array_equal(t2.cols[k], v, equal_nan=True), k
+            obs = observation_from_lookahead(rec, cfg, table)
+            slot = pol.choose_task(obs)
+            q += buf.on_selection(decode("selection", encode("selection", {
+                "epoch": rec["epoch"], "slot": slot, "task_id": rec["tasks"][slot]["id"],
+                "robot_id": table.ids[pol.choose_robot(obs, slot)], "policy": "bfo"})))
+        elif kind == "summary" and rec.get("final"):
+            summary = rec
+    offline = run_episode(copy.deepcopy(sc), make_policy("bfo"), cfg, motion="lqr_apf")
+    assert repeated == 1 and joined > 10
+    assert [tuple(a) for a in summary["assignments"]] == [tuple(a) for a in offline["assignments"]]
+
+
+def test_a_restarted_sender_starts_a_new_stream(sc):
+    cfg = ModelConfig()
+    gen = epochs(sc, cfg)
+    (env, obs) = next(gen)
+    dec = LookaheadDecoder()
+    a, b = LookaheadEncoder(), LookaheadEncoder()
+    assert dec.apply(wire(a.record(env, obs, epoch=1))) is not None
+    b.record(env, obs, epoch=1)  # b's keyframe is lost: b's frame 1 is a delta of frame 0 of another stream
+    env, obs = next(gen)
+    assert dec.apply(wire(b.record(env, obs, epoch=2))) is None
+    assert "stream" in dec.reason
+
+
+@pytest.mark.parametrize("mutate, message", [
+    (lambda r: r.pop("elig_bits"), "elig_bits"),
+    (lambda r: r.update(base=r["frame"]), "base"),
+    (lambda r: r.update(elig=[[True]]), "not elig"),
+    (lambda r: r["elig_bits"].__setitem__(0, "00"), "hex digits"),
+])
+def test_malformed_deltas_are_refused_with_the_reason(sc, mutate, message):
+    cfg = ModelConfig()
+    gen = epochs(sc, cfg)
+    enc = LookaheadEncoder()
+    env, obs = next(gen)
+    enc.record(env, obs, epoch=1)
+    env, obs = next(gen)
+    rec = enc.record(env, obs, epoch=2)
+    assert "base" in rec
+    mutate(rec)
+    with pytest.raises(WireError, match=message):
+        encode("lookahead", rec)
+
+
+def test_a_keyframe_without_elig_is_refused(sc):
+    env, obs = next(epochs(sc, ModelConfig()))
+    rec = LookaheadEncoder().record(env, obs, epoch=1)
+    del rec["elig"]
+    with pytest.raises(WireError, match="'elig' is a required property"):
+        encode("lookahead", rec)
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 10_000), n_robots=st.integers(1, 40), every=st.integers(1, 6),
+       lost=st.sets(st.integers(0, 30), max_size=5))
+def test_property_any_losses_never_give_a_wrong_table(seed, n_robots, every, lost):
+    """Whatever is lost, a decoder either refuses or holds exactly the sender's table."""
+    sc = generate_scenario(dist="uniform", n_tasks=25, n_robots=n_robots, seed=seed)
+    cfg = ModelConfig()
+    enc, dec = LookaheadEncoder(keyframe_every=every), LookaheadDecoder()
+    for k, (env, obs) in zip(range(30), epochs(sc, cfg), strict=False):
+        rec = wire(enc.record(env, obs, epoch=k + 1))
+        if k in lost:
+            continue
+        table = dec.apply(rec)
+        if table is not None:
+            same_obs(observation_from_lookahead(rec, cfg, table), obs)
+        elif "base" not in rec:
+            raise AssertionError("a keyframe was refused")
