@@ -267,6 +267,25 @@ def _check_lookahead(obj: dict) -> None:
 
 def _check_fleet_state(obj: dict) -> None:
     _distinct("fleet_state", obj["robots"], "id", "$.robots")
+    if "base" in obj:  # a delta (mrta_ros.protocol.delta)
+        if "frame" not in obj or "n_robots" not in obj:
+            raise WireError("fleet_state", "$", "a delta (with base) carries frame and n_robots")
+        if obj["base"] != obj["frame"] - 1:
+            raise WireError("fleet_state", "$.base", f"base {obj['base']} is not frame - 1 = {obj['frame'] - 1}")
+        if len(obj["robots"]) > obj["n_robots"]:
+            raise WireError("fleet_state", "$.robots",
+                            f"{len(obj['robots'])} robots exceed n_robots = {obj['n_robots']}")
+        totals = obj.get("totals")
+        if totals is not None:
+            idx = totals.get("index")
+            if not isinstance(idx, list) or not all(type(j) is int and 0 <= j < obj["n_robots"] for j in idx):
+                raise WireError("fleet_state", "$.totals.index",
+                                "a delta's totals carry index: robot indices in [0, n_robots)")
+            for k in ("distance_m", "empty_m", "task_time_s"):
+                if len(totals.get(k, ())) != len(idx):
+                    raise WireError("fleet_state", f"$.totals.{k}", f"expected {len(idx)} values, one per index")
+    elif "n_robots" in obj:
+        raise WireError("fleet_state", "$.n_robots", "n_robots belongs to a delta (with base) only")
 
 
 _SEMANTIC_CHECKS: Dict[str, Callable[[dict], None]] = {

@@ -41,6 +41,7 @@ from mrta_msgs_py import topics
 from mrta_msgs_py.convert import battery_state, clock, odometry, poses_to_pose_array
 from mrta_ros.core.config import load_model_config
 from mrta_ros.core.scenario import load_scenario
+from mrta_ros.protocol.delta import FleetStateEncoder
 from mrta_ros.runtime.common import (
     ErrorReporter,
     RecordPublisher,
@@ -111,6 +112,9 @@ class FleetSimNode(Node):
             record_subscription(self, topics.FLEET_COMMANDS, self.on_command, self.errors, stamp=self._now),
         ]
         self._last_state_wall = 0.0
+        # keyframes and deltas on /mrta/fleet_state (protocol.delta): a repeated answer,
+        # a resync and the final state are keyframes
+        self.fs_encoder = FleetStateEncoder()
         self._last_tick = time.perf_counter()
         self.started = self.lockstep  # real time: the clock starts with the buffer's first request
         if not self.lockstep:
@@ -118,7 +122,7 @@ class FleetSimNode(Node):
             # Real time: say who we are at once (a new boot), without waiting to be asked: a
             # restarted simulator is then restored by the task buffer, which may be waiting for
             # states and asking nothing (held until the task buffer subscribes; no /clock).
-            self.state_pub.publish(self.session.state())
+            self.state_pub.publish(self.fs_encoder.encode(self.session.state()))
         mode = "lockstep" if self.lockstep else f"real time, rtf {self.rtf or 'max'}"
         self.get_logger().info(f"fleet_sim: {len(self.robot_ids)} robots, {mode}")
 
@@ -151,7 +155,7 @@ class FleetSimNode(Node):
     def _publish(self, state) -> None:
         if state is None:
             return
-        self.state_pub.publish(state)
+        self.state_pub.publish(self.fs_encoder.encode(state))
         self._last_state_wall = time.perf_counter()
         stamp = float(state["stamp"])
         self.clock_pub.publish(clock(stamp))

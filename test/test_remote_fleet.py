@@ -22,7 +22,7 @@ from mrta_ros.protocol.codec import (
     observation_from_lookahead,
     scenario_from_fleet_state,
 )
-from mrta_ros.protocol.delta import LookaheadDecoder
+from mrta_ros.protocol.delta import FLEET_KEYFRAME_EVERY, FleetStateDecoder, FleetStateEncoder, LookaheadDecoder
 from mrta_ros.protocol.remote_fleet import RemoteFleet
 from sim_node.fleet import SimFleet
 from sim_node.session import SimSession
@@ -41,7 +41,7 @@ def assert_same_obs(a: Observation, b: Observation):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
 
 
-def run_distributed(sc, policy_name, cfg, *, check_obs=None):
+def run_distributed(sc, policy_name, cfg, *, check_obs=None, fleet_keyframe_every=FLEET_KEYFRAME_EVERY):
     """The graph's loop in one process: BufferSession <-> SimSession, policy via lookahead."""
     import copy
 
@@ -51,12 +51,17 @@ def run_distributed(sc, policy_name, cfg, *, check_obs=None):
     buf = BufferSession(env, lockstep=True)
     planner, executor = make_policy(policy_name), make_policy(policy_name)
     decoder = LookaheadDecoder()  # keyframes and deltas, as the planner and executor nodes decode them
+    fs_enc, fs_dec = FleetStateEncoder(fleet_keyframe_every), FleetStateDecoder()  # as fleet_sim / task_buffer
     queue = [("fleet_state", sim.state())]
     summary = None
     steps = 0
     while queue:
         kind, rec = queue.pop(0)
-        rec = wire(kind, rec)
+        if kind == "fleet_state":
+            rec = fs_dec.apply(wire(kind, fs_enc.encode(rec)))
+            assert rec is not None, fs_dec.reason
+        else:
+            rec = wire(kind, rec)
         steps += 1
         if kind == "fleet_state":
             out = buf.on_fleet_state(rec)
@@ -92,11 +97,14 @@ def small():
     return generate_scenario(dist="gaussian", n_tasks=30, n_robots=4, seed=7)
 
 
-@pytest.mark.parametrize("policy", ["fifo", "bfo", "matching"])
-def test_distributed_loop_equals_offline_lqr_apf(small, policy):
+@pytest.mark.parametrize("policy, fleet_keyframe_every", [("fifo", 50), ("bfo", 50), ("matching", 50), ("bfo", 1),
+                                                           ("bfo", 7)])
+def test_distributed_loop_equals_offline_lqr_apf(small, policy, fleet_keyframe_every):
+    """fleet_state deltas (keyframe every 50 as fleet_sim sends, 7, or every state a keyframe)."""
     cfg = ModelConfig()
     offline = run_episode(small, make_policy(policy), cfg, motion="lqr_apf")
-    summary, _ = run_distributed(small, policy, cfg, check_obs=assert_same_obs)
+    summary, _ = run_distributed(small, policy, cfg, check_obs=assert_same_obs,
+                                 fleet_keyframe_every=fleet_keyframe_every)
     assert summary is not None and summary["final"]
     assert [tuple(a) for a in summary["assignments"]] == [tuple(a) for a in offline["assignments"]]
     for key in ("cost", "trto", "ttgt", "delivered", "makespan", "charges", "distance", "wait_mean"):

@@ -16,6 +16,7 @@ from rclpy.node import Node
 from mrta_msgs_py import topics
 from mrta_msgs_py.markers import Scene, scene_markers
 from mrta_ros.core.config import load_model_config
+from mrta_ros.protocol.delta import FleetStateDecoder
 from mrta_ros.runtime.common import ErrorReporter, create_publisher, record_subscription, run_node, steady_timer
 from mrta_ros.runtime.params import declare_parameters
 
@@ -43,9 +44,15 @@ class MarkersNode(Node):
         self.pub = create_publisher(self, spec.msg_class, topics.MARKERS, spec.qos)
         self.errors = ErrorReporter(self, "markers")
         s = self.scene
+        decoder = FleetStateDecoder()  # fleet_state keyframes and deltas (protocol.delta)
+
+        def on_fleet_state(rec):
+            full = decoder.apply(rec)
+            if full is not None:
+                s.on_fleet_state(full)
         self.subs = [record_subscription(self, name, lambda rec, text, fn=fn: fn(rec), self.errors,
                                          stamp=lambda: s.now)
-                     for name, fn in ((topics.FLEET_STATE, s.on_fleet_state), (topics.TASK_REQUESTS, s.on_task_request),
+                     for name, fn in ((topics.FLEET_STATE, on_fleet_state), (topics.TASK_REQUESTS, s.on_task_request),
                                       (topics.LOOKAHEAD, s.on_lookahead), (topics.ASSIGNMENTS, s.on_assignment),
                                       (topics.TASK_EVENTS, s.on_task_event))]
         self.timer = steady_timer(self, 1.0 / rate_hz, self.on_tick)

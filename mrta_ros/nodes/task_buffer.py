@@ -65,6 +65,7 @@ from mrta_ros.core.env import DispatchEnv, parse_faults
 from mrta_ros.core.scenario import load_scenario
 from mrta_ros.protocol.buffer_session import BufferSession
 from mrta_ros.protocol.codec import scenario_from_fleet_state
+from mrta_ros.protocol.delta import FleetStateDecoder
 from mrta_ros.protocol.holdback import HoldBack
 from mrta_ros.protocol.remote_fleet import RemoteFleet
 from mrta_ros.protocol.store import StoreError, TaskStore, persist_outputs
@@ -131,6 +132,7 @@ class TaskBufferNode(Node):
         self.hold = HoldBack(HOLD_MAX_S)
         self._metrics_due = False
         self._last_reply = []
+        self.fs_decoder = FleetStateDecoder()
         self._last_reply_wall = -1e9
         self._pending_tasks = []
         self._pending_inputs = []  # commands / cancels before the world is known
@@ -276,6 +278,11 @@ class TaskBufferNode(Node):
 
     # --- callbacks -------------------------------------------------------------------
     def on_fleet_state(self, rec: dict, text: str) -> None:
+        full = self.fs_decoder.apply(rec)  # keyframes and deltas (protocol.delta)
+        if full is None:  # a lost delta: the repeat of our request (retry_s) is a keyframe
+            self.get_logger().warning(self.fs_decoder.reason)
+            return
+        rec = full
         if self.resuming:
             if rec.get("history"):
                 self._resume(rec)

@@ -38,7 +38,8 @@ import numpy as np
 
 from .codec import LA_ROBOT_FIELDS, elig_from_bits, lookahead_columns, lookahead_record
 
-__all__ = ["KEYFRAME_EVERY", "LookaheadEncoder", "LookaheadDecoder", "RobotTable", "changed_rows"]
+__all__ = ["KEYFRAME_EVERY", "FLEET_KEYFRAME_EVERY", "LookaheadEncoder", "LookaheadDecoder", "RobotTable",
+           "changed_rows", "FleetStateEncoder", "FleetStateDecoder"]
 
 #: A keyframe at least every this many lookahead frames (the rest are deltas).
 KEYFRAME_EVERY = 256
@@ -196,3 +197,155 @@ class LookaheadDecoder:
                 return None
         self.stream, self.frame = rec.get("stream"), rec.get("frame")
         return self.table
+
+
+# --------------------------------------------------------------------------------------
+# /mrta/fleet_state: the same stream fields, on the simulator's per-robot objects
+# --------------------------------------------------------------------------------------
+
+#: A fleet_state keyframe at least every this many states (fleet_sim; at the real-time
+#: state_period_s of 0.1 s: every 5 s).
+FLEET_KEYFRAME_EVERY = 50
+
+_TOTAL_ARRAYS = ("distance_m", "empty_m", "task_time_s")
+
+
+def _same_robot(a: dict, b: dict, stamp: float) -> bool:
+    """``b`` needs no row in a delta whose receiver holds ``a``: equal, or both idle with only
+    ``free_time`` differing and both at or before ``stamp`` (free already: every reader takes
+    ``max(stamp, free_time)`` or only busy robots' free_time, so the old value serves)."""
+    if a == b:
+        return True
+    if not (a.get("idle") and b.get("idle")) or a["free_time"] > stamp or b["free_time"] > stamp:
+        return False
+    return {**a, "free_time": 0.0} == {**b, "free_time": 0.0}
+
+
+class FleetStateEncoder:
+    """fleet_sim's side: fleet_state records as keyframes and deltas.
+
+    A delta's ``robots`` are the robots that changed (``_same_robot``) and its ``totals``
+    carries ``index`` (the robots whose distance / empty / task-time totals changed) with
+    their values only. Keyframes: the first state, every ``keyframe_every``, a repeated
+    state (the same record object again: ``SimSession.on_step`` answering a repeated
+    request), and every ``done`` or ``history`` state."""
+
+    def __init__(self, keyframe_every: int = FLEET_KEYFRAME_EVERY, stream: Optional[str] = None):
+        if int(keyframe_every) < 1:
+            raise ValueError(f"keyframe_every must be >= 1, got {keyframe_every!r}")
+        self.keyframe_every = int(keyframe_every)
+        self.stream = stream or secrets.token_hex(6)
+        self.frame = -1
+        self._rows: Optional[list] = None  # what a receiver in step holds
+        self._totals: Optional[dict] = None
+        self._last_rec = None
+        self._since_key = 0
+        self.keyframes = 0
+        self.deltas = 0
+
+    def encode(self, rec: dict, *, keyframe: bool = False) -> dict:
+        robots = rec["robots"]
+        rows = self._rows
+        key = (keyframe or rows is None or rec is self._last_rec or self._since_key + 1 >= self.keyframe_every
+               or rec.get("done") or rec.get("history") or len(robots) < len(rows)
+               or any(robots[j]["id"] != rows[j]["id"] for j in (0, len(rows) - 1) if rows))
+        self._last_rec = rec
+        self.frame += 1
+        totals = rec.get("totals")
+        if key:
+            out = dict(rec, stream=self.stream, frame=self.frame)
+            self._rows = list(robots)
+            self._totals = ({k: list(totals[k]) for k in _TOTAL_ARRAYS if k in totals} if totals else None)
+            self._since_key = 0
+            self.keyframes += 1
+            return out
+        stamp = float(rec["stamp"])
+        changed = []
+        for j, r in enumerate(robots):
+            if j >= len(rows) or not _same_robot(rows[j], r, stamp):
+                changed.append(r)
+                if j < len(rows):
+                    rows[j] = r
+                else:
+                    rows.append(r)
+        out = {k: v for k, v in rec.items() if k not in ("robots", "totals")}
+        out.update(robots=changed, stream=self.stream, frame=self.frame, base=self.frame - 1, n_robots=len(robots))
+        if totals:
+            held = self._totals if self._totals is not None else {k: [] for k in _TOTAL_ARRAYS}
+            n = len(robots)
+            idx = [j for j in range(n) if j >= len(held["distance_m"])
+                   or any(totals[k][j] != held[k][j] for k in _TOTAL_ARRAYS)]
+            for k in _TOTAL_ARRAYS:
+                held[k] = held[k] + [None] * (n - len(held[k]))
+                for j in idx:
+                    held[k][j] = totals[k][j]
+            self._totals = held
+            out["totals"] = {"charges": totals["charges"], "index": idx,
+                             **{k: [totals[k][j] for j in idx] for k in _TOTAL_ARRAYS}}
+        self._since_key += 1
+        self.deltas += 1
+        return out
+
+
+class FleetStateDecoder:
+    """The task_buffer's (and the markers node's) side: full fleet_state records again.
+
+    :meth:`apply` returns the complete record (every robot, full totals; no ``base`` /
+    ``n_robots``) after a keyframe or a delta on exactly its base, else None (``reason``):
+    the receiver then waits for a keyframe (the task_buffer's repeat of its request gets
+    one, and fleet_sim sends one every ``FLEET_KEYFRAME_EVERY`` states anyway). A record
+    without ``base`` (a keyframe, or the Nav2 fleet adapter's, which has no stream) is
+    taken as it is."""
+
+    def __init__(self):
+        self.stream: Optional[str] = None
+        self.frame: Optional[int] = None
+        self._rows: Optional[list] = None
+        self._index: dict = {}
+        self._totals: Optional[dict] = None
+        self.reason = ""
+        self.missed = 0
+
+    def apply(self, rec: dict) -> Optional[dict]:
+        if "base" not in rec:
+            self._rows = list(rec["robots"])
+            self._index = {r["id"]: j for j, r in enumerate(self._rows)}
+            totals = rec.get("totals")
+            self._totals = {k: list(totals[k]) for k in _TOTAL_ARRAYS if k in totals} if totals else None
+            self.stream, self.frame = rec.get("stream"), rec.get("frame")
+            return rec
+        if self._rows is None or rec.get("stream") != self.stream or rec["base"] != self.frame:
+            have = "nothing" if self._rows is None else f"frame {self.frame} of stream {self.stream}"
+            self.reason = (f"fleet_state frame {rec.get('frame')} is a delta of frame {rec['base']} of stream "
+                           f"{rec.get('stream')}, this node has {have}: waiting for a keyframe")
+            self._rows = None
+            self.missed += 1
+            return None
+        rows = list(self._rows)
+        for r in rec["robots"]:
+            j = self._index.get(r["id"])
+            if j is None:
+                self._index[r["id"]] = len(rows)
+                rows.append(r)
+            else:
+                rows[j] = r
+        if len(rows) != rec["n_robots"]:
+            self.reason = (f"fleet_state frame {rec.get('frame')}: n_robots {rec['n_robots']} but {len(rows)} "
+                           "robots after the delta: waiting for a keyframe")
+            self._rows = None
+            self.missed += 1
+            return None
+        out = {k: v for k, v in rec.items() if k not in ("base", "n_robots")}
+        out["robots"] = rows
+        totals = rec.get("totals")
+        if totals is not None and "index" in totals:
+            held = self._totals or {k: [] for k in _TOTAL_ARRAYS}
+            held = {k: list(v) + [0.0] * (len(rows) - len(v)) for k, v in held.items()}
+            for k in _TOTAL_ARRAYS:
+                for j, v in zip(totals["index"], totals[k], strict=True):
+                    held[k][j] = v
+            self._totals = held
+            out["totals"] = {"charges": totals["charges"], **{k: list(v) for k, v in held.items()}}
+        self._rows = rows
+        self.stream, self.frame = rec.get("stream"), rec.get("frame")
+        return out
