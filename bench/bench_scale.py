@@ -159,6 +159,16 @@ def _vm_hwm_kb(pid: int) -> int:
     return 0
 
 
+def _cpu_s(pid: int) -> float:
+    """utime + stime [s] of a process so far (/proc/<pid>/stat)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return 0.0
+
+
 def _node_name(pid: int) -> str:
     try:
         with open(f"/proc/{pid}/cmdline", "rb") as f:
@@ -186,24 +196,95 @@ def _children(pid: int) -> list:
     return out
 
 
+def _watch_tree(pid: int, peaks: dict, cpu: dict, done: threading.Event) -> None:
+    """Every 0.5 s until ``done``: the peak RSS [kB] (VmHWM) and CPU time [s] of each node
+    process below ``pid``, by node name."""
+    while not done.wait(0.5):
+        stack = [pid]
+        while stack:
+            p = stack.pop()
+            stack += _children(p)
+            name = _node_name(p)
+            if name:
+                peaks[name] = max(peaks.get(name, 0), _vm_hwm_kb(p))
+                cpu[name] = max(cpu.get(name, 0.0), _cpu_s(p))
+
+
+def realtime_run(cmd: list, wall_s: float) -> dict:
+    """Run the real-time graph ``cmd`` for ``wall_s`` s (then SIGTERM: the dispatcher stops
+    the graph), sampling the task_buffer's /mrta/metrics: ``samples`` = [(wall s, metrics)],
+    and each node's peak memory / CPU time."""
+    import signal
+
+    import rclpy
+
+    from mrta_msgs_py import topics
+    from mrta_msgs_py.convert import metrics_values
+
+    rclpy.init()
+    node = rclpy.create_node("bench_scale_metrics")
+    spec = topics.TOPICS[topics.METRICS]
+    samples = []
+    t0 = time.perf_counter()
+
+    def on_metrics(msg):
+        try:
+            samples.append((time.perf_counter() - t0, metrics_values(msg)))
+        except KeyError:
+            pass
+
+    node.create_subscription(spec.msg_class, topics.METRICS, on_metrics, spec.qos)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    peaks, cpu, done = {}, {}, threading.Event()
+    watcher = threading.Thread(target=_watch_tree, args=(proc.pid, peaks, cpu, done), daemon=True)
+    watcher.start()
+    out = []
+    reader = threading.Thread(target=lambda: out.append(proc.stdout.read()), daemon=True)
+    reader.start()
+    while time.perf_counter() - t0 < wall_s and proc.poll() is None:
+        rclpy.spin_once(node, timeout_sec=0.2)
+    finished = proc.poll() is not None
+    if not finished:
+        proc.send_signal(signal.SIGTERM)
+    proc.wait(120)
+    done.set()
+    reader.join(10)
+    node.destroy_node()
+    rclpy.shutdown()
+    return {"wall_s": time.perf_counter() - t0, "finished": finished, "rc": proc.returncode, "samples": samples,
+            "node_peak_mb": {k: v / 1024.0 for k, v in peaks.items()}, "node_cpu_s": cpu,
+            "output": out[0] if out else ""}
+
+
+def backlog_table(samples: list, bin_s: float = 10.0) -> list:
+    """Per ``bin_s`` of wall time: (wall end, sim time, tasks known, assigned, max buffer_len):
+    open decisions pile up if buffer_len grows bin after bin while tasks keep arriving."""
+    rows = []
+    if not samples:
+        return rows
+    end = samples[-1][0]
+    edge = bin_s
+    while edge <= end + bin_s:
+        chunk = [m for t, m in samples if edge - bin_s <= t < edge]
+        if chunk:
+            last = chunk[-1]
+            rows.append((edge, float(last.get("now_s", 0.0)), int(last.get("tasks", 0)), int(last.get("assigned", 0)),
+                         max(int(m.get("buffer_len", 0)) for m in chunk)))
+        edge += bin_s
+    return rows
+
+
 def run_measured(cmd: list, env=None, *, watch_nodes: bool = False) -> dict:
     """Run ``cmd``; its wall time [s], peak RSS [MB] (``ru_maxrss``), stdout, return code,
     and with ``watch_nodes`` the peak RSS [MB] of each node process below it (VmHWM)."""
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     peaks: dict = {}
+    cpu: dict = {}
     done = threading.Event()
 
     def watch():
-        while not done.wait(0.5):
-            stack = [proc.pid]
-            while stack:
-                p = stack.pop()
-                kids = _children(p)
-                stack += kids
-                name = _node_name(p)
-                if name:
-                    peaks[name] = max(peaks.get(name, 0), _vm_hwm_kb(p))
+        _watch_tree(proc.pid, peaks, cpu, done)
 
     watcher = threading.Thread(target=watch, daemon=True)
     if watch_nodes:
@@ -221,7 +302,7 @@ def run_measured(cmd: list, env=None, *, watch_nodes: bool = False) -> dict:
     done.set()
     return {"wall_s": wall, "maxrss_mb": usage.ru_maxrss / 1024.0, "rc": proc.returncode,
             "stdout": out_box.get("out", ""), "stderr": out_box.get("err", ""),
-            "node_peak_mb": {k: v / 1024.0 for k, v in peaks.items()}}
+            "node_peak_mb": {k: v / 1024.0 for k, v in peaks.items()}, "node_cpu_s": cpu}
 
 
 def last_json(text: str) -> dict:
@@ -284,9 +365,9 @@ def main(argv=None) -> int:
             print(r["stderr"][-3000:])
             raise SystemExit(f"graph run failed: {' '.join(cmd)}")
         results["graph"] = r
-        print(f"graph    {r['wall_s']:8.1f} s wall, dispatcher peak {r['maxrss_mb']:.0f} MB   ({' '.join(cmd)})")
+        print(f"graph    {r['wall_s']:8.1f} s wall, largest process {r['maxrss_mb']:.0f} MB (ru_maxrss)   ({' '.join(cmd)})")
         for k, v in sorted(r["node_peak_mb"].items()):
-            print(f"         {k:>12} peak {v:8.0f} MB")
+            print(f"         {k:>12} peak {v:8.0f} MB, CPU {r['node_cpu_s'].get(k, 0.0):8.1f} s (last sample)")
     keys = ("cost", "trto", "ttgt", "delivered", "makespan", "charges")
     summaries = {}
     if "offline" in results:
@@ -314,15 +395,20 @@ def main(argv=None) -> int:
         print(f"         offline: cost {o['cost']:.1f}, delivered {o['delivered']}, makespan {o['makespan']:.1f} s")
     if args.realtime_s > 0:
         cmd = [os.path.join(VENV_BIN, "mrta-dispatcher"), "--rtf", "1", "--policy", args.policy, "--scenario", path,
-               "--json", "--timeout-s", str(args.realtime_s), "--summary-file", os.path.join(args.out, "realtime.json")]
-        r = run_measured(cmd, watch_nodes=True)
-        print(f"realtime {r['wall_s']:8.1f} s wall, rc {r['rc']}   ({' '.join(cmd)})")
+               "--json", "--summary-file", os.path.join(args.out, "realtime.json")]
+        r = realtime_run(cmd, args.realtime_s)
+        print(f"realtime {r['wall_s']:8.1f} s wall ({'finished' if r['finished'] else 'stopped by SIGTERM'}), "
+              f"rc {r['rc']}   ({' '.join(cmd)})")
         for k, v in sorted(r["node_peak_mb"].items()):
-            print(f"         {k:>12} peak {v:8.0f} MB")
-        try:
-            print("         " + json.dumps(last_json(r["stdout"]))[:2000])
-        except ValueError:
-            print(r["stdout"][-1500:], r["stderr"][-1500:])
+            print(f"         {k:>12} peak {v:8.0f} MB, CPU {r['node_cpu_s'].get(k, 0.0):8.1f} s (last sample)")
+        print(f"         /mrta/metrics samples: {len(r['samples'])}; per 10 s of wall time:")
+        print(f"         {'wall s':>8} {'sim s':>8} {'tasks':>6} {'assigned':>8} {'max buffer_len':>14}")
+        for row in backlog_table(r["samples"]):
+            print(f"         {row[0]:8.0f} {row[1]:8.1f} {row[2]:6d} {row[3]:8d} {row[4]:14d}")
+        if r["samples"]:
+            t_w, m = r["samples"][-1]
+            print(f"         last sample: wall {t_w:.1f} s, sim {float(m.get('now_s', 0)):.1f} s "
+                  f"(rtf achieved {float(m.get('now_s', 0)) / max(t_w, 1e-9):.2f} incl. start-up)")
     return 0
 
 

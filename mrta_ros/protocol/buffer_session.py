@@ -81,10 +81,28 @@ class BufferSession:
         self.fault_seq = None  # seq of the fault order awaiting the fleet's answer
         self._input_text: dict = {}  # target id -> the operator input that scheduled a fault on it
         self.boot = None  # the simulator incarnation the proxy follows
-        self.snapshot = None  # latest fleet snapshot (restore order for a restarted simulator)
+        self._snapshot = None  # latest fleet snapshot (restore order for a restarted simulator)
+        self._snapshot_rec = None  # the fleet_state it is built from, when read
         self.restarts_seen = 0  # simulator restarts handled
         self.last_rec = None  # the newest fleet_state taken (real time: a restart rebuilds from it)
         self.dead_boots: set = set()  # incarnations replaced by a restart: their late states are ignored
+
+    @property
+    def snapshot(self):
+        """The latest fleet snapshot ``{stamp, robots: [{id, x, y, soc, failed, removed}]}`` (the
+        restore order for a restarted simulator; persisted by the store), built from the last
+        fleet_state taken only when read: at 1000 robots building it for every state cost
+        ~10 ms, and only a restart and the store read it."""
+        if self._snapshot is None and self._snapshot_rec is not None:
+            rec = self._snapshot_rec
+            self._snapshot = {"stamp": float(rec["stamp"]), "robots": [
+                {"id": r["id"], "x": r["x"], "y": r["y"], "soc": r["soc"], "failed": bool(r.get("failed", False)),
+                 "removed": bool(r.get("removed", False))} for r in rec["robots"]]}
+        return self._snapshot
+
+    @snapshot.setter
+    def snapshot(self, value) -> None:
+        self._snapshot, self._snapshot_rec = value, None
 
     # --- helpers ---------------------------------------------------------------------
     def _event(self, task_id, event, stamp, **extra) -> tuple:
@@ -323,9 +341,7 @@ class BufferSession:
             self.fault_seq = None
         else:
             self.fleet.update(rec)
-        self.snapshot = {"stamp": float(rec["stamp"]), "robots": [
-            {"id": r["id"], "x": r["x"], "y": r["y"], "soc": r["soc"], "failed": bool(r.get("failed", False)),
-             "removed": bool(r.get("removed", False))} for r in rec["robots"]]}
+        self._snapshot_rec, self._snapshot = rec, None  # built when read (``snapshot``)
         self.env.now = max(self.env.now, float(rec["stamp"])) if not self.lockstep else float(rec["stamp"])
         self.waiting_state = False
         self.last_output_wall = self.wall()

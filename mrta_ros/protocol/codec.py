@@ -65,24 +65,30 @@ def fleet_state_record(fleet, *, robot_ids, task_ids, stamp: float, seq: int, ap
     kept). Free-state values are copied unrounded, so the receiver's
     :class:`RemoteFleet` holds bit-identical floats.
     """
-    idle = fleet.idle(stamp)
+    idle = np.asarray(fleet.idle(stamp), dtype=bool).tolist()
     names = fleet.state_names()
     removed = getattr(fleet, "removed", None)
-    vel = fleet.dyn.state[:, 2:4]
-    pos = fleet.positions
+    n = len(robot_ids)
+    # Columns as Python floats at once (``tolist`` gives the same floats as ``float(x)``),
+    # then one dict per robot: ~10x less per robot than converting value by value.
+    x, y = fleet.positions[:n, 0].tolist(), fleet.positions[:n, 1].tolist()
+    vx, vy = fleet.dyn.state[:n, 2].tolist(), fleet.dyn.state[:n, 3].tolist()
+    soc = np.clip(np.asarray(fleet.soc[:n], dtype=float), 0.0, 1.0).tolist()
+    ft, fs = np.asarray(fleet.free_time[:n], dtype=float).tolist(), np.asarray(fleet.free_soc[:n], dtype=float).tolist()
+    fx, fy = fleet.free_pos[:n, 0].tolist(), fleet.free_pos[:n, 1].tolist()
+    pend = np.asarray(fleet.n_pending[:n]).astype(int).tolist()
+    failed = np.asarray(fleet.failed[:n], dtype=bool).tolist()
+    vmax, amax = np.asarray(fleet.v_max[:n], dtype=float).tolist(), np.asarray(fleet.a_max[:n], dtype=float).tolist()
+    gone = np.asarray(removed[:n], dtype=bool).tolist() if removed is not None else [False] * n
     robots = []
     for j, rid in enumerate(robot_ids):
         q = fleet.jobs[j]
         head = q[0] if q else None
-        rec = {"id": rid, "x": _f(pos[j, 0]), "y": _f(pos[j, 1]), "vx": _f(vel[j, 0]),
-               "vy": _f(vel[j, 1]), "soc": min(1.0, max(0.0, _f(fleet.soc[j]))),
-               "state": names[j],
-               "queued": [task_ids[job.task] for job in list(q)[1:] if job.kind == "task"],
-               "free_time": _f(fleet.free_time[j]), "free_x": _f(fleet.free_pos[j, 0]),
-               "free_y": _f(fleet.free_pos[j, 1]), "free_soc": _f(fleet.free_soc[j]),
-               "n_pending": int(fleet.n_pending[j]), "idle": bool(idle[j]),
-               "failed": bool(fleet.failed[j]), "v_max": _f(fleet.v_max[j]), "a_max": _f(fleet.a_max[j])}
-        if removed is not None and removed[j]:
+        rec = {"id": rid, "x": x[j], "y": y[j], "vx": vx[j], "vy": vy[j], "soc": soc[j], "state": names[j],
+               "queued": [task_ids[job.task] for job in list(q)[1:] if job.kind == "task"] if len(q) > 1 else [],
+               "free_time": ft[j], "free_x": fx[j], "free_y": fy[j], "free_soc": fs[j], "n_pending": pend[j],
+               "idle": idle[j], "failed": failed[j], "v_max": vmax[j], "a_max": amax[j]}
+        if gone[j]:
             rec["removed"], rec["state"] = True, "removed"
         if head is not None and head.kind == "task":
             rec["task_id"] = task_ids[head.task]
@@ -111,9 +117,10 @@ def fleet_state_record(fleet, *, robot_ids, task_ids, stamp: float, seq: int, ap
            "dt_s": _f(fleet.dt), "floor": [_f(v) for v in fleet.floor],
            "docks": [[_f(x), _f(y)] for x, y in fleet.dock_xy],
            "dock_free": [_f(v) for v in fleet.dock_free], "robots": robots,
-           "totals": {"charges": int(fleet.charges), "distance_m": [_f(v) for v in fleet.distance_m],
-                      "empty_m": [_f(v) for v in fleet.empty_m],
-                      "task_time_s": [_f(v) for v in fleet.task_time_s]},
+           "totals": {"charges": int(fleet.charges),
+                      "distance_m": np.asarray(fleet.distance_m, dtype=float).tolist(),
+                      "empty_m": np.asarray(fleet.empty_m, dtype=float).tolist(),
+                      "task_time_s": np.asarray(fleet.task_time_s, dtype=float).tolist()},
            "extra": fleet.extra_summary(), "events": out_events}
     if np.isfinite(nxt):
         rec["next_event"] = _f(nxt)

@@ -218,7 +218,7 @@ def _same_robot(a: dict, b: dict, stamp: float) -> bool:
         return True
     if not (a.get("idle") and b.get("idle")) or a["free_time"] > stamp or b["free_time"] > stamp:
         return False
-    return {**a, "free_time": 0.0} == {**b, "free_time": 0.0}
+    return a == {**b, "free_time": a["free_time"]}
 
 
 class FleetStateEncoder:

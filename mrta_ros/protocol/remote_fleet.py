@@ -79,17 +79,25 @@ class RemoteFleet:
             for rid in ids[len(self.robot_ids):]:  # robots added: the fleet only ever grows
                 self._robot_index[rid] = len(self.robot_ids)
                 self.robot_ids.append(rid)
-        self._xy = np.array([[r["x"], r["y"]] for r in robots], dtype=float).reshape(-1, 2)
-        self.free_time = np.array([r["free_time"] for r in robots], dtype=float)
-        self.free_pos = np.array([[r["free_x"], r["free_y"]] for r in robots], dtype=float).reshape(-1, 2)
-        self.free_soc = np.array([r["free_soc"] for r in robots], dtype=float)
-        self.n_pending = np.array([r.get("n_pending", len(r["queued"])) for r in robots], dtype=int)
-        self.failed = np.array([r.get("failed", r["state"] == "failed") for r in robots], dtype=bool)
-        self.removed = np.array([r.get("removed", r["state"] == "removed") for r in robots], dtype=bool)
-        self._idle = np.array([r.get("idle", r["state"] == "idle") for r in robots], dtype=bool)
+        # One pass over the robots into a float table and a flag table (at 1000 robots a
+        # list comprehension per field cost ~10 ms a state); the floats are the record's.
+        nan = float("nan")
+        num = np.array([(r["x"], r["y"], r["free_time"], r["free_x"], r["free_y"], r["free_soc"],
+                         r.get("v_max", nan), r.get("a_max", nan)) for r in robots], dtype=float).reshape(-1, 8)
+        flags = np.array([(r.get("n_pending", len(r["queued"])), r.get("failed", r["state"] == "failed"),
+                           r.get("removed", r["state"] == "removed"), r.get("idle", r["state"] == "idle"))
+                          for r in robots], dtype=int).reshape(-1, 4)
+        self._xy = num[:, 0:2].copy()
+        self.free_time = num[:, 2].copy()
+        self.free_pos = num[:, 3:5].copy()
+        self.free_soc = num[:, 5].copy()
+        self.n_pending = flags[:, 0].copy()
+        self.failed = flags[:, 1].astype(bool)
+        self.removed = flags[:, 2].astype(bool)
+        self._idle = flags[:, 3].astype(bool)
         if all("v_max" in r for r in robots):
-            self.v_max = np.array([r["v_max"] for r in robots], dtype=float)
-            self.a_max = np.array([r["a_max"] for r in robots], dtype=float)
+            self.v_max = num[:, 6].copy()
+            self.a_max = num[:, 7].copy()
         self.states = [r["state"] for r in robots]
         if "dock_free" in rec:
             self.dock_free = np.array(rec["dock_free"], dtype=float)
