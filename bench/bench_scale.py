@@ -365,7 +365,8 @@ def main(argv=None) -> int:
             print(r["stderr"][-3000:])
             raise SystemExit(f"graph run failed: {' '.join(cmd)}")
         results["graph"] = r
-        print(f"graph    {r['wall_s']:8.1f} s wall, largest process {r['maxrss_mb']:.0f} MB (ru_maxrss)   ({' '.join(cmd)})")
+        print(f"graph    {r['wall_s']:8.1f} s wall, largest process {r['maxrss_mb']:.0f} MB (ru_maxrss)   "
+              f"({' '.join(cmd)})")
         for k, v in sorted(r["node_peak_mb"].items()):
             print(f"         {k:>12} peak {v:8.0f} MB, CPU {r['node_cpu_s'].get(k, 0.0):8.1f} s (last sample)")
     keys = ("cost", "trto", "ttgt", "delivered", "makespan", "charges")
