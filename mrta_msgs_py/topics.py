@@ -149,13 +149,17 @@ TOPICS: Dict[str, TopicSpec] = {s.name: s for s in (
           ["task_buffer", "recorder"], ["dispatcher", "external"]),
     _spec(FLEET_STATE, _STRING, _qos.EVENTS, "fleet_state",
           "Each robot's realised state and predicted free-state, for building epochs; with "
-          "seq/applied numbers, task events and totals it is the task buffer's proxy of the fleet.",
+          "seq/applied numbers, task events and totals it is the task buffer's proxy of the fleet. "
+          "Keyframes (every robot) and deltas (the robots changed since the previous frame; "
+          "mrta_ros.protocol.delta).",
           ["fleet_sim", "fleet_adapter"], ["task_buffer", "recorder", "markers"]),
     _spec(TASK_REQUESTS, _STRING, _qos.EVENTS, "task_request",
           "New tasks, one or a batch (the dispatcher replays a scenario; any client may publish).",
           ["dispatcher", "external"], ["task_buffer", "recorder", "markers"]),
     _spec(LOOKAHEAD, _STRING, _qos.EVENTS, "lookahead",
-          "A decision epoch: LA tasks, robot free-states, pair feasibility.",
+          "A decision epoch: LA tasks, robot free-states, pair feasibility. Keyframes (every robot) "
+          "and deltas (the robots changed since the previous frame, feasibility as bits; "
+          "mrta_ros.protocol.delta).",
           ["task_buffer"], ["planner", "executor", "recorder", "markers"]),
     _spec(PLANNER_SELECTION, _STRING, _qos.EVENTS, "selection",
           "The planner's half of an epoch's decision: the LA task (slot, task_id), for the executor.",
