@@ -1,6 +1,7 @@
 """Where one decision's in-process time goes, stage by stage, at each fleet size.
 
     python bench/bench_decision_stages.py [--robots 10 100] [--decisions 300] [--policy bfo]
+                                          [--keyframe-every 0 1]
 
 The decision path of the real-time graph without DDS, timed per stage (``stage_times``; its
 per-decision sum is ``bench_ros_latency``'s in-process baseline): the task_buffer's
@@ -120,23 +121,25 @@ def main(argv=None) -> int:
     ap.add_argument("--robots", type=int, nargs="+", default=[10, 100])
     ap.add_argument("--decisions", type=int, default=300)
     ap.add_argument("--policy", default="bfo")
-    ap.add_argument("--keyframe-every", type=int, default=None,
-                    help="lookahead keyframe period (default: the task_buffer's, protocol.delta.KEYFRAME_EVERY); "
-                         "1 = every lookahead a keyframe (every robot), as before deltas")
+    ap.add_argument("--keyframe-every", type=int, nargs="+", default=[0],
+                    help="lookahead keyframe period(s), each a column of the same run (0: the task_buffer's "
+                         "default, protocol.delta.KEYFRAME_EVERY; 1: every lookahead a keyframe listing every "
+                         "robot, the wire format before deltas)")
     args = ap.parse_args(argv)
-    rows = {n: stages(n, args.decisions, args.policy, args.keyframe_every) for n in args.robots}
+    cols = [(n, k) for n in args.robots for k in args.keyframe_every]
+    rows = {(n, k): stages(n, args.decisions, args.policy, k or None) for n, k in cols}
     keys = STAGES + ("critical_path", "p50", "p99", "max", "cpu_p50", "cpu_p99", "cpu_max", "json_dumps",
                      "json_loads")
-    print(f"in-process decision stages, policy {args.policy}, keyframe_every "
-          f"{args.keyframe_every or 'default'}, median ms over {args.decisions - 20} decisions "
+    print(f"in-process decision stages, policy {args.policy}, median ms over {args.decisions - 20} decisions "
           "(p50 / p99 / max: of the per-decision sum, wall; cpu_*: the same of the thread's CPU time, "
           "which a busy machine's preemption does not inflate)")
-    print(f"{'stage':>18} " + " ".join(f"{n:>8} robots" for n in args.robots))
+    print(f"{'robots':>18} " + " ".join(f"{n:>15}" for n, _ in cols))
+    print(f"{'keyframe_every':>18} " + " ".join(f"{k or 'default':>15}" for _, k in cols))
     for k in keys:
         if k == "json_dumps":
             print("reference, same run: the standard library alone on the same (last) lookahead")
-        print(f"{k:>18} " + " ".join(f"{rows[n][k]:>15.3f}" for n in args.robots))
-    print(f"{'lookahead bytes':>18} " + " ".join(f"{rows[n]['lookahead_bytes']:>15d}" for n in args.robots))
+        print(f"{k:>18} " + " ".join(f"{rows[c][k]:>15.3f}" for c in cols))
+    print(f"{'lookahead bytes':>18} " + " ".join(f"{rows[c]['lookahead_bytes']:>15d}" for c in cols))
     return 0
 
 
