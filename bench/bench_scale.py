@@ -301,6 +301,7 @@ def run_measured(cmd: list, env=None, *, watch_nodes: bool = False) -> dict:
         r.join()
     done.set()
     return {"wall_s": wall, "maxrss_mb": usage.ru_maxrss / 1024.0, "rc": proc.returncode,
+            "cpu_s": usage.ru_utime + usage.ru_stime,  # the child and every descendant it waited for
             "stdout": out_box.get("out", ""), "stderr": out_box.get("err", ""),
             "node_peak_mb": {k: v / 1024.0 for k, v in peaks.items()}, "node_cpu_s": cpu}
 
@@ -339,7 +340,8 @@ def main(argv=None) -> int:
             print(r["stderr"][-2000:])
             raise SystemExit(f"offline run failed: {' '.join(cmd)}")
         results["offline"] = r
-        print(f"offline  {r['wall_s']:8.1f} s wall, peak {r['maxrss_mb']:.0f} MB   ({' '.join(cmd)})")
+        print(f"offline  {r['wall_s']:8.1f} s wall, {r['cpu_s']:8.1f} s CPU, peak {r['maxrss_mb']:.0f} MB   "
+              f"({' '.join(cmd)})")
     if "inproc" in args.modes:
         cmd = [sys.executable, "-c", "import json, sys; sys.path.insert(0, %r); from bench.bench_scale import "
                "in_process_lockstep as f; r = f(%r, %r); print(json.dumps(r))" % (REPO, path, args.policy)]
@@ -350,7 +352,8 @@ def main(argv=None) -> int:
         detail = last_json(r["stdout"])
         r["detail"] = detail
         results["inproc"] = r
-        print(f"inproc   {r['wall_s']:8.1f} s wall, peak {r['maxrss_mb']:.0f} MB   (bench_scale.in_process_lockstep)")
+        print(f"inproc   {r['wall_s']:8.1f} s wall, {r['cpu_s']:8.1f} s CPU, peak {r['maxrss_mb']:.0f} MB   "
+              "(bench_scale.in_process_lockstep)")
         print(f"         lookaheads: {detail['keyframes']} keyframes, {detail['deltas']} deltas; fleet states: "
               f"{detail['fleet_keyframes']} keyframes, {detail['fleet_deltas']} deltas")
         for k, v in sorted(detail["spent_s"].items(), key=lambda kv: -kv[1]):
@@ -365,7 +368,8 @@ def main(argv=None) -> int:
             print(r["stderr"][-3000:])
             raise SystemExit(f"graph run failed: {' '.join(cmd)}")
         results["graph"] = r
-        print(f"graph    {r['wall_s']:8.1f} s wall, largest process {r['maxrss_mb']:.0f} MB (ru_maxrss)   "
+        print(f"graph    {r['wall_s']:8.1f} s wall, {r['cpu_s']:8.1f} s CPU (every process), largest process "
+              f"{r['maxrss_mb']:.0f} MB (ru_maxrss)   "
               f"({' '.join(cmd)})")
         for k, v in sorted(r["node_peak_mb"].items()):
             print(f"         {k:>12} peak {v:8.0f} MB, CPU {r['node_cpu_s'].get(k, 0.0):8.1f} s (last sample)")
@@ -384,7 +388,8 @@ def main(argv=None) -> int:
         line = f"{mode:>8}:"
         if "offline" in summaries:
             same = all(summaries[mode][k] == summaries["offline"][k] for k in keys)
-            line += (f" {results[mode]['wall_s'] / results['offline']['wall_s']:.2f}x offline wall;"
+            line += (f" {results[mode]['wall_s'] / results['offline']['wall_s']:.2f}x offline wall,"
+                     f" {results[mode]['cpu_s'] / results['offline']['cpu_s']:.2f}x offline CPU;"
                      f" {', '.join(keys)} {'equal to' if same else 'DIFFER from'} offline's")
         if mode == "graph" and "inproc" in summaries:
             same = [tuple(a) for a in summaries["graph"]["assignments"]] == \
