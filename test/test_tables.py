@@ -224,3 +224,25 @@ def test_a_checkpoint_path_override_runs_that_file(tmp_path):
     assert any(j.options == path for j in jobs) and not any(j.options == "mine-gaussian-10" for j in jobs)
     with pytest.raises(ValueError, match="mine-gaussian-10.pt.*no such file"):
         T.ResultStore(None, ModelConfig()).compute([j for j in jobs if j.options == path][:1])
+
+
+def test_make_tables_end_to_end_on_a_tiny_spec(tmp_path):
+    """Every required row and section is in the document, every cell is paired with BFO, and
+    a second run comes entirely from the cache with the same text (but the timing footer)."""
+    spec = T.Spec(seeds=(1, 2), decision_seeds=(1, 2), tasks=25, robots=3, tasks_long=40, robots_big=4,
+                  plan_budgets_ms=(2, 1), extra_plan_ms=1, sample_seeds=(0,), realised=False, paper=True)
+    cache = str(tmp_path / "cache")
+    text = T.make_tables(spec=spec, cache_dir=cache, stream=None)
+    for row in ("| clairvoyant (2 ms; knows the future: never deployable) |", "| plan (2 ms) |", "| plan (1 ms) |",
+                "| rollout (futures resampled as gaussian) |", "| mrtagent (default: mrtagent-ppo-gaussian-10) |",
+                "| mrtagent-ppo (mrtagent-ppo-gaussian-10) |", "| matching |", "| BFO |", "| FIFO |",
+                "| mrtagent-gaussian-10 (the default until session 6) |"):
+        assert row in text, row
+    for title in ("trained on gaussian, tested on uniform (totally different)", "sum TRTO x 10^3", "sum TTGT x 10^3",
+                  "Which checkpoint is the default of `mrtagent`", "4 robots: executor", "1 of those 4", "40 tasks",
+                  "Under faults"):
+        assert title in text, title
+    assert "Every non-cancelled task was delivered in every run above: True." in text
+    again = T.make_tables(spec=spec, cache_dir=cache, stream=None)
+    strip = lambda s: [ln for ln in s.splitlines() if not ln.startswith("_")]  # noqa: E731
+    assert strip(again) == strip(text) and "(0 run now," in again

@@ -371,11 +371,13 @@ class Tables:
         ten = [plan, (f"mrtagent (default: {_stem(gm)})", Job("mrtagent", gm)),
                (f"mrtagent-ppo ({_stem(gp)})", Job("mrtagent-ppo", gp))] + base
         big = [plan, (f"mrtagent ({_stem(g30)})", Job("mrtagent", g30))] + base
-        out = [dict(title="30 robots: executor retrained for 30 robots, planner frozen (gaussian)",
-                    rows=big, kw=dict(robots=sp.robots_big), paper="30"),
-               dict(title="25 of those 30 robots available, without retraining (5 masked: failed at t = 0)",
-                    rows=big, kw=dict(robots=sp.robots_big, faults=MASK_25_OF_30), paper="25"),
-               dict(title="2005 tasks with the 10-robot policies (gaussian)", rows=ten,
+        nb, nm = sp.robots_big, max(1, sp.robots_big - 5)
+        mask = ",".join(f"fail:r{j}@0" for j in range(nm, nb))  # MASK_25_OF_30 at 30 robots
+        out = [dict(title=f"{nb} robots: executor retrained for 30 robots, planner frozen (gaussian)",
+                    rows=big, kw=dict(robots=nb), paper="30"),
+               dict(title=f"{nm} of those {nb} robots available, without retraining ({nb - nm} masked: "
+                          "failed at t = 0)", rows=big, kw=dict(robots=nb, faults=mask), paper="25"),
+               dict(title=f"{sp.tasks_long} tasks with the 10-robot policies (gaussian)", rows=ten,
                     kw=dict(tasks=sp.tasks_long), paper="2005"),
                dict(title="Under faults (issue 6): failures, a changing fleet, cancellations (gaussian, "
                           "10 robots)", rows=ten, kw=dict(faults=FAULT_PLAN), paper=None, faults=True)]
