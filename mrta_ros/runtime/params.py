@@ -50,6 +50,7 @@ NODE_PARAMETERS = {
         "idle_advance_s": 1.0, "retry_s": 2.0, "metrics_period_s": 0.25, "inject": "", "store": "",
         "wait_for_recorder": False, "executor": "single_threaded", "lookahead_buffer": False,
         "fleet_node": "fleet_sim",
+        "keyframe_every": 256,
     },
     "fleet_sim": {
         "scenario": "", "model_config": "", "lockstep": True, "rtf": 1.0, "state_period_s": 0.1,
@@ -127,6 +128,8 @@ NODE_SPECS = {
         "lookahead_buffer": Spec("lookaheads also carry the plan policy's view (set for --policy plan)"),
         "fleet_node": Spec("name of the node that drives the fleet: orders and step requests wait for it to "
                            "subscribe, and its restarts are counted (fleet_sim; fleet_adapter under --fleet nav2)"),
+        "keyframe_every": Spec("a lookahead keyframe (every robot) at least every this many lookaheads; "
+                               "the others are deltas (docs/topics.md)", low=1, high=1e9),
     },
     "fleet_sim": {
         "scenario": Spec("scenario JSON: robots and docks (required)"),
