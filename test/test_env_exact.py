@@ -182,6 +182,20 @@ def test_build_observation_exactly():
     assert o.floor.tolist() == [12.0, 12.0] and o.alpha == cfg.alpha and o.now == 10.0
 
 
+@pytest.mark.parametrize("n_real", [0, 4])
+def test_build_observation_without_a_real_la_task_or_over_l_is_a_clear_error(n_real):
+    """No real LA task is not a decision epoch (it was an IndexError from the padding), and
+    more than L tasks cannot be an observation of L slots (it was a broadcasting error)."""
+    from mrta_ros.core.env import build_observation
+
+    cfg = CFG.replace(la_length=3)
+    with pytest.raises(ValueError, match=rf"{n_real} look-ahead tasks; an observation needs 1 to la_length=3"):
+        build_observation(now=0.0, cfg=cfg, floor=(12, 12), la_tasks=list(range(n_real)),
+                          origin=[[0, 0]] * n_real, dest=[[0, 2]] * n_real, la_entry=[0.0] * n_real,
+                          near_dock_m=[1.0] * n_real, free_pos=[[0, 1]], free_time=[0.0], free_soc=[1.0],
+                          n_pending=[0], failed=[False], idle=[True], v_max=[1.0], a_max=[1.0])
+
+
 
 def test_matching_commits_earliest_matched_pair():
     """r0 (0, 0) and r1 (6, 0) idle at t=0; t0 from (4, 0) to (4, 10), t1 from (9, 0) to

@@ -90,12 +90,16 @@ def build_observation(*, now: float, cfg: ModelConfig, floor, la_tasks, origin, 
 
     Pure: the offline environment and the planner / executor nodes (which get
     these inputs over the wire) both call it, so they see identical numbers.
-    The LA is padded to L by repeating slot 0 (the longest-waiting task).
+    The LA is padded to L by repeating slot 0 (the longest-waiting task). An observation
+    exists only at a decision epoch: no real LA task, or more than L, is a ValueError.
     """
     n_real = len(la_tasks)
+    if not 1 <= n_real <= cfg.la_length:
+        raise ValueError(f"build_observation: {n_real} look-ahead tasks; an observation needs 1 to "
+                         f"la_length={cfg.la_length} (none is not a decision epoch)")
     pad = [0] * (cfg.la_length - n_real)
     idx = np.r_[np.arange(n_real), np.array(pad, dtype=int)].astype(int)
-    slots = np.asarray(la_tasks, dtype=int)[idx] if n_real else np.zeros(cfg.la_length, dtype=int)
+    slots = np.asarray(la_tasks, dtype=int)[idx]
     real = np.arange(cfg.la_length) < n_real
     origin = np.asarray(origin, dtype=float).reshape(-1, 2)[idx]
     dest = np.asarray(dest, dtype=float).reshape(-1, 2)[idx]
