@@ -28,6 +28,71 @@ def test_parse_faults():
             parse_faults(bad)
 
 
+def test_parse_faults_error_messages_exactly():
+    """Each refusal names the item's position (1-based, empty items skipped), the item, and
+    the rule; found by mutation testing (a wrong position or kind list survived)."""
+    kinds = "fail, recover, add, remove, cancel"
+    for spec, msg in [
+            ("fail:r1@1, ,fail:r3", f"fault #2 'fail:r3': expected KIND:ID@TIME (or add:ID@TIME/X/Y), "
+                                    f"KIND one of {kinds}"),
+            ("fail:r1@1,melt:r3@4", f"fault #2 'melt:r3@4': unknown kind 'melt' (one of {kinds})"),
+            ("fail:r1@1,fail:r3@-1", "fault #2 'fail:r3@-1': time must be a finite number >= 0 and the id "
+                                     "non-empty"),
+            ("fail:@4", "fault #1 'fail:@4': time must be a finite number >= 0 and the id non-empty"),
+            # an id may not hold '@': the first '@' starts the time
+            ("fail:r@1@5", "fault #1 'fail:r@1@5': expected KIND:ID@TIME")]:
+        with pytest.raises(ValueError) as err:
+            parse_faults(spec)
+        assert str(err.value).startswith(msg), (spec, str(err.value))
+
+
+def test_parse_faults_time_boundaries():
+    # time 0 and fractions below 1 s are valid (a fault at the start of the episode)
+    assert parse_faults("fail:r0@0,cancel:t1@0.5") == [Fault(0.0, "fail", "r0"), Fault(0.5, "cancel", "t1")]
+
+
+_ID = st.text(alphabet="abcrt0123456789_:", min_size=1, max_size=8)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.sampled_from(["fail", "recover", "add", "remove", "cancel"]), _ID,
+                          st.floats(0, 1e6, allow_nan=False), st.none() | st.tuples(st.floats(-1e3, 1e3),
+                                                                                    st.floats(-1e3, 1e3))),
+                max_size=6))
+def test_parse_faults_reads_back_what_was_written(items):
+    """Property: a plan written as KIND:ID@TIME[/X/Y] reads back as the same faults, sorted
+    by time (stable: equal times keep their order)."""
+    spec = ",".join(f"{k}:{i}@{t!r}" + (f"/{xy[0]!r}/{xy[1]!r}" if xy else "") for k, i, t, xy in items)
+    want = sorted((Fault(t, k, i, xy) for k, i, t, xy in items), key=lambda f: f.time)
+    assert parse_faults(spec) == want
+
+
+def test_check_robot_fault_messages_exactly():
+    from mrta_ros.core.faults import check_robot_fault, on_floor
+
+    ids, failed, removed = ["r0", "r1"], np.array([False, True]), np.array([False, False])
+    cases = [(("add", "r0"), dict(xy=(1.0, 1.0), floor=(10, 10)), "robot 'r0' already exists"),
+             (("add", "r9"), dict(xy=(2.5, 13.0), floor=(10, 12)), r"robot 'r9': \(2.5, 13.0\) is off the floor"),
+             (("fail", "r7"), {}, "unknown robot 'r7'"),
+             (("melt", "r0"), {}, "unknown fault kind 'melt'"),
+             (("fail", "r1"), {}, "robot 'r1' has already failed"),
+             (("recover", "r0"), {}, "robot 'r0' has not failed")]
+    for (kind, rid), extra, msg in cases:
+        with pytest.raises(ValueError, match=rf"\A{msg}\Z"):
+            check_robot_fault(kind, rid, ids, failed=failed, removed=removed, **extra)
+    with pytest.raises(ValueError, match=r"\Arobot 'r1' has been removed\Z"):
+        check_robot_fault("recover", "r1", ids, failed=failed, removed=np.array([False, True]))
+    assert check_robot_fault("fail", "r0", ids, failed=failed) == 0
+    assert check_robot_fault("recover", "r1", {"r0": 0, "r1": 1}, failed=failed) == 1
+    assert check_robot_fault("remove", "r1", ids, failed=failed, removed=removed) == 1
+    assert check_robot_fault("add", "r9", ids, failed=failed, xy=(0.0, 12.0), floor=(10, 12)) is None
+    # the floor [0, W] x [0, H] with its edges, on a non-square floor (W != H)
+    for xy, inside in [((0, 0), True), ((10, 12), True), ((10, 0), True), ((0, 12), True), ((0.5, 0.5), True),
+                       ((-1e-9, 5), False), ((5, -1e-9), False), ((10.000001, 5), False), ((5, 12.000001), False),
+                       ((11, 5), False)]:
+        assert on_floor(xy, (10, 12)) is inside, xy
+
+
 def two_robot_line():
     """r0 at (0,0), r1 at (20,0); one task from (10,0) to (10,10) at t=0 -> r0 (pickup at 11)."""
     return scenario_from_dict(scenario_doc(robots=[(0, 0), (20, 1)], docks=[(30, 0)],
