@@ -170,7 +170,7 @@ TOPICS: Dict[str, TopicSpec] = {s.name: s for s in (
           ["task_buffer"], ["fleet_sim", "fleet_adapter", "recorder", "markers"]),
     _spec(TASK_EVENTS, _STRING, _qos.EVENTS, "task_event",
           "Task life-cycle events with TRTO/TTGT/execution start/delivery when known.",
-          ["task_buffer", "fleet_sim"], ["recorder", "dispatcher", "markers"]),
+          ["task_buffer"], ["recorder", "dispatcher", "markers"]),
     _spec(FLEET_COMMANDS, _STRING, _qos.EVENTS, "fleet_command",
           "Fail, recover, add or remove a robot (without seq: a request to the task buffer); "
           "the task buffer's orders to the fleet with seq: the same faults, withdraw, charge, restore.",

@@ -758,6 +758,43 @@ def test_docs_list_every_topic_and_kind():
         assert f"`{kind}`" in text, kind
 
 
+def _doc_names(cell: str) -> set:
+    """Node names of a docs table cell: comma-separated, annotations in parentheses dropped,
+    ``every node`` = topics.NODES."""
+    cell = re.sub(r"\([^)]*\)", "", cell).strip()
+    if cell == "every node":
+        return set(topics.NODES)
+    return {name.strip() for name in cell.split(",") if name.strip()}
+
+
+def test_docs_topic_tables_equal_the_topic_table():
+    """The two tables in docs/topics.md say exactly what topics.TOPICS / ROBOT_NS_TOPICS /
+    NAV2_TOPICS say: type, QoS, record kind, publishers and subscribers (a row's
+    parenthesised notes aside). Found: fleet_sim listed as a publisher of /mrta/task_events."""
+    table = {**topics.TOPICS, **topics.ROBOT_NS_TOPICS}
+    nav2 = topics.NAV2_TOPICS  # its publisher cells name robots' programs, not nodes: type only
+    seen, seen_nav2 = set(), set()
+    for line in DOCS.read_text("utf-8").splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        head = re.match(r"`([^`]+)`", cells[0]) if line.startswith("| `") else None
+        if not head:
+            continue
+        name = head.group(1)
+        if name in table and len(cells) == 6:
+            spec = table[name]
+            assert cells[1] == f"`{spec.msg_type}`", name
+            assert cells[2] == qos.describe(spec.qos), name
+            assert cells[5] == (f"`{spec.kind}`" if spec.kind else "-"), name
+            assert _doc_names(cells[3]) == set(spec.publishers), (name, "published by")
+            assert _doc_names(cells[4]) == set(spec.subscribers), (name, "subscribed by")
+            seen.add(name)
+        elif name in nav2 and len(cells) == 5:
+            spec = nav2[name]
+            assert cells[1] == f"`{spec.msg_type}`", name
+            seen_nav2.add(name)
+    assert seen == set(table) and seen_nav2 == set(nav2)
+
+
 def test_docs_echo_examples_are_valid_records():
     """Each ``data: '...'`` line in docs/topics.md decodes as the kind of the
     section (``### `/mrta/...` ``) it is in."""
