@@ -15,7 +15,6 @@ with ``-p name:=value`` overrides; its periodic callback is driven by hand with 
 clock (the node's own timer cancelled), so no assertion depends on how fast the machine is.
 """
 import copy
-import math
 
 import numpy as np
 import pytest
