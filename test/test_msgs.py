@@ -759,18 +759,16 @@ def test_docs_list_every_topic_and_kind():
 
 
 def _doc_names(cell: str) -> set:
-    """Node names of a docs table cell: comma-separated, annotations in parentheses dropped,
-    ``every node`` = topics.NODES."""
+    """Node names of a docs table cell: comma-separated, annotations in parentheses dropped."""
     cell = re.sub(r"\([^)]*\)", "", cell).strip()
-    if cell == "every node":
-        return set(topics.NODES)
     return {name.strip() for name in cell.split(",") if name.strip()}
 
 
 def test_docs_topic_tables_equal_the_topic_table():
     """The two tables in docs/topics.md say exactly what topics.TOPICS / ROBOT_NS_TOPICS /
     NAV2_TOPICS say: type, QoS, record kind, publishers and subscribers (a row's
-    parenthesised notes aside). Found: fleet_sim listed as a publisher of /mrta/task_events."""
+    parenthesised notes aside). What the table says is checked against the running graph by
+    test_ros_graph.test_the_topic_table_is_the_running_graph."""
     table = {**topics.TOPICS, **topics.ROBOT_NS_TOPICS}
     nav2 = topics.NAV2_TOPICS  # its publisher cells name robots' programs, not nodes: type only
     seen, seen_nav2 = set(), set()

@@ -204,11 +204,11 @@ def test_ament_index_finds_share_config_and_executables(monkeypatch):
         assert os.path.isfile(path) and os.access(path, os.X_OK), path
 
 
-def _running_dispatcher(small_scenario, domain, tmp_path, own):
-    """A dispatcher in real time (rtf 1: it would run for minutes), returned once its four
-    nodes are up (each has its publishers in the graph) and the simulation is running (the
-    fleet simulator's /clock ticks arrive): past start-up, on an explicit condition rather
-    than a sleep."""
+def _running_dispatcher(small_scenario, domain, tmp_path, own, extra=(), n_nodes=4):
+    """A dispatcher in real time (rtf 1: it would run for minutes), returned once its
+    ``n_nodes`` node processes are up (each has its publishers in the graph) and the
+    simulation is running (the fleet simulator's /clock ticks arrive): past start-up, on an
+    explicit condition rather than a sleep."""
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
@@ -216,8 +216,8 @@ def _running_dispatcher(small_scenario, domain, tmp_path, own):
     from mrta_msgs_py import topics
 
     proc = subprocess.Popen([PY, "-m", "mrta_ros.launch.dispatcher", "--scenario", small_scenario, "--policy",
-                             "bfo", "--rtf", "1"], env=ros_env(domain, tmp_path / "roslog"), stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                             "bfo", "--rtf", "1", *extra], env=ros_env(domain, tmp_path / "roslog"),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     own.add(proc.pid)
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain)
@@ -231,19 +231,79 @@ def _running_dispatcher(small_scenario, domain, tmp_path, own):
     def up():
         executor.spin_once(timeout_sec=0.05)
         own.track_children_of(proc.pid, domain)
-        return (len(started_by(proc.pid, domain)) == 4 and node.count_publishers(topics.ERRORS) >= 4
-                and len(ticks) >= 2)
+        return (len(started_by(proc.pid, domain)) == n_nodes and len(ticks) >= 2
+                and node.count_publishers(topics.ERRORS) >= n_nodes - ("--record" in extra))
 
     def alive():
         assert proc.poll() is None, proc.communicate()[1][-2000:]
 
     try:
-        wait_for(up, 300, "the dispatcher's four nodes up and the clock ticking", poll_s=0.0, check=alive)
+        wait_for(up, 300, f"the dispatcher's {n_nodes} nodes up and the clock ticking", poll_s=0.0, check=alive)
     finally:
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
     return proc
+
+
+#: what the running graph of test_the_topic_table_is_the_running_graph cannot show, with why
+_NOT_IN_THIS_GRAPH = {("/diagnostics", "publishers", "fleet_sim"): "only with interface nav2"}
+
+
+def test_the_topic_table_is_the_running_graph(small_scenario, ros_domain, tmp_path):
+    """The one topic table (mrta_msgs_py.topics, = docs/topics.md) against the graph: a
+    dispatcher with its recorder and markers node, every node up; for every topic (per-robot
+    ones expanded), the nodes of this graph that publish / subscribe it are exactly those the
+    table lists (the table had fleet_sim publishing /mrta/task_events, the dispatcher
+    publishing requests, commands and cancels, the planner and executor step_done, the
+    recorder metrics and summaries: none of them does). Waits until the graph shows what the
+    table says; on the limit, the difference is the failure."""
+    import rclpy
+    from rclpy.context import Context
+
+    from mrta_msgs_py import topics
+
+    own = OwnProcesses()
+    ctx = None
+    try:
+        proc = _running_dispatcher(small_scenario, ros_domain, tmp_path, own,
+                                   extra=("--record", str(tmp_path / "bag"), "--markers"), n_nodes=6)
+        ctx = Context()
+        rclpy.init(context=ctx, domain_id=ros_domain)
+        probe = rclpy.create_node("table_probe", context=ctx)
+        robots = load_scenario(small_scenario).robot_ids
+
+        def difference():
+            running = set(probe.get_node_names()) & set(topics.NODES)
+            diff = []
+            if running != {"task_buffer", "planner", "executor", "fleet_sim", "recorder", "markers", "dispatcher"}:
+                return [("nodes", sorted(running))]
+            for name in topics.expand(robots):
+                spec = topics.spec_for(name)
+                for side, infos in (("publishers", probe.get_publishers_info_by_topic(name)),
+                                    ("subscribers", probe.get_subscriptions_info_by_topic(name))):
+                    seen = {i.node_name for i in infos} & running
+                    listed = {n for n in getattr(spec, side) if (spec.name, side, n) not in _NOT_IN_THIS_GRAPH}
+                    if seen != listed & running:
+                        diff.append((name, side, "graph", sorted(seen), "table", sorted(listed & running)))
+            return diff
+
+        last = []
+
+        def agrees():
+            assert proc.poll() is None, proc.communicate()[1][-2000:]
+            last[:] = difference()
+            return not last
+
+        try:
+            wait_for(agrees, 120, "the graph to show what the topic table says", poll_s=0.5)
+        except pytest.fail.Exception:
+            pytest.fail(f"topic table and running graph differ: {last}")
+        probe.destroy_node()
+    finally:
+        if ctx is not None:
+            rclpy.try_shutdown(context=ctx)
+        own.kill_all()
 
 
 @pytest.mark.slow
