@@ -882,3 +882,163 @@ def test_fast_check_agrees_on_every_single_edit_of_the_example(kind):
         _agree(kind, {"tasks": [_task(i) for i in range(10001)]})
     if kind == "lookahead":
         _agree(kind, dict(example, robots=example["robots"] * 513))
+
+
+# --------------------------------------------------------------------------
+# exact refusals, boundaries and the fast path (mutation testing of records.py)
+# --------------------------------------------------------------------------
+
+def _wire_error(fn, *args):
+    with pytest.raises(WireError) as err:
+        fn(*args)
+    return err.value
+
+
+def test_unknown_kind_names_the_known_kinds():
+    with pytest.raises(ValueError) as err:
+        records.validate("nope", {})
+    assert str(err.value) == "unknown record kind 'nope'; known kinds: " + ", ".join(KINDS)
+
+
+def test_validate_checks_an_already_parsed_record():
+    records.validate("cancel", {"task_id": "t1"})
+    e = _wire_error(records.validate, "cancel", {"task_id": ""})
+    assert (e.kind, e.path) == ("cancel", "$.task_id") and "non-empty" in e.reason
+    e = _wire_error(records.validate, "lookahead", dict(EXAMPLES["lookahead"], padded_to=1))
+    assert (e.kind, e.path) == ("lookahead", "$.tasks")
+
+
+def test_semantic_refusals_exactly():
+    dup = {"tasks": [{"id": "a", "origin": [0, 0], "destination": [1, 1]},
+                     {"id": "b", "origin": [0, 0], "destination": [1, 1]},
+                     {"id": "a", "origin": [0, 0], "destination": [1, 1]}]}
+    e = _wire_error(encode, "task_request", dup)
+    assert str(e) == "task_request: at $.tasks[2].id: duplicate id 'a' (first at $.tasks[0])"
+    la = copy.deepcopy(EXAMPLES["lookahead"])
+    la["padded_to"] = 2  # as many tasks as slots: valid
+    assert decode("lookahead", encode("lookahead", la)) == la
+    la["padded_to"] = 1
+    assert str(_wire_error(encode, "lookahead", la)) == ("lookahead: at $.tasks: 2 tasks exceed padded_to = 1 "
+                                                         "(the LA length)")
+    la = copy.deepcopy(EXAMPLES["lookahead"])
+    la["robots"][1]["failed"] = False  # r1: not eligible, not failed
+    la["elig"][0][1] = True
+    assert str(_wire_error(encode, "lookahead", la)) == ("lookahead: at $.elig[0][1]: pair marked feasible but "
+                                                         "robot 'r1' is not eligible")
+    la["robots"][1]["failed"] = True
+    assert str(_wire_error(encode, "lookahead", la)).endswith("robot 'r1' is failed")
+
+
+def test_shorten_boundaries_exactly():
+    assert records._shorten("a" * 10, 10) == "a" * 10
+    assert records._shorten("a" * 11, 10) == "a" * 7 + "..."
+    assert records._shorten_middle("x" * 30, 30) == "x" * 30
+    text = "".join(chr(ord("a") + k % 26) for k in range(31))
+    # limit 30: tail = 10 characters, head = 30 - 10 - 5 = 15, joined by " ... "
+    assert records._shorten_middle(text, 30) == text[:15] + " ... " + text[-10:]
+    assert len(records._shorten_middle("y" * 1000)) == records._MAX_REASON_CHARS
+
+
+def test_parse_refusals_exactly():
+    big = "1" + "0" * 400
+    e = _wire_error(decode, "summary", '{"x": ' + big + '.5}')
+    assert e.reason == f"invalid JSON: number {big[:37]}... overflows a 64-bit float"
+    key = "k" * 100
+    e = _wire_error(decode, "summary", f'{{"{key}": 1, "{key}": 2}}')
+    assert e.reason == f"invalid JSON: duplicate key {repr(key)[:77]}..."
+    e = _wire_error(decode, "summary", "[" * 100_000 + "]" * 100_000)
+    assert (e.kind, e.path, e.reason) == ("summary", "$", "invalid JSON: nested too deeply")
+    e = _wire_error(decode, "summary", '{"x": ' + "7" * 5000 + "}")
+    assert e.reason.startswith("invalid JSON: Exceeds the limit (4300 digits) for integer string conversion")
+    assert len(e.reason) == len("invalid JSON: ") + 120 and e.reason.endswith("...")
+    e = _wire_error(decode, "cancel", '{"task_id": "\\ud800"}')
+    assert (e.kind, e.path, e.reason) == ("cancel", "$", "string with a lone UTF-16 surrogate escape is not "
+                                                         "valid Unicode")
+
+
+def test_encode_refusals_name_kind_and_path_exactly():
+    e = _wire_error(encode, "summary", {"a": {"b": [1.0, float("nan")]}})
+    assert (e.kind, e.path, e.reason) == ("summary", "$.a.b[1]", "non-finite number nan is not allowed")
+    e = _wire_error(encode, "summary", {"a": np.array([1.0, np.inf])})
+    assert (e.kind, e.path, e.reason) == ("summary", "$.a[1]", "non-finite number inf is not allowed")
+    e = _wire_error(encode, "summary", {"a": {1: 2}})
+    assert (e.kind, e.path, e.reason) == ("summary", "$.a", "object key 1 is not a str")
+    e = _wire_error(encode, "summary", {"a": {3}})
+    assert (e.kind, e.path, e.reason) == ("summary", "$.a", "set is not a JSON type")
+
+    class NotNumpy:  # has tolist() but is not numpy: refused, not converted
+        def tolist(self):
+            return [1]
+
+    e = _wire_error(encode, "summary", {"a": NotNumpy()})
+    assert (e.kind, e.path, e.reason) == ("summary", "$.a", "NotNumpy is not a JSON type")
+    e = _wire_error(encode, "cancel", {"task_id": "t\ud800"})
+    assert (e.kind, e.path, e.reason) == ("cancel", "$", "string with a lone UTF-16 surrogate is not valid Unicode")
+
+
+def test_encode_size_limit_exactly_at_the_boundary():
+    """An encoded record of exactly MAX_PAYLOAD_BYTES is accepted, one byte more is refused
+    with its size."""
+    frame = len(encode("summary", {"x": ""}))
+    fits = {"x": "a" * (MAX_PAYLOAD_BYTES - frame)}
+    assert len(encode("summary", fits).encode("utf-8")) == MAX_PAYLOAD_BYTES
+    e = _wire_error(encode, "summary", {"x": "a" * (MAX_PAYLOAD_BYTES - frame + 1)})
+    assert (e.kind, e.path, e.reason) == ("summary", "$", f"encoded record is {MAX_PAYLOAD_BYTES + 1} bytes, "
+                                                          f"larger than {MAX_PAYLOAD_BYTES}")
+
+
+def test_from_string_msg_refuses_what_has_no_data():
+    e = _wire_error(records.from_string_msg, "cancel", object())
+    assert (e.kind, e.path, e.reason) == ("cancel", "$", "expected a std_msgs/String, got object")
+    assert records.from_string_msg("cancel", String(data='{"task_id":"t1"}')) == {"task_id": "t1"}
+
+
+def test_task_request_default_arrival_bounds():
+    req = {"id": "t1", "origin": [0, 0], "destination": [1, 1]}
+    assert records.task_request_tasks(req, default_arrival_s=0.0)[0]["arrival"] == 0.0
+    assert records.task_request_tasks(req, default_arrival_s=0.5)[0]["arrival"] == 0.5
+    for bad in (-1e-9, math.inf, math.nan):
+        with pytest.raises(ValueError, match="default_arrival_s must be finite and >= 0"):
+            records.task_request_tasks(req, default_arrival_s=bad)
+
+
+def test_error_record_truncation_exactly():
+    r = records.error_record("n", "x" * 4096, "raw text", 1.0)
+    assert r["reason"] == "x" * 4096 and r["input"] == "raw text"  # a str stays as it is (no repr)
+    assert records.error_record("n", "x" * 4097, b"\x00", 1.0)["reason"] == "x" * 4093 + "..."
+    assert records.error_record("n", "", b"\x00", 1.0)["input"] == "b'\\x00'"
+    assert records.error_record("n", "", "", 2)["reason"] == "unknown"
+
+
+def test_valid_records_are_decided_by_the_compiled_check_alone(monkeypatch):
+    """The fast path: a valid record never reaches jsonschema (the reference explains only a
+    rejection), and encode takes an already plain object as it is."""
+    monkeypatch.setattr(records, "_validator", lambda kind: pytest.fail(f"jsonschema asked about a valid {kind}"))
+    for kind, obj in EXAMPLES.items():
+        assert decode(kind, encode(kind, obj)) == obj
+    plain = copy.deepcopy(EXAMPLES["summary"])
+    assert records._is_plain(plain) and records._is_plain([1, "a", None, True, 2.5, {"k": []}])
+    for not_plain in ({"a": (1, 2)}, {"a": np.float64(1.0)}, {1: 2}, {"a": float("nan")}, [math.inf], (1,),
+                      np.int64(3)):
+        assert not records._is_plain(not_plain), not_plain
+
+
+def test_schemas_and_compiled_checks_built_afresh_agree_with_the_reference():
+    """The registry, the validators and the compiled checks are built once per process
+    (lru_cache); built again from the files they give the same answers, through every
+    $ref into common.json."""
+    caches = (records._registry, records._validator, records._fast_check)
+    for cache in caches:
+        cache.cache_clear()
+    try:
+        for kind, obj in EXAMPLES.items():
+            assert records._fast_check(kind)(obj) and records._validator(kind).is_valid(obj), kind
+            bad = copy.deepcopy(obj)
+            bad["__unexpected__" if kind != "summary" else ""] = 1
+            assert records._fast_check(kind)(bad) is records._validator(kind).is_valid(bad) is False, kind
+        la = copy.deepcopy(EXAMPLES["lookahead"])
+        la["robots"][0]["soc"] = 1.5  # common.json's SOC range, through a $ref
+        assert not records._fast_check("lookahead")(la) and not records._validator("lookahead").is_valid(la)
+    finally:
+        for cache in caches:
+            cache.cache_clear()
