@@ -2,11 +2,10 @@
 
 - ``mrta run`` (lockstep, recorded to runs/latest) with extra dispatcher flags, among them
   ``--model-config`` with non-default L, Q, alpha and dwell times: the run equals the
-  offline lqr_apf run under that model; the recording should hold every task's delivery
-  once, whose per-task TRTO / TTGT add up to the summary's, and /mrta/metrics as the
-  running account (the model's alpha, the model's L, non-decreasing, ending at most at the
-  summary's cost): a known bug (xfail, strict) loses the task_buffer's records in a short
-  run;
+  offline lqr_apf run under that model; the recording holds every task's delivery once,
+  its start once with the per-task TRTO / TTGT that add up to the summary's, and
+  /mrta/metrics as the running account (the model's alpha, the model's L, non-decreasing,
+  ending with the final figures: the summary's cost);
 - ``--rtf max`` and a real-time run (rtf 1) of a tiny scenario each run to completion.
 """
 import json
@@ -71,9 +70,6 @@ def test_mrta_run_equals_offline_under_the_model_config(mrta_run):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="known bug: in a short lockstep run the recorder has not yet matched the "
-                   "task_buffer's and fleet_sim's writers when they publish (they wait for their graph peers "
-                   "only), so the bag misses their records; seen here: 43 messages, only selections")
 def test_mrta_run_recording_holds_every_delivery_and_the_metrics(mrta_run):
     from mcap_ros2.reader import read_ros2_messages
 
@@ -88,15 +84,24 @@ def test_mrta_run_recording_holds_every_delivery_and_the_metrics(mrta_run):
             metrics.append(convert.metrics_values(m.ros_msg))
     delivered = [e for e in events if e["event"] == "delivered"]
     assert sorted(e["task_id"] for e in delivered) == sorted(sc.task_ids)  # each exactly once
-    assert sum(e["trto"] for e in delivered) == pytest.approx(full["trto"], rel=1e-9)
-    assert sum(e["ttgt"] for e in delivered) == pytest.approx(full["ttgt"], rel=1e-9)
+    # TRTO / TTGT are known when a task starts: its started event carries them (no faults here:
+    # one start per task), and its delivery names the same execution start
+    started = {e["task_id"]: e for e in events if e["event"] == "started"}
+    assert len(started) == len([e for e in events if e["event"] == "started"]) == 25
+    assert sum(e["trto"] for e in started.values()) == pytest.approx(full["trto"], rel=1e-9)
+    assert sum(e["ttgt"] for e in started.values()) == pytest.approx(full["ttgt"], rel=1e-9)
+    for e in delivered:
+        assert e["exec_start"] == started[e["task_id"]]["exec_start"] and e["delivery"] == e["stamp"]
     assert metrics, "no /mrta/metrics recorded"
     for m in metrics:  # the running account, under the model's alpha 0.5 and L 2
-        assert m["tasks"] == 25 and 0 <= m["delivered"] <= 25 and m["lookahead"] <= 2
+        assert m["tasks"] == 25 and 0 <= m["delivered"] <= 25 and m["lookahead_len"] <= 2
         assert m["cost"] == pytest.approx(m["sum_trto_m"] + 0.5 * m["sum_ttgt_s"], rel=1e-9, abs=1e-9)
     for a, b in zip(metrics, metrics[1:], strict=False):
         assert b["now_s"] >= a["now_s"] and b["delivered"] >= a["delivered"] and b["cost"] >= a["cost"] - 1e-9
-    assert metrics[-1]["cost"] <= full["cost"] + 1e-6
+    # the final figures go out on /mrta/metrics with the final summary (task_buffer)
+    last = metrics[-1]
+    assert last["finished"] and last["delivered"] == last["assigned"] == 25
+    assert last["cost"] == pytest.approx(full["cost"], rel=1e-9)
 
 
 def _tiny(tmp_path):
