@@ -10,15 +10,22 @@ adapter's other tolerances and timeouts (stale_s, stuck_s, degraded_s, pos_tol_m
 speed_tol_mps, goal_resend_s, error_every_s, full_soc) are in test_nav2_adapter.py, which runs
 with non-default values and derives its expected times from them.
 
-Then the nodes, in this process over real DDS (marker ``ros``, own domain): the node is built
-with ``-p name:=value`` overrides; its periodic callback is driven by hand with a fake wall
-clock (the node's own timer cancelled), so no assertion depends on how fast the machine is.
+Then the nodes, in this process over real DDS (marker ``ros``, own domain), built with
+``-p name:=value``: the task buffer's ``retry_s`` with its kick callback driven by hand on a
+fake wall clock (the node is never spun, so its own timers do not fire and no assertion
+depends on how fast the machine is); ``metrics_period_s`` and the markers' ``rate_hz`` as
+the periods of the timers they set.
+
+Not covered here: fleet_sim's state_period_s, publish_period_s, max_chunk_wall_s,
+nav2_odom_period_s, nav2_battery_period_s; the fleet adapter's state_period_s; the
+recorder's discovery_period_s, drain_timeout_s and max_bytes (max_duration_s is in
+test_recorder.py).
 """
 import copy
 
 import numpy as np
 import pytest
-from conftest import scenario_doc
+from conftest import scenario_doc, wait_for
 
 from mrta_msgs_py.records import decode, encode
 from mrta_ros.core.config import ModelConfig
@@ -159,3 +166,81 @@ def test_wait_red_s_is_the_markers_red_threshold(wait_red_s, colour):
     waiting = [m for m in arr.markers if m.ns == "waiting" and m.action == Marker.ADD]
     c = waiting[0].colors[0]
     assert (c.r, c.g) == colour
+
+
+# --------------------------------------------------------------------------
+# the nodes: in this process over real DDS, on the test's own domain
+# --------------------------------------------------------------------------
+
+def _node_context(domain, **params):
+    import rclpy
+    from rclpy.context import Context
+
+    args = ["--ros-args"] + [a for k, v in params.items() for a in ("-p", f"{k}:={v}")]
+    ctx = Context()
+    rclpy.init(context=ctx, args=args, domain_id=domain)
+    return ctx
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize("retry_s", [0.5, 3.0])
+def test_retry_s_is_when_an_unanswered_request_is_repeated(ros_domain, retry_s):
+    """A task buffer without a scenario asks for a fleet state at once and repeats the
+    unanswered request once more than retry_s [s wall] has passed since the last one. Driven
+    with a fake wall clock (the node is never spun, so its own timers do not fire); the
+    request really goes out on /mrta/step_done to a subscriber named fleet_sim."""
+    import rclpy
+    from std_msgs.msg import String
+
+    from mrta_msgs_py import topics
+    from mrta_ros.nodes.task_buffer import TaskBufferNode
+
+    ctx = _node_context(ros_domain, retry_s=retry_s)
+    buf = sim = None
+    try:
+        buf = TaskBufferNode(context=ctx)
+        assert buf.retry_s == retry_s
+        sim = rclpy.create_node("fleet_sim", context=ctx)  # the name the request waits for
+        sim.create_subscription(String, topics.STEP_DONE, lambda m: None, topics.TOPICS[topics.STEP_DONE].qos)
+        pub = buf.pubs["step_done"]
+        wait_for(lambda: pub.matched, 120, "the task buffer never matched fleet_sim's subscription")
+        sent, clock = [], [100.0]
+        publish = pub.publish
+        pub.publish = lambda rec: (sent.append((clock[0], rec)), publish(rec))
+        buf._wall = lambda: clock[0]
+        for t in (100.0, 100.0 + retry_s * 0.99, 100.0 + retry_s, 100.0 + retry_s * 1.01,
+                  100.0 + retry_s * 2.0, 100.0 + retry_s * 2.03):
+            clock[0] = t
+            buf.on_kick()
+        assert [t for t, _ in sent] == [100.0, 100.0 + retry_s * 1.01, 100.0 + retry_s * 2.03]
+        assert all(rec == {"stamp": 0.0, "node": "task_buffer", "epoch": 0} for _, rec in sent)
+    finally:
+        for node in (sim, buf):
+            if node is not None:
+                node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize("period_s", [0.1, 2.5])
+def test_metrics_period_s_and_rate_hz_set_their_timers(ros_domain, period_s, tmp_path):
+    """metrics_period_s is the task buffer's /mrta/metrics timer period; the markers node
+    draws every 1 / rate_hz. (What those timers do is tested elsewhere: test_ros_native for
+    the metrics, test_markers for the drawing.)"""
+    import rclpy
+
+    from mrta_ros.nodes.markers import MarkersNode
+    from mrta_ros.nodes.task_buffer import TaskBufferNode
+
+    rclpy.init(args=["--ros-args", "-p", f"metrics_period_s:={period_s}", "-p", f"rate_hz:={1.0 / period_s}"],
+               domain_id=ros_domain)
+    nodes = []
+    try:
+        nodes.append(TaskBufferNode())
+        nodes.append(MarkersNode())
+        assert nodes[0].metrics_timer.timer_period_ns == round(period_s * 1e9)
+        assert nodes[1].timer.timer_period_ns == round(period_s * 1e9)
+    finally:
+        for node in nodes:
+            node.destroy_node()
+        rclpy.try_shutdown()
