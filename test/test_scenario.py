@@ -309,3 +309,24 @@ def test_default_scenario_path_is_the_packaged_file():
     assert os.path.basename(path) == "default_scenario.json" and os.path.basename(os.path.dirname(path)) == "data"
     sc = load_scenario(path)
     assert (sc.n_tasks, sc.n_robots) == (505, 10)
+
+
+def test_generator_redraws_a_robot_too_close_as_documented():
+    """Five robots on a 6 x 4 m floor, 1.5 m apart: the robots are drawn (N, 2) and each one
+    closer than 1.5 m to an earlier robot is redrawn, uniformly over the floor (one (x, y)
+    pair per draw), in index order, until clear; re-derived here from that description."""
+    from mrta_ros.core.config import GeneratorConfig
+
+    gen = GeneratorConfig(floor_w_m=6.0, floor_h_m=4.0, min_robot_separation_m=1.5)
+    floor = np.array([6.0, 4.0])
+    redraws = 0
+    for seed in range(5):
+        rng = np.random.default_rng(seed)
+        xy = rng.uniform(0.0, 1.0, (5, 2)) * floor
+        for j in range(1, 5):
+            while np.hypot(*(xy[:j] - xy[j]).T).min() < 1.5:
+                xy[j] = rng.uniform(0.0, 1.0, 2) * floor
+                redraws += 1
+        sc = generate_scenario(dist="uniform", n_tasks=0, n_robots=5, seed=seed, gen=gen)
+        assert sc.robot_xy.tolist() == xy.tolist(), seed
+    assert redraws >= 5  # the redraw rule really ran
