@@ -100,11 +100,15 @@ def test_generated_scenarios_round_trip_exactly(dist, n, m, seed):
                     lambda c: st.lists(c, max_size=4) | st.dictionaries(st.text(max_size=8), c, max_size=5),
                     max_leaves=20))
 def test_junk_is_refused_cleanly(junk):
-    """Anything at all either loads or raises ScenarioError: never another exception."""
+    """Anything at all either loads (and then reads back as itself) or raises ScenarioError
+    naming the source and where: never another exception. (It passed with the parser
+    replaced by ``return None``; now a refusal must say where and a load must round-trip.)"""
     try:
-        scenario_from_dict(junk)
-    except ScenarioError:
-        pass
+        sc = scenario_from_dict(junk)
+    except ScenarioError as exc:
+        assert str(exc).startswith("scenario: ") and str(exc).count(": ") >= 2, str(exc)
+    else:
+        assert scenario_from_dict(sc.to_dict()).to_dict() == sc.to_dict()
 
 
 def test_generator_is_seeded_and_follows_the_distributions():
