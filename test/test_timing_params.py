@@ -34,6 +34,7 @@ from mrta_ros.core.registry import make_policy
 from mrta_ros.core.scenario import scenario_from_dict
 from mrta_ros.protocol.buffer_session import BufferSession
 from mrta_ros.protocol.codec import observation_from_lookahead
+from mrta_ros.protocol.delta import LookaheadDecoder
 from mrta_ros.protocol.holdback import HoldBack
 from mrta_ros.protocol.remote_fleet import RemoteFleet
 from sim_node.fleet import SimFleet
@@ -55,6 +56,7 @@ def _lockstep_requests(idle_advance_s: float) -> list:
     buf = BufferSession(DispatchEnv(copy.deepcopy(sc), cfg, fleet=RemoteFleet), lockstep=True,
                         expect_requests=True, idle_advance_s=idle_advance_s)
     pol = make_policy("bfo")
+    decoder = LookaheadDecoder()  # keyframes and deltas, as the planner and executor decode them
     queue, requests = [("fleet_state", sim.state())], []
     while queue:
         kind, rec = queue.pop(0)
@@ -67,11 +69,13 @@ def _lockstep_requests(idle_advance_s: float) -> list:
         elif kind == "assignment":
             out = [("fleet_state", sim.on_assignment(rec))]
         elif kind == "lookahead":
-            obs = observation_from_lookahead(rec, cfg)
+            table = decoder.apply(rec)
+            assert table is not None, decoder.reason
+            obs = observation_from_lookahead(rec, cfg, table)
             slot = pol.choose_task(obs)
             out = buf.on_selection(_wire("selection", {
                 "epoch": rec["epoch"], "slot": slot, "task_id": rec["tasks"][int(obs.la_tasks[slot])]["id"],
-                "robot_id": rec["robots"][pol.choose_robot(obs, slot)]["id"], "policy": "bfo"}))
+                "robot_id": table.ids[pol.choose_robot(obs, slot)], "policy": "bfo"}))
         else:
             assert kind != "error", rec
             out = []
