@@ -1042,3 +1042,83 @@ def test_schemas_and_compiled_checks_built_afresh_agree_with_the_reference():
     finally:
         for cache in caches:
             cache.cache_clear()
+
+
+def _la_delta(**over):
+    la = copy.deepcopy(EXAMPLES["lookahead"])
+    del la["elig"]
+    la.update(base=6, frame=7, stream="ab12", n_robots=3, robots=la["robots"][:1], elig_bits=["00", "01"])
+    la.update(over)
+    return la
+
+
+def _fs_delta(**over):
+    fs = copy.deepcopy(EXAMPLES["fleet_state"])
+    fs.update(base=6, frame=7, stream="ab12", n_robots=2,
+              totals={"index": [0, 1], "distance_m": [1.0, 2.0], "empty_m": [0.5, 0.0], "task_time_s": [3.0, 4.0]})
+    fs.update(over)
+    return fs
+
+
+def test_delta_records_valid_boundaries():
+    """A lookahead delta may carry every robot (len(robots) == n_robots), 2 hex digits per 8
+    robots in each elig_bits row; a fleet_state delta's totals index every robot in
+    [0, n_robots)."""
+    for obj in (_la_delta(), _la_delta(n_robots=1), _la_delta(n_robots=9, elig_bits=["0000", "0100"])):
+        assert decode("lookahead", encode("lookahead", obj)) == obj
+    for obj in (_fs_delta(), _fs_delta(n_robots=1, totals={"index": [0], "distance_m": [1.0], "empty_m": [0.0],
+                                                              "task_time_s": [0.0]})):
+        assert decode("fleet_state", encode("fleet_state", obj)) == obj
+
+
+@pytest.mark.parametrize("kind, obj, path, reason", [
+    ("lookahead", _la_delta(elig=[[True], [False]]), "$",
+     "a delta (with base) carries frame, n_robots and elig_bits, not elig"),
+    ("lookahead", {k: v for k, v in _la_delta().items() if k != "elig_bits"}, "$",
+     "a delta (with base) carries frame, n_robots and elig_bits, not elig"),
+    ("lookahead", {k: v for k, v in _la_delta().items() if k != "n_robots"}, "$",
+     "a delta (with base) carries frame, n_robots and elig_bits, not elig"),
+    ("lookahead", {k: v for k, v in _la_delta().items() if k != "frame"}, "$",
+     "a delta (with base) carries frame, n_robots and elig_bits, not elig"),
+    ("lookahead", _la_delta(base=5), "$.base", "base 5 is not frame - 1 = 6"),
+    ("lookahead", _la_delta(n_robots=0), "$.robots", "1 robots exceed n_robots = 0"),
+    ("lookahead", _la_delta(elig_bits=["00"]), "$.elig_bits",
+     "elig_bits has 1 rows, expected one per LA task (2)"),
+    ("lookahead", _la_delta(elig_bits=["00", "0000"]), "$.elig_bits[1]", "4 hex digits, expected 2 for 3 robots"),
+    ("lookahead", _la_delta(n_robots=9), "$.elig_bits[0]", "2 hex digits, expected 4 for 9 robots"),
+    ("lookahead", {k: v for k, v in EXAMPLES["lookahead"].items() if k != "elig"}, "$",
+     "'elig' is a required property (a keyframe: no base)"),
+    ("lookahead", dict(EXAMPLES["lookahead"], n_robots=2), "$",
+     "elig_bits and n_robots belong to a delta (with base) only"),
+    ("lookahead", dict(EXAMPLES["lookahead"], elig_bits=["00", "00"]), "$",
+     "elig_bits and n_robots belong to a delta (with base) only"),
+    ("fleet_state", {k: v for k, v in _fs_delta().items() if k != "frame"}, "$",
+     "a delta (with base) carries frame and n_robots"),
+    ("fleet_state", {k: v for k, v in _fs_delta().items() if k != "n_robots"}, "$",
+     "a delta (with base) carries frame and n_robots"),
+    ("fleet_state", _fs_delta(base=8), "$.base", "base 8 is not frame - 1 = 6"),
+    ("fleet_state", _fs_delta(n_robots=0, totals={"index": [], "distance_m": [], "empty_m": [], "task_time_s": []}),
+     "$.robots", "1 robots exceed n_robots = 0"),
+    ("fleet_state", _fs_delta(totals={"index": [0, 2], "distance_m": [1.0, 2.0], "empty_m": [0.5, 0.0],
+                                      "task_time_s": [3.0, 4.0]}),
+     "$.totals.index", "a delta's totals carry index: robot indices in [0, n_robots)"),
+    ("fleet_state", _fs_delta(totals={"index": [0, -1], "distance_m": [1.0, 2.0], "empty_m": [0.5, 0.0],
+                                      "task_time_s": [3.0, 4.0]}),
+     "$.totals.index", "a delta's totals carry index: robot indices in [0, n_robots)"),
+    ("fleet_state", _fs_delta(totals={"index": [0, True], "distance_m": [1.0, 2.0], "empty_m": [0.5, 0.0],
+                                      "task_time_s": [3.0, 4.0]}),
+     "$.totals.index", "a delta's totals carry index: robot indices in [0, n_robots)"),
+    ("fleet_state", _fs_delta(totals={"distance_m": [1.0]}),
+     "$.totals.index", "a delta's totals carry index: robot indices in [0, n_robots)"),
+    ("fleet_state", _fs_delta(totals={"index": [0, 1], "distance_m": [1.0], "empty_m": [0.5, 0.0],
+                                      "task_time_s": [3.0, 4.0]}), "$.totals.distance_m", "expected 2 values, one per index"),
+    ("fleet_state", _fs_delta(totals={"index": [0, 1], "distance_m": [1.0, 2.0], "empty_m": [0.5],
+                                      "task_time_s": [3.0, 4.0]}), "$.totals.empty_m", "expected 2 values, one per index"),
+    ("fleet_state", _fs_delta(totals={"index": [0, 1], "distance_m": [1.0, 2.0], "empty_m": [0.5, 0.0]}),
+     "$.totals.task_time_s", "expected 2 values, one per index"),
+    ("fleet_state", dict(EXAMPLES["fleet_state"], n_robots=1), "$.n_robots",
+     "n_robots belongs to a delta (with base) only"),
+])
+def test_delta_refusals_exactly(kind, obj, path, reason):
+    e = _wire_error(encode, kind, obj)
+    assert (e.kind, e.path, e.reason) == (kind, path, reason)
