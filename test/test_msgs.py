@@ -1064,7 +1064,8 @@ def test_delta_records_valid_boundaries():
     """A lookahead delta may carry every robot (len(robots) == n_robots), 2 hex digits per 8
     robots in each elig_bits row; a fleet_state delta's totals index every robot in
     [0, n_robots)."""
-    for obj in (_la_delta(), _la_delta(n_robots=1), _la_delta(n_robots=9, elig_bits=["0000", "0100"])):
+    for obj in (_la_delta(), _la_delta(n_robots=1), _la_delta(n_robots=8),
+                _la_delta(n_robots=9, elig_bits=["0000", "0100"])):
         assert decode("lookahead", encode("lookahead", obj)) == obj
     for obj in (_fs_delta(), _fs_delta(n_robots=1, totals={"index": [0], "distance_m": [1.0], "empty_m": [0.0],
                                                               "task_time_s": [0.0]})):
