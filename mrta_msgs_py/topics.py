@@ -132,7 +132,8 @@ def _spec(name, msg_type, qos, kind, description, publishers, subscribers) -> To
 TOPICS: Dict[str, TopicSpec] = {s.name: s for s in (
     _spec(CLOCK, "rosgraph_msgs/msg/Clock", _qos.CLOCK, None,
           "Simulation time; every node runs with use_sim_time.",
-          ["fleet_sim"], ["task_buffer", "planner", "executor", "recorder", "dispatcher"]),
+          ["fleet_sim"], ["task_buffer", "planner", "executor", "fleet_sim", "fleet_adapter", "recorder",
+                          "dispatcher"]),
     _spec(POSES, "geometry_msgs/msg/PoseArray", _qos.STATE, None,
           "All robot poses in frame map, poses[i] = robot i (index order of the scenario).",
           ["fleet_sim", "fleet_adapter"], ["recorder", "external"]),
@@ -146,7 +147,7 @@ TOPICS: Dict[str, TopicSpec] = {s.name: s for s in (
     _spec(METRICS, "diagnostic_msgs/msg/DiagnosticArray", _qos.STATE, None,
           "Running figures as key/value strings: cost, sum_trto_m, sum_ttgt_s, queue lengths, "
           "utilisation, delivered.",
-          ["task_buffer", "recorder"], ["dispatcher", "external"]),
+          ["task_buffer"], ["dispatcher", "recorder", "external"]),
     _spec(FLEET_STATE, _STRING, _qos.EVENTS, "fleet_state",
           "Each robot's realised state and predicted free-state, for building epochs; with "
           "seq/applied numbers, task events and totals it is the task buffer's proxy of the fleet. "
@@ -154,8 +155,8 @@ TOPICS: Dict[str, TopicSpec] = {s.name: s for s in (
           "mrta_ros.protocol.delta).",
           ["fleet_sim", "fleet_adapter"], ["task_buffer", "recorder", "markers"]),
     _spec(TASK_REQUESTS, _STRING, _qos.EVENTS, "task_request",
-          "New tasks, one or a batch (the dispatcher replays a scenario; any client may publish).",
-          ["dispatcher", "external"], ["task_buffer", "recorder", "markers"]),
+          "New tasks, one or a batch, from any client (the task buffer replays its scenario itself).",
+          ["external"], ["task_buffer", "recorder", "markers"]),
     _spec(LOOKAHEAD, _STRING, _qos.EVENTS, "lookahead",
           "A decision epoch: LA tasks, robot free-states, pair feasibility. Keyframes (every robot) "
           "and deltas (the robots changed since the previous frame, feasibility as bits; "
@@ -174,25 +175,26 @@ TOPICS: Dict[str, TopicSpec] = {s.name: s for s in (
           ["task_buffer"], ["fleet_sim", "fleet_adapter", "recorder", "markers"]),
     _spec(TASK_EVENTS, _STRING, _qos.EVENTS, "task_event",
           "Task life-cycle events with TRTO/TTGT/execution start/delivery when known.",
-          ["task_buffer", "fleet_sim"], ["recorder", "dispatcher", "markers"]),
+          ["task_buffer"], ["recorder", "markers"]),
     _spec(FLEET_COMMANDS, _STRING, _qos.EVENTS, "fleet_command",
           "Fail, recover, add or remove a robot (without seq: a request to the task buffer); "
           "the task buffer's orders to the fleet with seq: the same faults, withdraw, charge, restore.",
-          ["task_buffer", "dispatcher", "fleet_adapter", "external"],
+          ["task_buffer", "fleet_adapter", "external"],
           ["task_buffer", "fleet_sim", "fleet_adapter", "recorder"]),
     _spec(CANCEL, _STRING, _qos.EVENTS, "cancel",
           "Cancel a task by id (waiting: dropped; committed: withdrawn; under way: stopped).",
-          ["dispatcher", "external"], ["task_buffer", "recorder"]),
+          ["external"], ["task_buffer", "recorder"]),
     _spec(ERRORS, _STRING, _qos.ERRORS, "error",
           "Rejected input: which node, why, the input truncated.",
-          list(NODES), ["recorder", "dispatcher"]),
+          ["task_buffer", "planner", "executor", "fleet_sim", "fleet_adapter", "markers"],
+          ["task_buffer", "recorder", "dispatcher"]),
     _spec(STEP_DONE, _STRING, _qos.EVENTS, "step_done",
-          "Lockstep handshake: a node has finished its work at a sim time; from the task "
-          "buffer, the advance / finish / send-state request to the fleet simulator.",
-          ["task_buffer", "planner", "executor"], ["fleet_sim", "fleet_adapter", "recorder"]),
+          "Lockstep handshake: the task buffer's advance / finish / send-state request to the "
+          "fleet simulator (or the fleet adapter).",
+          ["task_buffer"], ["fleet_sim", "fleet_adapter", "recorder"]),
     _spec(SUMMARY, _STRING, _qos.LATCHED, "summary",
           "End-of-run figures (latched: transient local, depth 1).",
-          ["task_buffer", "recorder"], ["dispatcher", "external"]),
+          ["task_buffer"], ["dispatcher", "recorder", "external"]),
     _spec(MARKERS, "visualization_msgs/msg/MarkerArray", _qos.STATE, None,
           "The dispatch for RViz / Foxglove: floor, docks, waiting and LA tasks, assigned "
           "robot -> origin -> destination lines, robot labels (id, SOC), failed robots. Built only "
