@@ -2,13 +2,16 @@
 
     python bench/bench_plan.py run --dist gaussian --seeds 10000-10009 --budgets 1,10,100 \\
         --out runs/bench_plan/gaussian.jsonl
+    python bench/bench_plan.py run --dist gaussian --seeds 10000-10009 --budgets 10 \
+        --motion lqr_apf --options window=0 --out runs/bench_plan/lqr_gaussian.jsonl
     python bench/bench_plan.py report runs/bench_plan/*.jsonl --plot docs/plan_budget.png
 
 ``run`` generates each scenario as ``mrta scenario --dist D --tasks T --robots N --seed S``
 does, runs BFO and then ``plan`` at each budget (work mode, the deterministic default:
 ``budget_ms * steps_per_ms`` engine steps per decision; extra PlanConfig options with
 ``--options KEY=VALUE,...``), and appends one JSON line per (scenario, budget): cost, BFO's
-cost on the same file, decisions, wall time per decision. Optional ``--inject`` faults.
+cost on the same file, decisions, wall time per decision. Optional ``--inject`` faults;
+``--motion lqr_apf`` runs both on the LQR + APF simulator (plan from the fleet's estimates).
 
 ``report`` prints, per (distribution, robots, tasks, faults, options, budget), over the
 paired scenarios: mean and median of cost / cost_BFO, the paired t of the per-file
@@ -50,15 +53,19 @@ def cmd_run(args) -> int:
     for seed in seed_list(args.seeds):
         sc = generate_scenario(dist=args.dist, n_tasks=args.tasks, n_robots=args.robots, seed=seed,
                                gen=gen)
-        bfo = run_episode(sc, BFOPolicy(), cfg, env=DispatchEnv(sc, cfg, faults=faults))["cost"]
+        def new_env():
+            return DispatchEnv(sc, cfg, faults=faults, motion=args.motion)
+
+        bfo = run_episode(sc, BFOPolicy(), cfg, env=new_env())["cost"]
         for budget in (float(b) for b in args.budgets.split(",")):
             opts = f"budget_ms={budget}" + (f",{args.options}" if args.options else "")
             pol = PlanPolicy(PlanConfig.parse(opts))
             t0 = time.perf_counter()
-            r = run_episode(sc, pol, cfg, env=DispatchEnv(sc, cfg, faults=faults))
+            r = run_episode(sc, pol, cfg, env=new_env())
             wall = time.perf_counter() - t0
             row = {"dist": args.dist, "seed": seed, "tasks": args.tasks, "robots": args.robots,
-                   "inject": args.inject or "", "options": args.options or "", "budget_ms": budget,
+                   "inject": args.inject or "", "motion": args.motion,
+                   "options": args.options or "", "budget_ms": budget,
                    "cost": r["cost"], "bfo": bfo, "ratio": r["cost"] / bfo,
                    "decisions": r["decisions"], "steps": pol.stats["steps"],
                    "changed": pol.stats["changed"],
@@ -82,7 +89,8 @@ def load_rows(paths) -> list:
 def summarise(rows) -> list:
     groups = defaultdict(dict)
     for r in rows:  # the last row of a (group, seed) wins: a rerun replaces an earlier one
-        key = (r["dist"], r["robots"], r["tasks"], r["inject"], r["options"], r["budget_ms"])
+        key = (r["dist"], r["robots"], r["tasks"], r["inject"], r["options"], r["budget_ms"],
+               r.get("motion", "kinematic"))
         groups[key][r["seed"]] = r
     out = []
     for key, by_seed in sorted(groups.items()):
@@ -90,7 +98,8 @@ def summarise(rows) -> list:
         d = 100.0 * (ratio - 1.0)
         sd = d.std(ddof=1) if len(d) > 1 else 0.0
         out.append({"dist": key[0], "robots": key[1], "tasks": key[2], "inject": key[3],
-                    "options": key[4], "budget_ms": key[5], "n": len(d), "mean": float(ratio.mean()),
+                    "options": key[4], "budget_ms": key[5], "motion": key[6], "n": len(d),
+                    "mean": float(ratio.mean()),
                     "median": float(np.median(ratio)),
                     "t": float(d.mean() / (sd / np.sqrt(len(d)))) if sd > 0 else 0.0,
                     "wins": int((ratio < 1).sum()),
@@ -100,11 +109,11 @@ def summarise(rows) -> list:
 
 def cmd_report(args) -> int:
     table = summarise(load_rows(args.files))
-    print("| distribution | robots x tasks | faults | options | budget [ms] | n | mean ratio | "
+    print("| distribution | motion | robots x tasks | faults | options | budget [ms] | n | mean ratio | "
           "median | paired t | wins | wall ms / decision |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for t in table:
-        print(f"| {t['dist']} | {t['robots']} x {t['tasks']} | {t['inject'] or '-'} | "
+        print(f"| {t['dist']} | {t['motion']} | {t['robots']} x {t['tasks']} | {t['inject'] or '-'} | "
               f"{t['options'] or '-'} | {t['budget_ms']:g} | {t['n']} | {t['mean']:.3f} | "
               f"{t['median']:.3f} | {t['t']:.1f} | {t['wins']}/{t['n']} | {t['ms']:.1f} |")
     if args.plot:
@@ -146,6 +155,7 @@ def main(argv=None) -> int:
     r.add_argument("--budgets", default="1,10,100")
     r.add_argument("--options", default="", help="more PlanConfig options KEY=VALUE,...")
     r.add_argument("--inject", default="", help="faults as in mrta evaluate --inject")
+    r.add_argument("--motion", choices=["kinematic", "lqr_apf"], default="kinematic")
     r.add_argument("--out", required=True)
     r.set_defaults(func=cmd_run)
     p = sub.add_parser("report")

@@ -217,3 +217,56 @@ def test_plan_wall_mode_runs_and_the_budget_caps_level_two():
     run_episode(sc, lots)
     assert none.stats["nested"] == 0 < lots.stats["nested"]
     assert none.stats["steps"] < lots.stats["steps"]
+
+
+def long_buffer_epoch(n_buffer: int):
+    """A kinematic env at an open epoch with more than ``n_buffer`` tasks in its buffer (BFO)."""
+    env = DispatchEnv(generate_scenario(dist="gaussian", n_tasks=200, n_robots=4, seed=21))
+    obs = env.reset()
+    while obs is not None and len(env.buffer) <= n_buffer:
+        obs, _, _ = env.step(*bfo(obs))
+    assert obs is not None
+    return env, obs
+
+
+def test_window_view_keeps_the_first_tasks_of_the_buffer():
+    env, obs = long_buffer_epoch(12)
+    view = E.view_from_env(env)
+    assert E.window_view(view, 0) is view and E.window_view(view, len(view.ids)) is view
+    w = E.window_view(view, 12)
+    assert w.ids == view.ids[:12]
+    for name in ("origin", "dest", "near_dock_m", "la_entry"):
+        np.testing.assert_array_equal(getattr(w, name), getattr(view, name)[:12], err_msg=name)
+    for name in ("free_time", "free_pos", "free_soc", "dock_free"):  # the fleet is unchanged
+        np.testing.assert_array_equal(getattr(w, name), getattr(view, name), err_msg=name)
+    assert E.snapshot_view(w, env.cfg).tk.shape[0] == 12
+
+
+def test_plan_window_auto_covers_the_buffer_on_exact_fleets_only():
+    from mrta_ros.core.plan.planner import AUTO_WINDOW
+
+    sc = generate_scenario(dist="gaussian", n_tasks=40, n_robots=3, seed=2)
+    p = PlanPolicy()
+    assert p.window_for(DispatchEnv(sc)) == 0  # KinematicFleet: exact commitments
+    assert p.window_for(DispatchEnv(sc, motion="lqr_apf")) == AUTO_WINDOW  # estimates
+    assert p.window_for(None) == AUTO_WINDOW  # a view from the nodes (SimFleet's estimates)
+    assert PlanPolicy(PlanConfig(window=7)).window_for(DispatchEnv(sc)) == 7
+    assert PlanPolicy(PlanConfig(window=0)).window_for(None) == 0
+    with pytest.raises(ValueError, match="window"):
+        PlanConfig(window=-2)
+
+
+def test_plan_with_a_window_scores_the_first_tasks_only():
+    env, obs = long_buffer_epoch(15)
+    p = PlanPolicy(PlanConfig(budget_ms=0, window=10)).attach(env)  # level 1 only
+    p.decide(obs)
+    cands, j1, _ = p.last
+    sn = E.snapshot_view(E.window_view(E.view_from_env(env), 10), env.cfg)
+    s1, s2 = np.zeros(len(cands)), np.zeros(len(cands))
+    E.score_candidates(sn.fl, sn.pend, sn.npend, sn.failed, sn.dk, sn.tk, sn.la, sn.st, sn.sc, sn.si,
+                       sn.cf, sn.la_idx, np.array([c[0] for c in cands]), np.array([c[1] for c in cands]),
+                       1, 3, 0, s1, s2, np.zeros(1, dtype=np.int64), 0)
+    np.testing.assert_array_equal(j1, s1)
+    full = PlanPolicy(PlanConfig(budget_ms=0, window=0)).attach(env)
+    full.decide(obs)
+    assert not np.array_equal(full.last[1], j1)  # the tasks behind the window count there

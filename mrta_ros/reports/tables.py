@@ -35,6 +35,7 @@ from typing import Dict, Iterable, List, Optional, Sequence
 import numpy as np
 
 from ..core.config import ModelConfig
+from ..core.plan.planner import AUTO_WINDOW
 
 CACHE_VERSION = 1
 HELDOUT = tuple(range(10000, 10010))  # the tables' scenarios, both distributions
@@ -382,7 +383,11 @@ class Tables:
                dict(title="Under faults (issue 6): failures, a changing fleet, cancellations (gaussian, "
                           "10 robots)", rows=ten, kw=dict(faults=FAULT_PLAN), paper=None, faults=True)]
         if sp.realised:
-            out.append(dict(title="Realised on the LQR + APF simulator (gaussian, 10 robots)", rows=ten,
+            # the planner's default window under estimates, spelled out: its own cache key, so the
+            # rows computed before windowing (whole-buffer rollouts, 1.116 x BFO) are not reused
+            planw = (plan[0], Job("plan", f"budget_ms={sp.extra_plan_ms},window={AUTO_WINDOW}"))
+            out.append(dict(title="Realised on the LQR + APF simulator (gaussian, 10 robots)",
+                            rows=[planw] + ten[1:],
                             kw=dict(motion="lqr_apf"), paper=None, realised=True))
         return out
 
@@ -523,7 +528,9 @@ class Tables:
                             "three tasks are cancelled. Rules: docs/model.md \"Faults\".", ""]
                 if es.get("realised"):
                     out += ["Same decision code, executed on simulated trajectories (`--motion lqr_apf`); "
-                            "plan plans on the kinematic model from the fleet's estimates.", ""]
+                            "plan plans on the kinematic model from the fleet's estimates, its rollouts "
+                            f"covering the first {AUTO_WINDOW} tasks of the buffer (`window={AUTO_WINDOW}`, "
+                            "its default on an estimated fleet; docs/planning.md).", ""]
                 lines, st = self._table(es["rows"], "gaussian", kw=es["kw"],
                                         paper=PAPER[es["paper"]] if sp.paper and es["paper"] else None)
                 summary[("extra", es["title"])] = st

@@ -35,7 +35,7 @@ run as plain Python (correct, about 100x slower).
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -514,6 +514,15 @@ def fleet_pending(fleet) -> list:
     return [[float(fleet.free_time[j])] * int(fleet.n_pending[j]) for j in range(len(fleet.free_time))]
 
 
+def window_view(view: PlanView, n: int) -> PlanView:
+    """``view`` with only the first ``n`` tasks of its buffer (the LA first); n <= 0 or a buffer
+    no longer than n: ``view`` itself. The rollouts of a snapshot of it end with those tasks."""
+    if n <= 0 or len(view.ids) <= n:
+        return view
+    return replace(view, ids=list(view.ids[:n]), origin=view.origin[:n], dest=view.dest[:n],
+                   near_dock_m=view.near_dock_m[:n], la_entry=view.la_entry[:n])
+
+
 def view_from_env(env) -> PlanView:
     """The :class:`PlanView` of ``env`` now (any fleet: kinematic, LQR + APF, remote)."""
     s, f = env.scenario, env.fleet
@@ -612,6 +621,6 @@ def local_task(sn: Snapshot, env_task: int) -> int:
     return int(hit[0])
 
 
-__all__ = ["Snapshot", "PlanView", "snapshot", "snapshot_view", "view_from_env", "fleet_pending",
+__all__ = ["Snapshot", "PlanView", "snapshot", "snapshot_view", "view_from_env", "window_view", "fleet_pending",
            "local_task", "advance", "commit", "bfo_pair", "top_pairs", "bfo_rollout", "nested_rollout",
            "score_candidates", "score_nested", "NUMBA_OK", "ADV_DONE", "ADV_DEADLOCK", "BIG"]

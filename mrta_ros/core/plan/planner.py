@@ -27,6 +27,15 @@ stops early. Level 1 always runs (about (candidates + L) x buffer length engine 
 at a very small budget_ms, or with a long buffer, a decision can take longer than
 budget_ms.
 
+Window (``window``): the rollouts cover only the first ``window`` tasks of the buffer (the LA
+first). On an estimated fleet (LQR + APF simulator, the nodes) a rollout to the end of a long
+buffer (hundreds of tasks) is chaotic: the realised times differ from the kinematic estimates
+by about a second per task, the BFO tail of the real fleet soon departs from the engine's, and
+J1 differences of hundreds of metres between candidates are mostly that divergence, which the
+argmin then selects for (docs/planning.md, "plan under --motion lqr_apf"). ``window=-1``
+(default) covers the whole buffer when the fleet's commitments are exact (KinematicFleet, the
+measured kinematic results) and AUTO_WINDOW tasks otherwise (a SimFleet, a set_view() view).
+
 Cost of a pair = TRTO + alpha TTGT (the environment's -reward), so J is the known work's
 total cost from now on.
 
@@ -59,6 +68,7 @@ from ..env import DispatchEnv, Observation
 from ..policies import BFOPolicy, MatchingPolicy
 from . import engine as E
 
+AUTO_WINDOW = 20  # window=-1 with an estimated fleet (LQR + APF, the nodes): tasks the rollouts cover
 STEPS_PER_MS = 600.0  # engine steps per ms of one core at 10 robots, nested rollouts (bench_plan.py)
 MODES = ("work", "wall")
 PLAN_FUTURES = ("none", "resample")
@@ -77,6 +87,8 @@ class PlanConfig:
     widen: bool = False          # spend budget on more root candidates at level 1 (measured: worse)
     mode: str = "work"           # work (deterministic, default) | wall
     steps_per_ms: float = STEPS_PER_MS  # work mode: engine steps per budget millisecond
+    window: int = -1             # tasks of the buffer the rollouts cover: 0 all, n > 0 the first n,
+    #                              -1 auto: all on an exact (kinematic) fleet, AUTO_WINDOW on estimates
     future: str = "none"         # none (known buffer only) | resample (drawn arrivals added)
     samples: int = 1             # resample: draws per decision
     future_s: float = 120.0      # resample: how far ahead arrivals are drawn [s]
@@ -95,6 +107,8 @@ class PlanConfig:
             raise ValueError(f"plan: mode must be one of {MODES}, got {self.mode!r}")
         if self.future not in PLAN_FUTURES:
             raise ValueError(f"plan: future must be one of {PLAN_FUTURES}, got {self.future!r}")
+        if self.window < -1:
+            raise ValueError(f"plan: window must be -1 (auto), 0 (whole buffer) or > 0, got {self.window!r}")
         if not self.steps_per_ms > 0:
             raise ValueError(f"plan: steps_per_ms must be > 0, got {self.steps_per_ms!r}")
         if self.dist not in ("gaussian", "uniform"):
@@ -170,6 +184,15 @@ class PlanPolicy:
         view, mrta_ros.protocol.codec.plan_view_from_lookahead) instead of an env."""
         self._view = (obs, view)
 
+    def window_for(self, env) -> int:
+        """Tasks the rollouts cover (0: all): ``cfg.window``, or for -1 (auto) 0 on an exact
+        fleet (one that keeps its commitments' start times: KinematicFleet) and AUTO_WINDOW on
+        an estimated one (SimFleet; ``env`` None: a set_view() view from the nodes)."""
+        if self.cfg.window >= 0:
+            return self.cfg.window
+        exact = env is not None and hasattr(env.fleet, "pending")
+        return 0 if exact else AUTO_WINDOW
+
     def _budget_steps(self) -> int:
         rate = self.cfg.steps_per_ms if self.cfg.mode == "work" else self._rate
         return int(self.cfg.budget_ms * rate)
@@ -199,13 +222,15 @@ class PlanPolicy:
         t0 = time.perf_counter()
         if self._view is not None and self._view[0] is obs:
             env, view, cfg = None, self._view[1], self.cfg_model
-        else:
+        else:  # (window_view below covers both branches)
             env = self.env
             if env is None or env.observation is not obs:
                 raise ValueError("plan: obs is not the open epoch of the attached environment "
                                  "(call attach(env) with the environment that produced it, or "
                                  "set_view(obs, view))")
             view, cfg = E.view_from_env(env), env.cfg
+        w = self.window_for(env)  # both paths: offline and the nodes; never shorter than the LA
+        view = E.window_view(view, max(w, cfg.la_length) if w > 0 else 0)
         budget = self._budget_steps()
         snaps = self._snapshots(env, view, cfg)
         work = np.zeros(1, dtype=np.int64)
@@ -292,4 +317,4 @@ def make_plan_policy(spec: str = "") -> PlanPolicy:
     return PlanPolicy(PlanConfig.parse(spec))
 
 
-__all__ = ["PlanConfig", "PlanPolicy", "make_plan_policy", "root_candidates", "STEPS_PER_MS"]
+__all__ = ["PlanConfig", "PlanPolicy", "make_plan_policy", "root_candidates", "STEPS_PER_MS", "AUTO_WINDOW"]
