@@ -53,7 +53,7 @@ def cmd_run(args) -> int:
     for seed in seed_list(args.seeds):
         sc = generate_scenario(dist=args.dist, n_tasks=args.tasks, n_robots=args.robots, seed=seed,
                                gen=gen)
-        def new_env():
+        def new_env(sc=sc):
             return DispatchEnv(sc, cfg, faults=faults, motion=args.motion)
 
         bfo = run_episode(sc, BFOPolicy(), cfg, env=new_env())["cost"]
