@@ -49,6 +49,7 @@ NODE_PARAMETERS = {
         "scenario": "", "model_config": "", "lockstep": True, "expect_requests": False,
         "idle_advance_s": 1.0, "retry_s": 2.0, "metrics_period_s": 0.25, "inject": "", "store": "",
         "wait_for_recorder": False, "executor": "single_threaded", "lookahead_buffer": False,
+        "fleet_node": "fleet_sim",
         "keyframe_every": 256,
     },
     "fleet_sim": {
@@ -57,7 +58,7 @@ NODE_PARAMETERS = {
         "executor": "single_threaded",
         # interface nav2: the robots speak Nav2's per-robot topics (sim_node/nav2_iface.py)
         "interface": "direct", "nav2_odom_period_s": 0.5, "nav2_battery_period_s": 1.0, "nav2_faults": "",
-        "dock_tol_m": 0.3,
+        "dock_tol_m": 0.3, "wait_for_recorder": False,
     },
     "fleet_adapter": {  # nav2_adapter/node.py; tolerances and timeouts: nav2_adapter.session.AdapterParams
         "scenario": "", "model_config": "", "frame_id": "map", "state_period_s": 0.1,
@@ -125,6 +126,8 @@ NODE_SPECS = {
         "wait_for_recorder": Spec("task events, errors and summaries wait until the recorder subscribes"),
         "executor": _EXECUTOR,
         "lookahead_buffer": Spec("lookaheads also carry the plan policy's view (set for --policy plan)"),
+        "fleet_node": Spec("name of the node that drives the fleet: orders and step requests wait for it to "
+                           "subscribe, and its restarts are counted (fleet_sim; fleet_adapter under --fleet nav2)"),
         "keyframe_every": Spec("a lookahead keyframe (every robot) at least every this many lookaheads; "
                                "the others are deltas (docs/topics.md)", low=1, high=1e9),
     },
@@ -148,6 +151,8 @@ NODE_SPECS = {
         "nav2_battery_period_s": Spec("[s sim] nav2: battery_state per robot this often", low=0.0, high=3600.0),
         "nav2_faults": Spec("nav2 test knobs, e.g. silent:r3@200,garbage:r4@150 (sim seconds)"),
         "dock_tol_m": Spec("[m] nav2: a robot at rest this close to a dock charges", low=0.0, high=100.0),
+        "wait_for_recorder": Spec("interface direct: answer the first request only once the recorder has "
+                                  "subscribed to every topic this node publishes (set with --record)"),
     },
     "fleet_adapter": {
         "scenario": Spec("scenario JSON: floor, robots and docks of the Nav2 fleet"),
