@@ -11,6 +11,7 @@ handed out. Subprocess environments come from :func:`ros_env`; no test changes
 import itertools
 import os
 import signal
+import subprocess
 
 import pytest
 
@@ -19,6 +20,73 @@ os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
+
+
+def stop_processes(procs, logs=(), *, one_by_one: bool = False, timeout_s: float = 30.0) -> None:
+    """Stop the test's own node processes as a user would: SIGINT to each live one, then wait
+    ``timeout_s`` and SIGKILL what is still running; close the ``logs`` files after. With
+    ``one_by_one`` each process is stopped before the next is signalled, in the order given
+    (a recorder last drains what the others published)."""
+    procs = [p for p in procs if p is not None]
+
+    def wait(p):
+        try:
+            p.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+            if one_by_one:
+                wait(p)
+    for p in procs:
+        wait(p)
+    for f in logs:
+        f.close()
+
+
+NODE_MODULES = {"sim_node.node": "fleet_sim", "mrta_ros.nodes.task_buffer": "task_buffer",
+                "mrta_ros.nodes.planner": "planner", "mrta_ros.nodes.executor": "executor",
+                "mrta_ros.nodes.recorder": "recorder", "mrta_ros.nodes.composed": "composed"}
+
+
+def node_children(pid: int) -> dict:
+    """A dispatcher's child node processes (by their ``python -m`` module): node name -> pid."""
+    out = {}
+    for d in os.listdir("/proc"):
+        if not d.isdigit():
+            continue
+        try:
+            with open(f"/proc/{d}/stat") as f:
+                ppid = int(f.read().rsplit(")", 1)[1].split()[1])
+            if ppid != pid:
+                continue
+            with open(f"/proc/{d}/cmdline", "rb") as f:
+                argv = f.read().decode(errors="replace").split("\0")
+        except (OSError, ValueError, IndexError):
+            continue
+        for mod, name in NODE_MODULES.items():
+            if mod in argv:
+                out[name] = int(d)
+    return out
+
+
+def delivered_in_store(store_path) -> int:
+    """Deliveries the task buffer's store holds so far (read-only; 0 before it exists)."""
+    import sqlite3
+
+    if not os.path.exists(store_path):
+        return 0
+    try:
+        db = sqlite3.connect(f"file:{store_path}?mode=ro", uri=True, timeout=1.0)
+        try:
+            return db.execute("SELECT COUNT(*) FROM events WHERE event = 'delivered'").fetchone()[0]
+        finally:
+            db.close()
+    except sqlite3.Error:
+        return 0
 
 def scenario_doc(robots, tasks, docks, floor=(12.0, 12.0)):
     """A scenario document from compact tuples: robots (x, y[, soc]), tasks (arrival, o, d)."""

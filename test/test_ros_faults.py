@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 import pytest
-from conftest import OwnProcesses, ros_env, wait_for
+from conftest import OwnProcesses, delivered_in_store, node_children, ros_env, wait_for
 
 from mrta_msgs_py.records import decode, encode
 from mrta_ros.core.config import ModelConfig, load_model_config
@@ -377,45 +377,6 @@ def test_dispatcher_inject_equals_offline(tmp_path, sc60, ros_domain):
     assert "unknown robot 'r9'" in logs + proc.stderr
 
 
-def _children(pid: int) -> dict:
-    """The dispatcher's child node processes: node name -> pid."""
-    out = {}
-    modules = {"sim_node.node": "fleet_sim", "mrta_ros.nodes.task_buffer": "task_buffer",
-               "mrta_ros.nodes.planner": "planner", "mrta_ros.nodes.executor": "executor",
-               "mrta_ros.nodes.composed": "composed"}
-    for d in os.listdir("/proc"):
-        if not d.isdigit():
-            continue
-        try:
-            with open(f"/proc/{d}/stat") as f:
-                ppid = int(f.read().rsplit(")", 1)[1].split()[1])
-            if ppid != pid:
-                continue
-            with open(f"/proc/{d}/cmdline", "rb") as f:
-                argv = f.read().decode(errors="replace").split("\0")
-        except (OSError, ValueError, IndexError):
-            continue
-        for mod, name in modules.items():
-            if mod in argv:
-                out[name] = int(d)
-    return out
-
-
-def _delivered_count(store_path) -> int:
-    import sqlite3
-
-    if not os.path.exists(store_path):
-        return 0
-    try:
-        db = sqlite3.connect(f"file:{store_path}?mode=ro", uri=True, timeout=1.0)
-        try:
-            return db.execute("SELECT COUNT(*) FROM events WHERE event = 'delivered'").fetchone()[0]
-        finally:
-            db.close()
-    except sqlite3.Error:
-        return 0
-
-
 @pytest.mark.slow
 @pytest.mark.ros
 def test_sigkill_each_node_mid_episode_loses_no_task_and_delivers_none_twice(tmp_path, sc40, ros_domain):
@@ -443,18 +404,18 @@ def test_sigkill_each_node_mid_episode_loses_no_task_and_delivers_none_twice(tmp
             pytest.fail(f"the dispatcher ended early ({proc.returncode}) after kills {killed}")
 
     def children():
-        kids = _children(proc.pid)
+        kids = node_children(proc.pid)
         own.add(*kids.values())
         return kids
 
     try:
         for name, at in plan:
-            wait_for(lambda at=at: _delivered_count(store) >= at and "fleet_sim" in children(), HUNG_S,
+            wait_for(lambda at=at: delivered_in_store(store) >= at and "fleet_sim" in children(), HUNG_S,
                      f"{at} deliveries before killing {name}", poll_s=0.005, check=alive)
             sim = children()["fleet_sim"]
             os.kill(sim, signal.SIGSTOP)
             try:
-                n = _delivered_count(store)
+                n = delivered_in_store(store)
                 assert n < 39, f"the episode was over ({n} delivered) before {name} was killed"
                 victim = children()[name]
                 os.kill(victim, signal.SIGKILL)
@@ -504,18 +465,18 @@ def test_sigkill_of_the_composed_process_loses_no_task_and_delivers_none_twice(t
             pytest.fail(f"the dispatcher ended early ({proc.returncode})")
 
     def children():
-        kids = _children(proc.pid)
+        kids = node_children(proc.pid)
         own.add(*kids.values())
         assert not {"task_buffer", "planner", "executor"} & set(kids), kids
         return kids
 
     try:
-        wait_for(lambda: _delivered_count(store) >= 12 and {"composed", "fleet_sim"} <= set(children()), HUNG_S,
+        wait_for(lambda: delivered_in_store(store) >= 12 and {"composed", "fleet_sim"} <= set(children()), HUNG_S,
                  "12 deliveries before killing the composed process", poll_s=0.005, check=alive)
         sim = children()["fleet_sim"]
         os.kill(sim, signal.SIGSTOP)
         try:
-            killed = _delivered_count(store)
+            killed = delivered_in_store(store)
             assert killed < 40, f"the episode was over ({killed} delivered) before the kill"
             victim = children()["composed"]
             os.kill(victim, signal.SIGKILL)

@@ -21,14 +21,14 @@ import collections
 import json
 import os
 import re
-import signal
 import subprocess
 import sys
 import time
 
+import conftest
 import pytest
 import yaml
-from conftest import new_domain_id
+from conftest import new_domain_id, stop_processes
 
 from mrta_msgs_py import convert, records, topics
 from mrta_ros.core.scenario import generate_scenario
@@ -42,11 +42,8 @@ pytestmark = pytest.mark.ros
 
 
 def ros_env(tmp_path) -> dict:
-    env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-               PYTHONUNBUFFERED="1")
-    env.setdefault("ROS_LOG_DIR", str(tmp_path / "roslog"))
-    os.makedirs(env["ROS_LOG_DIR"], exist_ok=True)
-    return env
+    """This module's node environment (conftest.ros_env on its domain, logs under tmp_path)."""
+    return conftest.ros_env(DOMAIN, tmp_path / "roslog")
 
 
 @pytest.fixture(scope="module")
@@ -217,17 +214,8 @@ def test_a_late_recorder_still_gets_the_odometry_from_the_first_state(tmp_path, 
             assert time.monotonic() < deadline, "no final summary"
             probe.spin(0.1)
     finally:
-        for name in names:  # the recorder last: it drains what the others published
-            p = procs.get(name)
-            if p is not None and p.poll() is None:
-                p.send_signal(signal.SIGINT)
-                try:
-                    p.wait(timeout=30)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait()
-        for f in logs.values():
-            f.close()
+        # the recorder last: it drains what the others published
+        stop_processes([procs.get(name) for name in names], logs.values(), one_by_one=True)
         probe.close()
     msgs = read_bag(str(tmp_path / "bag"))
     states = [json.loads(m.data)["stamp"] for m in msgs[topics.FLEET_STATE]]
@@ -341,17 +329,7 @@ def hand_graph(tmp_path_factory, scenario):
         procs["planner"] = _node("mrta_ros.nodes.planner", "policy:=bfo", env=env, log=logs["planner"])
         yield {"probe": probe, "procs": procs, "tmp": tmp}
     finally:
-        for p in procs.values():
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        for p in procs.values():
-            try:
-                p.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
-        for f in logs.values():
-            f.close()
+        stop_processes(procs.values(), logs.values(), timeout_s=20.0)
         probe.close()
 
 

@@ -20,13 +20,12 @@ import glob
 import json
 import os
 import re
-import signal
 import subprocess
 import sys
 import time
 
 import pytest
-from conftest import new_domain_id, ros_env
+from conftest import new_domain_id, ros_env, stop_processes
 
 from mrta_ros.core.scenario import generate_scenario
 
@@ -166,17 +165,7 @@ class _Probe:
 
 
 def _stop(procs, logs):
-    for p in procs.values():
-        if p.poll() is None:
-            p.send_signal(signal.SIGINT)
-    for p in procs.values():
-        try:
-            p.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait()
-    for f in logs.values():
-        f.close()
+    stop_processes(procs.values(), logs.values())
 
 
 def test_late_adapter_late_fleet_and_a_late_robot_join(tmp_path):

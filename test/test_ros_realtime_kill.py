@@ -14,8 +14,9 @@ import subprocess
 import sys
 import time
 
+import conftest
 import pytest
-from conftest import new_domain_id
+from conftest import delivered_in_store, new_domain_id, node_children
 
 from mrta_ros.core.scenario import generate_scenario
 
@@ -27,52 +28,8 @@ pytestmark = pytest.mark.ros
 
 
 def ros_env(tmp_path) -> dict:
-    env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-               PYTHONUNBUFFERED="1")
-    env.setdefault("ROS_LOG_DIR", str(tmp_path / "roslog"))
-    os.makedirs(env["ROS_LOG_DIR"], exist_ok=True)
-    return env
-
-
-_MODULES = {"sim_node.node": "fleet_sim", "mrta_ros.nodes.task_buffer": "task_buffer",
-            "mrta_ros.nodes.planner": "planner", "mrta_ros.nodes.executor": "executor",
-            "mrta_ros.nodes.recorder": "recorder"}
-
-
-def _children(pid: int) -> dict:
-    """The dispatcher's child node processes: node name -> pid."""
-    out = {}
-    for d in os.listdir("/proc"):
-        if not d.isdigit():
-            continue
-        try:
-            with open(f"/proc/{d}/stat") as f:
-                ppid = int(f.read().rsplit(")", 1)[1].split()[1])
-            if ppid != pid:
-                continue
-            with open(f"/proc/{d}/cmdline", "rb") as f:
-                argv = f.read().decode(errors="replace").split("\0")
-        except (OSError, ValueError, IndexError):
-            continue
-        for mod, name in _MODULES.items():
-            if mod in argv:
-                out[name] = int(d)
-    return out
-
-
-def _delivered(store_path) -> int:
-    import sqlite3
-
-    if not os.path.exists(store_path):
-        return 0
-    try:
-        db = sqlite3.connect(f"file:{store_path}?mode=ro", uri=True, timeout=1.0)
-        try:
-            return db.execute("SELECT COUNT(*) FROM events WHERE event = 'delivered'").fetchone()[0]
-        finally:
-            db.close()
-    except sqlite3.Error:
-        return 0
+    """This module's node environment (conftest.ros_env on its domain, logs under tmp_path)."""
+    return conftest.ros_env(DOMAIN, tmp_path / "roslog")
 
 
 def test_sigkill_of_each_node_in_real_time_loses_nothing_and_the_run_ends(tmp_path):
@@ -97,11 +54,11 @@ def test_sigkill_of_each_node_in_real_time_loses_nothing_and_the_run_ends(tmp_pa
         last_kill = 0.0
         while plan and proc.poll() is None and time.monotonic() < deadline:
             name, at = plan[0]
-            kids = _children(proc.pid)
+            kids = node_children(proc.pid)
             # one at a time: the previous victim's replacement must be up first
-            if _delivered(store) >= at and len(kids) == 5 and time.monotonic() - last_kill > 4.0:
+            if delivered_in_store(store) >= at and len(kids) == 5 and time.monotonic() - last_kill > 4.0:
                 os.kill(kids[name], signal.SIGKILL)
-                killed.append((name, _delivered(store)))
+                killed.append((name, delivered_in_store(store)))
                 last_kill = time.monotonic()
                 plan.pop(0)
             time.sleep(0.05)

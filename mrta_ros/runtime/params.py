@@ -176,7 +176,7 @@ NODE_SPECS = {
     "markers": {
         "scenario": Spec("scenario JSON: floor and docks to draw"),
         "model_config": _MODEL,
-        "rate_hz": Spec("[Hz] marker updates", low=0.01, high=100.0),
+        "rate_hz": Spec("[Hz] marker updates", low=0.01, high=30.0),
         "wait_red_s": Spec("[s sim] a task waiting longer than this is drawn red", low=0.0, high=1e6),
         "frame_id": Spec("frame of the markers"),
         "executor": _EXECUTOR,
