@@ -11,15 +11,20 @@ speed_tol_mps, goal_resend_s, error_every_s, full_soc) are in test_nav2_adapter.
 with non-default values and derives its expected times from them.
 
 Then the nodes, in this process over real DDS (marker ``ros``, own domain), built with
-``-p name:=value``: the task buffer's ``retry_s`` with its kick callback driven by hand on a
-fake wall clock (the node is never spun, so its own timers do not fire and no assertion
-depends on how fast the machine is); ``metrics_period_s`` and the markers' ``rate_hz`` as
-the periods of the timers they set.
+``-p name:=value`` and never spun (their own timers do not fire), their callbacks driven by
+hand on a fake clock put in place of the node module's ``time``, so that no assertion depends
+on how fast the machine is: the task buffer's ``retry_s`` (requests repeated); fleet_sim's
+``state_period_s`` (real-time states counted over 2 s of ticks), ``publish_period_s`` (the
+sim stamps at which poses / odometry / battery go out in lockstep), ``max_chunk_wall_s``
+(physics chunks per tick at rtf 0), ``nav2_odom_period_s`` and ``nav2_battery_period_s``
+(the ticks at which each robot's odom / battery_state is published); the fleet adapter's
+``state_period_s``; the recorder's ``drain_timeout_s`` (spins of its end-of-run wait) and
+``max_bytes`` (the message at which the limit check stops it). Only as timer periods, since
+nothing else depends on them: ``metrics_period_s``, the markers' ``rate_hz`` and the
+recorder's ``discovery_period_s`` (its lookup is tested in test_recorder.py).
 
-Not covered here: fleet_sim's state_period_s, publish_period_s, max_chunk_wall_s,
-nav2_odom_period_s, nav2_battery_period_s; the fleet adapter's state_period_s; the
-recorder's discovery_period_s, drain_timeout_s and max_bytes (max_duration_s is in
-test_recorder.py).
+Not covered here: max_duration_s (in test_recorder.py). The recorder's live sets of
+max_bytes / drain_timeout_s and fleet_sim's live periods are not exercised.
 """
 import copy
 
@@ -246,5 +251,308 @@ def test_metrics_period_s_and_rate_hz_set_their_timers(ros_domain, period_s, tmp
         assert nodes[1].timer.timer_period_ns == round(period_s * 1e9)
     finally:
         for node in nodes:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+# --------------------------------------------------------------------------
+# the fleet nodes and the recorder: built for real (rclpy, own domain), never spun; their
+# callbacks driven by hand on a fake clock put in place of the node module's ``time``
+# --------------------------------------------------------------------------
+
+class _FakeTime:
+    """Stands in for the ``time`` module of one node module: perf_counter / monotonic return
+    ``t`` and then move it on by ``step`` [s] (0: the clock moves only when the test sets it)."""
+
+    def __init__(self, t: float = 100.0, step: float = 0.0):
+        self.t, self.step = t, step
+
+    def perf_counter(self) -> float:
+        t = self.t
+        self.t += self.step
+        return t
+
+    monotonic = perf_counter
+
+
+def _scenario_file(tmp_path, robots=((1.0, 1.0), (4.0, 1.0))):
+    import json
+
+    path = tmp_path / "world.json"
+    path.write_text(json.dumps(scenario_doc(robots=list(robots), tasks=[], docks=[(0.0, 6.0)], floor=(20, 20))))
+    return path
+
+
+def _init(domain, **params):
+    import rclpy
+
+    rclpy.init(args=["--ros-args"] + [a for k, v in params.items() for a in ("-p", f"{k}:={v}")],
+               domain_id=domain)
+
+
+def _record_calls(obj, name: str, log: list, what=lambda *a: a) -> None:
+    """Wrap ``obj.name`` so that each call appends ``what(*args)`` to ``log`` (and still runs)."""
+    fn = getattr(obj, name)
+
+    def wrapped(*args, **kwargs):
+        log.append(what(*args))
+        return fn(*args, **kwargs)
+
+    setattr(obj, name, wrapped)
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize("period_s, n_states", [(0.125, 16), (0.5, 4)])
+def test_fleet_sim_state_period_s_is_the_real_time_state_period(ros_domain, tmp_path, monkeypatch,
+                                                                period_s, n_states):
+    """Real time (rtf 1), idle robots (no events): on_tick every 1/64 s [wall] for 2 s sends a
+    fleet_state at the first tick and then every state_period_s: 1 + 127 // (64 period) states."""
+    import rclpy
+
+    import sim_node.node as sim_mod
+
+    fake = _FakeTime()
+    monkeypatch.setattr(sim_mod, "time", fake)
+    _init(ros_domain, scenario=_scenario_file(tmp_path), lockstep="false", rtf=1.0, state_period_s=period_s)
+    node = None
+    try:
+        node = sim_mod.FleetSimNode()
+        sent = []
+        _record_calls(node.state_pub, "publish", sent, lambda rec: rec["stamp"])
+        node._start_clock()
+        for k in range(1, 129):
+            fake.t = 100.0 + k / 64
+            node.on_tick()
+        assert len(sent) == n_states == 1 + 127 // round(64 * period_s), sent
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize("period_s, pose_stamps",
+                         [(0.25, [k / 4 for k in range(17)]), (1.0, [0.0, 1.0, 2.0, 3.0, 4.0])])
+def test_fleet_sim_publish_period_s_is_the_pose_period_in_sim_time(ros_domain, tmp_path, period_s, pose_stamps):
+    """Lockstep: a state request at t=0, then 16 steps of 0.25 s [sim]; every answer is a
+    fleet_state, but poses / odometry / battery go out only when publish_period_s [s sim]
+    has passed since the last ones."""
+    import rclpy
+
+    import sim_node.node as sim_mod
+
+    _init(ros_domain, scenario=_scenario_file(tmp_path), lockstep="true", publish_period_s=period_s)
+    node = None
+    try:
+        node = sim_mod.FleetSimNode()
+        states, poses = [], []
+        _record_calls(node.state_pub, "publish", states, lambda rec: rec["stamp"])
+        _record_calls(node, "_publish_poses", poses, lambda stamp: stamp)
+        node.on_step({"stamp": 0.0, "node": "task_buffer", "epoch": 1}, "")
+        for k in range(1, 17):
+            node.on_step({"stamp": (k - 1) / 4, "node": "task_buffer", "epoch": k + 1, "until": k / 4}, "")
+        assert states == [k / 4 for k in range(17)]
+        assert poses == pose_stamps
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize("chunk_s, n_chunks", [(1 / 16, 31), (1 / 4, 127)])
+def test_fleet_sim_max_chunk_wall_s_bounds_the_physics_per_tick_at_rtf_0(ros_domain, tmp_path, monkeypatch,
+                                                                         chunk_s, n_chunks):
+    """rtf 0 (as fast as possible): one on_tick runs 20-step chunks of physics while the wall
+    clock is before tick start + max_chunk_wall_s. The fake clock moves 1/512 s at every
+    reading, so the tick runs 512 chunk_s - 1 chunks: sim time 20 dt x that."""
+    import rclpy
+
+    import sim_node.node as sim_mod
+
+    fake = _FakeTime(step=1 / 512)
+    monkeypatch.setattr(sim_mod, "time", fake)
+    _init(ros_domain, scenario=_scenario_file(tmp_path), lockstep="false", rtf=0.0, max_chunk_wall_s=chunk_s)
+    node = None
+    try:
+        node = sim_mod.FleetSimNode()
+        chunks = []
+        _record_calls(node.session, "run_for", chunks, lambda sim_s: sim_s)
+        node._start_clock()
+        node.on_tick()
+        dt = node.session.fleet.dt
+        assert len(chunks) == n_chunks and set(chunks) == {20 * dt}
+        assert node.session.fleet.now == pytest.approx(n_chunks * 20 * dt, rel=1e-9)
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize("odom_s, battery_s, n_odom, n_battery", [(0.475, 1.975, 8, 2), (1.975, 0.475, 2, 8)])
+def test_fleet_sim_nav2_odom_and_battery_periods(ros_domain, tmp_path, monkeypatch, odom_s, battery_s,
+                                                 n_odom, n_battery):
+    """Interface nav2, rtf 1: 80 ticks of one 0.05 s physics step each (4 s [sim]); each robot's
+    odom goes out at the first tick and then every nav2_odom_period_s [s sim], its
+    battery_state every nav2_battery_period_s. The periods lie between step multiples
+    (9.5 and 39.5 steps), so float sums cannot move a boundary: every 10th / 40th tick."""
+    import rclpy
+
+    import sim_node.nav2_iface as nav2_mod
+    import sim_node.node as sim_mod
+
+    fake = _FakeTime()
+    monkeypatch.setattr(nav2_mod, "time", fake)
+    _init(ros_domain, scenario=_scenario_file(tmp_path), interface="nav2", rtf=1.0,
+          nav2_odom_period_s=odom_s, nav2_battery_period_s=battery_s)
+    node = None
+    try:
+        node = sim_mod.FleetSimNode()
+        wire = node.nav2
+        dt = wire.sim.dyn.params.dt_s
+        assert dt == 0.05
+        odom, battery = [], []
+        for j in range(2):
+            _record_calls(wire.odom_pubs[j], "publish", odom, lambda msg, j=j: (j, round(wire.sim.now / dt)))
+            _record_calls(wire.battery_pubs[j], "publish", battery, lambda msg, j=j: (j, round(wire.sim.now / dt)))
+        for k in range(1, 81):
+            fake.t = 100.0 + k * dt
+            wire.on_tick()
+        assert round(wire.sim.now / dt) == 80
+        every = {0.475: 10, 1.975: 40}
+        assert odom == [(j, s) for s in range(1, 81, every[odom_s]) for j in range(2)]
+        assert battery == [(j, s) for s in range(1, 81, every[battery_s]) for j in range(2)]
+        assert (len(odom), len(battery)) == (2 * n_odom, 2 * n_battery)
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize("period_s, n_states", [(0.125, 16), (0.5, 4)])
+def test_fleet_adapter_state_period_s_is_its_state_period(ros_domain, tmp_path, monkeypatch, period_s, n_states):
+    """The Nav2 fleet adapter, started (as by the task buffer's first request): on_tick every
+    1/64 s [wall] for 2 s sends a fleet_state at the first tick, then every state_period_s."""
+    import rclpy
+
+    import nav2_adapter.node as adapter_mod
+
+    fake = _FakeTime()
+    monkeypatch.setattr(adapter_mod, "time", fake)
+    _init(ros_domain, scenario=_scenario_file(tmp_path), state_period_s=period_s)
+    node = None
+    try:
+        node = adapter_mod.FleetAdapterNode()
+        sent = []
+        _record_calls(node.state_pub, "publish", sent, lambda rec: rec["stamp"])
+        node._start()
+        for k in range(1, 129):
+            fake.t = 100.0 + k / 64
+            node.on_tick()
+        assert len(sent) == n_states == 1 + 127 // round(64 * period_s), sent
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize("period_s", [0.05, 2.0])
+def test_recorder_discovery_period_s_is_its_lookup_timer_period(ros_domain, tmp_path, period_s):
+    """Only a timer period: an extra topic of unknown type is looked up every
+    discovery_period_s (the lookup itself is tested in test_recorder.py); the limit check runs
+    every min(discovery_period_s, 0.5 s)."""
+    import rclpy
+
+    from mrta_ros.nodes.recorder import Recorder
+
+    _init(ros_domain, output_dir=tmp_path / "bag", topics="['/not_in_the_table']", discovery_period_s=period_s,
+          max_bytes=10 ** 9)
+    node = None
+    try:
+        node = Recorder()
+        assert node._pending == ["/not_in_the_table"]
+        assert node._discovery_timer.timer_period_ns == round(period_s * 1e9)
+        assert node._limit_timer.timer_period_ns == round(min(period_s, 0.5) * 1e9)
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize("drain_s, n_spins", [(0.5, 3), (2.0, 15)])
+def test_recorder_drain_timeout_s_is_how_long_it_waits_for_events(ros_domain, tmp_path, monkeypatch,
+                                                                  drain_s, n_spins):
+    """After the run's end with task events still missing (the final summary counts 3, none
+    arrived), the recorder's loop spins until drain_timeout_s has passed. The fake monotonic
+    clock moves 1/8 s at every reading, so it spins 8 drain_timeout_s - 1 times and gives up."""
+    import threading
+
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    import mrta_ros.nodes.recorder as rec_mod
+
+    _init(ros_domain, output_dir=tmp_path / "bag", drain_timeout_s=drain_s)
+    node = None
+    spins = []
+
+    class CountingExecutor(SingleThreadedExecutor):
+        def spin_once(self, timeout_sec=None):
+            spins.append(timeout_sec)
+            return super().spin_once(timeout_sec=timeout_sec)
+
+    try:
+        node = rec_mod.Recorder()
+        monkeypatch.setattr(rec_mod, "time", _FakeTime(step=1 / 8))
+        monkeypatch.setattr(rec_mod, "SingleThreadedExecutor", CountingExecutor)
+        node.done = True  # a limit was reached: the main loop ends at once
+        node.events_expected = 3
+        rec_mod._record(node, threading.Event())
+        assert not node.complete
+        assert spins == [0.05] * n_spins
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize("max_bytes", [0, 3000, 6000])
+def test_recorder_max_bytes_stops_at_that_size(ros_domain, tmp_path, max_bytes):
+    """/clock messages written one by one (512-byte chunks, so the file grows as they come):
+    the limit check stops the recording at the first message that brings the .mcap to
+    max_bytes; 0 = no limit."""
+    import rclpy
+    from rclpy.serialization import serialize_message
+    from rosgraph_msgs.msg import Clock
+
+    from mrta_msgs_py import topics
+    from mrta_ros.nodes.recorder import Recorder
+
+    _init(ros_domain, output_dir=tmp_path / "bag", chunk_size_bytes=512, max_bytes=max_bytes)
+    node = None
+    try:
+        node = Recorder()
+        data = serialize_message(Clock())
+        sizes, stopped_at = [], None
+        for n in range(1, 201):
+            node._on_message(topics.CLOCK, data, {})
+            sizes.append(node.bag.bytes_written)
+            node._check_limits()
+            if node.done:
+                stopped_at = n
+                break
+        assert sizes[-1] > 6000 or stopped_at is not None  # the file really grew past the limits
+        if max_bytes == 0:
+            assert stopped_at is None
+        else:
+            first = next(i for i, b in enumerate(sizes, 1) if b >= max_bytes)
+            assert stopped_at == first and sizes[first - 2] < max_bytes
+    finally:
+        if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
