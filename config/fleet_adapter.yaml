@@ -12,6 +12,7 @@
     full_soc: 0.999           # charging ends when battery_state.percentage reaches this (the model charges to 1.0)
     # faults the adapter detects
     stale_s: 10.0             # no valid pose for this long -> the robot is reported failed
+    join_s: 60.0              # a robot never seen since the start: failed after this long
     stuck_s: 120.0            # no progress_m towards the goal for this long -> failed
     progress_m: 0.5
     goal_resend_s: 10.0       # a robot at rest short of its goal gets the goal again

@@ -31,7 +31,8 @@ changes something returns ``(kind, record)`` outputs, as the other sessions do:
 
 Faults the adapter detects itself (``AdapterParams``):
 
-- stale: no valid pose for ``stale_s`` -> fail requested; recover requested
+- stale: no valid pose for ``stale_s`` (``join_s`` for a robot never seen since the start:
+  discovery of its topics may take longer) -> fail requested; recover requested
   when valid poses come again (a robot never seen counts from the start);
 - stuck: on a leg, the distance to the goal has not fallen by ``progress_m``
   for ``stuck_s`` -> fail requested; recover requested once the robot has
@@ -81,6 +82,7 @@ class AdapterParams:
     pos_tol_m: float = 0.25       # a leg ends within this distance of its goal [m] ...
     speed_tol_mps: float = 0.15   # ... at a speed at most this [m/s]
     stale_s: float = 10.0         # no valid pose for this long -> failed [s]
+    join_s: float = 60.0          # a robot never seen: no valid pose since the start for this long -> failed [s]
     stuck_s: float = 120.0        # no progress_m towards the goal for this long -> failed [s]
     progress_m: float = 0.5       # [m]
     full_soc: float = 0.999       # charging ends when the battery reads at least this
@@ -560,7 +562,7 @@ class Nav2Session(SimSession):
                 h.pending = ""  # the buffer refused it (its error record says why); re-evaluate
             if f.removed[j] or h.pending:
                 continue
-            stale = now - h.last_rx > p.stale_s
+            stale = now - h.last_rx > (p.stale_s if f.dyn.seen[j] else p.join_s)
             xy = f.dyn.state[j, :2]
             if failed:
                 if h.reason == "stale" and not stale:

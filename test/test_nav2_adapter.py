@@ -4,6 +4,7 @@ A scripted "robot" answers each goal by reporting poses; the tests check when le
 (tolerance + speed), dwell, the charging end rule read from the battery, stale / stuck
 faults, bad data and late join, through the same (kind, record) outputs the node publishes.
 """
+import dataclasses
 import math
 
 import numpy as np
@@ -14,7 +15,7 @@ from mrta_ros.core.config import ModelConfig
 from mrta_ros.core.scenario import scenario_from_dict
 from nav2_adapter.session import AdapterParams, Nav2Fleet, Nav2Session, RobotConfig, robot_configs
 
-P = AdapterParams(pos_tol_m=0.25, speed_tol_mps=0.15, stale_s=5.0, stuck_s=20.0, progress_m=0.5,
+P = AdapterParams(pos_tol_m=0.25, speed_tol_mps=0.15, stale_s=5.0, join_s=5.0, stuck_s=20.0, progress_m=0.5,
                   goal_resend_s=4.0, error_every_s=1.0, degraded_s=10.0)
 
 
@@ -232,7 +233,20 @@ def test_all_garbage_poses_go_stale_and_fail():
         if kinds(out, "fleet_command"):
             break
     assert kinds(out, "fleet_command") == [{"command": "fail", "robot_id": "r0"}]
-    assert t == 5.5  # never a valid pose: stale from the start after stale_s
+    assert t == 5.5  # never a valid pose: stale from the start after join_s (5 s here)
+
+
+def test_a_robot_never_seen_fails_after_join_s_a_seen_one_after_stale_s():
+    s = make(params=dataclasses.replace(P, stale_s=2.0, join_s=7.0))
+    s.start(0.0)
+    failed_at = {}
+    for k in range(1, 40):
+        t = 0.25 * k
+        if t <= 1.0:
+            s.on_pose("r1", 10.0, 10.0, 0.0, 0.0, t, t)  # r1 seen until 1.0, then silent; r0 never seen
+        for cmd in kinds(s.tick(t), "fleet_command"):
+            failed_at.setdefault(cmd["robot_id"], t)
+    assert failed_at == {"r1": 3.25, "r0": 7.25}  # 1.0 + 2.0 (first tick past), 0 + 7.0
 
 
 def test_late_joiner_is_added_at_its_first_valid_pose():

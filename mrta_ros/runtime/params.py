@@ -62,7 +62,7 @@ NODE_PARAMETERS = {
     },
     "fleet_adapter": {  # nav2_adapter/node.py; tolerances and timeouts: nav2_adapter.session.AdapterParams
         "scenario": "", "model_config": "", "frame_id": "map", "state_period_s": 0.1,
-        "pos_tol_m": 0.25, "speed_tol_mps": 0.15, "full_soc": 0.999, "stale_s": 10.0, "stuck_s": 120.0,
+        "pos_tol_m": 0.25, "speed_tol_mps": 0.15, "full_soc": 0.999, "stale_s": 10.0, "join_s": 60.0, "stuck_s": 120.0,
         "progress_m": 0.5, "goal_resend_s": 10.0, "off_floor_m": 1.0, "degraded_s": 30.0,
         "error_every_s": 5.0, "tick_s": 0.05, "robots": STRING_ARRAY, "executor": "single_threaded",
     },
@@ -163,6 +163,7 @@ NODE_SPECS = {
         "speed_tol_mps": Spec("[m/s] a robot slower than this is at rest", low=0.0, high=100.0),
         "full_soc": Spec("SOC at which charging counts as done", low=0.0, high=1.0),
         "stale_s": Spec("[s sim] a robot silent this long is failed", low=0.0, high=1e6),
+        "join_s": Spec("[s sim] a robot never seen since the start this long is failed", low=0.0, high=1e6),
         "stuck_s": Spec("[s sim] a robot without progress this long is failed", low=0.0, high=1e6),
         "progress_m": Spec("[m] distance that counts as progress", low=0.0, high=1000.0),
         "goal_resend_s": Spec("[s sim] resend an unreached goal after this", low=0.0, high=1e6),
