@@ -73,6 +73,10 @@ class Observation:
     ttgt_s: np.ndarray  # (L, N)
     floor: np.ndarray  # (2,)
     alpha: float
+    # (M, 4) origin x, y, destination x, y [m] of the buffer's tasks behind the LA, in buffer
+    # order; None when the source does not carry them (a lookahead sent without lookahead_buffer).
+    # Read only by the "buf" feature layout (core/rl/features.py), an extension of the paper.
+    behind: np.ndarray | None = None
 
     @property
     def n_slots(self) -> int:
@@ -85,8 +89,11 @@ class Observation:
 
 def build_observation(*, now: float, cfg: ModelConfig, floor, la_tasks, origin, dest, la_entry,
                       near_dock_m, free_pos, free_time, free_soc, n_pending, failed, idle,
-                      v_max, a_max) -> Observation:
+                      v_max, a_max, behind=None) -> Observation:
     """The observation at an epoch, from the real LA tasks (n <= L) and the fleet's free-state.
+
+    ``behind``: the (M, 4) origins and destinations of the buffer's tasks behind the LA, or None
+    (kept as given, float (M, 4)).
 
     Pure: the offline environment and the planner / executor nodes (which get
     these inputs over the wire) both call it, so they see identical numbers.
@@ -120,7 +127,8 @@ def build_observation(*, now: float, cfg: ModelConfig, floor, la_tasks, origin, 
         robot_ok=robot_ok, idle=np.asarray(idle, dtype=bool), elig=elig, exec_start=exec_start,
         pickup_at=pickup_at, pickup_s=pickup_at - now, trto_m=d1,
         ttgt_s=exec_start[None, :] - la_entry[:, None],
-        floor=np.asarray(floor, dtype=float), alpha=cfg.alpha)
+        floor=np.asarray(floor, dtype=float), alpha=cfg.alpha,
+        behind=None if behind is None else np.asarray(behind, dtype=float).reshape(-1, 4))
 
 
 def _put(a: np.ndarray, pos: int, value) -> np.ndarray:
@@ -261,12 +269,14 @@ class DispatchEnv:
     def _observe(self, idle: np.ndarray) -> Observation:
         s, f = self.scenario, self.fleet
         la = self.buffer[:self.cfg.la_length]
+        rest = self.buffer[self.cfg.la_length:]
         return build_observation(
             now=self.now, cfg=self.cfg, floor=s.floor, la_tasks=la,
             origin=s.task_origin[la], dest=s.task_dest[la], la_entry=self.la_entry[la],
             near_dock_m=self._near_dock[la], free_pos=f.free_pos, free_time=f.free_time,
             free_soc=f.free_soc, n_pending=f.n_pending, failed=f.failed, idle=idle,
-            v_max=f.v_max, a_max=f.a_max)
+            v_max=f.v_max, a_max=f.a_max,
+            behind=np.concatenate([s.task_origin[rest], s.task_dest[rest]], axis=1) if rest else np.zeros((0, 4)))
 
     def add_task(self, task_id: str, origin, dest, arrival: float) -> int:
         """Add a task while running (the task_buffer's requests); returns its index.

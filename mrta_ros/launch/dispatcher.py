@@ -156,6 +156,19 @@ def _resolve_policy(policy: str, checkpoint: str) -> tuple:
     return policy, path, ""
 
 
+def _needs_buffer(policy: str, checkpoint: str) -> bool:
+    """Whether the planner and executor need the buffer behind the LA in each lookahead
+    (task_buffer lookahead_buffer): the plan policy, and a learned checkpoint of the "buf"
+    feature layout (its observation extension, docs/model.md)."""
+    if policy == "plan":
+        return True
+    if policy != "mrtagent" or not checkpoint:
+        return False
+    from mrta_ros.core.rl.checkpoint import load_checkpoint
+
+    return load_checkpoint(checkpoint)[2].layout == "buf"
+
+
 class Child:
     def __init__(self, name: str, cmd: list, env: dict, log_dir: str):
         self.name = name
@@ -316,7 +329,7 @@ def _run(args) -> int:
                      + (["-p", "robot_namespaces:=true"] if args.robot_namespaces else []),
         "task_buffer": ["-p", f"scenario:={scenario}", "-p", f"lockstep:={b(lockstep)}",
                         "-p", f"expect_requests:={b(args.expect_requests)}",
-                        "-p", f"lookahead_buffer:={b(policy == 'plan')}",
+                        "-p", f"lookahead_buffer:={b(_needs_buffer(policy, checkpoint))}",
                         "-p", f"inject:='{args.inject}'",
                         "-p", f"store:={os.path.abspath(args.store or os.path.join(log_dir, 'task_buffer.sqlite'))}"]
                        + (["-p", "wait_for_recorder:=true"] if args.record else []),

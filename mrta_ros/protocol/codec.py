@@ -205,7 +205,9 @@ def observation_from_lookahead(rec: dict, cfg: ModelConfig) -> Observation:
     """The Observation a decoded lookahead describes (``la_tasks`` = 0..n-1, padded).
 
     Calls ``build_observation`` with the same inputs the buffer's env used, so
-    every pair matrix is bit-identical; only task indices are local.
+    every pair matrix is bit-identical; only task indices are local. ``obs.behind`` (the
+    tasks behind the LA, read by the "buf" feature layout) comes from the record's ``behind``
+    (sent with lookahead_buffer), else it is None.
     """
     tasks, robots = rec["tasks"], rec["robots"]
     n = len(tasks)
@@ -233,7 +235,9 @@ def observation_from_lookahead(rec: dict, cfg: ModelConfig) -> Observation:
         failed=np.array([r["failed"] for r in robots], dtype=bool),
         idle=np.array([r["idle"] for r in robots], dtype=bool),
         v_max=np.array([r.get("v_max", cfg.v_max_mps) for r in robots], dtype=float),
-        a_max=np.array([r.get("a_max", cfg.a_max_mps2) for r in robots], dtype=float))
+        a_max=np.array([r.get("a_max", cfg.a_max_mps2) for r in robots], dtype=float),
+        behind=(np.array([t["origin"] + t["destination"] for t in rec["behind"]], dtype=float).reshape(-1, 4)
+                if "behind" in rec else None))
 
 
 def nearest_dock_m(dest, dock_xy) -> float:

@@ -65,6 +65,27 @@ Layouts
                             n_j = number of the other valid LA tasks whose
                             earliest-pick-up robot is j (what taking j costs them)
 
+``"buf"``    "rel" plus a summary of the buffer behind the LA (``obs.behind``, (M, 4) origins
+             and destinations of the M waiting tasks behind the LA), an EXTENSION of the
+             paper's LA-only observation (docs/model.md): what planning over the known
+             buffer (the ``plan`` policy) values and the LA alone cannot show. With K_i =
+             the real LA tasks other than slot i's task plus the M tasks behind:
+
+             planner task + [chain_i / D, iso_i / D, near_i, load]
+                            chain_i = min(D, min_{k in K_i} |dest_i - origin_k|)  (a robot
+                                      finishing task i is near more work)
+                            iso_i   = min(D, min_{k in K_i} |origin_i - dest_k|)  (some robot
+                                      will pass near task i's origin later)
+                            near_i  = #{k behind : |dest_i - origin_k| <= 0.1 D} / max(1, M)
+                            load    = M / (10 N)  (the same for every slot)
+             executor robot + [near_j / D, share_j]
+                            near_j  = min(D, min_{k behind} |p_j - origin_k|), p_j the robot's
+                                      free position
+                            share_j = #{k behind : j is the active robot with the nearest
+                                      free position to origin_k} / max(1, M) (0 when M = 0)
+
+             An observation without ``behind`` (None) is refused with a ValueError.
+
 Masks
 -----
 Planner: candidates = ``obs.task_mask``; task pooling over the same slots
@@ -86,7 +107,7 @@ from typing import Any, Dict, Iterator, List, Sequence
 import numpy as np
 
 FEATURE_VERSION = 1
-LAYOUTS = ("paper", "pair", "pair3", "rel")
+LAYOUTS = ("paper", "pair", "pair3", "rel", "buf")
 
 _PAPER_TASK = ("origin_x", "origin_y", "dest_x", "dest_y", "od_dist", "wait")
 _PAPER_ROBOT = ("free_x", "free_y", "time_until_free", "soc")
@@ -96,6 +117,10 @@ TOPK = 3
 _PAIR3_TASK_EXTRA = tuple(f"{name}_{r}" for r in range(TOPK) for name in ("pickup", "trto", "delay"))
 _REL_TASK_EXTRA = ("rel_best_pickup", "pickup_regret", "best_robot_conflict")
 _REL_ROBOT_EXTRA = ("pickup_regret", "trto_regret", "best_for_others")
+_BUF_TASK_EXTRA = ("buf_chain", "buf_isolation", "buf_near_dest", "buf_load")
+_BUF_ROBOT_EXTRA = ("buf_robot_near", "buf_robot_share")
+BUF_NEAR_FRACTION = 0.1   # buf_near_dest counts behind-LA origins within this fraction of D
+BUF_LOAD_PER_ROBOT = 10.0  # buf_load = M / (BUF_LOAD_PER_ROBOT * N)
 
 
 @dataclass(frozen=True)
@@ -126,14 +151,16 @@ class FeatureSpec:
             raise ValueError(f"FeatureSpec.clip must be positive, got {self.clip!r}")
         if self.version != FEATURE_VERSION:
             raise ValueError(f"FeatureSpec version {self.version} is not supported (this code: {FEATURE_VERSION})")
-        pair = self.layout in ("pair", "pair3", "rel")
+        pair = self.layout in ("pair", "pair3", "rel", "buf")
+        rel = self.layout in ("rel", "buf")
+        buf = self.layout == "buf"
         task_extra = ((_PAIR_TASK_EXTRA if pair else ())
-                      + (_PAIR3_TASK_EXTRA if self.layout in ("pair3", "rel") else ())
-                      + (_REL_TASK_EXTRA if self.layout == "rel" else ()))
+                      + (_PAIR3_TASK_EXTRA if self.layout in ("pair3", "rel", "buf") else ())
+                      + (_REL_TASK_EXTRA if rel else ()) + (_BUF_TASK_EXTRA if buf else ()))
         object.__setattr__(self, "task_names", _PAPER_TASK + task_extra)
         object.__setattr__(self, "robot_names", _PAPER_ROBOT)
         object.__setattr__(self, "executor_robot_names", _PAPER_ROBOT + (_PAIR_ROBOT_EXTRA if pair else ())
-                           + (_REL_ROBOT_EXTRA if self.layout == "rel" else ()))
+                           + (_REL_ROBOT_EXTRA if rel else ()) + (_BUF_ROBOT_EXTRA if buf else ()))
 
     @property
     def task_dim(self) -> int:
@@ -216,7 +243,7 @@ def _pair_task_extra(obs, e: np.ndarray, D: float, T: float, layout: str) -> np.
     pick = np.asarray(obs.pickup_s, dtype=np.float64)
     trto = np.asarray(obs.trto_m, dtype=np.float64)
     cols = [_masked_min(pick, e)[:, None] / T, _masked_min(trto, e)[:, None] / D]
-    if layout in ("pair3", "rel"):
+    if layout in ("pair3", "rel", "buf"):
         use = np.where(e.any(axis=1, keepdims=True), e, True)
         order = np.argsort(np.where(use, pick, np.inf), axis=1, kind="stable")
         n_use = use.sum(axis=1)
@@ -225,9 +252,58 @@ def _pair_task_extra(obs, e: np.ndarray, D: float, T: float, layout: str) -> np.
         for r in range(TOPK):
             j = order[rows, np.minimum(r, n_use - 1)]
             cols += [pick[rows, j][:, None] / T, trto[rows, j][:, None] / D, delay[rows, j][:, None] / T]
-    if layout == "rel":
+    if layout in ("rel", "buf"):
         cols += list(_rel_task_extra(obs, e, T).T[:, :, None])
+    if layout == "buf":
+        cols.append(_buf_task_extra(obs, D))
     return np.concatenate(cols, axis=1)
+
+
+def _behind(obs) -> np.ndarray:
+    """obs.behind as float (M, 4), or a ValueError saying how to get it."""
+    b = getattr(obs, "behind", None)
+    if b is None:
+        raise ValueError("feature layout 'buf' needs the tasks behind the LA (obs.behind), which this "
+                         "observation lacks: in the node graph start the task_buffer with "
+                         "lookahead_buffer:=true (mrta-dispatcher does for a 'buf' checkpoint)")
+    b = np.asarray(b, dtype=np.float64)
+    if b.ndim != 2 or b.shape[1] != 4:
+        raise ValueError(f"obs.behind must have shape (M, 4), got {b.shape}")
+    return b
+
+
+def _buf_task_extra(obs, D: float) -> np.ndarray:
+    """The "buf" planner extras (L, 4): a summary of the known work around each LA task (docstring)."""
+    t = np.asarray(obs.tasks, dtype=np.float64)
+    b = _behind(obs)
+    M, N = b.shape[0], np.asarray(obs.robots).shape[0]
+    real = np.asarray(obs.task_real, dtype=bool)
+    la = np.asarray(obs.la_tasks)
+    other = real[None, :] & (la[:, None] != la[None, :])                       # (L, L)
+    chain_la = np.hypot(t[:, None, 2] - t[None, :, 0], t[:, None, 3] - t[None, :, 1])
+    iso_la = np.hypot(t[:, None, 0] - t[None, :, 2], t[:, None, 1] - t[None, :, 3])
+    chain_b = np.hypot(t[:, None, 2] - b[None, :, 0], t[:, None, 3] - b[None, :, 1])  # (L, M)
+    iso_b = np.hypot(t[:, None, 0] - b[None, :, 2], t[:, None, 1] - b[None, :, 3])
+    chain = np.minimum(np.where(other, chain_la, np.inf).min(axis=1, initial=D), chain_b.min(axis=1, initial=D))
+    iso = np.minimum(np.where(other, iso_la, np.inf).min(axis=1, initial=D), iso_b.min(axis=1, initial=D))
+    near = (chain_b <= BUF_NEAR_FRACTION * D).sum(axis=1) / max(1, M)
+    load = np.full(t.shape[0], M / (BUF_LOAD_PER_ROBOT * max(1, N)))
+    return np.stack([chain / D, iso / D, near, load], axis=1)
+
+
+def _buf_robot_extra(obs, active: np.ndarray, D: float) -> np.ndarray:
+    """The "buf" executor extras (N, 2): each robot's distance to the nearest behind-LA origin and
+    its share of the behind-LA origins it is the nearest active robot to (docstring)."""
+    b = _behind(obs)
+    r = np.asarray(obs.robots, dtype=np.float64)
+    M, N = b.shape[0], r.shape[0]
+    d = np.hypot(r[:, None, 0] - b[None, :, 0], r[:, None, 1] - b[None, :, 1])  # (N, M)
+    near = d.min(axis=1, initial=D)
+    share = np.zeros(N)
+    if M and active.any():
+        j = np.argmin(np.where(active[:, None], d, np.inf), axis=0)
+        share = np.bincount(j, minlength=N)[:N] / M
+    return np.stack([near / D, share], axis=1)
 
 
 def _best_robots(obs, e: np.ndarray) -> np.ndarray:
@@ -318,7 +394,7 @@ def planner_inputs(obs, spec: FeatureSpec) -> PlannerInputs:
     task_mask = np.asarray(obs.task_mask, dtype=bool)
     if task_mask.shape != (L,):
         raise ValueError(f"obs.task_mask must have shape ({L},), got {task_mask.shape}")
-    if spec.layout in ("pair", "pair3", "rel"):
+    if spec.layout in ("pair", "pair3", "rel", "buf"):
         tf = np.concatenate([tf, _pair_task_extra(obs, elig & active[None, :], D, T, spec.layout)], axis=1)
     robot_mask = active & elig[task_mask].any(axis=0)
     if not robot_mask.any():
@@ -340,7 +416,7 @@ def executor_inputs(obs, task_slot: int, spec: FeatureSpec) -> ExecutorInputs:
     if elig.shape != (L, N):
         raise ValueError(f"obs.elig must have shape (L, N) = {(L, N)}, got {elig.shape}")
     mask = elig[i] & _active(obs, N)
-    if spec.layout in ("pair", "pair3", "rel"):
+    if spec.layout in ("pair", "pair3", "rel", "buf"):
         pick = np.asarray(obs.pickup_s, dtype=np.float64)[i]
         tf = np.concatenate([tf, _pair_task_extra(obs, elig & _active(obs, N)[None, :], D, T, spec.layout)], axis=1)
         # rank among eligible robots: stable argsort, ineligible pushed to the end
@@ -352,7 +428,7 @@ def executor_inputs(obs, task_slot: int, spec: FeatureSpec) -> ExecutorInputs:
         extra = np.stack([pick / T, np.asarray(obs.trto_m, dtype=np.float64)[i] / D,
                           np.asarray(obs.ttgt_s, dtype=np.float64)[i] / T, rank], axis=1)
         rf = np.concatenate([rf, extra], axis=1)
-        if spec.layout == "rel":
+        if spec.layout in ("rel", "buf"):
             trto = np.asarray(obs.trto_m, dtype=np.float64)[i]
             any_e = mask.any()
             p0 = pick[mask].min() if any_e else pick.min()
@@ -363,6 +439,8 @@ def executor_inputs(obs, task_slot: int, spec: FeatureSpec) -> ExecutorInputs:
             best = _best_robots(obs, e_all)[others]
             need = np.bincount(best, minlength=N)[:N] / max(1, L - 1)
             rf = np.concatenate([rf, np.stack([(pick - p0) / T, (trto - d0) / D, need], axis=1)], axis=1)
+        if spec.layout == "buf":
+            rf = np.concatenate([rf, _buf_robot_extra(obs, _active(obs, N), D)], axis=1)
     tf = _finish(tf, spec)
     return ExecutorInputs(tf, tf[i].copy(), _finish(rf, spec), mask)
 

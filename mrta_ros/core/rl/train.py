@@ -67,8 +67,8 @@ from ..scenario import generate_scenario
 from .checkpoint import load_checkpoint, save_checkpoint
 from .collect import Collector, EpisodeJob, step_discounts
 from .critic import build_critics
-from .features import FeatureSpec, collate, executor_inputs, planner_inputs
-from .networks import MASKED_LOGIT, NumpyNet, build_networks
+from .features import LAYOUTS, FeatureSpec, collate, executor_inputs, planner_inputs
+from .networks import MASKED_LOGIT, ExecutorNet, NumpyNet, PlannerNet, build_networks
 from .normalise import ObsNormaliser, ReturnNormaliser, fold
 from .normalise import apply as apply_norm
 from .ppo import PPOConfig, RolloutBuffer, ppo_update
@@ -164,6 +164,11 @@ class TrainConfig:
     workers: int = 1                # processes rolling those episodes out (same result for any count)
     # --- initialisation from a checkpoint (e.g. the 30-robot executor retraining)
     init_checkpoint: str = ""       # '' = fresh nets; else nets + feature spec from this path or shipped name
+    init_layout: str = ""           # with init_checkpoint: widen its nets to this feature layout, whose features
+                                    #   extend the checkpoint's (e.g. rel -> buf): the new inputs get zero
+                                    #   weights, so training starts from exactly the checkpoint's decisions
+    critic_warmup_updates: int = 0  # the first K updates of each agent train only its separate critic
+                                    #   (policy learning rate 0): a fresh critic fitted before it steers
     # --- validation and which weights are kept
     val_episodes: int = 4           # greedy validation scenarios (seeds 20_000 + i) after each block
     keep: str = "last"              # model.pt holds: last (final weights) | best (lowest validation cost)
@@ -174,7 +179,7 @@ class TrainConfig:
 
     def __post_init__(self):
         choices = {"dist": ("gaussian", "uniform"), "first_agent": AGENTS,
-                   "train_agents": ("both",) + AGENTS, "layout": ("paper", "pair", "pair3", "rel"), "pool": ("sum", "mean"),
+                   "train_agents": ("both",) + AGENTS, "layout": LAYOUTS, "pool": ("sum", "mean"),
                    "bc_teacher": ("", "bfo", "matching", "fifo", "rollout", "pairscore", "plan"), "keep": ("last", "best"),
                    "bc_loss": ("ce", "regret"), "teacher_base": ("matching", "bfo", "student"),
                    "teacher_future": ("resample", "scenario"),
@@ -193,6 +198,14 @@ class TrainConfig:
             v = getattr(self, name)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= 0):
                 raise ConfigError(f"train parameter {name}={v!r} must be an integer >= 0")
+        if self.init_layout and (self.init_layout not in LAYOUTS or not self.init_checkpoint):
+            raise ConfigError(f"train parameter init_layout={self.init_layout!r} must be one of {LAYOUTS} "
+                              "and needs init_checkpoint (the nets it widens)")
+        if not (isinstance(self.critic_warmup_updates, int) and self.critic_warmup_updates >= 0):
+            raise ConfigError(f"train parameter critic_warmup_updates={self.critic_warmup_updates!r} "
+                              "must be an integer >= 0")
+        if self.critic_warmup_updates and self.critic != "separate":
+            raise ConfigError("train parameter critic_warmup_updates needs critic: separate")
         if self.train_agents != "both" and not (self.init_checkpoint or self.bc_teacher):
             raise ConfigError(f"train parameter train_agents={self.train_agents!r} keeps the other agent frozen, "
                               "so it needs init_checkpoint (mrta train --init CHECKPOINT) or bc_teacher")
@@ -696,6 +709,8 @@ def train(cfg: TrainConfig, out_dir: str, seed: Optional[int] = None) -> str:
         init_path = resolve_checkpoint("mrtagent", cfg.init_checkpoint)
         planner, executor, spec, _c, init_meta = load_checkpoint(init_path)
         # the checkpoint's features and architecture win; the saved config says what was used
+        if cfg.init_layout and cfg.init_layout != spec.layout:
+            planner, executor, spec = widen_networks(planner, executor, spec, cfg.init_layout)
         cfg = dataclasses.replace(cfg, init_checkpoint=os.path.abspath(init_path), layout=spec.layout,
                                   time_scale_s=spec.time_scale_s, embed_dim=int(planner.arch["embed_dim"]),
                                   pool=str(planner.arch["pool"]))
@@ -785,6 +800,7 @@ def train(cfg: TrainConfig, out_dir: str, seed: Optional[int] = None) -> str:
                dynamic_ncols=True)
     log_path = os.path.join(out_dir, "log.csv")
     global_step = 0
+    updates_done = {k: 0 for k in AGENTS}
     try:
         with open(log_path, "w", newline="", encoding="utf-8") as log_file:
             log = csv.DictWriter(log_file, fieldnames=LOG_KEYS)
@@ -797,8 +813,12 @@ def train(cfg: TrainConfig, out_dir: str, seed: Optional[int] = None) -> str:
                     t0 = time.perf_counter()
                     n_ep = min(cfg.episodes_per_update, cfg.block_episodes - done_in_block)
                     results = collector.run([job(episode + i, learner, np_nets) for i in range(n_ep)])
+                    warm = updates_done[learner] < cfg.critic_warmup_updates
+                    for g in opts[learner].param_groups:
+                        g["lr"] = 0.0 if warm else cfg.lr
                     stats = _update(results, learner, nets, critics, opts, critic_opts, snaps, ret_norm,
                                     ppo_cfg, cfg, rng)
+                    updates_done[learner] += 1
                     if learner in norms:
                         for res in results:
                             norms[learner].update(res["inputs"])
@@ -851,6 +871,32 @@ def train(cfg: TrainConfig, out_dir: str, seed: Optional[int] = None) -> str:
     for name, c in critics.items():  # the critics are training state, never shipped
         torch.save(c.state_dict(), os.path.join(out_dir, f"critic-{name}.pt"))
     return model_path
+
+
+def widen_networks(planner, executor, spec: FeatureSpec, layout: str):
+    """The nets of ``spec`` widened to feature ``layout``: copies whose first encoder layers take the
+    new layout's inputs, the columns of the old features keeping their weights and the new ones
+    zero, so the widened nets compute exactly the same logits and values on any observation.
+    The new layout's feature names must start with the old ones (per kind), else ValueError."""
+    new_spec = FeatureSpec(layout=layout, time_scale_s=spec.time_scale_s, clip=spec.clip)
+    for kind in ("task_names", "robot_names", "executor_robot_names"):
+        old, new = getattr(spec, kind), getattr(new_spec, kind)
+        if tuple(new[:len(old)]) != tuple(old):
+            raise ValueError(f"cannot widen layout {spec.layout!r} to {layout!r}: its {kind} {list(new)} "
+                             f"do not start with {list(old)}")
+    arch = {k: v for k, v in planner.arch.items() if k not in ("task_dim", "robot_dim")}
+    out = []
+    for net, cls, dims in ((planner, PlannerNet, (new_spec.task_dim, new_spec.robot_dim)),
+                           (executor, ExecutorNet, (new_spec.task_dim, new_spec.executor_robot_dim))):
+        wide = cls(task_dim=dims[0], robot_dim=dims[1], **arch)
+        state = {k: v.clone() for k, v in net.state_dict().items()}
+        for enc in ("task_enc", "robot_enc"):
+            w = state[f"{enc}.net.0.weight"]
+            target = wide.state_dict()[f"{enc}.net.0.weight"].shape[1]
+            state[f"{enc}.net.0.weight"] = torch.cat([w, w.new_zeros(w.shape[0], target - w.shape[1])], dim=1)
+        wide.load_state_dict(state)
+        out.append(wide.eval())
+    return out[0], out[1], new_spec
 
 
 def _update(results, learner, nets, critics, opts, critic_opts, snaps, ret_norm, ppo_cfg: PPOConfig,
