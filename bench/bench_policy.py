@@ -8,7 +8,7 @@ as a baseline in the same run a numpy BFO-like decision: the masked argmin of
 the (L, N) pick-up time matrix. Prints p50 / p99 [us] and the ratio to the
 baseline. Not a test: nothing is asserted.
 
-    PYTHONPATH=. python bench/bench_policy.py [--reps 2000] [--la 5] [--layout paper|pair|pair3] [--clock wall|cpu]
+    PYTHONPATH=. python bench/bench_policy.py [--reps 2000] [--la 5] [--layout paper|pair|pair3|rel|buf] [--behind M] [--clock wall|cpu]
 """
 from __future__ import annotations
 
@@ -24,8 +24,10 @@ from mrta_ros.core.rl.features import FeatureSpec
 from mrta_ros.core.rl.networks import MRTAgentPolicy, build_networks
 
 
-def make_obs(L: int, N: int, rng: np.random.Generator, W: float = 64.0, H: float = 64.0) -> SimpleNamespace:
-    """A random observation with every robot eligible with probability 0.8."""
+def make_obs(L: int, N: int, rng: np.random.Generator, W: float = 64.0, H: float = 64.0,
+             M: int = 0) -> SimpleNamespace:
+    """A random observation with every robot eligible with probability 0.8 and M random tasks
+    behind the LA (read by the "buf" layout only)."""
     o = rng.uniform(0, 1, (L, 2)) * [W, H]
     d = rng.uniform(0, 1, (L, 2)) * [W, H]
     tasks = np.column_stack([o, d, np.linalg.norm(o - d, axis=1), rng.uniform(0, 200, L)])
@@ -36,7 +38,8 @@ def make_obs(L: int, N: int, rng: np.random.Generator, W: float = 64.0, H: float
     pickup = robots[None, :, 2] + trto / 2.0 + 1.0
     return SimpleNamespace(now=0.0, tasks=tasks, task_real=np.ones(L, bool), task_mask=elig.any(1), robots=robots,
                            elig=elig, pickup_s=pickup, trto_m=trto, ttgt_s=tasks[:, 5:6] + robots[None, :, 2],
-                           floor=np.array([W, H]))
+                           floor=np.array([W, H]), la_tasks=np.arange(L),
+                           behind=rng.uniform(0, 1, (M, 4)) * [W, H, W, H])
 
 
 def bfo_like(obs) -> tuple:
@@ -61,7 +64,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--reps", type=int, default=2000)
     ap.add_argument("--la", type=int, default=5)
-    ap.add_argument("--layout", choices=["paper", "pair", "pair3"], default="paper")
+    ap.add_argument("--layout", choices=["paper", "pair", "pair3", "rel", "buf"], default="paper")
+    ap.add_argument("--behind", type=int, default=100, help="tasks behind the LA in each observation [100]")
     ap.add_argument("--robots", type=int, nargs="+", default=[10, 100, 1000])
     ap.add_argument("--clock", choices=["wall", "cpu"], default="wall",
                     help="wall = perf_counter (what a caller sees); cpu = this thread's CPU time "
@@ -82,11 +86,11 @@ def main(argv=None) -> int:
         return decide
 
     lines = [f"torch {torch.__version__}, threads {torch.get_num_threads()}, layout {args.layout}, "
-             f"L {args.la}, reps {args.reps}, clock {args.clock}",
+             f"L {args.la}, behind {args.behind}, reps {args.reps}, clock {args.clock}",
              f"{'N':>6} {'engine':>7} {'policy p50':>11} {'p99':>9} {'bfo p50':>9} {'p99':>8} {'p50 ratio':>10} "
              f"{'p99 ratio':>10}   [us]"]
     for N in args.robots:
-        observations = [make_obs(args.la, N, rng) for _ in range(50)]
+        observations = [make_obs(args.la, N, rng, M=args.behind) for _ in range(50)]
         base = timed(bfo_like, observations, args.reps, clock)
         bp50, bp99 = np.percentile(base, [50, 99])
         for engine, policy in policies.items():

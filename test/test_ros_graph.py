@@ -74,6 +74,43 @@ def test_lockstep_graph_equals_offline(tmp_path, small_scenario, policy, ros_dom
     assert last["latency_p50_ms"] > 0 and math.isfinite(last["latency_p99_ms"])
 
 
+def buf_checkpoint(path) -> str:
+    """A checkpoint of the "buf" layout (the buffer-summary extension) whose new inputs matter:
+    the shipped PPO checkpoint widened, its zero columns for the buffer summary set at random."""
+    import torch
+
+    from mrta_ros.core.rl.agent import resolve_checkpoint
+    from mrta_ros.core.rl.checkpoint import load_checkpoint, save_checkpoint
+    from mrta_ros.core.rl.train import widen_networks
+
+    p, e, spec, config, meta = load_checkpoint(resolve_checkpoint("mrtagent", "mrtagent-ppo-gaussian-10"))
+    n_task, n_robot = spec.task_dim, spec.executor_robot_dim
+    p, e, spec = widen_networks(p, e, spec, "buf")
+    gen = torch.Generator().manual_seed(3)
+    with torch.no_grad():
+        for net, cols in ((p, {"task_enc": n_task}), (e, {"task_enc": n_task, "robot_enc": n_robot})):
+            for enc, n_old in cols.items():
+                w = getattr(net, enc).net[0].weight
+                w[:, n_old:] = 3.0 * torch.randn(w.shape[0], w.shape[1] - n_old, generator=gen)
+    save_checkpoint(str(path), planner=p, executor=e, feature_spec=spec, config=config, meta=meta)
+    return str(path)
+
+
+@pytest.mark.slow
+def test_lockstep_graph_equals_offline_with_a_buffer_summary_checkpoint(tmp_path, small_scenario, ros_domain):
+    """A "buf" checkpoint reads the tasks behind the LA: the dispatcher has the task_buffer send
+    them (lookahead_buffer) and the graph still equals the offline run, which they change."""
+    ckpt = buf_checkpoint(tmp_path / "buf.pt")
+    offline = run_episode(load_scenario(small_scenario), make_policy("mrtagent", checkpoint=ckpt),
+                          load_model_config(), motion="lqr_apf")
+    rel = run_episode(load_scenario(small_scenario), make_policy("mrtagent", checkpoint="mrtagent-ppo-gaussian-10"),
+                      load_model_config(), motion="lqr_apf")
+    assert offline["assignments"] != rel["assignments"]  # the buffer summary changed decisions
+    last, full = run_dispatcher(tmp_path, small_scenario, "mrtagent", ros_domain, "--checkpoint", ckpt)
+    assert [tuple(a) for a in full["assignments"]] == [tuple(a) for a in offline["assignments"]]
+    assert full["cost"] == offline["cost"] and last["cost"] == offline["cost"]
+
+
 @pytest.mark.slow
 def test_lockstep_graph_equals_offline_with_the_events_executor(tmp_path, small_scenario, ros_domain):
     """The nodes' opt-in executor (``executor:=events``, rclpy's EventsExecutor) gives the same run."""

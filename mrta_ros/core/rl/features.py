@@ -273,21 +273,25 @@ def _behind(obs) -> np.ndarray:
 
 
 def _buf_task_extra(obs, D: float) -> np.ndarray:
-    """The "buf" planner extras (L, 4): a summary of the known work around each LA task (docstring)."""
+    """The "buf" planner extras (L, 4): a summary of the known work around each LA task (docstring).
+
+    One (L, L + M) matrix of squared distances per quantity, the LA columns masked to the other
+    real tasks: few numpy calls, since at these sizes their overhead dominates."""
     t = np.asarray(obs.tasks, dtype=np.float64)
     b = _behind(obs)
-    M, N = b.shape[0], np.asarray(obs.robots).shape[0]
+    L, M, N = t.shape[0], b.shape[0], np.asarray(obs.robots).shape[0]
     real = np.asarray(obs.task_real, dtype=bool)
     la = np.asarray(obs.la_tasks)
-    other = real[None, :] & (la[:, None] != la[None, :])                       # (L, L)
-    chain_la = np.hypot(t[:, None, 2] - t[None, :, 0], t[:, None, 3] - t[None, :, 1])
-    iso_la = np.hypot(t[:, None, 0] - t[None, :, 2], t[:, None, 1] - t[None, :, 3])
-    chain_b = np.hypot(t[:, None, 2] - b[None, :, 0], t[:, None, 3] - b[None, :, 1])  # (L, M)
-    iso_b = np.hypot(t[:, None, 0] - b[None, :, 2], t[:, None, 1] - b[None, :, 3])
-    chain = np.minimum(np.where(other, chain_la, np.inf).min(axis=1, initial=D), chain_b.min(axis=1, initial=D))
-    iso = np.minimum(np.where(other, iso_la, np.inf).min(axis=1, initial=D), iso_b.min(axis=1, initial=D))
-    near = (chain_b <= BUF_NEAR_FRACTION * D).sum(axis=1) / max(1, M)
-    load = np.full(t.shape[0], M / (BUF_LOAD_PER_ROBOT * max(1, N)))
+    known = np.concatenate([t[:, :4], b], axis=0)                               # (L + M, 4)
+    other = np.ones((L, L + M), dtype=bool)
+    other[:, :L] = real[None, :] & (la[:, None] != la[None, :])
+    chain2 = ((t[:, None, 2:4] - known[None, :, 0:2]) ** 2).sum(axis=2)         # dest_i - origin_k
+    iso2 = ((t[:, None, 0:2] - known[None, :, 2:4]) ** 2).sum(axis=2)           # origin_i - dest_k
+    big = D * D
+    chain = np.sqrt(np.where(other, chain2, big).min(axis=1, initial=big))
+    iso = np.sqrt(np.where(other, iso2, big).min(axis=1, initial=big))
+    near = (chain2[:, L:] <= (BUF_NEAR_FRACTION * D) ** 2).sum(axis=1) / max(1, M)
+    load = np.full(L, M / (BUF_LOAD_PER_ROBOT * max(1, N)))
     return np.stack([chain / D, iso / D, near, load], axis=1)
 
 
@@ -297,11 +301,11 @@ def _buf_robot_extra(obs, active: np.ndarray, D: float) -> np.ndarray:
     b = _behind(obs)
     r = np.asarray(obs.robots, dtype=np.float64)
     M, N = b.shape[0], r.shape[0]
-    d = np.hypot(r[:, None, 0] - b[None, :, 0], r[:, None, 1] - b[None, :, 1])  # (N, M)
-    near = d.min(axis=1, initial=D)
+    d2 = ((r[:, None, 0:2] - b[None, :, 0:2]) ** 2).sum(axis=2)                # (N, M)
+    near = np.sqrt(d2.min(axis=1, initial=D * D))
     share = np.zeros(N)
     if M and active.any():
-        j = np.argmin(np.where(active[:, None], d, np.inf), axis=0)
+        j = np.argmin(d2 if active.all() else np.where(active[:, None], d2, np.inf), axis=0)
         share = np.bincount(j, minlength=N)[:N] / M
     return np.stack([near / D, share], axis=1)
 
@@ -402,8 +406,12 @@ def planner_inputs(obs, spec: FeatureSpec) -> PlannerInputs:
     return PlannerInputs(_finish(tf, spec), _finish(rf, spec), task_mask.copy(), robot_mask)
 
 
-def executor_inputs(obs, task_slot: int, spec: FeatureSpec) -> ExecutorInputs:
-    """Executor features of one observation given the planner's chosen LA slot."""
+def executor_inputs(obs, task_slot: int, spec: FeatureSpec, task_feats: np.ndarray | None = None) -> ExecutorInputs:
+    """Executor features of one observation given the planner's chosen LA slot.
+
+    ``task_feats``: the planner's ``planner_inputs(obs, spec).task_feats`` of this same
+    observation, if the caller has them (the policy does): the task features are the same
+    for both agents, so they are not computed twice."""
     W, H, D, T = _scales(obs, spec)
     tf = _task_paper(obs, W, H, D, T)
     L = tf.shape[0]
@@ -418,7 +426,9 @@ def executor_inputs(obs, task_slot: int, spec: FeatureSpec) -> ExecutorInputs:
     mask = elig[i] & _active(obs, N)
     if spec.layout in ("pair", "pair3", "rel", "buf"):
         pick = np.asarray(obs.pickup_s, dtype=np.float64)[i]
-        tf = np.concatenate([tf, _pair_task_extra(obs, elig & _active(obs, N)[None, :], D, T, spec.layout)], axis=1)
+        if task_feats is None:
+            tf = np.concatenate([tf, _pair_task_extra(obs, elig & _active(obs, N)[None, :], D, T, spec.layout)],
+                                axis=1)
         # rank among eligible robots: stable argsort, ineligible pushed to the end
         n_e = int(mask.sum())
         order = np.argsort(np.where(mask, pick, np.inf), kind="stable")
@@ -441,7 +451,12 @@ def executor_inputs(obs, task_slot: int, spec: FeatureSpec) -> ExecutorInputs:
             rf = np.concatenate([rf, np.stack([(pick - p0) / T, (trto - d0) / D, need], axis=1)], axis=1)
         if spec.layout == "buf":
             rf = np.concatenate([rf, _buf_robot_extra(obs, _active(obs, N), D)], axis=1)
-    tf = _finish(tf, spec)
+    if task_feats is not None:
+        if task_feats.shape != (L, spec.task_dim):
+            raise ValueError(f"task_feats must have shape {(L, spec.task_dim)}, got {task_feats.shape}")
+        tf = task_feats
+    else:
+        tf = _finish(tf, spec)
     return ExecutorInputs(tf, tf[i].copy(), _finish(rf, spec), mask)
 
 

@@ -326,6 +326,7 @@ class MRTAgentPolicy:
         self.engine = engine
         self.generator = torch.Generator().manual_seed(int(seed))
         self.rng = np.random.default_rng(int(seed))
+        self._last = None  # (obs, task features) of the last choose_task
         self.refresh()
 
     def refresh(self) -> None:
@@ -349,13 +350,16 @@ class MRTAgentPolicy:
         """LA slot for the planner (always a valid one: ``obs.task_mask[slot]`` is True)."""
         from .features import planner_inputs
 
-        return self._pick("planner", planner_inputs(obs, self.feature_spec).as_dict())
+        inputs = planner_inputs(obs, self.feature_spec)
+        self._last = (obs, inputs.task_feats)  # choose_robot on this obs reuses the task features
+        return self._pick("planner", inputs.as_dict())
 
     def choose_robot(self, obs, task_slot: int) -> int:
         """Robot index for the chosen slot (always eligible: ``obs.elig[task_slot, j]`` is True)."""
         from .features import executor_inputs
 
-        return self._pick("executor", executor_inputs(obs, task_slot, self.feature_spec).as_dict())
+        tf = self._last[1] if self._last is not None and self._last[0] is obs else None
+        return self._pick("executor", executor_inputs(obs, task_slot, self.feature_spec, task_feats=tf).as_dict())
 
 
 __all__ = ["PlannerNet", "ExecutorNet", "EntityEncoder", "AttentionPool", "MRTAgentPolicy", "NumpyNet",
