@@ -8,7 +8,8 @@ as a baseline in the same run a numpy BFO-like decision: the masked argmin of
 the (L, N) pick-up time matrix. Prints p50 / p99 [us] and the ratio to the
 baseline. Not a test: nothing is asserted.
 
-    PYTHONPATH=. python bench/bench_policy.py [--reps 2000] [--la 5] [--layout paper|pair|pair3|rel|buf] [--behind M] [--clock wall|cpu]
+    PYTHONPATH=. python bench/bench_policy.py [--reps 2000] [--la 5] [--layout paper|pair|pair3|rel|buf]
+        [--behind M] [--clock wall|cpu]
 """
 from __future__ import annotations
 

@@ -123,7 +123,8 @@ NODE_SPECS = {
         "store": Spec("durable sqlite store; '' = none; a restarted task buffer resumes from it"),
         "wait_for_recorder": Spec("task events, errors and summaries wait until the recorder subscribes"),
         "executor": _EXECUTOR,
-        "lookahead_buffer": Spec("lookaheads also carry the buffer behind the LA (the plan policy's view; a 'buf' checkpoint's extension)"),
+        "lookahead_buffer": Spec("lookaheads also carry the buffer behind the LA "
+                                 "(the plan policy's view; a 'buf' checkpoint's extension)"),
     },
     "fleet_sim": {
         "scenario": Spec("scenario JSON: robots and docks (required)"),
