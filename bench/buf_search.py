@@ -58,7 +58,8 @@ def directions(planner, executor, spec, scenarios, n_old_task: int, n_old_robot:
             e_in.append(executor_inputs(obs, slot, spec).as_dict())
             obs, _, _ = env.step(slot, pol.choose_robot(obs, slot))
     out = []
-    for net, items, enc, cand in ((planner, p_in, "task_enc", "task_mask"), (executor, e_in, "robot_enc", "robot_mask")):
+    for net, items, enc, cand in ((planner, p_in, "task_enc", "task_mask"),
+                                  (executor, e_in, "robot_enc", "robot_mask")):
         x = collate(items)
         lin = getattr(net, enc).net[0]
         acts = []
@@ -83,7 +84,8 @@ def directions(planner, executor, spec, scenarios, n_old_task: int, n_old_robot:
 def apply_w(planner, executor, u_p, u_e, w, n_old_task, n_old_robot):
     with torch.no_grad():
         planner.task_enc.net[0].weight[:, n_old_task:] = torch.outer(u_p, torch.as_tensor(w[:4], dtype=torch.float32))
-        executor.robot_enc.net[0].weight[:, n_old_robot:] = torch.outer(u_e, torch.as_tensor(w[4:], dtype=torch.float32))
+        executor.robot_enc.net[0].weight[:, n_old_robot:] = torch.outer(u_e, torch.as_tensor(w[4:],
+                                                                                          dtype=torch.float32))
 
 
 def main(argv=None) -> int:
