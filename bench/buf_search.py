@@ -139,13 +139,19 @@ def main(argv=None) -> int:
     final = cost(mu)
     choice = mu if final <= best[0] else best[1]
     apply_w(planner, executor, u_p, u_e, choice, n_t, n_r)
-    meta = {**meta0, "recipe_buf_search": {"init": os.path.basename(path), "w": list(map(float, choice)),
-                                           "u_p": u_p.tolist(), "u_e": u_e.tolist(), "train_cost": min(final, best[0]),
-                                           "start_cost": start, "scenario_seeds": [SEED_BASE + 1000 * args.seed,
-                                                                                   SEED_BASE + 1000 * args.seed
-                                                                                   + args.scenarios - 1],
-                                           "command": " ".join(sys.argv)},
-            "teacher": None, "from_scratch": False, "init_checkpoint": os.path.basename(path)}
+    n_episodes = args.scenarios * (2 + args.generations * args.popsize) + 1
+    search = {"init": os.path.basename(path), "w": list(map(float, choice)), "u_p": u_p.tolist(),
+              "u_e": u_e.tolist(), "train_cost": min(final, best[0]), "start_cost": start,
+              "scenario_seeds": [SEED_BASE + 1000 * args.seed, SEED_BASE + 1000 * args.seed + args.scenarios - 1],
+              "episodes": n_episodes, "wall_s": time.perf_counter() - t0,
+              "command": "python bench/buf_search.py " + " ".join(sys.argv[1:])}
+    meta = {**meta0, "buf_search": search, "teacher": None, "from_scratch": False,
+            "init_checkpoint": os.path.basename(path), "episodes": int(meta0.get("episodes", 0)) + n_episodes,
+            "wall_s": float(meta0.get("wall_s", 0.0)) + search["wall_s"],
+            "recipe": {"start": f"{os.path.basename(path)} (PPO from scratch, layout rel)",
+                       "layout": "buf (widened: zero new columns)",
+                       "search": f"CEM over 6 rank-one weights, {args.generations} generations x {args.popsize}, "
+                                 f"elite {args.elite}, {args.scenarios} scenarios (bench/buf_search.py)"}}
     save_checkpoint(os.path.join(args.out, "model.pt"), planner=planner, executor=executor, feature_spec=spec,
                     config=config, meta=meta)
     print(json.dumps({"start": start, "final_mean": final, "best": best[0]}), flush=True)

@@ -171,3 +171,25 @@ def test_fine_tuning_options(tmp_path):
     p2 = load_checkpoint(out2)[0]
     assert any(not torch.equal(v, w) for v, w in zip(wp.state_dict().values(), p2.state_dict().values(),
                                                       strict=True))  # after the warm-up the policy learns
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("dist", ["gaussian", "uniform"])
+def test_default_buf_checkpoint_is_below_bfo_on_the_heldout_seeds(dist):
+    """A guard against shipping a broken default (docs/training.md "The buffer summary"): the
+    shipped mrtagent-buf-<dist>-10 reads the buffer summary and, on the 10 held-out scenarios
+    (seeds 10000..10009), has a lower mean cost than BFO (documented over 30: -2.9 % / -3.2 %)."""
+    from mrta_ros.core.policies import BFOPolicy
+    from mrta_ros.core.rl import agent
+
+    policy = agent.load_policy("mrtagent", checkpoint=f"mrtagent-buf-{dist}-10")
+    assert policy.feature_spec.layout == "buf"
+    assert agent.DEFAULT_CHECKPOINTS["mrtagent"] == "mrtagent-buf-gaussian-10.pt"
+    w = policy.planner.task_enc.net[0].weight[:, len(REL.task_names):]
+    assert float(w.abs().sum()) > 0  # the summary is used, not the zero columns of a bare widening
+    learned, bfo = [], []
+    for seed in range(10000, 10010):
+        sc = generate_scenario(dist=dist, n_tasks=505, n_robots=10, seed=seed)
+        learned.append(run_episode(sc, policy)["cost"])
+        bfo.append(run_episode(sc, BFOPolicy())["cost"])
+    assert np.mean(learned) < 0.99 * np.mean(bfo), (np.mean(learned), np.mean(bfo))

@@ -37,7 +37,8 @@ from mrta_ros.core.scenario import generate_scenario  # noqa: E402
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TRAIN_DIR = os.path.join(REPO, "config", "train")
-REQUIRED = ["mrtagent-gaussian-10.pt", "mrtagent-uniform-10.pt", "mrtagent-gaussian-30.pt",
+REQUIRED = ["mrtagent-buf-gaussian-10.pt", "mrtagent-buf-uniform-10.pt",
+            "mrtagent-gaussian-10.pt", "mrtagent-uniform-10.pt", "mrtagent-gaussian-30.pt",
             "mrtagent-paper-gaussian-10.pt", "mrtagent-paper-uniform-10.pt",
             "mrtagent-ppo-gaussian-10.pt", "mrtagent-ppo-uniform-10.pt"]
 # small problems for fast tests

@@ -166,7 +166,10 @@ def _needs_buffer(policy: str, checkpoint: str) -> bool:
         return False
     from mrta_ros.core.rl.checkpoint import load_checkpoint
 
-    return load_checkpoint(checkpoint)[2].layout == "buf"
+    try:
+        return load_checkpoint(checkpoint)[2].layout == "buf"
+    except Exception:  # noqa: BLE001 - a file that does not load: the nodes report it and fall back
+        return False
 
 
 class Child:

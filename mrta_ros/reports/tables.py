@@ -153,7 +153,7 @@ def make_tables(*, cfg: ModelConfig | None = None, motion: str = "kinematic", pr
                 include_realised: bool = True) -> str:
     """Run every experiment; returns the markdown document."""
     cfg = cfg or ModelConfig()
-    ck = {"gaussian": "mrtagent-gaussian-10", "uniform": "mrtagent-uniform-10",
+    ck = {"gaussian": "mrtagent-buf-gaussian-10", "uniform": "mrtagent-buf-uniform-10",
           "gaussian-30": "mrtagent-gaussian-30", **(checkpoints or {})}
     runner = Runner(cfg, motion, progress)
     seeds = {d: s[:2] if quick else s for d, s in DATASET_SEEDS.items()}

@@ -2,7 +2,11 @@
 
 Shipped checkpoints live in the package (``mrta_ros/data/checkpoints/*.pt``)::
 
-    mrtagent-gaussian-10.pt        "mrtagent": pair3 features, cloned CEM pair-score rule + PPO (docs/training.md)
+    mrtagent-buf-gaussian-10.pt    "mrtagent" (default): the PPO-from-scratch nets widened to the "buf" layout
+                                   (a summary of the buffer behind the LA, an extension of the paper's
+                                   observation, docs/model.md), its use searched by CEM (bench/buf_search.py)
+    mrtagent-buf-uniform-10.pt     the same recipe on uniform arrivals
+    mrtagent-gaussian-10.pt        the default before: pair3 features, cloned CEM pair-score rule + PPO
     mrtagent-uniform-10.pt         the same recipe on uniform arrivals
     mrtagent-gaussian-30.pt        executor retrained for 30 robots, planner frozen
     mrtagent-paper-gaussian-10.pt  "mrtagent-paper": the paper's recipe (paper features, PPO only)
@@ -24,7 +28,7 @@ from typing import List, Optional
 from .checkpoint import CheckpointError, load_checkpoint
 from .networks import MRTAgentPolicy
 
-DEFAULT_CHECKPOINTS = {"mrtagent": "mrtagent-gaussian-10.pt", "mrtagent-paper": "mrtagent-paper-gaussian-10.pt",
+DEFAULT_CHECKPOINTS = {"mrtagent": "mrtagent-buf-gaussian-10.pt", "mrtagent-paper": "mrtagent-paper-gaussian-10.pt",
                        "mrtagent-ppo": "mrtagent-ppo-gaussian-10.pt"}
 CHECKPOINT_DIR = ("data", "checkpoints")
 
