@@ -162,12 +162,13 @@ def _needs_buffer(policy: str, checkpoint: str) -> bool:
     feature layout (its observation extension, docs/model.md)."""
     if policy == "plan":
         return True
-    if policy != "mrtagent" or not checkpoint:
+    if not policy.startswith("mrtagent"):
         return False
+    from mrta_ros.core.rl.agent import resolve_checkpoint
     from mrta_ros.core.rl.checkpoint import load_checkpoint
 
     try:
-        return load_checkpoint(checkpoint)[2].layout == "buf"
+        return load_checkpoint(resolve_checkpoint(policy, checkpoint or None))[2].layout == "buf"
     except Exception:  # noqa: BLE001 - a file that does not load: the nodes report it and fall back
         return False
 

@@ -65,6 +65,7 @@ from mrta_ros.core.env import DispatchEnv, parse_faults
 from mrta_ros.core.scenario import load_scenario
 from mrta_ros.protocol.buffer_session import BufferSession
 from mrta_ros.protocol.codec import scenario_from_fleet_state
+from mrta_ros.protocol.delta import FleetStateDecoder
 from mrta_ros.protocol.holdback import HoldBack
 from mrta_ros.protocol.remote_fleet import RemoteFleet
 from mrta_ros.protocol.store import StoreError, TaskStore, persist_outputs
@@ -131,6 +132,7 @@ class TaskBufferNode(Node):
         self.hold = HoldBack(HOLD_MAX_S)
         self._metrics_due = False
         self._last_reply = []
+        self.fs_decoder = FleetStateDecoder()
         self._last_reply_wall = -1e9
         self._pending_tasks = []
         self._pending_inputs = []  # commands / cancels before the world is known
@@ -181,7 +183,8 @@ class TaskBufferNode(Node):
         env = DispatchEnv(scenario, self.cfg, fleet=RemoteFleet, motion="lqr_apf", faults=self.faults)
         self.session = BufferSession(env, lockstep=self.lockstep, expect_requests=self.expect_requests,
                                      idle_advance_s=self.idle_advance_s, wall=self._wall,
-                                     plan_view=self.lookahead_buffer)
+                                     plan_view=self.lookahead_buffer,
+                                     keyframe_every=int(self.params["keyframe_every"]))
         if self.store is not None:
             s = env.scenario
             with self.store.transaction():
@@ -275,6 +278,11 @@ class TaskBufferNode(Node):
 
     # --- callbacks -------------------------------------------------------------------
     def on_fleet_state(self, rec: dict, text: str) -> None:
+        full = self.fs_decoder.apply(rec)  # keyframes and deltas (protocol.delta)
+        if full is None:  # a lost delta: the repeat of our request (retry_s) is a keyframe
+            self.get_logger().warning(self.fs_decoder.reason)
+            return
+        rec = full
         if self.resuming:
             if rec.get("history"):
                 self._resume(rec)
@@ -337,7 +345,10 @@ class TaskBufferNode(Node):
                 return
             if self._last_reply and self._wall() - self._last_reply_wall > self.retry_s:
                 self.get_logger().info(f"no answer in {self.retry_s} s: repeating {[k for k, _ in self._last_reply]}")
-                self._emit(list(self._last_reply))
+                # a lookahead is repeated as a keyframe: a receiver that lost a delta, or
+                # joined late, has every robot again (protocol.delta)
+                self._emit([("lookahead", s.lookahead_keyframe()) if kind == "lookahead" and s.open_epoch is not None
+                            else (kind, rec) for kind, rec in self._last_reply])
             return
         if not self.lockstep or s.expect_requests:
             self._emit(s.idle_kick())
