@@ -23,8 +23,7 @@ records every task and state change in ``--store`` (sqlite, default
 ``<log dir>/task_buffer.sqlite``) and resumes from it after a crash.
 
 A child that dies early is logged with its exit code and the tail of its log
-and restarted (``restarts`` in --json counts them; the task buffer's ``restarts_seen``
-counts the node incarnations it saw replaced); one that dies more than
+and restarted; one that dies more than
 ``--max-restarts`` times (default 3) is given up on and the run fails (exit
 status 1). After a child dies, Fast DDS shared-memory files of dead processes
 are cleaned (``fastdds shm clean``, or a /proc scan without the tool). At the
@@ -330,11 +329,13 @@ def _run(args) -> int:
     spun = ["-p", f"executor:={args.executor}"] if args.executor else []
     params = {
         "fleet_sim": ["-p", f"scenario:={scenario}", "-p", f"lockstep:={b(lockstep)}", "-p", f"rtf:={rtf}"]
-                     + (["-p", "robot_namespaces:=true"] if args.robot_namespaces else []),
+                     + (["-p", "robot_namespaces:=true"] if args.robot_namespaces else [])
+                     + (["-p", "wait_for_recorder:=true"] if args.record else []),
         "task_buffer": ["-p", f"scenario:={scenario}", "-p", f"lockstep:={b(lockstep)}",
                         "-p", f"expect_requests:={b(args.expect_requests)}",
                         "-p", f"lookahead_buffer:={b(_needs_buffer(policy, checkpoint))}",
                         "-p", f"inject:='{args.inject}'",
+                        "-p", f"fleet_node:={'fleet_adapter' if nav2 else 'fleet_sim'}",
                         "-p", f"store:={os.path.abspath(args.store or os.path.join(log_dir, 'task_buffer.sqlite'))}"]
                        + (["-p", "wait_for_recorder:=true"] if args.record else []),
         "fleet_adapter": ["-p", f"scenario:={scenario}", "-p", "use_sim_time:=true",
@@ -400,7 +401,6 @@ def _run(args) -> int:
                                                "--nodes-json", json.dumps(nodes)], env, log_dir))
         summary = node.follow(children, n_tasks=sc.n_tasks, timeout_s=args.timeout_s,
                               startup_s=float(own.get("startup_timeout_s", 60.0)), max_restarts=max_restarts)
-        summary["restarts"] = sum(c.restarts for c in children)  # processes restarted: ours to count
     except (KeyboardInterrupt, Terminated) as exc:
         signum = getattr(exc, "signum", signal.SIGINT)
         emit(f"interrupted ({signal.Signals(signum).name}): stopping the graph", stream=sys.stderr)

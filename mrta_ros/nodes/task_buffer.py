@@ -36,10 +36,12 @@ this run published before it (kept in the store across a restart), so that a
 recorder can tell when it holds them all. Two figures have one source each:
 ``rejected_inputs`` is the number of records on /mrta/errors (every node's: the
 node counts other nodes' on its subscription, its own as it publishes them), and
-``restarts_seen`` the node incarnations it has seen replaced (a new endpoint GID of the
-planner, executor, fleet_sim or recorder in the ROS graph, plus its own restarts from the
-store). ``restarts`` (processes the supervisor restarted) is the dispatcher's figure, in its
---json only; the summary on /mrta/summary does not carry a ``restarts`` of its own.
+``restarts`` the node restarts of the run: every node incarnation replaced (a new endpoint
+GID of a node already seen in the ROS graph: planner, executor, recorder, markers, the Nav2
+stand-in; ``PEERS``; a new ``boot`` of the fleet node in its fleet states), plus its own
+restarts (kept in the store). The dispatcher's
+``--json`` reports this figure as it is; its supervisor keeps no count of its own beyond
+``--max-restarts``.
 
 Parameters: scenario (path; '' = requests only, robots taken from the first
 fleet state), model_config ('' = shipped), lockstep, expect_requests,
@@ -47,9 +49,10 @@ idle_advance_s, retry_s, metrics_period_s, inject (fault plan), store,
 wait_for_recorder (task events, errors and summaries wait until the recorder has
 subscribed: the dispatcher sets it with ``--record``, so the bag holds the whole run).
 lookahead_buffer (lookaheads also carry the plan policy's view: the tasks behind the LA, dock reservations,
-unstarted commitments; mrta-dispatcher sets it for --policy plan). Each request waits
-for the node it is for (look-ahead: planner and executor; orders and step requests:
-fleet_sim), by node name.
+unstarted commitments; mrta-dispatcher sets it for --policy plan). fleet_node (the
+name of the node driving the fleet: fleet_sim, or fleet_adapter under ``--fleet nav2``).
+Each request waits for the node it is for (look-ahead: planner and executor; orders and
+step requests: the fleet_node), by node name.
 """
 from __future__ import annotations
 
@@ -81,9 +84,14 @@ from mrta_ros.runtime.common import (
 from mrta_ros.runtime.params import declare_parameters, watch_parameters
 
 _EXPECTS_REPLY = ("lookahead", "assignment", "fleet_command", "step_done")
-#: How the task buffer sees each other node's incarnation: node -> (endpoint kind, topic).
+#: How the task buffer sees each node's incarnation in the ROS graph: node -> (endpoint kind,
+#: topic); a new endpoint GID is a new incarnation. The fleet node (``fleet_node``) is not
+#: among them: its incarnations are the ``boot`` ids of its fleet states, which come with the
+#: records themselves (the graph's node names lag behind them: a fleet_sim restarted 1.8 s
+#: before the final summary was not yet in it). fleet_sim by its /clock when it is not the
+#: fleet node (the Nav2 stand-in under ``--fleet nav2``).
 PEERS = {"planner": ("publisher", topics.PLANNER_SELECTION), "executor": ("publisher", topics.SELECTION),
-         "fleet_sim": ("publisher", topics.FLEET_STATE), "recorder": ("subscription", topics.FLEET_STATE)}
+         "recorder": ("subscription", topics.SUMMARY), "markers": ("publisher", topics.MARKERS)}
 PEER_POLL_S = 0.5  # [s wall] how often the graph is looked at for new incarnations
 HOLD_MAX_S = 0.05  # task events are held while an epoch is open, but never longer (protocol.holdback.HoldBack)
 
@@ -115,15 +123,20 @@ class TaskBufferNode(Node):
         except ValueError as exc:
             raise ValueError(f"task_buffer: parameter 'inject': {exc}") from None
         recorder = ("recorder",) if self.params["wait_for_recorder"] else ()
+        fleet = self.params["fleet_node"].strip()
+        if not fleet:
+            raise ValueError("task_buffer: parameter 'fleet_node' (the node driving the fleet) must not be empty")
+        self.fleet_node = fleet
+        self.peers = dict(PEERS, **({"fleet_sim": ("publisher", topics.CLOCK)} if fleet != "fleet_sim" else {}))
         self.errors = ErrorReporter(self, "task_buffer", wait_for=recorder)
         self.errors.on_report = self._count_error
         self.pubs = {
             "lookahead": RecordPublisher(self, topics.LOOKAHEAD, wait_for=("planner", "executor")),
-            "assignment": RecordPublisher(self, topics.ASSIGNMENTS, wait_for=("fleet_sim",)),
-            "fleet_command": RecordPublisher(self, topics.FLEET_COMMANDS, wait_for=("fleet_sim",)),
-            "step_done": RecordPublisher(self, topics.STEP_DONE, wait_for=("fleet_sim",)),
+            "assignment": RecordPublisher(self, topics.ASSIGNMENTS, wait_for=(fleet,)),
+            "fleet_command": RecordPublisher(self, topics.FLEET_COMMANDS, wait_for=(fleet,)),
+            "step_done": RecordPublisher(self, topics.STEP_DONE, wait_for=(fleet,)),
             "task_event": RecordPublisher(self, topics.TASK_EVENTS, wait_for=recorder),
-            "summary": RecordPublisher(self, topics.SUMMARY, wait_for=recorder),
+            "summary": RecordPublisher(self, topics.SUMMARY, wait_for=recorder, on_send=self._current_restarts),
             "error": self.errors.pub,
         }
         self.metrics_pub = create_publisher(self, topics.msg_class(topics.TOPICS[topics.METRICS].msg_type),
@@ -263,10 +276,7 @@ class TaskBufferNode(Node):
         elif kind == "error":
             self._count_error()
         elif kind == "summary":
-            self.observe_peers()
-            rec = dict(rec, task_events=self.events_published, rejected_inputs=self.error_records,
-                       restarts_seen=self.restarts)
-            rec.pop("restarts", None)  # the supervisor's figure (the dispatcher's --json), not ours
+            rec = dict(rec, task_events=self.events_published, rejected_inputs=self.error_records)
         self.pubs[kind].publish(rec)
         if kind == "error":
             self.get_logger().warning(f"[task_buffer] {rec['reason']}")
@@ -283,6 +293,8 @@ class TaskBufferNode(Node):
             self.get_logger().warning(self.fs_decoder.reason)
             return
         rec = full
+        if rec.get("boot") is not None:
+            self._note_incarnation(self.fleet_node, str(rec["boot"]))
         if self.resuming:
             if rec.get("history"):
                 self._resume(rec)
@@ -380,29 +392,38 @@ class TaskBufferNode(Node):
         if self.store is not None:
             self.store.set_meta("error_records", self.error_records)
 
+    def _current_restarts(self, rec: dict) -> dict:
+        """The summary as it goes out (held for the recorder, maybe restarted meanwhile):
+        ``restarts`` counted then."""
+        self.observe_peers()
+        return dict(rec, restarts=self.restarts)
+
     @property
     def restarts(self) -> int:
-        """Node restarts seen in this run: ours, and every peer's new incarnation."""
+        """Node restarts in this run (the summary's ``restarts``): ours, and every peer's new
+        incarnation."""
         return self.own_restarts + sum(max(0, len(g) - 1) for g in self.incarnations.values())
 
     def observe_peers(self) -> None:
         """Note the endpoint GID of each peer node (``PEERS``); a GID not seen before, from a
         node already seen, is a restart of that node."""
-        changed = False
-        for name, (kind, topic) in PEERS.items():
+        for name, (kind, topic) in self.peers.items():
             infos = (self.get_publishers_info_by_topic(topic) if kind == "publisher"
                      else self.get_subscriptions_info_by_topic(topic))
             for info in infos:
-                if info.node_name != name:
-                    continue
-                gid = bytes(info.endpoint_gid).hex()
-                seen = self.incarnations.setdefault(name, [])
-                if gid not in seen:
-                    seen.append(gid)
-                    changed = True
-                    if len(seen) > 1:
-                        self.get_logger().warning(f"[{name}] restarted (incarnation {len(seen)})")
-        if changed and self.store is not None:
+                if info.node_name == name:
+                    self._note_incarnation(name, bytes(info.endpoint_gid).hex())
+
+    def _note_incarnation(self, name: str, key: str) -> None:
+        """``key`` (an endpoint GID, a fleet boot) not seen before from ``name``: a new
+        incarnation; after the first, a restart. Kept in the store."""
+        seen = self.incarnations.setdefault(name, [])
+        if key in seen:
+            return
+        seen.append(key)
+        if len(seen) > 1:
+            self.get_logger().warning(f"[{name}] restarted (incarnation {len(seen)})")
+        if self.store is not None:
             self.store.set_meta("incarnations", self.incarnations)
 
     def publish_metrics(self) -> None:
