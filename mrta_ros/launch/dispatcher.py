@@ -155,6 +155,23 @@ def _resolve_policy(policy: str, checkpoint: str) -> tuple:
     return policy, path, ""
 
 
+def _needs_buffer(policy: str, checkpoint: str) -> bool:
+    """Whether the planner and executor need the buffer behind the LA in each lookahead
+    (task_buffer lookahead_buffer): the plan policy, and a learned checkpoint of the "buf"
+    feature layout (its observation extension, docs/model.md)."""
+    if policy == "plan":
+        return True
+    if not policy.startswith("mrtagent"):
+        return False
+    from mrta_ros.core.rl.agent import resolve_checkpoint
+    from mrta_ros.core.rl.checkpoint import load_checkpoint
+
+    try:
+        return load_checkpoint(resolve_checkpoint(policy, checkpoint or None))[2].layout == "buf"
+    except Exception:  # noqa: BLE001 - a file that does not load: the nodes report it and fall back
+        return False
+
+
 class Child:
     def __init__(self, name: str, cmd: list, env: dict, log_dir: str):
         self.name = name
@@ -316,7 +333,7 @@ def _run(args) -> int:
                      + (["-p", "wait_for_recorder:=true"] if args.record else []),
         "task_buffer": ["-p", f"scenario:={scenario}", "-p", f"lockstep:={b(lockstep)}",
                         "-p", f"expect_requests:={b(args.expect_requests)}",
-                        "-p", f"lookahead_buffer:={b(policy == 'plan')}",
+                        "-p", f"lookahead_buffer:={b(_needs_buffer(policy, checkpoint))}",
                         "-p", f"inject:='{args.inject}'",
                         "-p", f"fleet_node:={'fleet_adapter' if nav2 else 'fleet_sim'}",
                         "-p", f"store:={os.path.abspath(args.store or os.path.join(log_dir, 'task_buffer.sqlite'))}"]

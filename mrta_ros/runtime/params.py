@@ -125,7 +125,8 @@ NODE_SPECS = {
         "store": Spec("durable sqlite store; '' = none; a restarted task buffer resumes from it"),
         "wait_for_recorder": Spec("task events, errors and summaries wait until the recorder subscribes"),
         "executor": _EXECUTOR,
-        "lookahead_buffer": Spec("lookaheads also carry the plan policy's view (set for --policy plan)"),
+        "lookahead_buffer": Spec("lookaheads also carry the buffer behind the LA "
+                                 "(the plan policy's view; a 'buf' checkpoint's extension)"),
         "fleet_node": Spec("name of the node that drives the fleet: orders and step requests wait for it to "
                            "subscribe, and its restarts are counted (fleet_sim; fleet_adapter under --fleet nav2)"),
         "keyframe_every": Spec("a lookahead keyframe (every robot) at least every this many lookaheads; "
