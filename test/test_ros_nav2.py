@@ -85,7 +85,7 @@ def test_silent_and_garbage_robots_are_failed_and_their_tasks_delivered(tmp_path
     delivered_once(full, 30)
     assert last["failed_robots"] == 2
     adapter = logs.get("fleet_adapter", "") + stderr
-    assert re.search(r"\[r1\] no valid pose for \d+\.\d s \(stale_s 40\): failed", adapter), adapter[-3000:]
+    assert re.search(r"\[r1\] no valid pose for \d+\.\d s \(stale_s 100\): failed", adapter), adapter[-3000:]
     for reason in ("pose/twist not finite", "is off the floor", "stamp went backwards", "outside [0, 1]"):
         assert re.search(r"\[fleet_adapter\] \[r2\] [^\n]*" + re.escape(reason), stderr), reason
     assert "requesting fail from the task buffer" in logs.get("fleet_adapter", "")

@@ -339,7 +339,7 @@ def _run(args) -> int:
                         "-p", f"store:={os.path.abspath(args.store or os.path.join(log_dir, 'task_buffer.sqlite'))}"]
                        + (["-p", "wait_for_recorder:=true"] if args.record else []),
         "fleet_adapter": ["-p", f"scenario:={scenario}", "-p", "use_sim_time:=true",
-                          "-p", f"stale_s:={max(10.0, 2.0 * rtf)}",  # 2 s wall at high rtf
+                          "-p", f"stale_s:={max(10.0, 5.0 * rtf)}",  # 5 s wall at high rtf
                           "-p", f"join_s:={max(60.0, 10.0 * rtf)}"],  # 10 s wall to discover a robot
         "markers": ["-p", f"scenario:={scenario}"],
         "planner": ["-p", f"policy:={policy}"] + (["-p", f"checkpoint:={checkpoint}"] if checkpoint else []),
