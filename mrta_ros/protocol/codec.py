@@ -265,7 +265,9 @@ def observation_from_lookahead(rec: dict, cfg: ModelConfig, table=None) -> Obser
     every pair matrix is bit-identical; only task indices are local. ``table``: the
     robots as a ``protocol.delta.RobotTable`` (what a ``LookaheadDecoder`` holds after
     this record, keyframe or delta); without it they are read from ``rec["robots"]``
-    (then the record must be a keyframe: every robot).
+    (then the record must be a keyframe: every robot). ``obs.behind`` (the tasks
+    behind the LA, read by the "buf" feature layout) comes from the record's ``behind`` (sent
+    with lookahead_buffer), else it is None.
     """
     tasks = rec["tasks"]
     n = len(tasks)
@@ -291,7 +293,9 @@ def observation_from_lookahead(rec: dict, cfg: ModelConfig, table=None) -> Obser
     return build_observation(
         now=float(rec["stamp"]), cfg=cfg, floor=rec.get("floor", [0.0, 0.0]), la_tasks=np.arange(n),
         origin=origin, dest=dest, la_entry=np.array([t["la_entry"] for t in tasks], dtype=float),
-        near_dock_m=near, **c)
+        near_dock_m=near, **c,
+        behind=(np.array([t["origin"] + t["destination"] for t in rec["behind"]], dtype=float).reshape(-1, 4)
+                if "behind" in rec else None))
 
 
 def nearest_dock_m(dest, dock_xy) -> float:
