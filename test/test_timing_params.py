@@ -301,33 +301,41 @@ def _record_calls(obj, name: str, log: list, what=lambda *a: a) -> None:
     setattr(obj, name, wrapped)
 
 
+def _states_over_two_seconds(make_node, start: str, fake) -> list:
+    """Build the node, call its ``start`` method, then ``on_tick`` every 1/64 s of the fake
+    wall clock for 2 s; returns the stamps of the fleet states it published."""
+    import rclpy
+
+    node = None
+    try:
+        node = make_node()
+        sent = []
+        _record_calls(node.state_pub, "publish", sent, lambda rec: rec["stamp"])
+        getattr(node, start)()
+        for k in range(1, 129):
+            fake.t = 100.0 + k / 64
+            node.on_tick()
+        return sent
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
 @pytest.mark.ros
 @pytest.mark.parametrize("period_s, n_states", [(0.125, 16), (0.5, 4)])
 def test_fleet_sim_state_period_s_is_the_real_time_state_period(ros_domain, tmp_path, monkeypatch,
                                                                 period_s, n_states):
     """Real time (rtf 1), idle robots (no events): on_tick every 1/64 s [wall] for 2 s sends a
     fleet_state at the first tick and then every state_period_s: 1 + 127 // (64 period) states."""
-    import rclpy
 
     import sim_node.node as sim_mod
 
     fake = _FakeTime()
     monkeypatch.setattr(sim_mod, "time", fake)
     _init(ros_domain, scenario=_scenario_file(tmp_path), lockstep="false", rtf=1.0, state_period_s=period_s)
-    node = None
-    try:
-        node = sim_mod.FleetSimNode()
-        sent = []
-        _record_calls(node.state_pub, "publish", sent, lambda rec: rec["stamp"])
-        node._start_clock()
-        for k in range(1, 129):
-            fake.t = 100.0 + k / 64
-            node.on_tick()
-        assert len(sent) == n_states == 1 + 127 // round(64 * period_s), sent
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    sent = _states_over_two_seconds(sim_mod.FleetSimNode, "_start_clock", fake)
+    assert len(sent) == n_states == 1 + 127 // round(64 * period_s), sent
 
 
 @pytest.mark.ros
@@ -435,27 +443,14 @@ def test_fleet_sim_nav2_odom_and_battery_periods(ros_domain, tmp_path, monkeypat
 def test_fleet_adapter_state_period_s_is_its_state_period(ros_domain, tmp_path, monkeypatch, period_s, n_states):
     """The Nav2 fleet adapter, started (as by the task buffer's first request): on_tick every
     1/64 s [wall] for 2 s sends a fleet_state at the first tick, then every state_period_s."""
-    import rclpy
 
     import nav2_adapter.node as adapter_mod
 
     fake = _FakeTime()
     monkeypatch.setattr(adapter_mod, "time", fake)
     _init(ros_domain, scenario=_scenario_file(tmp_path), state_period_s=period_s)
-    node = None
-    try:
-        node = adapter_mod.FleetAdapterNode()
-        sent = []
-        _record_calls(node.state_pub, "publish", sent, lambda rec: rec["stamp"])
-        node._start()
-        for k in range(1, 129):
-            fake.t = 100.0 + k / 64
-            node.on_tick()
-        assert len(sent) == n_states == 1 + 127 // round(64 * period_s), sent
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    sent = _states_over_two_seconds(adapter_mod.FleetAdapterNode, "_start", fake)
+    assert len(sent) == n_states == 1 + 127 // round(64 * period_s), sent
 
 
 @pytest.mark.ros

@@ -650,11 +650,14 @@ class Recorder(Node):
         return result
 
 
-def _drain(executor, *, max_callbacks: int = 100000) -> None:
-    """Run callbacks whose messages are already waiting, without blocking."""
+def _drain(executor, *, quiet_s: float = 0.1, max_callbacks: int = 100000) -> None:
+    """Run callbacks whose messages are already waiting, until none has come for ``quiet_s``
+    [s wall]. Not 0: a sample the middleware has acknowledged to its publisher can reach the
+    wait set a moment later (a full make test lost the last of three acknowledged messages
+    on SIGTERM with a zero timeout)."""
     for _ in range(max_callbacks):
         try:
-            handler, _, _ = executor.wait_for_ready_callbacks(timeout_sec=0.0)
+            handler, _, _ = executor.wait_for_ready_callbacks(timeout_sec=quiet_s)
         except Exception:  # ShutdownException, TimeoutException: nothing left to run
             return
         handler()
