@@ -105,6 +105,19 @@ class BufferSession:
         self._snapshot, self._snapshot_rec = value, None
 
     # --- helpers ---------------------------------------------------------------------
+    def _requeue_all(self, env, f, by_robot: dict) -> None:
+        """Put every robot's affected tasks back in the buffer, close the open epoch and drop
+        the orders and answers in flight (a restore starts a new order sequence)."""
+        for rid, affected in by_robot.items():
+            env.requeue(affected, rid)
+        env.close_epoch()
+        self.open_epoch = None
+        self.fault_seq = None
+        f._answer = None
+        f.pop_orders()
+        self.resume_float = False
+        self.order_seq += 1
+
     def _event(self, task_id, event, stamp, **extra) -> tuple:
         rec = {"task_id": task_id, "event": event, "stamp": float(max(0.0, stamp))}
         rec.update({k: v for k, v in extra.items() if v is not None})
@@ -390,15 +403,7 @@ class BufferSession:
             f.exec_start[i] = f.pickup_time[i] = np.nan
             f.start_pos[i] = np.nan
             by_robot.setdefault(rid, []).append((int(i), state, p))
-        for rid, affected in by_robot.items():
-            env.requeue(affected, rid)
-        env.close_epoch()
-        self.open_epoch = None
-        self.fault_seq = None
-        f._answer = None
-        f.pop_orders()
-        self.resume_float = False
-        self.order_seq += 1
+        self._requeue_all(env, f, by_robot)
         cmd = {"command": "restore", "robot_id": snap["robots"][0]["id"] if snap["robots"] else "r0",
                "seq": self.order_seq, "stamp": float(snap["stamp"]),
                "snapshot": dict(snap, request=int(self.request_seq))}
@@ -449,15 +454,7 @@ class BufferSession:
             f.exec_start[i] = f.pickup_time[i] = np.nan
             f.start_pos[i] = np.nan
             by_robot.setdefault(s.robot_ids[j], []).append((int(i), "unstarted", None))
-        for rid, affected in by_robot.items():
-            env.requeue(affected, rid)
-        env.close_epoch()
-        self.open_epoch = None
-        self.fault_seq = None
-        f._answer = None
-        f.pop_orders()
-        self.resume_float = False
-        self.order_seq += 1
+        self._requeue_all(env, f, by_robot)
         snapshot = {"stamp": float(last["stamp"]), "request": int(self.request_seq), "robots": robots,
                     "tasks": tasks, "totals": last.get("totals", {})}
         cmd = {"command": "restore", "robot_id": robots[0]["id"] if robots else "r0", "seq": self.order_seq,
