@@ -128,9 +128,9 @@ def repo_root():
 
 
 MAKEFILE_DEFAULT_DOMAIN = 42
-DOMAIN_BLOCK = 40  # ids handed out per session: base+1 .. base+40
+DOMAIN_BLOCK = 40  # the ids a session hands out: base+1 .. base+40, in turn
 MAX_DOMAIN_ID = 232  # Fast DDS on Linux: 7400 + 250 * id + offsets must stay below 65536
-_domain_offsets = itertools.count(1)
+_domain_offsets = itertools.count(0)
 
 
 def _base_domain() -> int:
@@ -142,22 +142,22 @@ def _base_domain() -> int:
 
 
 def new_domain_id() -> int:
-    """A ROS domain id no other test of this session uses: the next one of the block above the
-    caller's ``ROS_DOMAIN_ID``, skipping the Makefile's default 42 (a concurrent ``make run``)."""
+    """A ROS domain id no live process of this machine is on: the next one, in turn, of the block
+    ``base + 1 .. base + DOMAIN_BLOCK`` above the caller's ``ROS_DOMAIN_ID``, skipping the
+    Makefile's default 42 (a concurrent ``make run``). The block wraps around: an id comes back
+    only after a whole turn (tens of tests later) and only if no process left from its last test
+    still carries it in its environment, so nothing of an earlier graph joins the new one."""
     base = _base_domain()
-    for k in _domain_offsets:
-        if k > DOMAIN_BLOCK:
-            raise RuntimeError(f"more than {DOMAIN_BLOCK} ROS domain ids asked for in one session; "
-                               "raise conftest.DOMAIN_BLOCK (and say so in docs/testing.md)")
-        domain = base + k
-        if domain == MAKEFILE_DEFAULT_DOMAIN:
-            continue
-        if domain > MAX_DOMAIN_ID:
-            raise RuntimeError(f"ROS_DOMAIN_ID={base}: the test block {base + 1}..{base + DOMAIN_BLOCK} "
-                               f"goes past {MAX_DOMAIN_ID}; use a base of at most "
-                               f"{MAX_DOMAIN_ID - DOMAIN_BLOCK - 1}")
-        return domain
-    raise AssertionError("unreachable")
+    if base + DOMAIN_BLOCK > MAX_DOMAIN_ID:
+        raise RuntimeError(f"ROS_DOMAIN_ID={base}: the test block {base + 1}..{base + DOMAIN_BLOCK} "
+                           f"goes past {MAX_DOMAIN_ID}; use a base of at most {MAX_DOMAIN_ID - DOMAIN_BLOCK}")
+    for _ in range(DOMAIN_BLOCK):
+        domain = base + 1 + next(_domain_offsets) % DOMAIN_BLOCK
+        if domain != MAKEFILE_DEFAULT_DOMAIN and not live_processes(f"ROS_DOMAIN_ID={domain}"):
+            return domain
+    raise RuntimeError(f"every ROS domain id of the test block {base + 1}..{base + DOMAIN_BLOCK} has a "
+                       "live process on it (left from earlier tests?): stop them, or raise "
+                       "conftest.DOMAIN_BLOCK (and say so in docs/testing.md)")
 
 
 @pytest.fixture
