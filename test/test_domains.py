@@ -4,9 +4,8 @@ import itertools
 import subprocess
 import sys
 
-import pytest
-
 import conftest
+import pytest
 
 
 @pytest.fixture
