@@ -2,7 +2,7 @@
 
 Exact feature values on a hand-made state, where the tasks behind the LA come from (the env,
 the lookahead record), widening a checkpoint's nets to the new layout (exactly the same
-decisions), and the fine-tuning options (critic warm-up).
+decisions), and the fine-tuning options (critic warm-up, linear learning-rate decay).
 """
 import dataclasses
 import math
@@ -18,7 +18,7 @@ from mrta_ros.core.evaluate import run_episode  # noqa: E402
 from mrta_ros.core.rl.checkpoint import load_checkpoint  # noqa: E402
 from mrta_ros.core.rl.features import FeatureSpec, executor_inputs, planner_inputs  # noqa: E402
 from mrta_ros.core.rl.networks import MRTAgentPolicy, NumpyNet, build_networks  # noqa: E402
-from mrta_ros.core.rl.train import TrainConfig, train, widen_networks  # noqa: E402
+from mrta_ros.core.rl.train import TrainConfig, policy_lr, train, widen_networks  # noqa: E402
 from mrta_ros.core.scenario import generate_scenario  # noqa: E402
 
 CFG = ModelConfig()
@@ -172,3 +172,26 @@ def test_fine_tuning_options(tmp_path):
     assert any(not torch.equal(v, w) for v, w in zip(wp.state_dict().values(), p2.state_dict().values(),
                                                       strict=True))  # after the warm-up the policy learns
 
+
+
+def test_policy_lr_warmup_then_linear_decay(tmp_path):
+    cfg = TrainConfig(lr=1e-4, lr_decay=True, critic="separate", critic_warmup_updates=2)
+    # 6 updates: 2 critic-only, then lr (1 - j / 4) for j = 0..3
+    assert [policy_lr(cfg, k, 6) for k in range(6)] == pytest.approx([0.0, 0.0, 1e-4, 0.75e-4, 0.5e-4, 0.25e-4],
+                                                                     abs=1e-18)
+    assert [policy_lr(dataclasses.replace(cfg, lr_decay=False), k, 6) for k in range(6)] == [0.0, 0.0] + [1e-4] * 4
+    assert [policy_lr(TrainConfig(lr=2e-4, lr_decay=True), k, 2) for k in range(2)] == [2e-4, 1e-4]
+    # the rates the run used are logged per update: 2 updates per block (3 episodes, 2 per update: ceil),
+    # executor only for 2 blocks = 4 updates, the first one critic-only
+    small = dict(n_tasks=30, n_robots=3, val_episodes=0, progress=False)
+    base = train(TrainConfig(n_blocks=1, block_episodes=1, layout="rel", **small), str(tmp_path / "base"))
+    out = tmp_path / "ft"
+    train(TrainConfig(n_blocks=2, block_episodes=3, episodes_per_update=2, init_checkpoint=base,
+                      train_agents="executor", critic="separate", critic_warmup_updates=1, reward="increment",
+                      lr=3e-4, lr_decay=True, **small), str(out))
+    import csv
+
+    with open(out / "log.csv", encoding="utf-8") as f:
+        rates = [float(r["charts/learning_rate"]) for r in csv.DictReader(f)]
+    # episodes 0,1 | 2 | 3,4 | 5  ->  updates 0 | 1 | 2 | 3
+    assert rates == pytest.approx([0.0, 0.0, 3e-4, 2e-4, 2e-4, 1e-4], abs=1e-15)

@@ -169,6 +169,8 @@ class TrainConfig:
                                     #   weights, so training starts from exactly the checkpoint's decisions
     critic_warmup_updates: int = 0  # the first K updates of each agent train only its separate critic
                                     #   (policy learning rate 0): a fresh critic fitted before it steers
+    lr_decay: bool = False          # policy learning rate decays linearly from lr to 0 over each agent's
+                                    #   updates after its critic warm-up: lr_k = lr (1 - k / K)
     # --- validation and which weights are kept
     val_episodes: int = 4           # greedy validation scenarios (seeds 20_000 + i) after each block
     keep: str = "last"              # model.pt holds: last (final weights) | best (lowest validation cost)
@@ -276,6 +278,21 @@ def scenario_seed(run_seed: int, episode: int, base: int = TRAIN_SEED_BASE) -> i
     if not 0 <= episode < SEED_STRIDE:
         raise ValueError(f"episode index {episode} outside [0, {SEED_STRIDE})")
     return int(base + SEED_STRIDE * int(run_seed) + int(episode))
+
+
+def policy_lr(cfg: TrainConfig, k: int, total: int) -> float:
+    """Policy learning rate of an agent's update k (0-based) of its ``total`` updates.
+
+    0 during the critic warm-up (k < W = cfg.critic_warmup_updates); then cfg.lr, or with
+    cfg.lr_decay the linear decay lr (1 - (k - W) / (total - W)), which starts at lr and is
+    lr / (total - W) at the last update.
+    """
+    w = cfg.critic_warmup_updates
+    if k < w:
+        return 0.0
+    if not cfg.lr_decay:
+        return float(cfg.lr)
+    return float(cfg.lr) * (1.0 - (k - w) / max(1, total - w))
 
 
 def schedule(cfg: TrainConfig) -> List[str]:
@@ -801,6 +818,8 @@ def train(cfg: TrainConfig, out_dir: str, seed: Optional[int] = None) -> str:
     log_path = os.path.join(out_dir, "log.csv")
     global_step = 0
     updates_done = {k: 0 for k in AGENTS}
+    per_block = -(-cfg.block_episodes // cfg.episodes_per_update)  # updates per block (ceil)
+    total_updates = {k: per_block * schedule(cfg).count(k) for k in AGENTS}
     try:
         with open(log_path, "w", newline="", encoding="utf-8") as log_file:
             log = csv.DictWriter(log_file, fieldnames=LOG_KEYS)
@@ -813,9 +832,9 @@ def train(cfg: TrainConfig, out_dir: str, seed: Optional[int] = None) -> str:
                     t0 = time.perf_counter()
                     n_ep = min(cfg.episodes_per_update, cfg.block_episodes - done_in_block)
                     results = collector.run([job(episode + i, learner, np_nets) for i in range(n_ep)])
-                    warm = updates_done[learner] < cfg.critic_warmup_updates
+                    lr_now = policy_lr(cfg, updates_done[learner], total_updates[learner])
                     for g in opts[learner].param_groups:
-                        g["lr"] = 0.0 if warm else cfg.lr
+                        g["lr"] = lr_now
                     stats = _update(results, learner, nets, critics, opts, critic_opts, snaps, ret_norm,
                                     ppo_cfg, cfg, rng)
                     updates_done[learner] += 1
@@ -834,7 +853,7 @@ def train(cfg: TrainConfig, out_dir: str, seed: Optional[int] = None) -> str:
                                "scenario_seed": scenario_seed(cfg.seed, episode),
                                "charts/episode_cost": summary["cost"],
                                "charts/episode_trto": summary["trto"], "charts/episode_ttgt": summary["ttgt"],
-                               "charts/SPS": sps, "charts/learning_rate": cfg.lr}
+                               "charts/SPS": sps, "charts/learning_rate": lr_now}
                         for k in ("pg_loss", "v_loss", "entropy", "approx_kl", "clipfrac", "explained_variance",
                                   "grad_norm"):
                             row[f"losses/{k}"] = stats.get(k, float("nan"))
@@ -963,10 +982,12 @@ def _meta(cfg: TrainConfig, init_meta: dict, val_rows: list, curve: list, best: 
         "recipe": {k: getattr(cfg, k) for k in ("layout", "reward", "critic", "gamma", "gamma_per_s", "gae_lambda",
                                                  "obs_norm", "reward_norm", "vf_coef", "lr", "critic_lr",
                                                  "minibatch_size", "update_epochs", "n_blocks", "block_episodes",
-                                                 "first_agent", "train_agents", "episodes_per_update")},
+                                                 "first_agent", "train_agents", "episodes_per_update",
+                                                 "ent_coef", "lr_decay", "critic_warmup_updates")},
         **(extra or {}),
     }
 
 
 __all__ = ["TrainConfig", "load_train_config", "train", "rollout", "choose", "evaluate_greedy",
-           "behaviour_clone", "make_teacher", "collect_teacher_data", "schedule", "scenario_seed", "LOG_KEYS"]
+           "behaviour_clone", "make_teacher", "collect_teacher_data", "schedule", "policy_lr",
+           "scenario_seed", "LOG_KEYS"]
