@@ -12,6 +12,7 @@ import itertools
 import os
 import signal
 import subprocess
+import sys
 
 import pytest
 
@@ -164,6 +165,15 @@ def new_domain_id() -> int:
 def ros_domain() -> int:
     """This test's own ROS domain id (see :func:`new_domain_id`)."""
     return new_domain_id()
+
+
+def start_node(module: str, *params: str, env: dict, log) -> subprocess.Popen:
+    """One node started alone: ``python -m module --ros-args -p name:=value ...`` (``params`` are
+    the ``name:=value`` strings), output to the open file ``log``, no stdin."""
+    cmd = [sys.executable, "-m", module, "--ros-args"]
+    for p in params:
+        cmd += ["-p", p]
+    return subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
 
 
 def ros_env(domain: int, log_dir=None, **extra) -> dict:

@@ -28,7 +28,7 @@ import time
 import conftest
 import pytest
 import yaml
-from conftest import new_domain_id, stop_processes
+from conftest import new_domain_id, start_node, stop_processes
 
 from mrta_msgs_py import convert, records, topics
 from mrta_ros.core.scenario import generate_scenario
@@ -194,19 +194,19 @@ def test_a_late_recorder_still_gets_the_odometry_from_the_first_state(tmp_path, 
     procs = {}
     probe = Probe()
     try:
-        procs["fleet_sim"] = _node("sim_node.node", f"scenario:={scenario}", "wait_for_recorder:=true",
-                                   env=env, log=logs["fleet_sim"])
-        procs["task_buffer"] = _node("mrta_ros.nodes.task_buffer", f"scenario:={scenario}", "wait_for_recorder:=true",
-                                     env=env, log=logs["task_buffer"])
-        procs["planner"] = _node("mrta_ros.nodes.planner", "policy:=bfo", env=env, log=logs["planner"])
-        procs["executor"] = _node("mrta_ros.nodes.executor", "policy:=bfo", env=env, log=logs["executor"])
+        procs["fleet_sim"] = start_node("sim_node.node", f"scenario:={scenario}", "wait_for_recorder:=true",
+                                        env=env, log=logs["fleet_sim"])
+        procs["task_buffer"] = start_node("mrta_ros.nodes.task_buffer", f"scenario:={scenario}",
+                                          "wait_for_recorder:=true", env=env, log=logs["task_buffer"])
+        procs["planner"] = start_node("mrta_ros.nodes.planner", "policy:=bfo", env=env, log=logs["planner"])
+        procs["executor"] = start_node("mrta_ros.nodes.executor", "policy:=bfo", env=env, log=logs["executor"])
         deadline = time.monotonic() + 180
         while not {"fleet_sim", "task_buffer", "planner", "executor"} <= set(probe.node.get_node_names()):
             assert time.monotonic() < deadline, "the four nodes did not come up"
             probe.spin(0.1)
         probe.spin(4.0)  # without the gate, the whole lockstep run is over in about 2.5 s
-        procs["recorder"] = _node("mrta_ros.nodes.recorder", f"output_dir:={tmp_path / 'bag'}",
-                                  "robot_ids:=['r0','r1','r2','r3']", env=env, log=logs["recorder"])
+        procs["recorder"] = start_node("mrta_ros.nodes.recorder", f"output_dir:={tmp_path / 'bag'}",
+                                       "robot_ids:=['r0','r1','r2','r3']", env=env, log=logs["recorder"])
         deadline = time.monotonic() + 180
         while not any(s.get("final") for s in probe.summaries):
             for name, p in procs.items():
@@ -228,13 +228,6 @@ def test_a_late_recorder_still_gets_the_odometry_from_the_first_state(tmp_path, 
 
 
 # --- a graph composed by hand -----------------------------------------------------------------
-def _node(module, *params, env, log):
-    cmd = [PY, "-m", module, "--ros-args"]
-    for p in params:
-        cmd += ["-p", p]
-    return subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
-
-
 class Probe:
     """A test node: collects /mrta/errors and /mrta/summary, reads and sets parameters."""
 
@@ -318,15 +311,15 @@ def hand_graph(tmp_path_factory, scenario):
     procs = {}
     probe = Probe()
     try:
-        procs["recorder"] = _node("mrta_ros.nodes.recorder", f"output_dir:={tmp / 'bag'}", "robot_ids:=['r0']",
-                                  env=env, log=logs["recorder"])
-        procs["fleet_sim"] = _node("sim_node.node", f"scenario:={scenario}", "lockstep:=false", "rtf:=20.0",
-                                   env=env, log=logs["fleet_sim"])
-        procs["task_buffer"] = _node("mrta_ros.nodes.task_buffer", f"scenario:={scenario}", "lockstep:=false",
-                                     "expect_requests:=true", "retry_s:=0.2", env=env, log=logs["task_buffer"])
-        procs["executor"] = _node("mrta_ros.nodes.executor", "policy:=bfo", env=env, log=logs["executor"])
+        procs["recorder"] = start_node("mrta_ros.nodes.recorder", f"output_dir:={tmp / 'bag'}", "robot_ids:=['r0']",
+                                       env=env, log=logs["recorder"])
+        procs["fleet_sim"] = start_node("sim_node.node", f"scenario:={scenario}", "lockstep:=false", "rtf:=20.0",
+                                        env=env, log=logs["fleet_sim"])
+        procs["task_buffer"] = start_node("mrta_ros.nodes.task_buffer", f"scenario:={scenario}", "lockstep:=false",
+                                          "expect_requests:=true", "retry_s:=0.2", env=env, log=logs["task_buffer"])
+        procs["executor"] = start_node("mrta_ros.nodes.executor", "policy:=bfo", env=env, log=logs["executor"])
         probe.spin(3.0)
-        procs["planner"] = _node("mrta_ros.nodes.planner", "policy:=bfo", env=env, log=logs["planner"])
+        procs["planner"] = start_node("mrta_ros.nodes.planner", "policy:=bfo", env=env, log=logs["planner"])
         yield {"probe": probe, "procs": procs, "tmp": tmp}
     finally:
         stop_processes(procs.values(), logs.values(), timeout_s=20.0)

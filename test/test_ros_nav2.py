@@ -25,7 +25,7 @@ import sys
 import time
 
 import pytest
-from conftest import new_domain_id, ros_env, stop_processes
+from conftest import new_domain_id, ros_env, start_node, stop_processes
 
 from mrta_ros.core.scenario import generate_scenario
 
@@ -120,13 +120,6 @@ def test_stuck_robot_is_failed_its_tasks_delivered_and_recovered_when_it_moves(t
 
 
 # --- graphs composed by hand ----------------------------------------------------------------------
-def _node(module, *params, env, log):
-    cmd = [PY, "-m", module, "--ros-args"]
-    for p in params:
-        cmd += ["-p", p]
-    return subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
-
-
 class _Probe:
     """A test node on ``domain``: spins, collects what its subscriptions get."""
 
@@ -197,21 +190,25 @@ def test_late_adapter_late_fleet_and_a_late_robot_join(tmp_path):
     probe.node.create_subscription(String, topics.TASK_EVENTS, lambda m: events.append(json.loads(m.data)),
                                    topics.TOPICS[topics.TASK_EVENTS].qos)
     try:
-        procs["task_buffer"] = _node("mrta_ros.nodes.task_buffer", f"scenario:={four}", "lockstep:=false",
-                                     "fleet_node:=fleet_adapter", env=env, log=logs["task_buffer"])
-        procs["planner"] = _node("mrta_ros.nodes.planner", "policy:=bfo", env=env, log=logs["planner"])
-        procs["executor"] = _node("mrta_ros.nodes.executor", "policy:=bfo", env=env, log=logs["executor"])
+        procs["task_buffer"] = start_node("mrta_ros.nodes.task_buffer", f"scenario:={four}", "lockstep:=false",
+                                          "fleet_node:=fleet_adapter", env=env, log=logs["task_buffer"])
+        procs["planner"] = start_node("mrta_ros.nodes.planner", "policy:=bfo", env=env, log=logs["planner"])
+        procs["executor"] = start_node("mrta_ros.nodes.executor", "policy:=bfo", env=env, log=logs["executor"])
         probe.spin_until(lambda: {"task_buffer", "planner", "executor"} <= probe.node_names(), 120,
                          "task_buffer, planner and executor up", procs, tmp_path)
         probe.spin(2.0)  # the task buffer's first requests wait for the fleet node
-        procs["fleet_adapter"] = _node("nav2_adapter.node", f"scenario:={four}", "use_sim_time:=true",
-                                       "robots:=[r0,r1,r2,r3,r4]", "stale_s:=40.0", env=env,
-                                       log=logs["fleet_adapter"])
+        procs["fleet_adapter"] = start_node("nav2_adapter.node", f"scenario:={four}", "use_sim_time:=true",
+                                            "robots:=[r0,r1,r2,r3,r4]", "stale_s:=40.0", env=env,
+                                            log=logs["fleet_adapter"])
         probe.spin_until(lambda: "fleet_adapter" in probe.node_names(), 120, "fleet_adapter up", procs, tmp_path)
         probe.spin(3.0)  # no robot reports yet (and no /clock: the adapter's time stands)
-        procs["fleet_sim"] = _node("sim_node.node", f"scenario:={five}", "interface:=nav2", "lockstep:=false",
-                                   "rtf:=20.0", env=env, log=logs["fleet_sim"])
+        procs["fleet_sim"] = start_node("sim_node.node", f"scenario:={five}", "interface:=nav2", "lockstep:=false",
+                                        "rtf:=20.0", env=env, log=logs["fleet_sim"])
         probe.spin_until(lambda: any(s.get("final") for s in summaries), 400, "the final summary", procs, tmp_path)
+        # the summary and the task events are separate topics with no order between them: the
+        # last delivered events may reach the probe after the final summary (seen under load)
+        probe.spin_until(lambda: sum(e["event"] == "delivered" for e in events) >= 30, 60,
+                         "the task events of all 30 deliveries")
     finally:
         _stop(procs, logs)
         probe.close()
@@ -236,8 +233,8 @@ def test_markers_are_built_only_while_subscribed(tmp_path):
     generate_scenario(dist="gaussian", n_tasks=5, n_robots=2, seed=3).save(str(path))
     domain = new_domain_id()
     log = open(tmp_path / "markers.log", "wb")
-    procs = {"markers": _node("mrta_ros.nodes.markers", f"scenario:={path}", "rate_hz:=10.0",
-                              env=ros_env(domain, tmp_path / "ros_log"), log=log)}
+    procs = {"markers": start_node("mrta_ros.nodes.markers", f"scenario:={path}", "rate_hz:=10.0",
+                                   env=ros_env(domain, tmp_path / "ros_log"), log=log)}
     probe = _Probe(domain)
     got = []
     try:

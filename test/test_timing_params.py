@@ -26,6 +26,7 @@ recorder's ``discovery_period_s`` (its lookup is tested in test_recorder.py).
 Not covered here: max_duration_s (in test_recorder.py). The recorder's live sets of
 max_bytes / drain_timeout_s and fleet_sim's live periods are not exercised.
 """
+import contextlib
 import copy
 
 import numpy as np
@@ -301,14 +302,26 @@ def _record_calls(obj, name: str, log: list, what=lambda *a: a) -> None:
     setattr(obj, name, wrapped)
 
 
-def _states_over_two_seconds(make_node, start: str, fake) -> list:
-    """Build the node, call its ``start`` method, then ``on_tick`` every 1/64 s of the fake
-    wall clock for 2 s; returns the stamps of the fleet states it published."""
+@contextlib.contextmanager
+def _built(make_node):
+    """The node ``make_node()`` builds (never spun), destroyed with rclpy shut down afterwards,
+    whether the test passed or not."""
     import rclpy
 
     node = None
     try:
         node = make_node()
+        yield node
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def _states_over_two_seconds(make_node, start: str, fake) -> list:
+    """Build the node, call its ``start`` method, then ``on_tick`` every 1/64 s of the fake
+    wall clock for 2 s; returns the stamps of the fleet states it published."""
+    with _built(make_node) as node:
         sent = []
         _record_calls(node.state_pub, "publish", sent, lambda rec: rec["stamp"])
         getattr(node, start)()
@@ -316,10 +329,6 @@ def _states_over_two_seconds(make_node, start: str, fake) -> list:
             fake.t = 100.0 + k / 64
             node.on_tick()
         return sent
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
 
 
 @pytest.mark.ros
@@ -345,14 +354,10 @@ def test_fleet_sim_publish_period_s_is_the_pose_period_in_sim_time(ros_domain, t
     """Lockstep: a state request at t=0, then 16 steps of 0.25 s [sim]; every answer is a
     fleet_state, but poses / odometry / battery go out only when publish_period_s [s sim]
     has passed since the last ones."""
-    import rclpy
-
     import sim_node.node as sim_mod
 
     _init(ros_domain, scenario=_scenario_file(tmp_path), lockstep="true", publish_period_s=period_s)
-    node = None
-    try:
-        node = sim_mod.FleetSimNode()
+    with _built(sim_mod.FleetSimNode) as node:
         states, poses = [], []
         _record_calls(node.state_pub, "publish", states, lambda rec: rec["stamp"])
         _record_calls(node, "_publish_poses", poses, lambda stamp: stamp)
@@ -361,10 +366,6 @@ def test_fleet_sim_publish_period_s_is_the_pose_period_in_sim_time(ros_domain, t
             node.on_step({"stamp": (k - 1) / 4, "node": "task_buffer", "epoch": k + 1, "until": k / 4}, "")
         assert states == [k / 4 for k in range(17)]
         assert poses == pose_stamps
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
 
 
 @pytest.mark.ros
@@ -374,16 +375,13 @@ def test_fleet_sim_max_chunk_wall_s_bounds_the_physics_per_tick_at_rtf_0(ros_dom
     """rtf 0 (as fast as possible): one on_tick runs 20-step chunks of physics while the wall
     clock is before tick start + max_chunk_wall_s. The fake clock moves 1/512 s at every
     reading, so the tick runs 512 chunk_s - 1 chunks: sim time 20 dt x that."""
-    import rclpy
 
     import sim_node.node as sim_mod
 
     fake = _FakeTime(step=1 / 512)
     monkeypatch.setattr(sim_mod, "time", fake)
     _init(ros_domain, scenario=_scenario_file(tmp_path), lockstep="false", rtf=0.0, max_chunk_wall_s=chunk_s)
-    node = None
-    try:
-        node = sim_mod.FleetSimNode()
+    with _built(sim_mod.FleetSimNode) as node:
         chunks = []
         _record_calls(node.session, "run_for", chunks, lambda sim_s: sim_s)
         node._start_clock()
@@ -391,10 +389,6 @@ def test_fleet_sim_max_chunk_wall_s_bounds_the_physics_per_tick_at_rtf_0(ros_dom
         dt = node.session.fleet.dt
         assert len(chunks) == n_chunks and set(chunks) == {20 * dt}
         assert node.session.fleet.now == pytest.approx(n_chunks * 20 * dt, rel=1e-9)
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
 
 
 @pytest.mark.ros
@@ -405,7 +399,6 @@ def test_fleet_sim_nav2_odom_and_battery_periods(ros_domain, tmp_path, monkeypat
     odom goes out at the first tick and then every nav2_odom_period_s [s sim], its
     battery_state every nav2_battery_period_s. The periods lie between step multiples
     (9.5 and 39.5 steps), so float sums cannot move a boundary: every 10th / 40th tick."""
-    import rclpy
 
     import sim_node.nav2_iface as nav2_mod
     import sim_node.node as sim_mod
@@ -414,9 +407,7 @@ def test_fleet_sim_nav2_odom_and_battery_periods(ros_domain, tmp_path, monkeypat
     monkeypatch.setattr(nav2_mod, "time", fake)
     _init(ros_domain, scenario=_scenario_file(tmp_path), interface="nav2", rtf=1.0,
           nav2_odom_period_s=odom_s, nav2_battery_period_s=battery_s)
-    node = None
-    try:
-        node = sim_mod.FleetSimNode()
+    with _built(sim_mod.FleetSimNode) as node:
         wire = node.nav2
         dt = wire.sim.dyn.params.dt_s
         assert dt == 0.05
@@ -432,10 +423,6 @@ def test_fleet_sim_nav2_odom_and_battery_periods(ros_domain, tmp_path, monkeypat
         assert odom == [(j, s) for s in range(1, 81, every[odom_s]) for j in range(2)]
         assert battery == [(j, s) for s in range(1, 81, every[battery_s]) for j in range(2)]
         assert (len(odom), len(battery)) == (2 * n_odom, 2 * n_battery)
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
 
 
 @pytest.mark.ros
@@ -459,22 +446,15 @@ def test_recorder_discovery_period_s_is_its_lookup_timer_period(ros_domain, tmp_
     """Only a timer period: an extra topic of unknown type is looked up every
     discovery_period_s (the lookup itself is tested in test_recorder.py); the limit check runs
     every min(discovery_period_s, 0.5 s)."""
-    import rclpy
 
     from mrta_ros.nodes.recorder import Recorder
 
     _init(ros_domain, output_dir=tmp_path / "bag", topics="['/not_in_the_table']", discovery_period_s=period_s,
           max_bytes=10 ** 9)
-    node = None
-    try:
-        node = Recorder()
+    with _built(Recorder) as node:
         assert node._pending == ["/not_in_the_table"]
         assert node._discovery_timer.timer_period_ns == round(period_s * 1e9)
         assert node._limit_timer.timer_period_ns == round(min(period_s, 0.5) * 1e9)
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
 
 
 @pytest.mark.ros
@@ -486,13 +466,11 @@ def test_recorder_drain_timeout_s_is_how_long_it_waits_for_events(ros_domain, tm
     clock moves 1/8 s at every reading, so it spins 8 drain_timeout_s - 1 times and gives up."""
     import threading
 
-    import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
     import mrta_ros.nodes.recorder as rec_mod
 
     _init(ros_domain, output_dir=tmp_path / "bag", drain_timeout_s=drain_s)
-    node = None
     spins = []
 
     class CountingExecutor(SingleThreadedExecutor):
@@ -500,8 +478,7 @@ def test_recorder_drain_timeout_s_is_how_long_it_waits_for_events(ros_domain, tm
             spins.append(timeout_sec)
             return super().spin_once(timeout_sec=timeout_sec)
 
-    try:
-        node = rec_mod.Recorder()
+    with _built(rec_mod.Recorder) as node:
         monkeypatch.setattr(rec_mod, "time", _FakeTime(step=1 / 8))
         monkeypatch.setattr(rec_mod, "SingleThreadedExecutor", CountingExecutor)
         node.done = True  # a limit was reached: the main loop ends at once
@@ -509,10 +486,6 @@ def test_recorder_drain_timeout_s_is_how_long_it_waits_for_events(ros_domain, tm
         rec_mod._record(node, threading.Event())
         assert not node.complete
         assert spins == [0.05] * n_spins
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
 
 
 @pytest.mark.ros
@@ -521,7 +494,6 @@ def test_recorder_max_bytes_stops_at_that_size(ros_domain, tmp_path, max_bytes):
     """/clock messages written one by one (512-byte chunks, so the file grows as they come):
     the limit check stops the recording at the first message that brings the .mcap to
     max_bytes; 0 = no limit."""
-    import rclpy
     from rclpy.serialization import serialize_message
     from rosgraph_msgs.msg import Clock
 
@@ -529,9 +501,7 @@ def test_recorder_max_bytes_stops_at_that_size(ros_domain, tmp_path, max_bytes):
     from mrta_ros.nodes.recorder import Recorder
 
     _init(ros_domain, output_dir=tmp_path / "bag", chunk_size_bytes=512, max_bytes=max_bytes)
-    node = None
-    try:
-        node = Recorder()
+    with _built(Recorder) as node:
         data = serialize_message(Clock())
         sizes, stopped_at = [], None
         for n in range(1, 201):
@@ -547,7 +517,3 @@ def test_recorder_max_bytes_stops_at_that_size(ros_domain, tmp_path, max_bytes):
         else:
             first = next(i for i, b in enumerate(sizes, 1) if b >= max_bytes)
             assert stopped_at == first and sizes[first - 2] < max_bytes
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
