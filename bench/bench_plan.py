@@ -17,6 +17,12 @@ cost on the same file, decisions, wall time per decision. Optional ``--inject`` 
 paired scenarios: mean and median of cost / cost_BFO, the paired t of the per-file
 differences 100 (c - c_BFO) / c_BFO, wins (files below BFO), mean wall ms per decision;
 ``--plot`` draws mean ratio vs budget (one line per group).
+
+``compare FILES --a OPTIONS --b OPTIONS`` pairs two option sets file by file (same
+distribution, budget, motion, seed) and prints, per group, the mean of cost_a / cost_b, the
+paired t of 100 (c_a - c_b) / c_b and the files where a is cheaper::
+
+    python bench/bench_plan.py compare runs/bench_plan/val_window_*.jsonl --a window=30 --b window=20
 """
 import argparse
 import json
@@ -144,6 +150,30 @@ def cmd_report(args) -> int:
     return 0
 
 
+def cmd_compare(args) -> int:
+    rows = load_rows(args.files)
+    by = defaultdict(dict)  # the last row of a (group, option set, seed) wins, as in summarise
+    for r in rows:
+        if r["options"] in (args.a, args.b):
+            key = (r["dist"], r["robots"], r["tasks"], r["inject"], r["budget_ms"], r.get("motion", "kinematic"))
+            by[key, r["options"]][r["seed"]] = r
+    print(f"| distribution | motion | budget [ms] | n | mean cost ({args.a or '-'}) / cost ({args.b or '-'}) "
+          f"| paired t | files where {args.a or '-'} is cheaper |")
+    print("|---|---|---|---|---|---|---|")
+    for key in sorted({k for k, _ in by}):
+        a, b = by.get((key, args.a), {}), by.get((key, args.b), {})
+        seeds = sorted(set(a) & set(b))
+        if not seeds:
+            continue
+        ratio = np.array([a[s]["cost"] / b[s]["cost"] for s in seeds])
+        d = 100.0 * (ratio - 1.0)
+        sd = d.std(ddof=1) if len(d) > 1 else 0.0
+        t = d.mean() / (sd / np.sqrt(len(d))) if sd > 0 else 0.0
+        print(f"| {key[0]} | {key[5]} | {key[4]:g} | {len(seeds)} | {ratio.mean():.4f} | {t:.1f} | "
+              f"{int((ratio < 1).sum())}/{len(seeds)} |")
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -162,6 +192,11 @@ def main(argv=None) -> int:
     p.add_argument("files", nargs="+")
     p.add_argument("--plot", default=None)
     p.set_defaults(func=cmd_report)
+    c = sub.add_parser("compare")
+    c.add_argument("files", nargs="+")
+    c.add_argument("--a", required=True, help="the options string of the first set (as in run --options)")
+    c.add_argument("--b", required=True, help="the options string of the second set")
+    c.set_defaults(func=cmd_compare)
     args = ap.parse_args(argv)
     return args.func(args)
 

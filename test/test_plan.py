@@ -242,18 +242,42 @@ def test_window_view_keeps_the_first_tasks_of_the_buffer():
     assert E.snapshot_view(w, env.cfg).tk.shape[0] == 12
 
 
-def test_plan_window_auto_covers_the_buffer_on_exact_fleets_only():
-    from mrta_ros.core.plan.planner import AUTO_WINDOW
+def test_plan_window_auto_is_the_same_finite_window_on_every_fleet():
+    """Session 7: auto (-1, the default) is AUTO_WINDOW = 20 tasks on the exact kinematic fleet
+    too (before: the whole buffer there), chosen on the validation seeds (docs/planning.md);
+    window=0 keeps the whole buffer."""
+    from mrta_ros.core.plan.planner import AUTO_WINDOW, resolve_window
 
+    assert AUTO_WINDOW == 20 and PlanConfig().window == -1
     sc = generate_scenario(dist="gaussian", n_tasks=40, n_robots=3, seed=2)
     p = PlanPolicy()
-    assert p.window_for(DispatchEnv(sc)) == 0  # KinematicFleet: exact commitments
+    assert p.window_for(DispatchEnv(sc)) == AUTO_WINDOW  # KinematicFleet: exact commitments
     assert p.window_for(DispatchEnv(sc, motion="lqr_apf")) == AUTO_WINDOW  # estimates
     assert p.window_for(None) == AUTO_WINDOW  # a view from the nodes (SimFleet's estimates)
     assert PlanPolicy(PlanConfig(window=7)).window_for(DispatchEnv(sc)) == 7
+    assert PlanPolicy(PlanConfig(window=0)).window_for(DispatchEnv(sc)) == 0  # the old behaviour
     assert PlanPolicy(PlanConfig(window=0)).window_for(None) == 0
+    assert [resolve_window(w) for w in (-1, 0, 1, 35)] == [AUTO_WINDOW, 0, 1, 35]
     with pytest.raises(ValueError, match="window"):
         PlanConfig(window=-2)
+    with pytest.raises(ValueError, match="window"):
+        resolve_window(-2)
+
+
+def test_plan_default_scores_the_auto_window_on_the_kinematic_fleet():
+    """The default's J1 are the scores of the first AUTO_WINDOW buffer tasks (window=20 given
+    explicitly gives the same), not the whole buffer's (window=0)."""
+    from mrta_ros.core.plan.planner import AUTO_WINDOW
+
+    env, obs = long_buffer_epoch(AUTO_WINDOW + 10)
+    runs = {}
+    for name, cfg in (("default", PlanConfig(budget_ms=0)), ("explicit", PlanConfig(budget_ms=0, window=AUTO_WINDOW)),
+                      ("whole", PlanConfig(budget_ms=0, window=0))):
+        p = PlanPolicy(cfg).attach(env)
+        runs[name] = (p.decide(obs), p.last[1])
+    np.testing.assert_array_equal(runs["default"][1], runs["explicit"][1])
+    assert runs["default"][0] == runs["explicit"][0]
+    assert not np.array_equal(runs["default"][1], runs["whole"][1])
 
 
 def test_plan_with_a_window_scores_the_first_tasks_only():

@@ -105,6 +105,36 @@ def test_cache_rerun_computes_only_what_changed(tmp_path):
     assert fresh.computed == 2
 
 
+def test_plan_keys_follow_the_resolved_planner_settings(monkeypatch):
+    """A plan / clairvoyant key hashes the resolved PlanConfig, so a new planner default (session
+    7: the auto window on the kinematic fleet) recomputes those rows and no stale row is served;
+    the other policies' keys are the ones computed before (their cache entries stay valid)."""
+    import hashlib
+    import json
+    from dataclasses import asdict
+
+    import mrta_ros.core.plan.planner as P
+
+    cfg = ModelConfig()
+    bfo, plan, cv = _small("bfo"), _small("plan", "budget_ms=10"), _small("clairvoyant", "budget_ms=10,full=true")
+    old_rule = {"v": T.CACHE_VERSION, "job": asdict(bfo), "cfg": asdict(cfg), "checkpoint_sha256": None}
+    assert T.job_key(bfo, cfg) == hashlib.sha256(json.dumps(old_rule, sort_keys=True, default=str)
+                                                 .encode()).hexdigest()[:24]
+    assert T.plan_settings(bfo) is None
+    st = T.plan_settings(plan)
+    assert st["window"] == P.AUTO_WINDOW and st["budget_ms"] == 10.0 and st["candidates"] == 4
+    assert T.plan_settings(cv) == st  # full= is clairvoyant's own option, not a PlanConfig field
+    # the default spelled out is the same episode, hence the same settings
+    assert T.plan_settings(_small("plan", f"budget_ms=10,window={P.AUTO_WINDOW}")) == st
+    keys = {j: T.job_key(j, cfg) for j in (bfo, plan, cv)}
+    monkeypatch.setattr(P, "AUTO_WINDOW", P.AUTO_WINDOW + 5)
+    assert T.plan_settings(plan)["window"] == st["window"] + 5
+    assert T.job_key(bfo, cfg) == keys[bfo]
+    assert T.job_key(plan, cfg) != keys[plan] and T.job_key(cv, cfg) != keys[cv]
+    with pytest.raises(ValueError, match="plan option"):
+        T.plan_settings(_small("plan", "budget_ms=10,bogus=1"))
+
+
 def test_cached_result_equals_a_direct_evaluation(tmp_path):
     job = _small("matching", seed=7, faults="fail:r1@30,recover:r1@60")
     res = T.run_job((job, ModelConfig()))

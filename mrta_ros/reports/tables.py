@@ -13,9 +13,11 @@ seeds held out from every training and validation step (docs/training.md: traini
 
 Work is a list of :class:`Job` (policy, options or checkpoint, scenario, motion, faults,
 sampling seed). Each result is cached on disk (``runs/tables_cache/<key>.json``) under a key
-that hashes the job, the model configuration, CACHE_VERSION and, for a learned policy, the
-**content** (sha256) of its checkpoint file, so a rerun computes only what changed (e.g. the
-rows of a new default checkpoint) and an interrupted run loses only the episodes in flight.
+that hashes the job, the model configuration, CACHE_VERSION, for a learned policy the
+**content** (sha256) of its checkpoint file and for ``plan`` / ``clairvoyant`` the resolved
+PlanConfig (every default filled in, the auto window resolved: :func:`plan_settings`), so a
+rerun computes only what changed (e.g. the rows of a new default checkpoint, or of a new
+planner default) and an interrupted run loses only the episodes in flight.
 Bump CACHE_VERSION (or ``--fresh``) when the dispatch rules or a policy's code change.
 
 The learned rows take their checkpoints from ``core.rl.agent.TRAINED`` (the same table the
@@ -35,7 +37,7 @@ from typing import Dict, Iterable, List, Optional, Sequence
 import numpy as np
 
 from ..core.config import ModelConfig
-from ..core.plan.planner import AUTO_WINDOW
+from ..core.plan.planner import AUTO_WINDOW, PlanConfig, resolve_window
 
 CACHE_VERSION = 1
 HELDOUT = tuple(range(10000, 10010))  # the tables' scenarios, both distributions
@@ -120,11 +122,30 @@ def checkpoint_path(job: Job) -> Optional[str]:
     return path
 
 
+def plan_settings(job: Job) -> Optional[dict]:
+    """What a ``plan`` / ``clairvoyant`` episode depends on beyond ``job.options``: its PlanConfig
+    with every default filled in and ``window`` resolved (resolve_window, as PlanPolicy.window_for
+    does). None for the other policies. So changing a planner default (as session 7 did the
+    window's) changes exactly the keys of the plan rows it affects."""
+    if job.policy not in ("plan", "clairvoyant"):
+        return None
+    items = [x for x in job.options.split(",") if x.strip() and x.partition("=")[0].strip() != "full"]
+    pc = PlanConfig.parse(",".join(items))
+    out = asdict(pc)
+    out["window"] = resolve_window(pc.window)
+    return out
+
+
 def job_key(job: Job, cfg: ModelConfig) -> str:
-    """The cache key: job, model configuration, CACHE_VERSION, checkpoint content."""
+    """The cache key: job, model configuration, CACHE_VERSION, checkpoint content, and for the
+    planners their resolved settings (plan_settings)."""
     ck = checkpoint_path(job)
-    blob = json.dumps({"v": CACHE_VERSION, "job": asdict(job), "cfg": asdict(cfg),
-                       "checkpoint_sha256": _sha256(ck) if ck else None}, sort_keys=True, default=str)
+    content = {"v": CACHE_VERSION, "job": asdict(job), "cfg": asdict(cfg),
+               "checkpoint_sha256": _sha256(ck) if ck else None}
+    plan = plan_settings(job)
+    if plan is not None:  # absent for the other policies: their keys are unchanged
+        content["plan"] = plan
+    blob = json.dumps(content, sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:24]
 
 
@@ -383,12 +404,8 @@ class Tables:
                dict(title="Under faults (issue 6): failures, a changing fleet, cancellations (gaussian, "
                           "10 robots)", rows=ten, kw=dict(faults=FAULT_PLAN), paper=None, faults=True)]
         if sp.realised:
-            # the planner's default window under estimates, spelled out: its own cache key, so the
-            # rows computed before windowing (whole-buffer rollouts, 1.116 x BFO) are not reused
-            planw = (plan[0], Job("plan", f"budget_ms={sp.extra_plan_ms},window={AUTO_WINDOW}"))
             out.append(dict(title="Realised on the LQR + APF simulator (gaussian, 10 robots)",
-                            rows=[planw] + ten[1:],
-                            kw=dict(motion="lqr_apf"), paper=None, realised=True))
+                            rows=ten, kw=dict(motion="lqr_apf"), paper=None, realised=True))
         return out
 
     def decision_rows(self, test: str) -> List[tuple]:
@@ -494,9 +511,11 @@ class Tables:
                "cost_BFO per file (mean, median); paired t over the per-file differences 100 (c - c_BFO) "
                "/ c_BFO (n - 1 degrees of freedom; |t| > 2.26 is p < 0.05 two-sided at n = 10); wins = "
                "files below BFO. `plan (B ms)`: `--policy plan --checkpoint budget_ms=B` (work mode, "
-               "deterministic: B x 600 engine steps per decision); `clairvoyant`: the same planner given "
-               "the scenario's true future (core/plan/clairvoyant.py, offline only: the headroom line, "
-               f"never deployable); `rollout`: docs/training.md's rollout teacher. Checkpoints: {ck_line}. "
+               "deterministic: B x 600 engine steps per decision; rollouts over the first "
+               f"{AUTO_WINDOW} tasks of the buffer, its default `window`, docs/planning.md); "
+               "`clairvoyant`: the same planner given the scenario's true future "
+               "(core/plan/clairvoyant.py, offline only: the headroom line, never deployable);"
+               f" `rollout`: docs/training.md's rollout teacher. Checkpoints: {ck_line}. "
                "Results are cached per (policy, checkpoint content, scenario) in runs/tables_cache.", ""]
         out += ["## Table 'comp': trained on one distribution, tested on similar / other data", "",
                 "Only the learned and rollout rows depend on the training distribution; the others are "
@@ -528,9 +547,7 @@ class Tables:
                             "three tasks are cancelled. Rules: docs/model.md \"Faults\".", ""]
                 if es.get("realised"):
                     out += ["Same decision code, executed on simulated trajectories (`--motion lqr_apf`); "
-                            "plan plans on the kinematic model from the fleet's estimates, its rollouts "
-                            f"covering the first {AUTO_WINDOW} tasks of the buffer (`window={AUTO_WINDOW}`, "
-                            "its default on an estimated fleet; docs/planning.md).", ""]
+                            "plan plans on the kinematic model from the fleet's estimates.", ""]
                 lines, st = self._table(es["rows"], "gaussian", kw=es["kw"],
                                         paper=PAPER[es["paper"]] if sp.paper and es["paper"] else None)
                 summary[("extra", es["title"])] = st
@@ -732,5 +749,6 @@ def make_tables(*, cfg: Optional[ModelConfig] = None, motion: str = "kinematic",
 
 
 __all__ = ["Job", "Spec", "ResultStore", "Tables", "make_tables", "paired_row", "job_key", "run_job",
+           "plan_settings",
            "summary_block", "update_block",
            "CACHE_VERSION", "HELDOUT", "CONFIRM"]

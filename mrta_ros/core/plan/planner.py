@@ -28,13 +28,15 @@ at a very small budget_ms, or with a long buffer, a decision can take longer tha
 budget_ms.
 
 Window (``window``): the rollouts cover only the first ``window`` tasks of the buffer (the LA
-first). On an estimated fleet (LQR + APF simulator, the nodes) a rollout to the end of a long
-buffer (hundreds of tasks) is chaotic: the realised times differ from the kinematic estimates
-by about a second per task, the BFO tail of the real fleet soon departs from the engine's, and
-J1 differences of hundreds of metres between candidates are mostly that divergence, which the
-argmin then selects for (docs/planning.md, "plan under --motion lqr_apf"). ``window=-1``
-(default) covers the whole buffer when the fleet's commitments are exact (KinematicFleet, the
-measured kinematic results) and AUTO_WINDOW tasks otherwise (a SimFleet, a set_view() view).
+first), so each candidate is scored by what it does to the next few decisions. Rolled out to
+the end of a long buffer (hundreds of tasks) the candidates' J1 differ mostly by what happens
+far ahead: on an estimated fleet (LQR + APF simulator, the nodes) by the drift of the realised
+times from the kinematic estimates (about a second per task), on the exact kinematic fleet by
+the base policy's far tail (BFO for hundreds of decisions that ``plan`` will not take as BFO
+would); the argmin then selects for that noise (docs/planning.md, "The window").
+``window=-1`` (default, "auto") is AUTO_WINDOW tasks on every fleet (chosen on the validation
+seeds, docs/planning.md); ``window=0`` is the whole buffer (the behaviour before session 7),
+``window=n`` the first n (never fewer than L).
 
 Cost of a pair = TRTO + alpha TTGT (the environment's -reward), so J is the known work's
 total cost from now on.
@@ -68,7 +70,7 @@ from ..env import DispatchEnv, Observation
 from ..policies import BFOPolicy, MatchingPolicy
 from . import engine as E
 
-AUTO_WINDOW = 20  # window=-1 with an estimated fleet (LQR + APF, the nodes): tasks the rollouts cover
+AUTO_WINDOW = 20  # window=-1 (default): tasks the rollouts cover, every fleet (docs/planning.md)
 STEPS_PER_MS = 600.0  # engine steps per ms of one core at 10 robots, nested rollouts (bench_plan.py)
 MODES = ("work", "wall")
 PLAN_FUTURES = ("none", "resample")
@@ -88,7 +90,7 @@ class PlanConfig:
     mode: str = "work"           # work (deterministic, default) | wall
     steps_per_ms: float = STEPS_PER_MS  # work mode: engine steps per budget millisecond
     window: int = -1             # tasks of the buffer the rollouts cover: 0 all, n > 0 the first n,
-    #                              -1 auto: all on an exact (kinematic) fleet, AUTO_WINDOW on estimates
+    #                              -1 auto: AUTO_WINDOW (resolve_window)
     future: str = "none"         # none (known buffer only) | resample (drawn arrivals added)
     samples: int = 1             # resample: draws per decision
     future_s: float = 120.0      # resample: how far ahead arrivals are drawn [s]
@@ -130,6 +132,14 @@ class PlanConfig:
             except ValueError:
                 raise ValueError(f"plan option {item!r}: {key} must be a {typ.__name__}") from None
         return cls(**kw)
+
+
+def resolve_window(window: int) -> int:
+    """Tasks the rollouts cover (0: the whole buffer) for the option ``window``: itself when
+    >= 0, AUTO_WINDOW for -1 (auto), on every fleet (exact or estimated)."""
+    if window < -1:
+        raise ValueError(f"plan: window must be -1 (auto), 0 (whole buffer) or > 0, got {window!r}")
+    return window if window >= 0 else AUTO_WINDOW
 
 
 def root_candidates(obs: Observation, k: int, skip: int = 0) -> List[Tuple[int, int]]:
@@ -185,13 +195,10 @@ class PlanPolicy:
         self._view = (obs, view)
 
     def window_for(self, env) -> int:
-        """Tasks the rollouts cover (0: all): ``cfg.window``, or for -1 (auto) 0 on an exact
-        fleet (one that keeps its commitments' start times: KinematicFleet) and AUTO_WINDOW on
-        an estimated one (SimFleet; ``env`` None: a set_view() view from the nodes)."""
-        if self.cfg.window >= 0:
-            return self.cfg.window
-        exact = env is not None and hasattr(env.fleet, "pending")
-        return 0 if exact else AUTO_WINDOW
+        """Tasks the rollouts cover (0: all): ``resolve_window(cfg.window)``, the same for every
+        fleet: ``env`` a KinematicFleet (exact), a SimFleet (estimates) or None (a set_view()
+        view from the nodes). Before session 7 auto was the whole buffer on an exact fleet."""
+        return resolve_window(self.cfg.window)
 
     def _budget_steps(self) -> int:
         rate = self.cfg.steps_per_ms if self.cfg.mode == "work" else self._rate
@@ -317,4 +324,5 @@ def make_plan_policy(spec: str = "") -> PlanPolicy:
     return PlanPolicy(PlanConfig.parse(spec))
 
 
-__all__ = ["PlanConfig", "PlanPolicy", "make_plan_policy", "root_candidates", "STEPS_PER_MS", "AUTO_WINDOW"]
+__all__ = ["PlanConfig", "PlanPolicy", "make_plan_policy", "root_candidates", "resolve_window", "STEPS_PER_MS",
+           "AUTO_WINDOW"]
