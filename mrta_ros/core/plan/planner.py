@@ -7,10 +7,11 @@ with ``set_view``, as the planner / executor nodes do) the planner
 1. takes root candidates: the first ``candidates`` pairs in BFO's order (estimated pick-up
    time, then slot, then robot) and the pairs of the Hungarian matching (MatchingPolicy);
 2. level 1: scores each by committing it on a snapshot (engine.py) and rolling BFO out
-   **to the end of the known work**: the tasks in the buffer now (the LA and the tasks
-   behind it), no future arrival (none is known; ``future="resample"`` adds drawn ones)::
+   **to the end of the known work in the window**: the first ``window`` tasks in the buffer
+   now (the LA and the tasks behind it; default 20, ``window=0``: all of them), no future
+   arrival (none is known; ``future="resample"`` adds drawn ones)::
 
-       J1(c) = cost(c) + sum of the costs of BFO's pairs until the buffer is empty;
+       J1(c) = cost(c) + sum of the costs of BFO's pairs until the window's tasks are served;
 
    with ``widen`` and budget left, the next ``candidates`` pairs in BFO's order are added
    (measured: more root candidates made the plans worse, docs/planning.md; off by default);
