@@ -242,6 +242,31 @@ def test_window_view_keeps_the_first_tasks_of_the_buffer():
     assert E.snapshot_view(w, env.cfg).tk.shape[0] == 12
 
 
+def test_windowed_future_snapshot_is_the_first_tasks_of_buffer_then_arrivals():
+    """snapshot(future="scenario", window=n): the first n tasks in the order buffer (LA first),
+    then the not-yet-arrived ones by arrival; every row as in the whole-future snapshot."""
+    for n_buffer in (3, 25):  # a buffer shorter than the window (arrivals fill it) and longer
+        env, _ = long_buffer_epoch(n_buffer)
+        assert env.next_arrival < env.scenario.n_tasks  # arrivals still to come
+        full = E.snapshot(env, future="scenario")
+        w = E.snapshot(env, future="scenario", window=20)
+        nb = len(env.buffer)
+        want = (list(env.buffer) + list(range(env.next_arrival, env.scenario.n_tasks)))[:20]
+        assert w.task_of.tolist() == want and w.tk.shape[0] == 20
+        assert (nb < 20) == (n_buffer == 3)
+        np.testing.assert_array_equal(w.tk, full.tk[:20])
+        np.testing.assert_array_equal(w.st, full.st[:20])
+        np.testing.assert_array_equal(w.la, full.la[:20])
+        np.testing.assert_array_equal(w.si, np.r_[min(nb, 20), full.si[1:]])
+        for name in ("fl", "pend", "npend", "dk", "sc", "cf"):
+            np.testing.assert_array_equal(getattr(w, name), getattr(full, name), err_msg=name)
+    # no future: the buffer's window, as window_view's snapshot
+    env, _ = long_buffer_epoch(25)
+    a, b = E.snapshot(env, window=12), E.snapshot_view(E.window_view(E.view_from_env(env), 12), env.cfg)
+    np.testing.assert_array_equal(a.tk, b.tk)
+    assert a.task_of.tolist() == list(env.buffer)[:12]
+
+
 def test_plan_window_auto_is_the_same_finite_window_on_every_fleet():
     """Session 7: auto (-1, the default) is AUTO_WINDOW = 20 tasks on the exact kinematic fleet
     too (before: the whole buffer there), chosen on the validation seeds (docs/planning.md);

@@ -123,7 +123,10 @@ def test_plan_keys_follow_the_resolved_planner_settings(monkeypatch):
     assert T.plan_settings(bfo) is None
     st = T.plan_settings(plan)
     assert st["window"] == P.AUTO_WINDOW and st["budget_ms"] == 10.0 and st["candidates"] == 4
-    assert T.plan_settings(cv) == st  # full= is clairvoyant's own option, not a PlanConfig field
+    from mrta_ros.core.plan.clairvoyant import TRAJECTORIES
+
+    cst = T.plan_settings(cv)  # full= is clairvoyant's own option, not a PlanConfig field
+    assert cst.pop("trajectories") == list(TRAJECTORIES) and cst == st
     # the default spelled out is the same episode, hence the same settings
     assert T.plan_settings(_small("plan", f"budget_ms=10,window={P.AUTO_WINDOW}")) == st
     keys = {j: T.job_key(j, cfg) for j in (bfo, plan, cv)}
@@ -168,6 +171,26 @@ def test_clairvoyant_never_worse_than_plan_with_the_same_budget(seed, budget):
     # and it replays the cheapest recorded trajectory, whose cost it reports exactly
     best = min(s["cost"] for s in pol.summaries.values())
     assert cv == pytest.approx(best, rel=1e-12)
+
+
+def test_clairvoyant_scores_plans_window_with_the_true_arrivals():
+    """T_FW (plan's windowed search, the window filled with the true next arrivals) is one of
+    the trajectories by default and not with window=0; on these files it beats plan's own
+    trajectory at least once (measured: the clairvoyant row equalled plan on every held-out
+    file without it)."""
+    sources, below = [], 0
+    for seed in (0, 1, 2, 3):
+        sc = generate_scenario(dist="uniform" if seed % 2 else "gaussian", n_tasks=60, n_robots=4, seed=seed)
+        pol = ClairvoyantPolicy(PlanConfig(budget_ms=10))
+        cv = run_episode(sc, pol)["cost"]
+        assert set(pol.summaries) == {"plan", "future-depth1", "future-window"}
+        assert pol.stats["future_window_cost"] == pytest.approx(pol.summaries["future-window"]["cost"], rel=1e-12)
+        sources.append(pol.stats["source"])
+        below += cv < pol.stats["plan_cost"] - 1e-6
+    assert below >= 1 and "future-window" in sources
+    whole = ClairvoyantPolicy(PlanConfig(budget_ms=10, window=0))
+    run_episode(generate_scenario(dist="gaussian", n_tasks=60, n_robots=4, seed=0), whole)
+    assert set(whole.summaries) == {"plan", "future-depth1"}
 
 
 def test_clairvoyant_takes_the_future_trajectory_when_cheaper():

@@ -133,6 +133,10 @@ def plan_settings(job: Job) -> Optional[dict]:
     pc = PlanConfig.parse(",".join(items))
     out = asdict(pc)
     out["window"] = resolve_window(pc.window)
+    if job.policy == "clairvoyant":  # the trajectories it takes the cheapest of
+        from ..core.plan.clairvoyant import TRAJECTORIES
+
+        out["trajectories"] = list(TRAJECTORIES)
     return out
 
 

@@ -19,16 +19,20 @@ At an epoch of a kinematic :class:`~mrta_ros.core.env.DispatchEnv` without fault
 3. the decision is the argmin (J2 where level 2 ran, else J1), as ``plan``'s, but scored
    over the whole future: this is the "future-aware plan" trajectory T_F;
 4. never worse than ``plan``: at :meth:`attach` T_F1 (steps 1-3 with level 1 only: every
-   root candidate scored by a BFO rollout to the episode's end), with option ``full=true``
-   also T_F (levels 1 and 2 as the budget allows), and the trajectory T_P of ``plan`` with
-   the same PlanConfig are computed on clones of the environment (the future is known, so
-   each complete episode's cost is known exactly), and the episode replays the cheapest
-   (ties: T_P)::
+   root candidate scored by a BFO rollout to the episode's end), T_FW (``plan``'s own search,
+   levels 1 and 2 within the budget, over its window of ``window`` tasks (default 20) filled
+   with the buffer and then the true next arrivals: the same search as ``plan``'s, which sees
+   only the buffer, with the window's tail known), with option ``full=true`` also T_F (levels
+   1 and 2 over the whole future), and the trajectory T_P of ``plan`` with the same PlanConfig
+   are computed on clones of the environment (the future is known, so each complete
+   episode's cost is known exactly), and the episode replays the cheapest (ties: T_P)::
 
-       cost(clairvoyant) = min(cost(T_F1), [cost(T_F),] cost(T_P)) <= cost(plan)
+       cost(clairvoyant) = min(cost(T_F1), [cost(T_FW),] [cost(T_F),] cost(T_P)) <= cost(plan)
 
    on the same scenario with the same budget. ``stats["source"]`` says which one ran
-   ("future-depth1", "future" or "plan"). Measured on one 505-task gaussian file (seed
+   ("future-depth1", "future-window", "future" or "plan"; TRAJECTORIES). With ``window=0``
+   (whole-buffer rollouts) T_FW is not run (it would be T_F). Measured in session 6 (plan's
+   rollouts then covered the whole buffer) on one 505-task gaussian file (seed
    10000): at 100 ms T_P beat T_F (0.895 vs 0.908 x BFO; T_F costs as much as T_P again, so
    it is off by default); at 10 ms T_F, level 1 only there, beat T_P (0.898 vs 0.903).
    A fortified rollout (follow T_P unless a scored trajectory beats what is left of it) was
@@ -51,8 +55,11 @@ import numpy as np
 from ..env import DispatchEnv, Observation
 from ..fleet import KinematicFleet
 from . import engine as E
-from .planner import PlanConfig, PlanPolicy, root_candidates
+from .planner import PlanConfig, PlanPolicy, resolve_window, root_candidates
 
+#: the trajectories whose cheapest the policy replays (mrta tables hashes this into its cache
+#: keys: a new trajectory recomputes the clairvoyant rows)
+TRAJECTORIES = ("plan", "future-depth1", "future-window", "future (full=true)")
 OFFLINE_ONLY = ("the clairvoyant policy reads the scenario's future arrivals: offline only "
                 "(mrta evaluate / compare / tables), never in the node graph")
 
@@ -74,7 +81,7 @@ class ClairvoyantPolicy(PlanPolicy):
         self.name = "clairvoyant"
         self._inc: List[Tuple[int, int, float]] = []
         self._pos = 0
-        self.stats.update(plan_cost=float("nan"), future_cost=float("nan"),
+        self.stats.update(plan_cost=float("nan"), future_cost=float("nan"), future_window_cost=float("nan"),
                           future_depth1_cost=float("nan"), source="")
         self.summaries: dict = {}
         if env is not None:
@@ -101,11 +108,17 @@ class ClairvoyantPolicy(PlanPolicy):
         runs = {"plan": self._record(env, lambda twin: plan.attach(twin).decide)}
         runs["future-depth1"] = self._record(
             env, lambda twin: (lambda obs: self._future_choice(twin, obs, depth=1)))
+        w = resolve_window(self.cfg.window)
+        if w > 0:  # plan's own windowed search, the window filled with the true next arrivals
+            w = max(w, env.cfg.la_length)
+            runs["future-window"] = self._record(
+                env, lambda twin: (lambda obs: self._future_choice(twin, obs, window=w)))
         if self.full and self.cfg.depth >= 2:
             runs["future"] = self._record(env, lambda twin: (lambda obs: self._future_choice(twin, obs)))
         costs = {k: float(sum(c for _, _, c in t)) for k, (t, _) in runs.items()}
         src = min(costs, key=lambda k: (costs[k], k != "plan"))  # ties: plan
         self.stats.update(plan_cost=costs["plan"], future_cost=costs.get("future", float("nan")),
+                          future_window_cost=costs.get("future-window", float("nan")),
                           future_depth1_cost=costs["future-depth1"], source=src)
         self._inc = runs[src][0]
         #: the summaries of the recorded episodes (the "plan" one is plan's own episode on this
@@ -129,10 +142,11 @@ class ClairvoyantPolicy(PlanPolicy):
             out.append((task, int(robot), -float(reward)))
         return out, twin.summary()
 
-    def _future_choice(self, env: DispatchEnv, obs: Observation, depth: Optional[int] = None
-                       ) -> Tuple[int, int]:
-        """``plan``'s choice at ``env``'s open epoch, scored with the true future."""
-        sn = E.snapshot(env, future="scenario")
+    def _future_choice(self, env: DispatchEnv, obs: Observation, depth: Optional[int] = None,
+                       window: int = 0) -> Tuple[int, int]:
+        """``plan``'s choice at ``env``'s open epoch, scored with the true future (``window`` n > 0:
+        over the first n tasks of the buffer followed by the future arrivals)."""
+        sn = E.snapshot(env, future="scenario", window=window)
         left = int(sn.tk.shape[0])  # decisions left at most: buffer + future tasks
         budget = self._budget_steps()
         work = np.zeros(1, dtype=np.int64)
@@ -189,4 +203,4 @@ def make_clairvoyant_policy(spec: str = "") -> ClairvoyantPolicy:
     return ClairvoyantPolicy(PlanConfig.parse(rest), full=value in ("1", "true", "yes"))
 
 
-__all__ = ["ClairvoyantPolicy", "make_clairvoyant_policy", "OFFLINE_ONLY"]
+__all__ = ["ClairvoyantPolicy", "make_clairvoyant_policy", "OFFLINE_ONLY", "TRAJECTORIES"]

@@ -589,12 +589,14 @@ def snapshot_view(view: PlanView, cfg, *, future=None) -> Snapshot:
     return sn
 
 
-def snapshot(env, *, future: str = "none", scenario=None) -> Snapshot:
+def snapshot(env, *, future: str = "none", scenario=None, window: int = 0) -> Snapshot:
     """The engine state of ``env`` at its current time / open epoch (``task_of``: env indices).
 
     ``future``: "none" (the known work only: the buffer), "scenario" (also the not-yet-arrived
     tasks of ``env.scenario``, or of ``scenario`` if given, e.g. a resampled future; used by
-    the equality tests). Exact for a KinematicFleet (see :func:`fleet_pending` otherwise).
+    the equality tests). ``window`` n > 0: only the first n tasks in that order (the buffer
+    first, LA first, then the future in arrival order; the clairvoyant's windowed search).
+    Exact for a KinematicFleet (see :func:`fleet_pending` otherwise).
     """
     if future not in ("none", "scenario"):
         raise ValueError(f"snapshot: future must be 'none' or 'scenario', got {future!r}")
@@ -602,14 +604,20 @@ def snapshot(env, *, future: str = "none", scenario=None) -> Snapshot:
     src = scenario if scenario is not None else s
     fut = np.arange(env.next_arrival, src.n_tasks, dtype=np.int64) if future == "scenario" else \
         np.zeros(0, dtype=np.int64)
+    view = view_from_env(env)
+    buf = np.asarray(env.buffer, dtype=np.int64)
+    if window > 0:
+        view = window_view(view, window)
+        buf = buf[:len(view.ids)]
+        fut = fut[:max(0, window - len(buf))]
     extra = None
     if len(fut):
         near = np.array([env.near_dock_m(int(i)) for i in fut]) if src is s else \
             nearest_dock_distance(src.task_dest[fut], src.dock_xy)
         cancelled = env.cancelled[fut] if src is s else np.zeros(len(fut), bool)
         extra = (src.task_arrival[fut], src.task_origin[fut], src.task_dest[fut], near, cancelled)
-    sn = snapshot_view(view_from_env(env), env.cfg, future=extra)
-    sn.task_of = np.r_[np.asarray(env.buffer, dtype=np.int64), fut].astype(np.int64)
+    sn = snapshot_view(view, env.cfg, future=extra)
+    sn.task_of = np.r_[buf, fut].astype(np.int64)
     return sn
 
 
