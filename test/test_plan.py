@@ -242,18 +242,67 @@ def test_window_view_keeps_the_first_tasks_of_the_buffer():
     assert E.snapshot_view(w, env.cfg).tk.shape[0] == 12
 
 
-def test_plan_window_auto_covers_the_buffer_on_exact_fleets_only():
-    from mrta_ros.core.plan.planner import AUTO_WINDOW
+def test_windowed_future_snapshot_is_the_first_tasks_of_buffer_then_arrivals():
+    """snapshot(future="scenario", window=n): the first n tasks in the order buffer (LA first),
+    then the not-yet-arrived ones by arrival; every row as in the whole-future snapshot."""
+    for n_buffer in (3, 25):  # a buffer shorter than the window (arrivals fill it) and longer
+        env, _ = long_buffer_epoch(n_buffer)
+        assert env.next_arrival < env.scenario.n_tasks  # arrivals still to come
+        full = E.snapshot(env, future="scenario")
+        w = E.snapshot(env, future="scenario", window=20)
+        nb = len(env.buffer)
+        want = (list(env.buffer) + list(range(env.next_arrival, env.scenario.n_tasks)))[:20]
+        assert w.task_of.tolist() == want and w.tk.shape[0] == 20
+        assert (nb < 20) == (n_buffer == 3)
+        np.testing.assert_array_equal(w.tk, full.tk[:20])
+        np.testing.assert_array_equal(w.st, full.st[:20])
+        np.testing.assert_array_equal(w.la, full.la[:20])
+        np.testing.assert_array_equal(w.si, np.r_[min(nb, 20), full.si[1:]])
+        for name in ("fl", "pend", "npend", "dk", "sc", "cf"):
+            np.testing.assert_array_equal(getattr(w, name), getattr(full, name), err_msg=name)
+    # no future: the buffer's window, as window_view's snapshot
+    env, _ = long_buffer_epoch(25)
+    a, b = E.snapshot(env, window=12), E.snapshot_view(E.window_view(E.view_from_env(env), 12), env.cfg)
+    np.testing.assert_array_equal(a.tk, b.tk)
+    assert a.task_of.tolist() == list(env.buffer)[:12]
 
+
+def test_plan_window_auto_is_the_same_finite_window_on_every_fleet():
+    """Session 7: auto (-1, the default) is AUTO_WINDOW = 20 tasks on the exact kinematic fleet
+    too (before: the whole buffer there), chosen on the validation seeds (docs/planning.md);
+    window=0 keeps the whole buffer."""
+    from mrta_ros.core.plan.planner import AUTO_WINDOW, resolve_window
+
+    assert AUTO_WINDOW == 20 and PlanConfig().window == -1
     sc = generate_scenario(dist="gaussian", n_tasks=40, n_robots=3, seed=2)
     p = PlanPolicy()
-    assert p.window_for(DispatchEnv(sc)) == 0  # KinematicFleet: exact commitments
+    assert p.window_for(DispatchEnv(sc)) == AUTO_WINDOW  # KinematicFleet: exact commitments
     assert p.window_for(DispatchEnv(sc, motion="lqr_apf")) == AUTO_WINDOW  # estimates
     assert p.window_for(None) == AUTO_WINDOW  # a view from the nodes (SimFleet's estimates)
     assert PlanPolicy(PlanConfig(window=7)).window_for(DispatchEnv(sc)) == 7
+    assert PlanPolicy(PlanConfig(window=0)).window_for(DispatchEnv(sc)) == 0  # the old behaviour
     assert PlanPolicy(PlanConfig(window=0)).window_for(None) == 0
+    assert [resolve_window(w) for w in (-1, 0, 1, 35)] == [AUTO_WINDOW, 0, 1, 35]
     with pytest.raises(ValueError, match="window"):
         PlanConfig(window=-2)
+    with pytest.raises(ValueError, match="window"):
+        resolve_window(-2)
+
+
+def test_plan_default_scores_the_auto_window_on_the_kinematic_fleet():
+    """The default's J1 are the scores of the first AUTO_WINDOW buffer tasks (window=20 given
+    explicitly gives the same), not the whole buffer's (window=0)."""
+    from mrta_ros.core.plan.planner import AUTO_WINDOW
+
+    env, obs = long_buffer_epoch(AUTO_WINDOW + 10)
+    runs = {}
+    for name, cfg in (("default", PlanConfig(budget_ms=0)), ("explicit", PlanConfig(budget_ms=0, window=AUTO_WINDOW)),
+                      ("whole", PlanConfig(budget_ms=0, window=0))):
+        p = PlanPolicy(cfg).attach(env)
+        runs[name] = (p.decide(obs), p.last[1])
+    np.testing.assert_array_equal(runs["default"][1], runs["explicit"][1])
+    assert runs["default"][0] == runs["explicit"][0]
+    assert not np.array_equal(runs["default"][1], runs["whole"][1])
 
 
 def test_plan_with_a_window_scores_the_first_tasks_only():
