@@ -1,5 +1,6 @@
-# PPO fine-tuning of the shipped PPO-from-scratch checkpoint mrtagent-ppo-uniform-10 (issue 12 part 3;
-# docs/training.md "PPO fine-tuning of the shipped PPO checkpoints"). No teacher, no cloning: the
+# PPO fine-tuning of the shipped PPO-from-scratch checkpoint mrtagent-ppo-uniform-10 (issue 12
+# part 3; measured, not shipped: docs/training.md "PPO fine-tuning of the shipped PPO
+# checkpoints", run A; runs B-E are --set variants of this file). No teacher, no cloning: the
 # start is the shipped file (its observation normaliser is folded into its first layers, so
 # obs_norm is off and the nets take raw features, as when deployed). Executor only (the planner
 # frozen, greedy): the learned agent's TRTO is its weak part (0.989 x BFO's vs matching's 0.947).
