@@ -64,6 +64,12 @@ __all__ = [
     "from_string_msg",
     "task_request_tasks",
     "error_record",
+    "COLUMN_KINDS",
+    "rows_to_columns",
+    "columns_to_rows",
+    "robot_rows",
+    "robot_columns",
+    "n_robots_in",
 ]
 
 #: Largest accepted payload [bytes of UTF-8]. A maximal valid task batch
@@ -198,6 +204,174 @@ def schema(kind: str) -> dict:
     return _load_schema_file(kind)
 
 
+
+# --------------------------------------------------------------------------
+# robot tables as columns (fleet_state, lookahead: ``robot_columns``)
+# --------------------------------------------------------------------------
+
+#: Record kinds whose per-robot table may travel as ``robot_columns`` instead of ``robots``.
+COLUMN_KINDS = ("lookahead", "fleet_state")
+
+
+def rows_to_columns(rows: List[dict], fields=None) -> Dict[str, list]:
+    """Robot objects as columns: one list per field, one entry per robot (in ``rows``' order),
+    ``None`` where a robot lacks that (optional) field. ``fields``: the column names (default:
+    every field any robot has, ``id`` first). ``columns_to_rows`` inverts it exactly."""
+    if fields is None:
+        seen: Dict[str, None] = {"id": None}
+        for r in rows:
+            seen.update(dict.fromkeys(r))
+        fields = list(seen) if rows else []
+    return {k: [r.get(k) for r in rows] for k in fields}
+
+
+def columns_to_rows(cols: Dict[str, list]) -> List[dict]:
+    """The robot objects of ``robot_columns`` (a ``None`` entry: the field is absent)."""
+    if not cols:
+        return []
+    keys = list(cols)
+    out = []
+    for values in zip(*(cols[k] for k in keys)):
+        out.append({k: v for k, v in zip(keys, values) if v is not None})
+    return out
+
+
+def robot_rows(rec: dict) -> List[dict]:
+    """The robots of a decoded fleet_state or lookahead as objects, whichever way they came
+    (``robots`` or ``robot_columns``): the one reader for code that wants rows."""
+    if "robots" in rec:
+        return rec["robots"]
+    return columns_to_rows(rec.get("robot_columns", {}))
+
+
+def robot_columns(rec: dict) -> Dict[str, list]:
+    """The robots of a decoded fleet_state or lookahead as columns (``rows_to_columns`` of
+    ``robots`` if the record came as rows)."""
+    if "robot_columns" in rec:
+        return rec["robot_columns"]
+    return rows_to_columns(rec.get("robots", []))
+
+
+def n_robots_in(rec: dict) -> int:
+    """How many robots a record lists (rows or columns)."""
+    if "robots" in rec:
+        return len(rec["robots"])
+    cols = rec.get("robot_columns") or {}
+    return len(cols.get("id", ()))
+
+
+def _leaf(ref_node: dict) -> dict:
+    node, doc = ref_node, ref_node
+    while "$ref" in node:
+        node, doc = _resolve(node["$ref"], doc)
+    return node
+
+
+_NUMERIC_KEYS = {"type", "minimum", "maximum", "description"}
+
+
+@functools.lru_cache(maxsize=None)
+def _column_checker(kind: str, field: str):
+    """``check(values) -> index of the first bad value or None`` for a ``robot_columns``
+    column (``None`` entries already taken out), and the item's schema reference: the row
+    schema's ``robots.items.properties.<field>``. Numbers are checked with numpy (type of
+    every value, then the bounds on the array), booleans by their types, anything else by the
+    compiled row check on each distinct value."""
+    import numpy as np  # only when a record has columns
+
+    ref = {"$ref": f"{kind}.json#/properties/robots/items/properties/{field}"}
+    leaf = _leaf(ref)
+    if leaf.get("type") in ("number", "integer") and set(leaf) <= _NUMERIC_KEYS and all(
+            abs(leaf.get(b, 0)) < 2 ** 53 for b in ("minimum", "maximum")):
+        allowed = {int} if leaf["type"] == "integer" else {int, float}
+        lo, hi = leaf.get("minimum"), leaf.get("maximum")
+
+        def check(values):
+            if not set(map(type, values)) <= allowed:
+                return next(i for i, v in enumerate(values) if type(v) not in allowed)
+            if lo is None and hi is None:
+                return None
+            try:
+                a = np.array(values, dtype=float)
+            except OverflowError:  # an integer beyond a float: the row check decides
+                return next((i for i, v in enumerate(values) if not row_check(v)), None)
+            bad = np.zeros(len(a), dtype=bool)
+            if lo is not None:
+                bad |= a < lo
+            if hi is not None:
+                bad |= a > hi
+            hit = np.flatnonzero(bad)
+            return int(hit[0]) if len(hit) else None
+    elif set(leaf) <= {"type", "description"} and leaf.get("type") == "boolean":
+        def check(values):
+            if not set(map(type, values)) <= {bool}:
+                return next(i for i, v in enumerate(values) if type(v) is not bool)
+            return None
+    else:
+        def check(values):
+            try:
+                distinct = set(values)
+            except TypeError:  # lists (queued, pending): each
+                return next((i for i, v in enumerate(values) if not row_check(v)), None)
+            bad = {v for v in distinct if not row_check(v)}
+            return next((i for i, v in enumerate(values) if v in bad), None) if bad else None
+    row_check = _fastcheck.compile_schema(ref, _resolve, _ecma_pattern)
+    return check, {"$ref": SCHEMA_BASE_URI + ref["$ref"]}
+
+
+def _check_robot_columns(kind: str, obj: dict) -> None:
+    """``robots`` xor ``robot_columns``; the columns: the row schema's fields only, every
+    required one present, lists of one value per robot, ``None`` only in optional fields,
+    each value valid as that field of a robot object (the error names column and index)."""
+    has_rows, has_cols = "robots" in obj, "robot_columns" in obj
+    if has_rows == has_cols:
+        raise WireError(kind, "$", "'robots' is a required property (or robot_columns, not both)" if not has_rows
+                        else "a record carries robots or robot_columns, not both")
+    if has_rows:
+        return
+    cols = obj["robot_columns"]
+    item = _registry().contents(SCHEMA_BASE_URI + kind + ".json")["properties"]["robots"]["items"]
+    fields, required = item["properties"], item["required"]
+    for k in cols:
+        if k not in fields:
+            raise WireError(kind, f"$.robot_columns.{k}",
+                            f"unknown robot column {_shorten(repr(k), 80)} (robot fields: {', '.join(fields)})")
+    for k in required:
+        if k not in cols:
+            raise WireError(kind, "$.robot_columns", f"required robot column {k!r} is missing")
+    n = len(cols["id"]) if isinstance(cols["id"], list) else -1
+    for k, values in cols.items():
+        path = f"$.robot_columns.{k}"
+        if not isinstance(values, list):
+            raise WireError(kind, path, f"a column is an array (one value per robot), got {type(values).__name__}")
+        if len(values) != n:
+            raise WireError(kind, path, f"{len(values)} values, expected {n} (one per robot, as id)")
+        check, ref = _column_checker(kind, k)
+        if None in values:
+            if k in required:
+                i = values.index(None)
+                raise WireError(kind, f"{path}[{i}]", f"null in the required column {k!r}")
+            at = [i for i, v in enumerate(values) if v is not None]
+            bad = check([values[i] for i in at])
+            bad = at[bad] if bad is not None else None
+        else:
+            bad = check(values)
+        if bad is not None:
+            error = best_match(_Validator(ref, registry=_registry()).iter_errors(values[bad]))
+            raise WireError(kind, f"{path}[{bad}]", _shorten_middle(error.message) if error else "invalid value")
+    _distinct_values(kind, cols["id"], "$.robot_columns.id")
+
+
+def _distinct_values(kind: str, values: list, path: str) -> None:
+    if len(set(values)) == len(values):
+        return
+    seen: Dict[Any, int] = {}
+    for i, value in enumerate(values):
+        if value in seen:
+            raise WireError(kind, f"{path}[{i}]", f"duplicate id {value!r} (first at {path}[{seen[value]}])")
+        seen[value] = i
+
+
 # --------------------------------------------------------------------------
 # checks a JSON Schema cannot express
 # --------------------------------------------------------------------------
@@ -218,14 +392,16 @@ def _check_task_request(obj: dict) -> None:
 
 
 def _check_lookahead(obj: dict) -> None:
-    tasks, robots = obj["tasks"], obj["robots"]
+    _check_robot_columns("lookahead", obj)
+    tasks = obj["tasks"]
+    n_rows = n_robots_in(obj)
     if "base" in obj:  # a delta (mrta_ros.protocol.delta): only the changed robots, elig as bits
         if "elig" in obj or "elig_bits" not in obj or "n_robots" not in obj or "frame" not in obj:
             raise WireError("lookahead", "$", "a delta (with base) carries frame, n_robots and elig_bits, not elig")
         if obj["base"] != obj["frame"] - 1:
             raise WireError("lookahead", "$.base", f"base {obj['base']} is not frame - 1 = {obj['frame'] - 1}")
-        if len(robots) > obj["n_robots"]:
-            raise WireError("lookahead", "$.robots", f"{len(robots)} robots exceed n_robots = {obj['n_robots']}")
+        if n_rows > obj["n_robots"]:
+            raise WireError("lookahead", _rows_path(obj), f"{n_rows} robots exceed n_robots = {obj['n_robots']}")
         width = 2 * ((obj["n_robots"] + 7) // 8)
         if len(obj["elig_bits"]) != len(tasks):
             raise WireError("lookahead", "$.elig_bits",
@@ -242,7 +418,8 @@ def _check_lookahead(obj: dict) -> None:
         raise WireError("lookahead", "$.tasks",
                         f"{len(tasks)} tasks exceed padded_to = {obj['padded_to']} (the LA length)")
     _distinct("lookahead", tasks, "id", "$.tasks")
-    _distinct("lookahead", robots, "id", "$.robots")
+    if "robots" in obj:
+        _distinct("lookahead", obj["robots"], "id", "$.robots")
     for i, task in enumerate(tasks):
         if task["la_entry"] < task["arrival"]:
             raise WireError("lookahead", f"$.tasks[{i}].la_entry",
@@ -253,28 +430,32 @@ def _check_lookahead(obj: dict) -> None:
     if len(elig) != len(tasks):
         raise WireError("lookahead", "$.elig",
                         f"elig has {len(elig)} rows, expected one per LA task ({len(tasks)})")
-    may_take = [r["eligible"] and not r["failed"] for r in robots]
+    cols = robot_columns(obj)
+    failed = cols.get("failed", [])
+    may_take = [ok and not bad for ok, bad in zip(cols.get("eligible", []), failed)]
     for i, row in enumerate(elig):
-        if len(row) != len(robots):
+        if len(row) != n_rows:
             raise WireError("lookahead", f"$.elig[{i}]",
-                            f"row has {len(row)} entries, expected one per robot ({len(robots)})")
+                            f"row has {len(row)} entries, expected one per robot ({n_rows})")
         for j, ok in enumerate(row):
             if ok and not may_take[j]:
                 raise WireError("lookahead", f"$.elig[{i}][{j}]",
-                                f"pair marked feasible but robot {robots[j]['id']!r} is "
-                                + ("failed" if robots[j]["failed"] else "not eligible"))
+                                f"pair marked feasible but robot {cols['id'][j]!r} is "
+                                + ("failed" if failed[j] else "not eligible"))
 
 
 def _check_fleet_state(obj: dict) -> None:
-    _distinct("fleet_state", obj["robots"], "id", "$.robots")
+    _check_robot_columns("fleet_state", obj)
+    if "robots" in obj:
+        _distinct("fleet_state", obj["robots"], "id", "$.robots")
+    n_rows = n_robots_in(obj)
     if "base" in obj:  # a delta (mrta_ros.protocol.delta)
         if "frame" not in obj or "n_robots" not in obj:
             raise WireError("fleet_state", "$", "a delta (with base) carries frame and n_robots")
         if obj["base"] != obj["frame"] - 1:
             raise WireError("fleet_state", "$.base", f"base {obj['base']} is not frame - 1 = {obj['frame'] - 1}")
-        if len(obj["robots"]) > obj["n_robots"]:
-            raise WireError("fleet_state", "$.robots",
-                            f"{len(obj['robots'])} robots exceed n_robots = {obj['n_robots']}")
+        if n_rows > obj["n_robots"]:
+            raise WireError("fleet_state", _rows_path(obj), f"{n_rows} robots exceed n_robots = {obj['n_robots']}")
         totals = obj.get("totals")
         if totals is not None:
             idx = totals.get("index")
@@ -286,6 +467,10 @@ def _check_fleet_state(obj: dict) -> None:
                     raise WireError("fleet_state", f"$.totals.{k}", f"expected {len(idx)} values, one per index")
     elif "n_robots" in obj:
         raise WireError("fleet_state", "$.n_robots", "n_robots belongs to a delta (with base) only")
+
+
+def _rows_path(obj: dict) -> str:
+    return "$.robots" if "robots" in obj else "$.robot_columns.id"
 
 
 _SEMANTIC_CHECKS: Dict[str, Callable[[dict], None]] = {
@@ -345,9 +530,17 @@ def _check_size(kind: str, text: str) -> None:
         raise WireError(kind, "$", f"payload larger than {MAX_PAYLOAD_BYTES} bytes")
 
 
+#: A number literal that may overflow a float: an exponent of 3+ digits, or 200+ digits in a
+#: row (199 digits and e+99 stay below 1e308). Without one every float literal is finite, and
+#: the parser's own ``float`` serves (the value ``_finite_float`` gives, without a Python call
+#: per number).
+_MAY_OVERFLOW = re.compile(r"[eE]\+?0*[1-9][0-9]{2}|[0-9]{200}")
+
+
 def _parse(kind: str, text: str) -> Any:
+    parse_float = _finite_float if _MAY_OVERFLOW.search(text) else None
     try:
-        return json.loads(text, parse_constant=_reject_constant, parse_float=_finite_float,
+        return json.loads(text, parse_constant=_reject_constant, parse_float=parse_float,
                           object_pairs_hook=_no_duplicate_keys)
     except _ParseFault as err:
         raise WireError(kind, "$", f"invalid JSON: {err}") from None
@@ -446,11 +639,17 @@ def _is_plain(value: Any) -> bool:
                 return False
         return True
     if t is list:
+        types = set(map(type, value))
+        if types <= _SCALARS:  # a flat list (a column): one C-level pass, finiteness by its sum
+            return float not in types or math.isfinite(sum(v for v in value if type(v) is float))
         for item in value:
             if not _is_plain(item):
                 return False
         return True
     return False
+
+
+_SCALARS = {float, int, str, bool, type(None)}
 
 
 def encode(kind: str, obj: dict) -> str:
