@@ -35,6 +35,7 @@ from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
 from .convert import header
+from .records import robot_rows
 
 __all__ = ["Scene", "scene_markers", "draw_markers", "wait_colour"]
 
@@ -91,7 +92,7 @@ class Scene:
             self.floor = tuple(rec["floor"])
         if "docks" in rec:
             self.docks = [tuple(d) for d in rec["docks"]]
-        self.robots = [dict(r) for r in rec["robots"]]
+        self.robots = [dict(r) for r in robot_rows(rec)]
 
     def on_lookahead(self, rec: dict) -> None:
         self.add_tasks(rec["tasks"])

@@ -231,8 +231,8 @@ def columns_to_rows(cols: Dict[str, list]) -> List[dict]:
         return []
     keys = list(cols)
     out = []
-    for values in zip(*(cols[k] for k in keys)):
-        out.append({k: v for k, v in zip(keys, values) if v is not None})
+    for values in zip(*(cols[k] for k in keys), strict=True):
+        out.append({k: v for k, v in zip(keys, values, strict=True) if v is not None})
     return out
 
 
@@ -432,7 +432,7 @@ def _check_lookahead(obj: dict) -> None:
                         f"elig has {len(elig)} rows, expected one per LA task ({len(tasks)})")
     cols = robot_columns(obj)
     failed = cols.get("failed", [])
-    may_take = [ok and not bad for ok, bad in zip(cols.get("eligible", []), failed)]
+    may_take = [ok and not bad for ok, bad in zip(cols.get("eligible", []), failed, strict=True)]
     for i, row in enumerate(elig):
         if len(row) != n_rows:
             raise WireError("lookahead", f"$.elig[{i}]",

@@ -11,7 +11,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from mrta_msgs_py.records import WireError, decode, encode
+from mrta_msgs_py.records import WireError, decode, encode, robot_rows
 from mrta_ros.core.config import ModelConfig
 from mrta_ros.core.env import DispatchEnv
 from mrta_ros.core.evaluate import run_episode
@@ -75,9 +75,9 @@ def test_deltas_rebuild_the_env_observation_bit_for_bit(sc):
         same_obs(observation_from_lookahead(rec, cfg, table), obs)
         if "base" in rec:  # a delta lists only the robots that changed
             cols = lookahead_columns(env, obs)
-            assert {r["id"] for r in rec["robots"]} <= set(env.scenario.robot_ids)
+            assert {r["id"] for r in robot_rows(rec)} <= set(env.scenario.robot_ids)
             ids = list(env.scenario.robot_ids)
-            assert all(r["free_time"] == cols["free_time"][ids.index(r["id"])] for r in rec["robots"])
+            assert all(r["free_time"] == cols["free_time"][ids.index(r["id"])] for r in robot_rows(rec))
     assert kinds[0] is False and sum(kinds) > len(kinds) // 2  # the first is a keyframe, most are deltas
     assert [not d for d in kinds][::10] == [True] * len(kinds[::10])  # a keyframe every 10 frames
 

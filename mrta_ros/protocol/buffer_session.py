@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from mrta_msgs_py.records import robot_rows
 from mrta_ros.core.fleet import AwaitFleet, record_task_event
 from mrta_ros.core.kinematics import distance
 
@@ -97,7 +98,7 @@ class BufferSession:
             rec = self._snapshot_rec
             self._snapshot = {"stamp": float(rec["stamp"]), "robots": [
                 {"id": r["id"], "x": r["x"], "y": r["y"], "soc": r["soc"], "failed": bool(r.get("failed", False)),
-                 "removed": bool(r.get("removed", False))} for r in rec["robots"]]}
+                 "removed": bool(r.get("removed", False))} for r in robot_rows(rec)]}
         return self._snapshot
 
     @snapshot.setter
@@ -426,7 +427,7 @@ class BufferSession:
             return i is not None and live[i] and s.robot_ids[int(env.robot_of[i])] == rid
 
         robots, tasks, kept = [], [], set()
-        for r in last["robots"]:
+        for r in robot_rows(last):
             snap = {k: r[k] for k in ("id", "x", "y", "vx", "vy", "soc", "state") if k in r}
             snap.update(failed=bool(r.get("failed", False)), removed=bool(r.get("removed", False)))
             if "task_id" in r and mine(r["task_id"], r["id"]):
@@ -501,7 +502,7 @@ class BufferSession:
         sess.waiting_state = False
         env.counters.update({k: int(v) for k, v in meta.get("counters", {}).items() if k in env.counters})
         holder: dict = {}
-        for r in rec["robots"]:
+        for r in robot_rows(rec):
             for tid in ([r["task_id"]] if "task_id" in r else []) + list(r["queued"]):
                 holder[tid] = f.robot_index(r["id"])
         out = []

@@ -38,13 +38,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from mrta_msgs_py.records import columns_to_rows, robot_columns, robot_rows
 from mrta_ros.core.config import ModelConfig
 from mrta_ros.core.env import Observation, build_observation
 from mrta_ros.core.kinematics import nearest_dock_distance
 from mrta_ros.core.scenario import Scenario
 
-__all__ = ["fleet_state_record", "lookahead_record", "lookahead_columns", "robot_dicts", "elig_bits",
-           "elig_from_bits", "LA_ROBOT_FIELDS", "observation_from_lookahead", "plan_view_from_lookahead",
+__all__ = ["fleet_state_record", "lookahead_record", "lookahead_columns", "robot_dicts", "robot_column_lists",
+           "elig_bits", "elig_from_bits", "LA_ROBOT_FIELDS", "observation_from_lookahead", "plan_view_from_lookahead",
            "scenario_from_fleet_state", "nearest_dock_m", "TASK_EVENTS"]
 
 TASK_EVENTS = ("started", "picked_up", "delivered")
@@ -69,8 +70,7 @@ def fleet_state_record(fleet, *, robot_ids, task_ids, stamp: float, seq: int, ap
     names = fleet.state_names()
     removed = getattr(fleet, "removed", None)
     n = len(robot_ids)
-    # Columns as Python floats at once (``tolist`` gives the same floats as ``float(x)``),
-    # then one dict per robot: ~10x less per robot than converting value by value.
+    # Columns as Python floats at once (``tolist`` gives the same floats as ``float(x)``).
     x, y = fleet.positions[:n, 0].tolist(), fleet.positions[:n, 1].tolist()
     vx, vy = fleet.dyn.state[:n, 2].tolist(), fleet.dyn.state[:n, 3].tolist()
     soc = np.clip(np.asarray(fleet.soc[:n], dtype=float), 0.0, 1.0).tolist()
@@ -80,21 +80,24 @@ def fleet_state_record(fleet, *, robot_ids, task_ids, stamp: float, seq: int, ap
     failed = np.asarray(fleet.failed[:n], dtype=bool).tolist()
     vmax, amax = np.asarray(fleet.v_max[:n], dtype=float).tolist(), np.asarray(fleet.a_max[:n], dtype=float).tolist()
     gone = np.asarray(removed[:n], dtype=bool).tolist() if removed is not None else [False] * n
-    robots = []
-    for j, rid in enumerate(robot_ids):
-        q = fleet.jobs[j]
-        head = q[0] if q else None
-        rec = {"id": rid, "x": x[j], "y": y[j], "vx": vx[j], "vy": vy[j], "soc": soc[j], "state": names[j],
-               "queued": [task_ids[job.task] for job in list(q)[1:] if job.kind == "task"] if len(q) > 1 else [],
-               "free_time": ft[j], "free_x": fx[j], "free_y": fy[j], "free_soc": fs[j], "n_pending": pend[j],
-               "idle": idle[j], "failed": failed[j], "v_max": vmax[j], "a_max": amax[j]}
-        if gone[j]:
-            rec["removed"], rec["state"] = True, "removed"
-        if head is not None and head.kind == "task":
-            rec["task_id"] = task_ids[head.task]
-        elif head is not None and head.kind == "charge":
-            rec["dock"] = int(head.dock)
-        robots.append(rec)
+    # The robots as columns (``robot_columns``, docs/topics.md): no object per robot; only the
+    # plan heads and queues need a pass over the robots' job lists.
+    state, queued, task_id, dock = list(names[:n]), [], [None] * n, [None] * n
+    for j, q in enumerate(fleet.jobs[:n]):
+        queued.append([task_ids[job.task] for job in list(q)[1:] if job.kind == "task"] if len(q) > 1 else [])
+        if q:
+            head = q[0]
+            if head.kind == "task":
+                task_id[j] = task_ids[head.task]
+            elif head.kind == "charge":
+                dock[j] = int(head.dock)
+    gone_col = [True if g else None for g in gone]
+    for j in np.flatnonzero(gone).tolist():
+        state[j] = "removed"
+    robots = {"id": list(robot_ids), "x": x, "y": y, "vx": vx, "vy": vy, "soc": soc, "state": state,
+              "queued": queued, "free_time": ft, "free_x": fx, "free_y": fy, "free_soc": fs, "n_pending": pend,
+              "idle": idle[:n], "failed": failed, "v_max": vmax, "a_max": amax, "removed": gone_col,
+              "task_id": task_id, "dock": dock}
     out_events = []
     for _, event, j, task in events:
         if event not in TASK_EVENTS or task < 0:
@@ -116,7 +119,7 @@ def fleet_state_record(fleet, *, robot_ids, task_ids, stamp: float, seq: int, ap
     rec = {"stamp": _f(stamp), "seq": int(seq), "applied": int(applied), "done": bool(done),
            "dt_s": _f(fleet.dt), "floor": [_f(v) for v in fleet.floor],
            "docks": [[_f(x), _f(y)] for x, y in fleet.dock_xy],
-           "dock_free": [_f(v) for v in fleet.dock_free], "robots": robots,
+           "dock_free": [_f(v) for v in fleet.dock_free], "robot_columns": robots,
            "totals": {"charges": int(fleet.charges),
                       "distance_m": np.asarray(fleet.distance_m, dtype=float).tolist(),
                       "empty_m": np.asarray(fleet.empty_m, dtype=float).tolist(),
@@ -130,7 +133,7 @@ def fleet_state_record(fleet, *, robot_ids, task_ids, stamp: float, seq: int, ap
 def scenario_from_fleet_state(rec: dict, *, name: str = "requests") -> Scenario:
     """A task-less scenario (robots, docks, floor) from a fleet_state: the buffer's
     world when it serves requests only."""
-    robots = rec["robots"]
+    robots = robot_rows(rec)
     n = len(robots)
     docks = rec.get("docks", [])
     return Scenario(
@@ -166,11 +169,16 @@ def lookahead_columns(env, obs: Observation) -> dict:
 def robot_dicts(ids, cols: dict, rows=None) -> list:
     """The lookahead's robot objects of ``rows`` (robot indices; None = all) from
     :func:`lookahead_columns`; ``tolist`` gives the same Python floats as ``float(x)``."""
+    return columns_to_rows(robot_column_lists(ids, cols, rows))
+
+
+def robot_column_lists(ids, cols: dict, rows=None) -> dict:
+    """The lookahead's ``robot_columns`` of ``rows`` (robot indices; None = all) from
+    :func:`lookahead_columns`: ``id`` and one list per ``LA_ROBOT_FIELDS``."""
     if rows is None:
-        rows = range(len(ids))
-    rows = list(rows)
-    picked = {k: np.asarray(v)[rows].tolist() for k, v in cols.items()}
-    return [{"id": ids[j], **{k: picked[k][r] for k in LA_ROBOT_FIELDS}} for r, j in enumerate(rows)]
+        return {"id": list(ids), **{k: np.asarray(cols[k]).tolist() for k in LA_ROBOT_FIELDS}}
+    rows = np.asarray(rows, dtype=int)
+    return {"id": [ids[j] for j in rows.tolist()], **{k: np.asarray(cols[k])[rows].tolist() for k in LA_ROBOT_FIELDS}}
 
 
 def elig_bits(elig: np.ndarray) -> list:
@@ -205,9 +213,9 @@ def lookahead_record(env, obs: Observation, *, epoch: int, plan_view: bool = Fal
               "arrival": float(s.task_arrival[i]), "la_entry": float(env.la_entry[i]),
               "near_dock_m": env.near_dock_m(i)} for i in la]
     cols = lookahead_columns(env, obs) if columns is None else columns
-    robots = robot_dicts(s.robot_ids, cols, rows)
+    robots = robot_column_lists(s.robot_ids, cols, rows)
     rec = {"epoch": int(epoch), "stamp": float(obs.now), "padded_to": int(env.cfg.la_length),
-           "floor": [float(v) for v in s.floor], "tasks": tasks, "robots": robots}
+           "floor": [float(v) for v in s.floor], "tasks": tasks, "robot_columns": robots}
     if rows is None:
         rec["elig"] = obs.elig[:n_real].tolist()
     else:
@@ -225,8 +233,9 @@ def lookahead_record(env, obs: Observation, *, epoch: int, plan_view: bool = Fal
                           **({"la_entry": float(env.la_entry[i])} if np.isfinite(env.la_entry[i]) else {})}
                          for i in env.buffer[n_real:]]
         rec["docks"] = [[float(x), float(y), float(t)] for (x, y), t in zip(f.dock_xy, f.dock_free, strict=True)]
-        for r, p in zip(robots, fleet_pending(f), strict=True):
-            r["pending"] = p
+        robots["pending"] = [list(p) for p in fleet_pending(f)]
+        if len(robots["pending"]) != len(robots["id"]):
+            raise ValueError(f"fleet_pending gave {len(robots['pending'])} lists for {len(robots['id'])} robots")
     return rec
 
 
@@ -239,8 +248,9 @@ def plan_view_from_lookahead(rec: dict):
         raise ValueError("the plan policy needs the lookahead's behind / docks fields (start the "
                          "task_buffer with lookahead_buffer:=true; mrta-dispatcher --policy plan does)")
     tasks = rec["tasks"] + rec["behind"]
-    robots = rec["robots"]
-    n, m = len(tasks), len(robots)
+    robots = robot_columns(rec)
+    m = len(robots["id"])
+    n = len(tasks)
     docks = np.array(rec["docks"], dtype=float).reshape(-1, 3)
     return PlanView(
         now=float(rec["stamp"]), ids=[t["id"] for t in tasks],
@@ -248,13 +258,14 @@ def plan_view_from_lookahead(rec: dict):
         dest=np.array([t["destination"] for t in tasks], dtype=float).reshape(n, 2),
         near_dock_m=np.array([t["near_dock_m"] for t in tasks], dtype=float),
         la_entry=np.array([t.get("la_entry", np.nan) for t in tasks], dtype=float),
-        free_time=np.array([r["free_time"] for r in robots], dtype=float),
-        free_pos=np.array([[r["free_x"], r["free_y"]] for r in robots], dtype=float).reshape(m, 2),
-        free_soc=np.array([r["soc"] for r in robots], dtype=float),
-        v_max=np.array([r["v_max"] for r in robots], dtype=float),
-        a_max=np.array([r["a_max"] for r in robots], dtype=float),
-        failed=np.array([r["failed"] for r in robots], dtype=bool),
-        pending=[list(r.get("pending", [])) for r in robots],
+        free_time=np.array(robots["free_time"], dtype=float),
+        free_pos=np.column_stack([np.array(robots["free_x"], dtype=float),
+                                  np.array(robots["free_y"], dtype=float)]).reshape(m, 2),
+        free_soc=np.array(robots["soc"], dtype=float),
+        v_max=np.array(robots["v_max"], dtype=float),
+        a_max=np.array(robots["a_max"], dtype=float),
+        failed=np.array(robots["failed"], dtype=bool),
+        pending=[list(p or []) for p in robots.get("pending", [None] * m)],
         dock_xy=docks[:, :2], dock_free=docks[:, 2])
 
 
@@ -288,7 +299,7 @@ def observation_from_lookahead(rec: dict, cfg: ModelConfig, table=None) -> Obser
                              "its robots are only the changed ones; decode it with protocol.delta.LookaheadDecoder")
         from .delta import RobotTable
 
-        table = RobotTable.from_dicts(rec["robots"])
+        table = RobotTable.from_record(rec)
     c = table.observation_inputs(cfg)
     return build_observation(
         now=float(rec["stamp"]), cfg=cfg, floor=rec.get("floor", [0.0, 0.0]), la_tasks=np.arange(n),

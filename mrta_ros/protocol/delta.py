@@ -36,6 +36,8 @@ from typing import Optional
 
 import numpy as np
 
+from mrta_msgs_py.records import robot_columns, rows_to_columns
+
 from .codec import LA_ROBOT_FIELDS, elig_from_bits, lookahead_columns, lookahead_record
 
 __all__ = ["KEYFRAME_EVERY", "FLEET_KEYFRAME_EVERY", "LookaheadEncoder", "LookaheadDecoder", "RobotTable",
@@ -65,6 +67,13 @@ def changed_rows(old: dict, new: dict) -> np.ndarray:
     return np.flatnonzero(diff)
 
 
+def _filled(values, n: int, default) -> list:
+    """An optional column with ``None`` (or the whole column missing) as ``default``."""
+    if values is None:
+        return [default] * n
+    return [default if v is None else v for v in values] if None in values else values
+
+
 class RobotTable:
     """A lookahead's robots as columns: ``ids`` and one array per ``LA_ROBOT_FIELDS``.
 
@@ -79,20 +88,35 @@ class RobotTable:
 
     @classmethod
     def from_dicts(cls, robots: list) -> RobotTable:
-        cols = {k: np.array([r[k] for r in robots], dtype=float) for k in ("free_x", "free_y", "free_time", "soc")}
+        return cls.from_columns(rows_to_columns(robots, ("id",) + LA_ROBOT_FIELDS))
+
+    @classmethod
+    def from_record(cls, rec: dict) -> RobotTable:
+        """The table of a keyframe (``robots`` or ``robot_columns``)."""
+        return cls.from_columns(robot_columns(rec))
+
+    @classmethod
+    def from_columns(cls, c: dict) -> RobotTable:
+        """From ``robot_columns`` (lists; ``None`` = an optional field left out)."""
+        n = len(c["id"])
+        cols = {k: np.array(c[k], dtype=float).reshape(n) for k in ("free_x", "free_y", "free_time", "soc")}
         for k in _BOOL:
-            cols[k] = np.array([r[k] for r in robots], dtype=bool)
-        cols["n_pending"] = np.array([r.get("n_pending", -1) for r in robots], dtype=int)
+            cols[k] = np.array(c[k], dtype=bool).reshape(n)
+        cols["n_pending"] = np.array(_filled(c.get("n_pending"), n, -1), dtype=int).reshape(n)
         for k in ("v_max", "a_max"):
-            cols[k] = np.array([r.get(k, np.nan) for r in robots], dtype=float)
-        return cls([r["id"] for r in robots], cols)
+            cols[k] = np.array(_filled(c.get(k), n, np.nan), dtype=float).reshape(n)
+        return cls(c["id"], cols)
 
     def __len__(self) -> int:
         return len(self.ids)
 
     def set_rows(self, robots: list) -> None:
         """Overwrite (or append, for an id not seen before) the rows of these robot objects."""
-        new = [r["id"] for r in robots if r["id"] not in self.index]
+        self.set_columns(rows_to_columns(robots, ("id",) + LA_ROBOT_FIELDS))
+
+    def set_columns(self, c: dict) -> None:
+        """Overwrite (or append, for an id not seen before) the rows of these ``robot_columns``."""
+        new = [rid for rid in c["id"] if rid not in self.index]
         if new:
             grow = len(new)
             for k, v in self.cols.items():
@@ -101,10 +125,12 @@ class RobotTable:
             for rid in new:
                 self.index[rid] = len(self.ids)
                 self.ids.append(rid)
-        rows = [self.index[r["id"]] for r in robots]
+        rows = np.array([self.index[rid] for rid in c["id"]], dtype=int)
+        n = len(rows)
         for k in LA_ROBOT_FIELDS:
             default = -1 if k == "n_pending" else (np.nan if k in ("v_max", "a_max") else None)
-            self.cols[k][rows] = [r[k] if default is None else r.get(k, default) for r in robots]
+            values = c[k] if default is None else _filled(c.get(k), n, default)
+            self.cols[k][rows] = values
 
     def observation_inputs(self, cfg) -> dict:
         """The robot keyword arguments of ``build_observation`` (copies: the table changes
@@ -168,7 +194,7 @@ class LookaheadDecoder:
 
     def apply(self, rec: dict) -> Optional[RobotTable]:
         if "base" not in rec:
-            self.table = RobotTable.from_dicts(rec["robots"])
+            self.table = RobotTable.from_record(rec)
         else:
             if self.table is None or rec.get("stream") != self.stream or rec["base"] != self.frame:
                 have = "nothing" if self.table is None else f"frame {self.frame} of stream {self.stream}"
@@ -177,7 +203,7 @@ class LookaheadDecoder:
                 self.table = None  # nothing after a gap is usable until the next keyframe
                 self.missed += 1
                 return None
-            self.table.set_rows(rec["robots"])
+            self.table.set_columns(robot_columns(rec))
             if len(self.table) != rec["n_robots"]:
                 self.reason = (f"lookahead frame {rec.get('frame')}: n_robots {rec['n_robots']} but the table has "
                                f"{len(self.table)} after the delta: waiting for a keyframe")
@@ -209,25 +235,34 @@ FLEET_KEYFRAME_EVERY = 50
 
 _TOTAL_ARRAYS = ("distance_m", "empty_m", "task_time_s")
 
+#: fleet_state robot fields compared as 64-bit float patterns (the rest: by ``!=``).
+_FLEET_FLOATS = ("x", "y", "vx", "vy", "soc", "free_time", "free_x", "free_y", "free_soc", "v_max", "a_max")
 
-def _same_robot(a: dict, b: dict, stamp: float) -> bool:
-    """``b`` needs no row in a delta whose receiver holds ``a``: equal, or both idle with only
-    ``free_time`` differing and both at or before ``stamp`` (free already: every reader takes
-    ``max(stamp, free_time)`` or only busy robots' free_time, so the old value serves)."""
-    if a == b:
-        return True
-    if not (a.get("idle") and b.get("idle")) or a["free_time"] > stamp or b["free_time"] > stamp:
-        return False
-    return a == {**b, "free_time": a["free_time"]}
+
+def _differs(k: str, old: list, new: list) -> np.ndarray:
+    """Per row, whether column ``k`` differs (floats bitwise, so -0.0 != 0.0; anything else,
+    a column with nulls included, by ``!=``)."""
+    if k in _FLEET_FLOATS:
+        try:
+            a, b = np.array(old, dtype=float), np.array(new, dtype=float)
+        except (TypeError, ValueError):  # nulls (an optional field some robots lack)
+            pass
+        else:
+            return a.view(np.int64) != b.view(np.int64)
+    pairs = zip(old, new, strict=True)
+    return np.fromiter((x != y or type(x) is not type(y) for x, y in pairs), dtype=bool, count=len(new))
 
 
 class FleetStateEncoder:
-    """fleet_sim's side: fleet_state records as keyframes and deltas.
+    """fleet_sim's side: fleet_state records as keyframes and deltas, robots as columns.
 
-    A delta's ``robots`` are the robots that changed (``_same_robot``) and its ``totals``
-    carries ``index`` (the robots whose distance / empty / task-time totals changed) with
-    their values only. Keyframes: the first state, every ``keyframe_every``, a repeated
-    state (the same record object again: ``SimSession.on_step`` answering a repeated
+    The input is a fleet_state record (``robot_columns`` from ``codec.fleet_state_record``,
+    or ``robots``); every output carries ``robot_columns``. A delta's columns are the robots
+    that changed (any field, floats bitwise, found with numpy over the columns; an idle robot
+    whose only change is a ``free_time`` at or before the stamp, on both sides, is left out)
+    and its ``totals`` carries ``index`` (the robots whose distance / empty / task-time totals
+    changed) with their values only. Keyframes: the first state, every ``keyframe_every``, a
+    repeated state (the same record object again: ``SimSession.on_step`` answering a repeated
     request), and every ``done`` or ``history`` state."""
 
     def __init__(self, keyframe_every: int = FLEET_KEYFRAME_EVERY, stream: Optional[str] = None):
@@ -236,7 +271,7 @@ class FleetStateEncoder:
         self.keyframe_every = int(keyframe_every)
         self.stream = stream or secrets.token_hex(6)
         self.frame = -1
-        self._rows: Optional[list] = None  # what a receiver in step holds
+        self._cols: Optional[dict] = None  # what a receiver in step holds (column lists)
         self._totals: Optional[dict] = None
         self._last_rec = None
         self._since_key = 0
@@ -244,44 +279,74 @@ class FleetStateEncoder:
         self.deltas = 0
 
     def encode(self, rec: dict, *, keyframe: bool = False) -> dict:
-        robots = rec["robots"]
-        rows = self._rows
-        key = (keyframe or rows is None or rec is self._last_rec or self._since_key + 1 >= self.keyframe_every
-               or rec.get("done") or rec.get("history") or len(robots) < len(rows)
-               or any(robots[j]["id"] != rows[j]["id"] for j in (0, len(rows) - 1) if rows))
+        cols = robot_columns(rec)
+        ids = cols.get("id", [])
+        held = self._cols
+        n_held = len(held["id"]) if held is not None else 0
+        key = (keyframe or held is None or rec is self._last_rec or self._since_key + 1 >= self.keyframe_every
+               or rec.get("done") or rec.get("history") or len(ids) < n_held or ids[:n_held] != held["id"])
         self._last_rec = rec
         self.frame += 1
         totals = rec.get("totals")
+        base = {k: v for k, v in rec.items() if k not in ("robots", "robot_columns")}
         if key:
-            out = dict(rec, stream=self.stream, frame=self.frame)
-            self._rows = list(robots)
-            self._totals = ({k: list(totals[k]) for k in _TOTAL_ARRAYS if k in totals} if totals else None)
+            out = dict(base, robot_columns=cols, stream=self.stream, frame=self.frame)
+            self._cols = {k: list(v) for k, v in cols.items()}
+            self._totals = ({k: np.array(totals[k], dtype=float) for k in _TOTAL_ARRAYS if k in totals}
+                            if totals else None)
             self._since_key = 0
             self.keyframes += 1
             return out
+        n, m = len(ids), n_held
         stamp = float(rec["stamp"])
-        changed = []
-        for j, r in enumerate(robots):
-            if j >= len(rows) or not _same_robot(rows[j], r, stamp):
-                changed.append(r)
-                if j < len(rows):
-                    rows[j] = r
-                else:
-                    rows.append(r)
-        out = {k: v for k, v in rec.items() if k not in ("robots", "totals")}
-        out.update(robots=changed, stream=self.stream, frame=self.frame, base=self.frame - 1, n_robots=len(robots))
+        keys = list(dict.fromkeys(list(held) + list(cols)))
+        diff = np.zeros(n, dtype=bool)
+        diff[m:] = True
+        ft_diff = None
+        for k in keys:
+            old = held.get(k) or [None] * m
+            new = cols.get(k) or [None] * n
+            d = _differs(k, old[:m], new[:m])
+            if k == "free_time":
+                ft_diff = d
+            else:
+                diff[:m] |= d
+        if ft_diff is not None and m:
+            # an idle robot free already on both sides keeps its old free_time (module docstring)
+            idle_old, idle_new = held.get("idle") or [None] * m, cols.get("idle") or [None] * n
+            ft_old = np.array(held["free_time"], dtype=float)
+            ft_new = np.array(cols["free_time"][:m], dtype=float)
+            both_idle = np.array([a is True and b is True for a, b in zip(idle_old, idle_new[:m], strict=True)],
+                                 dtype=bool)
+            exempt = both_idle & (ft_old <= stamp) & (ft_new <= stamp)
+            diff[:m] |= ft_diff & ~exempt
+        idx = np.flatnonzero(diff).tolist()
+        out_cols = {k: [(cols.get(k) or [None] * n)[j] for j in idx] for k in keys}
+        # the receiver's table after this delta: the new columns, but the exempt robots'
+        # free_time as it was
+        new_held = {k: list(cols.get(k) or [None] * n) for k in keys}
+        if m and "free_time" in held:
+            ft = new_held["free_time"]
+            keep = np.flatnonzero(~diff[:m]).tolist()
+            old_ft = held["free_time"]
+            for j in keep:
+                ft[j] = old_ft[j]
+        self._cols = new_held
+        out = dict(base, robot_columns=out_cols, stream=self.stream, frame=self.frame, base=self.frame - 1,
+                   n_robots=n)
         if totals:
-            held = self._totals if self._totals is not None else {k: [] for k in _TOTAL_ARRAYS}
-            n = len(robots)
-            idx = [j for j in range(n) if j >= len(held["distance_m"])
-                   or any(totals[k][j] != held[k][j] for k in _TOTAL_ARRAYS)]
+            held_t = self._totals if self._totals is not None else {k: np.zeros(0) for k in _TOTAL_ARRAYS}
+            new_t = {k: np.array(totals[k], dtype=float) for k in _TOTAL_ARRAYS}
+            changed = np.zeros(n, dtype=bool)
             for k in _TOTAL_ARRAYS:
-                held[k] = held[k] + [None] * (n - len(held[k]))
-                for j in idx:
-                    held[k][j] = totals[k][j]
-            self._totals = held
-            out["totals"] = {"charges": totals["charges"], "index": idx,
-                             **{k: [totals[k][j] for j in idx] for k in _TOTAL_ARRAYS}}
+                h = held_t[k]
+                k_n = min(len(h), n)
+                changed[:k_n] |= new_t[k][:k_n] != h[:k_n]
+                changed[k_n:] = True
+            t_idx = np.flatnonzero(changed).tolist()
+            self._totals = new_t
+            out["totals"] = {"charges": totals["charges"], "index": t_idx,
+                             **{k: [totals[k][j] for j in t_idx] for k in _TOTAL_ARRAYS}}
         self._since_key += 1
         self.deltas += 1
         return out
@@ -290,17 +355,18 @@ class FleetStateEncoder:
 class FleetStateDecoder:
     """The task_buffer's (and the markers node's) side: full fleet_state records again.
 
-    :meth:`apply` returns the complete record (every robot, full totals; no ``base`` /
-    ``n_robots``) after a keyframe or a delta on exactly its base, else None (``reason``):
-    the receiver then waits for a keyframe (the task_buffer's repeat of its request gets
-    one, and fleet_sim sends one every ``FLEET_KEYFRAME_EVERY`` states anyway). A record
-    without ``base`` (a keyframe, or the Nav2 fleet adapter's, which has no stream) is
-    taken as it is."""
+    :meth:`apply` returns the complete record (every robot as ``robot_columns``, full
+    totals; no ``base`` / ``n_robots``) after a keyframe or a delta on exactly its base, else
+    None (``reason``): the receiver then waits for a keyframe (the task_buffer's repeat of
+    its request gets one, and fleet_sim sends one every ``FLEET_KEYFRAME_EVERY`` states
+    anyway). A record without ``base`` (a keyframe, or the Nav2 fleet adapter's, which has no
+    stream and lists ``robots`` as objects) is taken as it is. Readers that want robot objects
+    call ``mrta_msgs_py.records.robot_rows`` on the output."""
 
     def __init__(self):
         self.stream: Optional[str] = None
         self.frame: Optional[int] = None
-        self._rows: Optional[list] = None
+        self._cols: Optional[dict] = None
         self._index: dict = {}
         self._totals: Optional[dict] = None
         self.reason = ""
@@ -308,44 +374,58 @@ class FleetStateDecoder:
 
     def apply(self, rec: dict) -> Optional[dict]:
         if "base" not in rec:
-            self._rows = list(rec["robots"])
-            self._index = {r["id"]: j for j, r in enumerate(self._rows)}
+            self._cols = {k: list(v) for k, v in robot_columns(rec).items()}
+            self._index = {rid: j for j, rid in enumerate(self._cols.get("id", []))}
             totals = rec.get("totals")
             self._totals = {k: list(totals[k]) for k in _TOTAL_ARRAYS if k in totals} if totals else None
             self.stream, self.frame = rec.get("stream"), rec.get("frame")
             return rec
-        if self._rows is None or rec.get("stream") != self.stream or rec["base"] != self.frame:
-            have = "nothing" if self._rows is None else f"frame {self.frame} of stream {self.stream}"
+        if self._cols is None or rec.get("stream") != self.stream or rec["base"] != self.frame:
+            have = "nothing" if self._cols is None else f"frame {self.frame} of stream {self.stream}"
             self.reason = (f"fleet_state frame {rec.get('frame')} is a delta of frame {rec['base']} of stream "
                            f"{rec.get('stream')}, this node has {have}: waiting for a keyframe")
-            self._rows = None
+            self._cols = None
             self.missed += 1
             return None
-        rows = list(self._rows)
-        for r in rec["robots"]:
-            j = self._index.get(r["id"])
+        delta = robot_columns(rec)
+        n_old = len(self._cols.get("id", []))
+        cols = {k: list(v) for k, v in self._cols.items()}
+        for k in delta:
+            if k not in cols:
+                cols[k] = [None] * n_old
+        pos = []
+        for rid in delta.get("id", []):
+            j = self._index.get(rid)
             if j is None:
-                self._index[r["id"]] = len(rows)
-                rows.append(r)
-            else:
-                rows[j] = r
-        if len(rows) != rec["n_robots"]:
-            self.reason = (f"fleet_state frame {rec.get('frame')}: n_robots {rec['n_robots']} but {len(rows)} "
+                j = self._index[rid] = len(cols["id"])
+                for v in cols.values():
+                    v.append(None)
+            pos.append(j)
+        for k, v in cols.items():
+            vals = delta.get(k)
+            if vals is None:  # a column the delta leaves out: absent in its robots
+                vals = [None] * len(pos)
+            for j, x in zip(pos, vals, strict=True):
+                v[j] = x
+        n = len(cols.get("id", []))
+        if n != rec["n_robots"]:
+            self.reason = (f"fleet_state frame {rec.get('frame')}: n_robots {rec['n_robots']} but {n} "
                            "robots after the delta: waiting for a keyframe")
-            self._rows = None
+            self._cols = None
+            self._index = {}
             self.missed += 1
             return None
-        out = {k: v for k, v in rec.items() if k not in ("base", "n_robots")}
-        out["robots"] = rows
+        out = {k: v for k, v in rec.items() if k not in ("base", "n_robots", "robot_columns")}
+        out["robot_columns"] = cols
         totals = rec.get("totals")
         if totals is not None and "index" in totals:
             held = self._totals or {k: [] for k in _TOTAL_ARRAYS}
-            held = {k: list(v) + [0.0] * (len(rows) - len(v)) for k, v in held.items()}
+            held = {k: list(v) + [0.0] * (n - len(v)) for k, v in held.items()}
             for k in _TOTAL_ARRAYS:
                 for j, v in zip(totals["index"], totals[k], strict=True):
                     held[k][j] = v
             self._totals = held
             out["totals"] = {"charges": totals["charges"], **{k: list(v) for k, v in held.items()}}
-        self._rows = rows
+        self._cols = cols
         self.stream, self.frame = rec.get("stream"), rec.get("frame")
         return out

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from mrta_msgs_py.records import rows_to_columns
 from mrta_ros.core.config import ModelConfig
 from mrta_ros.core.fleet import AwaitFleet, init_fleet_records, next_busy_event, record_task_event
 from mrta_ros.core.kinematics import distance
@@ -19,6 +20,10 @@ __all__ = ["RemoteFleet", "FAULT_COMMANDS"]
 #: Fault orders the task buffer sends the fleet (with a seq); the fleet answers with
 #: the tasks it gives back (fleet_state ``answer``).
 FAULT_COMMANDS = ("fail", "recover", "add", "remove", "withdraw")
+
+#: The fleet_state robot fields the proxy reads.
+_ROBOT_FIELDS = ("id", "x", "y", "state", "queued", "free_time", "free_x", "free_y", "free_soc", "n_pending",
+                 "failed", "removed", "idle", "v_max", "a_max")
 
 
 class RemoteFleet:
@@ -71,34 +76,41 @@ class RemoteFleet:
         ``index_of(task_id)`` maps task ids to the env's task indices (for the
         per-task realised arrays); events of unknown tasks raise KeyError.
         """
-        robots = rec["robots"]
-        ids = [r["id"] for r in robots]
+        cols = rec.get("robot_columns")
+        if cols is None:
+            cols = rows_to_columns(rec["robots"], _ROBOT_FIELDS)
+        ids = cols["id"]
         if ids != self.robot_ids:
             if len(ids) <= len(self.robot_ids) or ids[:len(self.robot_ids)] != self.robot_ids:
                 raise ValueError(f"fleet_state robots {ids} differ from the buffer's {self.robot_ids}")
             for rid in ids[len(self.robot_ids):]:  # robots added: the fleet only ever grows
                 self._robot_index[rid] = len(self.robot_ids)
                 self.robot_ids.append(rid)
-        # One pass over the robots into a float table and a flag table (at 1000 robots a
-        # list comprehension per field cost ~10 ms a state); the floats are the record's.
-        nan = float("nan")
-        num = np.array([(r["x"], r["y"], r["free_time"], r["free_x"], r["free_y"], r["free_soc"],
-                         r.get("v_max", nan), r.get("a_max", nan)) for r in robots], dtype=float).reshape(-1, 8)
-        flags = np.array([(r.get("n_pending", len(r["queued"])), r.get("failed", r["state"] == "failed"),
-                           r.get("removed", r["state"] == "removed"), r.get("idle", r["state"] == "idle"))
-                          for r in robots], dtype=int).reshape(-1, 4)
-        self._xy = num[:, 0:2].copy()
-        self.free_time = num[:, 2].copy()
-        self.free_pos = num[:, 3:5].copy()
-        self.free_soc = num[:, 5].copy()
-        self.n_pending = flags[:, 0].copy()
-        self.failed = flags[:, 1].astype(bool)
-        self.removed = flags[:, 2].astype(bool)
-        self._idle = flags[:, 3].astype(bool)
-        if all("v_max" in r for r in robots):
-            self.v_max = num[:, 6].copy()
-            self.a_max = num[:, 7].copy()
-        self.states = [r["state"] for r in robots]
+        # Straight from the columns (the floats are the record's); optional fields an external
+        # sender leaves out (null or no column) take the defaults the row format always had.
+        n = len(ids)
+        states = cols["state"]
+
+        def column(k, dtype, default):
+            v = cols.get(k)
+            if v is None or None in v:
+                v = [default(j) if x is None else x for j, x in enumerate(v or [None] * n)]
+            return np.array(v, dtype=dtype).reshape(n)
+
+        self._xy = np.column_stack([np.array(cols["x"], dtype=float), np.array(cols["y"], dtype=float)]).reshape(n, 2)
+        self.free_time = np.array(cols["free_time"], dtype=float).reshape(n)
+        self.free_pos = np.column_stack([np.array(cols["free_x"], dtype=float),
+                                         np.array(cols["free_y"], dtype=float)]).reshape(n, 2)
+        self.free_soc = np.array(cols["free_soc"], dtype=float).reshape(n)
+        self.n_pending = column("n_pending", int, lambda j: len(cols["queued"][j]))
+        self.failed = column("failed", bool, lambda j: states[j] == "failed")
+        self.removed = column("removed", bool, lambda j: states[j] == "removed")
+        self._idle = column("idle", bool, lambda j: states[j] == "idle")
+        vm, am = cols.get("v_max"), cols.get("a_max")
+        if vm is not None and am is not None and None not in vm and None not in am:
+            self.v_max = np.array(vm, dtype=float).reshape(n)
+            self.a_max = np.array(am, dtype=float).reshape(n)
+        self.states = list(states)
         if "dock_free" in rec:
             self.dock_free = np.array(rec["dock_free"], dtype=float)
         self.dt = float(rec.get("dt_s", self.dt))
