@@ -94,10 +94,13 @@ def in_process_lockstep(path: str, policy: str) -> dict:
     count = defaultdict(int)
     size = defaultdict(int)
 
+    cpu = defaultdict(float)  # the same in thread CPU time (what preemption does not inflate)
+
     def timed(key, fn, *a):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         out = fn(*a)
         spent[key] += time.perf_counter() - t0
+        cpu[key] += time.thread_time() - c0
         return out
 
     queue = [("fleet_state", sim.state())]
@@ -123,7 +126,7 @@ def in_process_lockstep(path: str, policy: str) -> dict:
         elif kind == "fleet_command":
             out = [("fleet_state", timed("sim.on_command", sim.on_command, rec))]
         elif kind == "lookahead":
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             table = decoder.apply(rec)
             obs = observation_from_lookahead(rec, cfg, table)
             slot = planner.choose_task(obs)
@@ -131,6 +134,7 @@ def in_process_lockstep(path: str, policy: str) -> dict:
             sel = {"epoch": rec["epoch"], "slot": slot, "task_id": rec["tasks"][slot]["id"],
                    "robot_id": table.ids[robot], "policy": policy}
             spent["planner + executor"] += time.perf_counter() - t0
+            cpu["planner + executor"] += time.thread_time() - c0
             out = timed("buffer.on_selection", buf.on_selection, decode("selection", encode("selection", sel)))
         elif kind == "summary":
             summary = rec
@@ -139,7 +143,7 @@ def in_process_lockstep(path: str, policy: str) -> dict:
             out = []
         queue.extend(out)
     wall = time.perf_counter() - t_start
-    return {"wall_s": wall, "summary": summary, "spent_s": dict(spent), "count": dict(count),
+    return {"wall_s": wall, "summary": summary, "spent_s": dict(spent), "cpu_s": dict(cpu), "count": dict(count),
             "bytes": dict(size), "keyframes": buf.la_encoder.keyframes, "deltas": buf.la_encoder.deltas,
             "fleet_keyframes": fs_enc.keyframes, "fleet_deltas": fs_enc.deltas}
 
@@ -356,8 +360,9 @@ def main(argv=None) -> int:
               "(bench_scale.in_process_lockstep)")
         print(f"         lookaheads: {detail['keyframes']} keyframes, {detail['deltas']} deltas; fleet states: "
               f"{detail['fleet_keyframes']} keyframes, {detail['fleet_deltas']} deltas")
-        for k, v in sorted(detail["spent_s"].items(), key=lambda kv: -kv[1]):
-            print(f"         {k:>24} {v:8.2f} s")
+        print(f"         {'':>24} {'wall s':>8} {'CPU s':>8}")
+        for k, v in sorted(detail["cpu_s"].items(), key=lambda kv: -kv[1]):
+            print(f"         {k:>24} {detail['spent_s'][k]:8.2f} {v:8.2f}")
         for k, n in sorted(detail["count"].items()):
             print(f"         {k:>24} {n:8d} records, mean {detail['bytes'][k] / max(n, 1) / 1e3:8.1f} kB")
     if "graph" in args.modes:

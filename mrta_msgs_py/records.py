@@ -308,20 +308,27 @@ def _column_checker(kind: str, field: str):
                 return next(i for i, v in enumerate(values) if type(v) is not bool)
             return None
     else:
+        known_ok: set = set()  # (type, value) pairs already found valid: robot ids recur in every record
+
         def check(values):
-            try:
-                distinct = set(values)
+            try:  # by type and value: 1, 1.0 and True are one set element otherwise
+                distinct = set(zip(map(type, values), values, strict=True))
             except TypeError:  # lists (queued, pending): each
                 return next((i for i, v in enumerate(values) if not row_check(v)), None)
-            bad = {v for v in distinct if not row_check(v)}
-            return next((i for i, v in enumerate(values) if v in bad), None) if bad else None
+            distinct -= known_ok
+            bad = {tv for tv in distinct if not row_check(tv[1])}
+            if len(known_ok) > 100_000:
+                known_ok.clear()
+            known_ok.update(distinct - bad)
+            return next((i for i, tv in enumerate(zip(map(type, values), values, strict=True)) if tv in bad),
+                        None) if bad else None
     row_check = _fastcheck.compile_schema(ref, _resolve, _ecma_pattern)
     return check, {"$ref": SCHEMA_BASE_URI + ref["$ref"]}
 
 
 def _check_robot_columns(kind: str, obj: dict) -> None:
-    """``robots`` xor ``robot_columns``; the columns: the row schema's fields only, every
-    required one present, lists of one value per robot, ``None`` only in optional fields,
+    """``robots`` xor ``robot_columns``; the columns (``{}``: no robots): the row schema's fields
+    only, every required one present, lists of one value per robot, ``None`` only in optional fields,
     each value valid as that field of a robot object (the error names column and index)."""
     has_rows, has_cols = "robots" in obj, "robot_columns" in obj
     if has_rows == has_cols:
@@ -330,6 +337,8 @@ def _check_robot_columns(kind: str, obj: dict) -> None:
     if has_rows:
         return
     cols = obj["robot_columns"]
+    if not cols:
+        return  # no columns: no robots
     item = _registry().contents(SCHEMA_BASE_URI + kind + ".json")["properties"]["robots"]["items"]
     fields, required = item["properties"], item["required"]
     for k in cols:

@@ -5,20 +5,27 @@ A decoder fed a stream through the wire codec holds exactly the sender's robot t
 wait, and the next keyframe (periodic, or the task_buffer's repeat) makes it whole.
 """
 import copy
+import json
 
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from mrta_msgs_py.records import WireError, decode, encode, robot_rows
+from mrta_msgs_py.records import WireError, decode, encode, robot_rows, rows_to_columns
 from mrta_ros.core.config import ModelConfig
 from mrta_ros.core.env import DispatchEnv
 from mrta_ros.core.evaluate import run_episode
 from mrta_ros.core.registry import make_policy
 from mrta_ros.core.scenario import generate_scenario
 from mrta_ros.protocol.codec import elig_bits, elig_from_bits, lookahead_columns, observation_from_lookahead
-from mrta_ros.protocol.delta import LookaheadDecoder, LookaheadEncoder, changed_rows
+from mrta_ros.protocol.delta import (
+    FleetStateDecoder,
+    FleetStateEncoder,
+    LookaheadDecoder,
+    LookaheadEncoder,
+    changed_rows,
+)
 
 OBS_FIELDS = ("tasks", "task_real", "task_mask", "la_entry", "robots", "robot_ok", "idle", "elig",
               "exec_start", "pickup_at", "pickup_s", "trto_m", "ttgt_s", "floor")
@@ -223,3 +230,134 @@ def test_property_any_losses_never_give_a_wrong_table(seed, n_robots, every, los
             same_obs(observation_from_lookahead(rec, cfg, table), obs)
         elif "base" not in rec:
             raise AssertionError("a keyframe was refused")
+
+
+# --------------------------------------------------------------------------------------
+# fleet_state: robots as columns, diffed with numpy
+# --------------------------------------------------------------------------------------
+
+_STATES = ["idle", "to_origin", "to_destination", "to_dock", "charging", "waiting_dock", "failed", "removed"]
+
+
+def _random_robot(rng, j, stamp):
+    idle = bool(rng.random() < 0.4)
+    r = {"id": f"r{j}", "x": float(rng.uniform(0, 50)), "y": float(rng.uniform(0, 50)),
+         "vx": float(rng.choice([0.0, -0.0, rng.normal()])), "vy": float(rng.normal()),
+         "soc": float(rng.uniform(0, 1)), "state": "idle" if idle else str(rng.choice(_STATES[1:])),
+         "queued": [f"t{k}" for k in rng.integers(0, 9, rng.integers(0, 3))],
+         "free_time": float(stamp - rng.uniform(0, 3)) if idle else float(stamp + rng.uniform(0, 50)),
+         "free_x": float(rng.uniform(0, 50)), "free_y": float(rng.uniform(0, 50)), "free_soc": float(rng.uniform(0, 1)),
+         "n_pending": int(rng.integers(0, 4)), "idle": idle, "failed": bool(rng.random() < 0.1),
+         "v_max": 1.0, "a_max": 0.5}
+    if not idle and rng.random() < 0.7:
+        r["task_id"] = f"t{int(rng.integers(0, 99))}"
+    elif rng.random() < 0.3:
+        r["dock"] = int(rng.integers(0, 4))
+    if rng.random() < 0.05:
+        r["removed"] = True
+    return r
+
+
+def _fleet_states(seed, n0, steps):
+    """A random sequence of fleet_state records: each step a few robots change (some only an
+    idle free_time still before the stamp), now and then one is added; totals change too."""
+    rng = np.random.default_rng(seed)
+    stamp = 10.0
+    robots = [_random_robot(rng, j, stamp) for j in range(n0)]
+    totals = {k: [float(v) for v in rng.uniform(0, 10, n0)] for k in ("distance_m", "empty_m", "task_time_s")}
+    for step in range(steps):
+        stamp += float(rng.uniform(0, 2))
+        robots = [dict(r) for r in robots]
+        for j in rng.choice(len(robots), size=int(rng.integers(0, len(robots) + 1)), replace=False):
+            if robots[j]["idle"] and rng.random() < 0.5:  # only the idle free time moves (to "now")
+                robots[j]["free_time"] = stamp if rng.random() < 0.5 else robots[j]["free_time"]
+            elif rng.random() < 0.5:  # one field only (from a new random robot; -0.0 for a 0.0)
+                field = str(rng.choice(list(_random_robot(rng, j, stamp))))
+                value = _random_robot(rng, j, stamp).get(field, robots[j].get(field))
+                if field != "id" and field in robots[j]:
+                    robots[j][field] = -0.0 if value == 0.0 and type(value) is float and rng.random() < 0.5 else value
+            else:
+                robots[j] = _random_robot(rng, j, stamp)
+        if rng.random() < 0.2:
+            robots.append(_random_robot(rng, len(robots), stamp))
+            for v in totals.values():
+                v.append(0.0)
+        totals = {k: [v[j] + (float(rng.uniform(0, 1)) if rng.random() < 0.3 else 0.0) for j in range(len(v))]
+                  for k, v in totals.items()}
+        yield {"stamp": stamp, "seq": step, "applied": -1, "robots": robots,
+               "totals": {"charges": int(step), **{k: list(v) for k, v in totals.items()}}}
+
+
+def _same_fleet_table(got, want):
+    """The decoder's robots equal the sender's, to the bit (repr), except an idle robot's
+    free_time at or before the stamp, which may be an older value at or before it."""
+    stamp = want["stamp"]
+    rows = robot_rows(got)
+    assert len(rows) == len(want["robots"])
+    for a, b in zip(rows, want["robots"], strict=True):
+        if b["idle"] and b["free_time"] <= stamp:
+            assert a["idle"] and a["free_time"] <= stamp, (a, b)
+            a, b = dict(a, free_time=0.0), dict(b, free_time=0.0)
+        assert json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
+    assert got["totals"] == want["totals"]
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 10_000), n0=st.integers(1, 12), every=st.integers(1, 8),
+       lost=st.sets(st.integers(0, 25), max_size=5), columns=st.booleans())
+def test_property_fleet_state_column_deltas_rebuild_the_table_exactly(seed, n0, every, lost, columns):
+    """Whatever is lost, the task_buffer's decoder either waits for a keyframe or holds the
+    simulator's table exactly; the input in rows or in columns gives the same wire."""
+    enc, dec = FleetStateEncoder(keyframe_every=every), FleetStateDecoder()
+    for k, rec in enumerate(_fleet_states(seed, n0, 26)):
+        sent = dict(rec)
+        if columns:
+            sent["robot_columns"] = rows_to_columns(sent.pop("robots"))
+        out = decode("fleet_state", encode("fleet_state", enc.encode(sent)))
+        assert "robot_columns" in out and "robots" not in out
+        if "base" in out:
+            assert len(out["robot_columns"]["id"]) <= len(rec["robots"])
+        if k in lost:
+            continue
+        full = dec.apply(out)
+        if full is None:
+            assert "base" in out, "a keyframe was refused"
+            continue
+        _same_fleet_table(full, rec)
+
+
+def test_fleet_state_delta_lists_only_the_changed_robots_and_floats_bitwise():
+    enc = FleetStateEncoder()
+    rec = next(_fleet_states(1, 5, 1))
+    assert "base" not in enc.encode(rec)
+
+    def with_vy(value):
+        out = dict(rec, robots=[dict(r) for r in rec["robots"]])
+        if value is not None:
+            out["robots"][3]["vy"] = value
+        return out
+
+    assert enc.encode(with_vy(None))["robot_columns"]["id"] == []  # nothing changed: an empty delta
+    out = enc.encode(with_vy(0.0))
+    assert out["robot_columns"]["id"] == ["r3"] and out["n_robots"] == len(rec["robots"])
+    assert out["base"] == out["frame"] - 1
+    assert enc.encode(with_vy(-0.0))["robot_columns"]["id"] == ["r3"]  # == 0.0, but not the same bits
+    assert enc.encode(with_vy(-0.0))["robot_columns"]["id"] == []
+
+
+def test_malformed_fleet_state_deltas_are_refused_with_the_reason():
+    enc = FleetStateEncoder()
+    states = _fleet_states(2, 4, 3)
+    enc.encode(next(states))
+    delta = enc.encode(next(states))
+    assert "base" in delta and delta["robot_columns"]["id"]
+    bad = copy.deepcopy(delta)
+    bad["robot_columns"]["soc"] = [1.5] * len(bad["robot_columns"]["id"])
+    with pytest.raises(WireError, match=r"robot_columns\.soc\[0\]: 1\.5 is greater than the maximum of 1"):
+        encode("fleet_state", bad)
+    with pytest.raises(WireError, match="exceed n_robots"):
+        encode("fleet_state", dict(delta, n_robots=0))
+    bad = copy.deepcopy(delta)
+    bad["robot_columns"]["x"] = bad["robot_columns"]["x"] + [1.0]
+    with pytest.raises(WireError, match=r"robot_columns\.x: \d+ values, expected"):
+        encode("fleet_state", bad)

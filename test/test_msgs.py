@@ -1125,3 +1125,120 @@ def test_delta_records_valid_boundaries():
 def test_delta_refusals_exactly(kind, obj, path, reason):
     e = _wire_error(encode, kind, obj)
     assert (e.kind, e.path, e.reason) == (kind, path, reason)
+
+
+# --------------------------------------------------------------------------
+# robot_columns: the per-robot table as one array per field (docs/topics.md)
+# --------------------------------------------------------------------------
+
+def _robot_fields(kind):
+    return tuple(records.schema(kind)["properties"]["robots"]["items"]["properties"])
+
+
+def _as_columns(obj, fields=None):
+    out = {k: v for k, v in obj.items() if k != "robots"}
+    out["robot_columns"] = records.rows_to_columns(obj["robots"], fields)
+    return out
+
+
+@pytest.mark.parametrize("kind", records.COLUMN_KINDS)
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(data=st.data(), every_field=st.booleans())
+def test_property_robot_columns_round_trip_exactly(kind, data, every_field):
+    """rows -> columns -> wire -> columns -> rows is the identity, to the bit (repr of every
+    float, -0.0 included), with the columns of the fields present or of every schema field
+    (then null where a robot lacks one)."""
+    obj = data.draw(VALID[kind])
+    cols = _as_columns(obj, ("id",) + tuple(f for f in _robot_fields(kind) if f != "id") if every_field else None)
+    text = encode(kind, cols)
+    back = decode(kind, text)
+    assert back == cols and encode(kind, back) == text
+    rows = records.columns_to_rows(back["robot_columns"])
+    assert json.dumps(rows, sort_keys=True) == json.dumps(obj["robots"], sort_keys=True)
+    assert records.robot_rows(back) == obj["robots"] == records.robot_rows(obj)
+    assert records.robot_columns(obj) == records.rows_to_columns(obj["robots"])
+    assert records.n_robots_in(back) == len(obj["robots"])
+
+
+_junk = st.one_of(st.none(), st.booleans(), _finite, st.integers(-(2**63), 2**63), st.text(max_size=8),
+                  st.lists(st.one_of(st.integers(-3, 3), st.text(max_size=4)), max_size=3), st.just(-1),
+                  st.just(1.5), st.just(2**80))
+
+
+@pytest.mark.parametrize("kind", records.COLUMN_KINDS)
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(data=st.data())
+def test_property_columns_are_accepted_exactly_when_the_rows_are(kind, data):
+    """The column checks (derived from the row schema, numbers checked with numpy) agree with
+    the row schema's own validation: one robot field set to junk (None = left out) is refused
+    in columns exactly when it is refused in rows."""
+    obj = data.draw(VALID[kind])
+    if not obj["robots"]:
+        return
+    j = data.draw(st.integers(0, len(obj["robots"]) - 1))
+    field = data.draw(st.sampled_from(_robot_fields(kind)))
+    value = data.draw(_junk)
+    bad = copy.deepcopy(obj)
+    if value is None:
+        bad["robots"][j].pop(field, None)
+    else:
+        bad["robots"][j][field] = value
+    fields = ("id",) + tuple(f for f in _robot_fields(kind) if f != "id")
+
+    def accepted(o):
+        try:
+            decode(kind, json.dumps(o))
+        except WireError:
+            return False
+        return True
+
+    assert accepted(bad) == accepted(_as_columns(bad, fields))
+
+
+def _fs_columns():
+    return _as_columns(EXAMPLES["fleet_state"])
+
+
+@pytest.mark.parametrize("column, value, path, match", [
+    ("soc", [1.5], "$.robot_columns.soc[0]", "greater than the maximum of 1"),
+    ("state", ["dancing"], "$.robot_columns.state[0]", "is not one of"),
+    ("x", [True], "$.robot_columns.x[0]", "is not of type 'number'"),
+    ("x", ["1"], "$.robot_columns.x[0]", "is not of type 'number'"),
+    ("queued", [[3]], "$.robot_columns.queued[0]", "is not of type 'string'"),
+    ("id", ["r 0"], "$.robot_columns.id[0]", "does not match"),
+    ("id", [None], "$.robot_columns.id[0]", "null in the required column 'id'"),
+    ("x", [1.0, 2.0], "$.robot_columns.x", r"2 values, expected 1 \(one per robot, as id\)"),
+    ("x", 1.0, "$.robot_columns.x", "a column is an array"),
+    ("speed", [1.0], "$.robot_columns.speed", "unknown robot column 'speed'"),
+    ("free_x", "DELETE", "$.robot_columns", "required robot column 'free_x' is missing"),
+    ("dock", [-1], "$.robot_columns.dock[0]", "less than the minimum of 0"),
+    ("n_pending", [1.0], "$.robot_columns.n_pending[0]", "is not of type 'integer'"),
+])
+def test_malformed_robot_columns_are_refused_with_the_column_and_the_reason(column, value, path, match):
+    cols = _fs_columns()
+    if value == "DELETE":
+        del cols["robot_columns"][column]
+    else:
+        cols["robot_columns"][column] = value
+    _reject("fleet_state", json.dumps(cols), path=path, match=match)
+    with pytest.raises(WireError, match=re.escape(path)):
+        encode("fleet_state", cols)
+
+
+def test_robots_and_robot_columns_are_exclusive_and_ids_distinct():
+    fs = EXAMPLES["fleet_state"]
+    _reject("fleet_state", json.dumps(dict(_fs_columns(), robots=fs["robots"])), path="$", match="not both")
+    two = _as_columns({"stamp": 1.0, "robots": fs["robots"] * 2})
+    _reject("fleet_state", json.dumps(two), path="$.robot_columns.id[1]", match="duplicate id 'r0'")
+    la = _as_columns(EXAMPLES["lookahead"])
+    assert decode("lookahead", json.dumps(la)) == la
+    la["robot_columns"]["failed"] = [False, False]
+    _reject("lookahead", json.dumps(_set(la, ("elig", 0, 1), True)), path="$.elig[0][1]", match="not eligible")
+
+
+def test_number_literals_that_may_overflow_still_take_the_checked_parser():
+    # the C parser's float would give inf for these; the fast path must not see them
+    for literal in ("1e400", "1E+400", "-1e0400", "1" + "0" * 299 + "e99", "9" * 400 + ".0"):
+        _reject("step_done", '{"stamp":%s,"node":"n","epoch":1}' % literal, path="$", match="overflows")
+    assert decode("step_done", '{"stamp":1e-400,"node":"n","epoch":1}')["stamp"] == 0.0
+    assert decode("step_done", '{"stamp":1.5e+300,"node":"n","epoch":1}')["stamp"] == 1.5e300

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from conftest import scenario_doc
 
+from mrta_msgs_py.records import robot_rows
 from mrta_ros.core.config import ModelConfig
 from mrta_ros.core.scenario import scenario_from_dict
 from nav2_adapter.session import AdapterParams, Nav2Fleet, Nav2Session, RobotConfig, robot_configs
@@ -76,7 +77,7 @@ def test_leg_ends_within_tolerance_and_below_speed_only():
     s.on_pose("r0", 5.0, 5.0, 0.0, 0.0, 5.0, 5.0)
     (st,) = kinds(s.tick(5.0), "fleet_state")
     ev = {e["event"]: e for e in st["events"]}
-    assert ev["delivered"]["stamp"] == 5.0 and st["robots"][0]["state"] == "idle"
+    assert ev["delivered"]["stamp"] == 5.0 and robot_rows(st)[0]["state"] == "idle"
 
 
 def test_dwell_per_robot():
@@ -258,8 +259,8 @@ def test_late_joiner_is_added_at_its_first_valid_pose():
     assert kinds(out, "fleet_command") == [{"command": "add", "robot_id": "r9", "x": 6.0, "y": 6.0}]
     assert not kinds(s.on_pose("r9", 6.0, 6.0, 0.0, 0.0, 2.5, 2.5), "fleet_command")  # once
     st = s.on_command({"command": "add", "robot_id": "r9", "x": 6.0, "y": 6.0, "soc": 1.0, "seq": 0, "stamp": 3.0})
-    assert st["answer"]["found"] and [r["id"] for r in st["robots"]] == ["r0", "r1", "r9"]
-    assert st["robots"][2]["v_max"] == 1.0 and (st["robots"][2]["x"], st["robots"][2]["y"]) == (6.0, 6.0)
+    assert st["answer"]["found"] and [r["id"] for r in robot_rows(st)] == ["r0", "r1", "r9"]
+    assert robot_rows(st)[2]["v_max"] == 1.0 and (robot_rows(st)[2]["x"], robot_rows(st)[2]["y"]) == (6.0, 6.0)
     assert s.fleet.pickup_s[2] == 1.0
     assign(s, 1, "t0", "r9", (7.0, 6.0), (7.0, 8.0))
     assert goals(s.pop()) == {"r9": (7.0, 6.0)}

@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 from conftest import OwnProcesses, delivered_in_store, node_children, ros_env, wait_for
 
-from mrta_msgs_py.records import decode, encode
+from mrta_msgs_py.records import decode, encode, robot_rows
 from mrta_ros.core.config import ModelConfig, load_model_config
 from mrta_ros.core.env import DispatchEnv, parse_faults
 from mrta_ros.core.evaluate import run_episode
@@ -206,7 +206,7 @@ def test_cancel_outcomes_through_the_buffer():
         b = g.buf
         if picks or kind != "fleet_state" or not b.waiting_state:
             return None  # cancel just before the buffer takes a state: applied at that state's time
-        env, f, robots = b.env, b.fleet, rec["robots"]
+        env, f, robots = b.env, b.fleet, robot_rows(rec)
         delivered = [env.scenario.task_ids[i] for i in np.flatnonzero(np.isfinite(f.delivery_time))]
         under_way = [r["task_id"] for r in robots if "task_id" in r]
         queued = [t for r in robots for t in r["queued"]]

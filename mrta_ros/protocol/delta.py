@@ -31,6 +31,8 @@ Pure Python + numpy (no rclpy).
 """
 from __future__ import annotations
 
+import itertools
+import operator
 import secrets
 from typing import Optional
 
@@ -239,18 +241,26 @@ _TOTAL_ARRAYS = ("distance_m", "empty_m", "task_time_s")
 _FLEET_FLOATS = ("x", "y", "vx", "vy", "soc", "free_time", "free_x", "free_y", "free_soc", "v_max", "a_max")
 
 
-def _differs(k: str, old: list, new: list) -> np.ndarray:
-    """Per row, whether column ``k`` differs (floats bitwise, so -0.0 != 0.0; anything else,
-    a column with nulls included, by ``!=``)."""
+def _differs(k: str, old, new: list) -> np.ndarray:
+    """Per row, whether column ``k`` differs: floats bitwise (so -0.0 != 0.0; ``old`` may be
+    the held float array), anything else (a column with nulls included) by ``!=`` or a
+    different type (True is not 1), compared in C (``map``)."""
+    m = len(new)
     if k in _FLEET_FLOATS:
         try:
-            a, b = np.array(old, dtype=float), np.array(new, dtype=float)
+            a = old if isinstance(old, np.ndarray) else np.array(old, dtype=float)
+            b = np.array(new, dtype=float)
         except (TypeError, ValueError):  # nulls (an optional field some robots lack)
             pass
         else:
             return a.view(np.int64) != b.view(np.int64)
-    pairs = zip(old, new, strict=True)
-    return np.fromiter((x != y or type(x) is not type(y) for x, y in pairs), dtype=bool, count=len(new))
+    if isinstance(old, np.ndarray):
+        old = old.tolist()
+    if old == new and all(map(operator.is_, map(type, old), map(type, new))):
+        return np.zeros(m, dtype=bool)
+    ne = np.fromiter(map(operator.ne, old, new), dtype=bool, count=m)
+    ne |= np.fromiter(map(operator.is_not, map(type, old), map(type, new)), dtype=bool, count=m)
+    return ne
 
 
 class FleetStateEncoder:
@@ -272,6 +282,7 @@ class FleetStateEncoder:
         self.stream = stream or secrets.token_hex(6)
         self.frame = -1
         self._cols: Optional[dict] = None  # what a receiver in step holds (column lists)
+        self._floats: dict = {}  # its float columns as arrays (no nulls)
         self._totals: Optional[dict] = None
         self._last_rec = None
         self._since_key = 0
@@ -292,6 +303,7 @@ class FleetStateEncoder:
         if key:
             out = dict(base, robot_columns=cols, stream=self.stream, frame=self.frame)
             self._cols = {k: list(v) for k, v in cols.items()}
+            self._floats = {}
             self._totals = ({k: np.array(totals[k], dtype=float) for k in _TOTAL_ARRAYS if k in totals}
                             if totals else None)
             self._since_key = 0
@@ -303,10 +315,13 @@ class FleetStateEncoder:
         diff = np.zeros(n, dtype=bool)
         diff[m:] = True
         ft_diff = None
+        floats = self._floats
         for k in keys:
-            old = held.get(k) or [None] * m
+            old = floats.get(k)
+            if old is None:
+                old = held.get(k) or [None] * m
             new = cols.get(k) or [None] * n
-            d = _differs(k, old[:m], new[:m])
+            d = _differs(k, old, new[:m])
             if k == "free_time":
                 ft_diff = d
             else:
@@ -316,22 +331,29 @@ class FleetStateEncoder:
             idle_old, idle_new = held.get("idle") or [None] * m, cols.get("idle") or [None] * n
             ft_old = np.array(held["free_time"], dtype=float)
             ft_new = np.array(cols["free_time"][:m], dtype=float)
-            both_idle = np.array([a is True and b is True for a, b in zip(idle_old, idle_new[:m], strict=True)],
-                                 dtype=bool)
+            both_idle = (np.fromiter(map(operator.is_, idle_old, itertools.repeat(True)), dtype=bool, count=m)
+                         & np.fromiter(map(operator.is_, idle_new[:m], itertools.repeat(True)), dtype=bool, count=m))
             exempt = both_idle & (ft_old <= stamp) & (ft_new <= stamp)
             diff[:m] |= ft_diff & ~exempt
         idx = np.flatnonzero(diff).tolist()
-        out_cols = {k: [(cols.get(k) or [None] * n)[j] for j in idx] for k in keys}
+        nulls = [None] * n
+        out_cols = {}
+        for k in keys:
+            col = cols.get(k) or nulls
+            out_cols[k] = [col[j] for j in idx]
         # the receiver's table after this delta: the new columns, but the exempt robots'
         # free_time as it was
-        new_held = {k: list(cols.get(k) or [None] * n) for k in keys}
-        if m and "free_time" in held:
-            ft = new_held["free_time"]
-            keep = np.flatnonzero(~diff[:m]).tolist()
-            old_ft = held["free_time"]
-            for j in keep:
+        new_held = {k: list(cols.get(k) or nulls) for k in keys}
+        if ft_diff is not None and m:
+            ft, old_ft = new_held["free_time"], held["free_time"]
+            for j in np.flatnonzero(ft_diff & ~diff[:m]).tolist():  # the exempt robots
                 ft[j] = old_ft[j]
         self._cols = new_held
+        self._floats = {}
+        for k in _FLEET_FLOATS:  # the held float columns as arrays for the next diff
+            v = new_held.get(k)
+            if v is not None and None not in v:
+                self._floats[k] = np.array(v, dtype=float)
         out = dict(base, robot_columns=out_cols, stream=self.stream, frame=self.frame, base=self.frame - 1,
                    n_robots=n)
         if totals:
