@@ -539,15 +539,27 @@ def _check_size(kind: str, text: str) -> None:
         raise WireError(kind, "$", f"payload larger than {MAX_PAYLOAD_BYTES} bytes")
 
 
-#: A number literal that may overflow a float: an exponent of 3+ digits, or 200+ digits in a
-#: row (199 digits and e+99 stay below 1e308). Without one every float literal is finite, and
-#: the parser's own ``float`` serves (the value ``_finite_float`` gives, without a Python call
-#: per number).
-_MAY_OVERFLOW = re.compile(r"[eE]\+?0*[1-9][0-9]{2}|[0-9]{200}")
+#: A number literal may overflow a float only with an exponent of 3+ digits or 200+ digits in
+#: a row (199 digits and e+99 stay below 1e308). Without either, every float literal is finite
+#: and the parser's own ``float`` serves (the value ``_finite_float`` gives, without a Python
+#: call per number). Found on the UTF-8 bytes with every digit mapped to 0 (``bytes.translate``
+#: and substring search run in C; a regex over the text cost ~1 ms per 30 kB).
+_DIGITS_AS_ZERO = bytes.maketrans(b"123456789", b"000000000")
+_LONG_RUN = b"0" * 200
+_BIG_EXPONENT = re.compile(r"[eE]\+?0*[1-9][0-9]{2}")
+
+
+def _may_overflow(text: str) -> bool:
+    t = text.encode("utf-8", "surrogatepass").translate(_DIGITS_AS_ZERO)
+    if _LONG_RUN in t:
+        return True
+    if b"e0" in t or b"E0" in t or b"e+" in t or b"E+" in t:  # some exponent: is one 3+ digits?
+        return _BIG_EXPONENT.search(text) is not None
+    return False
 
 
 def _parse(kind: str, text: str) -> Any:
-    parse_float = _finite_float if _MAY_OVERFLOW.search(text) else None
+    parse_float = _finite_float if _may_overflow(text) else None
     try:
         return json.loads(text, parse_constant=_reject_constant, parse_float=parse_float,
                           object_pairs_hook=_no_duplicate_keys)
@@ -670,8 +682,12 @@ def encode(kind: str, obj: dict) -> str:
     _check_kind(kind)
     plain = obj if _is_plain(obj) else _plain(kind, obj, "$")
     _validate_parsed(kind, plain)
-    text = json.dumps(plain, sort_keys=True, separators=(",", ":"), ensure_ascii=False,
-                      allow_nan=False)
+    # ASCII first (the C encoder's fast path, ~1.5x faster at 30 kB); only a text with a
+    # ``\u`` escape can differ from the canonical ensure_ascii=False form, so only then redo.
+    text = json.dumps(plain, sort_keys=True, separators=(",", ":"), ensure_ascii=True, allow_nan=False)
+    if "\\u" in text:
+        text = json.dumps(plain, sort_keys=True, separators=(",", ":"), ensure_ascii=False,
+                          allow_nan=False)
     try:
         n_bytes = len(text.encode("utf-8"))
     except UnicodeEncodeError:
