@@ -61,6 +61,10 @@ from mrta_ros.runtime.params import declare_parameters, watch_parameters
 from .fleet import CHARGING, SimFleet
 from .session import SimSession
 
+#: [s wall] how often fleet_sim asks DDS which /fleet/<id>/{odom,battery} have a subscriber
+#: (a new subscriber gets its robot's messages from the next pose publish after that).
+SUBSCRIBERS_RECHECK_S = 0.5
+
 
 class FleetSimNode(Node):
     """The simulated fleet on the graph: orders in, /mrta/fleet_state and /fleet/* out.
@@ -113,6 +117,7 @@ class FleetSimNode(Node):
         self.ns_odom_pubs, self.ns_battery_pubs = [], []
         self._robot_publishers()
         self._last_pose_t = -np.inf
+        self._listened_cache = None  # (wall s, robots, [(j, odom pubs, battery pubs)]): ``_listened``
         self.subs = [
             record_subscription(self, topics.STEP_DONE, self.on_step, self.errors, stamp=self._now),
             record_subscription(self, topics.ASSIGNMENTS, self.on_assignment, self.errors, stamp=self._now),
@@ -175,6 +180,25 @@ class FleetSimNode(Node):
             self._last_pose_t = stamp
             self._publish_poses(stamp)
 
+    def _listened(self) -> list:
+        """``[(j, odom publishers, battery publishers)]`` of the robots someone listens to,
+        asked of DDS at most every ``SUBSCRIBERS_RECHECK_S`` of wall time: at 1000 robots
+        asking each publisher at every pose publish cost ~2000 calls per state (~4 ms)."""
+        wall = time.perf_counter()
+        cache = self._listened_cache
+        if cache is None or wall - cache[0] >= SUBSCRIBERS_RECHECK_S or cache[1] != len(self.robot_ids):
+            ns = self.robot_namespaces
+            out = []
+            for j in range(len(self.robot_ids)):
+                odom = [p for p in ((self.odom_pubs[j], self.ns_odom_pubs[j]) if ns else (self.odom_pubs[j],))
+                        if p.get_subscription_count()]
+                battery = [p for p in ((self.battery_pubs[j], self.ns_battery_pubs[j]) if ns
+                                       else (self.battery_pubs[j],)) if p.get_subscription_count()]
+                if odom or battery:
+                    out.append((j, odom, battery))
+            cache = self._listened_cache = (wall, len(self.robot_ids), out)
+        return cache[2]
+
     def _publish_poses(self, stamp: float) -> None:
         f = self.session.fleet
         if len(self.session.robot_ids) != len(self.odom_pubs):
@@ -187,17 +211,13 @@ class FleetSimNode(Node):
             self.poses_pub.publish(poses_to_pose_array(xy, None, stamp, self.frame_id))
         charging = f.phase == CHARGING
         soc = np.clip(f.soc, 0.0, 1.0)
-        ns = self.robot_namespaces
-        for j, rid in enumerate(self.robot_ids):
-            odom_pubs = [p for p in ((self.odom_pubs[j], self.ns_odom_pubs[j]) if ns else (self.odom_pubs[j],))
-                         if p.get_subscription_count()]
+        for j, odom_pubs, battery_pubs in self._listened():
+            rid = self.robot_ids[j]
             if odom_pubs:
                 odom = odometry(rid, xy[j, 0], xy[j, 1], vel[j, 0], vel[j, 1], stamp,
                                 topics.odom_frame(rid), topics.base_frame(rid))
                 for p in odom_pubs:
                     p.publish(odom)
-            battery_pubs = [p for p in ((self.battery_pubs[j], self.ns_battery_pubs[j]) if ns
-                                        else (self.battery_pubs[j],)) if p.get_subscription_count()]
             if battery_pubs:
                 battery = battery_state(soc[j], bool(charging[j]), stamp, rid)
                 for p in battery_pubs:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mrta_msgs_py.records import robot_rows
+from mrta_msgs_py.records import robot_columns, robot_rows
 from mrta_ros.core.fleet import AwaitFleet, record_task_event
 from mrta_ros.core.kinematics import distance
 
@@ -93,12 +93,15 @@ class BufferSession:
         """The latest fleet snapshot ``{stamp, robots: [{id, x, y, soc, failed, removed}]}`` (the
         restore order for a restarted simulator; persisted by the store), built from the last
         fleet_state taken only when read: at 1000 robots building it for every state cost
-        ~10 ms, and only a restart and the store read it."""
+        ~10 ms, and only a restart and the store (with ``store`` set: at every state) read it."""
         if self._snapshot is None and self._snapshot_rec is not None:
             rec = self._snapshot_rec
+            c = robot_columns(rec)  # straight from the columns (the store writes it at every state)
+            none = [None] * len(c["id"])
             self._snapshot = {"stamp": float(rec["stamp"]), "robots": [
-                {"id": r["id"], "x": r["x"], "y": r["y"], "soc": r["soc"], "failed": bool(r.get("failed", False)),
-                 "removed": bool(r.get("removed", False))} for r in robot_rows(rec)]}
+                {"id": rid, "x": x, "y": y, "soc": soc, "failed": bool(failed), "removed": bool(removed)}
+                for rid, x, y, soc, failed, removed in zip(c["id"], c["x"], c["y"], c["soc"], c.get("failed") or none,
+                                                           c.get("removed") or none, strict=True)]}
         return self._snapshot
 
     @snapshot.setter
