@@ -1,7 +1,7 @@
 """1000 robots live (issue 16, part 3): the graph's lockstep run against ``mrta evaluate``.
 
     python bench/bench_scale.py [--robots 1000] [--tasks 3000] [--policy bfo] [--modes offline inproc graph]
-                                [--realtime-s 0] [--out runs/scale]
+                                [--realtime-s 0] [--out runs/scale] [--profile-nodes DIR]
 
 The scenario (``scale_scenario``): N robots on a square floor of side 640 sqrt(N / 1000) m
 (640 m at 1000 robots; the density of the shipped 10-robot, 64 m floor), docks every 40 m along
@@ -327,6 +327,9 @@ def main(argv=None) -> int:
     ap.add_argument("--modes", nargs="+", default=["offline", "inproc", "graph"],
                     choices=["offline", "inproc", "graph"])
     ap.add_argument("--realtime-s", type=float, default=0.0)
+    ap.add_argument("--profile-nodes", default="", metavar="DIR",
+                    help="graph mode: cProfile each node process into DIR/<module>.<pid>.prof "
+                         "(bench/profile_hook; wall-clock profiles, so only where each node's time goes)")
     ap.add_argument("--out", default=os.path.join(REPO, "runs", "scale"))
     args = ap.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
@@ -368,7 +371,13 @@ def main(argv=None) -> int:
     if "graph" in args.modes:
         cmd = [os.path.join(VENV_BIN, "mrta-dispatcher"), "--lockstep", "--policy", args.policy, "--scenario", path,
                "--json", "--summary-file", os.path.join(args.out, "graph.json")]
-        r = run_measured(cmd, watch_nodes=True)
+        env = None
+        if args.profile_nodes:
+            os.makedirs(args.profile_nodes, exist_ok=True)
+            hook = os.path.join(REPO, "bench", "profile_hook")
+            env = dict(os.environ, MRTA_PROFILE_DIR=os.path.abspath(args.profile_nodes),
+                       PYTHONPATH=os.pathsep.join(filter(None, [hook, os.environ.get("PYTHONPATH", "")])))
+        r = run_measured(cmd, env, watch_nodes=True)
         if r["rc"] != 0:
             print(r["stderr"][-3000:])
             raise SystemExit(f"graph run failed: {' '.join(cmd)}")
