@@ -384,6 +384,58 @@ def test_distil_config_errors():
         assert cfg.bc_teacher == "plan" and cfg.init_checkpoint == f"mrtagent-{d}-10" and cfg.n_blocks == 0
 
 
+def test_plan_window_reaches_the_teacher():
+    """plan_options window=n: the cloning teacher's rollouts cover the first n buffer tasks, so its
+    labels are exactly those of PlanPolicy(window=n) acting alone, and differ from the whole buffer's."""
+    from mrta_ros.core.plan.planner import PlanConfig, PlanPolicy
+    from mrta_ros.core.rl.train import collect_teacher_data, make_teacher
+
+    spec = FeatureSpec(layout="rel")
+    labels = {}
+    for w in (6, 0):
+        cfg = TrainConfig(**SMALL, bc_teacher="plan", bc_episodes=1, plan_options=f"budget_ms=2,window={w}")
+        teacher = make_teacher(cfg)
+        assert isinstance(teacher, PlanPolicy) and teacher.cfg.window == w
+        _data, actions, _ret = collect_teacher_data(teacher, spec, cfg, cfg.model(), [7])
+        labels[w] = list(zip(actions["planner"], actions["executor"], strict=True))
+        assert teacher.window_for(teacher.env) == w
+        alone = PlanPolicy(PlanConfig(budget_ms=2, window=w))
+        sc = generate_scenario(dist="gaussian", n_tasks=40, n_robots=4, seed=7)
+        env = DispatchEnv(sc)
+        alone.attach(env)
+        obs, pairs = env.reset(), []
+        while obs is not None:
+            pairs.append(alone.decide(obs))
+            obs, _, _ = env.step(*pairs[-1])
+        assert pairs == labels[w]
+    assert labels[6] != labels[0]
+
+
+def test_bc_val_rounds_validate_start_and_every_fit_and_keep_the_best(tmp_path):
+    base = train(TrainConfig(n_blocks=1, block_episodes=1, layout="rel", **SMALL), str(tmp_path / "base"))
+    cfg = TrainConfig(**dict(SMALL, val_episodes=2), n_blocks=0, init_checkpoint=base, train_agents="planner",
+                      bc_teacher="plan", plan_options="budget_ms=1,window=6", bc_student_init=True,
+                      bc_episodes=1, bc_epochs=2, bc_lr=0.01, bc_dagger_rounds=2, bc_dagger_episodes=1,
+                      bc_soft_tau=10.0, bc_loss="regret", bc_val_rounds=True, keep="best")
+    path = train(cfg, str(tmp_path / "distil"))
+    with open(tmp_path / "distil" / "val.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [r["agent"] for r in rows] == ["start", "bc", "dagger0", "dagger1"]
+    costs = [float(r["val_cost"]) for r in rows]
+    p, e, spec, _c, meta = load_checkpoint(path)
+    assert meta["val_agent"] == ["start", "bc", "dagger0", "dagger1"]
+    assert meta["best_val_cost"] == min(costs) and meta["best_val_agent"] == rows[int(np.argmin(costs))]["agent"]
+    # model.pt is the best-validated fit: its greedy cost on the validation seeds is that minimum
+    seeds = meta["val_scenario_seeds"]
+    nets = {"planner": NumpyNet(p), "executor": NumpyNet(e)}
+    assert evaluate_greedy(nets, spec, cfg, cfg.model(), seeds) == min(costs)
+    p0, e0, _s0, _c0, _m0 = load_checkpoint(base)
+    start = {"planner": NumpyNet(p0), "executor": NumpyNet(e0)}
+    assert evaluate_greedy(start, spec, cfg, cfg.model(), seeds) == costs[0]  # "start" is the init checkpoint
+    for k, v in e0.state_dict().items():  # planner only: the executor is the start's
+        assert torch.equal(v, e.state_dict()[k]), k
+
+
 def test_bc_cache_reuses_labels_and_refuses_another_key(tmp_path):
     cache = str(tmp_path / "labels.pkl")
     cfg = TrainConfig(**SMALL, n_blocks=0, bc_teacher="bfo", bc_episodes=2, bc_epochs=1, bc_cache=cache)

@@ -138,6 +138,9 @@ class TrainConfig:
                                     #   executor's greedy robot for s (unscored pairs: regret = worst)
     bc_student_init: bool = False   # with init_checkpoint: the first teacher episodes are already DAgger
                                     #   (the checkpoint's nets act, the teacher labels their states)
+    bc_val_rounds: bool = False     # validate the greedy nets before cloning (with init_checkpoint) and after
+                                    #   every fit (the first and each DAgger round); keep best then picks
+                                    #   the best of these (the start itself when no round beats it)
     # --- the planning teacher (bc_teacher: plan; mrta_ros/core/plan/planner.py)
     plan_options: str = "budget_ms=10"  # PlanConfig.parse options of the teacher (work mode: deterministic)
     bc_cache: str = ""              # pickle of the first cloning episodes' labels: written once, reused
@@ -558,7 +561,7 @@ def regret_from_soft(p: torch.Tensor) -> torch.Tensor:
 
 
 def behaviour_clone(planner, executor, spec: FeatureSpec, cfg: TrainConfig, model: ModelConfig,
-                    rng: np.random.Generator, agents=AGENTS) -> Dict[str, float]:
+                    rng: np.random.Generator, agents=AGENTS, on_fit=None) -> Dict[str, float]:
     """Warm start: fit both networks to a teacher's decisions (cross-entropy) and returns (value).
 
     Data: cfg.bc_episodes teacher episodes (scenario seeds 2_000_000 + 10_000 seed + k).
@@ -572,6 +575,8 @@ def behaviour_clone(planner, executor, spec: FeatureSpec, cfg: TrainConfig, mode
     networks are refitted (cfg.bc_epochs passes, continuing from their weights) on all data so far.
 
     Only the networks named in ``agents`` are fitted (a frozen agent stays as it is).
+    ``on_fit(name)``, if given, is called after every fit ("bc", then "dagger0", "dagger1", ...)
+    with the networks as fitted so far (train() validates there with cfg.bc_val_rounds).
     Returns the final fit's mean cross-entropy and teacher-agreement per agent.
     """
     from tqdm import tqdm
@@ -595,6 +600,8 @@ def behaviour_clone(planner, executor, spec: FeatureSpec, cfg: TrainConfig, mode
     stats = _fit(nets, data, actions, returns, cfg, rng, agents, soft=soft, tick=tick)
     bar.set_postfix(planner_agree=f"{stats.get('bc/planner_agreement', float('nan')):.2f}",
                     executor_agree=f"{stats.get('bc/executor_agreement', float('nan')):.2f}")
+    if on_fit is not None:
+        on_fit("bc")
     next_k = cfg.bc_episodes
     for r in range(cfg.bc_dagger_rounds):
         seeds = [scenario_seed(cfg.seed, next_k + j, BC_SEED_BASE) for j in range(cfg.bc_dagger_episodes)]
@@ -612,6 +619,8 @@ def behaviour_clone(planner, executor, spec: FeatureSpec, cfg: TrainConfig, mode
             [s == t for s, t in zip(_student_actions(student, d2["planner"]), a2["planner"], strict=True)]))
         bar.set_postfix(planner_agree=f"{stats.get('bc/planner_agreement', float('nan')):.2f}",
                         student_agree=f"{stats[f'bc/dagger{r}_student_agreement']:.2f}")
+        if on_fit is not None:
+            on_fit(f"dagger{r}")
     bar.close()
     if hasattr(teacher, "stats"):
         stats.update({f"bc/teacher_{k}": float(v) for k, v in teacher.stats.items()})
@@ -752,10 +761,10 @@ def train(cfg: TrainConfig, out_dir: str, seed: Optional[int] = None) -> str:
     extra = lambda: {"obs_norm": {k: n.to_dict() for k, n in norms.items()},  # noqa: E731
                      "reward_norm_scale": ret_norm.scale if ret_norm else None}
 
-    def validate(block, agent, episode):
+    def validate(block, agent, episode, acting_nets=None):
         if not val_seeds:
             return float("nan")
-        cost = evaluate_greedy(np_nets, spec, cfg, model, val_seeds)
+        cost = evaluate_greedy(acting_nets or np_nets, spec, cfg, model, val_seeds)
         ev = float(np.nanmean(block_ev)) if block_ev and np.isfinite(block_ev).any() else float("nan")
         val_rows.append({"block": block, "agent": agent, "episode": episode, "val_cost": cost,
                          "explained_variance": ev})
@@ -766,16 +775,27 @@ def train(cfg: TrainConfig, out_dir: str, seed: Optional[int] = None) -> str:
         if writer is not None:
             writer.add_scalar("charts/val_cost", cost, episode)
         if cost < best["cost"]:
-            best.update(cost=cost, block=block)
+            best.update(cost=cost, block=block, agent=agent)
             _save(os.path.join(out_dir, "best.pt"), deployable(), spec, config_doc,
                   _meta(cfg, init_meta, val_rows, curve, best, t_start, "best", extra=extra()))
         return cost
 
     bc_stats: Dict[str, float] = {}
+    validated_bc = False
     if cfg.bc_teacher:
         # cloning fits the agents that will learn; with a fresh start both (the frozen one too)
         bc_agents = AGENTS if (cfg.train_agents == "both" or not cfg.init_checkpoint) else (cfg.train_agents,)
-        bc_stats = behaviour_clone(planner, executor, spec, cfg, model, rng, agents=bc_agents)
+        on_fit = None
+        if cfg.bc_val_rounds:
+            # rows of block -1: "start" (the init checkpoint), "bc", "dagger0", ... (before any
+            # normaliser exists: the nets act on raw features, as deployable() saves them)
+            def on_fit(name):
+                validate(-1, name, 0, {k: NumpyNet(v) for k, v in nets.items()})
+
+            if cfg.init_checkpoint:
+                on_fit("start")
+        bc_stats = behaviour_clone(planner, executor, spec, cfg, model, rng, agents=bc_agents, on_fit=on_fit)
+        validated_bc = cfg.bc_val_rounds
     collector = Collector(cfg.workers)
 
     def job(ep, learner, nets_now, base=TRAIN_SEED_BASE):
@@ -792,7 +812,8 @@ def train(cfg: TrainConfig, out_dir: str, seed: Optional[int] = None) -> str:
             norms[AGENTS[k % 2]].update(res["inputs"])
         snaps = {k: n.snapshot() for k, n in norms.items()}
     np_nets = {k: acting(k) for k in AGENTS}
-    validate(-1, "init", 0)
+    if not (validated_bc and not norms):  # bc_val_rounds already validated these very weights
+        validate(-1, "init", 0)
 
     from tqdm import tqdm
 
@@ -955,7 +976,8 @@ def _meta(cfg: TrainConfig, init_meta: dict, val_rows: list, curve: list, best: 
         "block_mean_cost": block_means, "schedule": schedule(cfg),
         "val": [[r["block"], r["val_cost"]] for r in val_rows],
         "val_explained_variance": [[r["block"], r.get("explained_variance")] for r in val_rows],
-        "best_block": best.get("block"), "best_val_cost": best.get("cost"),
+        "best_block": best.get("block"), "best_val_cost": best.get("cost"), "best_val_agent": best.get("agent"),
+        "val_agent": [r["agent"] for r in val_rows],
         "bc": dict(bc_stats or {}), "init_checkpoint": cfg.init_checkpoint,
         "init_meta_date": str(init_meta.get("date", "")) if init_meta else "",
         "teacher": cfg.bc_teacher or None,
