@@ -411,6 +411,31 @@ def test_plan_window_reaches_the_teacher():
     assert labels[6] != labels[0]
 
 
+def test_plan_teacher_over_the_student_scores_the_students_own_pairs():
+    from mrta_ros.core.rl.train import GreedyNets, make_teacher, set_student, teacher_candidate_costs
+
+    cfg = TrainConfig(**SMALL, bc_teacher="plan", bc_episodes=1, teacher_base="student",
+                      plan_options="budget_ms=2,window=8", bc_soft_tau=5.0)
+    spec = FeatureSpec(layout="rel")
+    nets = {k: NumpyNet(v) for k, v in zip(("planner", "executor"), build_networks(spec, seed=1), strict=True)}
+    teacher = make_teacher(cfg)
+    set_student(teacher, cfg, nets, spec)
+    pol = GreedyNets(nets, spec)
+    env = DispatchEnv(generate_scenario(dist="gaussian", n_tasks=30, n_robots=4, seed=3))
+    obs = env.reset()
+    teacher.attach(env)
+    for _ in range(8):
+        slot, robot = teacher.decide(obs)
+        cands, j = teacher_candidate_costs(teacher)
+        assert cands == pol.slot_pairs(obs)  # each feasible slot once, with the student's robot
+        assert robot == pol.choose_robot(obs, slot) and j[cands.index((slot, robot))] == j.min()
+        obs, _, _ = env.step(slot, robot)
+    # the other teachers are untouched
+    plain = make_teacher(dataclasses.replace(cfg, teacher_base="bfo"))
+    set_student(plain, dataclasses.replace(cfg, teacher_base="bfo"), nets, spec)
+    assert plain.candidates is None
+
+
 def test_bc_val_rounds_validate_start_and_every_fit_and_keep_the_best(tmp_path):
     base = train(TrainConfig(n_blocks=1, block_episodes=1, layout="rel", **SMALL), str(tmp_path / "base"))
     cfg = TrainConfig(**dict(SMALL, val_episodes=2), n_blocks=0, init_checkpoint=base, train_agents="planner",

@@ -152,6 +152,9 @@ class PlanPolicy:
 
     ``stats``: decisions, engine steps, decisions where the plan departs from BFO, wall time.
     ``last``: the candidates of the last decision with their J1, J2.
+    ``candidates``: None (default: :func:`root_candidates`), or a callable obs -> root pairs that
+    replaces them (training's policy-improvement teacher: the student's own pair for each slot,
+    core/rl/train.set_student); the levels, window and budget are unchanged.
     """
 
     def __init__(self, cfg: PlanConfig = PlanConfig(), env: Optional[DispatchEnv] = None,
@@ -166,6 +169,7 @@ class PlanPolicy:
         self.rng = np.random.default_rng(cfg.seed)
         self._rate = cfg.steps_per_ms  # wall mode: measured steps per ms (exponential average)
         self._cache = None
+        self.candidates = None  # optional obs -> root pairs (class docstring)
         self.last = ([], np.zeros(0), np.zeros(0))
         self.stats = {"decisions": 0, "steps": 0, "changed": 0, "nested": 0, "seconds": 0.0}
 
@@ -235,7 +239,8 @@ class PlanPolicy:
         snaps = self._snapshots(env, view, cfg)
         work = np.zeros(1, dtype=np.int64)
         n_pairs = int((obs.elig & obs.task_mask[:, None]).sum())
-        cands = root_candidates(obs, self.cfg.candidates)
+        cands = (list(self.candidates(obs)) if self.candidates is not None
+                 else root_candidates(obs, self.cfg.candidates))
         j1 = self._level1(snaps, cands, work)
         skip = self.cfg.candidates
         # breadth first: more root candidates at level 1 while the budget lasts

@@ -147,7 +147,8 @@ class TrainConfig:
                                     #   by runs with the same key (refits without relabelling)
     # --- the rollout teacher (bc_teacher: rollout; mrta_ros/core/rl/teacher.py)
     teacher_base: str = "matching"  # base policy of the rollouts: matching | bfo | student (the nets being
-                                    #   trained, greedy; candidates: each slot with the student executor's robot)
+                                    #   trained, greedy; candidates: each slot with the student executor's robot;
+                                    #   with bc_teacher plan: plan scores those pairs, set_student)
     teacher_k: int = 4              # candidate pairs evaluated per decision
     teacher_horizon: int = 10       # base-policy decisions rolled out after each candidate
     teacher_future: str = "resample"  # resample (deployable: future arrivals redrawn) | scenario (privileged)
@@ -421,11 +422,16 @@ class GreedyNets:
 
 def set_student(teacher, cfg: TrainConfig, nets: Dict[str, NumpyNet], spec: FeatureSpec) -> None:
     """teacher_base "student": the rollout teacher rolls the student out and scores each slot
-    with the student executor's robot (one step of policy improvement over the student)."""
-    if cfg.bc_teacher == "rollout" and cfg.teacher_base == "student":
-        pol = GreedyNets(nets, spec)
+    with the student executor's robot (one step of policy improvement over the student); the
+    plan teacher scores the same pairs (each feasible slot with the student executor's robot)
+    instead of its own root candidates, with its own continuation (BFO / nested, over its window),
+    so a slot's cost is that of the robot the student would really send."""
+    if cfg.teacher_base != "student" or cfg.bc_teacher not in ("rollout", "plan"):
+        return
+    pol = GreedyNets(nets, spec)
+    if cfg.bc_teacher == "rollout":
         teacher._base = pol
-        teacher.candidates = pol.slot_pairs
+    teacher.candidates = pol.slot_pairs
 
 
 def collect_teacher_data(teacher, spec: FeatureSpec, cfg: TrainConfig, model: ModelConfig, seeds,
