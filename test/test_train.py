@@ -382,6 +382,10 @@ def test_distil_config_errors():
     for d in ("gaussian", "uniform"):
         cfg = load_train_config(os.path.join(TRAIN_DIR, f"{d}-plan.yaml"))
         assert cfg.bc_teacher == "plan" and cfg.init_checkpoint == f"mrtagent-{d}-10" and cfg.n_blocks == 0
+        cfg = load_train_config(os.path.join(TRAIN_DIR, f"{d}-distil.yaml"))
+        assert cfg.bc_teacher == "plan" and cfg.init_checkpoint == f"mrtagent-ppo-{d}-10" and cfg.bc_val_rounds
+        from mrta_ros.core.plan.planner import PlanConfig
+        assert PlanConfig.parse(cfg.plan_options).window == 10 and cfg.layout == "rel"
 
 
 def test_plan_window_reaches_the_teacher():
