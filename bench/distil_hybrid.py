@@ -9,7 +9,10 @@ networks' executor or from ``plan`` (its robot when the slot is its own, else BF
 each policy's cost / BFO per scenario and the mean, and how often the networks' slot is plan's
 (``agree``, at the networks' own states). If "plan-task/nets-robot" is no better than the
 networks, plan's task labels are worth something only with plan's robot, and refitting the
-planner network alone to them cannot help (docs/training.md, session 7).
+planner network alone to them cannot help (docs/training.md, session 7). The fifth policy,
+"plan-over-nets-pairs", is plan scoring only the networks' own pairs (each feasible slot with the
+executor's robot; the teacher of ``teacher_base: student``): the improvement available to the
+planner network with its own executor.
 """
 import sys
 
@@ -66,6 +69,9 @@ for s in seeds:
             out[f"{t}-task/{r}-robot"] = run_episode(sc, h, env=DispatchEnv(sc))["cost"] / bfo
             if t == "nets" and r == "nets":
                 out["agree"] = h.agree[0] / h.agree[1]
+    pi = PlanPolicy(PlanConfig.parse(opts))
+    pi.candidates = nets.slot_pairs
+    out["plan-over-nets-pairs"] = run_episode(sc, pi, env=DispatchEnv(sc))["cost"] / bfo
     print(s, {k: round(v, 4) for k, v in out.items()}, flush=True)
     for k, v in out.items():
         rows.setdefault(k, []).append(v)
