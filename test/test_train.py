@@ -278,7 +278,8 @@ def test_shipped_checkpoint_loads_and_acts_validly(path):
     base = os.path.basename(path)
     name = next((n for n in ("mrtagent-paper", "mrtagent-ppo") if base.startswith(n + "-")), "mrtagent")
     policy = agent.load_policy(name, checkpoint=path)
-    assert policy.name == name and policy.meta["episodes"] >= 1
+    # trained on at least one episode: PPO episodes, or (a distilled file, no PPO) labelled ones
+    assert policy.name == name and policy.meta["episodes"] + policy.meta.get("bc_episodes", 0) >= 1
     n_robots = 30 if "-30" in os.path.basename(path) else 10
     sc = generate_scenario(dist="uniform", n_tasks=120, n_robots=n_robots, seed=77)
     env = DispatchEnv(sc)
@@ -453,6 +454,7 @@ def test_bc_val_rounds_validate_start_and_every_fit_and_keep_the_best(tmp_path):
     costs = [float(r["val_cost"]) for r in rows]
     p, e, spec, _c, meta = load_checkpoint(path)
     assert meta["val_agent"] == ["start", "bc", "dagger0", "dagger1"]
+    assert meta["episodes"] == 0 and meta["bc_episodes"] == 3 and meta["teacher"] == "plan"
     assert meta["best_val_cost"] == min(costs) and meta["best_val_agent"] == rows[int(np.argmin(costs))]["agent"]
     # model.pt is the best-validated fit: its greedy cost on the validation seeds is that minimum
     seeds = meta["val_scenario_seeds"]

@@ -976,6 +976,8 @@ def _meta(cfg: TrainConfig, init_meta: dict, val_rows: list, curve: list, best: 
     return {
         "seed": cfg.seed, "git_commit": git_commit(), "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "episodes": len(curve), "weights": weights, "wall_s": time.time() - t_start,
+        # scenarios labelled by the cloning teacher (its own episodes + the DAgger rounds')
+        "bc_episodes": (cfg.bc_episodes + cfg.bc_dagger_rounds * cfg.bc_dagger_episodes) if cfg.bc_teacher else 0,
         "train_scenario_seeds": [scenario_seed(cfg.seed, 0), scenario_seed(cfg.seed, max(0, len(curve) - 1))],
         "val_scenario_seeds": [VAL_SEED_BASE + i for i in range(cfg.val_episodes)],
         "dist": cfg.dist, "n_tasks": cfg.n_tasks, "n_robots": cfg.n_robots,
