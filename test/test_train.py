@@ -455,6 +455,7 @@ def test_bc_val_rounds_validate_start_and_every_fit_and_keep_the_best(tmp_path):
     p, e, spec, _c, meta = load_checkpoint(path)
     assert meta["val_agent"] == ["start", "bc", "dagger0", "dagger1"]
     assert meta["episodes"] == 0 and meta["bc_episodes"] == 3 and meta["teacher"] == "plan"
+    assert meta["recipe"]["plan_options"] == "budget_ms=1,window=6" and meta["recipe"]["bc_val_rounds"] is True
     assert meta["best_val_cost"] == min(costs) and meta["best_val_agent"] == rows[int(np.argmin(costs))]["agent"]
     # model.pt is the best-validated fit: its greedy cost on the validation seeds is that minimum
     seeds = meta["val_scenario_seeds"]

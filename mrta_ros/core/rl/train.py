@@ -993,7 +993,11 @@ def _meta(cfg: TrainConfig, init_meta: dict, val_rows: list, curve: list, best: 
         "recipe": {k: getattr(cfg, k) for k in ("layout", "reward", "critic", "gamma", "gamma_per_s", "gae_lambda",
                                                  "obs_norm", "reward_norm", "vf_coef", "lr", "critic_lr",
                                                  "minibatch_size", "update_epochs", "n_blocks", "block_episodes",
-                                                 "first_agent", "train_agents", "episodes_per_update")},
+                                                 "first_agent", "train_agents", "episodes_per_update")}
+        | ({k: getattr(cfg, k) for k in ("bc_teacher", "plan_options", "teacher_base", "bc_loss", "bc_soft_tau",
+                                         "bc_lr", "bc_epochs", "bc_episodes", "bc_dagger_rounds", "bc_dagger_episodes",
+                                         "bc_student_init", "bc_val_rounds")
+            if k != "plan_options" or cfg.bc_teacher == "plan"} if cfg.bc_teacher else {}),
         **(extra or {}),
     }
 
