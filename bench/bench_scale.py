@@ -1,7 +1,7 @@
 """1000 robots live (issue 16, part 3): the graph's lockstep run against ``mrta evaluate``.
 
     python bench/bench_scale.py [--robots 1000] [--tasks 3000] [--policy bfo] [--modes offline inproc graph]
-                                [--realtime-s 0] [--out runs/scale]
+                                [--realtime-s 0] [--out runs/scale] [--profile-nodes DIR]
 
 The scenario (``scale_scenario``): N robots on a square floor of side 640 sqrt(N / 1000) m
 (640 m at 1000 robots; the density of the shipped 10-robot, 64 m floor), docks every 40 m along
@@ -94,10 +94,13 @@ def in_process_lockstep(path: str, policy: str) -> dict:
     count = defaultdict(int)
     size = defaultdict(int)
 
+    cpu = defaultdict(float)  # the same in thread CPU time (what preemption does not inflate)
+
     def timed(key, fn, *a):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         out = fn(*a)
         spent[key] += time.perf_counter() - t0
+        cpu[key] += time.thread_time() - c0
         return out
 
     queue = [("fleet_state", sim.state())]
@@ -123,7 +126,7 @@ def in_process_lockstep(path: str, policy: str) -> dict:
         elif kind == "fleet_command":
             out = [("fleet_state", timed("sim.on_command", sim.on_command, rec))]
         elif kind == "lookahead":
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             table = decoder.apply(rec)
             obs = observation_from_lookahead(rec, cfg, table)
             slot = planner.choose_task(obs)
@@ -131,6 +134,7 @@ def in_process_lockstep(path: str, policy: str) -> dict:
             sel = {"epoch": rec["epoch"], "slot": slot, "task_id": rec["tasks"][slot]["id"],
                    "robot_id": table.ids[robot], "policy": policy}
             spent["planner + executor"] += time.perf_counter() - t0
+            cpu["planner + executor"] += time.thread_time() - c0
             out = timed("buffer.on_selection", buf.on_selection, decode("selection", encode("selection", sel)))
         elif kind == "summary":
             summary = rec
@@ -139,7 +143,7 @@ def in_process_lockstep(path: str, policy: str) -> dict:
             out = []
         queue.extend(out)
     wall = time.perf_counter() - t_start
-    return {"wall_s": wall, "summary": summary, "spent_s": dict(spent), "count": dict(count),
+    return {"wall_s": wall, "summary": summary, "spent_s": dict(spent), "cpu_s": dict(cpu), "count": dict(count),
             "bytes": dict(size), "keyframes": buf.la_encoder.keyframes, "deltas": buf.la_encoder.deltas,
             "fleet_keyframes": fs_enc.keyframes, "fleet_deltas": fs_enc.deltas}
 
@@ -323,6 +327,9 @@ def main(argv=None) -> int:
     ap.add_argument("--modes", nargs="+", default=["offline", "inproc", "graph"],
                     choices=["offline", "inproc", "graph"])
     ap.add_argument("--realtime-s", type=float, default=0.0)
+    ap.add_argument("--profile-nodes", default="", metavar="DIR",
+                    help="graph mode: cProfile each node process into DIR/<module>.<pid>.prof "
+                         "(bench/profile_hook; wall-clock profiles, so only where each node's time goes)")
     ap.add_argument("--out", default=os.path.join(REPO, "runs", "scale"))
     args = ap.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
@@ -356,14 +363,21 @@ def main(argv=None) -> int:
               "(bench_scale.in_process_lockstep)")
         print(f"         lookaheads: {detail['keyframes']} keyframes, {detail['deltas']} deltas; fleet states: "
               f"{detail['fleet_keyframes']} keyframes, {detail['fleet_deltas']} deltas")
-        for k, v in sorted(detail["spent_s"].items(), key=lambda kv: -kv[1]):
-            print(f"         {k:>24} {v:8.2f} s")
+        print(f"         {'':>24} {'wall s':>8} {'CPU s':>8}")
+        for k, v in sorted(detail["cpu_s"].items(), key=lambda kv: -kv[1]):
+            print(f"         {k:>24} {detail['spent_s'][k]:8.2f} {v:8.2f}")
         for k, n in sorted(detail["count"].items()):
             print(f"         {k:>24} {n:8d} records, mean {detail['bytes'][k] / max(n, 1) / 1e3:8.1f} kB")
     if "graph" in args.modes:
         cmd = [os.path.join(VENV_BIN, "mrta-dispatcher"), "--lockstep", "--policy", args.policy, "--scenario", path,
                "--json", "--summary-file", os.path.join(args.out, "graph.json")]
-        r = run_measured(cmd, watch_nodes=True)
+        env = None
+        if args.profile_nodes:
+            os.makedirs(args.profile_nodes, exist_ok=True)
+            hook = os.path.join(REPO, "bench", "profile_hook")
+            env = dict(os.environ, MRTA_PROFILE_DIR=os.path.abspath(args.profile_nodes),
+                       PYTHONPATH=os.pathsep.join(filter(None, [hook, os.environ.get("PYTHONPATH", "")])))
+        r = run_measured(cmd, env, watch_nodes=True)
         if r["rc"] != 0:
             print(r["stderr"][-3000:])
             raise SystemExit(f"graph run failed: {' '.join(cmd)}")
