@@ -416,12 +416,11 @@ def test_plan_window_reaches_the_teacher():
     assert labels[6] != labels[0]
 
 
-def test_plan_teacher_over_the_student_scores_the_students_own_pairs():
-    from mrta_ros.core.rl.train import GreedyNets, make_teacher, set_student, teacher_candidate_costs
+def _teacher_over_a_student(cfg, spec):
+    """``cfg``'s teacher over a student of fresh networks (seed 1), attached to a 30-task episode:
+    (teacher, the student's greedy policy, its networks, the env, the first observation)."""
+    from mrta_ros.core.rl.train import GreedyNets, make_teacher, set_student
 
-    cfg = TrainConfig(**SMALL, bc_teacher="plan", bc_episodes=1, teacher_base="student",
-                      plan_options="budget_ms=2,window=8", bc_soft_tau=5.0)
-    spec = FeatureSpec(layout="rel")
     nets = {k: NumpyNet(v) for k, v in zip(("planner", "executor"), build_networks(spec, seed=1), strict=True)}
     teacher = make_teacher(cfg)
     set_student(teacher, cfg, nets, spec)
@@ -429,6 +428,16 @@ def test_plan_teacher_over_the_student_scores_the_students_own_pairs():
     env = DispatchEnv(generate_scenario(dist="gaussian", n_tasks=30, n_robots=4, seed=3))
     obs = env.reset()
     teacher.attach(env)
+    return teacher, pol, nets, env, obs
+
+
+def test_plan_teacher_over_the_student_scores_the_students_own_pairs():
+    from mrta_ros.core.rl.train import make_teacher, set_student, teacher_candidate_costs
+
+    cfg = TrainConfig(**SMALL, bc_teacher="plan", bc_episodes=1, teacher_base="student",
+                      plan_options="budget_ms=2,window=8", bc_soft_tau=5.0)
+    spec = FeatureSpec(layout="rel")
+    teacher, pol, nets, env, obs = _teacher_over_a_student(cfg, spec)
     for _ in range(8):
         slot, robot = teacher.decide(obs)
         cands, j = teacher_candidate_costs(teacher)
@@ -486,18 +495,10 @@ def test_bc_cache_reuses_labels_and_refuses_another_key(tmp_path):
 
 
 def test_student_rollout_teacher_scores_the_students_own_pairs():
-    from mrta_ros.core.rl.train import GreedyNets, make_teacher, set_student
-
     cfg = TrainConfig(**SMALL, bc_teacher="rollout", bc_episodes=1, teacher_base="student", teacher_horizon=3,
                       bc_soft_tau=5.0)
     spec = FeatureSpec()
-    nets = {k: NumpyNet(v) for k, v in zip(("planner", "executor"), build_networks(spec, seed=1), strict=True)}
-    teacher = make_teacher(cfg)
-    set_student(teacher, cfg, nets, spec)
-    pol = GreedyNets(nets, spec)
-    env = DispatchEnv(generate_scenario(dist="gaussian", n_tasks=30, n_robots=4, seed=3))
-    obs = env.reset()
-    teacher.attach(env)
+    teacher, pol, nets, env, obs = _teacher_over_a_student(cfg, spec)
     for _ in range(5):
         slot, robot = teacher.decide(obs)
         cands, costs = teacher.last
