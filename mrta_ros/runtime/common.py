@@ -21,6 +21,7 @@ import gc
 import os
 import sys
 import threading
+import time
 from collections import deque
 
 import rclpy
@@ -73,6 +74,9 @@ def steady_timer(node, period_s: float, callback):
     return node.create_timer(period_s, callback, clock=STEADY)
 
 
+MATCH_GRACE_S = 2.0  # [s wall] RecordPublisher.matched: the longest wait for the writer to match
+
+
 class RecordPublisher:
     """Publishes ``kind`` records on ``topic`` once the nodes named in ``wait_for`` subscribe.
 
@@ -94,6 +98,7 @@ class RecordPublisher:
         self.on_send = on_send
         self._queue: deque = deque()
         self._matched = not self.wait_for
+        self._seen_at = None  # [s monotonic] when the wait_for nodes' subscriptions were first listed
         self._timer = steady_timer(node, retry_s, self._flush) if not self._matched else None
 
     @property
@@ -103,9 +108,20 @@ class RecordPublisher:
 
     @property
     def matched(self) -> bool:
-        if not self._matched and self.pub.get_subscription_count() >= len(self.wait_for):
-            names = {info.node_name for info in self.node.get_subscriptions_info_by_topic(self.topic)}
-            self._matched = self.wait_for <= names
+        """The ``wait_for`` nodes have subscriptions on the topic in the graph, and this
+        publisher's writer has matched at least as many readers as the graph lists. The graph
+        can list a subscription before the writer has matched its reader; records sent in
+        between were lost (a late recorder's bag had 80 of 240 task events). A reader that can
+        never match (another subscriber with incompatible QoS) holds records at most
+        ``MATCH_GRACE_S`` after the ``wait_for`` nodes appeared."""
+        if not self._matched:
+            infos = self.node.get_subscriptions_info_by_topic(self.topic)
+            if self.wait_for <= {info.node_name for info in infos}:
+                now = time.monotonic()
+                if self._seen_at is None:
+                    self._seen_at = now
+                self._matched = (self.pub.get_subscription_count() >= len(infos)
+                                 or now - self._seen_at >= MATCH_GRACE_S)
         return self._matched
 
     def publish(self, record: dict) -> None:
