@@ -1,7 +1,8 @@
 """1000 robots live (issue 16, part 3): the graph's lockstep run against ``mrta evaluate``.
 
     python bench/bench_scale.py [--robots 1000] [--tasks 3000] [--policy bfo] [--modes offline inproc graph]
-                                [--realtime-s 0] [--out runs/scale] [--profile-nodes DIR]
+                                [--realtime-s 0] [--dispatcher-args ARGS] [--out runs/scale]
+                                [--profile-nodes DIR [--profile-clock cpu]]
 
 The scenario (``scale_scenario``): N robots on a square floor of side 640 sqrt(N / 1000) m
 (640 m at 1000 robots; the density of the shipped 10-robot, 64 m floor), docks every 40 m along
@@ -34,6 +35,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shlex
 import subprocess
 import sys
 import threading
@@ -330,6 +332,11 @@ def main(argv=None) -> int:
     ap.add_argument("--profile-nodes", default="", metavar="DIR",
                     help="graph mode: cProfile each node process into DIR/<module>.<pid>.prof "
                          "(bench/profile_hook; wall-clock profiles, so only where each node's time goes)")
+    ap.add_argument("--profile-clock", default="wall", choices=["wall", "cpu"],
+                    help="with --profile-nodes: the profiler's clock (cpu: each node's main-thread CPU time)")
+    ap.add_argument("--dispatcher-args", default="", metavar="ARGS",
+                    help="extra mrta-dispatcher flags for graph mode and the real-time run, one string "
+                         "(e.g. \"--executor events\" or \"--compose\")")
     ap.add_argument("--out", default=os.path.join(REPO, "runs", "scale"))
     args = ap.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
@@ -370,12 +377,13 @@ def main(argv=None) -> int:
             print(f"         {k:>24} {n:8d} records, mean {detail['bytes'][k] / max(n, 1) / 1e3:8.1f} kB")
     if "graph" in args.modes:
         cmd = [os.path.join(VENV_BIN, "mrta-dispatcher"), "--lockstep", "--policy", args.policy, "--scenario", path,
-               "--json", "--summary-file", os.path.join(args.out, "graph.json")]
+               "--json", "--summary-file", os.path.join(args.out, "graph.json")] + shlex.split(args.dispatcher_args)
         env = None
         if args.profile_nodes:
             os.makedirs(args.profile_nodes, exist_ok=True)
             hook = os.path.join(REPO, "bench", "profile_hook")
             env = dict(os.environ, MRTA_PROFILE_DIR=os.path.abspath(args.profile_nodes),
+                       MRTA_PROFILE_CLOCK=args.profile_clock,
                        PYTHONPATH=os.pathsep.join(filter(None, [hook, os.environ.get("PYTHONPATH", "")])))
         r = run_measured(cmd, env, watch_nodes=True)
         if r["rc"] != 0:
@@ -415,7 +423,7 @@ def main(argv=None) -> int:
         print(f"         offline: cost {o['cost']:.1f}, delivered {o['delivered']}, makespan {o['makespan']:.1f} s")
     if args.realtime_s > 0:
         cmd = [os.path.join(VENV_BIN, "mrta-dispatcher"), "--rtf", "1", "--policy", args.policy, "--scenario", path,
-               "--json", "--summary-file", os.path.join(args.out, "realtime.json")]
+               "--json", "--summary-file", os.path.join(args.out, "realtime.json")] + shlex.split(args.dispatcher_args)
         r = realtime_run(cmd, args.realtime_s)
         print(f"realtime {r['wall_s']:8.1f} s wall ({'finished' if r['finished'] else 'stopped by SIGTERM'}), "
               f"rc {r['rc']}   ({' '.join(cmd)})")

@@ -22,9 +22,10 @@ The thin rclpy wrapper around ``sim_node.session.SimSession``:
 
 Also publishes /fleet/poses, /fleet/<id>/odom, /fleet/<id>/battery (at most
 every ``publish_period_s`` of sim time, each only while it has a subscriber) and
-/clock (with every state); with ``robot_namespaces`` also the same odometry and
-battery as /<id>/odom and /<id>/battery_state (``topics.ROBOT_NS_TOPICS``, Nav2's
-per-robot layout). Odometry frames follow REP 105: ``<id>/odom`` -> ``<id>/base_link``.
+/clock (with every state whose time differs from the last one sent); with
+``robot_namespaces`` also the same odometry and battery as /<id>/odom and /<id>/battery_state
+(``topics.ROBOT_NS_TOPICS``, Nav2's per-robot layout). Odometry frames follow REP 105:
+``<id>/odom`` -> ``<id>/base_link``.
 With ``wait_for_recorder`` (the dispatcher sets it with ``--record``) time stands until the
 recorder has subscribed to every topic this node publishes: requests that come earlier wait
 (in order) and the first fleet_state is held, so the bag has the odometry from t=0 (a short
@@ -117,6 +118,10 @@ class FleetSimNode(Node):
         self.ns_odom_pubs, self.ns_battery_pubs = [], []
         self._robot_publishers()
         self._last_pose_t = -np.inf
+        #: [s sim] the last time sent on /clock. In lockstep half the states (the answers to
+        #: assignments) repeat the time of the one before; every node of the graph (use_sim_time)
+        #: woke for each of those /clock messages (1000 robots x 300 tasks: 613 -> 311 per node).
+        self._clock_s = None
         self._listened_cache = None  # (wall s, robots, [(j, odom pubs, battery pubs)]): ``_listened``
         self.subs = [
             record_subscription(self, topics.STEP_DONE, self.on_step, self.errors, stamp=self._now),
@@ -175,7 +180,9 @@ class FleetSimNode(Node):
         self.state_pub.publish(self.fs_encoder.encode(state))
         self._last_state_wall = time.perf_counter()
         stamp = float(state["stamp"])
-        self.clock_pub.publish(clock(stamp))
+        if stamp != self._clock_s:  # /clock only when the time moved: a repeat says nothing new
+            self._clock_s = stamp
+            self.clock_pub.publish(clock(stamp))
         if stamp - self._last_pose_t >= self.publish_period_s or state.get("done"):
             self._last_pose_t = stamp
             self._publish_poses(stamp)
