@@ -10,6 +10,7 @@ import subprocess
 import sys
 import textwrap
 
+import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -165,3 +166,94 @@ def test_property_reopen_equals_committed_model(tmp_path, batches):
     assert s.all_meta() == model_meta
     s.close()
     assert sqlite3.connect(path).execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+
+
+# --- the fleet snapshot as the store keeps it (columns) -------------------------------------
+
+_snap_robots = st.lists(st.fixed_dictionaries(
+    {"id": st.text(min_size=1, max_size=6), "x": st.floats(-1e300, 1e300), "y": st.floats(-1e300, 1e300),
+     "soc": st.floats(0.0, 1.0)},
+    optional={"failed": st.booleans(), "removed": st.booleans()}), max_size=8)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(robots=_snap_robots, stamp=st.floats(0.0, 1e6), request=st.integers(0, 10**6))
+def test_snapshot_columns_round_trip_through_the_store_exactly(tmp_path, robots, stamp, request):
+    """rows -> columns -> store (JSON in sqlite) -> reopen -> rows is the identity to the bit,
+    with ``failed`` / ``removed`` filled in as false where a robot had none (what the restore
+    order always carried)."""
+    from mrta_ros.protocol.buffer_session import snapshot_columns, snapshot_rows
+
+    snap = {"stamp": stamp, "request": request, "robots": robots}
+    stored = snapshot_columns(snap)
+    assert "robots" not in stored and len(stored["robot_columns"]["id"]) == len(robots)
+    path = str(tmp_path / f"snap{abs(hash(repr(snap)))}.sqlite")
+    if os.path.exists(path):
+        os.remove(path)
+    s = TaskStore(path)
+    s.set_meta("fleet_snapshot", stored)
+    s.close()
+    back = snapshot_rows(TaskStore(path).meta("fleet_snapshot"))
+    want = dict(snap, robots=[{"failed": False, "removed": False, **r} for r in robots])
+    assert back == want
+    assert [[float.hex(r[k]) for k in ("x", "y", "soc")] for r in back["robots"]] == \
+        [[float.hex(r[k]) for k in ("x", "y", "soc")] for r in robots]
+
+
+def test_snapshot_rows_reads_the_older_rows_form_and_refuses_missing_columns():
+    from mrta_ros.protocol.buffer_session import snapshot_rows
+
+    old = {"stamp": 3.0, "robots": [{"id": "r1", "x": 0.1, "y": 2.0, "soc": 0.5, "failed": False}]}
+    assert snapshot_rows(old) is old and snapshot_rows(None) is None
+    with pytest.raises(KeyError, match="soc, removed"):
+        snapshot_rows({"stamp": 1.0, "robot_columns": {"id": ["r1"], "x": [0.0], "y": [0.0], "failed": [False]}})
+
+
+def test_buffer_session_stores_the_snapshot_its_restore_order_sends():
+    """At every state of a lockstep run (fleet states through the delta codec, as in the
+    graph), the stored columns read back equal the rows ``BufferSession.snapshot`` gives a
+    restore order, and a changed fleet changes what is stored."""
+    import copy
+
+    from mrta_msgs_py.records import decode, encode
+    from mrta_ros.core.config import ModelConfig
+    from mrta_ros.core.env import DispatchEnv
+    from mrta_ros.core.scenario import generate_scenario
+    from mrta_ros.protocol.buffer_session import BufferSession, snapshot_rows
+    from mrta_ros.protocol.codec import observation_from_lookahead
+    from mrta_ros.protocol.delta import FleetStateDecoder, FleetStateEncoder, LookaheadDecoder
+    from mrta_ros.protocol.remote_fleet import RemoteFleet
+    from sim_node.fleet import SimFleet
+    from sim_node.session import SimSession
+
+    cfg = ModelConfig()
+    sc = generate_scenario(dist="uniform", n_tasks=12, n_robots=5, seed=3)
+    sim_sc = copy.deepcopy(sc)
+    sim = SimSession(SimFleet(sim_sc, cfg), sim_sc.robot_ids, sim_sc.task_ids, lockstep=True)
+    buf = BufferSession(DispatchEnv(copy.deepcopy(sc), cfg, fleet=RemoteFleet), lockstep=True)
+    enc, dec, dec_la = FleetStateEncoder(), FleetStateDecoder(), LookaheadDecoder()
+    queue, seen, states = [("fleet_state", sim.state())], [], 0
+    while queue and states < 200:
+        kind, rec = queue.pop(0)
+        if kind == "fleet_state":
+            rec = dec.apply(decode(kind, encode(kind, enc.encode(rec))))
+            out = buf.on_fleet_state(rec)
+            states += 1
+            stored = buf.stored_snapshot()
+            assert snapshot_rows(stored) == buf.snapshot
+            seen.append(stored)
+        elif kind == "step_done":
+            out = [("fleet_state", sim.on_step(rec))]
+        elif kind == "assignment":
+            out = [("fleet_state", sim.on_assignment(rec))]
+        elif kind == "lookahead":
+            table = dec_la.apply(rec)
+            obs = observation_from_lookahead(rec, cfg, table)
+            slot = int(np.flatnonzero(obs.task_real)[0])
+            robot = int(np.flatnonzero(obs.elig[slot])[0])
+            out = buf.on_selection({"epoch": rec["epoch"], "slot": slot, "task_id": rec["tasks"][slot]["id"],
+                                    "robot_id": table.ids[robot], "policy": "test"})
+        else:
+            out = []
+        queue.extend(out)
+    assert states > 20 and seen[0] != seen[-1]  # the robots moved: the stored value changed with them

@@ -18,6 +18,40 @@ from .delta import KEYFRAME_EVERY, LookaheadEncoder
 from .holdback import HoldBack
 from .remote_fleet import FAULT_COMMANDS, RemoteFleet
 
+#: The robot fields of a fleet snapshot (a ``restore`` order's ``snapshot.robots``), in order.
+SNAPSHOT_FIELDS = ("id", "x", "y", "soc", "failed", "removed")
+
+
+def snapshot_columns(snap):
+    """A fleet snapshot ``{stamp, robots: [{id, x, y, soc, failed, removed}], ...}`` as the
+    store keeps it: the same with ``robot_columns`` (one list per ``SNAPSHOT_FIELDS`` entry, a
+    missing ``failed`` / ``removed`` as false) in place of ``robots``; None stays None.
+    :func:`snapshot_rows` inverts it (with ``failed`` / ``removed`` then always present)."""
+    if snap is None or "robots" not in snap:
+        return snap
+    robots = snap["robots"]
+    cols = {k: [r[k] for r in robots] for k in ("id", "x", "y", "soc")}
+    cols.update({k: [bool(r.get(k, False)) for r in robots] for k in ("failed", "removed")})
+    out = {k: v for k, v in snap.items() if k != "robots"}
+    out["robot_columns"] = cols
+    return out
+
+
+def snapshot_rows(stored):
+    """A stored fleet snapshot back as the ``restore`` order's ``{stamp, robots: [...]}``:
+    from ``robot_columns`` (what :func:`snapshot_columns` and ``BufferSession.stored_snapshot``
+    write), or as it is if it has ``robots`` (a store written before the columns) or is None."""
+    if stored is None or "robot_columns" not in stored:
+        return stored
+    cols = stored["robot_columns"]
+    missing = [k for k in SNAPSHOT_FIELDS if k not in cols]
+    if missing:
+        raise KeyError(f"stored fleet snapshot lacks column(s) {', '.join(missing)}")
+    out = {k: v for k, v in stored.items() if k != "robot_columns"}
+    out["robots"] = [dict(zip(SNAPSHOT_FIELDS, values, strict=True))
+                     for values in zip(*(cols[k] for k in SNAPSHOT_FIELDS), strict=True)]
+    return out
+
 __all__ = ["BufferSession", "HoldBack", "RemoteFleet", "FAULT_COMMANDS"]
 
 
@@ -107,6 +141,25 @@ class BufferSession:
     @snapshot.setter
     def snapshot(self, value) -> None:
         self._snapshot, self._snapshot_rec = value, None
+
+    def stored_snapshot(self):
+        """The latest fleet snapshot as the store keeps it (``meta`` key ``fleet_snapshot``):
+        ``{stamp, robot_columns: {id, x, y, soc, failed, removed}}``, one list per field
+        (:func:`snapshot_columns`), copied straight from the last fleet_state's columns. The
+        store writes it at every state: at 1000 robots the rows form cost ~1.5 ms per state
+        to build, compare with the last one written and dump as JSON (1000 objects)."""
+        if self._snapshot is None and self._snapshot_rec is not None:
+            rec = self._snapshot_rec
+            c = robot_columns(rec)
+            n = len(c["id"])
+            none = [None] * n
+            # copies: a delta decoder may update its columns in place, and the store compares
+            # this value with the last one it wrote
+            return {"stamp": float(rec["stamp"]), "robot_columns": {
+                "id": list(c["id"]), "x": list(c["x"]), "y": list(c["y"]), "soc": list(c["soc"]),
+                "failed": list(map(bool, c.get("failed") or none)),
+                "removed": list(map(bool, c.get("removed") or none))}}
+        return snapshot_columns(self._snapshot)
 
     # --- helpers ---------------------------------------------------------------------
     def _requeue_all(self, env, f, by_robot: dict) -> None:
@@ -551,7 +604,7 @@ class BufferSession:
         env.next_arrival = n_arrived
         env.buffer = front + waiting
         env.decisions = int(np.sum(env.robot_of >= 0))
-        sess.snapshot = meta.get("fleet_snapshot")
+        sess.snapshot = snapshot_rows(meta.get("fleet_snapshot"))
         return sess, out
 
     def _pending_fault_command(self) -> str:

@@ -14,7 +14,10 @@ Tables
                repeated state, a resync after a restart) is stored once, while a
                second genuine delivery (another time or robot) would show.
     ``meta``   key -> JSON value: protocol counters (last epoch), the fault plan
-               still to apply, the env's counters, the latest fleet snapshot.
+               still to apply, the env's counters, the latest fleet snapshot (as
+               columns: ``{stamp, robot_columns: {id, x, y, soc, failed, removed}}``,
+               ``buffer_session.snapshot_columns``; a store with the older rows form,
+               ``{stamp, robots: [...]}``, is read as well).
 
 Durability: ``journal_mode=WAL``, ``synchronous=NORMAL``: a committed
 transaction survives the process being killed (SIGKILL) at any point; only an
@@ -226,7 +229,7 @@ def persist_outputs(store: TaskStore, session, outputs, written: dict) -> None:
         for key, value in (("counters", dict(env.counters)),
                            ("faults", [[f.time, f.kind, f.target, list(f.xy) if f.xy else None]
                                        for f in env.faults]),
-                           ("fleet_snapshot", session.snapshot)):
+                           ("fleet_snapshot", session.stored_snapshot())):
             if value is not None and written.get(key) != value:
                 store.set_meta(key, value)
                 written[key] = value
