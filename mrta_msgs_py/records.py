@@ -662,7 +662,7 @@ def _is_plain(value: Any) -> bool:
     if t is list:
         types = set(map(type, value))
         if types <= _SCALARS:  # a flat list (a column): one C-level pass, finiteness by its sum
-            return float not in types or math.isfinite(sum(v for v in value if type(v) is float))
+            return float not in types or _finite_sum(value, types)
         for item in value:
             if not _is_plain(item):
                 return False
@@ -671,6 +671,24 @@ def _is_plain(value: Any) -> bool:
 
 
 _SCALARS = {float, int, str, bool, type(None)}
+_NUMBERS = {float, int, bool}
+_NUMBERS_OR_NULL = {float, int, bool, type(None)}
+
+
+def _finite_sum(value: list, types: set) -> bool:
+    """True if the sum of the floats of the flat list ``value`` (its element ``types``) is
+    finite, i.e. (barring an overflow of the sum, which only sends the list through the exact
+    ``_plain``) no float is inf or nan. Summed in C where the other elements allow it: numbers
+    as they are, nulls dropped by ``filter`` (which drops zeros too, which add nothing); a
+    generator over the floats only with strings in the list, or an int too large for a float."""
+    try:
+        if types <= _NUMBERS:
+            return math.isfinite(sum(value))
+        if types <= _NUMBERS_OR_NULL:
+            return math.isfinite(sum(filter(None, value)))
+    except OverflowError:
+        pass
+    return math.isfinite(sum(v for v in value if type(v) is float))
 
 
 def encode(kind: str, obj: dict) -> str:

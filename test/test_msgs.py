@@ -1023,6 +1023,22 @@ def test_valid_records_are_decided_by_the_compiled_check_alone(monkeypatch):
         assert not records._is_plain(not_plain), not_plain
 
 
+_flat_scalar = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10**400, 10**400),
+                         st.booleans(), st.none(), st.text(max_size=3))
+
+
+@settings(max_examples=400, deadline=None)
+@given(value=st.lists(_flat_scalar, max_size=12))
+def test_is_plain_of_a_flat_list_is_finiteness_of_its_floats(value):
+    """A flat list (a column) is plain exactly when none of its floats is inf or nan (or when
+    the floats' sum overflows, which only sends it through ``_plain``), whatever else it holds:
+    the C-level sums give the answer of a sum over its floats alone."""
+    floats = [v for v in value if type(v) is float]
+    assert records._is_plain(value) == math.isfinite(sum(floats)), value
+    if all(math.isfinite(v) for v in floats):
+        assert records._plain("k", value, "$") == value
+
+
 def test_schemas_and_compiled_checks_built_afresh_agree_with_the_reference():
     """The registry, the validators and the compiled checks are built once per process
     (lru_cache); built again from the files they give the same answers, through every

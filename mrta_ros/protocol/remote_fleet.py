@@ -7,6 +7,9 @@ buffer publishes. Pure Python + numpy (no rclpy).
 """
 from __future__ import annotations
 
+import itertools
+import operator
+
 import numpy as np
 
 from mrta_msgs_py.records import rows_to_columns
@@ -91,21 +94,39 @@ class RemoteFleet:
         n = len(ids)
         states = cols["state"]
 
-        def column(k, dtype, default):
+        def column(k, dtype, defaults):
+            """Column ``k``; a missing column or null entries take ``defaults()`` (every
+            robot's default, as an array) there. fleet_sim's ``removed`` is null for every robot
+            not removed: at 1000 robots a per-robot default call cost ~1 ms per state."""
             v = cols.get(k)
-            if v is None or None in v:
-                v = [default(j) if x is None else x for j, x in enumerate(v or [None] * n)]
+            if v is None:
+                return np.asarray(defaults(), dtype=dtype).reshape(n)
+            if None in v:
+                missing = np.fromiter(map(operator.is_, v, itertools.repeat(None)), dtype=bool, count=n)
+                filled = np.array(v, dtype=object)
+                filled[missing] = np.asarray(defaults(), dtype=object)[missing]
+                return filled.astype(dtype).reshape(n)
             return np.array(v, dtype=dtype).reshape(n)
+
+        state_arr = None
+
+        def state_is(name):
+            def defaults():
+                nonlocal state_arr
+                if state_arr is None:
+                    state_arr = np.array(states, dtype=object)
+                return state_arr == name
+            return defaults
 
         self._xy = np.column_stack([np.array(cols["x"], dtype=float), np.array(cols["y"], dtype=float)]).reshape(n, 2)
         self.free_time = np.array(cols["free_time"], dtype=float).reshape(n)
         self.free_pos = np.column_stack([np.array(cols["free_x"], dtype=float),
                                          np.array(cols["free_y"], dtype=float)]).reshape(n, 2)
         self.free_soc = np.array(cols["free_soc"], dtype=float).reshape(n)
-        self.n_pending = column("n_pending", int, lambda j: len(cols["queued"][j]))
-        self.failed = column("failed", bool, lambda j: states[j] == "failed")
-        self.removed = column("removed", bool, lambda j: states[j] == "removed")
-        self._idle = column("idle", bool, lambda j: states[j] == "idle")
+        self.n_pending = column("n_pending", int, lambda: np.fromiter(map(len, cols["queued"]), dtype=int, count=n))
+        self.failed = column("failed", bool, state_is("failed"))
+        self.removed = column("removed", bool, state_is("removed"))
+        self._idle = column("idle", bool, state_is("idle"))
         vm, am = cols.get("v_max"), cols.get("a_max")
         if vm is not None and am is not None and None not in vm and None not in am:
             self.v_max = np.array(vm, dtype=float).reshape(n)
