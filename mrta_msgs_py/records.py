@@ -35,6 +35,7 @@ This module needs no ROS installation except for ``to_string_msg`` /
 from __future__ import annotations
 
 import functools
+import itertools
 import json
 import math
 import re
@@ -337,6 +338,11 @@ def _check_robot_columns(kind: str, obj: dict) -> None:
     if has_rows:
         return
     cols = obj["robot_columns"]
+    partial = obj.get("column_rows")
+    if partial is not None:
+        _check_column_rows(kind, obj, cols, partial)
+    else:
+        partial = {}
     if not cols:
         return  # no columns: no robots
     item = _registry().contents(SCHEMA_BASE_URI + kind + ".json")["properties"]["robots"]["items"]
@@ -353,7 +359,11 @@ def _check_robot_columns(kind: str, obj: dict) -> None:
         path = f"$.robot_columns.{k}"
         if not isinstance(values, list):
             raise WireError(kind, path, f"a column is an array (one value per robot), got {type(values).__name__}")
-        if len(values) != n:
+        if k in partial:
+            if len(values) != len(partial[k]):
+                raise WireError(kind, path, f"{len(values)} values, expected {len(partial[k])} (one per robot "
+                                            f"that column_rows.{k} lists)")
+        elif len(values) != n:
             raise WireError(kind, path, f"{len(values)} values, expected {n} (one per robot, as id)")
         check, ref = _column_checker(kind, k)
         if None in values:
@@ -369,6 +379,32 @@ def _check_robot_columns(kind: str, obj: dict) -> None:
             error = best_match(_Validator(ref, registry=_registry()).iter_errors(values[bad]))
             raise WireError(kind, f"{path}[{bad}]", _shorten_middle(error.message) if error else "invalid value")
     _distinct_values(kind, cols["id"], "$.robot_columns.id")
+
+
+def _check_column_rows(kind: str, obj: dict, cols: dict, partial: dict) -> None:
+    """``column_rows`` (a per-field delta, ``mrta_ros.protocol.delta``): only in a delta with
+    ``robot_columns``; each entry names a column of the record other than ``id`` and lists
+    strictly increasing positions into ``robot_columns.id``."""
+    if "base" not in obj:
+        raise WireError(kind, "$.column_rows", "column_rows belongs to a delta (with base) only")
+    n = len(cols.get("id") or []) if isinstance(cols.get("id", []), list) else 0
+    for k, rows in partial.items():
+        path = f"$.column_rows.{k}"
+        if k == "id":
+            raise WireError(kind, path, "id lists every robot of the delta; it has no column_rows")
+        if k not in cols:
+            raise WireError(kind, path, f"column_rows names {_shorten(repr(k), 80)}, which is not a robot column "
+                                        "of this record")
+        if not isinstance(rows, list):
+            raise WireError(kind, path, f"column_rows entries are arrays of positions, got {type(rows).__name__}")
+        if not set(map(type, rows)) <= {int}:
+            i = next(i for i, v in enumerate(rows) if type(v) is not int)
+            raise WireError(kind, f"{path}[{i}]", f"a position is an integer, got {_shorten(repr(rows[i]), 40)}")
+        for i, (a, b) in enumerate(itertools.pairwise([-1] + rows)):
+            if b >= n:
+                raise WireError(kind, f"{path}[{i}]", f"position {b} is past the delta's {n} robots")
+            if b <= a:
+                raise WireError(kind, f"{path}[{i}]", f"positions must increase strictly ({a} then {b})")
 
 
 def _distinct_values(kind: str, values: list, path: str) -> None:

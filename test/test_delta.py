@@ -353,6 +353,7 @@ def test_malformed_fleet_state_deltas_are_refused_with_the_reason():
     assert "base" in delta and delta["robot_columns"]["id"]
     bad = copy.deepcopy(delta)
     bad["robot_columns"]["soc"] = [1.5] * len(bad["robot_columns"]["id"])
+    bad.get("column_rows", {}).pop("soc", None)  # soc for every robot of the delta
     with pytest.raises(WireError, match=r"robot_columns\.soc\[0\]: 1\.5 is greater than the maximum of 1"):
         encode("fleet_state", bad)
     with pytest.raises(WireError, match="exceed n_robots"):
@@ -361,3 +362,96 @@ def test_malformed_fleet_state_deltas_are_refused_with_the_reason():
     bad["robot_columns"]["x"] = bad["robot_columns"]["x"] + [1.0]
     with pytest.raises(WireError, match=r"robot_columns\.x: \d+ values, expected"):
         encode("fleet_state", bad)
+
+
+def _moving_fleet(n, steps, seed=5):
+    """fleet_state records (rows) of ``n`` robots over ``steps`` states: most robots move (x,
+    y, vx, vy, soc, free_soc change), their plans (state, queued, task_id, free_x / free_y)
+    now and then, a robot joins at step 4."""
+    rng = np.random.default_rng(seed)
+    robots = [_random_robot(rng, j, 10.0) for j in range(n)]
+    for step in range(steps):
+        stamp = 10.0 + step
+        robots = [dict(r) for r in robots]
+        for j, r in enumerate(robots):
+            if rng.random() < 0.7:
+                r.update(x=float(rng.uniform(0, 50)), y=float(rng.uniform(0, 50)), vx=float(rng.normal()),
+                         vy=float(rng.normal()), soc=float(rng.uniform(0, 1)), free_soc=float(rng.uniform(0, 1)))
+            if rng.random() < 0.1:
+                robots[j] = _random_robot(rng, j, stamp)
+        if step == 4:
+            robots.append(_random_robot(rng, len(robots), stamp))
+        zeros = [0.0] * len(robots)
+        yield {"stamp": stamp, "seq": step, "applied": -1, "robots": robots,
+               "totals": {"charges": 0, "distance_m": zeros, "empty_m": zeros, "task_time_s": zeros}}
+
+
+def test_per_field_deltas_list_only_the_changed_fields_and_rebuild_the_same_table():
+    """With column_rows a delta's column lists only the robots whose value of that field
+    changed (and added robots); the decoder's table after every record is the one the
+    delta without column_rows (every field of every changed robot) gives, to the bit, and
+    the text is smaller."""
+    per, full = FleetStateEncoder(), FleetStateEncoder(per_field=False)
+    full.stream = per.stream
+    dec_per, dec_full = FleetStateDecoder(), FleetStateDecoder()
+    saw_partial = False
+    for rec in _moving_fleet(30, 12):
+        a, b = per.encode(rec), full.encode(rec)
+        assert "column_rows" not in b
+        ta, tb = encode("fleet_state", a), encode("fleet_state", b)
+        if "base" in a:
+            assert a["robot_columns"]["id"] == b["robot_columns"]["id"] and a["n_robots"] == b["n_robots"]
+            for k, rows in a.get("column_rows", {}).items():
+                saw_partial = True
+                assert k != "id" and len(a["robot_columns"][k]) == len(rows) < len(a["robot_columns"]["id"])
+                assert a["robot_columns"][k] == [b["robot_columns"][k][p] for p in rows]
+            if "column_rows" in a:
+                assert len(ta) < len(tb)
+        ga, gb = dec_per.apply(decode("fleet_state", ta)), dec_full.apply(decode("fleet_state", tb))
+        assert json.dumps(ga["robot_columns"], sort_keys=True) == json.dumps(gb["robot_columns"], sort_keys=True)
+        _same_fleet_table(ga, rec)
+    assert saw_partial
+
+
+@pytest.mark.parametrize("mutate, message", [
+    (lambda d: d.pop("base") and d.pop("n_robots"), "column_rows belongs to a delta"),
+    (lambda d: d["column_rows"].update(id=[0]), "id lists every robot"),
+    (lambda d: d["column_rows"].update(nope=[0]), "not a robot column"),
+    (lambda d: d["column_rows"].update(x=[1, 0]), r"column_rows\.x\[1\]: positions must increase strictly"),
+    (lambda d: d["column_rows"].update(x=[0, 99]), r"column_rows\.x\[1\]: position 99 is past"),
+    (lambda d: d["column_rows"].update(x=[-1]), r"column_rows\.x\[0\]: positions must increase"),
+    (lambda d: d["column_rows"].update(x=[0.0]), r"column_rows\.x\[0\]: a position is an integer"),
+    (lambda d: d["column_rows"].update(x=[True]), r"column_rows\.x\[0\]: a position is an integer"),
+    (lambda d: d["column_rows"].update(x="0"), "arrays of positions"),
+    (lambda d: d["column_rows"].update(x=[0]), r"robot_columns\.x: 2 values, expected 1 \(one per robot that column_rows"),
+])
+def test_malformed_column_rows_are_refused_with_the_reason(mutate, message):
+    enc = FleetStateEncoder()
+    states = _moving_fleet(3, 2)
+    enc.encode(next(states))
+    rec = next(states)
+    delta = dict(enc.encode(rec), robot_columns=rows_to_columns(rec["robots"][:2]), n_robots=3)
+    delta["column_rows"] = {"soc": [1]}
+    delta["robot_columns"]["soc"] = [0.5]
+    encode("fleet_state", delta)  # valid as it is
+    bad = copy.deepcopy(delta)
+    mutate(bad)
+    with pytest.raises(WireError, match=message):
+        encode("fleet_state", bad)
+
+
+def test_a_per_field_delta_that_leaves_out_an_added_robot_waits_for_a_keyframe():
+    """An added robot must be in every column (the decoder has no value of its own for it):
+    a column_rows entry without it is refused and the decoder waits for a keyframe."""
+    enc, dec = FleetStateEncoder(), FleetStateDecoder()
+    for step, rec in enumerate(_moving_fleet(3, 5)):
+        out = decode("fleet_state", encode("fleet_state", enc.encode(rec)))
+        if step < 4:
+            assert dec.apply(out) is not None
+    ids = out["robot_columns"]["id"]
+    assert ids[-1] == rec["robots"][-1]["id"] and out["n_robots"] == 4  # the added robot, last
+    rows = out.get("column_rows", {}).get("soc", list(range(len(ids))))
+    out.setdefault("column_rows", {})["soc"] = rows[:-1]
+    out["robot_columns"]["soc"] = out["robot_columns"]["soc"][:-1]
+    assert dec.apply(decode("fleet_state", encode("fleet_state", out))) is None
+    assert "column_rows.soc leaves out a robot the delta adds" in dec.reason

@@ -271,14 +271,22 @@ class FleetStateEncoder:
     that changed (any field, floats bitwise, found with numpy over the columns; an idle robot
     whose only change is a ``free_time`` at or before the stamp, on both sides, is left out)
     and its ``totals`` carries ``index`` (the robots whose distance / empty / task-time totals
-    changed) with their values only. Keyframes: the first state, every ``keyframe_every``, a
+    changed) with their values only. Per-field (``per_field``, the default): a column that
+    changed for only some of the delta's robots lists only those (and any added robot), their
+    positions in the delta's ``id`` in ``column_rows[field]``; the receiver's table after the
+    delta is the same as with every field of every listed robot (a moving robot's position,
+    velocity and SOC change at every state, its plan and free position mostly do not: at
+    1000 robots with 300 busy, ~28% less text and ~1 ms less JSON encode + decode per state). Keyframes: the first state, every ``keyframe_every``, a
     repeated state (the same record object again: ``SimSession.on_step`` answering a repeated
     request), and every ``done`` or ``history`` state."""
 
-    def __init__(self, keyframe_every: int = FLEET_KEYFRAME_EVERY, stream: Optional[str] = None):
+    def __init__(self, keyframe_every: int = FLEET_KEYFRAME_EVERY, stream: Optional[str] = None, *,
+                 per_field: bool = True):
         if int(keyframe_every) < 1:
             raise ValueError(f"keyframe_every must be >= 1, got {keyframe_every!r}")
         self.keyframe_every = int(keyframe_every)
+        #: per-field deltas (``column_rows``); False: every column lists every robot of the delta
+        self.per_field = bool(per_field)
         self.stream = stream or secrets.token_hex(6)
         self.frame = -1
         self._cols: Optional[dict] = None  # what a receiver in step holds (column lists)
@@ -316,15 +324,16 @@ class FleetStateEncoder:
         diff[m:] = True
         ft_diff = None
         floats = self._floats
+        changed = {}  # column -> which of the held robots it changed for (bitwise, free_time raw)
         for k in keys:
             old = floats.get(k)
             if old is None:
                 old = held.get(k) or [None] * m
             new = cols.get(k) or [None] * n
-            d = _differs(k, old, new[:m])
+            d = changed[k] = _differs(k, old, new[:m])
             if k == "free_time":
                 ft_diff = d
-            else:
+            elif k != "id":
                 diff[:m] |= d
         if ft_diff is not None and m:
             # an idle robot free already on both sides keeps its old free_time (module docstring)
@@ -335,12 +344,26 @@ class FleetStateEncoder:
                          & np.fromiter(map(operator.is_, idle_new[:m], itertools.repeat(True)), dtype=bool, count=m))
             exempt = both_idle & (ft_old <= stamp) & (ft_new <= stamp)
             diff[:m] |= ft_diff & ~exempt
-        idx = np.flatnonzero(diff).tolist()
+        rows = np.flatnonzero(diff)
+        idx = rows.tolist()
         nulls = [None] * n
         out_cols = {}
+        column_rows = {}
+        held_rows = rows[rows < m]  # the delta's robots the receiver has (added ones come after)
         for k in keys:
             col = cols.get(k) or nulls
-            out_cols[k] = [col[j] for j in idx]
+            if k == "id" or not self.per_field:
+                out_cols[k] = [col[j] for j in idx]
+                continue
+            # per-field: this column lists only the delta's robots it changed for (and added ones)
+            sel = np.ones(len(idx), dtype=bool)
+            sel[:len(held_rows)] = changed[k][held_rows]
+            if sel.all():
+                out_cols[k] = [col[j] for j in idx]
+            else:
+                pos = np.flatnonzero(sel).tolist()
+                column_rows[k] = pos
+                out_cols[k] = [col[idx[p]] for p in pos]
         # the receiver's table after this delta: the new columns, but the exempt robots'
         # free_time as it was
         new_held = {k: list(cols.get(k) or nulls) for k in keys}
@@ -356,6 +379,8 @@ class FleetStateEncoder:
                 self._floats[k] = np.array(v, dtype=float)
         out = dict(base, robot_columns=out_cols, stream=self.stream, frame=self.frame, base=self.frame - 1,
                    n_robots=n)
+        if column_rows:
+            out["column_rows"] = column_rows
         if totals:
             held_t = self._totals if self._totals is not None else {k: np.zeros(0) for k in _TOTAL_ARRAYS}
             new_t = {k: np.array(totals[k], dtype=float) for k in _TOTAL_ARRAYS}
@@ -410,13 +435,25 @@ class FleetStateDecoder:
             self.missed += 1
             return None
         delta = robot_columns(rec)
+        partial = rec.get("column_rows") or {}
+        delta_ids = delta.get("id", [])
+        if partial:
+            added = {p for p, rid in enumerate(delta_ids) if rid not in self._index}
+            short = next((k for k, rows in partial.items() if not added <= set(rows)), None)
+            if short is not None:
+                self.reason = (f"fleet_state frame {rec.get('frame')}: column_rows.{short} leaves out a robot the "
+                               "delta adds: waiting for a keyframe")
+                self._cols = None
+                self._index = {}
+                self.missed += 1
+                return None
         n_old = len(self._cols.get("id", []))
         cols = {k: list(v) for k, v in self._cols.items()}
         for k in delta:
             if k not in cols:
                 cols[k] = [None] * n_old
         pos = []
-        for rid in delta.get("id", []):
+        for rid in delta_ids:
             j = self._index.get(rid)
             if j is None:
                 j = self._index[rid] = len(cols["id"])
@@ -425,9 +462,12 @@ class FleetStateDecoder:
             pos.append(j)
         for k, v in cols.items():
             vals = delta.get(k)
+            targets = pos
             if vals is None:  # a column the delta leaves out: absent in its robots
                 vals = [None] * len(pos)
-            for j, x in zip(pos, vals, strict=True):
+            elif k in partial:  # per-field: only the robots it lists; the others keep their value
+                targets = [pos[p] for p in partial[k]]
+            for j, x in zip(targets, vals, strict=True):
                 v[j] = x
         n = len(cols.get("id", []))
         if n != rec["n_robots"]:
@@ -437,7 +477,7 @@ class FleetStateDecoder:
             self._index = {}
             self.missed += 1
             return None
-        out = {k: v for k, v in rec.items() if k not in ("base", "n_robots", "robot_columns")}
+        out = {k: v for k, v in rec.items() if k not in ("base", "n_robots", "robot_columns", "column_rows")}
         out["robot_columns"] = cols
         totals = rec.get("totals")
         if totals is not None and "index" in totals:

@@ -75,6 +75,11 @@ def steady_timer(node, period_s: float, callback):
 
 
 MATCH_GRACE_S = 2.0  # [s wall] RecordPublisher.matched: the longest wait for the writer to match
+#: [s wall] the longest period of a RecordPublisher's look for its subscribers: the first look
+#: is after ``retry_s``, then each wait doubles up to this. A fixed 5 ms look woke the
+#: task_buffer ~1300 times (four held publishers) while the other nodes of a 1000-robot graph
+#: started; now a held record goes out at most this long after its subscribers matched.
+RETRY_MAX_S = 0.05
 
 
 class RecordPublisher:
@@ -138,6 +143,9 @@ class RecordPublisher:
 
     def _flush(self) -> None:
         if not self.matched:
+            timer = self._timer
+            if timer is not None and timer.timer_period_ns < RETRY_MAX_S * 1e9:
+                timer.timer_period_ns = int(min(2 * timer.timer_period_ns, RETRY_MAX_S * 1e9))
             return
         while self._queue:
             self._send(self._queue.popleft())
