@@ -423,7 +423,8 @@ def test_per_field_deltas_list_only_the_changed_fields_and_rebuild_the_same_tabl
     (lambda d: d["column_rows"].update(x=[0.0]), r"column_rows\.x\[0\]: a position is an integer"),
     (lambda d: d["column_rows"].update(x=[True]), r"column_rows\.x\[0\]: a position is an integer"),
     (lambda d: d["column_rows"].update(x="0"), "arrays of positions"),
-    (lambda d: d["column_rows"].update(x=[0]), r"robot_columns\.x: 2 values, expected 1 \(one per robot that column_rows"),
+    (lambda d: d["column_rows"].update(x=[0]),
+     r"robot_columns\.x: 2 values, expected 1 \(one per robot that column_rows"),
 ])
 def test_malformed_column_rows_are_refused_with_the_reason(mutate, message):
     enc = FleetStateEncoder()

@@ -276,8 +276,8 @@ class FleetStateEncoder:
     positions in the delta's ``id`` in ``column_rows[field]``; the receiver's table after the
     delta is the same as with every field of every listed robot (a moving robot's position,
     velocity and SOC change at every state, its plan and free position mostly do not: at
-    1000 robots with 300 busy, ~28% less text and ~1 ms less JSON encode + decode per state). Keyframes: the first state, every ``keyframe_every``, a
-    repeated state (the same record object again: ``SimSession.on_step`` answering a repeated
+    1000 robots with 300 busy, ~28% less text and ~1 ms less JSON encode + decode per state).
+    Keyframes: the first state, every ``keyframe_every``, a repeated state (the same record object again: ``SimSession.on_step`` answering a repeated
     request), and every ``done`` or ``history`` state."""
 
     def __init__(self, keyframe_every: int = FLEET_KEYFRAME_EVERY, stream: Optional[str] = None, *,
