@@ -277,8 +277,9 @@ class FleetStateEncoder:
     delta is the same as with every field of every listed robot (a moving robot's position,
     velocity and SOC change at every state, its plan and free position mostly do not: at
     1000 robots with 300 busy, ~28% less text and ~1 ms less JSON encode + decode per state).
-    Keyframes: the first state, every ``keyframe_every``, a repeated state (the same record object again: ``SimSession.on_step`` answering a repeated
-    request), and every ``done`` or ``history`` state."""
+    Keyframes: the first state, every ``keyframe_every``, a repeated state (the same record
+    object again: ``SimSession.on_step`` answering a repeated request), and every ``done`` or
+    ``history`` state."""
 
     def __init__(self, keyframe_every: int = FLEET_KEYFRAME_EVERY, stream: Optional[str] = None, *,
                  per_field: bool = True):
