@@ -6,3 +6,4 @@
     fallback_policy: bfo      # used (and logged) if the policy cannot be loaded
     model_config: ""
     executor: single_threaded # single_threaded (rclpy.spin) | events (rclpy EventsExecutor, experimental); see docs/architecture.md
+    wait_for_recorder: false  # true: selections wait until the recorder subscribes (mrta-dispatcher --record sets it)

@@ -268,15 +268,18 @@ def test_lockstep_across_namespaces_equals_offline_through_a_link_cut(hosts, tmp
                               str(tmp_path / "watcher.log"))
         procs.append(watcher)
         _wait_file(str(out / "recorder_seen"), procs, 60, "the recorder (namespace record) to be discovered")
-        lock = ["-p", "lockstep:=true"]
+        # as --record sets it: every node's records wait until the recorder has subscribed (the
+        # watcher seeing the recorder does not mean the task buffer has: a run that started
+        # before had a bag without its first 66 deliveries)
+        lock = ["-p", "lockstep:=true", "-p", "wait_for_recorder:=true"]
         procs.append(hosts.popen("fleet", _node_cmd("fleet_sim", "sim_node.node", [
             "-p", f"scenario:={scenario}", *lock]), env, str(tmp_path / "fleet_sim.log")))
         procs.append(hosts.popen("core", _node_cmd("task_buffer", "mrta_ros.nodes.task_buffer", [
             "-p", f"scenario:={scenario}", *lock, "-p", f"store:={tmp_path / 'store.sqlite'}"]),
             env, str(tmp_path / "task_buffer.log")))
         for name in ("planner", "executor"):
-            procs.append(hosts.popen("core", _node_cmd(name, f"mrta_ros.nodes.{name}", ["-p", "policy:=bfo"]),
-                                     env, str(tmp_path / f"{name}.log")))
+            cmd = _node_cmd(name, f"mrta_ros.nodes.{name}", ["-p", "policy:=bfo", *lock[2:]])
+            procs.append(hosts.popen("core", cmd, env, str(tmp_path / f"{name}.log")))
         progress = str(out / "progress.json")
         before = _wait_file(progress, procs, 120, "5 deliveries",
                             lambda d: 5 <= d.get("delivered", 0) < n_tasks // 2)

@@ -342,8 +342,10 @@ def _run(args) -> int:
                           "-p", f"stale_s:={max(10.0, 5.0 * rtf)}",  # 5 s wall at high rtf
                           "-p", f"join_s:={max(60.0, 10.0 * rtf)}"],  # 10 s wall to discover a robot
         "markers": ["-p", f"scenario:={scenario}"],
-        "planner": ["-p", f"policy:={policy}"] + (["-p", f"checkpoint:={checkpoint}"] if checkpoint else []),
-        "executor": ["-p", f"policy:={policy}"] + (["-p", f"checkpoint:={checkpoint}"] if checkpoint else []),
+        "planner": ["-p", f"policy:={policy}"] + (["-p", f"checkpoint:={checkpoint}"] if checkpoint else [])
+                   + (["-p", "wait_for_recorder:=true"] if args.record else []),
+        "executor": ["-p", f"policy:={policy}"] + (["-p", f"checkpoint:={checkpoint}"] if checkpoint else [])
+                    + (["-p", "wait_for_recorder:=true"] if args.record else []),
     }
 
     def cmd(name, module):

@@ -50,7 +50,7 @@ class ExecutorNode(Node):
         declare_policy_node(self, "executor")
         self.cache: OrderedDict = OrderedDict()  # epoch -> (record, Observation, robot ids)
         self.waiting: dict = {}  # epoch -> planner selection that came before its lookahead
-        self.selection_pub = RecordPublisher(self, topics.SELECTION, wait_for=("task_buffer",))
+        self.selection_pub = RecordPublisher(self, topics.SELECTION, wait_for=("task_buffer",) + self.recorder_wait)
         self.la_sub = record_subscription(self, topics.LOOKAHEAD, self.on_lookahead, self.errors)
         self.sel_sub = record_subscription(self, topics.PLANNER_SELECTION, self.on_selection, self.errors)
 

@@ -37,7 +37,8 @@ class PlannerNode(Node):
     def __init__(self, **node_kwargs):  # node_kwargs: rclpy Node options (cli_args in composed mode)
         super().__init__("planner", **node_kwargs)
         declare_policy_node(self, "planner")
-        self.selection_pub = RecordPublisher(self, topics.PLANNER_SELECTION, wait_for=("executor",))
+        self.selection_pub = RecordPublisher(self, topics.PLANNER_SELECTION,
+                                             wait_for=("executor",) + self.recorder_wait)
         self.sub = record_subscription(self, topics.LOOKAHEAD, self.on_lookahead, self.errors)
 
     def on_lookahead(self, rec: dict, text: str) -> None:

@@ -46,8 +46,10 @@ restarts (kept in the store). The dispatcher's
 Parameters: scenario (path; '' = requests only, robots taken from the first
 fleet state), model_config ('' = shipped), lockstep, expect_requests,
 idle_advance_s, retry_s, metrics_period_s, inject (fault plan), store,
-wait_for_recorder (task events, errors and summaries wait until the recorder has
-subscribed: the dispatcher sets it with ``--record``, so the bag holds the whole run).
+wait_for_recorder (every record this node publishes waits until the recorder has subscribed
+to it as well: the dispatcher sets it with ``--record`` on every node, so the bag holds the
+whole run; a look-ahead held means time stands. Events alone were not enough: a recorder in
+another network namespace, discovered late, missed the first 66 deliveries' assignments).
 lookahead_buffer (lookaheads also carry the plan policy's view: the tasks behind the LA, dock reservations,
 unstarted commitments; mrta-dispatcher sets it for --policy plan). fleet_node (the
 name of the node driving the fleet: fleet_sim, or fleet_adapter under ``--fleet nav2``).
@@ -131,10 +133,10 @@ class TaskBufferNode(Node):
         self.errors = ErrorReporter(self, "task_buffer", wait_for=recorder)
         self.errors.on_report = self._count_error
         self.pubs = {
-            "lookahead": RecordPublisher(self, topics.LOOKAHEAD, wait_for=("planner", "executor")),
-            "assignment": RecordPublisher(self, topics.ASSIGNMENTS, wait_for=(fleet,)),
-            "fleet_command": RecordPublisher(self, topics.FLEET_COMMANDS, wait_for=(fleet,)),
-            "step_done": RecordPublisher(self, topics.STEP_DONE, wait_for=(fleet,)),
+            "lookahead": RecordPublisher(self, topics.LOOKAHEAD, wait_for=("planner", "executor") + recorder),
+            "assignment": RecordPublisher(self, topics.ASSIGNMENTS, wait_for=(fleet,) + recorder),
+            "fleet_command": RecordPublisher(self, topics.FLEET_COMMANDS, wait_for=(fleet,) + recorder),
+            "step_done": RecordPublisher(self, topics.STEP_DONE, wait_for=(fleet,) + recorder),
             "task_event": RecordPublisher(self, topics.TASK_EVENTS, wait_for=recorder),
             "summary": RecordPublisher(self, topics.SUMMARY, wait_for=recorder, on_send=self._current_restarts),
             "error": self.errors.pub,

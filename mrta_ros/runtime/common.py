@@ -207,12 +207,14 @@ def declare_policy_node(node, source: str) -> None:
 
     use_sim_time(node)
     params = declare_parameters(node, source)
+    #: ("recorder",) with wait_for_recorder: the node's selections wait for the recorder too
+    node.recorder_wait = ("recorder",) if params["wait_for_recorder"] else ()
     node.policy_name = params["policy"]
     checkpoint = params["checkpoint"]
     fallback = params["fallback_policy"]
     node.cfg = load_model_config(params["model_config"] or None)
     node.policy = load_policy(node, node.policy_name, checkpoint, fallback)
-    node.errors = ErrorReporter(node, source)
+    node.errors = ErrorReporter(node, source, wait_for=node.recorder_wait)
 
     def apply(name, value):
         """policy / checkpoint / fallback_policy set live: load it now, by the start-up rule

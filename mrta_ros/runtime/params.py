@@ -39,6 +39,7 @@ _POLICY_NODE = {
     "fallback_policy": "bfo",  # used (and logged) if the policy cannot be loaded
     "model_config": "",
     "executor": "single_threaded",
+    "wait_for_recorder": False,
 }
 
 #: node name -> {parameter: default}
@@ -103,6 +104,8 @@ _POLICY_SPECS = {
                             choices=FALLBACK_CHOICES),
     "model_config": _MODEL,
     "executor": _EXECUTOR,
+    "wait_for_recorder": Spec("selections wait until the recorder subscribes, so the bag has every one "
+                              "(set with --record)"),
 }
 
 #: node name -> {parameter: Spec}; the same keys as NODE_PARAMETERS (a test holds them equal)
@@ -123,7 +126,9 @@ NODE_SPECS = {
                                  low=0.01, high=3600.0),
         "inject": Spec("fault plan in sim seconds, e.g. fail:r3@400,recover:r3@700,cancel:t7@300"),
         "store": Spec("durable sqlite store; '' = none; a restarted task buffer resumes from it"),
-        "wait_for_recorder": Spec("task events, errors and summaries wait until the recorder subscribes"),
+        "wait_for_recorder": Spec("every record this node publishes (look-aheads, assignments, orders, task "
+                                  "events, errors, summaries) waits until the recorder subscribes, so the "
+                                  "bag holds the whole run and time stands until then (set with --record)"),
         "executor": _EXECUTOR,
         "lookahead_buffer": Spec("lookaheads also carry the buffer behind the LA "
                                  "(the plan policy's view; a 'buf' checkpoint's extension)"),
