@@ -157,17 +157,18 @@ def _resolve_policy(policy: str, checkpoint: str) -> tuple:
 
 def _needs_buffer(policy: str, checkpoint: str) -> bool:
     """Whether the planner and executor need the buffer behind the LA in each lookahead
-    (task_buffer lookahead_buffer): the plan policy, and a learned checkpoint of the "buf"
-    feature layout (its observation extension, docs/model.md)."""
+    (task_buffer lookahead_buffer): the plan policy, and a learned checkpoint of a feature layout
+    that reads it ("buf", "next": observation extensions, docs/model.md)."""
     if policy == "plan":
         return True
     if not policy.startswith("mrtagent"):
         return False
     from mrta_ros.core.rl.agent import resolve_checkpoint
     from mrta_ros.core.rl.checkpoint import load_checkpoint
+    from mrta_ros.core.rl.features import BEHIND_LAYOUTS
 
     try:
-        return load_checkpoint(resolve_checkpoint(policy, checkpoint or None))[2].layout == "buf"
+        return load_checkpoint(resolve_checkpoint(policy, checkpoint or None))[2].layout in BEHIND_LAYOUTS
     except Exception:  # noqa: BLE001 - a file that does not load: the nodes report it and fall back
         return False
 

@@ -86,6 +86,24 @@ Layouts
 
              An observation without ``behind`` (None) is refused with a ValueError.
 
+``"next"``   "rel" plus what committing a pair does to the next K = NEXT_K tasks behind the LA
+             (the first K rows of ``obs.behind``, Q = their origins o_k; an EXTENSION of the
+             paper's observation like "buf", docs/model.md): per candidate pair a one-step
+             look-ahead on the fleet's free positions p_j (active robots). With
+             m_k = min(D, min_j |p_j - o_k|) the nearest-robot distance of the next task k, and
+             m_k(j -> i) = min(D, min_{j' != j} |p_j' - o_k|, |dest_i - o_k|) the same after
+             robot j is sent to task i (it ends at dest_i)::
+
+                 gain(i, j) = sum_{k in Q} (m_k - m_k(j -> i)) / (K D)
+                              (> 0: the pair brings the fleet nearer the next K tasks)
+
+             planner task + [next_gain_i = gain(i, b_i), next_near_i = min(D, min_k |dest_i - o_k|) / D]
+                            b_i = task i's earliest-pick-up eligible robot (as in "rel")
+             executor robot + [next_gain_j = gain(i, j)]   for the chosen task i
+
+             With fewer than K tasks behind, Q is what there is (the sums still divide by K);
+             with none, every "next" feature is 0 except next_near = 1.
+
 Masks
 -----
 Planner: candidates = ``obs.task_mask``; task pooling over the same slots
@@ -107,7 +125,8 @@ from typing import Any, Dict, Iterator, List, Sequence
 import numpy as np
 
 FEATURE_VERSION = 1
-LAYOUTS = ("paper", "pair", "pair3", "rel", "buf")
+LAYOUTS = ("paper", "pair", "pair3", "rel", "buf", "next")
+BEHIND_LAYOUTS = ("buf", "next")  # layouts that read obs.behind (the node graph must send it)
 
 _PAPER_TASK = ("origin_x", "origin_y", "dest_x", "dest_y", "od_dist", "wait")
 _PAPER_ROBOT = ("free_x", "free_y", "time_until_free", "soc")
@@ -121,6 +140,11 @@ _BUF_TASK_EXTRA = ("buf_chain", "buf_isolation", "buf_near_dest", "buf_load")
 _BUF_ROBOT_EXTRA = ("buf_robot_near", "buf_robot_share")
 BUF_NEAR_FRACTION = 0.1   # buf_near_dest counts behind-LA origins within this fraction of D
 BUF_LOAD_PER_ROBOT = 10.0  # buf_load = M / (BUF_LOAD_PER_ROBOT * N)
+_NEXT_TASK_EXTRA = ("next_gain", "next_near")
+_NEXT_ROBOT_EXTRA = ("next_gain",)
+NEXT_K = 5  # "next": the tasks behind the LA the look-ahead features cover (plan's 10-task window = LA 5 + 5)
+_REL_LAYOUTS = ("rel", "buf", "next")
+_PAIR_LAYOUTS = ("pair", "pair3") + _REL_LAYOUTS
 
 
 @dataclass(frozen=True)
@@ -151,16 +175,19 @@ class FeatureSpec:
             raise ValueError(f"FeatureSpec.clip must be positive, got {self.clip!r}")
         if self.version != FEATURE_VERSION:
             raise ValueError(f"FeatureSpec version {self.version} is not supported (this code: {FEATURE_VERSION})")
-        pair = self.layout in ("pair", "pair3", "rel", "buf")
-        rel = self.layout in ("rel", "buf")
+        pair = self.layout in _PAIR_LAYOUTS
+        rel = self.layout in _REL_LAYOUTS
         buf = self.layout == "buf"
+        nxt = self.layout == "next"
         task_extra = ((_PAIR_TASK_EXTRA if pair else ())
-                      + (_PAIR3_TASK_EXTRA if self.layout in ("pair3", "rel", "buf") else ())
-                      + (_REL_TASK_EXTRA if rel else ()) + (_BUF_TASK_EXTRA if buf else ()))
+                      + (_PAIR3_TASK_EXTRA if self.layout in ("pair3",) + _REL_LAYOUTS else ())
+                      + (_REL_TASK_EXTRA if rel else ()) + (_BUF_TASK_EXTRA if buf else ())
+                      + (_NEXT_TASK_EXTRA if nxt else ()))
         object.__setattr__(self, "task_names", _PAPER_TASK + task_extra)
         object.__setattr__(self, "robot_names", _PAPER_ROBOT)
         object.__setattr__(self, "executor_robot_names", _PAPER_ROBOT + (_PAIR_ROBOT_EXTRA if pair else ())
-                           + (_REL_ROBOT_EXTRA if rel else ()) + (_BUF_ROBOT_EXTRA if buf else ()))
+                           + (_REL_ROBOT_EXTRA if rel else ()) + (_BUF_ROBOT_EXTRA if buf else ())
+                           + (_NEXT_ROBOT_EXTRA if nxt else ()))
 
     @property
     def task_dim(self) -> int:
@@ -243,7 +270,7 @@ def _pair_task_extra(obs, e: np.ndarray, D: float, T: float, layout: str) -> np.
     pick = np.asarray(obs.pickup_s, dtype=np.float64)
     trto = np.asarray(obs.trto_m, dtype=np.float64)
     cols = [_masked_min(pick, e)[:, None] / T, _masked_min(trto, e)[:, None] / D]
-    if layout in ("pair3", "rel", "buf"):
+    if layout in ("pair3",) + _REL_LAYOUTS:
         use = np.where(e.any(axis=1, keepdims=True), e, True)
         order = np.argsort(np.where(use, pick, np.inf), axis=1, kind="stable")
         n_use = use.sum(axis=1)
@@ -252,10 +279,12 @@ def _pair_task_extra(obs, e: np.ndarray, D: float, T: float, layout: str) -> np.
         for r in range(TOPK):
             j = order[rows, np.minimum(r, n_use - 1)]
             cols += [pick[rows, j][:, None] / T, trto[rows, j][:, None] / D, delay[rows, j][:, None] / T]
-    if layout in ("rel", "buf"):
+    if layout in _REL_LAYOUTS:
         cols += list(_rel_task_extra(obs, e, T).T[:, :, None])
     if layout == "buf":
         cols.append(_buf_task_extra(obs, D))
+    if layout == "next":
+        cols.append(_next_task_extra(obs, e, D))
     return np.concatenate(cols, axis=1)
 
 
@@ -263,9 +292,9 @@ def _behind(obs) -> np.ndarray:
     """obs.behind as float (M, 4), or a ValueError saying how to get it."""
     b = getattr(obs, "behind", None)
     if b is None:
-        raise ValueError("feature layout 'buf' needs the tasks behind the LA (obs.behind), which this "
+        raise ValueError(f"feature layouts {BEHIND_LAYOUTS} need the tasks behind the LA (obs.behind), which this "
                          "observation lacks: in the node graph start the task_buffer with "
-                         "lookahead_buffer:=true (mrta-dispatcher does for a 'buf' checkpoint)")
+                         "lookahead_buffer:=true (mrta-dispatcher does for such a checkpoint)")
     b = np.asarray(b, dtype=np.float64)
     if b.ndim != 2 or b.shape[1] != 4:
         raise ValueError(f"obs.behind must have shape (M, 4), got {b.shape}")
@@ -308,6 +337,46 @@ def _buf_robot_extra(obs, active: np.ndarray, D: float) -> np.ndarray:
         j = np.argmin(d2 if active.all() else np.where(active[:, None], d2, np.inf), axis=0)
         share = np.bincount(j, minlength=N)[:N] / M
     return np.stack([near / D, share], axis=1)
+
+
+def _next_excl(obs, D: float):
+    """For the "next" features: (m (K',), excl (N, K'), dd (L, K')) over the first K' = min(NEXT_K, M)
+    tasks behind the LA. m_k = min(D, nearest active free position to origin o_k); excl[j, k] the
+    same without robot j; dd[i, k] = |dest_i - o_k|."""
+    q = _behind(obs)[:NEXT_K, 0:2]
+    r = np.asarray(obs.robots, dtype=np.float64)[:, 0:2]
+    t = np.asarray(obs.tasks, dtype=np.float64)
+    N = r.shape[0]
+    act = _active(obs, N)
+    d = np.sqrt(((r[:, None, :] - q[None, :, :]) ** 2).sum(axis=2))           # (N, K')
+    d = np.where(act[:, None], np.minimum(d, D), D)
+    if N > 1:
+        part = np.sort(d, axis=0)
+        first, second = part[0], part[1]
+    else:
+        first = d.min(axis=0, initial=D)
+        second = np.full_like(first, D)
+    arg = np.argmin(d, axis=0) if N else np.zeros(q.shape[0], dtype=int)
+    excl = np.where(np.arange(N)[:, None] == arg[None, :], second[None, :], first[None, :])
+    dd = np.sqrt(((t[:, None, 2:4] - q[None, :, :]) ** 2).sum(axis=2))        # (L, K')
+    return first, excl, dd
+
+
+def _next_task_extra(obs, e: np.ndarray, D: float) -> np.ndarray:
+    """The "next" planner extras (L, 2): gain(i, b_i) and next_near_i (module docstring)."""
+    m, excl, dd = _next_excl(obs, D)
+    b = _best_robots(obs, e)
+    after = np.minimum(excl[b], dd)                                             # (L, K')
+    gain = (m[None, :] - after).sum(axis=1) / (NEXT_K * D)
+    near = np.minimum(D, dd.min(axis=1, initial=D)) / D
+    return np.stack([gain, near], axis=1)
+
+
+def _next_robot_extra(obs, i: int, D: float) -> np.ndarray:
+    """The "next" executor extras (N, 1): gain(i, j) of each robot j for the chosen task i."""
+    m, excl, dd = _next_excl(obs, D)
+    after = np.minimum(excl, dd[i][None, :])                                    # (N, K')
+    return ((m[None, :] - after).sum(axis=1) / (NEXT_K * D))[:, None]
 
 
 def _best_robots(obs, e: np.ndarray) -> np.ndarray:
@@ -398,7 +467,7 @@ def planner_inputs(obs, spec: FeatureSpec) -> PlannerInputs:
     task_mask = np.asarray(obs.task_mask, dtype=bool)
     if task_mask.shape != (L,):
         raise ValueError(f"obs.task_mask must have shape ({L},), got {task_mask.shape}")
-    if spec.layout in ("pair", "pair3", "rel", "buf"):
+    if spec.layout in _PAIR_LAYOUTS:
         tf = np.concatenate([tf, _pair_task_extra(obs, elig & active[None, :], D, T, spec.layout)], axis=1)
     robot_mask = active & elig[task_mask].any(axis=0)
     if not robot_mask.any():
@@ -424,7 +493,7 @@ def executor_inputs(obs, task_slot: int, spec: FeatureSpec, task_feats: np.ndarr
     if elig.shape != (L, N):
         raise ValueError(f"obs.elig must have shape (L, N) = {(L, N)}, got {elig.shape}")
     mask = elig[i] & _active(obs, N)
-    if spec.layout in ("pair", "pair3", "rel", "buf"):
+    if spec.layout in _PAIR_LAYOUTS:
         pick = np.asarray(obs.pickup_s, dtype=np.float64)[i]
         if task_feats is None:
             tf = np.concatenate([tf, _pair_task_extra(obs, elig & _active(obs, N)[None, :], D, T, spec.layout)],
@@ -438,7 +507,7 @@ def executor_inputs(obs, task_slot: int, spec: FeatureSpec, task_feats: np.ndarr
         extra = np.stack([pick / T, np.asarray(obs.trto_m, dtype=np.float64)[i] / D,
                           np.asarray(obs.ttgt_s, dtype=np.float64)[i] / T, rank], axis=1)
         rf = np.concatenate([rf, extra], axis=1)
-        if spec.layout in ("rel", "buf"):
+        if spec.layout in _REL_LAYOUTS:
             trto = np.asarray(obs.trto_m, dtype=np.float64)[i]
             any_e = mask.any()
             p0 = pick[mask].min() if any_e else pick.min()
@@ -451,6 +520,8 @@ def executor_inputs(obs, task_slot: int, spec: FeatureSpec, task_feats: np.ndarr
             rf = np.concatenate([rf, np.stack([(pick - p0) / T, (trto - d0) / D, need], axis=1)], axis=1)
         if spec.layout == "buf":
             rf = np.concatenate([rf, _buf_robot_extra(obs, _active(obs, N), D)], axis=1)
+        if spec.layout == "next":
+            rf = np.concatenate([rf, _next_robot_extra(obs, i, D)], axis=1)
     if task_feats is not None:
         if task_feats.shape != (L, spec.task_dim):
             raise ValueError(f"task_feats must have shape {(L, spec.task_dim)}, got {task_feats.shape}")
@@ -501,5 +572,5 @@ def executor_batch(observations: Sequence[Any], task_slots: Sequence[int], spec:
     return collate([executor_inputs(o, s, spec).as_dict() for o, s in zip(observations, task_slots, strict=True)])
 
 
-__all__: List[str] = ["FeatureSpec", "FEATURE_VERSION", "LAYOUTS", "PlannerInputs", "ExecutorInputs",
+__all__: List[str] = ["FeatureSpec", "FEATURE_VERSION", "LAYOUTS", "BEHIND_LAYOUTS", "NEXT_K", "PlannerInputs", "ExecutorInputs",
                       "planner_inputs", "executor_inputs", "collate", "planner_batch", "executor_batch"]
