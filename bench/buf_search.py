@@ -1,4 +1,4 @@
-"""Direct search (cross-entropy method) over how a widened "buf" network uses the buffer summary.
+"""Direct search (cross-entropy method) over how a widened "buf" / "next" network uses its new inputs.
 
 Start: a "rel" checkpoint widened to layout "buf" (train.widen_networks: the new input columns
 are zero, so it decides exactly as the checkpoint). The new columns of the planner's task
@@ -13,9 +13,13 @@ logit with respect to them, scaled so that one unit of w moves a logit by about 
 w = (w_p, w_e), 6 numbers, is searched by CEM on the mean episode cost over fixed training
 scenarios (seeds 3_500_000 + 1000 seed + k, disjoint from validation, held-out and
 confirmation). So w = 0 is the start, and the search can only add what the summary explains.
+With ``--layout next`` the new columns are the next-tasks look-ahead (planner: next_gain,
+next_near; executor: next_gain), w has 3 numbers.
 
     PYTHONPATH=. python bench/buf_search.py --dist gaussian --init mrtagent-ppo-gaussian-10 \
         --out runs/buf-search-gaussian [--generations 8 --popsize 10 --elite 3 --scenarios 6]
+    PYTHONPATH=. python bench/buf_search.py --layout next --dist gaussian --init mrtagent-ppo-gaussian-10 \
+        --out runs/distil3/next-search-gaussian --generations 6 --popsize 8 --elite 3 --scenarios 8
 
 Writes OUT/search.json (history per generation) and OUT/model.pt (the final mean w) with the
 recipe in its metadata. Not a test: nothing is asserted.
@@ -82,9 +86,11 @@ def directions(planner, executor, spec, scenarios, n_old_task: int, n_old_robot:
 
 
 def apply_w(planner, executor, u_p, u_e, w, n_old_task, n_old_robot):
+    """w[:k] -> the planner's k new task columns, the rest -> the executor's new robot columns."""
+    k = planner.task_enc.net[0].weight.shape[1] - n_old_task
     with torch.no_grad():
-        planner.task_enc.net[0].weight[:, n_old_task:] = torch.outer(u_p, torch.as_tensor(w[:4], dtype=torch.float32))
-        executor.robot_enc.net[0].weight[:, n_old_robot:] = torch.outer(u_e, torch.as_tensor(w[4:],
+        planner.task_enc.net[0].weight[:, n_old_task:] = torch.outer(u_p, torch.as_tensor(w[:k], dtype=torch.float32))
+        executor.robot_enc.net[0].weight[:, n_old_robot:] = torch.outer(u_e, torch.as_tensor(w[k:],
                                                                                           dtype=torch.float32))
 
 
@@ -99,13 +105,15 @@ def main(argv=None) -> int:
     ap.add_argument("--scenarios", type=int, default=6)
     ap.add_argument("--init-std", type=float, default=1.0)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--layout", choices=["buf", "next"], default="buf", help="the wider layout [buf]")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     os.makedirs(args.out, exist_ok=True)
     path = resolve_checkpoint("mrtagent", args.init)
     p0, e0, spec0, config, meta0 = load_checkpoint(path)
     n_t, n_r = spec0.task_dim, spec0.executor_robot_dim
-    planner, executor, spec = widen_networks(p0, e0, spec0, "buf")
+    planner, executor, spec = widen_networks(p0, e0, spec0, args.layout)
+    n_w = (spec.task_dim - n_t) + (spec.executor_robot_dim - n_r)
     scen = [generate_scenario(dist=args.dist, n_tasks=505, n_robots=10, seed=SEED_BASE + 1000 * args.seed + k)
             for k in range(args.scenarios)]
     u_p, u_e = directions(planner, executor, spec, scen[:1], n_t, n_r)
@@ -116,13 +124,13 @@ def main(argv=None) -> int:
         return float(np.mean([run_episode(sc, pol)["cost"] for sc in scen]))
 
     rng = np.random.default_rng(args.seed)
-    mu, sd = np.zeros(6), np.full(6, args.init_std)
+    mu, sd = np.zeros(n_w), np.full(n_w, args.init_std)
     t0 = time.perf_counter()
     start = cost(mu)
     hist = [{"generation": -1, "mean_w": mu.tolist(), "cost": start}]
     best = (start, mu.copy())
     for gen in range(args.generations):
-        draws = mu + sd * rng.standard_normal((args.popsize, 6))
+        draws = mu + sd * rng.standard_normal((args.popsize, n_w))
         costs = np.array([cost(w) for w in draws])
         for c, w in zip(costs, draws, strict=True):
             if c < best[0]:
@@ -149,8 +157,8 @@ def main(argv=None) -> int:
             "init_checkpoint": os.path.basename(path), "episodes": int(meta0.get("episodes", 0)) + n_episodes,
             "wall_s": float(meta0.get("wall_s", 0.0)) + search["wall_s"],
             "recipe": {"start": f"{os.path.basename(path)} (PPO from scratch, layout rel)",
-                       "layout": "buf (widened: zero new columns)",
-                       "search": f"CEM over 6 rank-one weights, {args.generations} generations x {args.popsize}, "
+                       "layout": f"{args.layout} (widened: zero new columns)",
+                       "search": f"CEM over {n_w} rank-one weights, {args.generations} generations x {args.popsize}, "
                                  f"elite {args.elite}, {args.scenarios} scenarios (bench/buf_search.py)"}}
     save_checkpoint(os.path.join(args.out, "model.pt"), planner=planner, executor=executor, feature_spec=spec,
                     config=config, meta=meta)

@@ -1,13 +1,14 @@
 """Can a planner network fit a teacher's slot labels? Fit on cached DAgger labels, test on held-back episodes.
 
     PYTHONPATH=. python bench/distil_capacity.py runs/distil2/labels-g-w10-pi-s11.pkl rel mrtagent-ppo-gaussian-10
+    PYTHONPATH=. python bench/distil_capacity.py runs/distil3/labels-g-next-pi-s11.pkl next mrtagent-ppo-gaussian-10
 
 Reads a ``bc_cache`` pickle written by ``mrta train`` (planner inputs, the teacher's slots and its
 soft targets over LA slots), fits planner networks by the expected-regret loss of train.py
 (``bc_loss: regret``: sum_s pi(s) rho_s, rho_s = (J_s - J_min) / tau) on the first 16 episodes,
 and prints every 5 epochs, on those and on the remaining episodes: agreement of the greedy slot
 with the teacher's, the greedy slot's regret rho and the expected regret. Networks: the
-checkpoint's planner (if its layout matches; lr 3e-4), a fresh 16-wide one and a fresh 64-wide
+checkpoint's planner (widened to the layout if it is a narrower one; lr 3e-4), a fresh 16-wide one and a fresh 64-wide
 one (lr 1e-3), 30 epochs, minibatch 256, one thread. If the wide network fits no better than
 the small one on held-back episodes, the labels are not predictable from these features
 (capacity is not what limits the student; docs/training.md, session 7).
@@ -22,7 +23,7 @@ from mrta_ros.core.rl.agent import resolve_checkpoint
 from mrta_ros.core.rl.checkpoint import load_checkpoint
 from mrta_ros.core.rl.features import FeatureSpec, collate
 from mrta_ros.core.rl.networks import build_networks
-from mrta_ros.core.rl.train import regret_from_soft
+from mrta_ros.core.rl.train import regret_from_soft, widen_networks
 
 if len(sys.argv) not in (3, 4):
     sys.exit(__doc__)
@@ -51,6 +52,8 @@ spec = FeatureSpec(layout=sys.argv[2])
 nets = []
 if len(sys.argv) == 4:
     p0, _e, spec0, _c, _m = load_checkpoint(resolve_checkpoint("mrtagent", sys.argv[3]))
+    if spec0.layout != spec.layout:  # a wider layout (e.g. rel -> next): the checkpoint's nets widened
+        p0, _e, spec0 = widen_networks(p0, _e, spec0, spec.layout)
     if spec0.layout == spec.layout:
         print("checkpoint as is: train (agree, greedy regret, exp regret)", ev(p0, tr), "test", ev(p0, te))
         nets.append(("checkpoint", p0, 3e-4))
