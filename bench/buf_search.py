@@ -19,7 +19,7 @@ next_near; executor: next_gain), w has 3 numbers.
     PYTHONPATH=. python bench/buf_search.py --dist gaussian --init mrtagent-ppo-gaussian-10 \
         --out runs/buf-search-gaussian [--generations 8 --popsize 10 --elite 3 --scenarios 6]
     PYTHONPATH=. python bench/buf_search.py --layout next --dist gaussian --init mrtagent-ppo-gaussian-10 \
-        --out runs/distil3/next-search-gaussian --generations 6 --popsize 8 --elite 3 --scenarios 8
+        --out runs/distil3/next-search-gaussian --generations 6 --popsize 8 --elite 3 --scenarios 8 --feature-std
 
 Writes OUT/search.json (history per generation) and OUT/model.pt (the final mean w) with the
 recipe in its metadata. Not a test: nothing is asserted.
@@ -48,9 +48,10 @@ SEED_BASE = 3_500_000
 
 
 def directions(planner, executor, spec, scenarios, n_old_task: int, n_old_robot: int):
-    """(u_p, u_e): mean gradient of each valid candidate's logit w.r.t. the first-layer
+    """(u_p, u_e, sd): mean gradient of each valid candidate's logit w.r.t. the first-layer
     pre-activations of its encoder, over the states the (widened) start visits on ``scenarios``,
-    scaled so that u . grad averages 1 in absolute value."""
+    scaled so that u . grad averages 1 in absolute value; sd the new features' standard deviations
+    over the valid candidates (planner's, then executor's)."""
     pol = MRTAgentPolicy(planner, executor, spec)
     p_in, e_in = [], []
     for sc in scenarios:
@@ -61,10 +62,12 @@ def directions(planner, executor, spec, scenarios, n_old_task: int, n_old_robot:
             p_in.append(planner_inputs(obs, spec).as_dict())
             e_in.append(executor_inputs(obs, slot, spec).as_dict())
             obs, _, _ = env.step(slot, pol.choose_robot(obs, slot))
-    out = []
-    for net, items, enc, cand in ((planner, p_in, "task_enc", "task_mask"),
-                                  (executor, e_in, "robot_enc", "robot_mask")):
+    out, sds = [], []
+    for net, items, enc, cand, n_old, key in ((planner, p_in, "task_enc", "task_mask", n_old_task, "task_feats"),
+                                              (executor, e_in, "robot_enc", "robot_mask", n_old_robot,
+                                               "robot_feats")):
         x = collate(items)
+        sds.append(x[key][x[cand]][:, n_old:].std(0))
         lin = getattr(net, enc).net[0]
         acts = []
 
@@ -82,7 +85,7 @@ def directions(planner, executor, spec, scenarios, n_old_task: int, n_old_robot:
         u = u / (g @ u).abs().mean().clamp(min=1e-9)
         out.append(u.detach())
         net.zero_grad()
-    return out
+    return out[0], out[1], torch.cat(sds).numpy().astype(np.float64)
 
 
 def apply_w(planner, executor, u_p, u_e, w, n_old_task, n_old_robot):
@@ -106,6 +109,8 @@ def main(argv=None) -> int:
     ap.add_argument("--init-std", type=float, default=1.0)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--layout", choices=["buf", "next"], default="buf", help="the wider layout [buf]")
+    ap.add_argument("--feature-std", action="store_true",
+                    help="w in standard deviations of each new feature (on the start's states), not feature units")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     os.makedirs(args.out, exist_ok=True)
@@ -116,10 +121,12 @@ def main(argv=None) -> int:
     n_w = (spec.task_dim - n_t) + (spec.executor_robot_dim - n_r)
     scen = [generate_scenario(dist=args.dist, n_tasks=505, n_robots=10, seed=SEED_BASE + 1000 * args.seed + k)
             for k in range(args.scenarios)]
-    u_p, u_e = directions(planner, executor, spec, scen[:1], n_t, n_r)
+    u_p, u_e, feat_sd = directions(planner, executor, spec, scen[:1], n_t, n_r)
+    # --feature-std: one unit of w is one standard deviation of its feature (else one feature unit)
+    unit = 1.0 / np.maximum(feat_sd, 1e-6) if args.feature_std else np.ones(n_w)
 
     def cost(w):
-        apply_w(planner, executor, u_p, u_e, w, n_t, n_r)
+        apply_w(planner, executor, u_p, u_e, w * unit, n_t, n_r)
         pol = MRTAgentPolicy(planner, executor, spec)
         return float(np.mean([run_episode(sc, pol)["cost"] for sc in scen]))
 
@@ -142,13 +149,13 @@ def main(argv=None) -> int:
         hist.append(row)
         print(json.dumps(row), flush=True)
         with open(os.path.join(args.out, "search.json"), "w") as f:
-            json.dump({"args": vars(args), "u_p": u_p.tolist(), "u_e": u_e.tolist(), "history": hist,
+            json.dump({"args": vars(args), "w_unit": unit.tolist(), "u_p": u_p.tolist(), "u_e": u_e.tolist(), "history": hist,
                        "best": {"cost": best[0], "w": best[1].tolist()}}, f, indent=1)
     final = cost(mu)
     choice = mu if final <= best[0] else best[1]
-    apply_w(planner, executor, u_p, u_e, choice, n_t, n_r)
+    apply_w(planner, executor, u_p, u_e, choice * unit, n_t, n_r)
     n_episodes = args.scenarios * (2 + args.generations * args.popsize) + 1
-    search = {"init": os.path.basename(path), "w": list(map(float, choice)), "u_p": u_p.tolist(),
+    search = {"init": os.path.basename(path), "w": list(map(float, choice)), "w_unit": unit.tolist(), "u_p": u_p.tolist(),
               "u_e": u_e.tolist(), "train_cost": min(final, best[0]), "start_cost": start,
               "scenario_seeds": [SEED_BASE + 1000 * args.seed, SEED_BASE + 1000 * args.seed + args.scenarios - 1],
               "episodes": n_episodes, "wall_s": time.perf_counter() - t0,

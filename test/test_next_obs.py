@@ -133,3 +133,14 @@ def test_widened_nets_decide_exactly_as_the_original():
         np.testing.assert_array_equal(a[0], new[1].logits_value(executor_inputs(obs, slot, NEXT).as_dict())[0])
         obs, _, _ = env.step(slot, int(np.argmax(a[0])))
     assert nonzero > 5  # the new inputs were not all zero, and still nothing changed
+
+
+def test_the_dispatcher_sends_the_buffer_to_a_next_checkpoint(tmp_path):
+    from mrta_ros.core.rl.checkpoint import save_checkpoint
+    from mrta_ros.launch.dispatcher import _needs_buffer
+
+    for spec, want in ((NEXT, True), (REL, False)):
+        p, e = build_networks(spec, seed=0)
+        path = str(tmp_path / f"{spec.layout}.pt")
+        save_checkpoint(path, planner=p, executor=e, feature_spec=spec, config={}, meta={})
+        assert _needs_buffer("mrtagent", path) is want
