@@ -149,13 +149,15 @@ def main(argv=None) -> int:
         hist.append(row)
         print(json.dumps(row), flush=True)
         with open(os.path.join(args.out, "search.json"), "w") as f:
-            json.dump({"args": vars(args), "w_unit": unit.tolist(), "u_p": u_p.tolist(), "u_e": u_e.tolist(), "history": hist,
+            json.dump({"args": vars(args), "w_unit": unit.tolist(), "u_p": u_p.tolist(), "u_e": u_e.tolist(),
+                       "history": hist,
                        "best": {"cost": best[0], "w": best[1].tolist()}}, f, indent=1)
     final = cost(mu)
     choice = mu if final <= best[0] else best[1]
     apply_w(planner, executor, u_p, u_e, choice * unit, n_t, n_r)
     n_episodes = args.scenarios * (2 + args.generations * args.popsize) + 1
-    search = {"init": os.path.basename(path), "w": list(map(float, choice)), "w_unit": unit.tolist(), "u_p": u_p.tolist(),
+    search = {"init": os.path.basename(path), "w": list(map(float, choice)), "w_unit": unit.tolist(),
+              "u_p": u_p.tolist(),
               "u_e": u_e.tolist(), "train_cost": min(final, best[0]), "start_cost": start,
               "scenario_seeds": [SEED_BASE + 1000 * args.seed, SEED_BASE + 1000 * args.seed + args.scenarios - 1],
               "episodes": n_episodes, "wall_s": time.perf_counter() - t0,

@@ -572,5 +572,6 @@ def executor_batch(observations: Sequence[Any], task_slots: Sequence[int], spec:
     return collate([executor_inputs(o, s, spec).as_dict() for o, s in zip(observations, task_slots, strict=True)])
 
 
-__all__: List[str] = ["FeatureSpec", "FEATURE_VERSION", "LAYOUTS", "BEHIND_LAYOUTS", "NEXT_K", "PlannerInputs", "ExecutorInputs",
-                      "planner_inputs", "executor_inputs", "collate", "planner_batch", "executor_batch"]
+__all__: List[str] = ["FeatureSpec", "FEATURE_VERSION", "LAYOUTS", "BEHIND_LAYOUTS", "NEXT_K", "PlannerInputs",
+                      "ExecutorInputs", "planner_inputs", "executor_inputs", "collate", "planner_batch",
+                      "executor_batch"]
