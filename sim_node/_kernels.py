@@ -2,15 +2,16 @@
 
 One call advances the whole fleet by dt: LQR input, the two norm clips, the pair terms
 (APF repulsion, rotational push, parked yielding, fade near the target), the braking-
-distance safety filter, the frozen-robot brake, semi-implicit Euler with the speed clip,
-the figures (peaks, distance driven), the neighbour search for the next step (all pairs by
-a double loop up to DynamicsParams.neighbour_search_above robots, a cell list above; the
-same pairs in the same order either way), min separation and contact counting, the reached
-latch and the stall detector. The equations are those of the
-numpy reference in sim_node/dynamics.py (its module docstring and docs/simulator.md); the
-kernel evaluates them in the same order, pair by pair in the same pair order, with the same
-accumulation order as the reference's np.add.at / np.minimum.at, so both back ends give the
-same trajectories up to rounding (tested to 1e-9 in test/test_dynamics.py).
+distance safety filter (with the wall rows when the walls are on), the frozen-robot brake,
+semi-implicit Euler with the speed clip, the figures (peaks, distance driven), the
+neighbour search for the next step (all pairs by a double loop up to
+DynamicsParams.neighbour_search_above robots, a cell list above; the same pairs in the
+same order either way), min separation and contact counting, the reached latch and the
+stall detector. The equations are those of the numpy reference in sim_node/dynamics.py
+(its module docstring and docs/simulator.md); the kernel evaluates them in the same order,
+pair by pair in the same pair order, with the same accumulation order as the reference's
+np.add.at / np.minimum.at, so both back ends give the same trajectories up to rounding
+(tested to 1e-9 in test/test_dynamics.py).
 
 Why: at 10 robots the numpy step costs about 80-100 small array calls (1-2 us each); one
 compiled call costs a few microseconds (bench/bench_sim.py --backend numpy|numba).
@@ -292,12 +293,14 @@ def _record_contacts(m, ntouch, pI, pJ, pd, radius, contacts):
 
 def _step(state, goals, rob, frozen, en_route, sub_active, sub_xy, sub_deadline, best_dist,
           best_time, stall_count, peak_speed, peak_accel, distance, pI, pJ, pnh, pd, npairs,
-          contacts, prm, steps, check_steps, grid):
+          contacts, prm, steps, check_steps, grid, floor, walls):
     """One step of the fleet (see module docstring); mutates the state arrays in place.
 
     rob: (N, 9) per-robot constants [v_max, a_max, radius, brake b_i, kp, kv, stall_time,
     a_max^2, v_max^2]. pI, pJ, pnh, pd, npairs: the pairs found after the previous step.
     grid: neighbour search by cell list (True) or double loop (False); same result.
+    floor, walls: (W, H) [m] and whether the walls around [0, W] x [0, H] are on (the
+    safety filter's wall rows, sub-goals clipped onto the floor; FleetDynamics floor_m).
     Returns (npairs_new, min separation of the new pairs, new contacts, contact keys,
     sub-goals issued). If npairs_new exceeds the buffers, contacts are not recorded (0,
     the old keys): the caller grows the buffers and calls find_pairs_kernel.
@@ -467,8 +470,10 @@ def _step(state, goals, rob, frozen, en_route, sub_active, sub_xy, sub_deadline,
             u[i, 1] = u1
 
     # ---------------------------------------------------------------- safety filter
-    if m > 0:
-        _safety_filter(state, u, rob, frozen, pI, pJ, pnh, pd, m, dt, margin)
+    if m > 0 or walls:
+        _safety_filter(state, u, rob, frozen, pI, pJ, pnh, pd, m, dt, margin, floor, walls)
+    if walls:
+        _wall_clamp(state, u, rob, frozen, dt, floor)
 
     # ---------------------------------------------------------------- integrate
     dmin_new = np.inf
@@ -564,6 +569,9 @@ def _step(state, goals, rob, frozen, en_route, sub_active, sub_xy, sub_deadline,
                 so = side * off
                 sub_xy[i, 0] = px + so * gh1
                 sub_xy[i, 1] = py + so * (-gh0)
+                if walls:
+                    sub_xy[i, 0] = min(max(sub_xy[i, 0], 0.0), floor[0])
+                    sub_xy[i, 1] = min(max(sub_xy[i, 1], 0.0), floor[1])
                 sub_active[i] = True
                 sub_deadline[i] = t_s + rob[i, 6]
                 stall_count[i] = cnt + 1
@@ -573,8 +581,9 @@ def _step(state, goals, rob, frozen, en_route, sub_active, sub_xy, sub_deadline,
     return m_new, dmin_new, new_contacts, keys, issued
 
 
-def _safety_filter(state, u, rob, frozen, pI, pJ, pnh, pd, m, dt, margin):
-    """Braking-distance speed cap (FleetDynamics._safety_filter), in place on u."""
+def _safety_filter(state, u, rob, frozen, pI, pJ, pnh, pd, m, dt, margin, floor, walls):
+    """Braking-distance speed cap (FleetDynamics._safety_filter, with its wall rows when
+    walls is True: robot-major, walls x = 0, x = W, y = 0, y = H), in place on u."""
     n = state.shape[0]
     g1 = np.empty(m)
     vd = np.empty((n, 2))
@@ -600,7 +609,25 @@ def _safety_filter(state, u, rob, frozen, pI, pJ, pnh, pd, m, dt, margin):
         if rob[i, 3] * gg < sp2[i] or rob[j, 3] * gg < sp2[j]:
             bind[nb] = a
             nb += 1
-    if nb == 0:
+    # wall rows (FleetDynamics._wall_rows): robot, axis, outward sign, g_w', L_w
+    nw = 0
+    wr = np.empty(4 * n if walls else 0, dtype=np.intp)
+    wa = np.empty(4 * n if walls else 0, dtype=np.intp)
+    ws = np.empty(4 * n if walls else 0)
+    wg = np.empty(4 * n if walls else 0)
+    wL = np.empty(4 * n if walls else 0)
+    if walls:
+        for i in range(n):
+            for k in range(4):
+                gg, L = _wall_limit(state, rob, i, k, dt, floor)
+                if L * L < sp2[i]:
+                    wr[nw] = i
+                    wa[nw] = k // 2
+                    ws[nw] = 1.0 if k % 2 == 1 else -1.0
+                    wg[nw] = gg
+                    wL[nw] = L
+                    nw += 1
+    if nb == 0 and nw == 0:
         return
     LcI = np.empty(nb)
     LcJ = np.empty(nb)
@@ -611,6 +638,7 @@ def _safety_filter(state, u, rob, frozen, pI, pJ, pnh, pd, m, dt, margin):
     touched = np.zeros(n, dtype=np.bool_)
     xI = np.empty(nb)
     xJ = np.empty(nb)
+    xw = np.empty(nw)
     for _ in range(2):
         anyx = False
         for b in range(nb):
@@ -629,18 +657,31 @@ def _safety_filter(state, u, rob, frozen, pI, pJ, pnh, pd, m, dt, margin):
             if y > 0.0:
                 touched[j] = True
                 anyx = True
+        if anyx:
+            for b in range(nb):
+                a = bind[b]
+                i = pI[a]
+                vd[i, 0] += -xI[b] * pnh[a, 0]
+                vd[i, 1] += -xI[b] * pnh[a, 1]
+            for b in range(nb):
+                a = bind[b]
+                j = pJ[a]
+                vd[j, 0] += xJ[b] * pnh[a, 0]
+                vd[j, 1] += xJ[b] * pnh[a, 1]
+        if nw > 0:              # walls after the pairs, from the wish the pairs left
+            anyw = False
+            for r in range(nw):
+                x = max(ws[r] * vd[wr[r], wa[r]] - wL[r], 0.0)
+                xw[r] = x
+                if x > 0.0:
+                    touched[wr[r]] = True
+                    anyw = True
+            if anyw:
+                anyx = True
+                for r in range(nw):
+                    vd[wr[r], wa[r]] += -ws[r] * xw[r]
         if not anyx:
             break
-        for b in range(nb):
-            a = bind[b]
-            i = pI[a]
-            vd[i, 0] += -xI[b] * pnh[a, 0]
-            vd[i, 1] += -xI[b] * pnh[a, 1]
-        for b in range(nb):
-            a = bind[b]
-            j = pJ[a]
-            vd[j, 0] += xJ[b] * pnh[a, 0]
-            vd[j, 1] += xJ[b] * pnh[a, 1]
     sp = np.empty(n)
     hd = np.empty((n, 2))
     V = np.full(n, np.inf)
@@ -666,6 +707,13 @@ def _safety_filter(state, u, rob, frozen, pI, pJ, pnh, pd, m, dt, margin):
             x = np.sqrt(rob[j, 3] * g1[a] / c)
             if x < V[j]:
                 V[j] = x
+    for r in range(nw):       # np.minimum.at(V, rw, VW)
+        i = wr[r]
+        c = ws[r] * hd[i, wa[r]]
+        if c > 0.0:
+            x = min(np.sqrt(2.0 * rob[i, 3] * wg[r] / c), wg[r] / (dt * c))
+            if x < V[i]:
+                V[i] = x
     for k in range(n):
         if frozen[k] or not (touched[k] or sp[k] > V[k]):
             continue
@@ -686,6 +734,43 @@ def _safety_filter(state, u, rob, frozen, pI, pJ, pnh, pd, m, dt, margin):
         perp1 *= c
         u[k, 0] = along * h0 + perp0
         u[k, 1] = along * h1 + perp1
+
+
+def _wall_limit(state, rob, i, k, dt, floor):
+    """L_w of robot i and wall k (x = 0, x = W, y = 0, y = H): FleetDynamics._wall_limits."""
+    if k == 0:
+        gw = state[i, 0]
+        sw = -state[i, 2]
+    elif k == 1:
+        gw = floor[0] - state[i, 0]
+        sw = state[i, 2]
+    elif k == 2:
+        gw = state[i, 1]
+        sw = -state[i, 3]
+    else:
+        gw = floor[1] - state[i, 1]
+        sw = state[i, 3]
+    gg = max(gw - max(sw, 0.0) * dt, 0.0)
+    return gg, min(np.sqrt(2.0 * rob[i, 3] * gg), gg / dt)
+
+
+def _wall_clamp(state, u, rob, frozen, dt, floor):
+    """The walls' last word on u, in place (FleetDynamics._wall_clamp, same order)."""
+    n = state.shape[0]
+    for k in range(4):
+        ax = k // 2
+        sg = 1.0 if k % 2 == 1 else -1.0
+        for i in range(n):
+            if frozen[i]:
+                continue
+            _, L = _wall_limit(state, rob, i, k, dt, floor)
+            if not sg * (state[i, 2 + ax] + u[i, ax] * dt) > L:
+                continue
+            a = rob[i, 1]
+            ua = min(max((sg * L - state[i, 2 + ax]) / dt, -a), a)
+            u[i, ax] = ua
+            room = np.sqrt(max(rob[i, 7] - ua * ua, 0.0))
+            u[i, 1 - ax] = min(max(u[i, 1 - ax], -room), room)
 
 
 def _find_pairs_entry(p, radius, R, pI, pJ, pnh, pd, contacts, grid):
@@ -717,6 +802,8 @@ def _reached(state, goals, reach_tol2, reach_speed2):
 _emit = _jit(_emit)
 _find_pairs = _jit(_find_pairs)
 _record_contacts = _jit(_record_contacts)
+_wall_limit = _jit(_wall_limit)
+_wall_clamp = _jit(_wall_clamp)
 _safety_filter = _jit(_safety_filter)
 step_kernel = _jit(_step)
 find_pairs_kernel = _jit(_find_pairs_entry)

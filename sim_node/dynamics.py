@@ -35,6 +35,23 @@ step ahead, (v_i + u_i dt) . n <= L_i(g - (s_i + s_j) dt), a half-space in u, so
 pairs at once by a few rounds of alternating projections (half-spaces, then the a_max ball).
 A frozen (failed) robot brakes at a_max and is a fixed obstacle; the others respect it.
 
+Walls (optional, FleetDynamics(..., floor_m=(W, H)); the Nav2 stand-in's floor, off for the
+direct interface). Every robot centre is kept inside [0, W] x [0, H] by the same filter:
+each wall w (outward unit normal n_w, gap g_w = distance of the centre to it) is a fixed
+obstacle whose whole gap the robot may use, so with s_w = v_i . n_w and the one-step
+prediction g_w' = max(g_w - max(s_w, 0) dt, 0) robot i keeps
+
+    s_w <= L_w = min(sqrt(2 b_i g_w'), g_w' / dt),
+
+the first term the braking distance s_w^2 / (2 b_i) <= g_w', the second so that one step
+of travel cannot cross the wall (it binds only in the last 2 b_i dt^2 = 2.5 mm). The wished
+velocity is projected onto s_w <= L_w after the pairs' projection in each round (so a robot
+slides along a wall), and the speed cap along the heading gets the wall terms
+V_i <= min(sqrt(2 b_i g_w' / cos_w), g_w' / (dt cos_w)), cos_w = h_i . n_w > 0. A step
+then moves no centre past a wall whenever the cap is met (tested: test_dynamics.py walls
+tests); the largest excursion is measured (max_off_floor_m). There is no wall repulsion:
+goals lie on the walls (docks, wall points), and a repulsion would hold robots off them.
+
 Local minima (why every goal is reached); details and tuning in docs/simulator.md:
 * rotational field u_tan: a robot driving toward a neighbour that lies between it and its
   target gets a push to its right, perpendicular to the line between them, so a head-on pair
@@ -275,6 +292,7 @@ def repulsion_gradient(p, *, k_rep: float, d_min_m: float, method: str = "pairs"
 
 
 # ---------------------------------------------------------------------------- fleet
+_WALL_SIGN = np.array([-1.0, 1.0, -1.0, 1.0])   # outward normal sign of walls x=0, x=W, y=0, y=H
 def _per_robot(value, n: int, name: str) -> np.ndarray:
     a = np.asarray(value, dtype=float)
     if a.ndim == 0:
@@ -308,7 +326,12 @@ class FleetDynamics:
         max_speed_mps, max_accel_mps2: fleet-wide peaks [m/s, m/s^2];
         peak_speed_mps, peak_accel_mps2: (N,) per-robot peaks;
         steps: steps taken; time_s = steps * dt_s;
-        distance_m: (N,) path length driven per robot [m].
+        distance_m: (N,) path length driven per robot [m];
+        max_off_floor_m: largest distance of a centre past a wall seen [m] (0.0 without
+            walls).
+    Walls (``floor_m=(W, H)`` [m]): the safety filter keeps every centre inside
+    [0, W] x [0, H] (module doc); goals and stall sub-goals are clipped onto that floor.
+    None (default): no walls, the motion is the same as before walls existed.
     Back end (``backend=``): "numba" runs each step as one compiled kernel
     (sim_node/_kernels.py, same equations and evaluation order), "numpy" the vectorised
     reference below; None picks numba when it is importable and MRTA_NO_NUMBA is not set.
@@ -317,8 +340,19 @@ class FleetDynamics:
     """
 
     def __init__(self, positions_m, *, params: DynamicsParams | None = None,
-                 v_max_mps=2.0, a_max_mps2=1.0, radius_m=0.5, backend: str | None = None):
+                 v_max_mps=2.0, a_max_mps2=1.0, radius_m=0.5, backend: str | None = None,
+                 floor_m=None):
         self.params = params if params is not None else DynamicsParams()
+        if floor_m is None:
+            self.floor_m = None
+        else:
+            fl = np.asarray(floor_m, dtype=float).reshape(-1)
+            if fl.shape != (2,) or not np.all(np.isfinite(fl)) or np.any(fl <= 0.0):
+                raise ValueError(f"FleetDynamics: floor_m must be None or a finite (W, H) > 0 [m], "
+                                 f"got {floor_m!r}")
+            self.floor_m = fl
+        self.max_off_floor_m = 0.0
+        self._floor_vec = self.floor_m if self.floor_m is not None else np.zeros(2)   # kernel arg
         if backend is None:
             backend = "numba" if _kernels.NUMBA_OK else "numpy"
         if backend not in ("numpy", "numba"):
@@ -361,6 +395,7 @@ class FleetDynamics:
         self._pairs = self._neighbour_pairs()
         self._record_pairs(self._pairs)
         self._load_pair_buffers()
+        self._record_off_floor()
 
     # ------------------------------------------------------------------ configuration
     def _configure(self) -> None:
@@ -437,6 +472,8 @@ class FleetDynamics:
             raise IndexError(f"set_goals: robot index out of range 0..{self.n - 1}: {idx}")
         if not np.all(np.isfinite(xy)):
             raise ValueError("set_goals: goals must be finite")
+        if self.floor_m is not None:
+            xy = np.clip(xy, 0.0, self.floor_m)
         self.goals[idx] = xy
         self.en_route[idx] = True
         self._sub_active[idx] = False
@@ -485,6 +522,7 @@ class FleetDynamics:
         self._pairs = self._neighbour_pairs()
         self._record_pairs(self._pairs)
         self._load_pair_buffers()
+        self._record_off_floor()
         return self.n - 1
 
     def _check_index(self, i) -> None:
@@ -575,6 +613,17 @@ class FleetDynamics:
             self._step_numba()
         else:
             self._step_numpy()
+        if self.floor_m is not None:
+            self._record_off_floor()
+
+    def _record_off_floor(self) -> None:
+        """max_off_floor_m <- max(itself, max_i max(-x_i, -y_i, x_i - W, y_i - H)) [m]."""
+        if self.floor_m is None or self.n == 0:
+            return
+        p = self.state[:, :2]
+        ex = max(float(np.max(-p)), float(np.max(p - self.floor_m)))
+        if ex > self.max_off_floor_m:
+            self.max_off_floor_m = ex
 
     def _step_numba(self) -> None:
         """One step as one compiled kernel call (sim_node/_kernels.py)."""
@@ -583,7 +632,8 @@ class FleetDynamics:
             self._sub_xy, self._sub_deadline_s, self._best_dist_m, self._best_time_s,
             self._stall_count, self.peak_speed_mps, self.peak_accel_mps2, self.distance_m,
             self._pI, self._pJ, self._pnh, self._pd, self._npairs, self._contacts,
-            self._prm_vec, self.steps, self._stall_check_steps, self._grid)
+            self._prm_vec, self.steps, self._stall_check_steps, self._grid, self._floor_vec,
+            self.floor_m is not None)
         self.steps += 1
         self.stalls += issued
         while m > self._pI.size:        # more pairs than buffer: grow, search again
@@ -633,6 +683,11 @@ class FleetDynamics:
 
         if pairs is not None:
             u = self._safety_filter(u, I, J, nh, d)
+        elif self.floor_m is not None:
+            e0 = np.zeros(0, dtype=np.intp)
+            u = self._safety_filter(u, e0, e0, np.zeros((0, 2)), np.zeros(0))
+        if self.floor_m is not None:
+            self._wall_clamp(u)
 
         # frozen robots: brake at a_max until standing
         if self.frozen.any():
@@ -767,6 +822,13 @@ class FleetDynamics:
         the perpendicular (steering) part is shortened. Braking along one's own heading
         shrinks every approach at once, so crowded (squeezed) robots are never asked for
         conflicting manoeuvres.
+
+        Walls (floor_m set): each wall w with outward normal n_w = sigma e_axis and
+        g_w' = max(g_w - max(v . n_w, 0) dt, 0) adds the half-space v_des . n_w <= L_w =
+        min(sqrt(2 b_i g_w'), g_w' / dt) (projected onto after the pairs in each round, so
+        the wish slides along the wall) and the cap V_i <= min(sqrt(2 b_i g_w' / cos_w),
+        g_w' / (dt cos_w)) for cos_w = h_i . n_w > 0 (module doc). Walls are rows (robot,
+        wall) in robot-major order, walls x = 0, x = W, y = 0, y = H.
         """
         prm = self.params
         dt = prm.dt_s
@@ -782,10 +844,11 @@ class FleetDynamics:
         sp2 = np.einsum("ij,ij->i", v_des, v_des)
         bg = self._brake_mps2[I] * g1, self._brake_mps2[J] * g1
         bind = (bg[0] < sp2[I]) | (bg[1] < sp2[J])
-        if not bind.any():
+        walls = self._wall_rows(sp2) if self.floor_m is not None else None
+        if not bind.any() and walls is None:
             return u
         I, J, nh, g1 = I[bind], J[bind], nh[bind], g1[bind]
-        # shape the wish: slide along close neighbours instead of pushing into them
+        # shape the wish: slide along close neighbours (and walls) instead of pushing into them
         Lc = np.sqrt(self._brake_mps2[I] * g1), np.sqrt(self._brake_mps2[J] * g1)
         touched = np.zeros(self.n, dtype=bool)
         for _ in range(2):
@@ -793,12 +856,21 @@ class FleetDynamics:
             xJ = -(v_des[J, 0] * nh[:, 0] + v_des[J, 1] * nh[:, 1]) - Lc[1]
             xI = np.maximum(xI, 0.0)
             xJ = np.maximum(xJ, 0.0)
-            if not (xI.any() or xJ.any()):
+            slid = bool(xI.any() or xJ.any())
+            if slid:
+                touched[I[xI > 0.0]] = True
+                touched[J[xJ > 0.0]] = True
+                np.add.at(v_des, I, -xI[:, None] * nh)
+                np.add.at(v_des, J, xJ[:, None] * nh)
+            if walls is not None:
+                rw, aw, sw, _, Lw = walls
+                xw = np.maximum(sw * v_des[rw, aw] - Lw, 0.0)
+                if xw.any():
+                    slid = True
+                    touched[rw[xw > 0.0]] = True
+                    np.add.at(v_des, (rw, aw), -sw * xw)
+            if not slid:
                 break
-            touched[I[xI > 0.0]] = True
-            touched[J[xJ > 0.0]] = True
-            np.add.at(v_des, I, -xI[:, None] * nh)
-            np.add.at(v_des, J, xJ[:, None] * nh)
         sp = np.sqrt(v_des[:, 0] ** 2 + v_des[:, 1] ** 2)
         h = v_des / np.maximum(sp, 1e-12)[:, None]
         cosI = h[I, 0] * nh[:, 0] + h[I, 1] * nh[:, 1]
@@ -809,6 +881,13 @@ class FleetDynamics:
         V = np.full(self.n, np.inf)
         np.minimum.at(V, I, VI)
         np.minimum.at(V, J, VJ)
+        if walls is not None:
+            rw, aw, sw, g1w, _ = walls
+            cw = sw * h[rw, aw]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                VW = np.where(cw > 0.0, np.minimum(np.sqrt(2.0 * self._brake_mps2[rw] * g1w / cw),
+                                                   g1w / (dt * cw)), np.inf)
+            np.minimum.at(V, rw, VW)
         lim = (touched | (sp > V)) & ~self.frozen
         if not lim.any():
             return u
@@ -824,6 +903,61 @@ class FleetDynamics:
         perp *= np.minimum(1.0, room / np.maximum(pn, 1e-12))[:, None]
         u[k] = along[:, None] * hk + perp
         return u
+
+    def _wall_rows(self, sp2):
+        """The binding wall constraints, or None if none binds.
+
+        For every robot i and wall w in (x = 0, x = W, y = 0, y = H): outward normal
+        sigma e_a (a = 0, 0, 1, 1; sigma = -1, +1, -1, +1), gap g_w = (x, W - x, y, H - y),
+        g_w' = max(g_w - max(sigma v_a, 0) dt, 0) and L_w = min(sqrt(2 b_i g_w'), g_w' / dt).
+        A row binds when L_w^2 < |v_des|^2 = sp2[i] (else neither the slide nor the cap can
+        act on it). Returns (robot (R,), axis (R,), sigma (R,), g_w' (R,), L_w (R,)).
+        """
+        g1w, Lw = self._wall_limits()
+        bind = Lw * Lw < sp2[:, None]
+        if not bind.any():
+            return None
+        rw, kw = np.nonzero(bind)
+        return rw, kw // 2, _WALL_SIGN[kw], g1w[rw, kw], Lw[rw, kw]
+
+    def _wall_limits(self):
+        """(g_w', L_w), both (N, 4), walls x = 0, x = W, y = 0, y = H (see _wall_rows)."""
+        dt = self.params.dt_s
+        p = self.state[:, :2]
+        v = self.state[:, 2:]
+        W, H = self.floor_m
+        gw = np.stack([p[:, 0], W - p[:, 0], p[:, 1], H - p[:, 1]], axis=1)         # [m]
+        sw = np.stack([-v[:, 0], v[:, 0], -v[:, 1], v[:, 1]], axis=1)              # [m/s]
+        g1w = np.maximum(gw - np.maximum(sw, 0.0) * dt, 0.0)
+        Lw = np.minimum(np.sqrt(2.0 * self._brake_mps2[:, None] * g1w), g1w / dt)
+        return g1w, Lw
+
+    def _wall_clamp(self, u) -> None:
+        """The walls' last word on the input (in place): for every robot not frozen and
+        wall w (in the order x = 0, x = W, y = 0, y = H), if v' = v + u dt leaves
+        sigma v'_a > L_w, the normal component becomes
+
+            u_a = clip((sigma L_w - v_a) / dt, -a_max, a_max)      (so sigma v'_a = L_w)
+
+        and the tangential one is clipped to +-sqrt(a_max^2 - u_a^2), keeping |u| <= a_max.
+        The speed cap of the filter shortens the steering part when |u| is at a_max, which
+        could leave a tiny outward speed on a robot sliding along a wall (1e-7 m past it,
+        measured before this clamp); after it, s'_w <= L_w <= g_w' / dt, so no step crosses
+        a wall unless that needs more than a_max along its normal."""
+        _, Lw = self._wall_limits()
+        dt = self.params.dt_s
+        v = self.state[:, 2:]
+        live = ~self.frozen
+        for kw in range(4):
+            ax, sg = kw // 2, _WALL_SIGN[kw]
+            bad = live & (sg * (v[:, ax] + u[:, ax] * dt) > Lw[:, kw])
+            if not bad.any():
+                continue
+            a = self.a_max_mps2[bad]
+            ua = np.clip((sg * Lw[bad, kw] - v[bad, ax]) / dt, -a, a)
+            u[bad, ax] = ua
+            room = np.sqrt(np.maximum(self._a2[bad] - ua * ua, 0.0))
+            u[bad, 1 - ax] = np.clip(u[bad, 1 - ax], -room, room)
 
     def _update_progress(self, moving, t_s: float) -> None:
         """Stall detector: retire finished sub-goals, issue perpendicular ones on a stall."""
@@ -857,6 +991,8 @@ class FleetDynamics:
             side = np.where(cnt % 2 == 0, 1.0, -1.0)                # right first, then left
             off = prm.subgoal_offset_m * (1.0 + cnt // 2)
             self._sub_xy[k] = p[k] + (side * off)[:, None] * right
+            if self.floor_m is not None:
+                self._sub_xy[k] = np.clip(self._sub_xy[k], 0.0, self.floor_m)
             self._sub_active[k] = True
             self._sub_deadline_s[k] = t_s + self._stall_time_s[k]
             self._stall_count[k] += 1

@@ -11,10 +11,12 @@ namespace ``<ns>`` (``/<robot_id>``):
   ``nav2_odom_period_s`` and ``<ns>/battery_state`` (sensor_msgs/BatteryState)
   every ``nav2_battery_period_s`` [s sim];
 - walls: the floor [0, W] x [0, H] is walled, as a warehouse is (and as Nav2's costmap
-  keeps a robot on its map): a robot the collision-avoidance terms push past an edge is
-  put back on it, its outward speed zeroed; the largest such excursion is reported with
-  the ground truth (``max_off_floor_m``; the direct interface has no walls, and its
-  robots leave the floor by a few cm at most on the default scenario);
+  keeps a robot on its map): the dynamics run with ``floor_m=(W, H)``, so the
+  braking-distance safety filter keeps every centre on the floor with the walls as fixed
+  obstacles, next to the neighbours it already respects (sim_node/dynamics.py, "Walls");
+  nothing is put back after a step. The largest excursion past a wall is reported with the
+  ground truth (``max_off_floor_m``, 0 up to rounding; the direct interface has no walls,
+  and its robots leave the floor by a few cm at most on the default scenario);
 - battery: SOC falls by the distance driven / capacity; a robot at rest within
   ``dock_tol_m`` of a dock charges at the model's rate up to 1.0 (status CHARGING),
   as a robot on a charging contact does;
@@ -76,9 +78,9 @@ class Nav2StandIn:
         self.robot_ids = list(scenario.robot_ids)
         self.params = params or DynamicsParams()
         self.v_max, self.a_max, self.radius = robot_limits(scenario, cfg)
-        self.dyn = FleetDynamics(scenario.robot_xy.astype(float), params=self.params, v_max_mps=self.v_max,
-                                 a_max_mps2=self.a_max, radius_m=self.radius)
         self.floor = np.asarray(scenario.floor, dtype=float)
+        self.dyn = FleetDynamics(scenario.robot_xy.astype(float), params=self.params, v_max_mps=self.v_max,
+                                 a_max_mps2=self.a_max, radius_m=self.radius, floor_m=self.floor)
         self.dock_xy = scenario.dock_xy.astype(float).reshape(-1, 2)
         self.soc = scenario.robot_soc.astype(float).copy()
         self.rate = charge_rate_per_s(cfg, self.v_max)
@@ -87,8 +89,12 @@ class Nav2StandIn:
         self.faults = dict(faults or {})
         self._last_dist = np.zeros(len(self.robot_ids))
         self._garbage_k = 0
-        self.max_off_floor_m = 0.0  # [m] the largest excursion past a wall, put back
         self._stuck = [j for j, rid in enumerate(self.robot_ids) if self.faults.get(rid, ("",))[0] == "stuck"]
+
+    @property
+    def max_off_floor_m(self) -> float:
+        """The largest distance a robot centre has been past a wall [m] (FleetDynamics)."""
+        return self.dyn.max_off_floor_m
 
     @property
     def now(self) -> float:
@@ -109,7 +115,6 @@ class Nav2StandIn:
         d = self.dyn
         self._wedge()
         d.step()
-        self._walls()
         moved = d.distance_m - self._last_dist
         self._last_dist = d.distance_m.copy()
         self.soc = np.maximum(0.0, self.soc - moved / self.cfg.battery_capacity_m)
@@ -120,19 +125,6 @@ class Nav2StandIn:
             self.charging = near & slow
             self.soc[self.charging] = np.minimum(1.0, self.soc[self.charging]
                                                  + self.rate[self.charging] * d.params.dt_s)
-
-    def _walls(self) -> None:
-        """Robots stay on the floor: p <- clip(p, 0, floor), outward velocity components -> 0."""
-        z = self.dyn.state
-        p = z[:, :2]
-        below, above = p < 0.0, p > self.floor
-        if below.any() or above.any():
-            excess = max(float(np.max(-p, initial=0.0)), float(np.max(p - self.floor, initial=0.0)))
-            self.max_off_floor_m = max(self.max_off_floor_m, excess)
-            v = z[:, 2:4]
-            v[below & (v < 0.0)] = 0.0
-            v[above & (v > 0.0)] = 0.0
-            np.clip(p, 0.0, self.floor, out=p)
 
     def _wedge(self) -> None:
         """``stuck`` faults: frozen while active; freed, a robot is driven UNWEDGE_M towards
@@ -291,5 +283,5 @@ class Nav2Wire:
         d = self.sim.diagnostics()
         self.node.get_logger().info(f"fleet_sim (nav2 stand-in): collisions {d['collisions']}, "
                                     f"min separation {d['min_separation_m']:.3f} m at t={d['sim_time_s']:.1f} s, "
-                                    f"largest excursion past a wall {d['max_off_floor_m']:.3f} m (put back)")
+                                    f"largest excursion past a wall {d['max_off_floor_m']:.3f} m")
         self.diag_pub.publish(self.diagnostics_msg())

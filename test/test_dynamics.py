@@ -326,6 +326,124 @@ def test_collisions_are_counted_per_contact():
     assert fleet.collisions == 2
 
 
+# ---------------------------------------------------------------------------- walls
+# FleetDynamics(..., floor_m=(W, H)) keeps centres in [0, W] x [0, H] inside the safety
+# filter (issue 13). Tolerance for "not past a wall": 1e-9 m. The filter and the final
+# clamp keep every step's outward travel within the predicted gap g_w' exactly; what is left
+# is the rounding of p + v dt (about 1e-15 m at |p| <= 20 m, measured 4e-22 m on
+# bench/stress_nav2_walls.py).
+WALL_TOL_M = 1e-9
+FLOOR = (20.0, 12.0)
+
+
+def clip_after_step(fleet, floor=FLOOR):
+    """The Nav2 stand-in's walls before the fix: after the step, a centre past an edge put
+    back on it and its outward speed zeroed, outside the safety filter."""
+    z = fleet.state
+    p, v = z[:, :2], z[:, 2:]
+    below, above = p < 0.0, p > np.asarray(floor)
+    v[below & (v < 0.0)] = 0.0
+    v[above & (v > 0.0)] = 0.0
+    np.clip(p, 0.0, floor, out=p)
+
+
+def off_floor_m(fleet, floor=FLOOR) -> float:
+    p = fleet.state[:, :2]
+    return max(float(np.max(-p)), float(np.max(p - np.asarray(floor))))
+
+
+# three robots sent to goals on the bottom wall, two of them pushed along it by the third
+# (found by a search over small random cases near a wall; goals at least 1.3 m apart)
+PUSH_P0 = np.array([[7.64, 0.09], [11.54, 1.81], [4.66, 2.0]])
+PUSH_GOALS = np.array([[11.46, 0.0], [9.56, 0.0], [3.04, 0.0]])
+
+
+def test_old_post_step_clip_makes_a_contact_in_the_push_case():
+    """The reference for the next test: the same dynamics without walls, clipped after every
+    step as the stand-in did, make a contact (0.75 m centre distance for 1.0 m discs)."""
+    fleet = FleetDynamics(PUSH_P0)
+    fleet.set_goals(np.arange(3), PUSH_GOALS)
+    for _ in range(600):
+        fleet.step()
+        clip_after_step(fleet)
+    assert fleet.collisions >= 1 and fleet.min_separation_m < 0.8
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_walls_in_the_filter_push_case_no_contact_no_excursion(backend):
+    """The push case with the walls inside the safety filter: no contact, the safety margin
+    held (min separation >= 2 r + margin - 1e-3), no centre past a wall (WALL_TOL_M) at
+    any step, the limits held, and every goal reached."""
+    if backend == "numba" and not _kernels.NUMBA_OK:
+        pytest.skip(_kernels.NUMBA_ERROR)
+    fleet = FleetDynamics(PUSH_P0, floor_m=FLOOR, backend=backend)
+    fleet.set_goals(np.arange(3), PUSH_GOALS)
+    for _ in range(1200):
+        fleet.step()
+        assert off_floor_m(fleet) <= WALL_TOL_M
+        if not fleet.en_route.any():
+            break
+    assert not fleet.en_route.any(), np.linalg.norm(fleet.state[:, :2] - fleet.goals, axis=1)
+    assert_safe(fleet)
+    assert fleet.min_separation_m >= 1.0 + fleet.params.safety_margin_m - 1e-3
+    assert fleet.max_off_floor_m <= WALL_TOL_M
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_goals_and_stall_subgoals_are_clipped_onto_the_floor(backend):
+    """A goal past a corner is clipped onto it. A robot driving along the bottom wall of a
+    4 x 3 m floor towards a frozen robot standing on that wall stalls; its perpendicular
+    sub-goals (the first to its right, off the floor; later ones longer than the floor is
+    high) are clipped onto the floor, and it gets round and reaches its goal, on the floor
+    throughout."""
+    if backend == "numba" and not _kernels.NUMBA_OK:
+        pytest.skip(_kernels.NUMBA_ERROR)
+    lone = FleetDynamics(np.array([[1.0, 1.0]]), floor_m=(4.0, 3.0), backend=backend)
+    lone.set_goal(0, (9.0, -2.0))
+    assert list(lone.goals[0]) == [4.0, 0.0]
+    fleet = FleetDynamics(np.array([[0.6, 0.0], [2.2, 0.0]]), floor_m=(4.0, 3.0), backend=backend)
+    fleet.set_frozen(1, True)
+    fleet.set_goal(0, (3.6, 0.0))
+    for _ in range(2000):
+        fleet.step()
+        assert np.all(fleet._sub_xy >= 0.0) and np.all(fleet._sub_xy <= [4.0, 3.0])
+        assert off_floor_m(fleet, (4.0, 3.0)) <= WALL_TOL_M
+        if not fleet.en_route[0]:
+            break
+    assert fleet.stalls >= 2 and fleet.reached()[0]
+    assert_safe(fleet)
+    with pytest.raises(ValueError, match="floor_m"):
+        FleetDynamics(np.zeros((1, 2)), floor_m=(4.0, -1.0))
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), n=st.integers(2, 6), floor=st.sampled_from([(8.0, 6.0), (20.0, 12.0)]))
+def test_walls_property_no_contact_no_excursion(seed, n, floor):
+    """Random robots on a small floor, sent to random points on the walls and corners (or
+    anywhere, one in four), three rounds of goals: no contact, no centre past a wall
+    (WALL_TOL_M), limits held."""
+    rng = np.random.default_rng(seed)
+    W, H = floor
+    p0 = []
+    while len(p0) < n:
+        c = rng.uniform(0.0, 1.0, 2) * floor
+        if all(np.hypot(*(c - q)) >= 1.3 for q in p0):
+            p0.append(c)
+    p0 = np.array(p0)
+    fleet = FleetDynamics(p0, floor_m=floor)
+    for _ in range(3):
+        side = rng.integers(0, 5, n)
+        t = rng.uniform(0.0, 1.0, n)
+        goals = np.stack([np.where(side == 0, 0.0, np.where(side == 1, W, t * W)),
+                          np.where(side == 2, 0.0, np.where(side == 3, H, t * H))], axis=1)
+        goals[side == 4] = rng.uniform(0.0, 1.0, (int((side == 4).sum()), 2)) * floor
+        fleet.set_goals(np.arange(n), goals)
+        for _ in range(200):
+            fleet.step()
+    assert_safe(fleet)
+    assert fleet.max_off_floor_m <= WALL_TOL_M
+
+
 # ---------------------------------------------------------------------------- back ends
 # The numba kernel (sim_node/_kernels.py) must reproduce the numpy reference. Its neighbour
 # search always yields the row-major all-pairs order, so above neighbour_search_above it is
@@ -512,6 +630,30 @@ def test_backends_agree_property(seed, n, side, kd):
         f.set_goals(np.arange(n), goals)
     fz = int(rng.integers(0, n))
     run_twin(fleets, 200, events={40: lambda f: f.set_frozen(fz, True)})
+
+
+@needs_numba
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), n=st.integers(1, 8), kd=st.sampled_from([64, 1]))
+def test_backends_agree_with_walls_property(seed, n, kd):
+    """With floor_m (the wall rows of the filter, the wall clamp, clipped sub-goals) both back
+    ends follow the same path: random limits, goals on the walls of a 10 x 7 m floor, a
+    robot frozen mid-way."""
+    rng = np.random.default_rng(seed)
+    floor = (10.0, 7.0)
+    p0 = np.clip(spaced_points(rng, n, 10.0, 1.5), 0.0, floor)
+    if n > 1 and np.min(np.linalg.norm(p0[:, None] - p0[None], axis=2) + 9 * np.eye(n)) < 1.2:
+        return
+    kw = dict(v_max_mps=rng.uniform(0.5, 2.5, n), a_max_mps2=rng.uniform(0.3, 1.5, n),
+              radius_m=rng.uniform(0.3, 0.6, n), floor_m=floor)
+    fleets = twin(p0, params=DynamicsParams(neighbour_search_above=kd),
+                  numpy_params=DynamicsParams(neighbour_search_above=64), **kw)
+    goals = np.stack([rng.uniform(0.0, 10.0, n), rng.choice([0.0, 7.0], n)], axis=1)
+    for f in fleets:
+        f.set_goals(np.arange(n), goals)
+    fz = int(rng.integers(0, n))
+    run_twin(fleets, 200, events={60: lambda f: f.set_frozen(fz, True)})
+    assert fleets[0].max_off_floor_m == fleets[1].max_off_floor_m
 
 
 @needs_numba

@@ -381,20 +381,29 @@ def test_separation_only_between_poses_of_the_same_instant():
 
 
 def test_standin_floor_is_walled():
-    """A robot pushed past an edge (here: put there, moving outwards) is put back on the floor
-    with its outward speed zeroed, and the excursion is reported; a robot inside is untouched."""
+    """The stand-in's walls are inside its dynamics (FleetDynamics floor_m = the scenario's
+    floor, issue 13; the contact cases are in test_dynamics.py): a goal past the top wall is
+    clipped onto it and a robot heading there at full speed stops on the wall, never past
+    it; a robot far from every wall moves exactly as it would without walls; the excursion
+    (0 up to rounding) is in the diagnostics."""
+    from sim_node.dynamics import FleetDynamics
+
     s = standin(robots=((6.0, 6.0), (2.0, 2.0)), docks=())
-    free = standin(robots=((6.0, 6.0), (2.0, 2.0)), docks=())
-    for sim in (s, free):
-        sim.dyn.state[0] = (6.0, 12.4, 0.3, 0.5)  # 0.4 m past the top wall of the 12 m floor
-        sim.on_goal("r1", 3.0, 2.0)
-    s.step()
-    free.dyn.step()  # the same step without walls
-    x, y, vx, vy = s.dyn.state[0]
-    assert y == 12.0 and vy == 0.0 and vx == pytest.approx(free.dyn.state[0, 2])
-    assert x == pytest.approx(free.dyn.state[0, 0])
-    assert s.max_off_floor_m == pytest.approx(free.dyn.state[0, 1] - 12.0) and s.max_off_floor_m > 0.3
-    assert list(s.dyn.state[1]) == list(free.dyn.state[1])
+    assert list(s.dyn.floor_m) == [12.0, 12.0]
+    free = FleetDynamics(s.dyn.state[:, :2].copy(), params=s.params, v_max_mps=s.v_max, a_max_mps2=s.a_max,
+                         radius_m=s.radius)
+    s.dyn.state[0] = free.state[0] = (6.0, 8.5, 0.0, 2.0)   # 3.5 m from the wall, stopping distance 2 m
+    s.on_goal("r0", 6.0, 40.0)
+    s.on_goal("r1", 3.0, 2.0)
+    assert list(s.dyn.goals[0]) == [6.0, 12.0]
+    free.set_goals([1], [[3.0, 2.0]])
+    for _ in range(300):
+        s.step()
+        free.step()
+        assert s.dyn.state[0, 1] <= 12.0
+        assert list(s.dyn.state[1]) == list(free.state[1])   # robot 1 is never near a wall
+    assert s.dyn.state[0, 1] == pytest.approx(12.0, abs=0.1) and not s.dyn.en_route[0]
+    assert 0.0 <= s.max_off_floor_m <= 1e-12
     assert s.diagnostics()["max_off_floor_m"] == s.max_off_floor_m
 
 
