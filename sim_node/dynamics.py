@@ -47,9 +47,11 @@ the first term the braking distance s_w^2 / (2 b_i) <= g_w', the second so that 
 of travel cannot cross the wall (it binds only in the last 2 b_i dt^2 = 2.5 mm). The wished
 velocity is projected onto s_w <= L_w after the pairs' projection in each round (so a robot
 slides along a wall), and the speed cap along the heading gets the wall terms
-V_i <= min(sqrt(2 b_i g_w' / cos_w), g_w' / (dt cos_w)), cos_w = h_i . n_w > 0. A step
-then moves no centre past a wall whenever the cap is met (tested: test_dynamics.py walls
-tests); the largest excursion is measured (max_off_floor_m). There is no wall repulsion:
+V_i <= min(sqrt(2 b_i g_w' / cos_w), g_w' / (dt cos_w)), cos_w = h_i . n_w > 0; last, the
+normal component of u is clamped so that v' . n_w <= L_w holds exactly (_wall_clamp). A step
+then moves no centre past a wall unless that would need more than a_max along the wall's
+normal (test_dynamics.py, walls section); the largest excursion is measured
+(max_off_floor_m). Walls off (floor_m None): no wall code runs. There is no wall repulsion:
 goals lie on the walls (docks, wall points), and a repulsion would hold robots off them.
 
 Local minima (why every goal is reached); details and tuning in docs/simulator.md:

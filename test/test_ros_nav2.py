@@ -80,15 +80,10 @@ def test_default_scenario_nav2_delivers_once_without_collisions_near_direct_cost
           f"direct {direct['cost']:.1f}, ratio {ratio:.4f}")
     assert abs(ratio - 1.0) <= 0.10, (nav2["cost"], direct["cost"])
     contacts, past_wall_m = standin_truth(logs)
-    assert nav2["collisions"] == contacts
-    if contacts and past_wall_m > 0.0:
-        # Known defect (issue 13, open): the stand-in puts a robot pushed past a wall back on
-        # the floor outside the dynamics' safety filter, which can push it into a neighbour
-        # (bench/stress_nav2_walls.py reproduces it: contacts with the walls, none without).
-        # Seen in about one run in four of this test; every other assertion above still holds.
-        pytest.xfail(f"{contacts} contact(s) in the Nav2 stand-in with walls touched "
-                     f"({past_wall_m:.3f} m past one): the stand-in's wall defect, issue 13")
-    assert contacts == 0
+    assert nav2["collisions"] == contacts == 0
+    # the walls are inside the stand-in's safety filter (issue 13): no centre past one (the
+    # closing line prints 3 decimals; bench/stress_nav2_walls.py measures 4e-22 m)
+    assert past_wall_m <= 1e-3
 
 
 def test_silent_and_garbage_robots_are_failed_and_their_tasks_delivered(tmp_path):
