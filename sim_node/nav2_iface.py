@@ -90,6 +90,12 @@ class Nav2StandIn:
         self._last_dist = np.zeros(len(self.robot_ids))
         self._garbage_k = 0
         self._stuck = [j for j, rid in enumerate(self.robot_ids) if self.faults.get(rid, ("",))[0] == "stuck"]
+        # goal gaps (diagnostics): sim time from a robot's arrival (the dynamics' reached
+        # latch) to the next new goal_pose for it [s]
+        self._arrived_s = np.full(len(self.robot_ids), np.nan)
+        self.goal_gaps_s: list = []
+        self.goals_before_arrival = 0   # a new goal while the robot was still en route
+        self.goal_resends = 0           # the goal it already had
 
     @property
     def max_off_floor_m(self) -> float:
@@ -103,7 +109,15 @@ class Nav2StandIn:
     def on_goal(self, robot_id: str, x: float, y: float) -> None:
         j = self.robot_ids.index(robot_id)
         xy = np.clip(np.array([x, y], dtype=float), 0.0, self.floor)
-        self.dyn.set_goal(j, xy)
+        d = self.dyn
+        if np.array_equal(xy, d.goals[j]):
+            self.goal_resends += 1
+        elif d.en_route[j]:
+            self.goals_before_arrival += 1
+        elif np.isfinite(self._arrived_s[j]):
+            self.goal_gaps_s.append(self.now - float(self._arrived_s[j]))
+        self._arrived_s[j] = np.nan
+        d.set_goal(j, xy)
 
     def run_for(self, sim_s: float) -> None:
         """Advance by ``sim_s`` [s] (whole steps)."""
@@ -114,7 +128,11 @@ class Nav2StandIn:
     def step(self) -> None:
         d = self.dyn
         self._wedge()
+        was = d.en_route.copy()
         d.step()
+        arrived = was & ~d.en_route
+        if arrived.any():
+            self._arrived_s[arrived] = self.now
         moved = d.distance_m - self._last_dist
         self._last_dist = d.distance_m.copy()
         self.soc = np.maximum(0.0, self.soc - moved / self.cfg.battery_capacity_m)
@@ -175,7 +193,19 @@ class Nav2StandIn:
         return {"collisions": int(d.collisions),
                 "min_separation_m": float(d.min_separation_m) if np.isfinite(d.min_separation_m) else -1.0,
                 "sim_time_s": float(self.now), "robots": len(self.robot_ids),
-                "max_off_floor_m": float(self.max_off_floor_m)}
+                "max_off_floor_m": float(self.max_off_floor_m), **self.goal_gap_stats()}
+
+    def goal_gap_stats(self) -> dict:
+        """How long robots stood between arriving and their next goal [s sim]: count, p50,
+        p90, mean of goal_gaps_s; goals that came before the arrival latch or repeated the
+        goal held are counted apart. With zero dwell (the model's default) the gap is the
+        round trip odom -> fleet_adapter (-> task buffer, planner, executor for a new task)
+        -> goal_pose, in sim time: rtf x its wall time."""
+        g = np.asarray(self.goal_gaps_s, dtype=float)
+        q = np.percentile(g, [50, 90]) if g.size else (math.nan, math.nan)
+        return {"goal_gaps": int(g.size), "goal_gap_p50_s": float(q[0]), "goal_gap_p90_s": float(q[1]),
+                "goal_gap_mean_s": float(g.mean()) if g.size else math.nan,
+                "goals_before_arrival": int(self.goals_before_arrival), "goal_resends": int(self.goal_resends)}
 
 
 class Nav2Wire:
@@ -226,6 +256,7 @@ class Nav2Wire:
         self._last_odom = self._last_batt = -math.inf
         self._last_diag_wall = 0.0
         self._last_tick = time.perf_counter()
+        self._tick_wall_s: list = []   # wall time between ticks [s] (the closing line's figures)
         self.timer = steady_timer(node, 0.01, self.on_tick)
         node.get_logger().info(f"fleet_sim: {len(self.sim.robot_ids)} Nav2 stand-in robots, rtf {self.rtf}"
                                + (f", faults {faults}" if faults else ""))
@@ -242,6 +273,7 @@ class Nav2Wire:
         battery_state, clock, odometry, _ = self._conv
         now_wall = time.perf_counter()
         elapsed, self._last_tick = now_wall - self._last_tick, now_wall
+        self._tick_wall_s.append(elapsed)
         s = self.sim
         s.run_for(self.rtf * min(elapsed, 0.5))
         t = s.now
@@ -281,7 +313,15 @@ class Nav2Wire:
 
     def on_shutdown(self) -> None:
         d = self.sim.diagnostics()
+        tick = np.asarray(self._tick_wall_s, dtype=float) * 1e3
+        tq = np.percentile(tick, [50, 99]) if tick.size else (math.nan, math.nan)
         self.node.get_logger().info(f"fleet_sim (nav2 stand-in): collisions {d['collisions']}, "
                                     f"min separation {d['min_separation_m']:.3f} m at t={d['sim_time_s']:.1f} s, "
-                                    f"largest excursion past a wall {d['max_off_floor_m']:.3f} m")
+                                    f"largest excursion past a wall {d['max_off_floor_m']:.3f} m; "
+                                    f"goal gaps (arrival -> next goal_pose, s sim) n {d['goal_gaps']} "
+                                    f"p50 {d['goal_gap_p50_s']:.2f} p90 {d['goal_gap_p90_s']:.2f} "
+                                    f"mean {d['goal_gap_mean_s']:.2f}, before arrival {d['goals_before_arrival']}, "
+                                    f"resends {d['goal_resends']}; wall time between ticks p50 {tq[0]:.1f} "
+                                    f"p99 {tq[1]:.1f} max {float(tick.max(initial=0.0)):.1f} ms (x rtf {self.rtf:g} "
+                                    "in sim time, odom at most once a tick)")
         self.diag_pub.publish(self.diagnostics_msg())

@@ -407,6 +407,30 @@ def test_standin_floor_is_walled():
     assert s.diagnostics()["max_off_floor_m"] == s.max_off_floor_m
 
 
+def test_standin_goal_gaps_time_arrival_to_next_goal():
+    """goal_gap_stats: sim time from the dynamics' arrival latch to the next new goal; a
+    repeated goal and a goal replacing one not yet reached are counted apart."""
+    s = standin()
+    s.on_goal("r0", 4.0, 1.0)
+    s.run_for(1.0)
+    s.on_goal("r0", 4.0, 1.0)            # the same goal again: a resend
+    s.on_goal("r0", 6.0, 1.0)            # en route: before arrival
+    t_arrival = None
+    for _ in range(2000):
+        s.step()
+        if not s.dyn.en_route[0]:
+            t_arrival = s.now
+            break
+    assert t_arrival is not None
+    s.run_for(3.0)
+    s.on_goal("r0", 2.0, 1.0)
+    g = s.diagnostics()
+    assert (g["goal_gaps"], g["goal_resends"], g["goals_before_arrival"]) == (1, 1, 1)
+    assert g["goal_gap_p50_s"] == pytest.approx(s.now - t_arrival)
+    assert g["goal_gap_p50_s"] == pytest.approx(3.0, abs=0.06)
+    assert math.isnan(standin().diagnostics()["goal_gap_p50_s"])
+
+
 def test_standin_stuck_robot_stands_and_is_driven_clear_when_freed():
     from sim_node.nav2_iface import UNWEDGE_M, parse_nav2_faults
 
