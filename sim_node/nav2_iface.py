@@ -48,6 +48,7 @@ __all__ = ["Nav2StandIn", "parse_nav2_faults", "Nav2Wire"]
 
 FAULT_KINDS = ("silent", "garbage", "stuck")
 UNWEDGE_M = 1.5  # [m] how far a freed ``stuck`` robot is driven clear
+GAP_TOL_M = 0.25  # [m] "arrived" for the goal-gap figures: the fleet_adapter's default pos_tol_m
 
 
 def parse_nav2_faults(text: str) -> dict:
@@ -90,11 +91,12 @@ class Nav2StandIn:
         self._last_dist = np.zeros(len(self.robot_ids))
         self._garbage_k = 0
         self._stuck = [j for j, rid in enumerate(self.robot_ids) if self.faults.get(rid, ("",))[0] == "stuck"]
-        # goal gaps (diagnostics): sim time from a robot's arrival (the dynamics' reached
-        # latch) to the next new goal_pose for it [s]
+        # goal gaps (diagnostics): sim time from a robot's arrival (its centre first within
+        # GAP_TOL_M of its goal) to the next new goal_pose for it [s]
         self._arrived_s = np.full(len(self.robot_ids), np.nan)
+        self._has_goal = np.zeros(len(self.robot_ids), dtype=bool)
         self.goal_gaps_s: list = []
-        self.goals_before_arrival = 0   # a new goal while the robot was still en route
+        self.goals_before_arrival = 0   # a new goal before the robot came within GAP_TOL_M
         self.goal_resends = 0           # the goal it already had
 
     @property
@@ -110,13 +112,16 @@ class Nav2StandIn:
         j = self.robot_ids.index(robot_id)
         xy = np.clip(np.array([x, y], dtype=float), 0.0, self.floor)
         d = self.dyn
-        if np.array_equal(xy, d.goals[j]):
+        if self._has_goal[j] and np.array_equal(xy, d.goals[j]):
             self.goal_resends += 1
-        elif d.en_route[j]:
-            self.goals_before_arrival += 1
-        elif np.isfinite(self._arrived_s[j]):
+            d.set_goal(j, xy)
+            return
+        if np.isfinite(self._arrived_s[j]):
             self.goal_gaps_s.append(self.now - float(self._arrived_s[j]))
+        elif self._has_goal[j]:
+            self.goals_before_arrival += 1
         self._arrived_s[j] = np.nan
+        self._has_goal[j] = True
         d.set_goal(j, xy)
 
     def run_for(self, sim_s: float) -> None:
@@ -128,10 +133,11 @@ class Nav2StandIn:
     def step(self) -> None:
         d = self.dyn
         self._wedge()
-        was = d.en_route.copy()
         d.step()
-        arrived = was & ~d.en_route
-        if arrived.any():
+        open_ = self._has_goal & np.isnan(self._arrived_s)
+        if open_.any():
+            e = d.state[:, :2] - d.goals
+            arrived = open_ & (e[:, 0] * e[:, 0] + e[:, 1] * e[:, 1] <= GAP_TOL_M * GAP_TOL_M)
             self._arrived_s[arrived] = self.now
         moved = d.distance_m - self._last_dist
         self._last_dist = d.distance_m.copy()
@@ -196,11 +202,13 @@ class Nav2StandIn:
                 "max_off_floor_m": float(self.max_off_floor_m), **self.goal_gap_stats()}
 
     def goal_gap_stats(self) -> dict:
-        """How long robots stood between arriving and their next goal [s sim]: count, p50,
-        p90, mean of goal_gaps_s; goals that came before the arrival latch or repeated the
-        goal held are counted apart. With zero dwell (the model's default) the gap is the
-        round trip odom -> fleet_adapter (-> task buffer, planner, executor for a new task)
-        -> goal_pose, in sim time: rtf x its wall time."""
+        """How long robots took from arriving to their next goal [s sim]: count, p50, p90,
+        mean of goal_gaps_s (arrival: the centre first within GAP_TOL_M of the goal); goals
+        that came before that or repeated the goal held are counted apart. With zero dwell
+        (the model's default) the gap is the round trip odom -> fleet_adapter (-> task
+        buffer, planner, executor for a new task) -> goal_pose, in sim time: rtf x its wall
+        time, plus the time to settle below the adapter's speed tolerance, plus any idle
+        time without a task."""
         g = np.asarray(self.goal_gaps_s, dtype=float)
         q = np.percentile(g, [50, 90]) if g.size else (math.nan, math.nan)
         return {"goal_gaps": int(g.size), "goal_gap_p50_s": float(q[0]), "goal_gap_p90_s": float(q[1]),

@@ -408,17 +408,20 @@ def test_standin_floor_is_walled():
 
 
 def test_standin_goal_gaps_time_arrival_to_next_goal():
-    """goal_gap_stats: sim time from the dynamics' arrival latch to the next new goal; a
-    repeated goal and a goal replacing one not yet reached are counted apart."""
+    """goal_gap_stats: sim time from a robot's arrival (centre first within GAP_TOL_M of its
+    goal) to its next new goal; a repeated goal and a goal replacing one not yet reached are
+    counted apart; the first goal has no gap."""
+    from sim_node.nav2_iface import GAP_TOL_M
+
     s = standin()
     s.on_goal("r0", 4.0, 1.0)
     s.run_for(1.0)
     s.on_goal("r0", 4.0, 1.0)            # the same goal again: a resend
-    s.on_goal("r0", 6.0, 1.0)            # en route: before arrival
+    s.on_goal("r0", 6.0, 1.0)            # not there yet: before arrival
     t_arrival = None
     for _ in range(2000):
         s.step()
-        if not s.dyn.en_route[0]:
+        if math.hypot(*(s.dyn.state[0, :2] - (6.0, 1.0))) <= GAP_TOL_M:
             t_arrival = s.now
             break
     assert t_arrival is not None
