@@ -11,10 +11,12 @@ namespace ``<ns>`` (``/<robot_id>``):
   ``nav2_odom_period_s`` and ``<ns>/battery_state`` (sensor_msgs/BatteryState)
   every ``nav2_battery_period_s`` [s sim];
 - walls: the floor [0, W] x [0, H] is walled, as a warehouse is (and as Nav2's costmap
-  keeps a robot on its map): a robot the collision-avoidance terms push past an edge is
-  put back on it, its outward speed zeroed; the largest such excursion is reported with
-  the ground truth (``max_off_floor_m``; the direct interface has no walls, and its
-  robots leave the floor by a few cm at most on the default scenario);
+  keeps a robot on its map): the dynamics run with ``floor_m=(W, H)``, so the
+  braking-distance safety filter keeps every centre on the floor with the walls as fixed
+  obstacles, next to the neighbours it already respects (sim_node/dynamics.py, "Walls");
+  nothing is put back after a step. The largest excursion past a wall is reported with the
+  ground truth (``max_off_floor_m``, 0 up to rounding; the direct interface has no walls,
+  and its robots leave the floor by a few cm at most on the default scenario);
 - battery: SOC falls by the distance driven / capacity; a robot at rest within
   ``dock_tol_m`` of a dock charges at the model's rate up to 1.0 (status CHARGING),
   as a robot on a charging contact does;
@@ -46,6 +48,7 @@ __all__ = ["Nav2StandIn", "parse_nav2_faults", "Nav2Wire"]
 
 FAULT_KINDS = ("silent", "garbage", "stuck")
 UNWEDGE_M = 1.5  # [m] how far a freed ``stuck`` robot is driven clear
+GAP_TOL_M = 0.25  # [m] "arrived" for the goal-gap figures: the fleet_adapter's default pos_tol_m
 
 
 def parse_nav2_faults(text: str) -> dict:
@@ -76,9 +79,9 @@ class Nav2StandIn:
         self.robot_ids = list(scenario.robot_ids)
         self.params = params or DynamicsParams()
         self.v_max, self.a_max, self.radius = robot_limits(scenario, cfg)
-        self.dyn = FleetDynamics(scenario.robot_xy.astype(float), params=self.params, v_max_mps=self.v_max,
-                                 a_max_mps2=self.a_max, radius_m=self.radius)
         self.floor = np.asarray(scenario.floor, dtype=float)
+        self.dyn = FleetDynamics(scenario.robot_xy.astype(float), params=self.params, v_max_mps=self.v_max,
+                                 a_max_mps2=self.a_max, radius_m=self.radius, floor_m=self.floor)
         self.dock_xy = scenario.dock_xy.astype(float).reshape(-1, 2)
         self.soc = scenario.robot_soc.astype(float).copy()
         self.rate = charge_rate_per_s(cfg, self.v_max)
@@ -87,8 +90,19 @@ class Nav2StandIn:
         self.faults = dict(faults or {})
         self._last_dist = np.zeros(len(self.robot_ids))
         self._garbage_k = 0
-        self.max_off_floor_m = 0.0  # [m] the largest excursion past a wall, put back
         self._stuck = [j for j, rid in enumerate(self.robot_ids) if self.faults.get(rid, ("",))[0] == "stuck"]
+        # goal gaps (diagnostics): sim time from a robot's arrival (its centre first within
+        # GAP_TOL_M of its goal) to the next new goal_pose for it [s]
+        self._arrived_s = np.full(len(self.robot_ids), np.nan)
+        self._has_goal = np.zeros(len(self.robot_ids), dtype=bool)
+        self.goal_gaps_s: list = []
+        self.goals_before_arrival = 0   # a new goal before the robot came within GAP_TOL_M
+        self.goal_resends = 0           # the goal it already had
+
+    @property
+    def max_off_floor_m(self) -> float:
+        """The largest distance a robot centre has been past a wall [m] (FleetDynamics)."""
+        return self.dyn.max_off_floor_m
 
     @property
     def now(self) -> float:
@@ -97,7 +111,18 @@ class Nav2StandIn:
     def on_goal(self, robot_id: str, x: float, y: float) -> None:
         j = self.robot_ids.index(robot_id)
         xy = np.clip(np.array([x, y], dtype=float), 0.0, self.floor)
-        self.dyn.set_goal(j, xy)
+        d = self.dyn
+        if self._has_goal[j] and np.array_equal(xy, d.goals[j]):
+            self.goal_resends += 1
+            d.set_goal(j, xy)
+            return
+        if np.isfinite(self._arrived_s[j]):
+            self.goal_gaps_s.append(self.now - float(self._arrived_s[j]))
+        elif self._has_goal[j]:
+            self.goals_before_arrival += 1
+        self._arrived_s[j] = np.nan
+        self._has_goal[j] = True
+        d.set_goal(j, xy)
 
     def run_for(self, sim_s: float) -> None:
         """Advance by ``sim_s`` [s] (whole steps)."""
@@ -109,7 +134,11 @@ class Nav2StandIn:
         d = self.dyn
         self._wedge()
         d.step()
-        self._walls()
+        open_ = self._has_goal & np.isnan(self._arrived_s)
+        if open_.any():
+            e = d.state[:, :2] - d.goals
+            arrived = open_ & (e[:, 0] * e[:, 0] + e[:, 1] * e[:, 1] <= GAP_TOL_M * GAP_TOL_M)
+            self._arrived_s[arrived] = self.now
         moved = d.distance_m - self._last_dist
         self._last_dist = d.distance_m.copy()
         self.soc = np.maximum(0.0, self.soc - moved / self.cfg.battery_capacity_m)
@@ -120,19 +149,6 @@ class Nav2StandIn:
             self.charging = near & slow
             self.soc[self.charging] = np.minimum(1.0, self.soc[self.charging]
                                                  + self.rate[self.charging] * d.params.dt_s)
-
-    def _walls(self) -> None:
-        """Robots stay on the floor: p <- clip(p, 0, floor), outward velocity components -> 0."""
-        z = self.dyn.state
-        p = z[:, :2]
-        below, above = p < 0.0, p > self.floor
-        if below.any() or above.any():
-            excess = max(float(np.max(-p, initial=0.0)), float(np.max(p - self.floor, initial=0.0)))
-            self.max_off_floor_m = max(self.max_off_floor_m, excess)
-            v = z[:, 2:4]
-            v[below & (v < 0.0)] = 0.0
-            v[above & (v > 0.0)] = 0.0
-            np.clip(p, 0.0, self.floor, out=p)
 
     def _wedge(self) -> None:
         """``stuck`` faults: frozen while active; freed, a robot is driven UNWEDGE_M towards
@@ -183,7 +199,21 @@ class Nav2StandIn:
         return {"collisions": int(d.collisions),
                 "min_separation_m": float(d.min_separation_m) if np.isfinite(d.min_separation_m) else -1.0,
                 "sim_time_s": float(self.now), "robots": len(self.robot_ids),
-                "max_off_floor_m": float(self.max_off_floor_m)}
+                "max_off_floor_m": float(self.max_off_floor_m), **self.goal_gap_stats()}
+
+    def goal_gap_stats(self) -> dict:
+        """How long robots took from arriving to their next goal [s sim]: count, p50, p90,
+        mean of goal_gaps_s (arrival: the centre first within GAP_TOL_M of the goal); goals
+        that came before that or repeated the goal held are counted apart. With zero dwell
+        (the model's default) the gap is the round trip odom -> fleet_adapter (-> task
+        buffer, planner, executor for a new task) -> goal_pose, in sim time: rtf x its wall
+        time, plus the time to settle below the adapter's speed tolerance, plus any idle
+        time without a task."""
+        g = np.asarray(self.goal_gaps_s, dtype=float)
+        q = np.percentile(g, [50, 90]) if g.size else (math.nan, math.nan)
+        return {"goal_gaps": int(g.size), "goal_gap_p50_s": float(q[0]), "goal_gap_p90_s": float(q[1]),
+                "goal_gap_mean_s": float(g.mean()) if g.size else math.nan,
+                "goals_before_arrival": int(self.goals_before_arrival), "goal_resends": int(self.goal_resends)}
 
 
 class Nav2Wire:
@@ -234,6 +264,7 @@ class Nav2Wire:
         self._last_odom = self._last_batt = -math.inf
         self._last_diag_wall = 0.0
         self._last_tick = time.perf_counter()
+        self._tick_wall_s: list = []   # wall time between ticks [s] (the closing line's figures)
         self.timer = steady_timer(node, 0.01, self.on_tick)
         node.get_logger().info(f"fleet_sim: {len(self.sim.robot_ids)} Nav2 stand-in robots, rtf {self.rtf}"
                                + (f", faults {faults}" if faults else ""))
@@ -250,6 +281,7 @@ class Nav2Wire:
         battery_state, clock, odometry, _ = self._conv
         now_wall = time.perf_counter()
         elapsed, self._last_tick = now_wall - self._last_tick, now_wall
+        self._tick_wall_s.append(elapsed)
         s = self.sim
         s.run_for(self.rtf * min(elapsed, 0.5))
         t = s.now
@@ -289,7 +321,15 @@ class Nav2Wire:
 
     def on_shutdown(self) -> None:
         d = self.sim.diagnostics()
+        tick = np.asarray(self._tick_wall_s, dtype=float) * 1e3
+        tq = np.percentile(tick, [50, 99]) if tick.size else (math.nan, math.nan)
         self.node.get_logger().info(f"fleet_sim (nav2 stand-in): collisions {d['collisions']}, "
                                     f"min separation {d['min_separation_m']:.3f} m at t={d['sim_time_s']:.1f} s, "
-                                    f"largest excursion past a wall {d['max_off_floor_m']:.3f} m (put back)")
+                                    f"largest excursion past a wall {d['max_off_floor_m']:.3f} m; "
+                                    f"goal gaps (arrival -> next goal_pose, s sim) n {d['goal_gaps']} "
+                                    f"p50 {d['goal_gap_p50_s']:.2f} p90 {d['goal_gap_p90_s']:.2f} "
+                                    f"mean {d['goal_gap_mean_s']:.2f}, before arrival {d['goals_before_arrival']}, "
+                                    f"resends {d['goal_resends']}; wall time between ticks p50 {tq[0]:.1f} "
+                                    f"p99 {tq[1]:.1f} max {float(tick.max(initial=0.0)):.1f} ms (x rtf {self.rtf:g} "
+                                    "in sim time, odom at most once a tick)")
         self.diag_pub.publish(self.diagnostics_msg())
