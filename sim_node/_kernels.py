@@ -39,14 +39,14 @@ __all__ = ["NUMBA_OK", "NUMBA_ERROR", "P", "pack_params", "pick_cache_dir", "ste
 # indices into the float parameter vector (pack_params)
 P = dict(dt=0, d_min=1, k_rep=2, d_tan=3, k_tan=4, d_yield=5, k_yield=6, margin=7,
          force_radius=8, reach_tol2=9, reach_speed2=10, subgoal_tol2=11, subgoal_tol=12,
-         stall_progress=13, subgoal_offset=14, radius=15)
+         stall_progress=13, subgoal_offset=14, radius=15, break_deadlocks=16)
 _DT, _DMIN, _KREP, _DTAN, _KTAN, _DY, _KY, _MARGIN, _FR, _RT2, _RS2, _SGT2, _SGT, _SP, \
-    _SGO, _R = range(16)
+    _SGO, _R, _BDL = range(17)
 
 
 def pack_params(prm, interaction_radius_m: float) -> np.ndarray:
     """Float vector of the DynamicsParams the kernel needs (order: P)."""
-    v = np.empty(16)
+    v = np.empty(17)
     v[_DT] = prm.dt_s
     v[_DMIN] = prm.d_min_m
     v[_KREP] = prm.k_rep
@@ -63,6 +63,7 @@ def pack_params(prm, interaction_radius_m: float) -> np.ndarray:
     v[_SP] = prm.stall_progress_m
     v[_SGO] = prm.subgoal_offset_m
     v[_R] = interaction_radius_m
+    v[_BDL] = 1.0 if prm.break_deadlocks else 0.0
     return v
 
 
@@ -302,7 +303,7 @@ def _step(state, goals, rob, frozen, en_route, sub_active, sub_xy, sub_deadline,
     floor, walls: (W, H) [m] and whether the walls around [0, W] x [0, H] are on (the
     safety filter's wall rows, sub-goals clipped onto the floor; FleetDynamics floor_m).
     Returns (npairs_new, min separation of the new pairs, new contacts, contact keys,
-    sub-goals issued). If npairs_new exceeds the buffers, contacts are not recorded (0,
+    sub-goals issued, deadlocks broken). If npairs_new exceeds the buffers, contacts are not recorded (0,
     the old keys): the caller grows the buffers and calls find_pairs_kernel.
     """
     n = state.shape[0]
@@ -521,6 +522,7 @@ def _step(state, goals, rob, frozen, en_route, sub_active, sub_xy, sub_deadline,
 
     # ---------------------------------------------------------------- latch + stalls
     issued = 0
+    broken = 0
     any_moving = False
     for i in range(n):
         if moving[i]:
@@ -534,6 +536,9 @@ def _step(state, goals, rob, frozen, en_route, sub_active, sub_xy, sub_deadline,
                 any_moving = True
     if any_moving and steps % check_steps == 0:
         t_s = steps * dt
+        cand = np.empty(n, dtype=np.intp)
+        cdist = np.empty(n)
+        ncand = 0
         for i in range(n):
             if not moving[i]:
                 continue
@@ -578,7 +583,50 @@ def _step(state, goals, rob, frozen, en_route, sub_active, sub_xy, sub_deadline,
                 best_dist[i] = np.inf
                 best_time[i] = t_s
                 issued += 1
-    return m_new, dmin_new, new_contacts, keys, issued
+            # deadlock-breaker candidate (FleetDynamics._break_deadlocks)
+            if (prm[_BDL] != 0.0 and not sub_active[i] and dist <= prm[_SGT]
+                    and t_s - best_time[i] > rob[i, 6]
+                    and state[i, 2] * state[i, 2] + state[i, 3] * state[i, 3] < prm[_RS2]):
+                cand[ncand] = i
+                cdist[ncand] = dist
+                ncand += 1
+        if ncand >= 2:
+            broken = _break_deadlocks(state, goals, rob, en_route, cand, cdist, ncand,
+                                      prm[_MARGIN])
+    return m_new, dmin_new, new_contacts, keys, issued, broken
+
+
+def _break_deadlocks(state, goals, rob, en_route, cand, cdist, ncand, margin):
+    """Latch the nearer robot of every mutual block among the candidates (ascending) at
+    its position (FleetDynamics._break_deadlocks, same pair order); returns the count."""
+    done = np.zeros(ncand, dtype=np.bool_)
+    broken = 0
+    for a in range(ncand):
+        i = cand[a]
+        for b in range(a + 1, ncand):
+            if done[a]:
+                break
+            j = cand[b]
+            if done[b]:
+                continue
+            s = rob[i, 2] + rob[j, 2] + margin
+            ei0 = state[j, 0] - goals[i, 0]
+            ei1 = state[j, 1] - goals[i, 1]
+            ej0 = state[i, 0] - goals[j, 0]
+            ej1 = state[i, 1] - goals[j, 1]
+            if ei0 * ei0 + ei1 * ei1 < s * s and ej0 * ej0 + ej1 * ej1 < s * s:
+                if cdist[a] <= cdist[b]:
+                    c = a
+                    w = i
+                else:
+                    c = b
+                    w = j
+                done[c] = True
+                goals[w, 0] = state[w, 0]
+                goals[w, 1] = state[w, 1]
+                en_route[w] = False
+                broken += 1
+    return broken
 
 
 def _safety_filter(state, u, rob, frozen, pI, pJ, pnh, pd, m, dt, margin, floor, walls):
@@ -805,6 +853,7 @@ _record_contacts = _jit(_record_contacts)
 _wall_limit = _jit(_wall_limit)
 _wall_clamp = _jit(_wall_clamp)
 _safety_filter = _jit(_safety_filter)
+_break_deadlocks = _jit(_break_deadlocks)
 step_kernel = _jit(_step)
 find_pairs_kernel = _jit(_find_pairs_entry)
 reached_kernel = _jit(_reached)

@@ -162,6 +162,8 @@ class DynamicsParams:
         stall_progress_m: progress smaller than this is no progress [m].
         subgoal_offset_m: first perpendicular sub-goal offset; grows by this each stall [m].
         subgoal_tol_m: a sub-goal is done within this distance [m].
+        break_deadlocks: resolve mutual blocks at the goals (module doc, "deadlock
+            breaker"); False leaves such pairs en route for ever (for tests).
     """
 
     dt_s: float = 0.05
@@ -184,6 +186,7 @@ class DynamicsParams:
     stall_progress_m: float = 0.25
     subgoal_offset_m: float = 2.0
     subgoal_tol_m: float = 0.5
+    break_deadlocks: bool = True
 
     def __post_init__(self) -> None:
         positive = ("dt_s", "q_pos", "r", "d_min_m", "reach_tol_m", "reach_speed_mps",
@@ -388,6 +391,7 @@ class FleetDynamics:
         self._best_time_s = np.zeros(n)
         self._stall_count = np.zeros(n, dtype=np.int64)
         self.stalls = 0                               # sub-goals issued (diagnostic)
+        self.deadlocks_broken = 0                     # goal deadlocks latched (diagnostic)
         # figures
         self.min_separation_m = np.inf
         self.collisions = 0
@@ -629,7 +633,7 @@ class FleetDynamics:
 
     def _step_numba(self) -> None:
         """One step as one compiled kernel call (sim_node/_kernels.py)."""
-        m, dmin, new, keys, issued = _kernels.step_kernel(
+        m, dmin, new, keys, issued, broken = _kernels.step_kernel(
             self.state, self.goals, self._rob, self.frozen, self.en_route, self._sub_active,
             self._sub_xy, self._sub_deadline_s, self._best_dist_m, self._best_time_s,
             self._stall_count, self.peak_speed_mps, self.peak_accel_mps2, self.distance_m,
@@ -638,6 +642,7 @@ class FleetDynamics:
             self.floor_m is not None)
         self.steps += 1
         self.stalls += issued
+        self.deadlocks_broken += broken
         while m > self._pI.size:        # more pairs than buffer: grow, search again
             self._grow_pair_buffers(2 * m)
             m, dmin, new, keys = _kernels.find_pairs_kernel(
@@ -1001,3 +1006,51 @@ class FleetDynamics:
             self._best_dist_m[k] = np.inf
             self._best_time_s[k] = t_s
             self.stalls += int(k.size)
+        if prm.break_deadlocks:
+            v = self.state[:, 2:]
+            near = (moving & ~self._sub_active & (dist <= prm.subgoal_tol_m)
+                    & (t_s - self._best_time_s > self._stall_time_s)
+                    & (v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1] < prm.reach_speed_mps ** 2))
+            if np.count_nonzero(near) >= 2:
+                self._break_deadlocks(np.flatnonzero(near), dist)
+
+    def _break_deadlocks(self, k, dist) -> None:
+        """Deadlock breaker: latch the nearer robot of every mutual block at its position.
+
+        Candidates k (ascending) are en route with no sub-goal, within subgoal_tol_m of their
+        goal, standing (|v| < reach_speed_mps) and without stall_progress_m of progress for
+        their stall time. Robots i < j of k block each other when each stands on the other's
+        goal,
+
+            |p_j - g_i| < r_i + r_j + margin   and   |p_i - g_j| < r_i + r_j + margin,
+
+        so neither can come within reach_tol_m while the other holds its place (the safety
+        filter keeps their centres r_i + r_j + margin apart), and the field, faded near the
+        target, and the stall detector, silent within subgoal_tol_m, never move them. Then
+        the one nearer its goal (dist, ties: i) counts as arrived: its goal becomes the
+        position it holds and it leaves en_route (reached() holds there), i.e. arrival
+        within subgoal_tol_m when the goal is physically occupied, like a real robot's goal
+        tolerance. Pairs are taken in row-major order, a latched robot pairs no further.
+        """
+        prm = self.params
+        p = self.state[:, :2]
+        g = self.goals
+        r = self.radius_m
+        done = np.zeros(k.size, dtype=bool)
+        for a in range(k.size):
+            i = int(k[a])
+            for b in range(a + 1, k.size):
+                if done[a]:
+                    break
+                j = int(k[b])
+                if done[b]:
+                    continue
+                s = r[i] + r[j] + prm.safety_margin_m
+                ei0, ei1 = p[j, 0] - g[i, 0], p[j, 1] - g[i, 1]
+                ej0, ej1 = p[i, 0] - g[j, 0], p[i, 1] - g[j, 1]
+                if ei0 * ei0 + ei1 * ei1 < s * s and ej0 * ej0 + ej1 * ej1 < s * s:
+                    c, w = (a, i) if dist[i] <= dist[j] else (b, j)
+                    done[c] = True
+                    self.goals[w] = p[w]
+                    self.en_route[w] = False
+                    self.deadlocks_broken += 1
