@@ -66,6 +66,15 @@ Local minima (why every goal is reached); details and tuning in docs/simulator.m
 * stall detector: a moving robot that has not come stall_progress_m closer to its target in
   stall_time_s gets a temporary perpendicular sub-goal (alternating right / left, growing
   with each stall), held until reached or for stall_time_s, then resumes its goal.
+* deadlock breaker (FleetDynamics._break_deadlocks): two goals closer than two bodies can
+  stand (|g_i - g_j| < r_i + r_j + margin) can leave both robots en route for ever, each
+  standing on the other's goal, short of its own by more than reach_tol_m but within
+  subgoal_tol_m (so the stall detector is silent and the field has faded). Checked with
+  the stall detector: when two such robots, standing and without progress for their stall
+  time, each lie within r_i + r_j + margin of the other's goal, the one nearer its goal
+  (ties: lower index) counts as arrived where it stands (its goal becomes its position):
+  arrival within subgoal_tol_m when the goal is physically occupied, like a real robot's
+  goal tolerance. No other motion changes; deadlocks_broken counts the latches.
 
 Safety figures (min separation, collisions per contact, peak speed and acceleration,
 distance driven) are measured on the integrated positions after every step; the collision
@@ -334,6 +343,8 @@ class FleetDynamics:
         distance_m: (N,) path length driven per robot [m];
         max_off_floor_m: largest distance of a centre past a wall seen [m] (0.0 without
             walls).
+        stalls: stall sub-goals issued; deadlocks_broken: goal deadlocks latched (module
+            doc, deadlock breaker).
     Walls (``floor_m=(W, H)`` [m]): the safety filter keeps every centre inside
     [0, W] x [0, H] (module doc); goals and stall sub-goals are clipped onto that floor.
     None (default): no walls, the motion is the same as before walls existed.

@@ -684,3 +684,102 @@ def test_kernel_cell_list_equals_all_pairs(seed, n, side, R, lattice):
         close = dv[:, 0] * dv[:, 0] + dv[:, 1] * dv[:, 1] < R * R
         np.testing.assert_array_equal(out[0][3], I[close])
         np.testing.assert_array_equal(out[0][4], J[close])
+
+
+# ---------------------------------------------------------------------------- goal deadlocks
+# Two goals closer than two bodies can stand (0.74 m < r_i + r_j + margin = 1.1 m; tasks
+# t475 / t482 of the default scenario): each robot stands on the other's goal, short of its
+# own by more than reach_tol_m and less than subgoal_tol_m, and nothing moves either (the
+# hang of a real-time fleet_sim run, 503/505 delivered). "report": started where the two
+# robots of that run stood (0.13 m and 0.23 m short); "line" / "perp": driven there.
+DEADLOCK_GOALS = np.array([[10.0, 10.0], [10.74, 10.0]])
+DEADLOCK_STARTS = {
+    "report": [[9.87, 10.0], [10.97, 10.0]],
+    "line": [[0.0, 10.0], [20.74, 10.0]],
+    "perp": [[10.0, 0.0], [10.74, 20.0]],
+}
+
+
+def deadlock_fleet(start, backend=None, **prm):
+    f = FleetDynamics(np.array(DEADLOCK_STARTS[start]), params=DynamicsParams(**prm),
+                      backend=backend)
+    f.set_goals([0, 1], DEADLOCK_GOALS)
+    return f
+
+
+@pytest.mark.parametrize("start", sorted(DEADLOCK_STARTS))
+def test_goal_deadlock_stays_en_route_without_the_breaker(start):
+    f = deadlock_fleet(start, break_deadlocks=False)
+    for _ in range(3000):                             # 150 s
+        f.step()
+    dist = np.linalg.norm(f.state[:, :2] - f.goals, axis=1)
+    assert f.en_route.all() and not f.reached().any()
+    assert np.all((dist > f.params.reach_tol_m) & (dist < f.params.subgoal_tol_m)), dist
+    assert f.deadlocks_broken == 0 and f.stalls == 0 and f.collisions == 0
+
+
+@pytest.mark.parametrize("start", sorted(DEADLOCK_STARTS))
+def test_goal_deadlock_breaker_latches_the_nearer_robot(start):
+    off = deadlock_fleet(start, break_deadlocks=False)
+    f = deadlock_fleet(start)
+    prm = f.params
+    latched = None
+    for k in range(2000):
+        f.step()
+        if k < 1000:
+            off.step()
+        if f.deadlocks_broken and latched is None:
+            latched = int(np.flatnonzero(~f.en_route)[0])
+            other = 1 - latched
+            # the latch fires where the robot stands: nearer its goal, standing, within
+            # subgoal_tol_m of the original goal; the other keeps its goal
+            d0 = np.linalg.norm(f.state[:, :2] - DEADLOCK_GOALS, axis=1)
+            assert d0[latched] <= d0[other] and prm.reach_tol_m < d0[latched] < prm.subgoal_tol_m
+            np.testing.assert_array_equal(f.goals[latched], f.state[latched, :2])
+            np.testing.assert_array_equal(f.goals[other], DEADLOCK_GOALS[other])
+            assert f.reached()[latched] and f.en_route[other]
+            # until then both runs were the same
+            assert off.steps == f.steps and off.en_route.all()
+            np.testing.assert_array_equal(off.state[other], f.state[other])
+        if latched is not None and not f.en_route.any():
+            break
+    # the other then reaches its own goal (pushing the parked one aside, which is now
+    # held off its spot by the other's body: both parked, nothing en route)
+    assert latched is not None, "no deadlock broken"
+    assert f.deadlocks_broken == 1 and not f.en_route.any() and f.reached()[1 - latched]
+    np.testing.assert_array_equal(f.goals[1 - latched], DEADLOCK_GOALS[1 - latched])
+    assert np.linalg.norm(f.goals[latched] - DEADLOCK_GOALS[latched]) < prm.subgoal_tol_m
+    assert_safe(f)
+
+
+@needs_numba
+@pytest.mark.parametrize("start", sorted(DEADLOCK_STARTS))
+def test_backends_agree_on_goal_deadlocks(start):
+    fleets = deadlock_fleet(start, backend="numpy"), deadlock_fleet(start, backend="numba")
+    run_twin(fleets, 700)
+    assert fleets[0].deadlocks_broken == fleets[1].deadlocks_broken == 1
+    assert not fleets[1].en_route.any()
+
+
+@pytest.mark.parametrize("backend", ["numpy", pytest.param("numba", marks=needs_numba)])
+def test_deadlock_breaker_leaves_completing_runs_bit_identical(backend):
+    """The breaker acts only on a mutual block; runs that complete without one (here the
+    crowded corner grid, with stalls, and a ring swap through the centre) are the same
+    to the last bit with it on and off."""
+    rng = np.random.default_rng(4)
+    corner = spaced_points(rng, 8, 20.0, 2.5, lo_m=4.0)
+    xs, ys = np.meshgrid(np.arange(4) * 1.5, np.arange(2) * 1.5)
+    ang = np.arange(8) * (2 * np.pi / 8)
+    ring = 10.0 * np.c_[np.cos(ang), np.sin(ang)]
+    for p0, goals, steps in ((corner, np.c_[xs.ravel(), ys.ravel()], 1100), (ring, -ring, 450)):
+        fleets = [FleetDynamics(p0, params=DynamicsParams(break_deadlocks=b), backend=backend)
+                  for b in (True, False)]
+        for f in fleets:
+            f.set_goals(np.arange(8), goals)
+            for _ in range(steps):
+                f.step()
+        a, b = fleets
+        assert not a.en_route.any() and a.deadlocks_broken == 0
+        for name in FIGURES:
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+        assert (a.collisions, a.stalls, a.min_separation_m) == (b.collisions, b.stalls, b.min_separation_m)
