@@ -199,7 +199,8 @@ class Nav2StandIn:
         return {"collisions": int(d.collisions),
                 "min_separation_m": float(d.min_separation_m) if np.isfinite(d.min_separation_m) else -1.0,
                 "sim_time_s": float(self.now), "robots": len(self.robot_ids),
-                "max_off_floor_m": float(self.max_off_floor_m), **self.goal_gap_stats()}
+                "max_off_floor_m": float(self.max_off_floor_m), "stalls": int(d.stalls),
+                "deadlocks_broken": int(d.deadlocks_broken), **self.goal_gap_stats()}
 
     def goal_gap_stats(self) -> dict:
         """How long robots took from arriving to their next goal [s sim]: count, p50, p90,

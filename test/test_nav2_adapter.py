@@ -405,6 +405,7 @@ def test_standin_floor_is_walled():
     assert s.dyn.state[0, 1] == pytest.approx(12.0, abs=0.1) and not s.dyn.en_route[0]
     assert 0.0 <= s.max_off_floor_m <= 1e-12
     assert s.diagnostics()["max_off_floor_m"] == s.max_off_floor_m
+    assert (s.diagnostics()["stalls"], s.diagnostics()["deadlocks_broken"]) == (s.dyn.stalls, 0)
 
 
 def test_standin_goal_gaps_time_arrival_to_next_goal():
