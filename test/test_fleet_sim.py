@@ -6,7 +6,9 @@ from mrta_ros.core.config import ModelConfig
 from mrta_ros.core.env import DispatchEnv
 from mrta_ros.core.evaluate import run_episode
 from mrta_ros.core.policies import BFOPolicy, FIFOPolicy
-from mrta_ros.core.scenario import generate_scenario
+from mrta_ros.core.scenario import Scenario, generate_scenario
+from sim_node.dynamics import DynamicsParams
+from sim_node.fleet import SimulationError
 
 # Realised cost under lqr_apf over the kinematic model's, same scenario and policy. The two
 # runs may commit different pairs (realised free times differ), so the cost moves either way:
@@ -67,3 +69,31 @@ def test_idle_robot_estimates_are_its_live_state():
     assert np.allclose(f.free_pos[idle], f.positions[idle])
     assert np.allclose(f.free_time[idle], env.now)
     assert np.allclose(obs.robots[idle, 2], 0.0)
+
+
+def test_goals_closer_than_two_bodies_do_not_hang_the_episode():
+    """Two tasks whose origins are 0.74 m apart (< r_i + r_j + margin = 1.1 m, like t475 /
+    t482 of the default scenario), reached at the same time from opposite sides: without
+    the dynamics' deadlock breaker both robots stand en route for ever, each on the other's
+    origin (the simulation passes its time limit); with it (the default) one counts as
+    arrived where it stands and both tasks are delivered."""
+    nan2 = np.full(2, np.nan)
+    sc = Scenario(floor=(50.0, 40.0), robot_ids=["r0", "r1"],
+                  robot_xy=np.array([[10.0, 20.0], [30.74, 20.0]]), robot_soc=np.ones(2),
+                  robot_v_max=nan2, robot_a_max=nan2, robot_radius=nan2, dock_ids=["d0"],
+                  dock_xy=np.array([[0.0, 0.0]]), task_ids=["t0", "t1"], task_arrival=np.zeros(2),
+                  task_origin=np.array([[20.0, 20.0], [20.74, 20.0]]),
+                  task_dest=np.array([[20.0, 5.0], [20.74, 35.0]]), name="goal-deadlock")
+
+    def env(breaker):
+        return DispatchEnv(sc, motion="lqr_apf", sim_options={
+            "params": DynamicsParams(break_deadlocks=breaker), "max_sim_s": 600.0})
+
+    stuck = env(False)
+    with pytest.raises(SimulationError, match="to_origin"):
+        run_episode(sc, BFOPolicy(), env=stuck)
+    assert stuck.fleet.dyn.en_route.all()
+    fixed = env(True)
+    r = run_episode(sc, BFOPolicy(), env=fixed)
+    assert r["delivered"] == 2 and r["collisions"] == 0
+    assert fixed.fleet.dyn.deadlocks_broken == 1
