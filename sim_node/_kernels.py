@@ -6,8 +6,8 @@ distance safety filter (with the wall rows when the walls are on), the frozen-ro
 semi-implicit Euler with the speed clip, the figures (peaks, distance driven), the
 neighbour search for the next step (all pairs by a double loop up to
 DynamicsParams.neighbour_search_above robots, a cell list above; the same pairs in the
-same order either way), min separation and contact counting, the reached latch and the
-stall detector. The equations are those of the numpy reference in sim_node/dynamics.py
+same order either way), min separation and contact counting, the reached latch, the
+stall detector and the deadlock breaker. The equations are those of the numpy reference in sim_node/dynamics.py
 (its module docstring and docs/simulator.md); the kernel evaluates them in the same order,
 pair by pair in the same pair order, with the same accumulation order as the reference's
 np.add.at / np.minimum.at, so both back ends give the same trajectories up to rounding
@@ -303,8 +303,9 @@ def _step(state, goals, rob, frozen, en_route, sub_active, sub_xy, sub_deadline,
     floor, walls: (W, H) [m] and whether the walls around [0, W] x [0, H] are on (the
     safety filter's wall rows, sub-goals clipped onto the floor; FleetDynamics floor_m).
     Returns (npairs_new, min separation of the new pairs, new contacts, contact keys,
-    sub-goals issued, deadlocks broken). If npairs_new exceeds the buffers, contacts are not recorded (0,
-    the old keys): the caller grows the buffers and calls find_pairs_kernel.
+    sub-goals issued, deadlocks broken). If npairs_new exceeds the buffers, contacts are
+    not recorded (0, the old keys): the caller grows the buffers and calls
+    find_pairs_kernel.
     """
     n = state.shape[0]
     dt = prm[_DT]
