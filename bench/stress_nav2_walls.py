@@ -39,12 +39,8 @@ def _excursion_m(sim) -> float:
 
 def _clip(sim) -> None:
     """The shipped stand-in's walls before the fix (Nav2StandIn._walls, session 7)."""
-    z = sim.dyn.state
-    p, v = z[:, :2], z[:, 2:4]
-    below, above = p < 0.0, p > sim.floor
-    v[below & (v < 0.0)] = 0.0
-    v[above & (v > 0.0)] = 0.0
-    np.clip(p, 0.0, sim.floor, out=p)
+    _speed_only(sim)
+    np.clip(sim.dyn.state[:, :2], 0.0, sim.floor, out=sim.dyn.state[:, :2])
 
 
 def _speed_only(sim) -> None:

@@ -273,6 +273,53 @@ def wait_for(cond, limit_s: float, what: str, poll_s: float = 0.05, check=None):
 UNDER_MUTATION = os.path.basename(REPO) == "mutants"
 
 
+
+def two_task_observation(behind):
+    """The hand-made state of test_buf_obs / test_next_obs: two real LA tasks padded to L = 3
+    (slot 2 repeats slot 0), two robots, ``behind`` tasks behind the LA.
+
+    A (slot 0): origin (0, 0) -> destination (0, 2); B (slot 1): (3, 4) -> (3, 0);
+    robots free at (0, 1) (at t 8, now 10) and (3, 0) (at t 15); floor 12 x 12 m; v 1, a 1, so
+    robot 0 has the earliest pick-up of both tasks (A: 10 + 2 vs 15 + 4; B: 10 + 5.24 vs 15 + 5).
+    """
+    from mrta_ros.core.config import ModelConfig
+    from mrta_ros.core.env import build_observation
+
+    return build_observation(now=10.0, cfg=ModelConfig().replace(la_length=3), floor=(12, 12), la_tasks=[4, 7],
+                             origin=[[0, 0], [3, 4]], dest=[[0, 2], [3, 0]], la_entry=[2.0, 6.0],
+                             near_dock_m=[1.0, 2.0], free_pos=[[0, 1], [3, 0]], free_time=[8.0, 15.0],
+                             free_soc=[1.0, 1.0], n_pending=[0, 0], failed=[False, False],
+                             idle=[True, False], v_max=[1.0, 1.0], a_max=[1.0, 1.0], behind=behind)
+
+
+def assert_same_decisions(nets, wide_nets, spec, wide_spec, scenario) -> list:
+    """Run one greedy episode of ``scenario`` with ``nets`` (planner, executor) on ``spec``'s
+    inputs and assert that ``wide_nets`` on ``wide_spec``'s inputs give the same logits at every
+    decision (a checkpoint widened to a new layout decides exactly as before); returns the
+    wide planner inputs of each epoch."""
+    import numpy as np
+
+    from mrta_ros.core.config import ModelConfig
+    from mrta_ros.core.env import DispatchEnv
+    from mrta_ros.core.rl.features import executor_inputs, planner_inputs
+    from mrta_ros.core.rl.networks import NumpyNet
+
+    env = DispatchEnv(scenario, ModelConfig())
+    obs = env.reset()
+    old = [NumpyNet(n) for n in nets]
+    new = [NumpyNet(n) for n in wide_nets]
+    seen = []
+    while obs is not None:
+        pn = planner_inputs(obs, wide_spec)
+        seen.append(pn)
+        a = old[0].logits_value(planner_inputs(obs, spec).as_dict())
+        np.testing.assert_array_equal(a[0], new[0].logits_value(pn.as_dict())[0])
+        slot = int(np.argmax(a[0]))
+        a = old[1].logits_value(executor_inputs(obs, slot, spec).as_dict())
+        np.testing.assert_array_equal(a[0], new[1].logits_value(executor_inputs(obs, slot, wide_spec).as_dict())[0])
+        obs, _, _ = env.step(slot, int(np.argmax(a[0])))
+    return seen
+
 def pytest_collection_modifyitems(config, items):
     if not UNDER_MUTATION:
         return

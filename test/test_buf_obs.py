@@ -12,12 +12,14 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
+from conftest import assert_same_decisions, two_task_observation  # noqa: E402
+
 from mrta_ros.core.config import ConfigError, ModelConfig  # noqa: E402
-from mrta_ros.core.env import DispatchEnv, build_observation  # noqa: E402
+from mrta_ros.core.env import DispatchEnv  # noqa: E402
 from mrta_ros.core.evaluate import run_episode  # noqa: E402
 from mrta_ros.core.rl.checkpoint import load_checkpoint  # noqa: E402
 from mrta_ros.core.rl.features import FeatureSpec, executor_inputs, planner_inputs  # noqa: E402
-from mrta_ros.core.rl.networks import MRTAgentPolicy, NumpyNet, build_networks  # noqa: E402
+from mrta_ros.core.rl.networks import MRTAgentPolicy, build_networks  # noqa: E402
 from mrta_ros.core.rl.train import TrainConfig, policy_lr, train, widen_networks  # noqa: E402
 from mrta_ros.core.scenario import generate_scenario  # noqa: E402
 
@@ -27,17 +29,7 @@ REL = FeatureSpec(layout="rel", time_scale_s=20.0)
 D = 12 * math.sqrt(2)  # floor diagonal of the hand-made state
 
 
-def hand_obs(behind):
-    """Two real LA tasks padded to L = 3 (slot 2 repeats slot 0), two robots, ``behind`` tasks.
-
-    A (slot 0): origin (0, 0) -> destination (0, 2); B (slot 1): (3, 4) -> (3, 0);
-    robots free at (0, 1) and (3, 0); floor 12 x 12 m.
-    """
-    return build_observation(now=10.0, cfg=CFG.replace(la_length=3), floor=(12, 12), la_tasks=[4, 7],
-                             origin=[[0, 0], [3, 4]], dest=[[0, 2], [3, 0]], la_entry=[2.0, 6.0],
-                             near_dock_m=[1.0, 2.0], free_pos=[[0, 1], [3, 0]], free_time=[8.0, 15.0],
-                             free_soc=[1.0, 1.0], n_pending=[0, 0], failed=[False, False],
-                             idle=[True, False], v_max=[1.0, 1.0], a_max=[1.0, 1.0], behind=behind)
+hand_obs = two_task_observation  # conftest: the hand-made state both extensions are checked on
 
 
 def buf_task_cols(obs):
@@ -125,19 +117,7 @@ def test_widened_nets_decide_exactly_as_the_original():
     assert spec.layout == "buf" and p2.arch["task_dim"] == BUF.task_dim
     assert e2.arch["robot_dim"] == BUF.executor_robot_dim
     sc = generate_scenario(dist="uniform", n_tasks=50, n_robots=4, seed=8)
-    env = DispatchEnv(sc, CFG)
-    obs = env.reset()
-    np_old = {k: NumpyNet(v) for k, v in (("p", planner), ("e", executor))}
-    np_new = {k: NumpyNet(v) for k, v in (("p", p2), ("e", e2))}
-    while obs is not None:
-        a = np_old["p"].logits_value(planner_inputs(obs, REL).as_dict())
-        b = np_new["p"].logits_value(planner_inputs(obs, BUF).as_dict())
-        np.testing.assert_array_equal(a[0], b[0])
-        slot = int(np.argmax(a[0]))
-        a = np_old["e"].logits_value(executor_inputs(obs, slot, REL).as_dict())
-        b = np_new["e"].logits_value(executor_inputs(obs, slot, BUF).as_dict())
-        np.testing.assert_array_equal(a[0], b[0])
-        obs, _, _ = env.step(slot, int(np.argmax(a[0])))
+    assert_same_decisions((planner, executor), (p2, e2), REL, BUF, sc)
     same = [run_episode(sc, MRTAgentPolicy(n, x, s))["cost"] for n, x, s in ((planner, executor, REL), (p2, e2, spec))]
     assert same[0] == same[1]
     with pytest.raises(ValueError, match="cannot widen layout 'rel' to 'pair3'"):

@@ -12,10 +12,11 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
+from conftest import assert_same_decisions, two_task_observation  # noqa: E402
+
 from mrta_ros.core.config import ModelConfig  # noqa: E402
-from mrta_ros.core.env import DispatchEnv, build_observation  # noqa: E402
 from mrta_ros.core.rl.features import NEXT_K, FeatureSpec, executor_inputs, planner_inputs  # noqa: E402
-from mrta_ros.core.rl.networks import NumpyNet, build_networks  # noqa: E402
+from mrta_ros.core.rl.networks import build_networks  # noqa: E402
 from mrta_ros.core.rl.train import widen_networks  # noqa: E402
 from mrta_ros.core.scenario import generate_scenario  # noqa: E402
 
@@ -26,18 +27,7 @@ D = 12 * math.sqrt(2)  # floor diagonal of the hand-made state
 S10, S18 = math.sqrt(10), math.sqrt(18)
 
 
-def hand_obs(behind):
-    """Two real LA tasks padded to L = 3 (slot 2 repeats slot 0), two robots, ``behind`` tasks.
-
-    A (slot 0): origin (0, 0) -> destination (0, 2); B (slot 1): (3, 4) -> (3, 0);
-    robots free at (0, 1) (at t 8, now 10) and (3, 0) (at t 15); floor 12 x 12 m; v 1, a 1, so
-    robot 0 has the earliest pick-up of both tasks (A: 10 + 2 vs 15 + 4; B: 10 + 5.24 vs 15 + 5).
-    """
-    return build_observation(now=10.0, cfg=CFG.replace(la_length=3), floor=(12, 12), la_tasks=[4, 7],
-                             origin=[[0, 0], [3, 4]], dest=[[0, 2], [3, 0]], la_entry=[2.0, 6.0],
-                             near_dock_m=[1.0, 2.0], free_pos=[[0, 1], [3, 0]], free_time=[8.0, 15.0],
-                             free_soc=[1.0, 1.0], n_pending=[0, 0], failed=[False, False],
-                             idle=[True, False], v_max=[1.0, 1.0], a_max=[1.0, 1.0], behind=behind)
+hand_obs = two_task_observation  # conftest: the hand-made state both extensions are checked on
 
 
 def next_task_cols(obs):
@@ -118,20 +108,8 @@ def test_widened_nets_decide_exactly_as_the_original():
     assert spec.layout == "next" and p2.arch["task_dim"] == NEXT.task_dim
     assert e2.arch["robot_dim"] == NEXT.executor_robot_dim
     sc = generate_scenario(dist="gaussian", n_tasks=50, n_robots=4, seed=9)
-    env = DispatchEnv(sc, CFG)
-    obs = env.reset()
-    old = (NumpyNet(planner), NumpyNet(executor))
-    new = (NumpyNet(p2), NumpyNet(e2))
-    nonzero = 0
-    while obs is not None:
-        pn = planner_inputs(obs, NEXT)
-        nonzero += bool(np.any(pn.task_feats[:, REL.task_dim] != 0))
-        a = old[0].logits_value(planner_inputs(obs, REL).as_dict())
-        np.testing.assert_array_equal(a[0], new[0].logits_value(pn.as_dict())[0])
-        slot = int(np.argmax(a[0]))
-        a = old[1].logits_value(executor_inputs(obs, slot, REL).as_dict())
-        np.testing.assert_array_equal(a[0], new[1].logits_value(executor_inputs(obs, slot, NEXT).as_dict())[0])
-        obs, _, _ = env.step(slot, int(np.argmax(a[0])))
+    seen = assert_same_decisions((planner, executor), (p2, e2), REL, NEXT, sc)
+    nonzero = sum(bool(np.any(pn.task_feats[:, REL.task_dim] != 0)) for pn in seen)
     assert nonzero > 5  # the new inputs were not all zero, and still nothing changed
 
 
