@@ -194,35 +194,36 @@ class LookaheadDecoder:
         self.reason = ""
         self.missed = 0
 
+    def _wait_for_keyframe(self, reason: str) -> None:
+        """A delta that cannot be applied: nothing after it is usable until the next keyframe."""
+        self.reason = reason
+        self.table = None
+        self.missed += 1
+        return None
+
     def apply(self, rec: dict) -> Optional[RobotTable]:
         if "base" not in rec:
             self.table = RobotTable.from_record(rec)
         else:
             if self.table is None or rec.get("stream") != self.stream or rec["base"] != self.frame:
                 have = "nothing" if self.table is None else f"frame {self.frame} of stream {self.stream}"
-                self.reason = (f"lookahead frame {rec.get('frame')} is a delta of frame {rec['base']} of stream "
-                               f"{rec.get('stream')}, this node has {have}: waiting for a keyframe")
-                self.table = None  # nothing after a gap is usable until the next keyframe
-                self.missed += 1
-                return None
+                return self._wait_for_keyframe(
+                    f"lookahead frame {rec.get('frame')} is a delta of frame {rec['base']} of stream "
+                    f"{rec.get('stream')}, this node has {have}: waiting for a keyframe")
             self.table.set_columns(robot_columns(rec))
             if len(self.table) != rec["n_robots"]:
-                self.reason = (f"lookahead frame {rec.get('frame')}: n_robots {rec['n_robots']} but the table has "
-                               f"{len(self.table)} after the delta: waiting for a keyframe")
-                self.table = None
-                self.missed += 1
-                return None
+                return self._wait_for_keyframe(
+                    f"lookahead frame {rec.get('frame')}: n_robots {rec['n_robots']} but the table has "
+                    f"{len(self.table)} after the delta: waiting for a keyframe")
             bits = elig_from_bits(rec["elig_bits"], len(self.table))
             may = self.table.cols["eligible"] & ~self.table.cols["failed"]
             bad = np.argwhere(bits & ~may[None, :])
             if len(bad):
                 i, j = (int(v) for v in bad[0])
-                self.reason = (f"lookahead frame {rec.get('frame')}: elig_bits[{i}] marks robot "
-                               f"{self.table.ids[j]!r} feasible but it is failed or not eligible: "
-                               "waiting for a keyframe")
-                self.table = None
-                self.missed += 1
-                return None
+                return self._wait_for_keyframe(
+                    f"lookahead frame {rec.get('frame')}: elig_bits[{i}] marks robot "
+                    f"{self.table.ids[j]!r} feasible but it is failed or not eligible: "
+                    "waiting for a keyframe")
         self.stream, self.frame = rec.get("stream"), rec.get("frame")
         return self.table
 
@@ -420,6 +421,14 @@ class FleetStateDecoder:
         self.reason = ""
         self.missed = 0
 
+    def _wait_for_keyframe(self, reason: str) -> None:
+        """A delta that cannot be applied: nothing after it is usable until the next keyframe."""
+        self.reason = reason
+        self._cols = None
+        self._index = {}
+        self.missed += 1
+        return None
+
     def apply(self, rec: dict) -> Optional[dict]:
         if "base" not in rec:
             self._cols = {k: list(v) for k, v in robot_columns(rec).items()}
@@ -430,11 +439,9 @@ class FleetStateDecoder:
             return rec
         if self._cols is None or rec.get("stream") != self.stream or rec["base"] != self.frame:
             have = "nothing" if self._cols is None else f"frame {self.frame} of stream {self.stream}"
-            self.reason = (f"fleet_state frame {rec.get('frame')} is a delta of frame {rec['base']} of stream "
-                           f"{rec.get('stream')}, this node has {have}: waiting for a keyframe")
-            self._cols = None
-            self.missed += 1
-            return None
+            return self._wait_for_keyframe(
+                f"fleet_state frame {rec.get('frame')} is a delta of frame {rec['base']} of stream "
+                f"{rec.get('stream')}, this node has {have}: waiting for a keyframe")
         delta = robot_columns(rec)
         partial = rec.get("column_rows") or {}
         delta_ids = delta.get("id", [])
@@ -442,12 +449,9 @@ class FleetStateDecoder:
             added = {p for p, rid in enumerate(delta_ids) if rid not in self._index}
             short = next((k for k, rows in partial.items() if not added <= set(rows)), None)
             if short is not None:
-                self.reason = (f"fleet_state frame {rec.get('frame')}: column_rows.{short} leaves out a robot the "
-                               "delta adds: waiting for a keyframe")
-                self._cols = None
-                self._index = {}
-                self.missed += 1
-                return None
+                return self._wait_for_keyframe(
+                    f"fleet_state frame {rec.get('frame')}: column_rows.{short} leaves out a robot the "
+                    "delta adds: waiting for a keyframe")
         n_old = len(self._cols.get("id", []))
         cols = {k: list(v) for k, v in self._cols.items()}
         for k in delta:
@@ -472,12 +476,9 @@ class FleetStateDecoder:
                 v[j] = x
         n = len(cols.get("id", []))
         if n != rec["n_robots"]:
-            self.reason = (f"fleet_state frame {rec.get('frame')}: n_robots {rec['n_robots']} but {n} "
-                           "robots after the delta: waiting for a keyframe")
-            self._cols = None
-            self._index = {}
-            self.missed += 1
-            return None
+            return self._wait_for_keyframe(
+                f"fleet_state frame {rec.get('frame')}: n_robots {rec['n_robots']} but {n} "
+                "robots after the delta: waiting for a keyframe")
         out = {k: v for k, v in rec.items() if k not in ("base", "n_robots", "robot_columns", "column_rows")}
         out["robot_columns"] = cols
         totals = rec.get("totals")
