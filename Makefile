@@ -6,7 +6,7 @@ PIP := $(PY) -m pip
 # Pinned: an unpinned torch pulls a multi-GB CUDA build.
 TORCH := torch==2.13.0
 ROS := ros-jazzy-rclpy ros-jazzy-common-interfaces ros-jazzy-rmw-fastrtps-cpp
-DEPS := numpy scipy numba==0.68.1 pyyaml jsonschema tqdm matplotlib mcap mcap-ros2-support rosbags==0.11.9 \
+DEPS := numpy scipy numba==0.68.1 pyyaml jsonschema orjson==3.13.0 tqdm matplotlib mcap mcap-ros2-support rosbags==0.11.9 \
         pytest hypothesis setuptools wheel import-linter==2.17 ruff==0.17.7 mutmut==3.8.1
 SOURCES := $(shell find mrta_ros mrta_msgs_py sim_node nav2_adapter config launch resource -type f \
              -not -path '*/__pycache__/*' 2>/dev/null) setup.py package.xml pyproject.toml

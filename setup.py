@@ -83,7 +83,7 @@ setup(
         ("share/" + PACKAGE + "/config/train", sorted(glob("config/train/*.yaml"))),
         ("lib/" + PACKAGE, _write_wrappers()),
     ],
-    install_requires=["numpy", "scipy", "pyyaml", "jsonschema", "tqdm", "matplotlib",
+    install_requires=["numpy", "scipy", "pyyaml", "jsonschema", "orjson", "tqdm", "matplotlib",
                       "mcap", "mcap-ros2-support"],
     zip_safe=True,
     maintainer="mrta_ros developers",

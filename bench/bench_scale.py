@@ -66,8 +66,11 @@ def scale_scenario(n_robots: int, n_tasks: int, seed: int = 21):
 # in process: the protocol without DDS
 # --------------------------------------------------------------------------------------
 
-def in_process_lockstep(path: str, policy: str) -> dict:
-    """The lockstep protocol in one process (module docstring, ``inproc``)."""
+def in_process_lockstep(path: str, policy: str, *, capture=None, max_records: int = 0) -> dict:
+    """The lockstep protocol in one process (module docstring, ``inproc``). With ``capture`` (a
+    list), every record sent is appended to it as ``(kind, record)`` (fleet states as the delta
+    encoder made them, as they go to the wire), and the run stops after ``max_records``
+    (``bench/bench_codec.py``'s corpus)."""
     import copy
     from collections import defaultdict
 
@@ -113,6 +116,10 @@ def in_process_lockstep(path: str, policy: str) -> dict:
             continue
         if kind == "fleet_state":
             rec = timed("delta fleet_state", fs_enc.encode, rec)
+        if capture is not None:
+            capture.append((kind, rec))
+            if max_records and len(capture) >= max_records:
+                break
         text = timed(f"encode {kind}", encode, kind, rec)
         rec = timed(f"decode {kind}", decode, kind, text)
         if kind == "fleet_state":

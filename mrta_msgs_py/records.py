@@ -26,7 +26,17 @@ naming the record kind, the JSON path and what is wrong:
 
 Encoding validates the same way and dumps compact JSON with sorted keys, so
 ``decode(kind, encode(kind, obj)) == obj`` for every valid ``obj`` made of
-JSON types. Numpy scalars and arrays are accepted by ``encode`` and become
+JSON types.
+
+The parser and the dumper are orjson where it is installed (pinned in the Makefile's
+DEPS), with the stdlib ``json`` as the reference: orjson's answer is used only where it
+is provably the stdlib's (``_fast_parse``: no duplicate key, no integer literal of 19+
+digits, which orjson would read as a float; ``_fast_dump``: a dump orjson refuses goes to
+the stdlib, which names the problem); every refusal and every error message is the
+stdlib path's. Floats are the same to the bit either way (both write the shortest text
+that reads back to the same double); the text may differ from the stdlib's only in how
+a float is spelled (orjson ``0.00001``, stdlib ``1e-05``), never in a value or in the
+key order (sorted, by code point). Numpy scalars and arrays are accepted by ``encode`` and become
 plain Python numbers and lists.
 
 This module needs no ROS installation except for ``to_string_msg`` /
@@ -44,6 +54,11 @@ from typing import Any, Callable, Dict, List
 
 import jsonschema
 from jsonschema import Draft202012Validator
+
+try:  # the fast codec (Makefile DEPS); without it the stdlib json does everything
+    import orjson as _orjson
+except ImportError:  # pragma: no cover
+    _orjson = None
 from jsonschema import validators as _validators
 from jsonschema.exceptions import best_match
 from referencing import Registry, Resource
@@ -594,7 +609,89 @@ def _may_overflow(text: str) -> bool:
     return False
 
 
+#: 19 digits in a row (digits mapped to 0): an integer literal that may not fit 64 bits, which
+#: orjson reads as a float where the stdlib reads an int; such a text goes to the stdlib.
+_INT64_RUN = b"0" * 19
+#: What may stand before a number literal (or before its minus sign) in JSON.
+_BEFORE_NUMBER = frozenset(b",:[ \t\n\r")
+_NOT_PARSED = object()
+
+
+def _may_hold_big_integer(t: bytes) -> bool:
+    """True if the UTF-8 text ``t`` (digits mapped to 0) has a run of 19+ digits where a number
+    literal may start: after ``, : [``, whitespace or the start, with or without a minus. A run
+    inside a string (a stream id ``"31534-1797450414830197780"``) is then passed over in C
+    search steps; a string that happens to look like the start of a number only costs the
+    stdlib parse, never a wrong answer."""
+    i = t.find(_INT64_RUN)
+    while i >= 0:
+        j = i - 1
+        if j >= 0 and t[j] == 0x2D:  # '-'
+            j -= 1
+        if j < 0 or t[j] in _BEFORE_NUMBER:
+            return True
+        end = i + len(_INT64_RUN)
+        while end < len(t) and t[end] == 0x30:
+            end += 1
+        i = t.find(_INT64_RUN, end)
+    return False
+
+
+def _n_members(value: Any) -> int:
+    """Members of every object in the parsed ``value`` (a dict or list): compared with the
+    text's colons by ``_fast_parse``. Flat lists (the columns) are skipped in one C pass."""
+    n = 0
+    if type(value) is dict:
+        n = len(value)
+        items = value.values()
+    else:
+        items = value
+        if _CONTAINERS.isdisjoint(set(map(type, value))):
+            return 0
+    for item in items:
+        t = type(item)
+        if t is dict or t is list:
+            n += _n_members(item)
+    return n
+
+
+_CONTAINERS = {dict, list}
+
+
+def _fast_parse(text: str) -> Any:
+    """orjson's parse of ``text`` where it is provably the stdlib path's answer, else
+    ``_NOT_PARSED`` (then the stdlib parses, refuses and explains).
+
+    orjson refuses what the stdlib path refuses (NaN / Infinity, overflowing literals, lone
+    surrogates, bad syntax, deep nesting: all errors here), except two things it reads
+    differently: a duplicate key (orjson keeps the last) and an integer of 2^64 or more (a
+    float). No duplicate: a text's colons are its object members plus the colons inside its
+    strings, so if they are exactly the parsed members, no string holds a colon and no member
+    was dropped (a ``\\u`` escape could spell a colon: such a text goes to the stdlib). Big
+    integers: no run of 19 digits where a number may start (``_may_hold_big_integer``)."""
+    if "\\u" in text:
+        return _NOT_PARSED
+    if _may_hold_big_integer(text.encode("utf-8", "surrogatepass").translate(_DIGITS_AS_ZERO)):
+        return _NOT_PARSED
+    try:
+        obj = _orjson.loads(text)
+    except Exception:  # noqa: BLE001 - any refusal: the stdlib path gives the reason
+        return _NOT_PARSED
+    t = type(obj)
+    n_colons = text.count(":")
+    if t is dict or t is list:
+        if _n_members(obj) != n_colons:
+            return _NOT_PARSED
+    elif n_colons:
+        return _NOT_PARSED
+    return obj
+
+
 def _parse(kind: str, text: str) -> Any:
+    if _orjson is not None:
+        obj = _fast_parse(text)
+        if obj is not _NOT_PARSED:
+            return obj
     parse_float = _finite_float if _may_overflow(text) else None
     try:
         return json.loads(text, parse_constant=_reject_constant, parse_float=parse_float,
@@ -727,6 +824,17 @@ def _finite_sum(value: list, types: set) -> bool:
     return math.isfinite(sum(v for v in value if type(v) is float))
 
 
+def _fast_dump(plain: Any):
+    """orjson's compact sorted-keys UTF-8 dump of the plain record, or None where orjson
+    refuses (an integer beyond 64 bits, a lone surrogate, nesting past its limit): then the
+    stdlib dumps it or names the problem. ``plain`` holds only finite floats (``_is_plain`` /
+    ``_plain``), so orjson's NaN-as-null never applies."""
+    try:
+        return _orjson.dumps(plain, option=_orjson.OPT_SORT_KEYS)
+    except Exception:  # noqa: BLE001 - orjson.JSONEncodeError (a TypeError)
+        return None
+
+
 def encode(kind: str, obj: dict) -> str:
     """Validate ``obj`` as a ``kind`` record and dump it as compact JSON, sorted keys.
 
@@ -736,6 +844,12 @@ def encode(kind: str, obj: dict) -> str:
     _check_kind(kind)
     plain = obj if _is_plain(obj) else _plain(kind, obj, "$")
     _validate_parsed(kind, plain)
+    if _orjson is not None:
+        data = _fast_dump(plain)
+        if data is not None:
+            if len(data) > MAX_PAYLOAD_BYTES:
+                raise WireError(kind, "$", f"encoded record is {len(data)} bytes, larger than {MAX_PAYLOAD_BYTES}")
+            return data.decode("utf-8")
     # ASCII first (the C encoder's fast path, ~1.5x faster at 30 kB); only a text with a
     # ``\u`` escape can differ from the canonical ensure_ascii=False form, so only then redo.
     text = json.dumps(plain, sort_keys=True, separators=(",", ":"), ensure_ascii=True, allow_nan=False)

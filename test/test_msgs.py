@@ -5,10 +5,12 @@ schema against a valid example and its breakages), then hypothesis
 properties (valid records round-trip unchanged; junk is a record or a
 WireError, never another exception), then the topic table and the docs.
 """
+import contextlib
 import copy
 import json
 import math
 import re
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -1258,3 +1260,134 @@ def test_number_literals_that_may_overflow_still_take_the_checked_parser():
         _reject("step_done", '{"stamp":%s,"node":"n","epoch":1}' % literal, path="$", match="overflows")
     assert decode("step_done", '{"stamp":1e-400,"node":"n","epoch":1}')["stamp"] == 0.0
     assert decode("step_done", '{"stamp":1.5e+300,"node":"n","epoch":1}')["stamp"] == 1.5e300
+
+
+# --------------------------------------------------------------------------
+# the fast codec (orjson) against the stdlib json, the reference (records docstring)
+# --------------------------------------------------------------------------
+
+@contextlib.contextmanager
+def _stdlib_only():
+    """records with the stdlib json alone (as without orjson installed)."""
+    saved = records._orjson
+    records._orjson = None
+    try:
+        yield
+    finally:
+        records._orjson = saved
+
+
+def _same_bits(a, b):
+    """Equal as decoded JSON to the bit: exact types, floats by their 64-bit pattern (-0.0 is
+    not 0.0), object keys in the same order."""
+    if type(a) is not type(b):
+        return False
+    if type(a) is float:
+        return struct.pack("<d", a) == struct.pack("<d", b)
+    if type(a) is dict:
+        return list(a) == list(b) and all(_same_bits(a[k], b[k]) for k in a)
+    if type(a) is list:
+        return len(a) == len(b) and all(map(_same_bits, a, b))
+    return a == b
+
+
+def _outcome(fn, *args):
+    try:
+        return "ok", fn(*args)
+    except WireError as err:
+        return "refused", str(err)
+
+
+_json_keys = st.text(st.characters(codec="utf-8", exclude_categories=("Cs",)), max_size=6) | st.sampled_from(
+    ["a", "id", "x:y", "é", "\u2028", "z", "A", "\x7f"])
+_json_leaf = st.one_of(
+    st.none(), st.booleans(), st.integers(-(2**70), 2**70), st.integers(-(2**63), 2**63 - 1),
+    st.floats(allow_nan=False, allow_infinity=False), st.floats(min_value=-1e-3, max_value=1e-3),
+    st.text(st.characters(codec="utf-8", exclude_categories=("Cs",)), max_size=8),
+    st.sampled_from(["a:b", "\\u", "\"", "\n", "😀", "\x00"]))
+_json_value = st.recursive(_json_leaf, lambda inner: st.lists(inner, max_size=6)
+                           | st.dictionaries(_json_keys, inner, max_size=5), max_leaves=40)
+
+
+@pytest.mark.skipif(records._orjson is None, reason="orjson not installed (Makefile DEPS)")
+@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(value=_json_value, indent=st.sampled_from([None, 1]), data=st.data())
+def test_property_fast_parse_is_the_stdlib_parse_to_the_bit(value, indent, data):
+    """Any JSON text (compact or pretty, with colons, escapes, big integers, tiny and huge
+    floats, duplicate keys spliced in, or a character cut out or put in) parses with orjson
+    exactly as with the stdlib alone: the same value to the bit, or the same refusal."""
+    text = json.dumps(value, indent=indent, ensure_ascii=data.draw(st.booleans()))
+    edit = data.draw(st.sampled_from(["none", "dup", "cut", "insert"]))
+    if edit == "dup" and text.startswith("{") and len(text) > 2:
+        text = '{"k":1,"k":2,' + text[1:]
+    elif edit == "cut" and text:
+        i = data.draw(st.integers(0, len(text) - 1))
+        text = text[:i] + text[i + 1:]
+    elif edit == "insert":
+        i = data.draw(st.integers(0, len(text)))
+        text = text[:i] + data.draw(st.sampled_from(list(':,{}[]"\\ 0.e-') + ["NaN", "1e400", "\ud800"])) + text[i:]
+    fast = _outcome(records._parse, "summary", text)
+    with _stdlib_only():
+        ref = _outcome(records._parse, "summary", text)
+    assert fast[0] == ref[0]
+    assert _same_bits(fast[1], ref[1]) if fast[0] == "ok" else fast[1] == ref[1]
+
+
+@pytest.mark.skipif(records._orjson is None, reason="orjson not installed (Makefile DEPS)")
+@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(value=_json_value)
+def test_property_fast_dump_reads_back_as_the_stdlib_dump(value):
+    """orjson's dump of any plain value, where it dumps at all, reads back (with the stdlib
+    parser) to the value to the bit, keys sorted by code point as the stdlib sorts them: the
+    same record as the stdlib's text carries. Where it refuses (an integer past 64 bits) the
+    stdlib dumps it."""
+    data = records._fast_dump(value)
+    ref = json.dumps(value, sort_keys=True, separators=(",", ":"), ensure_ascii=False)
+    if data is None:  # only for an integer orjson cannot hold
+        assert re.search(r"\d{19}", ref)
+        return
+    assert _same_bits(json.loads(data.decode("utf-8")), json.loads(ref))
+
+
+@pytest.mark.skipif(records._orjson is None, reason="orjson not installed (Makefile DEPS)")
+@pytest.mark.parametrize("kind", records.COLUMN_KINDS)
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(data=st.data())
+def test_property_records_encode_and_decode_alike_with_either_codec(kind, data):
+    """A valid record (rows or columns) encodes and decodes with orjson to exactly what the
+    stdlib alone gives (each codec's text read by the other, too), and a float-free text is
+    byte for byte the stdlib's."""
+    obj = data.draw(VALID[kind])
+    if data.draw(st.booleans()):
+        obj = _as_columns(obj)
+    fast_text = encode(kind, obj)
+    with _stdlib_only():
+        ref_text = encode(kind, obj)
+        from_fast = decode(kind, fast_text)
+    assert _same_bits(decode(kind, ref_text), from_fast)
+    assert _same_bits(from_fast, json.loads(ref_text, object_pairs_hook=dict))
+    assert _same_bits(decode(kind, fast_text), from_fast)
+
+
+@pytest.mark.skipif(records._orjson is None, reason="orjson not installed (Makefile DEPS)")
+def test_fast_codec_refusals_are_the_stdlib_ones():
+    for text in ('{"task_id":"a","task_id":"b"}', '{"task_id":NaN}', '{"task_id":Infinity}',
+                 '{"task_id":"\\ud800"}', '{"task_id":1e400}', '{"task_id":"a",}'):
+        fast = _outcome(decode, "cancel", text)
+        with _stdlib_only():
+            assert _outcome(decode, "cancel", text) == fast
+        assert fast[0] == "refused"
+    # a 64-bit-overflowing integer is an int, as the stdlib reads it (orjson alone: a float),
+    # wherever it stands; a digit run inside a string (a stream id) keeps the fast path
+    for text in ('{"n":123456789012345678901234567890}', '{"a":"x", "n": -12345678901234567890}',
+                 '[12345678901234567890]', '-12345678901234567890', '{"s":"31534-1797450414830197780",'
+                 '"n":[1,\n99999999999999999999]}'):
+        ref = json.loads(text)
+        assert _same_bits(records._parse("summary", text), ref)
+    assert records._fast_parse('{"s":"31534-1797450414830197780","n":1}') == {"s": "31534-1797450414830197780", "n": 1}
+    assert records._fast_parse('{"s":"a:b"}') is records._NOT_PARSED  # a colon in a string: the stdlib
+    with pytest.raises(WireError, match="surrogate"):
+        encode("cancel", {"task_id": "\ud800"})
+    big = {"n": 2**70, "x": 1e-05}  # orjson refuses the integer: the stdlib text, byte for byte
+    text = encode("summary", big)
+    assert text == '{"n":1180591620717411303424,"x":1e-05}' and decode("summary", text) == big
