@@ -1,7 +1,7 @@
 """1000 robots live (issue 16, part 3): the graph's lockstep run against ``mrta evaluate``.
 
     python bench/bench_scale.py [--robots 1000] [--tasks 3000] [--policy bfo] [--modes offline inproc graph]
-                                [--realtime-s 0] [--dispatcher-args ARGS] [--out runs/scale]
+                                [--realtime-s 0] [--dispatcher-args ARGS] [--out runs/scale] [--offline-again]
                                 [--profile-nodes DIR [--profile-clock cpu]]
 
 The scenario (``scale_scenario``): N robots on a square floor of side 640 sqrt(N / 1000) m
@@ -344,6 +344,9 @@ def main(argv=None) -> int:
     ap.add_argument("--dispatcher-args", default="", metavar="ARGS",
                     help="extra mrta-dispatcher flags for graph mode and the real-time run, one string "
                          "(e.g. \"--executor events\" or \"--compose\")")
+    ap.add_argument("--offline-again", action="store_true",
+                    help="run offline once more after the other modes: its spread within the run, and the "
+                         "ratios against the mean of the two offline runs too")
     ap.add_argument("--out", default=os.path.join(REPO, "runs", "scale"))
     args = ap.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
@@ -353,16 +356,20 @@ def main(argv=None) -> int:
     print(f"scenario {path}: {args.robots} robots, {args.tasks} tasks, floor {sc.floor[0]:.0f} m, "
           f"{len(sc.dock_ids)} docks, arrivals up to {float(sc.task_arrival.max()):.0f} s")
     results = {}
-    if "offline" in args.modes:
-        cmd = [os.path.join(VENV_BIN, "mrta"), "evaluate", "--motion", "lqr_apf", "--policy", args.policy, "--json",
-               "--scenario", path]
-        r = run_measured(cmd)
+    offline_cmd = [os.path.join(VENV_BIN, "mrta"), "evaluate", "--motion", "lqr_apf", "--policy", args.policy,
+                   "--json", "--scenario", path]
+
+    def run_offline(label: str) -> dict:
+        r = run_measured(offline_cmd)
         if r["rc"] != 0:
             print(r["stderr"][-2000:])
-            raise SystemExit(f"offline run failed: {' '.join(cmd)}")
-        results["offline"] = r
-        print(f"offline  {r['wall_s']:8.1f} s wall, {r['cpu_s']:8.1f} s CPU, peak {r['maxrss_mb']:.0f} MB   "
-              f"({' '.join(cmd)})")
+            raise SystemExit(f"offline run failed: {' '.join(offline_cmd)}")
+        print(f"{label:<8} {r['wall_s']:8.1f} s wall, {r['cpu_s']:8.1f} s CPU, peak {r['maxrss_mb']:.0f} MB   "
+              f"({' '.join(offline_cmd)})")
+        return r
+
+    if "offline" in args.modes:
+        results["offline"] = run_offline("offline")
     if "inproc" in args.modes:
         cmd = [sys.executable, "-c", "import json, sys; sys.path.insert(0, %r); from bench.bench_scale import "
                "in_process_lockstep as f; r = f(%r, %r); print(json.dumps(r))" % (REPO, path, args.policy)]
@@ -402,6 +409,21 @@ def main(argv=None) -> int:
               f"({' '.join(cmd)})")
         for k, v in sorted(r["node_peak_mb"].items()):
             print(f"         {k:>12} peak {v:8.0f} MB, CPU {r['node_cpu_s'].get(k, 0.0):8.1f} s (last sample)")
+    if args.offline_again and "offline" in results:
+        again = run_offline("offline2")
+        first = results["offline"]
+        a, b = last_json(first["stdout"]), last_json(again["stdout"])
+        same = all(a[k] == b[k] for k in ("cost", "trto", "ttgt", "delivered", "makespan", "charges"))
+        print(f"         offline twice: CPU {first['cpu_s']:.1f} / {again['cpu_s']:.1f} s, "
+              f"wall {first['wall_s']:.1f} / {again['wall_s']:.1f} s; results {'identical' if same else 'DIFFER'}")
+        for mode in ("inproc", "graph"):
+            if mode in results:
+                r = results[mode]
+                print(f"{mode:>8}: CPU {r['cpu_s'] / first['cpu_s']:.2f}x / {r['cpu_s'] / again['cpu_s']:.2f}x / "
+                      f"{2 * r['cpu_s'] / (first['cpu_s'] + again['cpu_s']):.2f}x, wall "
+                      f"{r['wall_s'] / first['wall_s']:.2f}x / {r['wall_s'] / again['wall_s']:.2f}x / "
+                      f"{2 * r['wall_s'] / (first['wall_s'] + again['wall_s']):.2f}x "
+                      "(against the first offline / the second / their mean)")
     keys = ("cost", "trto", "ttgt", "delivered", "makespan", "charges")
     summaries = {}
     if "offline" in results:
