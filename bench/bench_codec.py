@@ -102,6 +102,29 @@ def main(argv=None) -> int:
             tot[("orjson", op)] += cpu[("orjson", op, k)] / args.rounds
             print(f"{k:>14} {n_kind[k]:5d} {nbytes[k] / n_kind[k] / 1e3:8.1f} {op:>7} {s:10.3f} {o:10.3f} "
                   f"{s / max(o, 1e-12):6.2f}")
+    # the task store's fleet snapshot (written at every fleet state: protocol.store set_meta), from
+    # the keyframes' columns: stdlib json.dumps as the store called it before, and dumps_plain
+    import json
+
+    def snapshot(cols: dict) -> dict:
+        out = {k: list(cols[k]) for k in ("id", "x", "y", "soc")}
+        return dict(out, failed=list(map(bool, cols["failed"])), removed=[False] * len(cols["id"]))
+
+    snaps = [{"stamp": r["stamp"], "robot_columns": snapshot(r["robot_columns"])}
+             for k, r in captured if k == "fleet_state" and "base" not in r and "robot_columns" in r]
+    snap_cpu = {"stdlib": 0.0, "orjson": 0.0}
+    for _ in range(args.rounds):
+        for snap in snaps:
+            c0 = time.thread_time()
+            json.dumps(snap, sort_keys=True, allow_nan=False)
+            c1 = time.thread_time()
+            records.dumps_plain(snap)
+            snap_cpu["stdlib"] += c1 - c0
+            snap_cpu["orjson"] += time.thread_time() - c1
+    if snaps:
+        s_ms, o_ms = (snap_cpu[m] / args.rounds / len(snaps) * 1e3 for m in ("stdlib", "orjson"))
+        print(f"{'store snapshot':>14} {len(snaps):5d} {len(json.dumps(snaps[-1])) / 1e3:8.1f} {'dumps':>7} "
+              f"{s_ms:10.3f} {o_ms:10.3f} {s_ms / max(o_ms, 1e-12):6.2f}")
     for op in ("encode", "decode"):
         print(f"{'all':>14} {len(corpus):5d} {'':>8} {op:>7} {tot[('stdlib', op)]:9.2f}s {tot[('orjson', op)]:9.2f}s "
               f"{tot[('stdlib', op)] / max(tot[('orjson', op)], 1e-12):6.2f}")

@@ -835,6 +835,19 @@ def _fast_dump(plain: Any):
         return None
 
 
+def dumps_plain(value: Any) -> str:
+    """``value`` as compact JSON with sorted keys, for a reader that uses ``json.loads`` (the
+    task store's meta values): orjson where ``value`` is plain finite JSON types
+    (``_is_plain``) and orjson takes it, else the stdlib ``json.dumps(..., sort_keys=True,
+    allow_nan=False)``, which raises ``ValueError`` for NaN / inf and ``TypeError`` for a
+    non-JSON type. The text reads back to the same value either way, floats to the bit."""
+    if _orjson is not None and _is_plain(value):
+        data = _fast_dump(value)
+        if data is not None:
+            return data.decode("utf-8")
+    return json.dumps(value, sort_keys=True, separators=(",", ":"), allow_nan=False)
+
+
 def encode(kind: str, obj: dict) -> str:
     """Validate ``obj`` as a ``kind`` record and dump it as compact JSON, sorted keys.
 

@@ -257,3 +257,49 @@ def test_buffer_session_stores_the_snapshot_its_restore_order_sends():
             out = []
         queue.extend(out)
     assert states > 20 and seen[0] != seen[-1]  # the robots moved: the stored value changed with them
+
+
+_meta_leaf = st.one_of(st.none(), st.booleans(), st.integers(-(2**70), 2**70), st.floats(), st.text(max_size=6),
+                       st.just("\ud800"), st.just("é:😀"))
+_meta_value = st.recursive(_meta_leaf, lambda inner: st.lists(inner, max_size=5)
+                           | st.dictionaries(st.text(max_size=4), inner, max_size=4), max_leaves=30)
+
+
+@settings(max_examples=200, deadline=None)
+@given(value=_meta_value)
+def test_property_meta_values_read_back_to_the_bit_or_are_refused_as_before(value):
+    """A meta value (``set_meta``: orjson for plain finite values, else the stdlib) reads back
+    with ``json.loads`` exactly, floats to the bit; NaN / inf are refused with the stdlib's
+    ValueError, as before orjson."""
+    import json
+    import math
+    import struct
+
+    from mrta_msgs_py.records import dumps_plain
+
+    def finite(v):
+        if isinstance(v, float):
+            return math.isfinite(v)
+        if isinstance(v, list):
+            return all(map(finite, v))
+        if isinstance(v, dict):
+            return all(map(finite, v.values()))
+        return True
+
+    def bits(v):
+        if isinstance(v, float):
+            return ("f", struct.pack("<d", v))
+        if isinstance(v, list):
+            return [bits(x) for x in v]
+        if isinstance(v, dict):
+            return sorted((k, bits(x)) for k, x in v.items())
+        return (type(v).__name__, v)
+
+    if not finite(value):
+        with pytest.raises(ValueError, match="Out of range float values are not JSON compliant"):
+            dumps_plain(value)
+        return
+    text = dumps_plain(value)
+    assert bits(json.loads(text)) == bits(value)
+    if isinstance(value, dict):
+        assert list(json.loads(text)) == sorted(value)  # keys sorted

@@ -34,6 +34,8 @@ import math
 import sqlite3
 from contextlib import contextmanager
 
+from mrta_msgs_py.records import dumps_plain
+
 __all__ = ["TaskStore", "TASK_STATES", "StoreError", "persist_outputs"]
 
 TASK_STATES = ("waiting", "assigned", "delivered", "cancelled")
@@ -145,7 +147,7 @@ class TaskStore:
 
     def set_meta(self, key: str, value) -> None:
         self.db.execute("INSERT INTO meta (key, value) VALUES (?, ?) ON CONFLICT(key) DO UPDATE SET "
-                        "value = excluded.value", (key, json.dumps(value, sort_keys=True, allow_nan=False)))
+                        "value = excluded.value", (key, dumps_plain(value)))
 
     # --- reads -------------------------------------------------------------------------
     def meta(self, key: str, default=None):
