@@ -77,6 +77,15 @@ class Observation:
     # order; None when the source does not carry them (a lookahead sent without lookahead_buffer).
     # Read only by the "buf" feature layout (core/rl/features.py), an extension of the paper.
     behind: np.ndarray | None = None
+    # What a short kinematic continuation from this state needs (the "nextt" feature layout,
+    # core/rl/features.py): the robots' speed limits (N,) [m/s, m/s^2], their unstarted
+    # commitments (N,) int, the LA tasks' destination-to-nearest-dock distances (L,) [m] and the
+    # model parameters. build_observation always fills them; None only in hand-built observations.
+    v_max: np.ndarray | None = None
+    a_max: np.ndarray | None = None
+    n_pending: np.ndarray | None = None
+    near_dock_m: np.ndarray | None = None
+    cfg: ModelConfig | None = None
 
     @property
     def n_slots(self) -> int:
@@ -132,7 +141,10 @@ def build_observation(*, now: float, cfg: ModelConfig, floor, la_tasks, origin, 
         pickup_at=pickup_at, pickup_s=pickup_at - now, trto_m=d1,
         ttgt_s=exec_start[None, :] - la_entry[:, None],
         floor=np.asarray(floor, dtype=float), alpha=cfg.alpha,
-        behind=None if behind is None else np.asarray(behind, dtype=float).reshape(-1, 4))
+        behind=None if behind is None else np.asarray(behind, dtype=float).reshape(-1, 4),
+        v_max=np.broadcast_to(np.asarray(v_max, dtype=float), free_time.shape).copy(),
+        a_max=np.broadcast_to(np.asarray(a_max, dtype=float), free_time.shape).copy(),
+        n_pending=np.asarray(n_pending, dtype=np.int64).reshape(free_time.shape), near_dock_m=near, cfg=cfg)
 
 
 def _put(a: np.ndarray, pos: int, value) -> np.ndarray:

@@ -104,6 +104,34 @@ Layouts
              With fewer than K tasks behind, Q is what there is (the sums still divide by K);
              with none, every "next" feature is 0 except next_near = 1.
 
+``"nextt"``  "rel" plus a TIMED look-ahead (an EXTENSION of the paper's observation like "buf",
+             docs/model.md): per candidate pair (LA slot i, robot j) the cost of the pair followed
+             by BFO over the other real LA tasks and the first K = NEXT_K tasks behind the LA (the
+             known work of a 10-task window), on the project's compiled kinematic engine
+             (core/plan/engine.py: the same pick-up, delivery, free-time, SOC, LA-refill and
+             epoch-timing rules as DispatchEnv) started from the observation alone::
+
+                 J(i, j) = c(i, j) + sum of the costs c of BFO's pairs until the window is served
+                 c = TRTO + alpha TTGT   (the environment's -reward; TTGT of a task behind the LA
+                                          counts from the moment it enters the LA in the rollout)
+
+             What the observation does not carry is left out: no charging stop is planned in the
+             continuation (no docks; the SOC reserve rule still applies, with the LA tasks' real
+             destination-to-dock distances and 0 for the tasks behind), and a robot's unstarted
+             commitments start at its free time (engine.fleet_pending's rule for fleets that only
+             count them). Then with d(i, j) = the pair's delivery time (pick-up estimate + pickup_s
+             + t(origin-destination) + dropoff_s)::
+
+             planner task + [cont_regret_i = (J(i, b_i) - min_{i' valid} J(i', b_i')) / T,
+                             cont_done_i = (d(i, b_i) - now) / T]
+             executor robot + [cont_regret_j = (J(i, j) - min_{j' eligible} J(i, j')) / T,
+                               cont_done_j = (d(i, j) - now) / T]   for the chosen task i
+
+             b_i as in "rel"; invalid slots / ineligible robots get cont_regret = clip. A
+             continuation that deadlocks (the reserve rule without charging) costs clip.
+             Needs obs.behind (refused without it, like "buf" / "next") and the fields
+             build_observation fills (v_max, a_max, n_pending, near_dock_m, cfg).
+
 Masks
 -----
 Planner: candidates = ``obs.task_mask``; task pooling over the same slots
@@ -125,8 +153,8 @@ from typing import Any, Dict, Iterator, List, Sequence
 import numpy as np
 
 FEATURE_VERSION = 1
-LAYOUTS = ("paper", "pair", "pair3", "rel", "buf", "next")
-BEHIND_LAYOUTS = ("buf", "next")  # layouts that read obs.behind (the node graph must send it)
+LAYOUTS = ("paper", "pair", "pair3", "rel", "buf", "next", "nextt")
+BEHIND_LAYOUTS = ("buf", "next", "nextt")  # layouts that read obs.behind (the node graph must send it)
 
 _PAPER_TASK = ("origin_x", "origin_y", "dest_x", "dest_y", "od_dist", "wait")
 _PAPER_ROBOT = ("free_x", "free_y", "time_until_free", "soc")
@@ -143,7 +171,9 @@ BUF_LOAD_PER_ROBOT = 10.0  # buf_load = M / (BUF_LOAD_PER_ROBOT * N)
 _NEXT_TASK_EXTRA = ("next_gain", "next_near")
 _NEXT_ROBOT_EXTRA = ("next_gain",)
 NEXT_K = 5  # "next": the tasks behind the LA the look-ahead features cover (plan's 10-task window = LA 5 + 5)
-_REL_LAYOUTS = ("rel", "buf", "next")
+_NEXTT_TASK_EXTRA = ("cont_regret", "cont_done")
+_NEXTT_ROBOT_EXTRA = ("cont_regret", "cont_done")
+_REL_LAYOUTS = ("rel", "buf", "next", "nextt")
 _PAIR_LAYOUTS = ("pair", "pair3") + _REL_LAYOUTS
 
 
@@ -179,15 +209,16 @@ class FeatureSpec:
         rel = self.layout in _REL_LAYOUTS
         buf = self.layout == "buf"
         nxt = self.layout == "next"
+        nxtt = self.layout == "nextt"
         task_extra = ((_PAIR_TASK_EXTRA if pair else ())
                       + (_PAIR3_TASK_EXTRA if self.layout in ("pair3",) + _REL_LAYOUTS else ())
                       + (_REL_TASK_EXTRA if rel else ()) + (_BUF_TASK_EXTRA if buf else ())
-                      + (_NEXT_TASK_EXTRA if nxt else ()))
+                      + (_NEXT_TASK_EXTRA if nxt else ()) + (_NEXTT_TASK_EXTRA if nxtt else ()))
         object.__setattr__(self, "task_names", _PAPER_TASK + task_extra)
         object.__setattr__(self, "robot_names", _PAPER_ROBOT)
         object.__setattr__(self, "executor_robot_names", _PAPER_ROBOT + (_PAIR_ROBOT_EXTRA if pair else ())
                            + (_REL_ROBOT_EXTRA if rel else ()) + (_BUF_ROBOT_EXTRA if buf else ())
-                           + (_NEXT_ROBOT_EXTRA if nxt else ()))
+                           + (_NEXT_ROBOT_EXTRA if nxt else ()) + (_NEXTT_ROBOT_EXTRA if nxtt else ()))
 
     @property
     def task_dim(self) -> int:
@@ -285,6 +316,8 @@ def _pair_task_extra(obs, e: np.ndarray, D: float, T: float, layout: str) -> np.
         cols.append(_buf_task_extra(obs, D))
     if layout == "next":
         cols.append(_next_task_extra(obs, e, D))
+    if layout == "nextt":
+        cols.append(_nextt_task_extra(obs, e, T))
     return np.concatenate(cols, axis=1)
 
 
@@ -377,6 +410,101 @@ def _next_robot_extra(obs, i: int, D: float) -> np.ndarray:
     m, excl, dd = _next_excl(obs, D)
     after = np.minimum(excl, dd[i][None, :])                                    # (N, K')
     return ((m[None, :] - after).sum(axis=1) / (NEXT_K * D))[:, None]
+
+
+
+_CONT_STATE: list = [None, None]  # (observation, its engine snapshot): planner and executor share it
+
+
+def _cont_snapshot(obs):
+    """The engine state (core/plan/engine.py) of the observation's known window: the real LA
+    tasks and the first NEXT_K behind, the fleet's free-state, no docks (module docstring,
+    "nextt"), at its open epoch. Cached for the last observation (the executor reuses it)."""
+    if _CONT_STATE[0] is obs:
+        return _CONT_STATE[1]
+    from ..plan import engine as E
+
+    need = [k for k in ("v_max", "a_max", "n_pending", "near_dock_m", "cfg") if getattr(obs, k, None) is None]
+    if need:
+        raise ValueError(f"feature layout 'nextt' needs the observation's {need} (core.env.build_observation "
+                         "fills them)")
+    b = _behind(obs)[:NEXT_K]
+    cfg = obs.cfg
+    real = np.flatnonzero(np.asarray(obs.task_real, dtype=bool))
+    t = np.asarray(obs.tasks, dtype=np.float64)
+    r = np.asarray(obs.robots, dtype=np.float64)
+    N, K = r.shape[0], b.shape[0]
+    npend = np.asarray(obs.n_pending, dtype=np.int64)
+    failed = (~np.asarray(obs.robot_ok, dtype=bool) & (npend < cfg.max_unstarted)) | ~_active(obs, N)
+    free_time = obs.now + r[:, 2]
+    view = E.PlanView(
+        now=float(obs.now), ids=list(range(len(real) + K)),
+        origin=np.concatenate([t[real, 0:2], b[:, 0:2]]), dest=np.concatenate([t[real, 2:4], b[:, 2:4]]),
+        near_dock_m=np.concatenate([np.asarray(obs.near_dock_m, dtype=np.float64)[real], np.zeros(K)]),
+        la_entry=np.concatenate([np.asarray(obs.la_entry, dtype=np.float64)[real], np.full(K, np.nan)]),
+        free_time=free_time, free_pos=r[:, 0:2].copy(), free_soc=r[:, 3].copy(),
+        v_max=np.asarray(obs.v_max, dtype=np.float64), a_max=np.asarray(obs.a_max, dtype=np.float64),
+        failed=failed, pending=[[float(free_time[j])] * int(npend[j]) for j in range(N)],
+        dock_xy=np.zeros((0, 2)), dock_free=np.zeros(0))
+    sn = E.snapshot_view(view, cfg)
+    sn.advance()
+    _CONT_STATE[0], _CONT_STATE[1] = obs, sn
+    return sn
+
+
+def continuation_costs(obs, slots, robots) -> np.ndarray:
+    """J(i, j) [m + s] of each candidate pair (LA slot slots[c], robot robots[c]): the pair's cost
+    plus BFO's over the rest of the observation's known window (module docstring, "nextt");
+    engine.BIG where the continuation deadlocks. The pairs must be eligible (obs.elig)."""
+    from ..plan import engine as E
+
+    sn = _cont_snapshot(obs)
+    cand_t = np.asarray(slots, dtype=np.int64)  # local task s = real LA slot s (the LA first, in order)
+    cand_r = np.asarray(robots, dtype=np.int64)
+    s1 = np.empty(len(cand_t))
+    s2 = np.empty(len(cand_t))
+    E.score_candidates(sn.fl, sn.pend, sn.npend, sn.failed, sn.dk, sn.tk, sn.la, sn.st, sn.sc, sn.si, sn.cf,
+                       sn.la_idx, cand_t, cand_r, 1, 1, 0, s1, s2, np.zeros(1, dtype=np.int64), 0)
+    return s1
+
+
+def pair_delivery_s(obs, slots, robots) -> np.ndarray:
+    """Delivery time relative to now [s] of each pair (slot, robot) if committed now: the pick-up
+    estimate obs.pickup_s + pickup_s + t(origin-destination) + dropoff_s (KinematicFleet.commit)."""
+    from ..kinematics import travel_time
+
+    slots, robots = np.asarray(slots, dtype=np.int64), np.asarray(robots, dtype=np.int64)
+    od = np.asarray(obs.tasks, dtype=np.float64)[slots, 4]
+    t2 = travel_time(od, np.asarray(obs.v_max)[robots], np.asarray(obs.a_max)[robots])
+    return np.asarray(obs.pickup_s, dtype=np.float64)[slots, robots] + obs.cfg.pickup_s + t2 + obs.cfg.dropoff_s
+
+
+def _nextt_task_extra(obs, e: np.ndarray, T: float) -> np.ndarray:
+    """The "nextt" planner extras (L, 2): cont_regret_i and cont_done_i of the pair (i, b_i)."""
+    L = e.shape[0]
+    valid = np.asarray(obs.task_mask, dtype=bool)
+    b = _best_robots(obs, e)
+    out = np.zeros((L, 2))
+    out[:, 0] = np.inf  # invalid slots: clipped
+    v = np.flatnonzero(valid & e[np.arange(L), b])
+    if len(v):
+        j = continuation_costs(obs, v, b[v])
+        out[v, 0] = (j - j.min()) / T
+    out[:, 1] = pair_delivery_s(obs, np.arange(L), b) / T
+    return out
+
+
+def _nextt_robot_extra(obs, i: int, mask: np.ndarray, T: float, clip: float) -> np.ndarray:
+    """The "nextt" executor extras (N, 2): cont_regret_j and cont_done_j of the pairs (i, j)."""
+    N = mask.shape[0]
+    out = np.zeros((N, 2))
+    out[:, 0] = np.inf
+    js = np.flatnonzero(mask)
+    if len(js) and obs.task_mask[i]:
+        c = continuation_costs(obs, np.full(len(js), i), js)
+        out[js, 0] = (c - c.min()) / T
+    out[:, 1] = pair_delivery_s(obs, np.full(N, i), np.arange(N)) / T
+    return out
 
 
 def _best_robots(obs, e: np.ndarray) -> np.ndarray:
@@ -522,6 +650,8 @@ def executor_inputs(obs, task_slot: int, spec: FeatureSpec, task_feats: np.ndarr
             rf = np.concatenate([rf, _buf_robot_extra(obs, _active(obs, N), D)], axis=1)
         if spec.layout == "next":
             rf = np.concatenate([rf, _next_robot_extra(obs, i, D)], axis=1)
+        if spec.layout == "nextt":
+            rf = np.concatenate([rf, _nextt_robot_extra(obs, i, mask, T, spec.clip)], axis=1)
     if task_feats is not None:
         if task_feats.shape != (L, spec.task_dim):
             raise ValueError(f"task_feats must have shape {(L, spec.task_dim)}, got {task_feats.shape}")
@@ -573,5 +703,5 @@ def executor_batch(observations: Sequence[Any], task_slots: Sequence[int], spec:
 
 
 __all__: List[str] = ["FeatureSpec", "FEATURE_VERSION", "LAYOUTS", "BEHIND_LAYOUTS", "NEXT_K", "PlannerInputs",
-                      "ExecutorInputs", "planner_inputs", "executor_inputs", "collate", "planner_batch",
+                      "ExecutorInputs", "planner_inputs", "continuation_costs", "pair_delivery_s", "executor_inputs", "collate", "planner_batch",
                       "executor_batch"]

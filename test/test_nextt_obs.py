@@ -1,0 +1,126 @@
+"""The timed look-ahead observation extension (feature layout "nextt", issue 12 part 3, session 9).
+
+Exact feature values on a hand-made state (docs/model.md, features.py docstring: J(i, j) = the
+pair's cost plus BFO's over the other LA tasks and the first NEXT_K tasks behind, on the compiled
+kinematic engine started from the observation; the pair's delivery time), the truncation to
+NEXT_K, the refusal of an observation without the buffer or the engine's inputs, and widening a
+"rel" checkpoint's nets to "nextt" (exactly the same decisions).
+"""
+import math
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from conftest import assert_same_decisions, two_task_observation  # noqa: E402
+
+from mrta_ros.core.rl.features import (NEXT_K, FeatureSpec, continuation_costs, executor_inputs,  # noqa: E402
+                                       planner_inputs)
+from mrta_ros.core.rl.networks import build_networks  # noqa: E402
+from mrta_ros.core.rl.train import widen_networks  # noqa: E402
+from mrta_ros.core.scenario import generate_scenario  # noqa: E402
+
+T = 20.0
+NEXTT = FeatureSpec(layout="nextt", time_scale_s=T)
+REL = FeatureSpec(layout="rel", time_scale_s=T)
+S18 = math.sqrt(18)
+C = [[0, 3, 6, 0]]  # behind the LA: task C (0, 3) -> (6, 0)
+
+
+def task_cols(obs):
+    k = NEXTT.task_names.index("cont_regret")
+    return planner_inputs(obs, NEXTT).task_feats[:, k:k + 2].astype(np.float64)
+
+
+def robot_cols(obs, slot):
+    return executor_inputs(obs, slot, NEXTT).robot_feats[:, -2:].astype(np.float64)
+
+
+def test_names_extend_rel():
+    n = len(REL.task_names)
+    assert NEXTT.task_names[:n] == REL.task_names
+    assert NEXTT.task_names[n:] == ("cont_regret", "cont_done")
+    assert NEXTT.executor_robot_names[:len(REL.executor_robot_names)] == REL.executor_robot_names
+    assert NEXTT.executor_robot_names[len(REL.executor_robot_names):] == ("cont_regret", "cont_done")
+
+
+# The hand-made state (conftest.two_task_observation): now 10, L 3, v 1, a 1 (t(d) = d + 1 for d >= 1),
+# alpha 1, no service times. A (0,0)->(0,2), LA entry 2; B (3,4)->(3,0), entry 6; robot 0 at (0,1)
+# free at 8, robot 1 at (3,0) free at 15. C enters the LA at 10, when the pair is committed.
+#
+# J(A, r0): A: d1 1, exec 10, cost 1 + (10 - 2) = 9; r0 delivers at 10 + 2 + 3 = 15 at (0, 2).
+#   No robot idle before 15. At 15: C by r0 (0,2)->(0,3) pick-up 17 (B: r0 19.61, r1 20; C: r1 20.24)
+#   cost 1 + (15 - 10) = 6, r0 free at 17 + t(sqrt45); then B by r1 at 20: cost 4 + (15 - 6) = 13.  J = 28.
+# J(B, r0): B: d1 sqrt18, cost sqrt18 + 4; r0 delivers at 10 + (sqrt18 + 1) + 5 = 20.24 at (3, 0).
+#   At 15: A by r1 (pick-up 19; r0 24.24; C: r1 20.24, r0 25.49) cost 3 + 13 = 16, r1 free at 22 at
+#   (0, 2); at 20.24 (r0 idle): C by r1 (22 + 2 = 24 < r0 25.49) exec 22, cost 1 + 12 = 13.
+#   J = sqrt18 + 33.
+# J(B, r1): exec 15 > now (an unstarted commitment until 15), cost 4 + 9 = 13, delivers at 25.
+#   At 10 r0 is idle: A by r0 (pick-up 12; C 13) cost 9, r0 free at 15 at (0, 2); at 15 r1's
+#   commitment has started: C by r0 (pick-up 17; r1 30.24) cost 6.  J = 28.
+J_A0, J_B0, J_B1 = 28.0, S18 + 33.0, 28.0
+
+
+def test_continuation_costs_exactly_on_a_hand_made_state():
+    obs = two_task_observation(C)
+    np.testing.assert_allclose(continuation_costs(obs, [0, 1, 1], [0, 0, 1]), [J_A0, J_B0, J_B1], rtol=1e-12)
+
+
+def test_nextt_features_exactly_on_a_hand_made_state():
+    obs = two_task_observation(C)
+    # planner: b_A = b_B = robot 0 (pick-ups 12 and 15.24); slot 2 repeats A and is masked (clip)
+    # cont_done: A by r0 delivered at 15, B by r0 at 10 + sqrt18 + 1 + 5
+    want = np.array([[0.0, 5 / T], [(J_B0 - J_A0) / T, (S18 + 6) / T], [NEXTT.clip, 5 / T]])
+    np.testing.assert_allclose(task_cols(obs), want, rtol=1e-6, atol=1e-6)
+    # executor, task B: r0 J_B0, r1 J_B1 (the least); r1 delivers at 25
+    np.testing.assert_allclose(robot_cols(obs, 1), [[(J_B0 - J_B1) / T, (S18 + 6) / T], [0.0, 15 / T]],
+                               rtol=1e-6, atol=1e-6)
+    # task A: r0 J_A0 (the least), delivers at 15; r1: exec 15 (unstarted until then), cost 3 + 13 = 16,
+    # delivers at 22 at (0, 2); at 10 r0 (idle) takes C (pick-up 13; B 15.24) cost 2, free at
+    # 13 + t(sqrt45) = 20.71 at (6, 0); at 20.71 B by r1 (22 + t(sqrt13) = 26.61 < r0 26.71), exec 22,
+    # cost sqrt13 + 16: J(A, r1) = 34 + sqrt13
+    np.testing.assert_allclose(robot_cols(obs, 0), [[0.0, 5 / T], [(34 + math.sqrt(13) - J_A0) / T, 12 / T]],
+                               rtol=1e-6, atol=1e-6)
+    n = REL.task_dim
+    np.testing.assert_array_equal(planner_inputs(obs, NEXTT).task_feats[:, :n], planner_inputs(obs, REL).task_feats)
+
+
+def test_only_the_first_next_k_tasks_count():
+    far = [[11, 11, 11, 11]] * (NEXT_K - 1)
+    near = [[0, 2.5, 0, 2.5]]
+    a = two_task_observation(C + far)
+    b = two_task_observation(C + far + near * 3)
+    np.testing.assert_array_equal(task_cols(a), task_cols(b))
+    np.testing.assert_array_equal(robot_cols(a, 1), robot_cols(b, 1))
+    assert not np.array_equal(task_cols(a), task_cols(two_task_observation(near + C + far)))
+
+
+def test_layout_nextt_refuses_an_observation_without_the_buffer_or_the_engine_inputs():
+    with pytest.raises(ValueError, match="lookahead_buffer"):
+        planner_inputs(two_task_observation(None), NEXTT)
+    obs = two_task_observation(C)
+    obs.v_max = None
+    with pytest.raises(ValueError, match="v_max"):
+        planner_inputs(obs, NEXTT)
+
+
+def test_widened_nets_decide_exactly_as_the_original():
+    planner, executor = build_networks(REL, seed=4)
+    p2, e2, spec = widen_networks(planner, executor, REL, "nextt")
+    assert spec.layout == "nextt" and p2.arch["task_dim"] == NEXTT.task_dim
+    assert e2.arch["robot_dim"] == NEXTT.executor_robot_dim
+    sc = generate_scenario(dist="gaussian", n_tasks=50, n_robots=4, seed=9)
+    seen = assert_same_decisions((planner, executor), (p2, e2), REL, NEXTT, sc)
+    k = NEXTT.task_names.index("cont_regret")
+    assert sum(bool(np.any((pn.task_feats[:, k] != 0) & pn.task_mask)) for pn in seen) > 5  # inputs not all zero
+
+
+def test_the_dispatcher_sends_the_buffer_to_a_nextt_checkpoint(tmp_path):
+    from mrta_ros.core.rl.checkpoint import save_checkpoint
+    from mrta_ros.launch.dispatcher import _needs_buffer
+
+    p, e = build_networks(NEXTT, seed=0)
+    path = str(tmp_path / "nextt.pt")
+    save_checkpoint(path, planner=p, executor=e, feature_spec=NEXTT, config={}, meta={})
+    assert _needs_buffer("mrtagent", path) is True
