@@ -33,11 +33,16 @@ from mrta_ros.core.rl.networks import MRTAgentPolicy, build_networks
 def make_obs(L: int, N: int, rng: np.random.Generator, W: float = 64.0, H: float = 64.0,
              M: int = 0) -> SimpleNamespace:
     """A random observation with every robot eligible with probability 0.8 and M random tasks
-    behind the LA (read by the "buf" layout only)."""
+    behind the LA (read by the "buf", "next" and "nextt" layouts only), robot 0 idle, and the
+    fields the "nextt" continuation reads (v_max 2, a_max 1, no unstarted commitments, the
+    default model with this L)."""
+    from mrta_ros.core.config import ModelConfig
+
     o = rng.uniform(0, 1, (L, 2)) * [W, H]
     d = rng.uniform(0, 1, (L, 2)) * [W, H]
     tasks = np.column_stack([o, d, np.linalg.norm(o - d, axis=1), rng.uniform(0, 200, L)])
     robots = np.column_stack([rng.uniform(0, 1, (N, 2)) * [W, H], rng.uniform(0, 60, N), rng.uniform(0.3, 1, N)])
+    robots[0, 2] = 0.0
     elig = rng.random((L, N)) < 0.8
     elig[:, 0] = True
     trto = np.linalg.norm(robots[None, :, :2] - o[:, None, :], axis=2)
@@ -45,7 +50,9 @@ def make_obs(L: int, N: int, rng: np.random.Generator, W: float = 64.0, H: float
     return SimpleNamespace(now=0.0, tasks=tasks, task_real=np.ones(L, bool), task_mask=elig.any(1), robots=robots,
                            elig=elig, pickup_s=pickup, trto_m=trto, ttgt_s=tasks[:, 5:6] + robots[None, :, 2],
                            floor=np.array([W, H]), la_tasks=np.arange(L),
-                           behind=rng.uniform(0, 1, (M, 4)) * [W, H, W, H])
+                           behind=rng.uniform(0, 1, (M, 4)) * [W, H, W, H], la_entry=-tasks[:, 5],
+                           robot_ok=np.ones(N, bool), v_max=np.full(N, 2.0), a_max=np.full(N, 1.0),
+                           n_pending=np.zeros(N, np.int64), near_dock_m=np.zeros(L), cfg=ModelConfig(la_length=L))
 
 
 def bfo_like(obs) -> tuple:

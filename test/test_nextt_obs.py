@@ -33,16 +33,11 @@ def task_cols(obs):
     return planner_inputs(obs, NEXTT).task_feats[:, k:k + 2].astype(np.float64)
 
 
-def robot_cols(obs, slot):
-    return executor_inputs(obs, slot, NEXTT).robot_feats[:, -2:].astype(np.float64)
-
-
 def test_names_extend_rel():
     n = len(REL.task_names)
     assert NEXTT.task_names[:n] == REL.task_names
     assert NEXTT.task_names[n:] == ("cont_regret", "cont_done")
-    assert NEXTT.executor_robot_names[:len(REL.executor_robot_names)] == REL.executor_robot_names
-    assert NEXTT.executor_robot_names[len(REL.executor_robot_names):] == ("cont_regret", "cont_done")
+    assert NEXTT.executor_robot_names == REL.executor_robot_names  # the executor reads rel's robot features
 
 
 # The hand-made state (conftest.two_task_observation): now 10, L 3, v 1, a 1 (t(d) = d + 1 for d >= 1),
@@ -73,17 +68,43 @@ def test_nextt_features_exactly_on_a_hand_made_state():
     # cont_done: A by r0 delivered at 15, B by r0 at 10 + sqrt18 + 1 + 5
     want = np.array([[0.0, 5 / T], [(J_B0 - J_A0) / T, (S18 + 6) / T], [NEXTT.clip, 5 / T]])
     np.testing.assert_allclose(task_cols(obs), want, rtol=1e-6, atol=1e-6)
-    # executor, task B: r0 J_B0, r1 J_B1 (the least); r1 delivers at 25
-    np.testing.assert_allclose(robot_cols(obs, 1), [[(J_B0 - J_B1) / T, (S18 + 6) / T], [0.0, 15 / T]],
-                               rtol=1e-6, atol=1e-6)
-    # task A: r0 J_A0 (the least), delivers at 15; r1: exec 15 (unstarted until then), cost 3 + 13 = 16,
-    # delivers at 22 at (0, 2); at 10 r0 (idle) takes C (pick-up 13; B 15.24) cost 2, free at
-    # 13 + t(sqrt45) = 20.71 at (6, 0); at 20.71 B by r1 (22 + t(sqrt13) = 26.61 < r0 26.71), exec 22,
-    # cost sqrt13 + 16: J(A, r1) = 34 + sqrt13
-    np.testing.assert_allclose(robot_cols(obs, 0), [[0.0, 5 / T], [(34 + math.sqrt(13) - J_A0) / T, 12 / T]],
-                               rtol=1e-6, atol=1e-6)
+    # the executor's robot features are rel's; its chosen-task features are the planner's row
+    for slot in (0, 1):
+        x = executor_inputs(obs, slot, NEXTT)
+        np.testing.assert_array_equal(x.robot_feats, executor_inputs(obs, slot, REL).robot_feats)
+        np.testing.assert_array_equal(x.chosen_task_feat, planner_inputs(obs, NEXTT).task_feats[slot])
     n = REL.task_dim
     np.testing.assert_array_equal(planner_inputs(obs, NEXTT).task_feats[:, :n], planner_inputs(obs, REL).task_feats)
+
+
+def test_the_engine_state_is_snapshot_view_of_the_observations_window():
+    """features._cont_snapshot builds the engine arrays directly, for speed: they must be exactly
+    engine.snapshot_view of cont_view (the documented window) at its open epoch, on the states of
+    an episode with charging and unstarted commitments."""
+    from mrta_ros.core.config import ModelConfig
+    from mrta_ros.core.env import DispatchEnv
+    from mrta_ros.core.plan import engine as E
+    from mrta_ros.core.policies import BFOPolicy
+    from mrta_ros.core.rl import features as F
+
+    cfg = ModelConfig(battery_capacity_m=400.0)  # small battery: charging stops within 120 tasks
+    env = DispatchEnv(generate_scenario(dist="uniform", n_tasks=120, n_robots=4, seed=3), cfg)
+    obs, bfo, pending, n = env.reset(), BFOPolicy(), 0, 0
+    while obs is not None:
+        got = F._cont_snapshot(obs)
+        want = E.snapshot_view(F.cont_view(obs), obs.cfg)
+        want.advance()
+        for name in E.Snapshot.__slots__:
+            a, b = getattr(got, name), getattr(want, name)
+            if isinstance(a, np.ndarray):
+                assert a.dtype == b.dtype and np.array_equal(a, b, equal_nan=True), name
+            else:
+                assert a == b, name
+        pending += int(obs.n_pending.sum() > 0)
+        n += 1
+        slot = bfo.choose_task(obs)
+        obs, _, _ = env.step(slot, bfo.choose_robot(obs, slot))
+    assert env.summary()["charges"] > 0 and pending > 0 and n == 120
 
 
 def test_only_the_first_next_k_tasks_count():
@@ -92,7 +113,6 @@ def test_only_the_first_next_k_tasks_count():
     a = two_task_observation(C + far)
     b = two_task_observation(C + far + near * 3)
     np.testing.assert_array_equal(task_cols(a), task_cols(b))
-    np.testing.assert_array_equal(robot_cols(a, 1), robot_cols(b, 1))
     assert not np.array_equal(task_cols(a), task_cols(two_task_observation(near + C + far)))
 
 

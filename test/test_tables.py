@@ -244,7 +244,7 @@ def test_tables_rows_follow_the_trained_table(monkeypatch):
     changed = before ^ after
     assert changed and all(j.policy == "mrtagent" for j in changed)
     assert {j.options for j in after - before} == {"some-new-gaussian-10"}
-    assert os.path.basename(agent.DEFAULT_CHECKPOINTS["mrtagent"]) == "mrtagent-ppo-gaussian-10.pt"
+    assert os.path.basename(agent.DEFAULT_CHECKPOINTS["mrtagent"]) == "mrtagent-nextt-gaussian-10.pt"
     assert np.all([j.seed == 1 for j in after])
 
 
@@ -287,7 +287,7 @@ def test_make_tables_end_to_end_on_a_tiny_spec(tmp_path):
     cache = str(tmp_path / "cache")
     text = T.make_tables(spec=spec, cache_dir=cache, stream=None)
     for row in ("| clairvoyant (2 ms; knows the future: never deployable) |", "| plan (2 ms) |", "| plan (1 ms) |",
-                "| rollout (futures resampled as gaussian) |", "| mrtagent (default: mrtagent-ppo-gaussian-10) |",
+                "| rollout (futures resampled as gaussian) |", "| mrtagent (default: mrtagent-nextt-gaussian-10) |",
                 "| mrtagent-ppo (mrtagent-ppo-gaussian-10) |", "| matching |", "| BFO |", "| FIFO |",
                 "| mrtagent-gaussian-10 (the default until session 6) |"):
         assert row in text, row

@@ -39,7 +39,8 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TRAIN_DIR = os.path.join(REPO, "config", "train")
 REQUIRED = ["mrtagent-gaussian-10.pt", "mrtagent-uniform-10.pt", "mrtagent-gaussian-30.pt",
             "mrtagent-paper-gaussian-10.pt", "mrtagent-paper-uniform-10.pt",
-            "mrtagent-ppo-gaussian-10.pt", "mrtagent-ppo-uniform-10.pt"]
+            "mrtagent-ppo-gaussian-10.pt", "mrtagent-ppo-uniform-10.pt",
+            "mrtagent-nextt-gaussian-10.pt", "mrtagent-nextt-uniform-10.pt"]
 # small problems for fast tests
 SMALL = dict(n_tasks=40, n_robots=4, val_episodes=0, progress=False)
 

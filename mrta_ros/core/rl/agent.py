@@ -8,9 +8,13 @@ Shipped checkpoints live in the package (``mrta_ros/data/checkpoints/*.pt``)::
     mrtagent-gaussian-30.pt        executor retrained for 30 robots, planner frozen
     mrtagent-paper-gaussian-10.pt  "mrtagent-paper": the paper's recipe (paper features, PPO only)
     mrtagent-paper-uniform-10.pt
-    mrtagent-ppo-gaussian-10.pt    "mrtagent" and "mrtagent-ppo": PPO from scratch, no teacher
-                                   (config/train/gaussian-ppo.yaml); the default since session 6
+    mrtagent-ppo-gaussian-10.pt    "mrtagent-ppo": PPO from scratch, no teacher
+                                   (config/train/gaussian-ppo.yaml); the default of "mrtagent" in sessions 6-8
     mrtagent-ppo-uniform-10.pt     the same recipe on uniform arrivals
+    mrtagent-nextt-gaussian-10.pt  "mrtagent": the PPO checkpoint widened to the timed look-ahead layout
+                                   "nextt" (an extension: reads the tasks behind the LA), then DAgger of
+                                   `plan` (config/train/gaussian-nextt.yaml); the default since session 9
+    mrtagent-nextt-uniform-10.pt   the same recipe on uniform arrivals
 
 ``load_policy(name, checkpoint=None)`` takes the default file for ``name`` or
 ``checkpoint``: a path, or the file name / stem of a shipped checkpoint
@@ -34,8 +38,11 @@ from .networks import MRTAgentPolicy
 #: per distribution it beats the session-5 default, docs/results.md "Which checkpoint is the
 #: default"); the session-5 default stays shipped (``PREVIOUS_DEFAULT``, ``--checkpoint
 #: mrtagent-gaussian-10``).
+#: Session 9: ``mrtagent`` is the timed look-ahead checkpoint (layout "nextt"; paired over the same
+#: 30 unseen files per distribution 4.5 % / 3.9 % below mrtagent-ppo, docs/training.md "The timed
+#: look-ahead"); ``mrtagent-ppo`` keeps the PPO-from-scratch files.
 TRAINED = {
-    "mrtagent": {"gaussian": "mrtagent-ppo-gaussian-10.pt", "uniform": "mrtagent-ppo-uniform-10.pt",
+    "mrtagent": {"gaussian": "mrtagent-nextt-gaussian-10.pt", "uniform": "mrtagent-nextt-uniform-10.pt",
                  "gaussian-30": "mrtagent-gaussian-30.pt"},
     "mrtagent-paper": {"gaussian": "mrtagent-paper-gaussian-10.pt", "uniform": "mrtagent-paper-uniform-10.pt"},
     "mrtagent-ppo": {"gaussian": "mrtagent-ppo-gaussian-10.pt", "uniform": "mrtagent-ppo-uniform-10.pt"},

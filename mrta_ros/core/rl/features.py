@@ -124,11 +124,11 @@ Layouts
 
              planner task + [cont_regret_i = (J(i, b_i) - min_{i' valid} J(i', b_i')) / T,
                              cont_done_i = (d(i, b_i) - now) / T]
-             executor robot + [cont_regret_j = (J(i, j) - min_{j' eligible} J(i, j')) / T,
-                               cont_done_j = (d(i, j) - now) / T]   for the chosen task i
+             executor robot: those of "rel" (none added: measured, choosing the robot by
+                             this 10-task J is worse than the earliest pick-up, docs/training.md)
 
-             b_i as in "rel"; invalid slots / ineligible robots get cont_regret = clip. A
-             continuation that deadlocks (the reserve rule without charging) costs clip.
+             b_i as in "rel"; invalid slots get cont_regret = clip. A continuation that
+             deadlocks (the reserve rule without charging) costs clip.
              Needs obs.behind (refused without it, like "buf" / "next") and the fields
              build_observation fills (v_max, a_max, n_pending, near_dock_m, cfg).
 
@@ -172,7 +172,6 @@ _NEXT_TASK_EXTRA = ("next_gain", "next_near")
 _NEXT_ROBOT_EXTRA = ("next_gain",)
 NEXT_K = 5  # "next": the tasks behind the LA the look-ahead features cover (plan's 10-task window = LA 5 + 5)
 _NEXTT_TASK_EXTRA = ("cont_regret", "cont_done")
-_NEXTT_ROBOT_EXTRA = ("cont_regret", "cont_done")
 _REL_LAYOUTS = ("rel", "buf", "next", "nextt")
 _PAIR_LAYOUTS = ("pair", "pair3") + _REL_LAYOUTS
 
@@ -218,7 +217,7 @@ class FeatureSpec:
         object.__setattr__(self, "robot_names", _PAPER_ROBOT)
         object.__setattr__(self, "executor_robot_names", _PAPER_ROBOT + (_PAIR_ROBOT_EXTRA if pair else ())
                            + (_REL_ROBOT_EXTRA if rel else ()) + (_BUF_ROBOT_EXTRA if buf else ())
-                           + (_NEXT_ROBOT_EXTRA if nxt else ()) + (_NEXTT_ROBOT_EXTRA if nxtt else ()))
+                           + (_NEXT_ROBOT_EXTRA if nxt else ()))
 
     @property
     def task_dim(self) -> int:
@@ -416,12 +415,10 @@ def _next_robot_extra(obs, i: int, D: float) -> np.ndarray:
 _CONT_STATE: list = [None, None]  # (observation, its engine snapshot): planner and executor share it
 
 
-def _cont_snapshot(obs):
-    """The engine state (core/plan/engine.py) of the observation's known window: the real LA
-    tasks and the first NEXT_K behind, the fleet's free-state, no docks (module docstring,
-    "nextt"), at its open epoch. Cached for the last observation (the executor reuses it)."""
-    if _CONT_STATE[0] is obs:
-        return _CONT_STATE[1]
+def cont_view(obs):
+    """The :class:`~mrta_ros.core.plan.engine.PlanView` of the observation's known window: the real
+    LA tasks and the first NEXT_K behind the LA, the fleet's free-state, no docks (module
+    docstring, "nextt")."""
     from ..plan import engine as E
 
     need = [k for k in ("v_max", "a_max", "n_pending", "near_dock_m", "cfg") if getattr(obs, k, None) is None]
@@ -437,7 +434,7 @@ def _cont_snapshot(obs):
     npend = np.asarray(obs.n_pending, dtype=np.int64)
     failed = (~np.asarray(obs.robot_ok, dtype=bool) & (npend < cfg.max_unstarted)) | ~_active(obs, N)
     free_time = obs.now + r[:, 2]
-    view = E.PlanView(
+    return E.PlanView(
         now=float(obs.now), ids=list(range(len(real) + K)),
         origin=np.concatenate([t[real, 0:2], b[:, 0:2]]), dest=np.concatenate([t[real, 2:4], b[:, 2:4]]),
         near_dock_m=np.concatenate([np.asarray(obs.near_dock_m, dtype=np.float64)[real], np.zeros(K)]),
@@ -446,7 +443,64 @@ def _cont_snapshot(obs):
         v_max=np.asarray(obs.v_max, dtype=np.float64), a_max=np.asarray(obs.a_max, dtype=np.float64),
         failed=failed, pending=[[float(free_time[j])] * int(npend[j]) for j in range(N)],
         dock_xy=np.zeros((0, 2)), dock_free=np.zeros(0))
-    sn = E.snapshot_view(view, cfg)
+
+
+def _cont_snapshot(obs):
+    """The engine state of :func:`cont_view` at its open epoch, built directly (the arrays
+    ``engine.snapshot_view`` makes of that view, without its per-field bookkeeping: this runs at
+    every decision; test_nextt_obs checks the two are equal). Cached for the last observation."""
+    if _CONT_STATE[0] is obs:
+        return _CONT_STATE[1]
+    from ..plan import engine as E
+
+    need = [k for k in ("v_max", "a_max", "n_pending", "near_dock_m", "cfg") if getattr(obs, k, None) is None]
+    if need:
+        raise ValueError(f"feature layout 'nextt' needs the observation's {need} (core.env.build_observation "
+                         "fills them)")
+    b = _behind(obs)[:NEXT_K]
+    cfg = obs.cfg
+    real = np.asarray(obs.task_real, dtype=bool)
+    n_la = int(real.sum())
+    t = np.asarray(obs.tasks, dtype=np.float64)
+    r = np.asarray(obs.robots, dtype=np.float64)
+    N, K = r.shape[0], b.shape[0]
+    m = n_la + K
+    npend = np.asarray(obs.n_pending, dtype=np.int64).reshape(N)
+    sn = E.Snapshot.__new__(E.Snapshot)
+    tk = np.empty((m, 6))
+    tk[:n_la, 0:4] = t[:n_la, 0:4]  # real slots come first (padding repeats slot 0 after them)
+    tk[n_la:, 0:4] = b
+    tk[:, E.ARR] = -np.inf
+    tk[:n_la, E.NEAR] = np.asarray(obs.near_dock_m, dtype=np.float64)[:n_la]
+    tk[n_la:, E.NEAR] = 0.0
+    sn.tk = tk
+    sn.st = np.full(m, E.WAITING, dtype=np.int64)
+    la = np.full(m, np.nan)
+    la[:n_la] = np.asarray(obs.la_entry, dtype=np.float64)[:n_la]
+    sn.la = la
+    sn.task_of = np.arange(m, dtype=np.int64)
+    fl = np.empty((N, 6))
+    fl[:, E.FT] = obs.now + r[:, 2]
+    fl[:, E.FX:E.FY + 1] = r[:, 0:2]
+    fl[:, E.FS] = r[:, 3]
+    fl[:, E.FV] = np.asarray(obs.v_max, dtype=np.float64)
+    fl[:, E.FA] = np.asarray(obs.a_max, dtype=np.float64)
+    sn.fl = fl
+    q = max(cfg.max_unstarted, int(npend.max(initial=0))) + 1
+    sn.pend = np.where(np.arange(q)[None, :] < npend[:, None], fl[:, E.FT:E.FT + 1], 0.0)
+    sn.npend = npend.copy()
+    sn.failed = ((~np.asarray(obs.robot_ok, dtype=bool) & (npend < cfg.max_unstarted))
+                 | ~_active(obs, N)).astype(np.int64)
+    sn.dk = np.zeros((0, 3))
+    sn.sc = np.array([float(obs.now), 0.0])
+    sn.si = np.array([m, 0, 0, 0, 0], dtype=np.int64)
+    sn.cf = np.array([cfg.battery_capacity_m, cfg.charge_threshold, cfg.charge_rate_factor, cfg.reserve_soc,
+                      cfg.pickup_s, cfg.dropoff_s, cfg.alpha, cfg.la_length, cfg.max_unstarted], dtype=float)
+    L = cfg.la_length
+    sn.la_idx = np.zeros(L, dtype=np.int64)
+    sn.pick = np.zeros((L, N))
+    sn.elig = np.zeros((L, N), dtype=np.bool_)
+    sn.nla = -2
     sn.advance()
     _CONT_STATE[0], _CONT_STATE[1] = obs, sn
     return sn
@@ -461,7 +515,7 @@ def continuation_costs(obs, slots, robots) -> np.ndarray:
     sn = _cont_snapshot(obs)
     cand_t = np.asarray(slots, dtype=np.int64)  # local task s = real LA slot s (the LA first, in order)
     cand_r = np.asarray(robots, dtype=np.int64)
-    s1 = np.empty(len(cand_t))
+    s1 = np.empty(len(cand_t))  # score_candidates fills it
     s2 = np.empty(len(cand_t))
     E.score_candidates(sn.fl, sn.pend, sn.npend, sn.failed, sn.dk, sn.tk, sn.la, sn.st, sn.sc, sn.si, sn.cf,
                        sn.la_idx, cand_t, cand_r, 1, 1, 0, s1, s2, np.zeros(1, dtype=np.int64), 0)
@@ -491,19 +545,6 @@ def _nextt_task_extra(obs, e: np.ndarray, T: float) -> np.ndarray:
         j = continuation_costs(obs, v, b[v])
         out[v, 0] = (j - j.min()) / T
     out[:, 1] = pair_delivery_s(obs, np.arange(L), b) / T
-    return out
-
-
-def _nextt_robot_extra(obs, i: int, mask: np.ndarray, T: float, clip: float) -> np.ndarray:
-    """The "nextt" executor extras (N, 2): cont_regret_j and cont_done_j of the pairs (i, j)."""
-    N = mask.shape[0]
-    out = np.zeros((N, 2))
-    out[:, 0] = np.inf
-    js = np.flatnonzero(mask)
-    if len(js) and obs.task_mask[i]:
-        c = continuation_costs(obs, np.full(len(js), i), js)
-        out[js, 0] = (c - c.min()) / T
-    out[:, 1] = pair_delivery_s(obs, np.full(N, i), np.arange(N)) / T
     return out
 
 
@@ -650,8 +691,6 @@ def executor_inputs(obs, task_slot: int, spec: FeatureSpec, task_feats: np.ndarr
             rf = np.concatenate([rf, _buf_robot_extra(obs, _active(obs, N), D)], axis=1)
         if spec.layout == "next":
             rf = np.concatenate([rf, _next_robot_extra(obs, i, D)], axis=1)
-        if spec.layout == "nextt":
-            rf = np.concatenate([rf, _nextt_robot_extra(obs, i, mask, T, spec.clip)], axis=1)
     if task_feats is not None:
         if task_feats.shape != (L, spec.task_dim):
             raise ValueError(f"task_feats must have shape {(L, spec.task_dim)}, got {task_feats.shape}")
@@ -703,5 +742,5 @@ def executor_batch(observations: Sequence[Any], task_slots: Sequence[int], spec:
 
 
 __all__: List[str] = ["FeatureSpec", "FEATURE_VERSION", "LAYOUTS", "BEHIND_LAYOUTS", "NEXT_K", "PlannerInputs",
-                      "ExecutorInputs", "planner_inputs", "continuation_costs", "pair_delivery_s", "executor_inputs", "collate", "planner_batch",
+                      "ExecutorInputs", "planner_inputs", "continuation_costs", "pair_delivery_s", "cont_view", "executor_inputs", "collate", "planner_batch",
                       "executor_batch"]
