@@ -12,8 +12,8 @@ import sys
 
 import numpy as np
 
-from mrta_ros.core.policies import BFOPolicy, earliest_pickup_robot
 from mrta_ros.core.evaluate import run_episode
+from mrta_ros.core.policies import BFOPolicy, earliest_pickup_robot
 from mrta_ros.core.rl.features import _best_robots, continuation_costs
 from mrta_ros.core.scenario import load_scenario
 

@@ -1,7 +1,9 @@
-"""Re-save a session-9 ``nextt`` training checkpoint in the final ``nextt`` layout (executor without look-ahead columns).
+"""Re-save a session-9 ``nextt`` training checkpoint in the final ``nextt`` layout (no executor look-ahead).
 
-    python bench/nextt_executor_cols.py runs/distil4/g-nextt-s11-d/model.pt mrta_ros/data/checkpoints/mrtagent-nextt-gaussian-10.pt
-    python bench/nextt_executor_cols.py runs/distil4/u-nextt-s12-c/model.pt mrta_ros/data/checkpoints/mrtagent-nextt-uniform-10.pt
+    python bench/nextt_executor_cols.py runs/distil4/g-nextt-s11-d/model.pt \
+        mrta_ros/data/checkpoints/mrtagent-nextt-gaussian-10.pt
+    python bench/nextt_executor_cols.py runs/distil4/u-nextt-s12-c/model.pt \
+        mrta_ros/data/checkpoints/mrtagent-nextt-uniform-10.pt
 
 The runs of docs/training.md "The timed look-ahead" were trained while layout "nextt" also gave the
 executor two continuation columns per robot (cont_regret_j, cont_done_j). They were trained with

@@ -1,6 +1,7 @@
 """Re-express a ``bc_cache`` of DAgger labels in another feature layout: the same states, actions and soft targets.
 
-    PYTHONPATH=. python bench/relabel_cache.py runs/distil3/labels-g-next-pi-s11.pkl nextt runs/distil4/labels-g-nextt-pi-s11.pkl
+    PYTHONPATH=. python bench/relabel_cache.py runs/distil3/labels-g-next-pi-s11.pkl nextt \
+        runs/distil4/labels-g-nextt-pi-s11.pkl
     PYTHONPATH=. python bench/distil_capacity.py runs/distil4/labels-g-nextt-pi-s11.pkl nextt mrtagent-ppo-gaussian-10
 
 A cache written with ``bc_student_init`` (DAgger from the start) holds the states the acting checkpoint

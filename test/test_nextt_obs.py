@@ -15,8 +15,7 @@ torch = pytest.importorskip("torch")
 
 from conftest import assert_same_decisions, two_task_observation  # noqa: E402
 
-from mrta_ros.core.rl.features import (NEXT_K, FeatureSpec, continuation_costs, executor_inputs,  # noqa: E402
-                                       planner_inputs)
+from mrta_ros.core.rl.features import NEXT_K, FeatureSpec, continuation_costs, executor_inputs, planner_inputs  # noqa: E402
 from mrta_ros.core.rl.networks import build_networks  # noqa: E402
 from mrta_ros.core.rl.train import widen_networks  # noqa: E402
 from mrta_ros.core.scenario import generate_scenario  # noqa: E402

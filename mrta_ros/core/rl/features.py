@@ -742,5 +742,5 @@ def executor_batch(observations: Sequence[Any], task_slots: Sequence[int], spec:
 
 
 __all__: List[str] = ["FeatureSpec", "FEATURE_VERSION", "LAYOUTS", "BEHIND_LAYOUTS", "NEXT_K", "PlannerInputs",
-                      "ExecutorInputs", "planner_inputs", "continuation_costs", "pair_delivery_s", "cont_view", "executor_inputs", "collate", "planner_batch",
-                      "executor_batch"]
+                      "ExecutorInputs", "planner_inputs", "continuation_costs", "pair_delivery_s", "cont_view",
+                      "executor_inputs", "collate", "planner_batch", "executor_batch"]
