@@ -6,8 +6,10 @@
 # expected-regret loss (tau 10), planner only, validated (seeds 20000..20009) before cloning and
 # after every fit, keep best.
 # Train:  nice -n 5 mrta train --config config/train/gaussian-nextt.yaml --out runs/distil4/g-nextt-s11 --seed 11
-#         [--set bc_cache=runs/distil4/labels-g-nextt-pi-s11.pkl: the first 20 episodes' labels, relabelled
+#         [--set bc_cache=runs/distil4/labels-g-nextt2-pi-s11.pkl: the first 20 episodes' labels, relabelled
 #          from session 8's cache by bench/relabel_cache.py]
+# The shipped mrtagent-nextt-gaussian-10 is this run's model.pt (keep best: validation chose the DAgger round
+# 2); lr / epochs / rounds chosen among four settings on validation (docs/training.md).
 /**:
   ros__parameters:
     dist: gaussian
@@ -26,13 +28,13 @@
     teacher_base: student
     bc_student_init: true
     bc_episodes: 20
-    bc_epochs: 4
-    bc_lr: 0.0003
+    bc_epochs: 12
+    bc_lr: 0.002
     bc_minibatch: 256
     bc_value_coef: 0.0
     bc_soft_tau: 10.0
     bc_loss: regret
-    bc_dagger_rounds: 1
+    bc_dagger_rounds: 3
     bc_dagger_episodes: 8
     val_episodes: 10
     bc_val_rounds: true

@@ -6,8 +6,10 @@
 # expected-regret loss (tau 10), planner only, validated (seeds 20000..20009) before cloning and
 # after every fit, keep best.
 # Train:  nice -n 5 mrta train --config config/train/uniform-nextt.yaml --out runs/distil4/u-nextt-s12 --seed 12
-#         [--set bc_cache=runs/distil4/labels-u-nextt-pi-s12.pkl: the first 20 episodes' labels, relabelled
+#         [--set bc_cache=runs/distil4/labels-u-nextt2-pi-s12.pkl: the first 20 episodes' labels, relabelled
 #          from session 8's cache by bench/relabel_cache.py]
+# The shipped mrtagent-nextt-uniform-10 is this run's model.pt (keep best: validation chose the DAgger round
+# 3); lr / epochs / rounds chosen among four settings on validation (docs/training.md).
 /**:
   ros__parameters:
     dist: uniform
@@ -26,13 +28,13 @@
     teacher_base: student
     bc_student_init: true
     bc_episodes: 20
-    bc_epochs: 4
-    bc_lr: 0.0003
+    bc_epochs: 8
+    bc_lr: 0.001
     bc_minibatch: 256
     bc_value_coef: 0.0
     bc_soft_tau: 10.0
     bc_loss: regret
-    bc_dagger_rounds: 1
+    bc_dagger_rounds: 3
     bc_dagger_episodes: 8
     val_episodes: 10
     bc_val_rounds: true
