@@ -104,6 +104,34 @@ Layouts
              With fewer than K tasks behind, Q is what there is (the sums still divide by K);
              with none, every "next" feature is 0 except next_near = 1.
 
+``"nextt"``  "rel" plus a TIMED look-ahead (an EXTENSION of the paper's observation like "buf",
+             docs/model.md): per candidate pair (LA slot i, robot j) the cost of the pair followed
+             by BFO over the other real LA tasks and the first K = NEXT_K tasks behind the LA (the
+             known work of a 10-task window), on the project's compiled kinematic engine
+             (core/plan/engine.py: the same pick-up, delivery, free-time, SOC, LA-refill and
+             epoch-timing rules as DispatchEnv) started from the observation alone::
+
+                 J(i, j) = c(i, j) + sum of the costs c of BFO's pairs until the window is served
+                 c = TRTO + alpha TTGT   (the environment's -reward; TTGT of a task behind the LA
+                                          counts from the moment it enters the LA in the rollout)
+
+             What the observation does not carry is left out: no charging stop is planned in the
+             continuation (no docks; the SOC reserve rule still applies, with the LA tasks' real
+             destination-to-dock distances and 0 for the tasks behind), and a robot's unstarted
+             commitments start at its free time (engine.fleet_pending's rule for fleets that only
+             count them). Then with d(i, j) = the pair's delivery time (pick-up estimate + pickup_s
+             + t(origin-destination) + dropoff_s)::
+
+             planner task + [cont_regret_i = (J(i, b_i) - min_{i' valid} J(i', b_i')) / T,
+                             cont_done_i = (d(i, b_i) - now) / T]
+             executor robot: those of "rel" (none added: measured, choosing the robot by
+                             this 10-task J is worse than the earliest pick-up, docs/training.md)
+
+             b_i as in "rel"; invalid slots get cont_regret = clip. A continuation that
+             deadlocks (the reserve rule without charging) costs clip.
+             Needs obs.behind (refused without it, like "buf" / "next") and the fields
+             build_observation fills (v_max, a_max, n_pending, near_dock_m, cfg).
+
 Masks
 -----
 Planner: candidates = ``obs.task_mask``; task pooling over the same slots
@@ -125,8 +153,8 @@ from typing import Any, Dict, Iterator, List, Sequence
 import numpy as np
 
 FEATURE_VERSION = 1
-LAYOUTS = ("paper", "pair", "pair3", "rel", "buf", "next")
-BEHIND_LAYOUTS = ("buf", "next")  # layouts that read obs.behind (the node graph must send it)
+LAYOUTS = ("paper", "pair", "pair3", "rel", "buf", "next", "nextt")
+BEHIND_LAYOUTS = ("buf", "next", "nextt")  # layouts that read obs.behind (the node graph must send it)
 
 _PAPER_TASK = ("origin_x", "origin_y", "dest_x", "dest_y", "od_dist", "wait")
 _PAPER_ROBOT = ("free_x", "free_y", "time_until_free", "soc")
@@ -143,7 +171,8 @@ BUF_LOAD_PER_ROBOT = 10.0  # buf_load = M / (BUF_LOAD_PER_ROBOT * N)
 _NEXT_TASK_EXTRA = ("next_gain", "next_near")
 _NEXT_ROBOT_EXTRA = ("next_gain",)
 NEXT_K = 5  # "next": the tasks behind the LA the look-ahead features cover (plan's 10-task window = LA 5 + 5)
-_REL_LAYOUTS = ("rel", "buf", "next")
+_NEXTT_TASK_EXTRA = ("cont_regret", "cont_done")
+_REL_LAYOUTS = ("rel", "buf", "next", "nextt")
 _PAIR_LAYOUTS = ("pair", "pair3") + _REL_LAYOUTS
 
 
@@ -179,10 +208,11 @@ class FeatureSpec:
         rel = self.layout in _REL_LAYOUTS
         buf = self.layout == "buf"
         nxt = self.layout == "next"
+        nxtt = self.layout == "nextt"
         task_extra = ((_PAIR_TASK_EXTRA if pair else ())
                       + (_PAIR3_TASK_EXTRA if self.layout in ("pair3",) + _REL_LAYOUTS else ())
                       + (_REL_TASK_EXTRA if rel else ()) + (_BUF_TASK_EXTRA if buf else ())
-                      + (_NEXT_TASK_EXTRA if nxt else ()))
+                      + (_NEXT_TASK_EXTRA if nxt else ()) + (_NEXTT_TASK_EXTRA if nxtt else ()))
         object.__setattr__(self, "task_names", _PAPER_TASK + task_extra)
         object.__setattr__(self, "robot_names", _PAPER_ROBOT)
         object.__setattr__(self, "executor_robot_names", _PAPER_ROBOT + (_PAIR_ROBOT_EXTRA if pair else ())
@@ -285,6 +315,8 @@ def _pair_task_extra(obs, e: np.ndarray, D: float, T: float, layout: str) -> np.
         cols.append(_buf_task_extra(obs, D))
     if layout == "next":
         cols.append(_next_task_extra(obs, e, D))
+    if layout == "nextt":
+        cols.append(_nextt_task_extra(obs, e, T))
     return np.concatenate(cols, axis=1)
 
 
@@ -377,6 +409,143 @@ def _next_robot_extra(obs, i: int, D: float) -> np.ndarray:
     m, excl, dd = _next_excl(obs, D)
     after = np.minimum(excl, dd[i][None, :])                                    # (N, K')
     return ((m[None, :] - after).sum(axis=1) / (NEXT_K * D))[:, None]
+
+
+
+_CONT_STATE: list = [None, None]  # (observation, its engine snapshot): planner and executor share it
+
+
+def cont_view(obs):
+    """The :class:`~mrta_ros.core.plan.engine.PlanView` of the observation's known window: the real
+    LA tasks and the first NEXT_K behind the LA, the fleet's free-state, no docks (module
+    docstring, "nextt")."""
+    from ..plan import engine as E
+
+    need = [k for k in ("v_max", "a_max", "n_pending", "near_dock_m", "cfg") if getattr(obs, k, None) is None]
+    if need:
+        raise ValueError(f"feature layout 'nextt' needs the observation's {need} (core.env.build_observation "
+                         "fills them)")
+    b = _behind(obs)[:NEXT_K]
+    cfg = obs.cfg
+    real = np.flatnonzero(np.asarray(obs.task_real, dtype=bool))
+    t = np.asarray(obs.tasks, dtype=np.float64)
+    r = np.asarray(obs.robots, dtype=np.float64)
+    N, K = r.shape[0], b.shape[0]
+    npend = np.asarray(obs.n_pending, dtype=np.int64)
+    failed = (~np.asarray(obs.robot_ok, dtype=bool) & (npend < cfg.max_unstarted)) | ~_active(obs, N)
+    free_time = obs.now + r[:, 2]
+    return E.PlanView(
+        now=float(obs.now), ids=list(range(len(real) + K)),
+        origin=np.concatenate([t[real, 0:2], b[:, 0:2]]), dest=np.concatenate([t[real, 2:4], b[:, 2:4]]),
+        near_dock_m=np.concatenate([np.asarray(obs.near_dock_m, dtype=np.float64)[real], np.zeros(K)]),
+        la_entry=np.concatenate([np.asarray(obs.la_entry, dtype=np.float64)[real], np.full(K, np.nan)]),
+        free_time=free_time, free_pos=r[:, 0:2].copy(), free_soc=r[:, 3].copy(),
+        v_max=np.asarray(obs.v_max, dtype=np.float64), a_max=np.asarray(obs.a_max, dtype=np.float64),
+        failed=failed, pending=[[float(free_time[j])] * int(npend[j]) for j in range(N)],
+        dock_xy=np.zeros((0, 2)), dock_free=np.zeros(0))
+
+
+def _cont_snapshot(obs):
+    """The engine state of :func:`cont_view` at its open epoch, built directly (the arrays
+    ``engine.snapshot_view`` makes of that view, without its per-field bookkeeping: this runs at
+    every decision; test_nextt_obs checks the two are equal). Cached for the last observation."""
+    if _CONT_STATE[0] is obs:
+        return _CONT_STATE[1]
+    from ..plan import engine as E
+
+    need = [k for k in ("v_max", "a_max", "n_pending", "near_dock_m", "cfg") if getattr(obs, k, None) is None]
+    if need:
+        raise ValueError(f"feature layout 'nextt' needs the observation's {need} (core.env.build_observation "
+                         "fills them)")
+    b = _behind(obs)[:NEXT_K]
+    cfg = obs.cfg
+    real = np.asarray(obs.task_real, dtype=bool)
+    n_la = int(real.sum())
+    t = np.asarray(obs.tasks, dtype=np.float64)
+    r = np.asarray(obs.robots, dtype=np.float64)
+    N, K = r.shape[0], b.shape[0]
+    m = n_la + K
+    npend = np.asarray(obs.n_pending, dtype=np.int64).reshape(N)
+    sn = E.Snapshot.__new__(E.Snapshot)
+    tk = np.empty((m, 6))
+    tk[:n_la, 0:4] = t[:n_la, 0:4]  # real slots come first (padding repeats slot 0 after them)
+    tk[n_la:, 0:4] = b
+    tk[:, E.ARR] = -np.inf
+    tk[:n_la, E.NEAR] = np.asarray(obs.near_dock_m, dtype=np.float64)[:n_la]
+    tk[n_la:, E.NEAR] = 0.0
+    sn.tk = tk
+    sn.st = np.full(m, E.WAITING, dtype=np.int64)
+    la = np.full(m, np.nan)
+    la[:n_la] = np.asarray(obs.la_entry, dtype=np.float64)[:n_la]
+    sn.la = la
+    sn.task_of = np.arange(m, dtype=np.int64)
+    fl = np.empty((N, 6))
+    fl[:, E.FT] = obs.now + r[:, 2]
+    fl[:, E.FX:E.FY + 1] = r[:, 0:2]
+    fl[:, E.FS] = r[:, 3]
+    fl[:, E.FV] = np.asarray(obs.v_max, dtype=np.float64)
+    fl[:, E.FA] = np.asarray(obs.a_max, dtype=np.float64)
+    sn.fl = fl
+    q = max(cfg.max_unstarted, int(npend.max(initial=0))) + 1
+    sn.pend = np.where(np.arange(q)[None, :] < npend[:, None], fl[:, E.FT:E.FT + 1], 0.0)
+    sn.npend = npend.copy()
+    sn.failed = ((~np.asarray(obs.robot_ok, dtype=bool) & (npend < cfg.max_unstarted))
+                 | ~_active(obs, N)).astype(np.int64)
+    sn.dk = np.zeros((0, 3))
+    sn.sc = np.array([float(obs.now), 0.0])
+    sn.si = np.array([m, 0, 0, 0, 0], dtype=np.int64)
+    sn.cf = np.array([cfg.battery_capacity_m, cfg.charge_threshold, cfg.charge_rate_factor, cfg.reserve_soc,
+                      cfg.pickup_s, cfg.dropoff_s, cfg.alpha, cfg.la_length, cfg.max_unstarted], dtype=float)
+    L = cfg.la_length
+    sn.la_idx = np.zeros(L, dtype=np.int64)
+    sn.pick = np.zeros((L, N))
+    sn.elig = np.zeros((L, N), dtype=np.bool_)
+    sn.nla = -2
+    sn.advance()
+    _CONT_STATE[0], _CONT_STATE[1] = obs, sn
+    return sn
+
+
+def continuation_costs(obs, slots, robots) -> np.ndarray:
+    """J(i, j) [m + s] of each candidate pair (LA slot slots[c], robot robots[c]): the pair's cost
+    plus BFO's over the rest of the observation's known window (module docstring, "nextt");
+    engine.BIG where the continuation deadlocks. The pairs must be eligible (obs.elig)."""
+    from ..plan import engine as E
+
+    sn = _cont_snapshot(obs)
+    cand_t = np.asarray(slots, dtype=np.int64)  # local task s = real LA slot s (the LA first, in order)
+    cand_r = np.asarray(robots, dtype=np.int64)
+    s1 = np.empty(len(cand_t))  # score_candidates fills it
+    s2 = np.empty(len(cand_t))
+    E.score_candidates(sn.fl, sn.pend, sn.npend, sn.failed, sn.dk, sn.tk, sn.la, sn.st, sn.sc, sn.si, sn.cf,
+                       sn.la_idx, cand_t, cand_r, 1, 1, 0, s1, s2, np.zeros(1, dtype=np.int64), 0)
+    return s1
+
+
+def pair_delivery_s(obs, slots, robots) -> np.ndarray:
+    """Delivery time relative to now [s] of each pair (slot, robot) if committed now: the pick-up
+    estimate obs.pickup_s + pickup_s + t(origin-destination) + dropoff_s (KinematicFleet.commit)."""
+    from ..kinematics import travel_time
+
+    slots, robots = np.asarray(slots, dtype=np.int64), np.asarray(robots, dtype=np.int64)
+    od = np.asarray(obs.tasks, dtype=np.float64)[slots, 4]
+    t2 = travel_time(od, np.asarray(obs.v_max)[robots], np.asarray(obs.a_max)[robots])
+    return np.asarray(obs.pickup_s, dtype=np.float64)[slots, robots] + obs.cfg.pickup_s + t2 + obs.cfg.dropoff_s
+
+
+def _nextt_task_extra(obs, e: np.ndarray, T: float) -> np.ndarray:
+    """The "nextt" planner extras (L, 2): cont_regret_i and cont_done_i of the pair (i, b_i)."""
+    L = e.shape[0]
+    valid = np.asarray(obs.task_mask, dtype=bool)
+    b = _best_robots(obs, e)
+    out = np.zeros((L, 2))
+    out[:, 0] = np.inf  # invalid slots: clipped
+    v = np.flatnonzero(valid & e[np.arange(L), b])
+    if len(v):
+        j = continuation_costs(obs, v, b[v])
+        out[v, 0] = (j - j.min()) / T
+    out[:, 1] = pair_delivery_s(obs, np.arange(L), b) / T
+    return out
 
 
 def _best_robots(obs, e: np.ndarray) -> np.ndarray:
@@ -573,5 +742,5 @@ def executor_batch(observations: Sequence[Any], task_slots: Sequence[int], spec:
 
 
 __all__: List[str] = ["FeatureSpec", "FEATURE_VERSION", "LAYOUTS", "BEHIND_LAYOUTS", "NEXT_K", "PlannerInputs",
-                      "ExecutorInputs", "planner_inputs", "executor_inputs", "collate", "planner_batch",
-                      "executor_batch"]
+                      "ExecutorInputs", "planner_inputs", "continuation_costs", "pair_delivery_s", "cont_view",
+                      "executor_inputs", "collate", "planner_batch", "executor_batch"]
