@@ -64,3 +64,42 @@ def test_matching_never_commits_an_infeasible_pair():
     o = obs([True, True], [[True, False], [True, True]], [[6, 2], [1, 9]], trto=[[5, 1], [0.25, 3]])
     m = MatchingPolicy()
     assert m.choose_task(o) == 0 and m.choose_robot(o, 0) == 0 and m.choose_robot(o, 1) == 1
+
+
+def test_warm_up_leaves_the_policy_it_warms_untouched():
+    """evaluate.warm_up runs a deep copy: a stochastic learned policy warmed up decides, draw
+    for draw, as an unwarmed one with the same seed (the nodes warm up before they subscribe)."""
+    from mrta_ros.core.evaluate import run_episode, warm_up
+    from mrta_ros.core.rl.agent import load_policy
+    from mrta_ros.core.scenario import generate_scenario
+
+    scen = generate_scenario(dist="gaussian", n_tasks=30, n_robots=4, seed=3)
+    warmed = load_policy("mrtagent", deterministic=False, seed=5)
+    assert warm_up(warmed) > 0.0
+    a = run_episode(scen, warmed)
+    b = run_episode(scen, load_policy("mrtagent", deterministic=False, seed=5))
+    assert a["assignments"] == b["assignments"] and a["cost"] == b["cost"]
+
+
+def test_warm_up_compiles_the_plan_engine_for_the_default_network():
+    """In a fresh process, after warm_up of the default mrtagent (layout nextt) the engine's
+    score_candidates kernel has its compiled signature: the first real decision does not compile."""
+    import subprocess
+    import sys
+
+    code = ("from mrta_ros.core.plan import engine as E\n"
+            "from mrta_ros.core.evaluate import warm_up\n"
+            "from mrta_ros.core.rl.agent import load_policy\n"
+            "p = load_policy('mrtagent')\n"
+            "assert p.feature_spec.layout == 'nextt', p.feature_spec.layout\n"
+            "sig = getattr(E.score_candidates, 'signatures', None)\n"
+            "before = len(sig) if sig is not None else None\n"
+            "warm_up(p)\n"
+            "after = len(E.score_candidates.signatures) if sig is not None else None\n"
+            "print(before, after)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    before, after = out.stdout.split()
+    if before == "None":
+        pytest.skip("numba is off (MRTA_NO_NUMBA): nothing to compile")
+    assert (before, after) == ("0", "1")

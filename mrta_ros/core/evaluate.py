@@ -42,6 +42,27 @@ def run_episode(scenario: Scenario, policy, cfg: ModelConfig | None = None, *,
     return summary
 
 
+def warm_up(policy, cfg: ModelConfig | None = None, *, n_tasks: int = 12, n_robots: int = 3) -> float:
+    """Run a deep copy of ``policy`` over a tiny generated episode (``n_tasks`` x ``n_robots``,
+    kinematic, seed 0) and return the wall seconds it took; ``policy`` itself is not touched
+    (its random state, its view of an environment).
+
+    Why: the compiled code a policy calls is compiled, or loaded from numba's on-disk cache, at
+    its first call. The plan engine's kernels (the ``plan`` policy, the ``nextt`` features of the
+    default ``mrtagent``) take about 12 s to compile cold; a planner node that met that cost at
+    its first look-ahead made the task buffer repeat the look-ahead (``retry_s``) and then
+    ignore the stale answers. The planner and executor nodes call this before they subscribe, so
+    the cost is paid at start-up, while the buffer holds its first look-ahead for them."""
+    import copy
+
+    from .scenario import generate_scenario
+
+    t0 = time.perf_counter()
+    scenario = generate_scenario(dist="uniform", n_tasks=n_tasks, n_robots=n_robots, seed=0)
+    run_episode(scenario, copy.deepcopy(policy), cfg)
+    return time.perf_counter() - t0
+
+
 def mean_row(rows: list) -> dict:
     """Mean over rows of every numeric summary field."""
     out: dict = {}

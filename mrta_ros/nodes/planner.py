@@ -10,6 +10,7 @@ reservations, unstarted commitments; task_buffer parameter lookahead_buffer).
 Parameters: policy (mrtagent | fifo | bfo | matching | plan), checkpoint ('' = the
 shipped one; plan: its options KEY=VALUE,...), fallback_policy (used, and logged, when the policy cannot be
 loaded), model_config ('' = the shipped model.yaml).
+The policy is warmed up (``core.evaluate.warm_up``) before the node subscribes.
 """
 from __future__ import annotations
 

@@ -198,11 +198,27 @@ def load_policy(node, name: str, checkpoint: str, fallback: str):
         node.get_logger().info(f"policy {getattr(policy, 'name', name)}"
                                + (f" from {getattr(policy, 'checkpoint', '')}"
                                   if hasattr(policy, "checkpoint") else ""))
-        return policy
     except Exception as exc:  # noqa: BLE001 - any load failure: report it and fall back
         node.get_logger().error(f"cannot load policy {name!r} ({type(exc).__name__}: {exc}); "
                                 f"using fallback_policy {fallback!r} instead")
-        return make_policy(fallback)
+        policy = make_policy(fallback)
+    _warm_up(node, policy)
+    return policy
+
+
+def _warm_up(node, policy) -> None:
+    """:func:`mrta_ros.core.evaluate.warm_up`: compiled code is compiled now, not at the first
+    look-ahead. A policy that fails on the tiny episode is logged and used as loaded: its real
+    decisions go through :func:`decide_or_fall_back` as always."""
+    from mrta_ros.core.evaluate import warm_up
+
+    try:
+        secs = warm_up(policy, getattr(node, "cfg", None))
+    except Exception as exc:  # noqa: BLE001 - a warm-up failure must not stop the node
+        node.get_logger().warning(f"policy warm-up failed ({type(exc).__name__}: {exc}); "
+                                  "its first decision may be slow")
+        return
+    node.get_logger().info(f"policy warmed up in {secs:.2f} s (a tiny episode: compiled kernels ready)")
 
 
 def declare_policy_node(node, source: str) -> None:
