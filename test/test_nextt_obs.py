@@ -143,3 +143,46 @@ def test_the_dispatcher_sends_the_buffer_to_a_nextt_checkpoint(tmp_path):
     path = str(tmp_path / "nextt.pt")
     save_checkpoint(path, planner=p, executor=e, feature_spec=NEXTT, config={}, meta={})
     assert _needs_buffer("mrtagent", path) is True
+
+
+def test_a_lookahead_with_only_the_next_k_behind_gives_the_same_features():
+    """lookahead_behind_max = NEXT_K (what the dispatcher sets for a nextt checkpoint): the
+    record carries at most NEXT_K tasks behind the LA, and the planner and executor inputs the
+    nodes rebuild from it equal those of the whole buffer, to the bit, at every epoch."""
+    from mrta_msgs_py.records import decode, encode
+    from mrta_ros.core.config import load_model_config
+    from mrta_ros.core.env import DispatchEnv
+    from mrta_ros.protocol.codec import lookahead_record, observation_from_lookahead
+
+    cfg = load_model_config()
+    sc = generate_scenario(dist="gaussian", n_tasks=60, n_robots=3, seed=5)
+    env = DispatchEnv(sc, cfg)
+    obs, cut = env.reset(), 0
+    while obs is not None:
+        full, short = (observation_from_lookahead(decode("lookahead", encode("lookahead", lookahead_record(
+            env, obs, epoch=1, plan_view=True, behind_max=m))), cfg) for m in (0, NEXT_K))
+        assert len(short.behind) == min(NEXT_K, len(full.behind))
+        cut += len(full.behind) > NEXT_K
+        slot = int(np.flatnonzero(obs.task_mask)[0])
+        for a, b in ((planner_inputs(full, NEXTT), planner_inputs(short, NEXTT)),
+                     (executor_inputs(full, slot, NEXTT), executor_inputs(short, slot, NEXTT))):
+            for x, y in zip(a, b, strict=True):
+                np.testing.assert_array_equal(x, y)
+        obs, _, _ = env.step(slot, int(np.flatnonzero(obs.elig[slot])[0]))
+    assert cut > 10  # the buffer did grow past the LA and the next K
+
+
+def test_behind_read_covers_every_behind_layout_and_the_dispatcher_uses_it(tmp_path):
+    from mrta_ros.core.rl.checkpoint import save_checkpoint
+    from mrta_ros.core.rl.features import BEHIND_LAYOUTS, BEHIND_READ
+    from mrta_ros.launch.dispatcher import _behind_max
+
+    assert set(BEHIND_READ) == set(BEHIND_LAYOUTS)
+    for layout, want in (("nextt", NEXT_K), ("next", NEXT_K), ("buf", 0), ("rel", 0)):
+        spec = FeatureSpec(layout=layout, time_scale_s=T)
+        p, e = build_networks(spec, seed=0)
+        path = str(tmp_path / f"{layout}.pt")
+        save_checkpoint(path, planner=p, executor=e, feature_spec=spec, config={}, meta={})
+        assert _behind_max("mrtagent", path) == want, layout
+    assert _behind_max("plan", "") == 0 and _behind_max("bfo", "") == 0
+    assert _behind_max("mrtagent", "") == NEXT_K  # the shipped default is a nextt checkpoint

@@ -173,6 +173,22 @@ def _needs_buffer(policy: str, checkpoint: str) -> bool:
         return False
 
 
+def _behind_max(policy: str, checkpoint: str) -> int:
+    """task_buffer lookahead_behind_max for this policy: how many tasks behind the LA its
+    lookaheads need (``features.BEHIND_READ`` of a learned checkpoint's layout: the next 5 for
+    "next" / "nextt"; 0 = the whole buffer for plan, "buf" and anything else)."""
+    if not policy.startswith("mrtagent"):
+        return 0
+    from mrta_ros.core.rl.agent import resolve_checkpoint
+    from mrta_ros.core.rl.checkpoint import load_checkpoint
+    from mrta_ros.core.rl.features import BEHIND_READ
+
+    try:
+        return int(BEHIND_READ.get(load_checkpoint(resolve_checkpoint(policy, checkpoint or None))[2].layout, 0))
+    except Exception:  # noqa: BLE001 - a file that does not load: the nodes report it and fall back
+        return 0
+
+
 class Child:
     def __init__(self, name: str, cmd: list, env: dict, log_dir: str):
         self.name = name
@@ -335,6 +351,7 @@ def _run(args) -> int:
         "task_buffer": ["-p", f"scenario:={scenario}", "-p", f"lockstep:={b(lockstep)}",
                         "-p", f"expect_requests:={b(args.expect_requests)}",
                         "-p", f"lookahead_buffer:={b(_needs_buffer(policy, checkpoint))}",
+                        "-p", f"lookahead_behind_max:={_behind_max(policy, checkpoint)}",
                         "-p", f"inject:='{args.inject}'",
                         "-p", f"fleet_node:={'fleet_adapter' if nav2 else 'fleet_sim'}",
                         "-p", f"store:={os.path.abspath(args.store or os.path.join(log_dir, 'task_buffer.sqlite'))}"]

@@ -199,7 +199,8 @@ class TaskBufferNode(Node):
         self.session = BufferSession(env, lockstep=self.lockstep, expect_requests=self.expect_requests,
                                      idle_advance_s=self.idle_advance_s, wall=self._wall,
                                      plan_view=self.lookahead_buffer,
-                                     keyframe_every=int(self.params["keyframe_every"]))
+                                     keyframe_every=int(self.params["keyframe_every"]),
+                                     behind_max=int(self.params["lookahead_behind_max"]))
         if self.store is not None:
             s = env.scenario
             with self.store.transaction():

@@ -77,11 +77,14 @@ class BufferSession:
 
     def __init__(self, env, *, lockstep: bool, expect_requests: bool = False,
                  idle_advance_s: float = 1.0, source: str = "task_buffer", wall=None,
-                 plan_view: bool = False, keyframe_every: int = KEYFRAME_EVERY):
+                 plan_view: bool = False, keyframe_every: int = KEYFRAME_EVERY, behind_max: int = 0):
         import time
 
         self.env = env
         self.plan_view = bool(plan_view)  # lookaheads carry the plan policy's view
+        self.behind_max = int(behind_max)  # > 0: only that many tasks behind the LA in it
+        if self.behind_max < 0:
+            raise ValueError(f"behind_max must be >= 0 (0: the whole buffer), got {behind_max}")
         env.open_ended = True
         self.fleet = env.fleet
         self.lockstep = bool(lockstep)
@@ -242,7 +245,8 @@ class BufferSession:
         if isinstance(r, Observation):
             self.epoch += 1
             self.open_epoch = self.epoch
-            self.la_rec = self.la_encoder.record(env, r, epoch=self.epoch, plan_view=self.plan_view)
+            self.la_rec = self.la_encoder.record(env, r, epoch=self.epoch, plan_view=self.plan_view,
+                                                 behind_max=self.behind_max)
             self._la_wall = self.wall()
             return out + [("lookahead", self.la_rec)]
         if r is None:
@@ -683,7 +687,8 @@ class BufferSession:
         if self.open_epoch is None:
             raise RuntimeError("no epoch is open: there is no lookahead to repeat")
         self.la_rec = self.la_encoder.record(self.env, self.env.observation, epoch=self.open_epoch,
-                                             plan_view=self.plan_view, keyframe=True)
+                                             plan_view=self.plan_view, keyframe=True,
+                                             behind_max=self.behind_max)
         return self.la_rec
 
     def on_tasks(self, tasks: list, text: str = "") -> list:

@@ -197,14 +197,15 @@ def elig_from_bits(rows: list, n_robots: int) -> np.ndarray:
 
 
 def lookahead_record(env, obs: Observation, *, epoch: int, plan_view: bool = False, columns=None,
-                     rows=None) -> dict:
+                     rows=None, behind_max: int = 0) -> dict:
     """The ``lookahead`` record of the env's open epoch ``obs`` (real LA tasks only).
 
     ``plan_view``: also what the plan policy needs (:func:`plan_view_from_lookahead`): the
     tasks behind the LA, the docks' reservations and each robot's unstarted commitments.
     ``rows`` (robot indices, a delta record of ``protocol.delta.LookaheadEncoder``): only
     those robots, and ``elig`` as ``elig_bits`` (one hex string per LA task, every robot);
-    ``columns``: :func:`lookahead_columns`, if already computed."""
+    ``columns``: :func:`lookahead_columns`, if already computed. ``behind_max`` > 0: only the
+    first that many tasks behind the LA (what a "next" / "nextt" checkpoint reads)."""
     s, f = env.scenario, env.fleet
     n_real = int(np.sum(obs.task_real))
     la = [int(i) for i in obs.la_tasks[:n_real]]
@@ -231,7 +232,7 @@ def lookahead_record(env, obs: Observation, *, epoch: int, plan_view: bool = Fal
                           "destination": [float(s.task_dest[i, 0]), float(s.task_dest[i, 1])],
                           "arrival": float(s.task_arrival[i]), "near_dock_m": env.near_dock_m(i),
                           **({"la_entry": float(env.la_entry[i])} if np.isfinite(env.la_entry[i]) else {})}
-                         for i in env.buffer[n_real:]]
+                         for i in (env.buffer[n_real:n_real + behind_max] if behind_max > 0 else env.buffer[n_real:])]
         rec["docks"] = [[float(x), float(y), float(t)] for (x, y), t in zip(f.dock_xy, f.dock_free, strict=True)]
         robots["pending"] = [list(p) for p in fleet_pending(f)]
         if len(robots["pending"]) != len(robots["id"]):

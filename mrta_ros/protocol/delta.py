@@ -160,13 +160,15 @@ class LookaheadEncoder:
         self.keyframes = 0
         self.deltas = 0
 
-    def record(self, env, obs, *, epoch: int, plan_view: bool = False, keyframe: bool = False) -> dict:
+    def record(self, env, obs, *, epoch: int, plan_view: bool = False, keyframe: bool = False,
+               behind_max: int = 0) -> dict:
         """The next lookahead record of the stream for the env's open epoch ``obs``."""
         cols = lookahead_columns(env, obs)
         key = (keyframe or plan_view or self._last is None or self._since_key + 1 >= self.keyframe_every
                or len(cols["free_x"]) < len(self._last["free_x"]))
         rows = None if key else changed_rows(self._last, cols)
-        rec = lookahead_record(env, obs, epoch=epoch, plan_view=plan_view, columns=cols, rows=rows)
+        rec = lookahead_record(env, obs, epoch=epoch, plan_view=plan_view, columns=cols, rows=rows,
+                               behind_max=behind_max)
         self.frame += 1
         rec["stream"], rec["frame"] = self.stream, self.frame
         if key:

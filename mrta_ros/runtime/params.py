@@ -50,6 +50,7 @@ NODE_PARAMETERS = {
         "scenario": "", "model_config": "", "lockstep": True, "expect_requests": False,
         "idle_advance_s": 1.0, "retry_s": 2.0, "metrics_period_s": 0.25, "inject": "", "store": "",
         "wait_for_recorder": False, "executor": "single_threaded", "lookahead_buffer": False,
+        "lookahead_behind_max": 0,
         "fleet_node": "fleet_sim",
         "keyframe_every": 256,
     },
@@ -132,6 +133,9 @@ NODE_SPECS = {
         "executor": _EXECUTOR,
         "lookahead_buffer": Spec("lookaheads also carry the buffer behind the LA "
                                  "(the plan policy's view; a 'buf' checkpoint's extension)"),
+        "lookahead_behind_max": Spec("with lookahead_buffer: at most this many tasks behind the LA in each lookahead "
+                                     "(0 = the whole buffer: plan, 'buf'; a 'next' / 'nextt' checkpoint reads only "
+                                     "the next 5, which the dispatcher then sets)", low=0, high=1e9),
         "fleet_node": Spec("name of the node that drives the fleet: orders and step requests wait for it to "
                            "subscribe, and its restarts are counted (fleet_sim; fleet_adapter under --fleet nav2)"),
         "keyframe_every": Spec("a lookahead keyframe (every robot) at least every this many lookaheads; "

@@ -171,6 +171,9 @@ BUF_LOAD_PER_ROBOT = 10.0  # buf_load = M / (BUF_LOAD_PER_ROBOT * N)
 _NEXT_TASK_EXTRA = ("next_gain", "next_near")
 _NEXT_ROBOT_EXTRA = ("next_gain",)
 NEXT_K = 5  # "next": the tasks behind the LA the look-ahead features cover (plan's 10-task window = LA 5 + 5)
+#: how many tasks behind the LA each behind-reading layout reads (0 = the whole buffer): the
+#: task_buffer's lookahead_behind_max, which mrta-dispatcher sets from the checkpoint's layout
+BEHIND_READ = {"buf": 0, "next": NEXT_K, "nextt": NEXT_K}
 _NEXTT_TASK_EXTRA = ("cont_regret", "cont_done")
 _REL_LAYOUTS = ("rel", "buf", "next", "nextt")
 _PAIR_LAYOUTS = ("pair", "pair3") + _REL_LAYOUTS
@@ -741,6 +744,7 @@ def executor_batch(observations: Sequence[Any], task_slots: Sequence[int], spec:
     return collate([executor_inputs(o, s, spec).as_dict() for o, s in zip(observations, task_slots, strict=True)])
 
 
-__all__: List[str] = ["FeatureSpec", "FEATURE_VERSION", "LAYOUTS", "BEHIND_LAYOUTS", "NEXT_K", "PlannerInputs",
+__all__: List[str] = ["FeatureSpec", "FEATURE_VERSION", "LAYOUTS", "BEHIND_LAYOUTS", "BEHIND_READ", "NEXT_K",
+                      "PlannerInputs",
                       "ExecutorInputs", "planner_inputs", "continuation_costs", "pair_delivery_s", "cont_view",
                       "executor_inputs", "collate", "planner_batch", "executor_batch"]
