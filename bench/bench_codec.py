@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import struct
 import sys
 import time
 from collections import defaultdict
@@ -25,16 +24,7 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
 
 
-def same_bits(a, b) -> bool:
-    if type(a) is not type(b):
-        return False
-    if type(a) is float:
-        return struct.pack("<d", a) == struct.pack("<d", b)
-    if type(a) is dict:
-        return list(a) == list(b) and all(same_bits(a[k], b[k]) for k in a)
-    if type(a) is list:
-        return len(a) == len(b) and all(map(same_bits, a, b))
-    return a == b
+from mrta_msgs_py.records import same_bits  # noqa: E402
 
 
 def main(argv=None) -> int:

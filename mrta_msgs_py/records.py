@@ -75,6 +75,7 @@ __all__ = [
     "decode",
     "encode",
     "validate",
+    "same_bits",
     "schema",
     "to_string_msg",
     "from_string_msg",
@@ -833,6 +834,24 @@ def _fast_dump(plain: Any):
         return _orjson.dumps(plain, option=_orjson.OPT_SORT_KEYS)
     except Exception:  # noqa: BLE001 - orjson.JSONEncodeError (a TypeError)
         return None
+
+
+def same_bits(a: Any, b: Any) -> bool:
+    """Equal as decoded JSON to the bit: exact types, floats by their 64-bit pattern (-0.0 is not
+    0.0, NaN equals a NaN of the same pattern), object keys in the same order. What the orjson
+    path of :func:`decode` / :func:`encode` is held to against the stdlib's (test_msgs,
+    bench/bench_codec.py)."""
+    import struct
+
+    if type(a) is not type(b):
+        return False
+    if type(a) is float:
+        return struct.pack("<d", a) == struct.pack("<d", b)
+    if type(a) is dict:
+        return list(a) == list(b) and all(same_bits(a[k], b[k]) for k in a)
+    if type(a) is list:
+        return len(a) == len(b) and all(map(same_bits, a, b))
+    return a == b
 
 
 def dumps_plain(value: Any) -> str:

@@ -320,6 +320,26 @@ def assert_same_decisions(nets, wide_nets, spec, wide_spec, scenario) -> list:
         obs, _, _ = env.step(slot, int(np.argmax(a[0])))
     return seen
 
+def widen_and_check(wide_spec, *, net_seed: int, dist: str, scenario_seed: int):
+    """Fresh ``rel`` networks (seed ``net_seed``) widened to ``wide_spec.layout``: checks the widened
+    input sizes and, over one greedy episode (50 tasks, 4 robots), that they decide exactly as the
+    originals (:func:`assert_same_decisions`). Returns (seen wide planner inputs, (planner,
+    executor), (wide planner, wide executor), the returned spec, the scenario)."""
+    from mrta_ros.core.rl.features import FeatureSpec
+    from mrta_ros.core.rl.networks import build_networks
+    from mrta_ros.core.rl.train import widen_networks
+    from mrta_ros.core.scenario import generate_scenario
+
+    rel = FeatureSpec(layout="rel", time_scale_s=wide_spec.time_scale_s)
+    planner, executor = build_networks(rel, seed=net_seed)
+    p2, e2, spec = widen_networks(planner, executor, rel, wide_spec.layout)
+    assert spec.layout == wide_spec.layout and p2.arch["task_dim"] == wide_spec.task_dim
+    assert e2.arch["robot_dim"] == wide_spec.executor_robot_dim
+    sc = generate_scenario(dist=dist, n_tasks=50, n_robots=4, seed=scenario_seed)
+    seen = assert_same_decisions((planner, executor), (p2, e2), rel, wide_spec, sc)
+    return seen, (planner, executor), (p2, e2), spec, sc
+
+
 def pytest_collection_modifyitems(config, items):
     if not UNDER_MUTATION:
         return

@@ -12,14 +12,14 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from conftest import assert_same_decisions, two_task_observation  # noqa: E402
+from conftest import two_task_observation, widen_and_check  # noqa: E402
 
 from mrta_ros.core.config import ConfigError, ModelConfig  # noqa: E402
 from mrta_ros.core.env import DispatchEnv  # noqa: E402
 from mrta_ros.core.evaluate import run_episode  # noqa: E402
 from mrta_ros.core.rl.checkpoint import load_checkpoint  # noqa: E402
 from mrta_ros.core.rl.features import FeatureSpec, executor_inputs, planner_inputs  # noqa: E402
-from mrta_ros.core.rl.networks import MRTAgentPolicy, build_networks  # noqa: E402
+from mrta_ros.core.rl.networks import MRTAgentPolicy  # noqa: E402
 from mrta_ros.core.rl.train import TrainConfig, policy_lr, train, widen_networks  # noqa: E402
 from mrta_ros.core.scenario import generate_scenario  # noqa: E402
 
@@ -112,12 +112,7 @@ def test_env_and_lookahead_carry_the_buffer_behind_the_la():
 
 
 def test_widened_nets_decide_exactly_as_the_original():
-    planner, executor = build_networks(REL, seed=3)
-    p2, e2, spec = widen_networks(planner, executor, REL, "buf")
-    assert spec.layout == "buf" and p2.arch["task_dim"] == BUF.task_dim
-    assert e2.arch["robot_dim"] == BUF.executor_robot_dim
-    sc = generate_scenario(dist="uniform", n_tasks=50, n_robots=4, seed=8)
-    assert_same_decisions((planner, executor), (p2, e2), REL, BUF, sc)
+    _, (planner, executor), (p2, e2), spec, sc = widen_and_check(BUF, net_seed=3, dist="uniform", scenario_seed=8)
     same = [run_episode(sc, MRTAgentPolicy(n, x, s))["cost"] for n, x, s in ((planner, executor, REL), (p2, e2, spec))]
     assert same[0] == same[1]
     with pytest.raises(ValueError, match="cannot widen layout 'rel' to 'pair3'"):

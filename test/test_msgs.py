@@ -10,7 +10,6 @@ import copy
 import json
 import math
 import re
-import struct
 from pathlib import Path
 
 import numpy as np
@@ -1277,18 +1276,7 @@ def _stdlib_only():
         records._orjson = saved
 
 
-def _same_bits(a, b):
-    """Equal as decoded JSON to the bit: exact types, floats by their 64-bit pattern (-0.0 is
-    not 0.0), object keys in the same order."""
-    if type(a) is not type(b):
-        return False
-    if type(a) is float:
-        return struct.pack("<d", a) == struct.pack("<d", b)
-    if type(a) is dict:
-        return list(a) == list(b) and all(_same_bits(a[k], b[k]) for k in a)
-    if type(a) is list:
-        return len(a) == len(b) and all(map(_same_bits, a, b))
-    return a == b
+_same_bits = records.same_bits
 
 
 def _outcome(fn, *args):

@@ -12,13 +12,11 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from conftest import assert_same_decisions, two_task_observation  # noqa: E402
+from conftest import two_task_observation, widen_and_check  # noqa: E402
 
 from mrta_ros.core.config import ModelConfig  # noqa: E402
 from mrta_ros.core.rl.features import NEXT_K, FeatureSpec, executor_inputs, planner_inputs  # noqa: E402
 from mrta_ros.core.rl.networks import build_networks  # noqa: E402
-from mrta_ros.core.rl.train import widen_networks  # noqa: E402
-from mrta_ros.core.scenario import generate_scenario  # noqa: E402
 
 CFG = ModelConfig()
 NEXT = FeatureSpec(layout="next", time_scale_s=20.0)
@@ -103,12 +101,7 @@ def test_layout_next_refuses_an_observation_without_the_buffer():
 
 
 def test_widened_nets_decide_exactly_as_the_original():
-    planner, executor = build_networks(REL, seed=4)
-    p2, e2, spec = widen_networks(planner, executor, REL, "next")
-    assert spec.layout == "next" and p2.arch["task_dim"] == NEXT.task_dim
-    assert e2.arch["robot_dim"] == NEXT.executor_robot_dim
-    sc = generate_scenario(dist="gaussian", n_tasks=50, n_robots=4, seed=9)
-    seen = assert_same_decisions((planner, executor), (p2, e2), REL, NEXT, sc)
+    seen = widen_and_check(NEXT, net_seed=4, dist="gaussian", scenario_seed=9)[0]
     nonzero = sum(bool(np.any(pn.task_feats[:, REL.task_dim] != 0)) for pn in seen)
     assert nonzero > 5  # the new inputs were not all zero, and still nothing changed
 

@@ -13,11 +13,10 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from conftest import assert_same_decisions, two_task_observation  # noqa: E402
+from conftest import two_task_observation, widen_and_check  # noqa: E402
 
 from mrta_ros.core.rl.features import NEXT_K, FeatureSpec, continuation_costs, executor_inputs, planner_inputs  # noqa: E402
 from mrta_ros.core.rl.networks import build_networks  # noqa: E402
-from mrta_ros.core.rl.train import widen_networks  # noqa: E402
 from mrta_ros.core.scenario import generate_scenario  # noqa: E402
 
 T = 20.0
@@ -125,12 +124,7 @@ def test_layout_nextt_refuses_an_observation_without_the_buffer_or_the_engine_in
 
 
 def test_widened_nets_decide_exactly_as_the_original():
-    planner, executor = build_networks(REL, seed=4)
-    p2, e2, spec = widen_networks(planner, executor, REL, "nextt")
-    assert spec.layout == "nextt" and p2.arch["task_dim"] == NEXTT.task_dim
-    assert e2.arch["robot_dim"] == NEXTT.executor_robot_dim
-    sc = generate_scenario(dist="gaussian", n_tasks=50, n_robots=4, seed=9)
-    seen = assert_same_decisions((planner, executor), (p2, e2), REL, NEXTT, sc)
+    seen = widen_and_check(NEXTT, net_seed=4, dist="gaussian", scenario_seed=9)[0]
     k = NEXTT.task_names.index("cont_regret")
     assert sum(bool(np.any((pn.task_feats[:, k] != 0) & pn.task_mask)) for pn in seen) > 5  # inputs not all zero
 

@@ -415,6 +415,16 @@ def _next_robot_extra(obs, i: int, D: float) -> np.ndarray:
 
 
 
+def _window_behind(obs) -> np.ndarray:
+    """The first NEXT_K tasks behind the LA (float (K, 4)) of an observation that carries what the
+    "nextt" continuation needs, or a ValueError naming what it lacks."""
+    need = [k for k in ("v_max", "a_max", "n_pending", "near_dock_m", "cfg") if getattr(obs, k, None) is None]
+    if need:
+        raise ValueError(f"feature layout 'nextt' needs the observation's {need} (core.env.build_observation "
+                         "fills them)")
+    return _behind(obs)[:NEXT_K]
+
+
 _CONT_STATE: list = [None, None]  # (observation, its engine snapshot): planner and executor share it
 
 
@@ -424,11 +434,7 @@ def cont_view(obs):
     docstring, "nextt")."""
     from ..plan import engine as E
 
-    need = [k for k in ("v_max", "a_max", "n_pending", "near_dock_m", "cfg") if getattr(obs, k, None) is None]
-    if need:
-        raise ValueError(f"feature layout 'nextt' needs the observation's {need} (core.env.build_observation "
-                         "fills them)")
-    b = _behind(obs)[:NEXT_K]
+    b = _window_behind(obs)
     cfg = obs.cfg
     real = np.flatnonzero(np.asarray(obs.task_real, dtype=bool))
     t = np.asarray(obs.tasks, dtype=np.float64)
@@ -456,11 +462,7 @@ def _cont_snapshot(obs):
         return _CONT_STATE[1]
     from ..plan import engine as E
 
-    need = [k for k in ("v_max", "a_max", "n_pending", "near_dock_m", "cfg") if getattr(obs, k, None) is None]
-    if need:
-        raise ValueError(f"feature layout 'nextt' needs the observation's {need} (core.env.build_observation "
-                         "fills them)")
-    b = _behind(obs)[:NEXT_K]
+    b = _window_behind(obs)
     cfg = obs.cfg
     real = np.asarray(obs.task_real, dtype=bool)
     n_la = int(real.sum())
