@@ -155,38 +155,37 @@ def _resolve_policy(policy: str, checkpoint: str) -> tuple:
     return policy, path, ""
 
 
+def _checkpoint_layout(policy: str, checkpoint: str) -> str:
+    """The feature layout of the learned checkpoint the planner and executor will load for
+    ``policy`` ("" for a policy that is not learned, or a file that does not load: the nodes
+    report that and fall back)."""
+    if not policy.startswith("mrtagent"):
+        return ""
+    from mrta_ros.core.rl.agent import resolve_checkpoint
+    from mrta_ros.core.rl.checkpoint import load_checkpoint
+
+    try:
+        return load_checkpoint(resolve_checkpoint(policy, checkpoint or None))[2].layout
+    except Exception:  # noqa: BLE001 - a file that does not load: the nodes report it and fall back
+        return ""
+
+
 def _needs_buffer(policy: str, checkpoint: str) -> bool:
     """Whether the planner and executor need the buffer behind the LA in each lookahead
     (task_buffer lookahead_buffer): the plan policy, and a learned checkpoint of a feature layout
-    that reads it ("buf", "next": observation extensions, docs/model.md)."""
-    if policy == "plan":
-        return True
-    if not policy.startswith("mrtagent"):
-        return False
-    from mrta_ros.core.rl.agent import resolve_checkpoint
-    from mrta_ros.core.rl.checkpoint import load_checkpoint
+    that reads it ("buf", "next", "nextt": observation extensions, docs/model.md)."""
     from mrta_ros.core.rl.features import BEHIND_LAYOUTS
 
-    try:
-        return load_checkpoint(resolve_checkpoint(policy, checkpoint or None))[2].layout in BEHIND_LAYOUTS
-    except Exception:  # noqa: BLE001 - a file that does not load: the nodes report it and fall back
-        return False
+    return policy == "plan" or _checkpoint_layout(policy, checkpoint) in BEHIND_LAYOUTS
 
 
 def _behind_max(policy: str, checkpoint: str) -> int:
     """task_buffer lookahead_behind_max for this policy: how many tasks behind the LA its
     lookaheads need (``features.BEHIND_READ`` of a learned checkpoint's layout: the next 5 for
     "next" / "nextt"; 0 = the whole buffer for plan, "buf" and anything else)."""
-    if not policy.startswith("mrtagent"):
-        return 0
-    from mrta_ros.core.rl.agent import resolve_checkpoint
-    from mrta_ros.core.rl.checkpoint import load_checkpoint
     from mrta_ros.core.rl.features import BEHIND_READ
 
-    try:
-        return int(BEHIND_READ.get(load_checkpoint(resolve_checkpoint(policy, checkpoint or None))[2].layout, 0))
-    except Exception:  # noqa: BLE001 - a file that does not load: the nodes report it and fall back
-        return 0
+    return int(BEHIND_READ.get(_checkpoint_layout(policy, checkpoint), 0))
 
 
 class Child:

@@ -154,7 +154,6 @@ import numpy as np
 
 FEATURE_VERSION = 1
 LAYOUTS = ("paper", "pair", "pair3", "rel", "buf", "next", "nextt")
-BEHIND_LAYOUTS = ("buf", "next", "nextt")  # layouts that read obs.behind (the node graph must send it)
 
 _PAPER_TASK = ("origin_x", "origin_y", "dest_x", "dest_y", "od_dist", "wait")
 _PAPER_ROBOT = ("free_x", "free_y", "time_until_free", "soc")
@@ -174,6 +173,7 @@ NEXT_K = 5  # "next": the tasks behind the LA the look-ahead features cover (pla
 #: how many tasks behind the LA each behind-reading layout reads (0 = the whole buffer): the
 #: task_buffer's lookahead_behind_max, which mrta-dispatcher sets from the checkpoint's layout
 BEHIND_READ = {"buf": 0, "next": NEXT_K, "nextt": NEXT_K}
+BEHIND_LAYOUTS = tuple(BEHIND_READ)  # layouts that read obs.behind (the node graph must send it)
 _NEXTT_TASK_EXTRA = ("cont_regret", "cont_done")
 _REL_LAYOUTS = ("rel", "buf", "next", "nextt")
 _PAIR_LAYOUTS = ("pair", "pair3") + _REL_LAYOUTS
@@ -425,9 +425,6 @@ def _window_behind(obs) -> np.ndarray:
     return _behind(obs)[:NEXT_K]
 
 
-_CONT_STATE: list = [None, None]  # (observation, its engine snapshot): planner and executor share it
-
-
 def cont_view(obs):
     """The :class:`~mrta_ros.core.plan.engine.PlanView` of the observation's known window: the real
     LA tasks and the first NEXT_K behind the LA, the fleet's free-state, no docks (module
@@ -457,9 +454,7 @@ def cont_view(obs):
 def _cont_snapshot(obs):
     """The engine state of :func:`cont_view` at its open epoch, built directly (the arrays
     ``engine.snapshot_view`` makes of that view, without its per-field bookkeeping: this runs at
-    every decision; test_nextt_obs checks the two are equal). Cached for the last observation."""
-    if _CONT_STATE[0] is obs:
-        return _CONT_STATE[1]
+    every decision; test_nextt_obs checks the two are equal)."""
     from ..plan import engine as E
 
     b = _window_behind(obs)
@@ -507,7 +502,6 @@ def _cont_snapshot(obs):
     sn.elig = np.zeros((L, N), dtype=np.bool_)
     sn.nla = -2
     sn.advance()
-    _CONT_STATE[0], _CONT_STATE[1] = obs, sn
     return sn
 
 
