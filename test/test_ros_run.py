@@ -117,6 +117,33 @@ def _tiny(tmp_path):
     return str(path)
 
 
+def test_real_time_default_policy_reads_the_next_tasks_and_answers_each_lookahead_once(tmp_path, ros_domain):
+    """The default mrtagent (layout nextt: the dispatcher sends it the buffer, cut to the next 5
+    tasks, lookahead_behind_max) in real time, not lockstep: 12 tasks in the first 2 s, so most
+    epochs have tasks behind the LA. Every task is delivered and no input is rejected (on a cold
+    numba cache, a first decision slow enough to make the buffer repeat its lookahead gave
+    rejected stale answers before the policy warm-up; with a warm cache this does not test that)."""
+    doc = {"floor": [20.0, 20.0],
+           "robots": [{"id": "r0", "x": 2.0, "y": 2.0, "soc": 1.0}, {"id": "r1", "x": 10.0, "y": 2.0, "soc": 1.0}],
+           "docks": [{"id": "d0", "x": 0.0, "y": 0.0}],
+           "tasks": [{"id": f"t{k}", "arrival": 0.15 * k, "origin": [2.0 + 1.3 * k, 4.0 + (k % 3)],
+                      "destination": [2.0 + 1.3 * k, 9.0 + (k % 4)]} for k in range(12)]}
+    scenario_from_dict(doc)
+    path = tmp_path / "twelve.json"
+    path.write_text(json.dumps(doc))
+    summary_file = tmp_path / "summary.json"
+    proc = subprocess.run([sys.executable, "-m", "mrta_ros.launch.dispatcher", "--scenario", str(path),
+                           "--policy", "mrtagent", "--rtf", "max", "--json", "--summary-file", str(summary_file)],
+                          env=ros_env(ros_domain, tmp_path / "roslog"), capture_output=True, text=True,
+                          timeout=HUNG_S)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
+    last = json.loads(proc.stdout.strip().splitlines()[-1])
+    full = json.loads(summary_file.read_text())
+    assert last["delivered"] == full["delivered"] == 12 and full["final"] and not full["lockstep"]
+    assert sorted(t for t, _, _ in full["assignments"]) == sorted(f"t{k}" for k in range(12))
+    assert last["rejected_inputs"] == 0 and last["collisions"] == 0 and last["restarts"] == 0
+
+
 @pytest.mark.parametrize("rtf", ["max", "1"])
 def test_real_time_runs_to_completion(tmp_path, ros_domain, rtf):
     path = _tiny(tmp_path)
