@@ -51,8 +51,9 @@ def warm_up(policy, cfg: ModelConfig | None = None, *, n_tasks: int = 12, n_robo
     its first call. The plan engine's kernels (the ``plan`` policy, the ``nextt`` features of the
     default ``mrtagent``) take seconds to compile cold (a cold ``make run`` spent 17.1 s in the
     policy, 4.7 s with this warm-up); a planner node that met that cost at its first look-ahead
-    made the task buffer repeat the look-ahead (``retry_s``) and then ignore the stale answers. The planner and executor nodes call this before they subscribe, so
-    the cost is paid at start-up, while the buffer holds its first look-ahead for them."""
+    made the task buffer repeat the look-ahead (``retry_s``) and then ignore the stale answers.
+    The planner and executor nodes call this before they subscribe, so the cost is paid at
+    start-up, while the buffer holds its first look-ahead for them."""
     import copy
 
     from .scenario import generate_scenario
