@@ -413,14 +413,52 @@ def _check_column_rows(kind: str, obj: dict, cols: dict, partial: dict) -> None:
                                         "of this record")
         if not isinstance(rows, list):
             raise WireError(kind, path, f"column_rows entries are arrays of positions, got {type(rows).__name__}")
-        if not set(map(type, rows)) <= {int}:
-            i = next(i for i, v in enumerate(rows) if type(v) is not int)
-            raise WireError(kind, f"{path}[{i}]", f"a position is an integer, got {_shorten(repr(rows[i]), 40)}")
-        for i, (a, b) in enumerate(itertools.pairwise([-1] + rows)):
-            if b >= n:
-                raise WireError(kind, f"{path}[{i}]", f"position {b} is past the delta's {n} robots")
-            if b <= a:
-                raise WireError(kind, f"{path}[{i}]", f"positions must increase strictly ({a} then {b})")
+        fault = _positions_fault(rows, n)
+        if fault is not None:
+            raise WireError(kind, f"{path}[{fault[0]}]", fault[1])
+
+
+def _positions_fault_reference(rows: list, n: int):
+    """The first fault of a ``column_rows`` entry, value by value: ``(index, reason)`` of the
+    first position that is not an ``int``, else of the first that is past the delta's ``n``
+    robots or not above the one before it (-1 before the first), else None. The reference
+    that :func:`_positions_fault` is held to (``test_delta.py``)."""
+    if not set(map(type, rows)) <= {int}:
+        i = next(i for i, v in enumerate(rows) if type(v) is not int)
+        return i, f"a position is an integer, got {_shorten(repr(rows[i]), 40)}"
+    for i, (a, b) in enumerate(itertools.pairwise([-1] + rows)):
+        if b >= n:
+            return i, f"position {b} is past the delta's {n} robots"
+        if b <= a:
+            return i, f"positions must increase strictly ({a} then {b})"
+    return None
+
+
+def _positions_fault(rows: list, n: int):
+    """:func:`_positions_fault_reference`, with numpy over the whole list: the first index
+    ``i`` where ``rows[i] >= n`` or ``rows[i] <= rows[i - 1]`` (``rows[-1]`` read as -1) is
+    the first the reference loop stops at, and the reason is the one it gives there (past
+    ``n`` first). Lists the reference must read value by value go to it: a non-``int``
+    entry, or an integer beyond 64 bits."""
+    if len(rows) < 16 or not set(map(type, rows)) <= {int}:
+        return _positions_fault_reference(rows, n)
+    import numpy as np  # only when a record has per-field deltas
+
+    try:
+        a = np.array(rows, dtype=np.int64)
+    except OverflowError:
+        return _positions_fault_reference(rows, n)
+    bad = a >= n
+    bad[0] |= a[0] <= -1
+    bad[1:] |= a[1:] <= a[:-1]
+    hit = np.flatnonzero(bad)
+    if not len(hit):
+        return None
+    i = int(hit[0])
+    b, prev = rows[i], (rows[i - 1] if i else -1)
+    if b >= n:
+        return i, f"position {b} is past the delta's {n} robots"
+    return i, f"positions must increase strictly ({prev} then {b})"
 
 
 def _distinct_values(kind: str, values: list, path: str) -> None:
@@ -520,7 +558,7 @@ def _check_fleet_state(obj: dict) -> None:
         totals = obj.get("totals")
         if totals is not None:
             idx = totals.get("index")
-            if not isinstance(idx, list) or not all(type(j) is int and 0 <= j < obj["n_robots"] for j in idx):
+            if not isinstance(idx, list) or not _indices_below(idx, obj["n_robots"]):
                 raise WireError("fleet_state", "$.totals.index",
                                 "a delta's totals carry index: robot indices in [0, n_robots)")
             for k in ("distance_m", "empty_m", "task_time_s"):
@@ -528,6 +566,13 @@ def _check_fleet_state(obj: dict) -> None:
                     raise WireError("fleet_state", f"$.totals.{k}", f"expected {len(idx)} values, one per index")
     elif "n_robots" in obj:
         raise WireError("fleet_state", "$.n_robots", "n_robots belongs to a delta (with base) only")
+
+
+def _indices_below(idx: list, n: int) -> bool:
+    """``all(type(j) is int and 0 <= j < n for j in idx)``, in C passes over the list."""
+    if not set(map(type, idx)) <= {int}:
+        return False
+    return not idx or (min(idx) >= 0 and max(idx) < n)
 
 
 def _rows_path(obj: dict) -> str:

@@ -441,6 +441,62 @@ def test_malformed_column_rows_are_refused_with_the_reason(mutate, message):
         encode("fleet_state", bad)
 
 
+# positions: mostly increasing runs (valid lists, long enough for the numpy path), with
+# faults spliced in: repeats, steps back, values past n, negatives, bools, floats, huge ints
+_POSITION = st.one_of(st.integers(-3, 70), st.integers(-2 ** 70, 2 ** 70), st.booleans(),
+                      st.floats(allow_nan=True), st.just(None))
+
+
+@st.composite
+def _positions(draw):
+    n = draw(st.integers(0, 60))
+    rows = sorted(draw(st.sets(st.integers(0, max(n - 1, 0)), max_size=n))) if n else []
+    for _ in range(draw(st.integers(0, 3))):
+        at = draw(st.integers(0, len(rows)))
+        rows.insert(at, draw(_POSITION))
+    if rows and draw(st.booleans()):
+        rows[draw(st.integers(0, len(rows) - 1))] = draw(_POSITION)
+    return rows, draw(st.sampled_from([n, n + 1, max(n - 1, 0), 0, 2 ** 64]))
+
+
+@settings(max_examples=400, deadline=None)
+@given(_positions())
+def test_the_vectorised_column_rows_check_refuses_exactly_what_the_reference_refuses(case):
+    """``records._positions_fault`` (numpy over the list) gives the value-by-value reference's
+    answer: the same first faulty index and the same reason, or no fault for the same lists."""
+    from mrta_msgs_py.records import _positions_fault, _positions_fault_reference
+
+    rows, n = case
+    assert _positions_fault(rows, n) == _positions_fault_reference(rows, n)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(_POSITION, max_size=40), st.integers(0, 80))
+def test_the_totals_index_check_is_the_reference_check(idx, n):
+    from mrta_msgs_py.records import _indices_below
+
+    assert _indices_below(idx, n) == all(type(j) is int and 0 <= j < n for j in idx)
+
+
+def test_a_long_column_rows_entry_is_refused_at_its_first_fault_by_the_decoder():
+    """Through ``decode``: the numpy path (20+ positions) names the same index and reason as
+    the short lists of the test above."""
+    enc = FleetStateEncoder()
+    states = _moving_fleet(30, 2)
+    enc.encode(next(states))
+    rec = next(states)
+    delta = dict(enc.encode(rec), robot_columns=rows_to_columns(rec["robots"]), n_robots=30)
+    delta.pop("column_rows", None)
+    for rows, message in (([*range(20), 19, 25], r"column_rows\.soc\[20\]: positions must increase strictly "
+                                                   r"\(19 then 19\)"),
+                          ([*range(20), 30], r"column_rows\.soc\[20\]: position 30 is past the delta's 30 robots")):
+        bad = copy.deepcopy(delta)
+        bad["column_rows"] = {"soc": rows}
+        bad["robot_columns"]["soc"] = [0.5] * len(rows)
+        with pytest.raises(WireError, match=message):
+            decode("fleet_state", json.dumps(bad))
+
+
 def test_a_per_field_delta_that_leaves_out_an_added_robot_waits_for_a_keyframe():
     """An added robot must be in every column (the decoder has no value of its own for it):
     a column_rows entry without it is refused and the decoder waits for a keyframe."""
