@@ -266,6 +266,24 @@ def _differs(k: str, old, new: list) -> np.ndarray:
     return ne
 
 
+def _float_array(values: list):
+    """``values`` as a float array if it holds no null and numpy takes it (as ``_differs``
+    converts a float column), else None."""
+    if None in values:
+        return None
+    try:
+        return np.array(values, dtype=float)
+    except (TypeError, ValueError):
+        return None
+
+
+def _pick(values: list, idx: list) -> list:
+    """``[values[j] for j in idx]``, in C (``operator.itemgetter``)."""
+    if len(idx) > 1:
+        return list(operator.itemgetter(*idx)(values))
+    return [values[j] for j in idx]
+
+
 class FleetStateEncoder:
     """fleet_sim's side: fleet_state records as keyframes and deltas, robots as columns.
 
@@ -329,21 +347,33 @@ class FleetStateEncoder:
         ft_diff = None
         floats = self._floats
         changed = {}  # column -> which of the held robots it changed for (bitwise, free_time raw)
+        new_floats = {}  # the new state's float columns without nulls, as arrays (each made once)
         for k in keys:
             old = floats.get(k)
             if old is None:
                 old = held.get(k) or [None] * m
             new = cols.get(k) or [None] * n
-            d = changed[k] = _differs(k, old, new[:m])
+            arr = _float_array(new) if k in _FLEET_FLOATS else None
+            if arr is not None and isinstance(old, np.ndarray):  # _differs' float case, on the whole column
+                d = old.view(np.int64) != arr[:m].view(np.int64)
+            else:
+                d = _differs(k, old, new[:m])
+            if arr is not None:
+                new_floats[k] = arr
+            changed[k] = d
             if k == "free_time":
                 ft_diff = d
             elif k != "id":
                 diff[:m] |= d
+        ft_old = None
         if ft_diff is not None and m:
             # an idle robot free already on both sides keeps its old free_time (module docstring)
             idle_old, idle_new = held.get("idle") or [None] * m, cols.get("idle") or [None] * n
-            ft_old = np.array(held["free_time"], dtype=float)
-            ft_new = np.array(cols["free_time"][:m], dtype=float)
+            ft_old = floats.get("free_time")
+            if ft_old is None:
+                ft_old = np.array(held["free_time"], dtype=float)
+            ft_new = new_floats["free_time"][:m] if "free_time" in new_floats else \
+                np.array(cols["free_time"][:m], dtype=float)
             both_idle = (np.fromiter(map(operator.is_, idle_old, itertools.repeat(True)), dtype=bool, count=m)
                          & np.fromiter(map(operator.is_, idle_new[:m], itertools.repeat(True)), dtype=bool, count=m))
             exempt = both_idle & (ft_old <= stamp) & (ft_new <= stamp)
@@ -357,30 +387,39 @@ class FleetStateEncoder:
         for k in keys:
             col = cols.get(k) or nulls
             if k == "id" or not self.per_field:
-                out_cols[k] = [col[j] for j in idx]
+                out_cols[k] = _pick(col, idx)
                 continue
             # per-field: this column lists only the delta's robots it changed for (and added ones)
             sel = np.ones(len(idx), dtype=bool)
             sel[:len(held_rows)] = changed[k][held_rows]
             if sel.all():
-                out_cols[k] = [col[j] for j in idx]
+                out_cols[k] = _pick(col, idx)
             else:
-                pos = np.flatnonzero(sel).tolist()
-                column_rows[k] = pos
-                out_cols[k] = [col[idx[p]] for p in pos]
+                pos = np.flatnonzero(sel)
+                column_rows[k] = pos.tolist()
+                out_cols[k] = _pick(col, rows[pos].tolist())
         # the receiver's table after this delta: the new columns, but the exempt robots'
         # free_time as it was
         new_held = {k: list(cols.get(k) or nulls) for k in keys}
+        exempt_rows = []
         if ft_diff is not None and m:
             ft, old_ft = new_held["free_time"], held["free_time"]
-            for j in np.flatnonzero(ft_diff & ~diff[:m]).tolist():  # the exempt robots
+            exempt_rows = np.flatnonzero(ft_diff & ~diff[:m])  # the exempt robots
+            for j in exempt_rows.tolist():
                 ft[j] = old_ft[j]
         self._cols = new_held
         self._floats = {}
         for k in _FLEET_FLOATS:  # the held float columns as arrays for the next diff
             v = new_held.get(k)
-            if v is not None and None not in v:
-                self._floats[k] = np.array(v, dtype=float)
+            if v is None or None in v:
+                continue
+            arr = new_floats.get(k)
+            if arr is None:
+                arr = np.array(v, dtype=float)
+            elif k == "free_time" and len(exempt_rows):  # = np.array(v): v holds the old values there
+                arr = arr.copy()
+                arr[exempt_rows] = ft_old[exempt_rows]
+            self._floats[k] = arr
         out = dict(base, robot_columns=out_cols, stream=self.stream, frame=self.frame, base=self.frame - 1,
                    n_robots=n)
         if column_rows:
@@ -397,7 +436,7 @@ class FleetStateEncoder:
             t_idx = np.flatnonzero(changed).tolist()
             self._totals = new_t
             out["totals"] = {"charges": totals["charges"], "index": t_idx,
-                             **{k: [totals[k][j] for j in t_idx] for k in _TOTAL_ARRAYS}}
+                             **{k: _pick(totals[k], t_idx) for k in _TOTAL_ARRAYS}}
         self._since_key += 1
         self.deltas += 1
         return out
