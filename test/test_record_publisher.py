@@ -1,6 +1,8 @@
 """runtime.common.RecordPublisher over real DDS (in this process, the test's own domain): held
 records go out only once the writer has matched the ``wait_for`` node's reader, and a reader
-that can never match (incompatible QoS) holds them at most MATCH_GRACE_S."""
+that can never match (incompatible QoS) holds them at most MATCH_GRACE_S. And the record
+subscriptions (``runtime.common.create_subscription``): no QoS event handler in the executor's
+wait set, and an incompatible publisher still warned of, by the node's ``QosWatch``."""
 import json
 import time
 
@@ -74,4 +76,73 @@ def test_a_reader_that_never_matches_holds_records_only_for_the_grace_period(ros
     finally:
         sender.destroy_node()
         rec.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+
+
+@pytest.mark.ros
+def test_a_record_subscription_has_no_event_handlers_and_an_incompatible_publisher_is_warned_of(ros_domain):
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import String
+
+    from mrta_msgs_py import topics
+    from mrta_ros.runtime.common import ErrorReporter, record_subscription
+
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=ros_domain)
+    node = rclpy.create_node("task_buffer", context=ctx)
+    other = rclpy.create_node("someone", context=ctx)
+    got = []
+    before = len(list(node.waitables))
+    sub = record_subscription(node, topics.TASK_EVENTS, lambda rec, text: got.append(rec), ErrorReporter(node, "t"))
+    assert list(sub.event_handlers) == [] and len(list(node.waitables)) == before
+    spec = topics.TOPICS[topics.TASK_EVENTS].qos
+    assert spec.reliability == ReliabilityPolicy.RELIABLE  # a best-effort writer cannot serve it
+    good = other.create_publisher(String, topics.TASK_EVENTS, spec)
+    bad = other.create_publisher(String, topics.TASK_EVENTS, QoSProfile(
+        depth=10, reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE))
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    ex.add_node(other)
+    try:
+        good.publish(String(data='{"stamp": 1.0, "task_id": "t1", "event": "queued"}'))
+        wait_for(lambda: (ex.spin_once(timeout_sec=0.05), got and node.qos_watch.incompatible)[1], 60,
+                 "the record and the warning")
+        assert [r["task_id"] for r in got] == ["t1"]
+        ((topic, who, reason),) = node.qos_watch.incompatible  # the bad one only, once
+        assert topic == topics.TASK_EVENTS and who == "/someone" and "best effort publisher" in reason.lower()
+        node.qos_watch.check()
+        assert len(node.qos_watch.incompatible) == 1
+        assert bad.get_subscription_count() == 0
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+        other.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+
+
+@pytest.mark.ros
+def test_drop_event_handlers_empties_the_wait_set_of_rclpys_own_handlers(ros_domain):
+    """rclpy's /parameter_events publisher and the use_sim_time /clock subscription come with two
+    QoS event handlers each; ``drop_event_handlers`` takes them out of the node's waitables,
+    and the node is destroyed cleanly after."""
+    import rclpy
+    from rclpy.context import Context
+
+    from mrta_ros.runtime.common import drop_event_handlers, use_sim_time
+
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=ros_domain)
+    node = rclpy.create_node("task_buffer", context=ctx)
+    try:
+        use_sim_time(node)
+        assert len(list(node.waitables)) == 4
+        assert drop_event_handlers(node) == 4
+        assert list(node.waitables) == []
+        assert all(list(e.event_handlers) == [] for e in (*node.publishers, *node.subscriptions))
+        assert drop_event_handlers(node) == 0
+    finally:
+        node.destroy_node()
         rclpy.try_shutdown(context=ctx)

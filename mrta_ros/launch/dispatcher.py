@@ -463,17 +463,17 @@ def _make_monitor_class():
 
         def __init__(self):
             super().__init__("dispatcher")
-            from mrta_ros.runtime.common import use_sim_time
+            from mrta_ros.runtime.common import create_subscription, use_sim_time
 
             use_sim_time(self)
             self.summary = None
             self.metrics = {}
             self.errors = []
             spec = topics.TOPICS
-            self.create_subscription(String, topics.SUMMARY, self._on_summary, spec[topics.SUMMARY].qos)
-            self.create_subscription(String, topics.ERRORS, self._on_error, spec[topics.ERRORS].qos)
-            self.create_subscription(topics.msg_class(spec[topics.METRICS].msg_type), topics.METRICS,
-                                     self._on_metrics, spec[topics.METRICS].qos)
+            create_subscription(self, String, topics.SUMMARY, self._on_summary, spec[topics.SUMMARY].qos)
+            create_subscription(self, String, topics.ERRORS, self._on_error, spec[topics.ERRORS].qos)
+            create_subscription(self, topics.msg_class(spec[topics.METRICS].msg_type), topics.METRICS,
+                                self._on_metrics, spec[topics.METRICS].qos)
             self._metrics_values = metrics_values
             self._decode, self._wire_error = decode, WireError
 

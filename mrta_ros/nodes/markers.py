@@ -18,7 +18,14 @@ from mrta_msgs_py import topics
 from mrta_msgs_py.markers import Scene, scene_markers
 from mrta_ros.core.config import load_model_config
 from mrta_ros.protocol.delta import FleetStateDecoder
-from mrta_ros.runtime.common import ErrorReporter, create_publisher, record_subscription, run_node, steady_timer
+from mrta_ros.runtime.common import (
+    ErrorReporter,
+    create_publisher,
+    create_subscription,
+    record_subscription,
+    run_node,
+    steady_timer,
+)
 from mrta_ros.runtime.params import declare_parameters
 
 
@@ -57,8 +64,8 @@ class MarkersNode(Node):
                                       (topics.LOOKAHEAD, s.on_lookahead), (topics.ASSIGNMENTS, s.on_assignment),
                                       (topics.TASK_EVENTS, s.on_task_event))]
         diag = topics.TOPICS[topics.DIAGNOSTICS]
-        self.diag_sub = self.create_subscription(
-            diag.msg_class, topics.DIAGNOSTICS,
+        self.diag_sub = create_subscription(
+            self, diag.msg_class, topics.DIAGNOSTICS,
             lambda m: s.on_diagnostics((st.name, int.from_bytes(st.level, "little") if isinstance(st.level, bytes)
                                         else int(st.level), st.hardware_id) for st in m.status), diag.qos)
         self.timer = steady_timer(self, 1.0 / rate_hz, self.on_tick)

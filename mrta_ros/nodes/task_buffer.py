@@ -78,6 +78,7 @@ from mrta_ros.runtime.common import (
     ErrorReporter,
     RecordPublisher,
     create_publisher,
+    create_subscription,
     record_subscription,
     run_node,
     steady_timer,
@@ -183,8 +184,8 @@ class TaskBufferNode(Node):
                                            stamp=self._now)
         self.cancel_sub = record_subscription(self, topics.CANCEL, self.on_cancel, self.errors,
                                               stamp=self._now)
-        self.errors_sub = self.create_subscription(String, topics.ERRORS, self.on_error_record,
-                                                   topics.TOPICS[topics.ERRORS].qos)
+        self.errors_sub = create_subscription(self, String, topics.ERRORS, self.on_error_record,
+                                              topics.TOPICS[topics.ERRORS].qos)
         self.peer_timer = steady_timer(self, PEER_POLL_S, self.observe_peers)
         self.kick_timer = steady_timer(self, 0.05, self.on_kick)
         self.metrics_timer = steady_timer(self, metrics_period_s, self.publish_metrics)

@@ -5,8 +5,9 @@
   discovery completes are dropped by DDS), then flushed in order.
 - :func:`record_subscription`: decode + validate on receipt; a bad record is
   answered with an ``error`` record on /mrta/errors and the callback never sees it.
-- :func:`create_publisher`: a publisher without rclpy's default QoS-event handlers
-  (see its docstring: they made every executor wake-up slower).
+- :func:`create_publisher`, :func:`create_subscription`: a publisher / subscription without
+  rclpy's default QoS-event handlers (see their docstrings: they made every executor wake-up
+  slower); :class:`QosWatch` gives the incompatible-QoS warning instead, by polling the graph.
 - :func:`steady_timer`: a wall-clock timer (nodes run with use_sim_time, and a
   sim-time timer would not fire while the lockstep simulator waits).
 - :func:`load_policy`: ``make_policy`` with a logged fallback.
@@ -26,9 +27,10 @@ from collections import deque
 
 import rclpy
 from rclpy.clock import Clock, ClockType
-from rclpy.event_handler import PublisherEventCallbacks
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException
 from rclpy.parameter import Parameter
+from rclpy.qos import QoSCompatibility, qos_check_compatible
 from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import String
 
@@ -38,7 +40,9 @@ from mrta_msgs_py.records import WireError, decode, encode, error_record
 from .params import declare_parameters, watch_parameters
 from .process import EXECUTORS, die_with_parent, stop_on_signals
 
-__all__ = ["RecordPublisher", "record_subscription", "create_publisher", "steady_timer", "load_policy", "run_node",
+__all__ = ["RecordPublisher", "record_subscription", "create_publisher", "create_subscription", "QosWatch",
+           "drop_event_handlers",
+           "steady_timer", "load_policy", "run_node",
            "run_nodes", "spin", "use_sim_time", "ErrorReporter", "STEADY"]
 
 STEADY = Clock(clock_type=ClockType.STEADY_TIME)
@@ -64,10 +68,85 @@ def create_publisher(node, msg_type, topic: str, qos):
     quadratic in their number). A fleet_sim with 100 robots (two publishers each) had ~400,
     and every node paid for its own on each message. A subscriber whose QoS does not match
     still gets the warning, from its own default handler (rclpy, rclcpp, ``ros2 topic echo``):
-    the side that would miss the data is the one that warns. Our subscriptions keep theirs.
+    the side that would miss the data is the one that warns. Ours are made without such a
+    handler too (:func:`create_subscription`); their warning comes from a :class:`QosWatch`.
     """
     return node.create_publisher(msg_type, topic, qos,
                                  event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
+
+
+def create_subscription(node, msg_type, topic: str, callback, qos):
+    """``node.create_subscription`` without the default incompatible-QoS / incompatible-type
+    event handlers, the topic registered with the node's :class:`QosWatch` (made here at the
+    node's first subscription), which warns of a publisher with an incompatible QoS instead.
+
+    rclpy gives every subscription two such handlers, each a waitable that its stock executor
+    enters, counts, adds to the wait set and scans on every wake-up (the task_buffer had 12 of
+    them from its 6 subscriptions, and woke ~15 times per fleet state at 1000 robots:
+    docs/scale.md, session 10). The default handler's only effect is a warning in the log;
+    the graph poll gives the same warning, within ``QOS_CHECK_S``.
+    """
+    watch = getattr(node, "qos_watch", None)
+    if watch is None:
+        watch = node.qos_watch = QosWatch(node)
+    watch.add(topic, qos)
+    return node.create_subscription(msg_type, topic, callback, qos,
+                                    event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
+
+
+def drop_event_handlers(node) -> int:
+    """Take the QoS event handlers off every publisher and subscription the node has now (out
+    of the executor's wait set, then destroyed); returns how many. For those rclpy made itself
+    with its defaults: the /parameter_events publisher every node has and the /clock
+    subscription of ``use_sim_time`` (two each; ours are made without: :func:`create_publisher`,
+    :func:`create_subscription`). :func:`run_nodes` calls it once the nodes are built."""
+    n = 0
+    for entity in (*node.publishers, *node.subscriptions):
+        handlers = list(entity.event_handlers)
+        entity.event_handlers.clear()  # so that destroy_publisher / destroy_subscription skip them
+        for handler in handlers:
+            node.remove_waitable(handler)
+            handler.destroy()
+            n += 1
+    return n
+
+
+#: [s wall] how often a :class:`QosWatch` lists the publishers of its node's topics
+QOS_CHECK_S = 2.0
+
+
+class QosWatch:
+    """The warning rclpy's default incompatible-QoS handler gives a subscription, from a poll of
+    the graph: every ``period_s`` (a wall-clock timer) the publishers of each watched topic
+    (``node.get_publishers_info_by_topic``) not seen before are checked against the
+    subscription's QoS with ``rclpy.qos.qos_check_compatible``; each incompatible one is
+    warned of once (a publisher that cannot reach this subscription: no message of it will
+    arrive) and kept in ``incompatible`` as ``(topic, publisher node, reason)``."""
+
+    def __init__(self, node, period_s: float = QOS_CHECK_S):
+        self.node = node
+        self.topics: list = []  # (topic, subscription QoS)
+        self.incompatible: list = []
+        self._seen: set = set()  # (topic, publisher gid) already checked
+        self._timer = steady_timer(node, period_s, self.check)
+
+    def add(self, topic: str, qos) -> None:
+        self.topics.append((topic, qos))
+
+    def check(self) -> None:
+        for topic, qos in self.topics:
+            for info in self.node.get_publishers_info_by_topic(topic):
+                key = (topic, bytes(info.endpoint_gid))
+                if key in self._seen:
+                    continue
+                self._seen.add(key)
+                compatibility, reason = qos_check_compatible(info.qos_profile, qos)
+                if compatibility == QoSCompatibility.ERROR:
+                    who = f"{info.node_namespace.rstrip('/')}/{info.node_name}"
+                    self.incompatible.append((topic, who, reason))
+                    self.node.get_logger().warning(
+                        f"publisher {who} on {topic} offers a QoS incompatible with this node's "
+                        f"subscription: no message of it will arrive ({reason})")
 
 
 def steady_timer(node, period_s: float, callback):
@@ -186,7 +265,7 @@ def record_subscription(node, topic: str, callback, errors: ErrorReporter, *, st
             return
         callback(rec, msg.data)
 
-    return node.create_subscription(String, topic, on_msg, spec.qos)
+    return create_subscription(node, String, topic, on_msg, spec.qos)
 
 
 def load_policy(node, name: str, checkpoint: str, fallback: str):
@@ -422,6 +501,9 @@ def run_nodes(makers, argv=None, loop=None, *, name: str | None = None) -> int:
             # Everything built so far (modules, policy, the nodes) lives as long as the process:
             # move it out of the collector's reach, so that a full collection scans only what
             # the run allocates.
+            if loop is None:
+                for node in nodes:
+                    drop_event_handlers(node)
             gc.collect()
             gc.freeze()
             (loop or spin)(nodes, stop)
