@@ -29,6 +29,11 @@ at the snapshot stay failed. Tasks are indexed locally: the buffer first (in buf
 order), then the not-yet-arrived tasks given to :func:`snapshot` (in arrival order), so
 buffer order is index order throughout a rollout.
 
+For the "nextt" features' continuation (a window of ~10 tasks, possibly 1000 robots),
+:func:`continuation_scores` gives :func:`score_candidates`' depth-1 scores through
+:func:`pruned_scores`: the same BFO commits with each epoch's pair found among a few robots per
+task, with a proof that no other robot can be BFO's (:func:`pruned_bfo_pair`), equal to the bit.
+
 Back end: numba ``njit(cache=True)``; with MRTA_NO_NUMBA=1 (or no numba) the same functions
 run as plain Python (correct, about 100x slower).
 """
@@ -57,6 +62,17 @@ def _jit(fn):
         return _njit(cache=True, nogil=True)(fn)
     except RuntimeError:  # no cache locator
         return _njit(cache=False, nogil=True)(fn)
+
+
+def _jit_inline(fn):
+    """_jit with numba's IR inlining: for small helpers called in hot loops with array arguments
+    (a call that is not inlined costs the arrays' reference counting, ~100 ns)."""
+    if not NUMBA_OK:
+        return fn
+    try:
+        return _njit(cache=True, nogil=True, inline="always")(fn)
+    except RuntimeError:
+        return _njit(cache=False, nogil=True, inline="always")(fn)
 
 
 # columns of the robot table ``fl`` and the static task table ``tk``; the config vector ``cf``
@@ -415,6 +431,335 @@ def score_nested(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx, ca
                             b_elig, k2, work, np.iinfo(np.int64).max, h2)
 
 
+# ------------------------------------------------------------------------------ pruned BFO rollouts
+# Exact, faster depth-1 scores (score_candidates with depth 1) for a window of few tasks and many
+# robots: the "nextt" features' continuation (core/rl/features.py) at 1000 robots.
+PRUNE_K = 32  # robots kept per task in the candidate lists of :func:`pair_cache`
+
+
+@_jit_inline
+def _keep_smallest(t, j, v, key, lst, n, k, lo):
+    """Insert robot j of key v into task t's list ``lst[t, :n]`` of the (at most k) smallest keys
+    (sorted, ties: lower j first); returns (n, lo) with lo the smallest key left out so far."""
+    if n == k:
+        last = lst[t, k - 1]
+        if v >= key[t, last]:
+            return n, min(lo, v)
+        lo = min(lo, key[t, last])
+        pos = k - 1
+    else:
+        pos = n
+        n += 1
+    while pos > 0 and key[t, lst[t, pos - 1]] > v:
+        lst[t, pos] = lst[t, pos - 1]
+        pos -= 1
+    lst[t, pos] = j
+    return n, lo
+
+
+@_jit
+def pair_cache(fl, failed, tk, cf, k, tt, sok, key2, lst, thr):
+    """Per (local task t, robot j) of the state: ``tt[t, j]`` = t(d1) of robot j's free position to
+    t's origin, ``sok[t, j]`` = its static eligibility (not failed and ``soc - (d1 + od + d_dock) / C
+    >= reserve``: advance's test without its ``npend < Q`` part), by the very expressions of
+    :func:`advance` (equal to the bit), and ``key2[t, j]`` = fl(F_j + tt[t, j]), F_j the free time.
+    Then per task two candidate lists among the sok robots: ``lst[t, 0, :]`` the (at most k) of the
+    smallest tt, ``lst[t, 1, :]`` those of the smallest key2 (``thr[t, 2]`` counts: how many in
+    each, as floats), and ``thr[t, 0]`` / ``thr[t, 1]`` = the smallest tt / key2 of the sok robots
+    left out of that list (inf if none). Returns False if a tt or a free time is NaN (the pruned
+    rollout's argument needs a total order; the caller then uses the reference)."""
+    M = tk.shape[0]
+    N = fl.shape[0]
+    la = lst[:, 0, :]
+    lb = lst[:, 1, :]
+    for j in range(N):
+        if np.isnan(fl[j, FT]):
+            return False
+    for t in range(M):
+        dox = tk[t, OX] - tk[t, TX]
+        doy = tk[t, OY] - tk[t, TY]
+        od = np.sqrt(dox * dox + doy * doy)
+        rest = od + tk[t, NEAR]
+        na = 0
+        nb = 0
+        loa = np.inf
+        lob = np.inf
+        for j in range(N):
+            dx = fl[j, FX] - tk[t, OX]
+            dy = fl[j, FY] - tk[t, OY]
+            d1 = np.sqrt(dx * dx + dy * dy)
+            v = _tt(d1, fl[j, FV], fl[j, FA])
+            if np.isnan(v):
+                return False
+            tt[t, j] = v
+            w = fl[j, FT] + v
+            key2[t, j] = w
+            need = (d1 + rest) / cf[C_CAP]
+            ok = failed[j] == 0 and fl[j, FS] - need >= cf[C_RES]
+            sok[t, j] = ok
+            if ok:  # (the test before each call rejects most robots without one)
+                if na < k or v < tt[t, la[t, k - 1]]:
+                    na, loa = _keep_smallest(t, j, v, tt, la, na, k, loa)
+                elif v < loa:
+                    loa = v
+                if nb < k or w < key2[t, lb[t, k - 1]]:
+                    nb, lob = _keep_smallest(t, j, w, key2, lb, nb, k, lob)
+                elif w < lob:
+                    lob = w
+        thr[t, 0] = loa
+        thr[t, 1] = lob
+        thr[t, 2] = na
+        thr[t, 3] = nb
+    return True
+
+
+@_jit_inline
+def _pair_fresh(t, j, now, fl, npend, failed, tk, cf):
+    """(pick-up time, eligible) of (local task t, robot j) at ``now``, computed as
+    :func:`advance` does (for a robot moved since :func:`pair_cache`)."""
+    ex = max(now, fl[j, FT])
+    dox = tk[t, OX] - tk[t, TX]
+    doy = tk[t, OY] - tk[t, TY]
+    od = np.sqrt(dox * dox + doy * doy)
+    rest = od + tk[t, NEAR]
+    dx = fl[j, FX] - tk[t, OX]
+    dy = fl[j, FY] - tk[t, OY]
+    d1 = np.sqrt(dx * dx + dy * dy)
+    need = (d1 + rest) / cf[C_CAP]
+    ok = npend[j] < int(cf[C_Q]) and failed[j] == 0 and fl[j, FS] - need >= cf[C_RES]
+    return ex + _tt(d1, fl[j, FV], fl[j, FA]), ok
+
+
+@_jit
+def pruned_bfo_pair(nla, now, fl, npend, failed, tk, cf, la_idx, tt, sok, lst, thr, moved, mlist, nm):
+    """:func:`bfo_pair` of the epoch :func:`advance` would open now (flat s * N + j, -1 if no pair
+    is eligible), without the (L, N) matrices: the same pair, proven as follows.
+
+    BFO takes the lexicographic minimum of (p_sj, s, j) over the eligible pairs (row-major scan,
+    strict <; the first eligible pair is taken even at p = inf; no NaN, by pair_cache's check,
+    so this is a total order), with p_sj = fl(max(now, F_j) + tt_sj). Per slot s (local task t)
+    we take the minimum (p*, j*) of (p, j) over: the robots moved since the cache (``mlist``,
+    computed afresh by _pair_fresh), the unmoved robots of t's two lists (from the cache: an
+    unmoved robot's position, SOC, speed and failure are those of the cache, so its tt and sok
+    are), and, unless certified, every unmoved robot. Certificate: an unmoved robot in neither
+    list is sok (the others are never eligible while they do not move) with tt_tj >= thr_t0 and
+    fl(F_j + tt_tj) >= thr_t1, so, rounding being monotone,
+
+        p_sj = fl(max(now, F_j) + tt_tj) >= max(fl(now + tt_tj), fl(F_j + tt_tj))
+             >= LB_t = max(fl(now + thr_t0), thr_t1)
+
+    and LB_t > p* (strict) means no such robot beats or ties (p*, j*); otherwise (also when no
+    robot was found, p* = inf) the slot scans every robot. The slots are then compared in order
+    with strict <, as BFO does: the result is BFO's pair."""
+    N = fl.shape[0]
+    Q = int(cf[C_Q])
+    best = -1
+    bt = np.inf
+    for s in range(nla):
+        t = la_idx[s]
+        bj = -1
+        bv = np.inf
+        dox = tk[t, OX] - tk[t, TX]
+        doy = tk[t, OY] - tk[t, TY]
+        od = np.sqrt(dox * dox + doy * doy)
+        rest = od + tk[t, NEAR]
+        for q in range(nm[0]):  # moved robots: advance's expressions (as _pair_fresh)
+            j = mlist[q]
+            ex = max(now, fl[j, FT])
+            dx = fl[j, FX] - tk[t, OX]
+            dy = fl[j, FY] - tk[t, OY]
+            d1 = np.sqrt(dx * dx + dy * dy)
+            need = (d1 + rest) / cf[C_CAP]
+            if not (npend[j] < Q and failed[j] == 0 and fl[j, FS] - need >= cf[C_RES]):
+                continue
+            p = ex + _tt(d1, fl[j, FV], fl[j, FA])
+            if bj < 0 or p < bv or (p == bv and j < bj):
+                bj, bv = j, p
+        for h in range(1 if thr[t, 0] == np.inf else 2):  # A holds every sok robot: B adds none
+            for q in range(int(thr[t, 2 + h])):
+                j = lst[t, h, q]
+                if moved[j] or npend[j] >= Q:
+                    continue
+                p = max(now, fl[j, FT]) + tt[t, j]
+                if bj < 0 or p < bv or (p == bv and j < bj):
+                    bj, bv = j, p
+        if not (bj >= 0 and max(now + thr[t, 0], thr[t, 1]) > bv):
+            for j in range(N):
+                if moved[j] or not sok[t, j] or npend[j] >= Q:
+                    continue
+                p = max(now, fl[j, FT]) + tt[t, j]
+                if bj < 0 or p < bv or (p == bv and j < bj):
+                    bj, bv = j, p
+        if bj >= 0 and (best < 0 or bv < bt):
+            best = s * N + bj
+            bt = bv
+    return best
+
+
+@_jit_inline
+def _mark(j, moved, mlist, nm):
+    if not moved[j]:
+        moved[j] = True
+        mlist[nm[0]] = j
+        nm[0] += 1
+
+
+@_jit
+def pruned_advance(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx, tt, sok, lst, thr,
+                   moved, mlist, nm, out):
+    """:func:`advance` with BFO's pair of the epoch it opens in ``out[0]`` (by
+    :func:`pruned_bfo_pair`) instead of the (L, N) matrices: the same event loop, statement for
+    statement, except that the stuck rule's per-robot eligibility comes from the cache (unmoved robots)
+    or :func:`_pair_fresh`
+    and a robot the rule sends charging is marked moved."""
+    M = tk.shape[0]
+    N = fl.shape[0]
+    L = int(cf[C_L])
+    while True:
+        now = sc[T_NOW]
+        na = si[S_NEXT]
+        while na < M and tk[na, ARR] <= now:
+            if st[na] == NOT_ARRIVED:
+                st[na] = WAITING
+            na += 1
+        si[S_NEXT] = na
+        h = si[S_HEAD]
+        while h < na and st[h] != WAITING:
+            h += 1
+        si[S_HEAD] = h
+        nla = 0
+        i = h
+        while i < na and nla < L:
+            if st[i] == WAITING:
+                la_idx[nla] = i
+                nla += 1
+                if np.isnan(la[i]):
+                    la[i] = now
+            i += 1
+        if na >= M and nla == 0:
+            return ADV_DONE
+        if nla > 0:
+            any_idle = False
+            for j in range(N):
+                if fl[j, FT] <= now and failed[j] == 0:
+                    any_idle = True
+                    break
+            if any_idle:
+                f = pruned_bfo_pair(nla, now, fl, npend, failed, tk, cf, la_idx, tt, sok, lst, thr,
+                                    moved, mlist, nm)
+                if f >= 0:
+                    out[0] = f
+                    return nla
+                for j in range(N):  # the stuck rule
+                    if fl[j, FT] <= now and failed[j] == 0 and fl[j, FS] < 1.0:
+                        e = False
+                        for s in range(nla):
+                            if moved[j]:
+                                if _pair_fresh(la_idx[s], j, now, fl, npend, failed, tk, cf)[1]:
+                                    e = True
+                            elif npend[j] < int(cf[C_Q]) and sok[la_idx[s], j]:
+                                e = True
+                        if not e:
+                            _mark(j, moved, mlist, nm)
+                            _plan_charge(j, now, fl, dk, cf, si)
+        t_next = np.inf
+        if na < M:
+            t_next = tk[na, ARR]
+        for j in range(N):
+            if fl[j, FT] > now and fl[j, FT] < t_next:
+                t_next = fl[j, FT]
+            for q in range(npend[j]):
+                if pend[j, q] > now and pend[j, q] < t_next:
+                    t_next = pend[j, q]
+        if not np.isfinite(t_next):
+            si[S_DEAD] = 1
+            return ADV_DEADLOCK
+        sc[T_NOW] = t_next
+        for j in range(N):  # _sync_pending: drop the starts that have passed
+            n = 0
+            for q in range(npend[j]):
+                if pend[j, q] > t_next:
+                    pend[j, n] = pend[j, q]
+                    n += 1
+            npend[j] = n
+
+
+@_jit
+def pruned_bfo_rollout(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx, tt, sok, lst,
+                       thr, moved, mlist, nm, work):
+    """:func:`bfo_rollout` on the pruned epochs of :func:`pruned_advance` (the same commits, so
+    the same cost to the bit); a committed robot is marked moved before its commit."""
+    N = fl.shape[0]
+    c0 = sc[T_COST]
+    out = np.zeros(1, dtype=np.int64)
+    while True:
+        nla = pruned_advance(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx, tt, sok,
+                             lst, thr, moved, mlist, nm, out)
+        if nla == ADV_DEADLOCK:
+            return BIG
+        if nla == ADV_DONE:
+            return sc[T_COST] - c0
+        f = out[0]
+        _mark(f % N, moved, mlist, nm)
+        commit(la_idx[f // N], f % N, fl, pend, npend, dk, tk, la, st, sc, si, cf)
+        work[0] += 1
+
+
+@_jit
+def pruned_scores(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx, cand_t, cand_r, k,
+                  scores, work):
+    """``scores1`` of :func:`score_candidates` with depth 1 (commit each candidate, BFO to the
+    end), equal to the bit, through :func:`pair_cache` (once for all candidates) and
+    :func:`pruned_bfo_rollout`. Returns False, with ``scores`` untouched, when pair_cache
+    refuses the state (a NaN): the caller then runs the reference."""
+    K = cand_t.shape[0]
+    M = tk.shape[0]
+    N = fl.shape[0]
+    L = la_idx.shape[0]
+    kk = max(1, min(k, N))
+    tt = np.empty((M, N))
+    sok = np.empty((M, N), dtype=np.bool_)
+    key2 = np.empty((M, N))
+    lst = np.empty((M, 2, kk), dtype=np.int64)
+    thr = np.empty((M, 4))
+    if not pair_cache(fl, failed, tk, cf, kk, tt, sok, key2, lst, thr):
+        return False
+    b_fl, b_pend, b_npend, b_dk, b_la, b_st, b_sc, b_si, b_idx, b_pick, b_elig = _scratch(
+        fl, pend, npend, dk, la, st, sc, si, L)
+    moved = np.zeros(N, dtype=np.bool_)
+    mlist = np.empty(N, dtype=np.int64)
+    nm = np.zeros(1, dtype=np.int64)
+    for c in range(K):
+        for q in range(nm[0]):
+            moved[mlist[q]] = False
+        nm[0] = 0
+        _copy(fl, pend, npend, dk, la, st, sc, si, b_fl, b_pend, b_npend, b_dk, b_la, b_st, b_sc, b_si)
+        _mark(cand_r[c], moved, mlist, nm)
+        v = commit(cand_t[c], cand_r[c], b_fl, b_pend, b_npend, b_dk, tk, b_la, b_st, b_sc, b_si, cf)
+        work[0] += 1
+        scores[c] = v + pruned_bfo_rollout(b_fl, b_pend, b_npend, failed, b_dk, tk, b_la, b_st, b_sc,
+                                           b_si, cf, b_idx, tt, sok, lst, thr, moved, mlist, nm, work)
+    return True
+
+
+@_jit
+def continuation_scores(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx, cand_t, cand_r,
+                        k, scores):
+    """Depth-1 scores of the candidates (``scores1`` of :func:`score_candidates` with depth 1):
+    by :func:`pruned_scores` with lists of k robots when the fleet has more than k robots, by
+    score_candidates otherwise (or when pruned_scores refuses the state): the same numbers to the
+    bit either way (test_nextt_fast.py), the faster way for the fleet's size (at N <= k every
+    robot is in the lists and the pruning only adds work)."""
+    work = np.zeros(1, dtype=np.int64)
+    if fl.shape[0] > k:
+        if pruned_scores(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx, cand_t, cand_r, k,
+                         scores, work):
+            return
+    s2 = np.empty(cand_t.shape[0])
+    score_candidates(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx, cand_t, cand_r, 1, 1,
+                     0, scores, s2, work, 0)
+
+
 # ------------------------------------------------------------------------------ Python side
 class Snapshot:
     """The engine's state: a kinematic DispatchEnv at an open epoch, as flat arrays.
@@ -631,4 +976,6 @@ def local_task(sn: Snapshot, env_task: int) -> int:
 
 __all__ = ["Snapshot", "PlanView", "snapshot", "snapshot_view", "view_from_env", "window_view", "fleet_pending",
            "local_task", "advance", "commit", "bfo_pair", "top_pairs", "bfo_rollout", "nested_rollout",
-           "score_candidates", "score_nested", "NUMBA_OK", "ADV_DONE", "ADV_DEADLOCK", "BIG"]
+           "score_candidates", "score_nested", "pair_cache", "pruned_bfo_pair", "pruned_advance",
+           "pruned_bfo_rollout", "pruned_scores", "continuation_scores", "PRUNE_K", "NUMBA_OK", "ADV_DONE",
+           "ADV_DEADLOCK", "BIG"]

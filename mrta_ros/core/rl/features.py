@@ -298,6 +298,24 @@ def _masked_min(x: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return np.where(use, x, np.inf).min(axis=1)
 
 
+def _first_stable(x: np.ndarray, k: int) -> np.ndarray:
+    """``np.argsort(x, axis=1, kind="stable")[:, :k]`` of a 2-D x, without sorting whole rows.
+
+    Exact: with v_r = the k-th smallest value of row r (np.partition, exact), the first k of the
+    stable order are the k smallest of row r by (value, index), all of value <= v_r, so they are
+    the first k of the stable order of the subset {c : x[r, c] <= v_r} (taken in index order).
+    Rows with a NaN (where <= is no total order) and rows of at most k entries are sorted whole."""
+    L, N = x.shape
+    if N <= k or np.isnan(x).any():
+        return np.argsort(x, axis=1, kind="stable")[:, :k]
+    v = np.partition(x, k - 1, axis=1)[:, k - 1]
+    out = np.empty((L, k), dtype=np.int64)
+    for r in range(L):
+        idx = np.flatnonzero(x[r] <= v[r])
+        out[r] = idx[np.argsort(x[r, idx], kind="stable")[:k]]
+    return out
+
+
 def _pair_task_extra(obs, e: np.ndarray, D: float, T: float, layout: str) -> np.ndarray:
     """Per-task pair features (L, 2) for "pair", (L, 2 + 3 TOPK) for "pair3"; e = eligible & active."""
     pick = np.asarray(obs.pickup_s, dtype=np.float64)
@@ -305,7 +323,7 @@ def _pair_task_extra(obs, e: np.ndarray, D: float, T: float, layout: str) -> np.
     cols = [_masked_min(pick, e)[:, None] / T, _masked_min(trto, e)[:, None] / D]
     if layout in ("pair3",) + _REL_LAYOUTS:
         use = np.where(e.any(axis=1, keepdims=True), e, True)
-        order = np.argsort(np.where(use, pick, np.inf), axis=1, kind="stable")
+        order = _first_stable(np.where(use, pick, np.inf), TOPK)
         n_use = use.sum(axis=1)
         delay = np.broadcast_to(np.asarray(obs.robots, dtype=np.float64)[:, 2][None, :], pick.shape)
         rows = np.arange(pick.shape[0])
@@ -505,15 +523,24 @@ def _cont_snapshot(obs):
     return sn
 
 
-def continuation_costs(obs, slots, robots) -> np.ndarray:
+def continuation_costs(obs, slots, robots, *, reference: bool = False) -> np.ndarray:
     """J(i, j) [m + s] of each candidate pair (LA slot slots[c], robot robots[c]): the pair's cost
     plus BFO's over the rest of the observation's known window (module docstring, "nextt");
-    engine.BIG where the continuation deadlocks. The pairs must be eligible (obs.elig)."""
+    engine.BIG where the continuation deadlocks. The pairs must be eligible (obs.elig).
+
+    By ``engine.continuation_scores`` (at more than engine.PRUNE_K robots the same BFO commits
+    with an exact, proven pruning of the robots: equal to the bit); ``reference=True`` runs
+    ``engine.score_candidates`` with depth 1 (the oracle of test_nextt_fast.py)."""
     from ..plan import engine as E
 
     sn = _cont_snapshot(obs)
     cand_t = np.asarray(slots, dtype=np.int64)  # local task s = real LA slot s (the LA first, in order)
     cand_r = np.asarray(robots, dtype=np.int64)
+    if not reference:
+        out = np.empty(len(cand_t))
+        E.continuation_scores(sn.fl, sn.pend, sn.npend, sn.failed, sn.dk, sn.tk, sn.la, sn.st, sn.sc, sn.si,
+                              sn.cf, sn.la_idx, cand_t, cand_r, E.PRUNE_K, out)
+        return out
     s1 = np.empty(len(cand_t))  # score_candidates fills it
     s2 = np.empty(len(cand_t))
     E.score_candidates(sn.fl, sn.pend, sn.npend, sn.failed, sn.dk, sn.tk, sn.la, sn.st, sn.sc, sn.si, sn.cf,
