@@ -70,6 +70,17 @@ def both_scores(obs, k):
     fast = np.full(len(s), -1.0)
     ok = E.pruned_scores(sn.fl, sn.pend, sn.npend, sn.failed, sn.dk, sn.tk, sn.la, sn.st, sn.sc, sn.si, sn.cf,
                          sn.la_idx, cand_t, cand_r, k, fast, np.zeros(1, dtype=np.int64))
+    # the same from the state before its advance (advance_first): the root's pruned advance leaves
+    # the state advance leaves (all but advance's (L, N) matrices) and the same scores
+    raw, opened = F._cont_snapshot(obs, advance=False), F._cont_snapshot(obs)
+    first = np.full(len(s), -1.0)
+    ok2 = E.pruned_scores(raw.fl, raw.pend, raw.npend, raw.failed, raw.dk, raw.tk, raw.la, raw.st, raw.sc, raw.si,
+                          raw.cf, raw.la_idx, cand_t, cand_r, k, first, np.zeros(1, dtype=np.int64), True)
+    assert ok2 == ok
+    if ok:
+        np.testing.assert_array_equal(first, fast)
+        for name in ("fl", "pend", "npend", "dk", "tk", "la", "st", "sc", "si", "la_idx"):
+            np.testing.assert_array_equal(getattr(raw, name), getattr(opened, name))
     return (ref, fast) if ok else None
 
 
@@ -222,3 +233,14 @@ def test_a_tie_at_the_bound_falls_back_to_the_full_scan():
                     np.array([E.WAITING]), sc, si, cf, la_idx, pick, elig)
     assert nla == 1 and pick[0].tolist() == [12.0, 13.0, 12.0]
     assert got == E.bfo_pair(1, 3, pick, elig) == 0
+
+
+@settings(max_examples=200, deadline=None)
+@given(x=st.lists(st.floats(allow_nan=True, allow_infinity=True, width=64), min_size=1, max_size=40),
+       clip=st.sampled_from([10.0, 1.0, 3.5]))
+def test_finish_equals_nan_to_num_then_clip(x, clip):
+    x = np.asarray(x, dtype=np.float64)
+    spec = F.FeatureSpec(layout="rel", clip=clip)
+    want = np.clip(np.nan_to_num(x, nan=0.0, posinf=clip, neginf=-clip), -clip, clip).astype(np.float32)
+    got = F._finish(x, spec)
+    assert got.dtype == want.dtype and np.array_equal(got.view(np.int32), want.view(np.int32))

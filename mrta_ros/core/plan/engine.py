@@ -707,11 +707,14 @@ def pruned_bfo_rollout(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_i
 
 @_jit
 def pruned_scores(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx, cand_t, cand_r, k,
-                  scores, work):
+                  scores, work, advance_first=False):
     """``scores1`` of :func:`score_candidates` with depth 1 (commit each candidate, BFO to the
     end), equal to the bit, through :func:`pair_cache` (once for all candidates) and
-    :func:`pruned_bfo_rollout`. Returns False, with ``scores`` untouched, when pair_cache
-    refuses the state (a NaN): the caller then runs the reference."""
+    :func:`pruned_bfo_rollout`. ``advance_first``: the state is not at its open epoch yet; it is
+    advanced to it first (by :func:`pruned_advance`: the state :func:`advance` leaves, without its
+    (L, N) matrices), as score_candidates is called after :func:`advance`. Returns False, with the
+    state and ``scores`` untouched, when pair_cache refuses the state (a NaN): the caller then runs
+    the reference."""
     K = cand_t.shape[0]
     M = tk.shape[0]
     N = fl.shape[0]
@@ -724,15 +727,19 @@ def pruned_scores(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx, c
     thr = np.empty((M, 4))
     if not pair_cache(fl, failed, tk, cf, kk, tt, sok, key2, lst, thr):
         return False
-    b_fl, b_pend, b_npend, b_dk, b_la, b_st, b_sc, b_si, b_idx, b_pick, b_elig = _scratch(
-        fl, pend, npend, dk, la, st, sc, si, L)
     moved = np.zeros(N, dtype=np.bool_)
     mlist = np.empty(N, dtype=np.int64)
     nm = np.zeros(1, dtype=np.int64)
+    if advance_first:
+        pruned_advance(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx, tt, sok, lst, thr,
+                       moved, mlist, nm, np.zeros(1, dtype=np.int64))
+    nm0 = nm[0]  # robots the root's advance moved (the stuck rule's charging) stay moved
+    b_fl, b_pend, b_npend, b_dk, b_la, b_st, b_sc, b_si, b_idx, b_pick, b_elig = _scratch(
+        fl, pend, npend, dk, la, st, sc, si, L)
     for c in range(K):
-        for q in range(nm[0]):
+        for q in range(nm0, nm[0]):
             moved[mlist[q]] = False
-        nm[0] = 0
+        nm[0] = nm0
         _copy(fl, pend, npend, dk, la, st, sc, si, b_fl, b_pend, b_npend, b_dk, b_la, b_st, b_sc, b_si)
         _mark(cand_r[c], moved, mlist, nm)
         v = commit(cand_t[c], cand_r[c], b_fl, b_pend, b_npend, b_dk, tk, b_la, b_st, b_sc, b_si, cf)
@@ -744,17 +751,23 @@ def pruned_scores(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx, c
 
 @_jit
 def continuation_scores(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx, cand_t, cand_r,
-                        k, scores):
-    """Depth-1 scores of the candidates (``scores1`` of :func:`score_candidates` with depth 1):
-    by :func:`pruned_scores` with lists of k robots when the fleet has more than k robots, by
-    score_candidates otherwise (or when pruned_scores refuses the state): the same numbers to the
-    bit either way (test_nextt_fast.py), the faster way for the fleet's size (at N <= k every
-    robot is in the lists and the pruning only adds work)."""
+                        k, scores, advance_first=False):
+    """Depth-1 scores of the candidates (``scores1`` of :func:`score_candidates` with depth 1,
+    after :func:`advance` when ``advance_first``): by :func:`pruned_scores` with lists of k robots
+    when the fleet has more than k robots, by advance and score_candidates otherwise (or when
+    pruned_scores refuses the state): the same numbers to the bit either way (test_nextt_fast.py),
+    the faster way for the fleet's size (at N <= k every robot is in the lists and the pruning
+    only adds work)."""
     work = np.zeros(1, dtype=np.int64)
     if fl.shape[0] > k:
         if pruned_scores(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx, cand_t, cand_r, k,
-                         scores, work):
+                         scores, work, advance_first):
             return
+    if advance_first:
+        L = la_idx.shape[0]
+        N = fl.shape[0]
+        advance(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx, np.empty((L, N)),
+                np.empty((L, N), dtype=np.bool_))
     s2 = np.empty(cand_t.shape[0])
     score_candidates(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx, cand_t, cand_r, 1, 1,
                      0, scores, s2, work, 0)

@@ -269,8 +269,16 @@ def _scales(obs, spec: FeatureSpec):
 
 
 def _finish(x: np.ndarray, spec: FeatureSpec) -> np.ndarray:
-    x = np.nan_to_num(x, nan=0.0, posinf=spec.clip, neginf=-spec.clip)
-    return np.clip(x, -spec.clip, spec.clip).astype(np.float32)
+    """NaN -> 0, then clipped to [-clip, clip] (so +-inf -> +-clip), as float32.
+
+    The same values as ``np.clip(np.nan_to_num(x, nan=0, posinf=clip, neginf=-clip), -clip, clip)``
+    (clip maps +-inf to +-clip, and a NaN, which clip keeps, is set to +0.0 after it), without
+    nan_to_num's passes over the array (test_nextt_fast checks the two agree)."""
+    y = np.clip(x, -spec.clip, spec.clip)
+    nan = np.isnan(y)
+    if nan.any():
+        y[nan] = 0.0
+    return y.astype(np.float32)
 
 
 def _active(obs, n: int) -> np.ndarray:
@@ -469,10 +477,11 @@ def cont_view(obs):
         dock_xy=np.zeros((0, 2)), dock_free=np.zeros(0))
 
 
-def _cont_snapshot(obs):
+def _cont_snapshot(obs, advance: bool = True):
     """The engine state of :func:`cont_view` at its open epoch, built directly (the arrays
     ``engine.snapshot_view`` makes of that view, without its per-field bookkeeping: this runs at
-    every decision; test_nextt_obs checks the two are equal)."""
+    every decision; test_nextt_obs checks the two are equal). ``advance=False``: before the
+    advance to that epoch (``pick`` / ``elig`` None, ``nla`` -2)."""
     from ..plan import engine as E
 
     b = _window_behind(obs)
@@ -516,10 +525,11 @@ def _cont_snapshot(obs):
                       cfg.pickup_s, cfg.dropoff_s, cfg.alpha, cfg.la_length, cfg.max_unstarted], dtype=float)
     L = cfg.la_length
     sn.la_idx = np.zeros(L, dtype=np.int64)
-    sn.pick = np.zeros((L, N))
-    sn.elig = np.zeros((L, N), dtype=np.bool_)
+    sn.pick = np.zeros((L, N)) if advance else None
+    sn.elig = np.zeros((L, N), dtype=np.bool_) if advance else None
     sn.nla = -2
-    sn.advance()
+    if advance:
+        sn.advance()
     return sn
 
 
@@ -533,14 +543,15 @@ def continuation_costs(obs, slots, robots, *, reference: bool = False) -> np.nda
     ``engine.score_candidates`` with depth 1 (the oracle of test_nextt_fast.py)."""
     from ..plan import engine as E
 
-    sn = _cont_snapshot(obs)
     cand_t = np.asarray(slots, dtype=np.int64)  # local task s = real LA slot s (the LA first, in order)
     cand_r = np.asarray(robots, dtype=np.int64)
     if not reference:
+        sn = _cont_snapshot(obs, advance=False)  # continuation_scores advances it
         out = np.empty(len(cand_t))
         E.continuation_scores(sn.fl, sn.pend, sn.npend, sn.failed, sn.dk, sn.tk, sn.la, sn.st, sn.sc, sn.si,
-                              sn.cf, sn.la_idx, cand_t, cand_r, E.PRUNE_K, out)
+                              sn.cf, sn.la_idx, cand_t, cand_r, E.PRUNE_K, out, True)
         return out
+    sn = _cont_snapshot(obs)
     s1 = np.empty(len(cand_t))  # score_candidates fills it
     s2 = np.empty(len(cand_t))
     E.score_candidates(sn.fl, sn.pend, sn.npend, sn.failed, sn.dk, sn.tk, sn.la, sn.st, sn.sc, sn.si, sn.cf,
