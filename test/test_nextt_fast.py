@@ -85,7 +85,7 @@ def both_scores(obs, k):
 
 
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(obs=states(), k=st.sampled_from([1, 2, 3, 32]))
+@given(obs=states(), k=st.sampled_from([1, 2, 3, E.PRUNE_K, 32]))
 def test_pruned_scores_equal_the_reference_to_the_bit(obs, k):
     """Lists of 1-3 robots fail the certificate often (the full scan) and pass it on others; 32
     holds every robot here. Every eligible pair of the epoch is a candidate."""
@@ -95,7 +95,7 @@ def test_pruned_scores_equal_the_reference_to_the_bit(obs, k):
 
 
 @settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(obs=states(n_min=1000, n_max=1000, grid=20), k=st.sampled_from([2, 32]))
+@given(obs=states(n_min=1000, n_max=1000, grid=20), k=st.sampled_from([2, E.PRUNE_K, 32]))
 def test_pruned_scores_equal_the_reference_at_1000_robots(obs, k):
     got = both_scores(obs, k)
     if got is not None:
@@ -187,22 +187,41 @@ def test_default_policy_features_and_decisions_equal_the_reference_at_1000_robot
 
 
 def test_an_episode_with_charging_decides_as_the_reference(default_policy, monkeypatch):
-    """Every epoch of an episode of 40 robots (above PRUNE_K: the pruned kernel runs) with a small
+    """Every epoch of an episode of 40 robots (above PRUNE_MIN_N: the pruned kernel runs) with a small
     battery (charging, unstarted commitments): the same features and decisions; the run follows
     the fast path's decisions, so a difference anywhere shows."""
+    from mrta_ros.core.config import GeneratorConfig
     from mrta_ros.core.env import DispatchEnv
     from mrta_ros.core.scenario import generate_scenario
 
-    assert 40 > E.PRUNE_K
-    env = DispatchEnv(generate_scenario(dist="gaussian", n_tasks=150, n_robots=40, seed=5),
+    assert 40 > E.PRUNE_MIN_N
+    gen = GeneratorConfig(dist="uniform", uniform_low_s=0.0, uniform_high_s=10.0)  # a backlog: full windows
+    env = DispatchEnv(generate_scenario(dist="uniform", n_tasks=150, n_robots=40, seed=5, gen=gen),
                       ModelConfig(battery_capacity_m=300.0))
-    obs, n = env.reset(), 0
+    obs, n, pruned = env.reset(), 0, 0
     while obs is not None:
         assert_same_as_reference(default_policy, obs, monkeypatch)
+        pruned += uses_pruned(obs)
         slot = default_policy.choose_task(obs)
         obs, _, _ = env.step(slot, default_policy.choose_robot(obs, slot))
         n += 1
-    assert n == 150 and env.summary()["charges"] > 0
+    assert n == 150 and env.summary()["charges"] > 0 and pruned > 20
+
+
+def uses_pruned(obs) -> bool:
+    """engine.continuation_scores' choice for this observation's nextt features (its docstring)."""
+    e = np.asarray(obs.elig, dtype=bool)
+    b = F._best_robots(obs, e)
+    k = int((obs.task_mask & e[np.arange(len(b)), b]).sum())
+    m = int(obs.task_real.sum()) + min(F.NEXT_K, len(obs.behind))
+    return len(obs.robots) > E.PRUNE_MIN_N and k * (m - 1) * min(obs.cfg.la_length, m) > 4 * m
+
+
+@settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow,
+                                                                HealthCheck.function_scoped_fixture])
+@given(obs=states(n_min=1000, n_max=1000, grid=20).filter(uses_pruned))
+def test_default_policy_equals_the_reference_at_1000_robots_where_it_prunes(obs, default_policy, monkeypatch):
+    assert_same_as_reference(default_policy, obs, monkeypatch)
 
 
 def test_a_tie_at_the_bound_falls_back_to_the_full_scan():

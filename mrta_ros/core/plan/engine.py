@@ -434,7 +434,8 @@ def score_nested(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx, ca
 # ------------------------------------------------------------------------------ pruned BFO rollouts
 # Exact, faster depth-1 scores (score_candidates with depth 1) for a window of few tasks and many
 # robots: the "nextt" features' continuation (core/rl/features.py) at 1000 robots.
-PRUNE_K = 32  # robots kept per task in the candidate lists of :func:`pair_cache`
+PRUNE_K = 8  # robots kept per task in each candidate list of :func:`pair_cache`
+PRUNE_MIN_N = 32  # continuation_scores prunes only fleets larger than this
 
 
 @_jit_inline
@@ -484,6 +485,8 @@ def pair_cache(fl, failed, tk, cf, k, tt, sok, key2, lst, thr):
         nb = 0
         loa = np.inf
         lob = np.inf
+        cuta = np.inf  # the largest key in a full list (a robot must be below it to enter)
+        cutb = np.inf
         for j in range(N):
             dx = fl[j, FX] - tk[t, OX]
             dy = fl[j, FY] - tk[t, OY]
@@ -498,12 +501,16 @@ def pair_cache(fl, failed, tk, cf, k, tt, sok, key2, lst, thr):
             ok = failed[j] == 0 and fl[j, FS] - need >= cf[C_RES]
             sok[t, j] = ok
             if ok:  # (the test before each call rejects most robots without one)
-                if na < k or v < tt[t, la[t, k - 1]]:
+                if v < cuta or na < k:
                     na, loa = _keep_smallest(t, j, v, tt, la, na, k, loa)
+                    if na == k:
+                        cuta = tt[t, la[t, k - 1]]
                 elif v < loa:
                     loa = v
-                if nb < k or w < key2[t, lb[t, k - 1]]:
+                if w < cutb or nb < k:
                     nb, lob = _keep_smallest(t, j, w, key2, lb, nb, k, lob)
+                    if nb == k:
+                        cutb = key2[t, lb[t, k - 1]]
                 elif w < lob:
                     lob = w
         thr[t, 0] = loa
@@ -753,13 +760,17 @@ def pruned_scores(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx, c
 def continuation_scores(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx, cand_t, cand_r,
                         k, scores, advance_first=False):
     """Depth-1 scores of the candidates (``scores1`` of :func:`score_candidates` with depth 1,
-    after :func:`advance` when ``advance_first``): by :func:`pruned_scores` with lists of k robots
-    when the fleet has more than k robots, by advance and score_candidates otherwise (or when
-    pruned_scores refuses the state): the same numbers to the bit either way (test_nextt_fast.py),
-    the faster way for the fleet's size (at N <= k every robot is in the lists and the pruning
-    only adds work)."""
+    after :func:`advance` when ``advance_first``): the same numbers to the bit either way
+    (test_nextt_fast.py), by the way that costs less. The reference evaluates about
+    K (M - 1) min(L, M) N pairs (K candidates, each a rollout over the M tasks' epochs, an LA of
+    up to L), :func:`pruned_scores` with lists of k robots about M N once (its cache, ~2-4x a pair
+    each) and little per epoch; so it is used for fleets of more than PRUNE_MIN_N robots when
+    K (M - 1) min(L, M) > 4 M (e.g. 5 candidates, a 10-task window), the reference otherwise
+    (and when pruned_scores refuses the state)."""
     work = np.zeros(1, dtype=np.int64)
-    if fl.shape[0] > k:
+    K = cand_t.shape[0]
+    M = tk.shape[0]
+    if fl.shape[0] > PRUNE_MIN_N and K * (M - 1) * min(la_idx.shape[0], M) > 4 * M:
         if pruned_scores(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx, cand_t, cand_r, k,
                          scores, work, advance_first):
             return
@@ -990,5 +1001,6 @@ def local_task(sn: Snapshot, env_task: int) -> int:
 __all__ = ["Snapshot", "PlanView", "snapshot", "snapshot_view", "view_from_env", "window_view", "fleet_pending",
            "local_task", "advance", "commit", "bfo_pair", "top_pairs", "bfo_rollout", "nested_rollout",
            "score_candidates", "score_nested", "pair_cache", "pruned_bfo_pair", "pruned_advance",
-           "pruned_bfo_rollout", "pruned_scores", "continuation_scores", "PRUNE_K", "NUMBA_OK", "ADV_DONE",
+           "pruned_bfo_rollout", "pruned_scores", "continuation_scores", "PRUNE_K", "PRUNE_MIN_N", "NUMBA_OK",
+           "ADV_DONE",
            "ADV_DEADLOCK", "BIG"]

@@ -538,8 +538,8 @@ def continuation_costs(obs, slots, robots, *, reference: bool = False) -> np.nda
     plus BFO's over the rest of the observation's known window (module docstring, "nextt");
     engine.BIG where the continuation deadlocks. The pairs must be eligible (obs.elig).
 
-    By ``engine.continuation_scores`` (at more than engine.PRUNE_K robots the same BFO commits
-    with an exact, proven pruning of the robots: equal to the bit); ``reference=True`` runs
+    By ``engine.continuation_scores`` (for large fleets and windows the same BFO commits with an
+    exact, proven pruning of the robots: equal to the bit); ``reference=True`` runs
     ``engine.score_candidates`` with depth 1 (the oracle of test_nextt_fast.py)."""
     from ..plan import engine as E
 
