@@ -263,3 +263,53 @@ def test_finish_equals_nan_to_num_then_clip(x, clip):
     want = np.clip(np.nan_to_num(x, nan=0.0, posinf=clip, neginf=-clip), -clip, clip).astype(np.float32)
     got = F._finish(x, spec)
     assert got.dtype == want.dtype and np.array_equal(got.view(np.int32), want.view(np.int32))
+
+
+@settings(max_examples=300, deadline=None)
+@given(x=st.lists(st.lists(st.sampled_from([0.0, 1.0, 1.5, 2.0, 7.0, np.inf, -np.inf, np.nan, -0.0]),
+                           min_size=6, max_size=6), min_size=1, max_size=5),
+       k=st.integers(1, 4), seed=st.integers(0, 1000))
+def test_first_stable_is_the_head_of_the_stable_argsort(x, k, seed):
+    """Ties (few distinct values), infinities and NaN; also on random wider rows."""
+    for a in (np.asarray(x, dtype=np.float64), np.random.default_rng(seed).normal(size=(3, 50))):
+        want = np.argsort(a, axis=1, kind="stable")[:, :k]
+        np.testing.assert_array_equal(F._first_stable(a, k), want)
+
+
+def executor_rel_reference(obs, i, spec):
+    """The executor's robot features of a rel-family layout as executor_inputs computed them before
+    its columns were written into one array (the code of commit eda6d56), unclipped."""
+    W, H, D, T = F._scales(obs, spec)
+    rf = F._robot_paper(obs, W, H, T)
+    N = rf.shape[0]
+    L = obs.tasks.shape[0]
+    elig = np.asarray(obs.elig, dtype=bool)
+    mask = elig[i] & F._active(obs, N)
+    pick = np.asarray(obs.pickup_s, dtype=np.float64)[i]
+    n_e = int(mask.sum())
+    order = np.argsort(np.where(mask, pick, np.inf), kind="stable")
+    rank = np.empty(N, dtype=np.float64)
+    rank[order] = np.arange(N, dtype=np.float64)
+    rank = np.where(mask, rank / max(1, n_e - 1), 1.0)
+    extra = np.stack([pick / T, np.asarray(obs.trto_m, dtype=np.float64)[i] / D,
+                      np.asarray(obs.ttgt_s, dtype=np.float64)[i] / T, rank], axis=1)
+    rf = np.concatenate([rf, extra], axis=1)
+    trto = np.asarray(obs.trto_m, dtype=np.float64)[i]
+    any_e = mask.any()
+    p0 = pick[mask].min() if any_e else pick.min()
+    d0 = trto[mask].min() if any_e else trto.min()
+    e_all = elig & F._active(obs, N)[None, :]
+    others = np.asarray(obs.task_mask, dtype=bool).copy()
+    others[i] = False
+    best = F._best_robots(obs, e_all)[others]
+    need = np.bincount(best, minlength=N)[:N] / max(1, L - 1)
+    return np.concatenate([rf, np.stack([(pick - p0) / T, (trto - d0) / D, need], axis=1)], axis=1)
+
+
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(obs=states(n_min=1, n_max=40))
+def test_executor_features_equal_the_previous_code(obs):
+    spec = F.FeatureSpec(layout="nextt")
+    for i in range(obs.tasks.shape[0]):
+        got = F.executor_inputs(obs, i, spec).robot_feats
+        np.testing.assert_array_equal(got, F._finish(executor_rel_reference(obs, i, spec), spec))

@@ -317,6 +317,11 @@ def _first_stable(x: np.ndarray, k: int) -> np.ndarray:
     if N <= k or np.isnan(x).any():
         return np.argsort(x, axis=1, kind="stable")[:, :k]
     v = np.partition(x, k - 1, axis=1)[:, k - 1]
+    below = x <= v[:, None]
+    if np.count_nonzero(below) == L * k:  # no ties at v_r: exactly k per row (row-major, by index)
+        idx = np.nonzero(below)[1].reshape(L, k)
+        return np.take_along_axis(idx, np.argsort(np.take_along_axis(x, idx, axis=1), axis=1, kind="stable"),
+                                  axis=1)
     out = np.empty((L, k), dtype=np.int64)
     for r in range(L):
         idx = np.flatnonzero(x[r] <= v[r])
@@ -698,34 +703,41 @@ def executor_inputs(obs, task_slot: int, spec: FeatureSpec, task_feats: np.ndarr
     elig = np.asarray(obs.elig, dtype=bool)
     if elig.shape != (L, N):
         raise ValueError(f"obs.elig must have shape (L, N) = {(L, N)}, got {elig.shape}")
-    mask = elig[i] & _active(obs, N)
+    active = _active(obs, N)
+    mask = elig[i] & active
     if spec.layout in _PAIR_LAYOUTS:
         pick = np.asarray(obs.pickup_s, dtype=np.float64)[i]
+        trto = np.asarray(obs.trto_m, dtype=np.float64)[i]
         if task_feats is None:
-            tf = np.concatenate([tf, _pair_task_extra(obs, elig & _active(obs, N)[None, :], D, T, spec.layout)],
-                                axis=1)
+            tf = np.concatenate([tf, _pair_task_extra(obs, elig & active[None, :], D, T, spec.layout)], axis=1)
+        # the columns are written into one array (the values of the concatenation of the paper's,
+        # the pair's and rel's column blocks, without building each block)
+        width = 8 + (3 if spec.layout in _REL_LAYOUTS else 0)
+        x = np.empty((N, width))
+        x[:, :4] = rf
         # rank among eligible robots: stable argsort, ineligible pushed to the end
-        n_e = int(mask.sum())
+        n_e = int(np.count_nonzero(mask))
         order = np.argsort(np.where(mask, pick, np.inf), kind="stable")
         rank = np.empty(N, dtype=np.float64)
         rank[order] = np.arange(N, dtype=np.float64)
-        rank = np.where(mask, rank / max(1, n_e - 1), 1.0)
-        extra = np.stack([pick / T, np.asarray(obs.trto_m, dtype=np.float64)[i] / D,
-                          np.asarray(obs.ttgt_s, dtype=np.float64)[i] / T, rank], axis=1)
-        rf = np.concatenate([rf, extra], axis=1)
+        x[:, 4] = pick / T
+        x[:, 5] = trto / D
+        x[:, 6] = np.asarray(obs.ttgt_s, dtype=np.float64)[i] / T
+        x[:, 7] = np.where(mask, rank / max(1, n_e - 1), 1.0)
         if spec.layout in _REL_LAYOUTS:
-            trto = np.asarray(obs.trto_m, dtype=np.float64)[i]
-            any_e = mask.any()
-            p0 = pick[mask].min() if any_e else pick.min()
-            d0 = trto[mask].min() if any_e else trto.min()
-            e_all = elig & _active(obs, N)[None, :]
+            if n_e:
+                p0, d0 = pick[mask].min(), trto[mask].min()
+            else:
+                p0, d0 = pick.min(), trto.min()
             others = np.asarray(obs.task_mask, dtype=bool).copy()
             others[i] = False
-            best = _best_robots(obs, e_all)[others]
-            need = np.bincount(best, minlength=N)[:N] / max(1, L - 1)
-            rf = np.concatenate([rf, np.stack([(pick - p0) / T, (trto - d0) / D, need], axis=1)], axis=1)
+            best = _best_robots(obs, elig & active[None, :])[others]
+            x[:, 8] = (pick - p0) / T
+            x[:, 9] = (trto - d0) / D
+            x[:, 10] = np.bincount(best, minlength=N)[:N] / max(1, L - 1)
+        rf = x
         if spec.layout == "buf":
-            rf = np.concatenate([rf, _buf_robot_extra(obs, _active(obs, N), D)], axis=1)
+            rf = np.concatenate([rf, _buf_robot_extra(obs, active, D)], axis=1)
         if spec.layout == "next":
             rf = np.concatenate([rf, _next_robot_extra(obs, i, D)], axis=1)
     if task_feats is not None:
