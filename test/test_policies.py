@@ -83,7 +83,7 @@ def test_warm_up_leaves_the_policy_it_warms_untouched():
 
 def test_warm_up_compiles_the_plan_engine_for_the_default_network():
     """In a fresh process, after warm_up of the default mrtagent (layout nextt) the engine's
-    continuation_scores kernel (the one the nextt features call; it holds both the pruned and the
+    window_scores kernel (the one the nextt features call; it holds both the pruned and the
     score_candidates path) has its compiled signature: the first real decision does not compile."""
     import subprocess
     import sys
@@ -93,10 +93,10 @@ def test_warm_up_compiles_the_plan_engine_for_the_default_network():
             "from mrta_ros.core.rl.agent import load_policy\n"
             "p = load_policy('mrtagent')\n"
             "assert p.feature_spec.layout == 'nextt', p.feature_spec.layout\n"
-            "sig = getattr(E.continuation_scores, 'signatures', None)\n"
+            "sig = getattr(E.window_scores, 'signatures', None)\n"
             "before = len(sig) if sig is not None else None\n"
             "warm_up(p)\n"
-            "after = len(E.continuation_scores.signatures) if sig is not None else None\n"
+            "after = len(E.window_scores.signatures) if sig is not None else None\n"
             "print(before, after)\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr

@@ -784,6 +784,55 @@ def continuation_scores(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_
                      0, scores, s2, work, 0)
 
 
+@_jit
+def window_scores(tasks, n_la, behind, near, la_entry, robots, v_max, a_max, npend, failed, now, cf,
+                  cand_t, cand_r, k, scores):
+    """:func:`continuation_scores` (advance first) of the engine state that features._cont_snapshot
+    builds from a "nextt" observation with ``advance=False``, built here instead (the same arrays,
+    element for element: the same copies and the one sum ``now + time until free``; test_nextt_fast
+    checks the features against _cont_snapshot + score_candidates). tasks (L, >= 4) the LA, its
+    first n_la real; behind (K, 4); near / la_entry (L,); robots (N, 4) free x, y, time until free,
+    SOC; npend (N,) int; failed (N,) int; cf the config vector (its C_L = L)."""
+    K = behind.shape[0]
+    m = n_la + K
+    N = robots.shape[0]
+    tk = np.empty((m, 6))
+    for i in range(n_la):
+        for c in range(4):
+            tk[i, c] = tasks[i, c]
+        tk[i, NEAR] = near[i]
+    for i in range(K):
+        for c in range(4):
+            tk[n_la + i, c] = behind[i, c]
+        tk[n_la + i, NEAR] = 0.0
+    for i in range(m):
+        tk[i, ARR] = -np.inf
+    st = np.full(m, WAITING, dtype=np.int64)
+    la = np.full(m, np.nan)
+    for i in range(n_la):
+        la[i] = la_entry[i]
+    fl = np.empty((N, 6))
+    qmax = 0
+    for j in range(N):
+        fl[j, FT] = now + robots[j, 2]
+        fl[j, FX] = robots[j, 0]
+        fl[j, FY] = robots[j, 1]
+        fl[j, FS] = robots[j, 3]
+        fl[j, FV] = v_max[j]
+        fl[j, FA] = a_max[j]
+        qmax = max(qmax, npend[j])
+    q = max(int(cf[C_Q]), qmax) + 1
+    pend = np.zeros((N, q))
+    for j in range(N):
+        for c in range(npend[j]):
+            pend[j, c] = fl[j, FT]
+    sc = np.array([now, 0.0])
+    si = np.array([m, 0, 0, 0, 0], dtype=np.int64)
+    la_idx = np.zeros(int(cf[C_L]), dtype=np.int64)
+    continuation_scores(fl, pend, npend.copy(), failed, np.zeros((0, 3)), tk, la, st, sc, si, cf, la_idx,
+                        cand_t, cand_r, k, scores, True)
+
+
 # ------------------------------------------------------------------------------ Python side
 class Snapshot:
     """The engine's state: a kinematic DispatchEnv at an open epoch, as flat arrays.
@@ -1001,6 +1050,7 @@ def local_task(sn: Snapshot, env_task: int) -> int:
 __all__ = ["Snapshot", "PlanView", "snapshot", "snapshot_view", "view_from_env", "window_view", "fleet_pending",
            "local_task", "advance", "commit", "bfo_pair", "top_pairs", "bfo_rollout", "nested_rollout",
            "score_candidates", "score_nested", "pair_cache", "pruned_bfo_pair", "pruned_advance",
-           "pruned_bfo_rollout", "pruned_scores", "continuation_scores", "PRUNE_K", "PRUNE_MIN_N", "NUMBA_OK",
+           "pruned_bfo_rollout", "pruned_scores", "continuation_scores", "window_scores", "PRUNE_K",
+           "PRUNE_MIN_N", "NUMBA_OK",
            "ADV_DONE",
            "ADV_DEADLOCK", "BIG"]

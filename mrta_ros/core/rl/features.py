@@ -538,6 +538,12 @@ def _cont_snapshot(obs, advance: bool = True):
     return sn
 
 
+def _engine_cf(cfg) -> np.ndarray:
+    """The engine's config vector ``cf`` of a ModelConfig (as engine.snapshot_view builds it)."""
+    return np.array([cfg.battery_capacity_m, cfg.charge_threshold, cfg.charge_rate_factor, cfg.reserve_soc,
+                     cfg.pickup_s, cfg.dropoff_s, cfg.alpha, cfg.la_length, cfg.max_unstarted], dtype=float)
+
+
 def continuation_costs(obs, slots, robots, *, reference: bool = False) -> np.ndarray:
     """J(i, j) [m + s] of each candidate pair (LA slot slots[c], robot robots[c]): the pair's cost
     plus BFO's over the rest of the observation's known window (module docstring, "nextt");
@@ -550,11 +556,20 @@ def continuation_costs(obs, slots, robots, *, reference: bool = False) -> np.nda
 
     cand_t = np.asarray(slots, dtype=np.int64)  # local task s = real LA slot s (the LA first, in order)
     cand_r = np.asarray(robots, dtype=np.int64)
-    if not reference:
-        sn = _cont_snapshot(obs, advance=False)  # continuation_scores advances it
+    if not reference:  # the state of _cont_snapshot(obs, advance=False), built in the kernel
+        b = _window_behind(obs)
+        cfg = obs.cfg
+        r = np.asarray(obs.robots, dtype=np.float64)
+        N = r.shape[0]
+        npend = np.asarray(obs.n_pending, dtype=np.int64).reshape(N)
+        failed = ((~np.asarray(obs.robot_ok, dtype=bool) & (npend < cfg.max_unstarted))
+                  | ~_active(obs, N)).astype(np.int64)
         out = np.empty(len(cand_t))
-        E.continuation_scores(sn.fl, sn.pend, sn.npend, sn.failed, sn.dk, sn.tk, sn.la, sn.st, sn.sc, sn.si,
-                              sn.cf, sn.la_idx, cand_t, cand_r, E.PRUNE_K, out, True)
+        c = np.ascontiguousarray  # one compiled signature whatever the observation's arrays' layout
+        E.window_scores(c(obs.tasks, dtype=np.float64), int(np.count_nonzero(obs.task_real)), c(b),
+                        c(obs.near_dock_m, dtype=np.float64), c(obs.la_entry, dtype=np.float64), c(r),
+                        c(obs.v_max, dtype=np.float64), c(obs.a_max, dtype=np.float64), c(npend), failed,
+                        float(obs.now), _engine_cf(cfg), c(cand_t), c(cand_r), E.PRUNE_K, out)
         return out
     sn = _cont_snapshot(obs)
     s1 = np.empty(len(cand_t))  # score_candidates fills it
