@@ -266,12 +266,17 @@ def test_finish_equals_nan_to_num_then_clip(x, clip):
 
 
 @settings(max_examples=300, deadline=None)
-@given(x=st.lists(st.lists(st.sampled_from([0.0, 1.0, 1.5, 2.0, 7.0, np.inf, -np.inf, np.nan, -0.0]),
-                           min_size=6, max_size=6), min_size=1, max_size=5),
+@given(vals=st.lists(st.sampled_from([0.0, 1.0, 1.5, 2.0, 7.0, np.inf, -np.inf, np.nan, -0.0]), min_size=1,
+                     max_size=9), rows=st.integers(1, 5), n=st.sampled_from([6, 64, 65, 200]),
        k=st.integers(1, 4), seed=st.integers(0, 1000))
-def test_first_stable_is_the_head_of_the_stable_argsort(x, k, seed):
-    """Ties (few distinct values), infinities and NaN; also on random wider rows."""
-    for a in (np.asarray(x, dtype=np.float64), np.random.default_rng(seed).normal(size=(3, 50))):
+def test_first_stable_is_the_head_of_the_stable_argsort(vals, rows, n, k, seed):
+    """Rows drawn from a few values (ties at the k-th value, infinities, NaN), short rows (sorted
+    whole) and rows over 64 (the partition path); also random rows without ties."""
+    rng = np.random.default_rng(seed)
+    tied = rng.choice(np.asarray(vals, dtype=np.float64), size=(rows, n))
+    if rng.random() < 0.5:
+        tied[np.isnan(tied)] = 3.0  # some draws without NaN, so the partition path meets the ties
+    for a in (tied, rng.normal(size=(rows, n))):
         want = np.argsort(a, axis=1, kind="stable")[:, :k]
         np.testing.assert_array_equal(F._first_stable(a, k), want)
 

@@ -312,9 +312,10 @@ def _first_stable(x: np.ndarray, k: int) -> np.ndarray:
     Exact: with v_r = the k-th smallest value of row r (np.partition, exact), the first k of the
     stable order are the k smallest of row r by (value, index), all of value <= v_r, so they are
     the first k of the stable order of the subset {c : x[r, c] <= v_r} (taken in index order).
-    Rows with a NaN (where <= is no total order) and rows of at most k entries are sorted whole."""
+    Rows with a NaN (where <= is no total order) and short rows (up to 64 entries, where the
+    whole sort is the cheaper) are sorted whole."""
     L, N = x.shape
-    if N <= k or np.isnan(x).any():
+    if N <= max(k, 64) or np.isnan(x).any():
         return np.argsort(x, axis=1, kind="stable")[:, :k]
     v = np.partition(x, k - 1, axis=1)[:, k - 1]
     below = x <= v[:, None]
