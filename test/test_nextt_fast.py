@@ -318,3 +318,33 @@ def test_executor_features_equal_the_previous_code(obs):
     for i in range(obs.tasks.shape[0]):
         got = F.executor_inputs(obs, i, spec).robot_feats
         np.testing.assert_array_equal(got, F._finish(executor_rel_reference(obs, i, spec), spec))
+
+
+def test_the_nodes_observations_take_the_same_kernel_signature_and_features(default_policy, monkeypatch):
+    """The planner / executor nodes rebuild observations from the lookahead record (protocol.codec):
+    on those too (40 robots, a backlog, the pruned kernel) the fast features equal the reference's,
+    and window_scores has one compiled signature for both kinds of observation (warm_up's, so a
+    live node's first decision does not compile)."""
+    from mrta_msgs_py.records import decode, encode
+    from mrta_ros.core.config import GeneratorConfig, load_model_config
+    from mrta_ros.core.env import DispatchEnv
+    from mrta_ros.core.scenario import generate_scenario
+    from mrta_ros.protocol.codec import lookahead_record, observation_from_lookahead
+
+    cfg = load_model_config()
+    gen = GeneratorConfig(dist="uniform", uniform_low_s=0.0, uniform_high_s=10.0)
+    env = DispatchEnv(generate_scenario(dist="uniform", n_tasks=60, n_robots=40, seed=7, gen=gen), cfg)
+    obs, pruned = env.reset(), 0
+    while obs is not None:
+        node_obs = observation_from_lookahead(decode("lookahead", encode("lookahead", lookahead_record(
+            env, obs, epoch=1, plan_view=True, behind_max=F.NEXT_K))), cfg)
+        assert_same_as_reference(default_policy, node_obs, monkeypatch)
+        spec = default_policy.feature_spec
+        np.testing.assert_array_equal(F.planner_inputs(obs, spec).task_feats,
+                                      F.planner_inputs(node_obs, spec).task_feats)
+        pruned += uses_pruned(node_obs)
+        slot = default_policy.choose_task(obs)
+        obs, _, _ = env.step(slot, default_policy.choose_robot(obs, slot))
+    assert pruned > 10
+    if E.NUMBA_OK:
+        assert len(E.window_scores.signatures) == 1, E.window_scores.signatures
