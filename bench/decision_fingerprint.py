@@ -20,8 +20,6 @@ import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from bench_scale import scale_scenario  # noqa: E402
-
 import mrta_ros  # noqa: E402
 from mrta_ros.core.config import GeneratorConfig  # noqa: E402
 from mrta_ros.core.evaluate import run_episode  # noqa: E402
@@ -34,12 +32,14 @@ def fingerprint(result: dict) -> list:
 
 
 def main() -> int:
-    out: dict = {"module": mrta_ros.__file__}
+    out: dict = {"module": mrta_ros.__file__}  # the tree whose code decided
     for dist in ("gaussian", "uniform"):
         pol = load_policy("mrtagent", checkpoint=f"mrtagent-nextt-{dist}-10")
         for seed in range(10000, 10010):
             out[f"{dist}-{seed}"] = fingerprint(run_episode(
                 generate_scenario(dist=dist, n_tasks=505, n_robots=10, seed=seed), pol))
+    from bench_scale import scale_scenario  # after mrta_ros: it puts its own checkout first on sys.path
+
     pol = load_policy("mrtagent")
     gen = GeneratorConfig(dist="uniform", uniform_low_s=0.0, uniform_high_s=30.0)
     big = {"scale-1000x300": scale_scenario(1000, 300),
