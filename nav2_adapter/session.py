@@ -36,7 +36,11 @@ Faults the adapter detects itself (``AdapterParams``):
   when valid poses come again (a robot never seen counts from the start);
 - stuck: on a leg, the distance to the goal has not fallen by ``progress_m``
   for ``stuck_s`` -> fail requested; recover requested once the robot has
-  moved ``progress_m`` from where it stood;
+  moved ``progress_m`` from where it stood. A robot *waiting its turn* is not
+  stuck: while another robot's body covers its goal and it stands beside that
+  robot (``Nav2Session.goal_holders``: charging on the dock it is sent to, queued
+  on the waiting spot, idle on the pick-up point), its watch restarts; two robots
+  each on the other's goal are a deadlock and still reported;
 - bad data: a pose that is not finite or is off the floor by more than
   ``off_floor_m``, a stamp older than the previous one on that topic, a
   battery percentage outside [0, 1] or NaN: the message is dropped (nothing
@@ -62,6 +66,7 @@ from sim_node.fleet import (
     EMPTY,
     IDLE,
     MOVING,
+    PHASE_NAMES,
     TO_DEST,
     TO_ORIGIN,
     WAIT_DOCK,
@@ -388,6 +393,7 @@ class _Health:
     best_t: float = 0.0
     goal: tuple = (math.nan, math.nan)
     goal_sent_t: float = -math.inf
+    waiting_for: str = ""                 # id of the robot holding its goal ("" = not waiting)
     errors: dict = field(default_factory=dict)  # reason class -> (last report time, suppressed)
 
 
@@ -551,6 +557,7 @@ class Nav2Session(SimSession):
         """Stale / stuck / recovered robots; goals resent to robots at rest short of them."""
         f, p = self.fleet, self.params
         reached = f.dyn.reached()
+        holder = self.goal_holders(reached)
         for j, rid in enumerate(self.robot_ids):
             h = self.health.setdefault(rid, _Health(last_rx=now, best_t=now))
             failed = bool(f.failed[j])
@@ -581,10 +588,19 @@ class Nav2Session(SimSession):
                 continue
             if not MOVING[f.phase[j]] or reached[j]:
                 h.best_dist, h.best_t = math.inf, now
+                h.waiting_for = ""
                 continue
             g = f.dyn.goals[j]
             dist = math.hypot(xy[0] - g[0], xy[1] - g[1])
-            if dist < h.best_dist - p.progress_m or not math.isfinite(h.best_dist):
+            k = int(holder[j])
+            if k >= 0:  # waiting its turn: the watch restarts when the spot is free
+                if h.waiting_for != self.robot_ids[k]:
+                    self._out.append(("log", f"[{rid}] waits {dist:.2f} m from its goal, held by "
+                                             f"{self.robot_ids[k]} ({PHASE_NAMES[int(f.phase[k])]})"))
+                h.waiting_for = self.robot_ids[k]
+                h.best_dist, h.best_t = math.inf, now
+            elif dist < h.best_dist - p.progress_m or not math.isfinite(h.best_dist):
+                h.waiting_for = ""
                 h.best_dist, h.best_t = dist, now
             elif now - h.best_t > p.stuck_s:
                 h.reason, h.fail_xy = "stuck", (float(xy[0]), float(xy[1]))
@@ -596,6 +612,51 @@ class Nav2Session(SimSession):
             v = f.dyn.state[j, 2:4]
             if math.hypot(v[0], v[1]) <= p.speed_tol_mps and now - h.goal_sent_t > p.goal_resend_s:
                 f.dyn.sent.append((j, float(g[0]), float(g[1])))
+
+    def goal_holders(self, reached=None) -> np.ndarray:
+        """(N,) int: for each robot i on a leg short of its goal g_i, the robot k that holds
+        that goal, or -1. Robot k (any robot still in the fleet that has reported, failed
+        ones included: a failed robot stands where it is) holds g_i when
+
+            |p_k - g_i| < r_i + r_k                       (k's body covers i's goal pose)
+            |p_i - p_k| < r_i + r_k + progress_m          (i stands beside k, waiting)
+
+        and k is not itself on a leg blocked by i (the same two relations with i and k
+        swapped): that pair is a deadlock, which the watch still reports. A robot whose
+        goal is held waits its turn (a robot charging on the dock it is sent to, queued at
+        the waiting spot it is sent to, resting or idle on its pick-up point): it is not
+        stuck, however long the holder stays; ``_watch`` restarts its progress watch while
+        it waits. Cost O(M N) for the M robots on a leg."""
+        f, p = self.fleet, self.params
+        d = f.dyn
+        if reached is None:
+            reached = d.reached()
+        out = np.full(d.n, -1, dtype=np.intp)
+        on_leg = MOVING[f.phase] & ~reached & ~f.removed & ~f.failed & d.seen
+        rows = np.flatnonzero(on_leg)
+        present = ~f.removed & d.seen
+        if rows.size == 0 or np.count_nonzero(present) < 2:
+            return out
+        pos, goals, r = d.state[:, :2], d.goals, d.radius_m
+
+        def holds(ii):  # (len(ii), N): k holds the goal of robot ii[a]
+            reach = r[ii][:, None] + r[None, :]
+            covers = np.hypot(*(pos[None, :, :] - goals[ii][:, None, :]).transpose(2, 0, 1)) < reach
+            beside = np.hypot(*(pos[None, :, :] - pos[ii][:, None, :]).transpose(2, 0, 1)) < reach + p.progress_m
+            h = covers & beside & present[None, :]
+            h[np.arange(len(ii)), ii] = False
+            return h
+
+        h = holds(rows)
+        cand = np.flatnonzero(h.any(axis=1))
+        for a in cand:
+            i = int(rows[a])
+            for k in np.flatnonzero(h[a]):
+                if on_leg[k] and holds(np.array([k]))[0, i]:
+                    continue  # i and k block each other: a deadlock, not a turn
+                out[i] = int(k)
+                break
+        return out
 
     # --- faults: SimSession's, with the configured robot for a late joiner -----------------------
     def _fault(self, cmd: str, rec: dict, now: float) -> dict:

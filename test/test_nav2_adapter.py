@@ -459,3 +459,212 @@ def test_standin_stuck_robot_stands_and_is_driven_clear_when_freed():
     s.on_goal("r0", 10.0, 1.0)  # then it obeys goals again
     s.run_for(20.0)
     assert math.hypot(s.odom(0)[0] - 10.0, s.odom(0)[1] - 1.0) < 0.1
+
+
+# --- waiting its turn is not stuck (Nav2Session.goal_holders) -------------------------------
+# The default scenario's flake (test_ros_nav2, failed_robots 3 in 1 of 4 runs): robots sent to
+# a pick-up point, a dock or a waiting spot that another robot's body covered (one charging,
+# queued or resting there) stood beside it, short of the goal, for more than stuck_s and were
+# failed as stuck. A robot whose goal another robot holds waits its turn; a robot that makes
+# no progress for any other reason is still failed after stuck_s.
+
+def stand(s, t, poses):
+    """Report every robot of ``poses`` {id: (x, y)} at rest at time t, then tick."""
+    for rid, (x, y) in poses.items():
+        s.on_pose(rid, x, y, 0.0, 0.0, t, t)
+    return s.tick(t)
+
+
+def watch(s, t0, t1, poses, dt=0.5):
+    """Robots standing at ``poses`` from t0 to t1: (first time a fail was requested or None,
+    every output)."""
+    t, out, first = t0, [], None
+    while t < t1 - 1e-9:
+        t += dt
+        o = stand(s, t, poses)
+        out += o
+        if first is None and kinds(o, "fleet_command"):
+            first = t
+    return first, out
+
+
+def test_robot_beside_a_robot_on_its_goal_waits_its_turn_and_the_watch_restarts_when_it_leaves():
+    """r1 idles on r0's pick-up point (its body covers it: 0.6 m < r0 + r1 = 1.0 m); r0
+    stands beside r1 (1.1 m apart), 0.5 m short of its goal, for 5 x stuck_s: not failed
+    (one log line names the holder). r1 leaves at t=100; r0 still stands: it is failed at
+    the first sample more than stuck_s after the first without r1 there."""
+    s = make(robots=((1.0, 1.0), (6.0, 0.0)), docks=((11.0, 0.0),))
+    s.start(0.0)
+    assign(s, 0, "t0", "r0", (6.0, 0.6), (6.0, 8.0))
+    r0 = (6.0 - math.sqrt(1.1 ** 2 - 0.6 ** 2), 0.6)  # 1.1 m from r1, 0.92 m short of the goal
+    first, out = watch(s, 0.0, 100.0, {"r0": r0, "r1": (6.0, 0.0)})
+    assert first is None and not s.fleet.failed.any()
+    logs = [text for kind, text in out if kind == "log"]
+    assert logs == ["[r0] waits 0.92 m from its goal, held by r1 (idle)"]
+    assert s.goal_holders().tolist() == [1, -1]
+    first, out = watch(s, 100.0, 100.0 + 2 * P.stuck_s, {"r0": r0, "r1": (10.0, 10.0)})
+    assert s.goal_holders().tolist() == [-1, -1]
+    assert first == pytest.approx(100.5 + P.stuck_s + 0.5)  # the watch restarted at 100.5; first sample past
+    assert kinds(out, "fleet_command")[0] == {"command": "fail", "robot_id": "r0"}
+
+
+def test_robot_waiting_its_turn_finishes_its_leg_once_the_spot_is_free():
+    s = make(robots=((1.0, 1.0), (6.0, 0.0)), docks=((11.0, 0.0),))
+    s.start(0.0)
+    assign(s, 0, "t0", "r0", (6.0, 0.6), (6.0, 8.0))
+    first, _ = watch(s, 0.0, 3 * P.stuck_s, {"r0": (5.1, 0.6), "r1": (6.0, 0.0)})
+    assert first is None
+    stand(s, 61.0, {"r1": (9.0, 3.0)})  # r1 drives off ...
+    (st,) = kinds(stand(s, 62.0, {"r0": (6.0, 0.6)}), "fleet_state")  # ... and r0 takes the spot
+    assert ("picked_up", "t0") in events(st)
+
+
+def test_robot_beside_a_robot_that_does_not_cover_its_goal_is_still_stuck():
+    """r1 stands next to r0 (1.1 m), but 1.0 m = r0 + r1 from r0's goal: the goal is free,
+    r0 could reach it; it makes no progress, so it is failed after stuck_s."""
+    s = make(robots=((1.0, 1.0), (6.0, 0.0)), docks=((11.0, 0.0),))
+    s.start(0.0)
+    assign(s, 0, "t0", "r0", (6.0, 1.0), (6.0, 8.0))
+    first, out = watch(s, 0.0, 2 * P.stuck_s, {"r0": (5.0, 0.55), "r1": (6.0, 0.0)})
+    assert s.goal_holders().tolist() == [-1, -1]
+    assert first == pytest.approx(0.5 + P.stuck_s + 0.5)  # watched from the first sample; first sample past
+    assert kinds(out, "fleet_command")[0] == {"command": "fail", "robot_id": "r0"}
+
+
+def test_two_robots_each_on_the_others_goal_are_a_deadlock_and_both_reported():
+    s = make(robots=((1.0, 1.0), (10.0, 1.0)), docks=((11.0, 11.0),))
+    s.start(0.0)
+    assign(s, 0, "t0", "r0", (6.4, 6.0), (1.0, 11.0))
+    assign(s, 1, "t1", "r1", (6.8, 6.0), (11.0, 1.0))
+    first, out = watch(s, 0.0, 2 * P.stuck_s, {"r0": (6.05, 6.0), "r1": (7.15, 6.0)})
+    assert s.goal_holders().tolist() == [-1, -1]
+    assert first == pytest.approx(0.5 + P.stuck_s + 0.5)  # watched from the first sample; first sample past
+    assert sorted(c["robot_id"] for c in kinds(out, "fleet_command")) == ["r0", "r1"]
+
+
+def queue_for_one_dock():
+    """r0 and r1 below the charge threshold, one dock at (0, 6): start() sends r0 to the dock
+    and queues r1 at the waiting spot 2.5 m from it, (0, 3.5)."""
+    s = make(robots=((1.0, 6.0, 0.2), (1.0, 1.0, 0.2), (10.0, 10.0)))
+    s.start(0.0)
+    assert goals(s.pop()) == {"r0": (0.0, 6.0), "r1": (0.0, 3.5)}
+    for rid in ("r0", "r1"):
+        s.on_battery(rid, 0.2, rid == "r0", 0.0, 0.0)
+    stand(s, 1.0, {"r0": (0.0, 6.0), "r1": (0.0, 3.5), "r2": (10.0, 10.0)})
+    assert s.fleet.state_names()[:2] == ["charging", "waiting_dock"]
+    return s
+
+
+def test_robot_queued_at_its_waiting_spot_for_a_busy_dock_is_not_stuck():
+    """r1 waits at its spot while r0 charges for 5 x stuck_s (the battery reads 0.2): it
+    has reached its goal (the spot), nothing is stuck; when r0 is full, r1 docks."""
+    s = queue_for_one_dock()
+    first, _ = watch(s, 1.0, 1.0 + 5 * P.stuck_s, {"r0": (0.0, 6.0), "r1": (0.0, 3.5), "r2": (10.0, 10.0)})
+    assert first is None and s.fleet.state_names()[:2] == ["charging", "waiting_dock"]
+    s.on_battery("r0", 1.0, True, 102.0, 102.0)
+    out = stand(s, 102.0, {"r0": (0.0, 6.0)})
+    assert goals(out) == {"r0": (3.0, 4.5), "r1": (0.0, 6.0)}  # r0 is full: to its rest spot; r1 docks
+    assert s.fleet.state_names()[1] == "to_dock"
+
+
+def test_robot_queued_for_a_dock_whose_waiting_spot_is_taken_waits_its_turn():
+    """As above, but r2 idles on r1's waiting spot: r1 stands beside r2, 1.1 m short of the
+    spot, for 5 x stuck_s while r0 charges: not failed."""
+    s = queue_for_one_dock()
+    poses = {"r0": (0.0, 6.0), "r1": (0.0, 2.4), "r2": (0.0, 3.5)}
+    first, out = watch(s, 1.0, 1.0 + 5 * P.stuck_s, poses)
+    assert first is None and not s.fleet.failed.any()
+    assert s.goal_holders()[1] == 2
+    assert [text for kind, text in out if kind == "log"] == ["[r1] waits 1.10 m from its goal, held by r2 (idle)"]
+
+
+def closed_loop(s, robot, steps, *, dt=0.25, on_step=None):
+    """Run Nav2Session and the stand-in together for ``steps`` x ``dt``: goals to the robots,
+    odom back; ``on_step(k, t)`` may act between steps. Returns (events (name, task, robot, stamp),
+    fleet_command requests, errors)."""
+    seen, cmds, errors = [], [], []
+    out = s.pop()
+    for k in range(steps):
+        for kind, rec in out:
+            if kind == "goal":
+                robot.on_goal(rec["robot_id"], rec["x"], rec["y"])
+            elif kind == "fleet_state":
+                seen += [(e["event"], e["task_id"], e["robot_id"], e["stamp"]) for e in rec["events"]]
+            elif kind == "fleet_command":
+                cmds.append(rec)
+            elif kind == "error":
+                errors.append(rec["reason"])
+        if on_step is not None:
+            on_step(k, robot.now)
+        robot.run_for(dt)
+        out = []
+        for j, rid in enumerate(robot.robot_ids):
+            x, y, vx, vy, stamp = robot.odom(j)
+            out += s.on_pose(rid, x, y, vx, vy, stamp, robot.now)
+        out += s.tick(robot.now)
+    return seen, cmds, errors
+
+
+def test_standin_robot_short_of_a_pickup_point_held_at_the_wall_waits_and_then_delivers():
+    """The flake's geometry, in one process on the stand-in's dynamics: r1 idles on a dock at
+    the wall (8, 0); r0's pick-up point (8, 0.6) is 0.6 m from r1's centre. r0 drives there and
+    stands 1.1 m from r1 (the discs plus the stand-in's 0.1 m margin), 0.49 m short of its
+    goal: beyond pos_tol_m (0.25), within the stand-in's subgoal_tol_m (0.5: its stall
+    detector is silent there, as for a goal reached), and r1, parked against the wall, cannot
+    yield far enough. Before the fix the adapter failed r0 after stuck_s; now r0 waits
+    10 x stuck_s, and when r1 is sent elsewhere r0 picks up and delivers."""
+    from sim_node.nav2_iface import Nav2StandIn
+
+    sc = scenario_from_dict(scenario_doc([(3.0, 8.0), (8.0, 0.0)], [], [(8.0, 0.0)], floor=(16.0, 16.0)))
+    robot = Nav2StandIn(sc, ModelConfig())
+    s = Nav2Session(Nav2Fleet(sc, ModelConfig(), [], P), sc.robot_ids, params=P)
+    s.start(0.0)
+    assign(s, 0, "t0", "r0", (8.0, 0.6), (3.0, 12.0))
+    short, t_free = [], 10 * P.stuck_s
+
+    def step(k, t):
+        if k == int(t_free / 0.25):
+            assign(s, 1, "t1", "r1", (14.0, 2.0), (14.0, 8.0))
+        elif 2 * P.stuck_s < t < t_free:
+            assert s.fleet.state_names()[0] == "to_origin"
+            short.append(math.hypot(*(robot.dyn.state[0, :2] - (8.0, 0.6))))
+
+    seen, cmds, errors = closed_loop(s, robot, int(t_free / 0.25) + 200, on_step=step)
+    assert not cmds and not errors
+    assert P.pos_tol_m < min(short) and max(short) <= robot.dyn.params.subgoal_tol_m
+    done = {(e[0], e[1]): e[3] for e in seen if e[0] in ("picked_up", "delivered")}
+    assert set(done) == {("picked_up", "t0"), ("delivered", "t0"), ("picked_up", "t1"), ("delivered", "t1")}
+    assert t_free < done["picked_up", "t0"] < done["delivered", "t0"]
+
+
+def test_standin_deadlock_latch_short_of_pos_tol_still_finishes():
+    """Two pick-up points 0.4 m apart, approached head-on at the same time: the robots stand
+    0.35 m short of each (beyond pos_tol_m, within subgoal_tol_m) and the stand-in's deadlock
+    breaker latches one where it stands (its goal becomes its position: reached for the
+    stand-in, not for the adapter). The adapter resends that robot's goal (at rest short of
+    it, goal_resend_s at the default 10 s, longer than the stand-in's 4 s stall time), so
+    it drives on once the other has moved; nothing is failed, both tasks are delivered, and
+    the one latched waited its turn while the other stood on its goal."""
+    from sim_node.nav2_iface import Nav2StandIn
+
+    p = dataclasses.replace(P, goal_resend_s=10.0)
+    sc = scenario_from_dict(scenario_doc([(2.4, 6.0), (10.8, 6.0)], [], [(6.0, 0.0)]))
+    robot = Nav2StandIn(sc, ModelConfig())
+    s = Nav2Session(Nav2Fleet(sc, ModelConfig(), [], p), sc.robot_ids, params=p)
+    s.start(0.0)
+    assign(s, 0, "t0", "r0", (6.4, 6.0), (2.0, 11.0))
+    assign(s, 1, "t1", "r1", (6.8, 6.0), (6.8, 6.0))  # r1 delivers where it picks up and idles there
+    logs = []
+    s_pop = s.pop
+
+    def pop():
+        out = s_pop()
+        logs.extend(text for kind, text in out if kind == "log")
+        return out
+
+    s.pop = pop
+    seen, cmds, errors = closed_loop(s, robot, 200)
+    assert robot.dyn.deadlocks_broken >= 1
+    assert not cmds and not errors
+    assert {e[1] for e in seen if e[0] == "delivered"} == {"t0", "t1"}
+    assert any(text.startswith("[r0] waits") and "held by r1" in text for text in logs), logs
