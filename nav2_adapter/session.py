@@ -37,10 +37,10 @@ Faults the adapter detects itself (``AdapterParams``):
 - stuck: on a leg, the distance to the goal has not fallen by ``progress_m``
   for ``stuck_s`` -> fail requested; recover requested once the robot has
   moved ``progress_m`` from where it stood. A robot *waiting its turn* is not
-  stuck: while another robot's body covers its goal and it stands beside that
-  robot (``Nav2Session.goal_holders``: charging on the dock it is sent to, queued
-  on the waiting spot, idle on the pick-up point), its watch restarts; two robots
-  each on the other's goal are a deadlock and still reported;
+  stuck: while a standing robot's body covers its goal and it stands beside that
+  robot (``Nav2Session.goal_holders``: one charging on the dock it is sent to,
+  queued on the waiting spot, idle on the pick-up point), its watch restarts; two
+  robots each on the other's goal are a deadlock and still reported;
 - bad data: a pose that is not finite or is off the floor by more than
   ``off_floor_m``, a stamp older than the previous one on that topic, a
   battery percentage outside [0, 1] or NaN: the message is dropped (nothing
@@ -616,9 +616,10 @@ class Nav2Session(SimSession):
     def goal_holders(self, reached=None) -> np.ndarray:
         """(N,) int: for each robot i on a leg short of its goal g_i, the robot k that holds
         that goal, or -1. Robot k (any robot still in the fleet that has reported, failed
-        ones included: a failed robot stands where it is) holds g_i when
+        ones included: a failed robot stands where it is) holds g_i when it stands there,
 
             |p_k - g_i| < r_i + r_k                       (k's body covers i's goal pose)
+            |v_k| <= speed_tol_mps                        (k stands: not one passing by)
             |p_i - p_k| < r_i + r_k + progress_m          (i stands beside k, waiting)
 
         and k is not itself on a leg blocked by i (the same two relations with i and k
@@ -634,8 +635,9 @@ class Nav2Session(SimSession):
         out = np.full(d.n, -1, dtype=np.intp)
         on_leg = MOVING[f.phase] & ~reached & ~f.removed & ~f.failed & d.seen
         rows = np.flatnonzero(on_leg)
-        present = ~f.removed & d.seen
-        if rows.size == 0 or np.count_nonzero(present) < 2:
+        vel = d.state[:, 2:4]
+        standing = ~f.removed & d.seen & (np.einsum("ij,ij->i", vel, vel) <= p.speed_tol_mps ** 2)
+        if rows.size == 0 or not standing.any():
             return out
         pos, goals, r = d.state[:, :2], d.goals, d.radius_m
 
@@ -643,7 +645,7 @@ class Nav2Session(SimSession):
             reach = r[ii][:, None] + r[None, :]
             covers = np.hypot(*(pos[None, :, :] - goals[ii][:, None, :]).transpose(2, 0, 1)) < reach
             beside = np.hypot(*(pos[None, :, :] - pos[ii][:, None, :]).transpose(2, 0, 1)) < reach + p.progress_m
-            h = covers & beside & present[None, :]
+            h = covers & beside & standing[None, :]
             h[np.arange(len(ii)), ii] = False
             return h
 

@@ -531,6 +531,23 @@ def test_robot_beside_a_robot_that_does_not_cover_its_goal_is_still_stuck():
     assert kinds(out, "fleet_command")[0] == {"command": "fail", "robot_id": "r0"}
 
 
+def test_a_robot_passing_over_the_goal_does_not_hold_it():
+    """r1 covers r0's goal but reports 1 m/s (driving through, above speed_tol_mps): it holds
+    nothing, and r0, standing without progress, is failed after stuck_s."""
+    s = make(robots=((1.0, 1.0), (6.0, 0.0)), docks=((11.0, 0.0),))
+    s.start(0.0)
+    assign(s, 0, "t0", "r0", (6.0, 0.6), (6.0, 8.0))
+    t, first = 0.0, None
+    while first is None and t < 2 * P.stuck_s:
+        t += 0.5
+        s.on_pose("r0", 5.1, 0.6, 0.0, 0.0, t, t)
+        s.on_pose("r1", 6.0, 0.0, 1.0, 0.0, t, t)
+        if kinds(s.tick(t), "fleet_command"):
+            first = t
+    assert s.goal_holders().tolist() == [-1, -1]
+    assert first == pytest.approx(0.5 + P.stuck_s + 0.5)
+
+
 def test_two_robots_each_on_the_others_goal_are_a_deadlock_and_both_reported():
     s = make(robots=((1.0, 1.0), (10.0, 1.0)), docks=((11.0, 11.0),))
     s.start(0.0)
