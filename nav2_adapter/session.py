@@ -39,8 +39,9 @@ Faults the adapter detects itself (``AdapterParams``):
   moved ``progress_m`` from where it stood. A robot *waiting its turn* is not
   stuck: while a standing robot's body covers its goal and it stands beside that
   robot (``Nav2Session.goal_holders``: one charging on the dock it is sent to,
-  queued on the waiting spot, idle on the pick-up point), its watch restarts; two
-  robots each on the other's goal are a deadlock and still reported;
+  queued on the waiting spot, idle on the pick-up point), or while it is queued for a
+  busy dock near its waiting spot (``queued_at_spot``), its watch restarts; two robots
+  on legs each on the other's goal are a deadlock and still reported;
 - bad data: a pose that is not finite or is off the floor by more than
   ``off_floor_m``, a stamp older than the previous one on that topic, a
   battery percentage outside [0, 1] or NaN: the message is dropped (nothing
@@ -557,7 +558,8 @@ class Nav2Session(SimSession):
         """Stale / stuck / recovered robots; goals resent to robots at rest short of them."""
         f, p = self.fleet, self.params
         reached = f.dyn.reached()
-        holder = self.goal_holders(reached)
+        queued = self.queued_at_spot(reached)
+        holder = self.goal_holders(reached, queued)
         for j, rid in enumerate(self.robot_ids):
             h = self.health.setdefault(rid, _Health(last_rx=now, best_t=now))
             failed = bool(f.failed[j])
@@ -593,11 +595,13 @@ class Nav2Session(SimSession):
             g = f.dyn.goals[j]
             dist = math.hypot(xy[0] - g[0], xy[1] - g[1])
             k = int(holder[j])
-            if k >= 0:  # waiting its turn: the watch restarts when the spot is free
-                if h.waiting_for != self.robot_ids[k]:
-                    self._out.append(("log", f"[{rid}] waits {dist:.2f} m from its goal, held by "
-                                             f"{self.robot_ids[k]} ({PHASE_NAMES[int(f.phase[k])]})"))
-                h.waiting_for = self.robot_ids[k]
+            if queued[j] or k >= 0:  # waiting its turn: the watch restarts when the wait ends
+                who = "its dock" if queued[j] else self.robot_ids[k]
+                if h.waiting_for != who:
+                    self._out.append(("log", f"[{rid}] queued for a busy dock, {dist:.2f} m from its waiting spot"
+                                      if queued[j] else f"[{rid}] waits {dist:.2f} m from its goal, held by "
+                                      f"{who} ({PHASE_NAMES[int(f.phase[k])]})"))
+                h.waiting_for = who
                 h.best_dist, h.best_t = math.inf, now
             elif dist < h.best_dist - p.progress_m or not math.isfinite(h.best_dist):
                 h.waiting_for = ""
@@ -613,7 +617,20 @@ class Nav2Session(SimSession):
             if math.hypot(v[0], v[1]) <= p.speed_tol_mps and now - h.goal_sent_t > p.goal_resend_s:
                 f.dyn.sent.append((j, float(g[0]), float(g[1])))
 
-    def goal_holders(self, reached=None) -> np.ndarray:
+    def queued_at_spot(self, reached=None) -> np.ndarray:
+        """(N,) bool: robots queued for a busy dock (``waiting_dock``) that stand near their
+        waiting spot g_i without having reached it, |p_i - g_i| < 2 r_i + progress_m (a
+        neighbour on the spot keeps a robot about a body's width off it). They wait for
+        the dock, not for progress: the watch restarts (``_watch``). A queued robot further
+        from its spot is on its way there and watched as on any leg."""
+        f, d = self.fleet, self.fleet.dyn
+        if reached is None:
+            reached = d.reached()
+        e = d.state[:, :2] - d.goals
+        near = np.einsum("ij,ij->i", e, e) < (2.0 * d.radius_m + self.params.progress_m) ** 2
+        return (f.phase == WAIT_DOCK) & ~reached & near & d.seen & ~f.failed & ~f.removed
+
+    def goal_holders(self, reached=None, queued=None) -> np.ndarray:
         """(N,) int: for each robot i on a leg short of its goal g_i, the robot k that holds
         that goal, or -1. Robot k (any robot still in the fleet that has reported, failed
         ones included: a failed robot stands where it is) holds g_i when it stands there,
@@ -622,8 +639,9 @@ class Nav2Session(SimSession):
             |v_k| <= speed_tol_mps                        (k stands: not one passing by)
             |p_i - p_k| < r_i + r_k + progress_m          (i stands beside k, waiting)
 
-        and k is not itself on a leg blocked by i (the same two relations with i and k
-        swapped): that pair is a deadlock, which the watch still reports. A robot whose
+        and k is not itself on a leg blocked by i (the same relations with i and k swapped):
+        that pair is a deadlock, which the watch still reports, unless k is queued for its
+        dock (``queued_at_spot``): k leaves when the dock is free, so i waits. A robot whose
         goal is held waits its turn (a robot charging on the dock it is sent to, queued at
         the waiting spot it is sent to, resting or idle on its pick-up point): it is not
         stuck, however long the holder stays; ``_watch`` restarts its progress watch while
@@ -632,6 +650,8 @@ class Nav2Session(SimSession):
         d = f.dyn
         if reached is None:
             reached = d.reached()
+        if queued is None:
+            queued = self.queued_at_spot(reached)
         out = np.full(d.n, -1, dtype=np.intp)
         on_leg = MOVING[f.phase] & ~reached & ~f.removed & ~f.failed & d.seen
         rows = np.flatnonzero(on_leg)
@@ -654,7 +674,7 @@ class Nav2Session(SimSession):
         for a in cand:
             i = int(rows[a])
             for k in np.flatnonzero(h[a]):
-                if on_leg[k] and holds(np.array([k]))[0, i]:
+                if on_leg[k] and not queued[k] and holds(np.array([k]))[0, i]:
                     continue  # i and k block each other: a deadlock, not a turn
                 out[i] = int(k)
                 break

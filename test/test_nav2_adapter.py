@@ -586,13 +586,15 @@ def test_robot_queued_at_its_waiting_spot_for_a_busy_dock_is_not_stuck():
 
 def test_robot_queued_for_a_dock_whose_waiting_spot_is_taken_waits_its_turn():
     """As above, but r2 idles on r1's waiting spot: r1 stands beside r2, 1.1 m short of the
-    spot, for 5 x stuck_s while r0 charges: not failed."""
+    spot, for 5 x stuck_s while r0 charges: not failed (queued near its spot, and the spot
+    held by r2)."""
     s = queue_for_one_dock()
     poses = {"r0": (0.0, 6.0), "r1": (0.0, 2.4), "r2": (0.0, 3.5)}
     first, out = watch(s, 1.0, 1.0 + 5 * P.stuck_s, poses)
     assert first is None and not s.fleet.failed.any()
-    assert s.goal_holders()[1] == 2
-    assert [text for kind, text in out if kind == "log"] == ["[r1] waits 1.10 m from its goal, held by r2 (idle)"]
+    assert s.goal_holders()[1] == 2 and s.queued_at_spot()[1]
+    logs = [text for kind, text in out if kind == "log"]
+    assert logs == ["[r1] queued for a busy dock, 1.10 m from its waiting spot"]
 
 
 def closed_loop(s, robot, steps, *, dt=0.25, on_step=None):
@@ -685,3 +687,32 @@ def test_standin_deadlock_latch_short_of_pos_tol_still_finishes():
     assert not cmds and not errors
     assert {e[1] for e in seen if e[0] == "delivered"} == {"t0", "t1"}
     assert any(text.startswith("[r0] waits") and "held by r1" in text for text in logs), logs
+
+
+def test_robot_queued_for_a_dock_pushed_off_its_spot_by_a_robot_it_blocks_waits_for_the_dock():
+    """r1 is queued (r0 charges) but stands 0.8 m off its waiting spot (0, 3.5), pushed there
+    by r2, which stands on the spot on its way to a pick-up point (0, 2.9) that r1's body
+    covers: each covers the other's goal, but r1 waits for the dock, not for r2 (within
+    2 r + progress_m = 1.5 m of its spot), so neither is failed in 5 x stuck_s; when r0 is
+    full, r1 docks and r2's goal is free."""
+    s = queue_for_one_dock()
+    assign(s, 0, "t0", "r2", (0.0, 2.9), (10.0, 10.0))
+    poses = {"r0": (0.0, 6.0), "r1": (0.0, 2.7), "r2": (0.0, 3.8)}
+    first, out = watch(s, 1.0, 1.0 + 5 * P.stuck_s, poses)
+    assert first is None and not s.fleet.failed.any()
+    assert s.queued_at_spot().tolist() == [False, True, False] and s.goal_holders().tolist() == [-1, -1, 1]
+    assert [text for kind, text in out if kind == "log"] == [
+        "[r1] queued for a busy dock, 0.80 m from its waiting spot",
+        "[r2] waits 0.90 m from its goal, held by r1 (waiting_dock)"]
+    s.on_battery("r0", 1.0, True, 102.0, 102.0)
+    stand(s, 102.0, poses)
+    assert s.fleet.state_names()[1] == "to_dock"
+
+
+def test_robot_queued_for_a_dock_far_from_its_waiting_spot_is_still_stuck():
+    """Queued, but wedged 3 m short of its waiting spot (on its way there): failed after
+    stuck_s like any robot on a leg."""
+    s = queue_for_one_dock()
+    first, _ = watch(s, 1.0, 1.0 + 2 * P.stuck_s, {"r0": (0.0, 6.0), "r1": (0.0, 0.5), "r2": (10.0, 10.0)})
+    assert s.queued_at_spot().tolist() == [False, False, False]
+    assert first == pytest.approx(1.5 + P.stuck_s + 0.5)
