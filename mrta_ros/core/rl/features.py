@@ -269,8 +269,16 @@ def _scales(obs, spec: FeatureSpec):
 
 
 def _finish(x: np.ndarray, spec: FeatureSpec) -> np.ndarray:
-    x = np.nan_to_num(x, nan=0.0, posinf=spec.clip, neginf=-spec.clip)
-    return np.clip(x, -spec.clip, spec.clip).astype(np.float32)
+    """NaN -> 0, then clipped to [-clip, clip] (so +-inf -> +-clip), as float32.
+
+    The same values as ``np.clip(np.nan_to_num(x, nan=0, posinf=clip, neginf=-clip), -clip, clip)``
+    (clip maps +-inf to +-clip, and a NaN, which clip keeps, is set to +0.0 after it), without
+    nan_to_num's passes over the array (test_nextt_fast checks the two agree)."""
+    y = np.clip(x, -spec.clip, spec.clip)
+    nan = np.isnan(y)
+    if nan.any():
+        y[nan] = 0.0
+    return y.astype(np.float32)
 
 
 def _active(obs, n: int) -> np.ndarray:
@@ -298,6 +306,30 @@ def _masked_min(x: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return np.where(use, x, np.inf).min(axis=1)
 
 
+def _first_stable(x: np.ndarray, k: int) -> np.ndarray:
+    """``np.argsort(x, axis=1, kind="stable")[:, :k]`` of a 2-D x, without sorting whole rows.
+
+    Exact: with v_r = the k-th smallest value of row r (np.partition, exact), the first k of the
+    stable order are the k smallest of row r by (value, index), all of value <= v_r, so they are
+    the first k of the stable order of the subset {c : x[r, c] <= v_r} (taken in index order).
+    Rows with a NaN (where <= is no total order) and short rows (up to 64 entries, where the
+    whole sort is the cheaper) are sorted whole."""
+    L, N = x.shape
+    if N <= max(k, 64) or np.isnan(x).any():
+        return np.argsort(x, axis=1, kind="stable")[:, :k]
+    v = np.partition(x, k - 1, axis=1)[:, k - 1]
+    below = x <= v[:, None]
+    if np.count_nonzero(below) == L * k:  # no ties at v_r: exactly k per row (row-major, by index)
+        idx = np.nonzero(below)[1].reshape(L, k)
+        return np.take_along_axis(idx, np.argsort(np.take_along_axis(x, idx, axis=1), axis=1, kind="stable"),
+                                  axis=1)
+    out = np.empty((L, k), dtype=np.int64)
+    for r in range(L):
+        idx = np.flatnonzero(x[r] <= v[r])
+        out[r] = idx[np.argsort(x[r, idx], kind="stable")[:k]]
+    return out
+
+
 def _pair_task_extra(obs, e: np.ndarray, D: float, T: float, layout: str) -> np.ndarray:
     """Per-task pair features (L, 2) for "pair", (L, 2 + 3 TOPK) for "pair3"; e = eligible & active."""
     pick = np.asarray(obs.pickup_s, dtype=np.float64)
@@ -305,7 +337,7 @@ def _pair_task_extra(obs, e: np.ndarray, D: float, T: float, layout: str) -> np.
     cols = [_masked_min(pick, e)[:, None] / T, _masked_min(trto, e)[:, None] / D]
     if layout in ("pair3",) + _REL_LAYOUTS:
         use = np.where(e.any(axis=1, keepdims=True), e, True)
-        order = np.argsort(np.where(use, pick, np.inf), axis=1, kind="stable")
+        order = _first_stable(np.where(use, pick, np.inf), TOPK)
         n_use = use.sum(axis=1)
         delay = np.broadcast_to(np.asarray(obs.robots, dtype=np.float64)[:, 2][None, :], pick.shape)
         rows = np.arange(pick.shape[0])
@@ -451,10 +483,11 @@ def cont_view(obs):
         dock_xy=np.zeros((0, 2)), dock_free=np.zeros(0))
 
 
-def _cont_snapshot(obs):
+def _cont_snapshot(obs, advance: bool = True):
     """The engine state of :func:`cont_view` at its open epoch, built directly (the arrays
     ``engine.snapshot_view`` makes of that view, without its per-field bookkeeping: this runs at
-    every decision; test_nextt_obs checks the two are equal)."""
+    every decision; test_nextt_obs checks the two are equal). ``advance=False``: before the
+    advance to that epoch (``pick`` / ``elig`` None, ``nla`` -2)."""
     from ..plan import engine as E
 
     b = _window_behind(obs)
@@ -498,22 +531,48 @@ def _cont_snapshot(obs):
                       cfg.pickup_s, cfg.dropoff_s, cfg.alpha, cfg.la_length, cfg.max_unstarted], dtype=float)
     L = cfg.la_length
     sn.la_idx = np.zeros(L, dtype=np.int64)
-    sn.pick = np.zeros((L, N))
-    sn.elig = np.zeros((L, N), dtype=np.bool_)
+    sn.pick = np.zeros((L, N)) if advance else None
+    sn.elig = np.zeros((L, N), dtype=np.bool_) if advance else None
     sn.nla = -2
-    sn.advance()
+    if advance:
+        sn.advance()
     return sn
 
 
-def continuation_costs(obs, slots, robots) -> np.ndarray:
+def _engine_cf(cfg) -> np.ndarray:
+    """The engine's config vector ``cf`` of a ModelConfig (as engine.snapshot_view builds it)."""
+    return np.array([cfg.battery_capacity_m, cfg.charge_threshold, cfg.charge_rate_factor, cfg.reserve_soc,
+                     cfg.pickup_s, cfg.dropoff_s, cfg.alpha, cfg.la_length, cfg.max_unstarted], dtype=float)
+
+
+def continuation_costs(obs, slots, robots, *, reference: bool = False) -> np.ndarray:
     """J(i, j) [m + s] of each candidate pair (LA slot slots[c], robot robots[c]): the pair's cost
     plus BFO's over the rest of the observation's known window (module docstring, "nextt");
-    engine.BIG where the continuation deadlocks. The pairs must be eligible (obs.elig)."""
+    engine.BIG where the continuation deadlocks. The pairs must be eligible (obs.elig).
+
+    By ``engine.continuation_scores`` (for large fleets and windows the same BFO commits with an
+    exact, proven pruning of the robots: equal to the bit); ``reference=True`` runs
+    ``engine.score_candidates`` with depth 1 (the oracle of test_nextt_fast.py)."""
     from ..plan import engine as E
 
-    sn = _cont_snapshot(obs)
     cand_t = np.asarray(slots, dtype=np.int64)  # local task s = real LA slot s (the LA first, in order)
     cand_r = np.asarray(robots, dtype=np.int64)
+    if not reference:  # the state of _cont_snapshot(obs, advance=False), built in the kernel
+        b = _window_behind(obs)
+        cfg = obs.cfg
+        r = np.asarray(obs.robots, dtype=np.float64)
+        N = r.shape[0]
+        npend = np.asarray(obs.n_pending, dtype=np.int64).reshape(N)
+        failed = ((~np.asarray(obs.robot_ok, dtype=bool) & (npend < cfg.max_unstarted))
+                  | ~_active(obs, N)).astype(np.int64)
+        out = np.empty(len(cand_t))
+        c = np.ascontiguousarray  # one compiled signature whatever the observation's arrays' layout
+        E.window_scores(c(obs.tasks, dtype=np.float64), int(np.count_nonzero(obs.task_real)), c(b),
+                        c(obs.near_dock_m, dtype=np.float64), c(obs.la_entry, dtype=np.float64), c(r),
+                        c(obs.v_max, dtype=np.float64), c(obs.a_max, dtype=np.float64), c(npend), failed,
+                        float(obs.now), _engine_cf(cfg), c(cand_t), c(cand_r), E.PRUNE_K, out)
+        return out
+    sn = _cont_snapshot(obs)
     s1 = np.empty(len(cand_t))  # score_candidates fills it
     s2 = np.empty(len(cand_t))
     E.score_candidates(sn.fl, sn.pend, sn.npend, sn.failed, sn.dk, sn.tk, sn.la, sn.st, sn.sc, sn.si, sn.cf,
@@ -660,34 +719,41 @@ def executor_inputs(obs, task_slot: int, spec: FeatureSpec, task_feats: np.ndarr
     elig = np.asarray(obs.elig, dtype=bool)
     if elig.shape != (L, N):
         raise ValueError(f"obs.elig must have shape (L, N) = {(L, N)}, got {elig.shape}")
-    mask = elig[i] & _active(obs, N)
+    active = _active(obs, N)
+    mask = elig[i] & active
     if spec.layout in _PAIR_LAYOUTS:
         pick = np.asarray(obs.pickup_s, dtype=np.float64)[i]
+        trto = np.asarray(obs.trto_m, dtype=np.float64)[i]
         if task_feats is None:
-            tf = np.concatenate([tf, _pair_task_extra(obs, elig & _active(obs, N)[None, :], D, T, spec.layout)],
-                                axis=1)
+            tf = np.concatenate([tf, _pair_task_extra(obs, elig & active[None, :], D, T, spec.layout)], axis=1)
+        # the columns are written into one array (the values of the concatenation of the paper's,
+        # the pair's and rel's column blocks, without building each block)
+        width = 8 + (3 if spec.layout in _REL_LAYOUTS else 0)
+        x = np.empty((N, width))
+        x[:, :4] = rf
         # rank among eligible robots: stable argsort, ineligible pushed to the end
-        n_e = int(mask.sum())
+        n_e = int(np.count_nonzero(mask))
         order = np.argsort(np.where(mask, pick, np.inf), kind="stable")
         rank = np.empty(N, dtype=np.float64)
         rank[order] = np.arange(N, dtype=np.float64)
-        rank = np.where(mask, rank / max(1, n_e - 1), 1.0)
-        extra = np.stack([pick / T, np.asarray(obs.trto_m, dtype=np.float64)[i] / D,
-                          np.asarray(obs.ttgt_s, dtype=np.float64)[i] / T, rank], axis=1)
-        rf = np.concatenate([rf, extra], axis=1)
+        x[:, 4] = pick / T
+        x[:, 5] = trto / D
+        x[:, 6] = np.asarray(obs.ttgt_s, dtype=np.float64)[i] / T
+        x[:, 7] = np.where(mask, rank / max(1, n_e - 1), 1.0)
         if spec.layout in _REL_LAYOUTS:
-            trto = np.asarray(obs.trto_m, dtype=np.float64)[i]
-            any_e = mask.any()
-            p0 = pick[mask].min() if any_e else pick.min()
-            d0 = trto[mask].min() if any_e else trto.min()
-            e_all = elig & _active(obs, N)[None, :]
+            if n_e:
+                p0, d0 = pick[mask].min(), trto[mask].min()
+            else:
+                p0, d0 = pick.min(), trto.min()
             others = np.asarray(obs.task_mask, dtype=bool).copy()
             others[i] = False
-            best = _best_robots(obs, e_all)[others]
-            need = np.bincount(best, minlength=N)[:N] / max(1, L - 1)
-            rf = np.concatenate([rf, np.stack([(pick - p0) / T, (trto - d0) / D, need], axis=1)], axis=1)
+            best = _best_robots(obs, elig & active[None, :])[others]
+            x[:, 8] = (pick - p0) / T
+            x[:, 9] = (trto - d0) / D
+            x[:, 10] = np.bincount(best, minlength=N)[:N] / max(1, L - 1)
+        rf = x
         if spec.layout == "buf":
-            rf = np.concatenate([rf, _buf_robot_extra(obs, _active(obs, N), D)], axis=1)
+            rf = np.concatenate([rf, _buf_robot_extra(obs, active, D)], axis=1)
         if spec.layout == "next":
             rf = np.concatenate([rf, _next_robot_extra(obs, i, D)], axis=1)
     if task_feats is not None:
