@@ -36,7 +36,12 @@ Faults the adapter detects itself (``AdapterParams``):
   when valid poses come again (a robot never seen counts from the start);
 - stuck: on a leg, the distance to the goal has not fallen by ``progress_m``
   for ``stuck_s`` -> fail requested; recover requested once the robot has
-  moved ``progress_m`` from where it stood;
+  moved ``progress_m`` from where it stood. A robot *waiting its turn* is not
+  stuck: while a standing robot's body covers its goal and it stands beside that
+  robot (``Nav2Session.goal_holders``: one charging on the dock it is sent to,
+  queued on the waiting spot, idle on the pick-up point), or while it is queued for a
+  busy dock near its waiting spot (``queued_at_spot``), its watch restarts; two robots
+  on legs each on the other's goal are a deadlock and still reported;
 - bad data: a pose that is not finite or is off the floor by more than
   ``off_floor_m``, a stamp older than the previous one on that topic, a
   battery percentage outside [0, 1] or NaN: the message is dropped (nothing
@@ -62,6 +67,7 @@ from sim_node.fleet import (
     EMPTY,
     IDLE,
     MOVING,
+    PHASE_NAMES,
     TO_DEST,
     TO_ORIGIN,
     WAIT_DOCK,
@@ -388,6 +394,7 @@ class _Health:
     best_t: float = 0.0
     goal: tuple = (math.nan, math.nan)
     goal_sent_t: float = -math.inf
+    waiting_for: str = ""                 # id of the robot holding its goal ("" = not waiting)
     errors: dict = field(default_factory=dict)  # reason class -> (last report time, suppressed)
 
 
@@ -551,6 +558,8 @@ class Nav2Session(SimSession):
         """Stale / stuck / recovered robots; goals resent to robots at rest short of them."""
         f, p = self.fleet, self.params
         reached = f.dyn.reached()
+        queued = self.queued_at_spot(reached)
+        holder = self.goal_holders(reached, queued)
         for j, rid in enumerate(self.robot_ids):
             h = self.health.setdefault(rid, _Health(last_rx=now, best_t=now))
             failed = bool(f.failed[j])
@@ -581,10 +590,21 @@ class Nav2Session(SimSession):
                 continue
             if not MOVING[f.phase[j]] or reached[j]:
                 h.best_dist, h.best_t = math.inf, now
+                h.waiting_for = ""
                 continue
             g = f.dyn.goals[j]
             dist = math.hypot(xy[0] - g[0], xy[1] - g[1])
-            if dist < h.best_dist - p.progress_m or not math.isfinite(h.best_dist):
+            k = int(holder[j])
+            if queued[j] or k >= 0:  # waiting its turn: the watch restarts when the wait ends
+                who = "its dock" if queued[j] else self.robot_ids[k]
+                if h.waiting_for != who:
+                    self._out.append(("log", f"[{rid}] queued for a busy dock, {dist:.2f} m from its waiting spot"
+                                      if queued[j] else f"[{rid}] waits {dist:.2f} m from its goal, held by "
+                                      f"{who} ({PHASE_NAMES[int(f.phase[k])]})"))
+                h.waiting_for = who
+                h.best_dist, h.best_t = math.inf, now
+            elif dist < h.best_dist - p.progress_m or not math.isfinite(h.best_dist):
+                h.waiting_for = ""
                 h.best_dist, h.best_t = dist, now
             elif now - h.best_t > p.stuck_s:
                 h.reason, h.fail_xy = "stuck", (float(xy[0]), float(xy[1]))
@@ -596,6 +616,69 @@ class Nav2Session(SimSession):
             v = f.dyn.state[j, 2:4]
             if math.hypot(v[0], v[1]) <= p.speed_tol_mps and now - h.goal_sent_t > p.goal_resend_s:
                 f.dyn.sent.append((j, float(g[0]), float(g[1])))
+
+    def queued_at_spot(self, reached=None) -> np.ndarray:
+        """(N,) bool: robots queued for a busy dock (``waiting_dock``) that stand near their
+        waiting spot g_i without having reached it, |p_i - g_i| < 2 r_i + progress_m (a
+        neighbour on the spot keeps a robot about a body's width off it). They wait for
+        the dock, not for progress: the watch restarts (``_watch``). A queued robot further
+        from its spot is on its way there and watched as on any leg."""
+        f, d = self.fleet, self.fleet.dyn
+        if reached is None:
+            reached = d.reached()
+        e = d.state[:, :2] - d.goals
+        near = np.einsum("ij,ij->i", e, e) < (2.0 * d.radius_m + self.params.progress_m) ** 2
+        return (f.phase == WAIT_DOCK) & ~reached & near & d.seen & ~f.failed & ~f.removed
+
+    def goal_holders(self, reached=None, queued=None) -> np.ndarray:
+        """(N,) int: for each robot i on a leg short of its goal g_i, the robot k that holds
+        that goal, or -1. Robot k (any robot still in the fleet that has reported, failed
+        ones included: a failed robot stands where it is) holds g_i when it stands there,
+
+            |p_k - g_i| < r_i + r_k                       (k's body covers i's goal pose)
+            |v_k| <= speed_tol_mps                        (k stands: not one passing by)
+            |p_i - p_k| < r_i + r_k + progress_m          (i stands beside k, waiting)
+
+        and k is not itself on a leg blocked by i (the same relations with i and k swapped):
+        that pair is a deadlock, which the watch still reports, unless k is queued for its
+        dock (``queued_at_spot``): k leaves when the dock is free, so i waits. A robot whose
+        goal is held waits its turn (a robot charging on the dock it is sent to, queued at
+        the waiting spot it is sent to, resting or idle on its pick-up point): it is not
+        stuck, however long the holder stays; ``_watch`` restarts its progress watch while
+        it waits. Cost O(M N) for the M robots on a leg."""
+        f, p = self.fleet, self.params
+        d = f.dyn
+        if reached is None:
+            reached = d.reached()
+        if queued is None:
+            queued = self.queued_at_spot(reached)
+        out = np.full(d.n, -1, dtype=np.intp)
+        on_leg = MOVING[f.phase] & ~reached & ~f.removed & ~f.failed & d.seen
+        rows = np.flatnonzero(on_leg)
+        vel = d.state[:, 2:4]
+        standing = ~f.removed & d.seen & (np.einsum("ij,ij->i", vel, vel) <= p.speed_tol_mps ** 2)
+        if rows.size == 0 or not standing.any():
+            return out
+        pos, goals, r = d.state[:, :2], d.goals, d.radius_m
+
+        def holds(ii):  # (len(ii), N): k holds the goal of robot ii[a]
+            reach = r[ii][:, None] + r[None, :]
+            covers = np.hypot(*(pos[None, :, :] - goals[ii][:, None, :]).transpose(2, 0, 1)) < reach
+            beside = np.hypot(*(pos[None, :, :] - pos[ii][:, None, :]).transpose(2, 0, 1)) < reach + p.progress_m
+            h = covers & beside & standing[None, :]
+            h[np.arange(len(ii)), ii] = False
+            return h
+
+        h = holds(rows)
+        cand = np.flatnonzero(h.any(axis=1))
+        for a in cand:
+            i = int(rows[a])
+            for k in np.flatnonzero(h[a]):
+                if on_leg[k] and not queued[k] and holds(np.array([k]))[0, i]:
+                    continue  # i and k block each other: a deadlock, not a turn
+                out[i] = int(k)
+                break
+        return out
 
     # --- faults: SimSession's, with the configured robot for a late joiner -----------------------
     def _fault(self, cmd: str, rec: dict, now: float) -> dict:
