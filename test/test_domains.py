@@ -43,8 +43,15 @@ def test_a_full_block_and_a_base_too_high_are_refused_by_name(fresh_block, monke
     try:
         for d in range(161, 165):
             conftest.wait_for(lambda d=d: conftest.live_processes(f"ROS_DOMAIN_ID={d}"), 30, f"holder {d}")
-        with pytest.raises(RuntimeError, match="every ROS domain id of the test block 161..164 has a live process"):
-            conftest.new_domain_id()
+        try:
+            got = conftest.new_domain_id()
+        except RuntimeError as e:
+            assert "every ROS domain id of the test block 161..164 has a live process" in str(e), e
+        else:  # say what was seen: a full make test saw this once (session 10), never reproduced
+            pytest.fail(f"new_domain_id gave {got} with every id of 161..164 held; the holders' exit "
+                        f"codes {[p.poll() for p in held]}, their live processes per id "
+                        f"{ {d: conftest.live_processes(f'ROS_DOMAIN_ID={d}') for d in range(161, 165)} }, "
+                        f"their pids {[p.pid for p in held]}")
     finally:
         for p in held:
             p.kill()
