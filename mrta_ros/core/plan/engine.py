@@ -126,6 +126,35 @@ def _plan_charge(j, ready, fl, dk, cf, si):
     fl[j, FS] = 1.0
 
 
+@_jit_inline
+def _open_lookahead(tk, la, st, now, si, L, la_idx):
+    """The head of the event loop at time ``now``, shared by :func:`advance` and
+    :func:`pruned_advance`: tasks arrived by ``now`` become WAITING, the head moves past
+    committed ones, and the first ``L`` waiting tasks are written to ``la_idx`` (a task's
+    look-ahead entry time ``la`` set when it first enters); returns their number."""
+    M = tk.shape[0]
+    na = si[S_NEXT]
+    while na < M and tk[na, ARR] <= now:
+        if st[na] == NOT_ARRIVED:
+            st[na] = WAITING
+        na += 1
+    si[S_NEXT] = na
+    h = si[S_HEAD]
+    while h < na and st[h] != WAITING:
+        h += 1
+    si[S_HEAD] = h
+    nla = 0
+    i = h
+    while i < na and nla < L:
+        if st[i] == WAITING:
+            la_idx[nla] = i
+            nla += 1
+            if np.isnan(la[i]):
+                la[i] = now
+        i += 1
+    return nla
+
+
 @_jit
 def advance(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx, pick, elig):
     """Run the event loop until a decision epoch; returns the number of real LA tasks there
@@ -137,25 +166,8 @@ def advance(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx, pick, e
     Q = int(cf[C_Q])
     while True:
         now = sc[T_NOW]
+        nla = _open_lookahead(tk, la, st, now, si, L, la_idx)
         na = si[S_NEXT]
-        while na < M and tk[na, ARR] <= now:
-            if st[na] == NOT_ARRIVED:
-                st[na] = WAITING
-            na += 1
-        si[S_NEXT] = na
-        h = si[S_HEAD]
-        while h < na and st[h] != WAITING:
-            h += 1
-        si[S_HEAD] = h
-        nla = 0
-        i = h
-        while i < na and nla < L:
-            if st[i] == WAITING:
-                la_idx[nla] = i
-                nla += 1
-                if np.isnan(la[i]):
-                    la[i] = now
-            i += 1
         if na >= M and nla == 0:
             return ADV_DONE
         if nla > 0:
@@ -624,25 +636,8 @@ def pruned_advance(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx, 
     L = int(cf[C_L])
     while True:
         now = sc[T_NOW]
+        nla = _open_lookahead(tk, la, st, now, si, L, la_idx)
         na = si[S_NEXT]
-        while na < M and tk[na, ARR] <= now:
-            if st[na] == NOT_ARRIVED:
-                st[na] = WAITING
-            na += 1
-        si[S_NEXT] = na
-        h = si[S_HEAD]
-        while h < na and st[h] != WAITING:
-            h += 1
-        si[S_HEAD] = h
-        nla = 0
-        i = h
-        while i < na and nla < L:
-            if st[i] == WAITING:
-                la_idx[nla] = i
-                nla += 1
-                if np.isnan(la[i]):
-                    la[i] = now
-            i += 1
         if na >= M and nla == 0:
             return ADV_DONE
         if nla > 0:
