@@ -127,6 +127,37 @@ def _plan_charge(j, ready, fl, dk, cf, si):
 
 
 @_jit_inline
+def _to_next_event(na, now, fl, pend, npend, tk, sc, si):
+    """The tail of the event loop, shared by :func:`advance` and :func:`pruned_advance`: the
+    clock moves to the next event after ``now`` (the next arrival ``tk[na]``, a robot's free
+    time, a pending start) and the starts that have passed are dropped; returns False (and
+    sets ``S_DEAD``) when no event is left."""
+    M = tk.shape[0]
+    N = fl.shape[0]
+    t_next = np.inf
+    if na < M:
+        t_next = tk[na, ARR]
+    for j in range(N):
+        if fl[j, FT] > now and fl[j, FT] < t_next:
+            t_next = fl[j, FT]
+        for q in range(npend[j]):
+            if pend[j, q] > now and pend[j, q] < t_next:
+                t_next = pend[j, q]
+    if not np.isfinite(t_next):
+        si[S_DEAD] = 1
+        return False
+    sc[T_NOW] = t_next
+    for j in range(N):  # _sync_pending: drop the starts that have passed
+        n = 0
+        for q in range(npend[j]):
+            if pend[j, q] > t_next:
+                pend[j, n] = pend[j, q]
+                n += 1
+        npend[j] = n
+    return True
+
+
+@_jit_inline
 def _open_lookahead(tk, la, st, now, si, L, la_idx):
     """The head of the event loop at time ``now``, shared by :func:`advance` and
     :func:`pruned_advance`: tasks arrived by ``now`` become WAITING, the head moves past
@@ -204,26 +235,8 @@ def advance(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx, pick, e
                                 e = True
                         if not e:
                             _plan_charge(j, now, fl, dk, cf, si)
-        t_next = np.inf
-        if na < M:
-            t_next = tk[na, ARR]
-        for j in range(N):
-            if fl[j, FT] > now and fl[j, FT] < t_next:
-                t_next = fl[j, FT]
-            for q in range(npend[j]):
-                if pend[j, q] > now and pend[j, q] < t_next:
-                    t_next = pend[j, q]
-        if not np.isfinite(t_next):
-            si[S_DEAD] = 1
+        if not _to_next_event(na, now, fl, pend, npend, tk, sc, si):
             return ADV_DEADLOCK
-        sc[T_NOW] = t_next
-        for j in range(N):  # _sync_pending: drop the starts that have passed
-            n = 0
-            for q in range(npend[j]):
-                if pend[j, q] > t_next:
-                    pend[j, n] = pend[j, q]
-                    n += 1
-            npend[j] = n
 
 
 @_jit
@@ -664,26 +677,8 @@ def pruned_advance(fl, pend, npend, failed, dk, tk, la, st, sc, si, cf, la_idx, 
                         if not e:
                             _mark(j, moved, mlist, nm)
                             _plan_charge(j, now, fl, dk, cf, si)
-        t_next = np.inf
-        if na < M:
-            t_next = tk[na, ARR]
-        for j in range(N):
-            if fl[j, FT] > now and fl[j, FT] < t_next:
-                t_next = fl[j, FT]
-            for q in range(npend[j]):
-                if pend[j, q] > now and pend[j, q] < t_next:
-                    t_next = pend[j, q]
-        if not np.isfinite(t_next):
-            si[S_DEAD] = 1
+        if not _to_next_event(na, now, fl, pend, npend, tk, sc, si):
             return ADV_DEADLOCK
-        sc[T_NOW] = t_next
-        for j in range(N):  # _sync_pending: drop the starts that have passed
-            n = 0
-            for q in range(npend[j]):
-                if pend[j, q] > t_next:
-                    pend[j, n] = pend[j, q]
-                    n += 1
-            npend[j] = n
 
 
 @_jit
