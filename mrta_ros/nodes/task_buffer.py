@@ -97,6 +97,8 @@ PEERS = {"planner": ("publisher", topics.PLANNER_SELECTION), "executor": ("publi
          "recorder": ("subscription", topics.SUMMARY), "markers": ("publisher", topics.MARKERS)}
 PEER_POLL_S = 0.5  # [s wall] how often the graph is looked at for new incarnations
 HOLD_MAX_S = 0.05  # task events are held while an epoch is open, but never longer (protocol.holdback.HoldBack)
+#: [s wall] the kick timer's period while the kick may have work within it (:meth:`TaskBufferNode._kick_period_s`)
+KICK_S = 0.05
 
 
 class TaskBufferNode(Node):
@@ -111,7 +113,7 @@ class TaskBufferNode(Node):
     def __init__(self, **node_kwargs):  # node_kwargs: rclpy Node options (cli_args in composed mode)
         super().__init__("task_buffer", **node_kwargs)
         self.params = declare_parameters(self, "task_buffer")
-        use_sim_time(self)
+        use_sim_time(self, wake=False)  # reads no clock: its times are the records' stamps
         self.scenario_path = self.params["scenario"]
         self.cfg = load_model_config(self.params["model_config"] or None)
         self.lockstep = self.params["lockstep"]
@@ -187,7 +189,8 @@ class TaskBufferNode(Node):
         self.errors_sub = create_subscription(self, String, topics.ERRORS, self.on_error_record,
                                               topics.TOPICS[topics.ERRORS].qos)
         self.peer_timer = steady_timer(self, PEER_POLL_S, self.observe_peers)
-        self.kick_timer = steady_timer(self, 0.05, self.on_kick)
+        self.kick_timer = steady_timer(self, KICK_S, self._kicked)
+        self._arm_kick(replied=False)
         self.metrics_timer = steady_timer(self, metrics_period_s, self.publish_metrics)
         self._last_metrics = None
         watch_parameters(self, "task_buffer", self._apply_parameter)
@@ -270,6 +273,38 @@ class TaskBufferNode(Node):
         if replies:
             self._last_reply = replies
             self._last_reply_wall = self._wall()
+        self._arm_kick(replied=bool(replies))
+
+    def _kick_period_s(self) -> float:
+        """[s wall] The kick timer's period: ``KICK_S`` while :meth:`on_kick` may have work within
+        it (no world yet: it asks for a fleet state; real time, or requests expected: it polls the
+        env; task events held back: they go out ``HOLD_MAX_S`` after the first at most; a reply
+        still waiting for its subscribers: the wait for its answer starts when it goes out).
+        Otherwise, in lockstep, the kick's only work is to repeat a reply unanswered for
+        ``retry_s``, so the period is ``retry_s`` and the timer restarts at each reply
+        (:meth:`_arm_kick`): the repeat comes ``retry_s`` after the reply, as with a ``KICK_S``
+        poll (which came up to ``KICK_S`` later), without waking the node 20 times a second
+        (docs/scale.md, session 11)."""
+        s = self.session
+        if s is None or not self.lockstep or s.expect_requests or self.hold.held:
+            return KICK_S
+        if any(self.pubs[kind].holding for kind, _ in self._last_reply):
+            return KICK_S
+        return max(KICK_S, self.retry_s)
+
+    def _arm_kick(self, replied: bool) -> None:
+        """Give the kick timer the period :meth:`_kick_period_s` asks for (restarted when it
+        changes), and restart a ``retry_s`` one at a reply (``replied``), so that it fires
+        ``retry_s`` after the last reply."""
+        timer = getattr(self, "kick_timer", None)
+        if timer is None:  # _start from __init__, before the timer exists
+            return
+        period_ns = int(self._kick_period_s() * 1e9)
+        if timer.timer_period_ns != period_ns:
+            timer.timer_period_ns = period_ns
+            timer.reset()
+        elif replied and period_ns != int(KICK_S * 1e9):
+            timer.reset()
 
     def _deciding(self) -> bool:
         return self.session is not None and self.session.open_epoch is not None
@@ -368,6 +403,11 @@ class TaskBufferNode(Node):
             return
         if not self.lockstep or s.expect_requests:
             self._emit(s.idle_kick())
+
+    def _kicked(self) -> None:
+        """The kick timer's callback: :meth:`on_kick`, then the timer's period for what is left."""
+        self.on_kick()
+        self._arm_kick(replied=False)
 
     def on_shutdown(self) -> None:
         """On a clean stop (``common.run_node``, context still valid): publish the task events
