@@ -463,9 +463,9 @@ def _make_monitor_class():
 
         def __init__(self):
             super().__init__("dispatcher")
-            from mrta_ros.runtime.common import create_subscription, use_sim_time
+            from mrta_ros.runtime.common import clock_in_callbacks, create_subscription, use_sim_time
 
-            use_sim_time(self)
+            use_sim_time(self, wake=False)  # it reads no clock: /clock need not wake it (common.clock_in_callbacks)
             self.summary = None
             self.metrics = {}
             self.errors = []
@@ -476,6 +476,24 @@ def _make_monitor_class():
                                 self._on_metrics, spec[topics.METRICS].qos)
             self._metrics_values = metrics_values
             self._decode, self._wire_error = decode, WireError
+            # One executor for the monitor's life. ``rclpy.spin_once(node)`` adds the node to the
+            # global executor and removes it again at every call, and each of the two triggers the
+            # executor's guard condition: two more wait-set builds per wake-up (docs/scale.md,
+            # session 11).
+            from rclpy.executors import SingleThreadedExecutor
+
+            self._executor = SingleThreadedExecutor(context=self.context)
+            clock_in_callbacks(self)
+            self._executor.add_node(self)
+
+        def spin_once(self, timeout_sec: float) -> None:
+            """One wake-up of the monitor's executor (at most ``timeout_sec`` [s] of waiting)."""
+            self._executor.spin_once(timeout_sec=timeout_sec)
+
+        def destroy_node(self):
+            self._executor.remove_node(self)
+            self._executor.shutdown()
+            return super().destroy_node()
 
         def _on_summary(self, msg):
             try:
@@ -506,15 +524,13 @@ def _make_monitor_class():
                     raise DispatchError(f"node {c.name} exited with code {code} (log {c.log_path}):\n{c.tail()}")
 
         def wait_for(self, cond, children, timeout_s, *, what):
-            import rclpy
-
             deadline = time.monotonic() + timeout_s
             while not cond():
                 self._check(children)
                 if time.monotonic() > deadline:
                     self.get_logger().warning(f"gave up waiting for {what} after {timeout_s:.0f} s")
                     return False
-                rclpy.spin_once(self, timeout_sec=0.05)
+                self.spin_once(0.05)
             return True
 
         def supervise(self, children, max_restarts: int) -> None:
@@ -533,7 +549,6 @@ def _make_monitor_class():
                 c.restart()
 
         def follow(self, children, *, n_tasks, timeout_s, startup_s, max_restarts=0):
-            import rclpy
             from tqdm import tqdm
 
             t0 = time.monotonic()
@@ -541,7 +556,7 @@ def _make_monitor_class():
                        leave=False)
             try:
                 while self.summary is None:
-                    rclpy.spin_once(self, timeout_sec=0.1)
+                    self.spin_once(0.1)
                     if max_restarts > 0:
                         self.supervise(children, max_restarts)
                     else:

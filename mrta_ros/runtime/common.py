@@ -26,12 +26,15 @@ import time
 from collections import deque
 
 import rclpy
+from rclpy.callback_groups import CallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+from rclpy.exceptions import InvalidHandle
 from rclpy.executors import ExternalShutdownException
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSCompatibility, qos_check_compatible
 from rclpy.signals import SignalHandlerOptions
+from rclpy.time_source import TimeSource
 from std_msgs.msg import String
 
 from mrta_msgs_py import topics
@@ -43,20 +46,96 @@ from .process import EXECUTORS, die_with_parent, stop_on_signals
 __all__ = ["RecordPublisher", "record_subscription", "create_publisher", "create_subscription", "QosWatch",
            "drop_event_handlers",
            "steady_timer", "load_policy", "run_node",
-           "run_nodes", "spin", "use_sim_time", "ErrorReporter", "STEADY"]
+           "run_nodes", "spin", "use_sim_time", "clock_in_callbacks", "sync_clock", "ErrorReporter", "STEADY"]
 
 STEADY = Clock(clock_type=ClockType.STEADY_TIME)
 
 
-def use_sim_time(node) -> None:
+def use_sim_time(node, *, wake: bool = True) -> None:
     """Switch the node to /clock time unless the parameter was set on the command line.
     Every node of the graph calls it (task_buffer, planner, executor, fleet_sim, recorder,
     the dispatcher's monitor), so ``use_sim_time`` reads true on each; their timers are
-    wall-clock ones (:func:`steady_timer`), so nothing waits on /clock."""
+    wall-clock ones (:func:`steady_timer`), so nothing waits on /clock.
+
+    ``wake=False``: the node reads its clock only inside callbacks made by this module
+    (:func:`create_subscription`, :func:`record_subscription`, :func:`steady_timer`), so a
+    /clock message need not wake it: :func:`spin` (stock executor) then takes rclpy's /clock
+    subscription out of the wait set and each of those callbacks first takes the /clock waiting,
+    if any (:func:`clock_in_callbacks`, :func:`sync_clock`). The clock then reads, in every such
+    callback, the latest /clock the node has received, as it would with the subscription woken
+    (never older: the stock executor may run a record before a /clock that came with it)."""
     if not node.has_parameter("use_sim_time"):
         node.declare_parameter("use_sim_time", True)
     elif not node.get_parameter("use_sim_time").value:
         node.set_parameters([Parameter("use_sim_time", Parameter.Type.BOOL, True)])
+    if not wake:
+        node.mrta_clock_in_callbacks = True
+
+
+class _NotWaited(CallbackGroup):
+    """A callback group the executors never run: an entity in it is left out of the stock
+    executor's wait set (``Executor.can_execute`` is false), so its messages wake nobody."""
+
+    def can_execute(self, entity) -> bool:
+        return False
+
+    def beginning_execution(self, entity) -> bool:
+        return False
+
+    def ending_execution(self, entity) -> None:
+        pass
+
+
+def clock_in_callbacks(node) -> bool:
+    """Take the node's use_sim_time /clock subscription (the one rclpy's ``TimeSource`` made)
+    out of the stock executor's wait set; from now on :func:`sync_clock`, at the start of each
+    callback made by this module, takes the /clock waiting (a best-effort reader of depth 1:
+    the latest) and gives it to the ``TimeSource`` as its own callback would. True if the node
+    had such a subscription.
+
+    Why: in lockstep every new sim time is one /clock message, and each woke every node with
+    ``use_sim_time`` for a callback that only sets the clock, two rebuilds of the executor's wait
+    set (rclpy triggers its guard condition after every callback) for a clock that the task
+    buffer, planner, executor and fleet_sim never read (their times are the records' stamps):
+    in a 1000-robot run 1352 of the planner's 2402 callbacks (docs/scale.md, session 11). If
+    ``use_sim_time`` is set false, rclpy destroys the subscription (:func:`sync_clock` then
+    stops); set true again, rclpy makes a new one, woken as usual."""
+    for sub in node.subscriptions:
+        if sub.topic_name == "/clock" and isinstance(getattr(sub.callback, "__self__", None), TimeSource):
+            group = _NotWaited()
+            group.add_entity(sub)
+            sub.callback_group = group
+            node.mrta_clock_sub = sub
+            return True
+    return False
+
+
+def sync_clock(node) -> None:
+    """Give the node's clock the /clock message waiting on its unwaited /clock subscription
+    (:func:`clock_in_callbacks`), if any; nothing for a node whose /clock wakes it."""
+    sub = getattr(node, "mrta_clock_sub", None)
+    if sub is None:
+        return
+    try:
+        with sub.handle:
+            taken = sub.handle.take_message(sub.msg_type, sub.raw)
+            while taken is not None:
+                sub.callback(taken[0])
+                taken = sub.handle.take_message(sub.msg_type, sub.raw)
+    except InvalidHandle:  # destroyed: use_sim_time was set false
+        node.mrta_clock_sub = None
+
+
+def _synced(node, callback):
+    """``callback`` preceded by :func:`sync_clock` (a node whose /clock does not wake it)."""
+    def call(*args):
+        if node.mrta_clock_sub is not None:
+            sync_clock(node)
+        return callback(*args)
+
+    if not hasattr(node, "mrta_clock_sub"):
+        node.mrta_clock_sub = None
+    return call
 
 
 def create_publisher(node, msg_type, topic: str, qos):
@@ -90,7 +169,7 @@ def create_subscription(node, msg_type, topic: str, callback, qos):
     if watch is None:
         watch = node.qos_watch = QosWatch(node)
     watch.add(topic, qos)
-    return node.create_subscription(msg_type, topic, callback, qos,
+    return node.create_subscription(msg_type, topic, _synced(node, callback), qos,
                                     event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
 
 
@@ -150,7 +229,7 @@ class QosWatch:
 
 
 def steady_timer(node, period_s: float, callback):
-    return node.create_timer(period_s, callback, clock=STEADY)
+    return node.create_timer(period_s, _synced(node, callback), clock=STEADY)
 
 
 MATCH_GRACE_S = 2.0  # [s wall] RecordPublisher.matched: the longest wait for the writer to match
@@ -308,7 +387,7 @@ def declare_policy_node(node, source: str) -> None:
     decision uses the policy loaded by the same rule."""
     from mrta_ros.core.config import load_model_config
 
-    use_sim_time(node)
+    use_sim_time(node, wake=False)  # the policy nodes read no clock (their times are the lookahead's stamps)
     params = declare_parameters(node, source)
     #: ("recorder",) with wait_for_recorder: the node's selections wait for the recorder too
     node.recorder_wait = ("recorder",) if params["wait_for_recorder"] else ()
@@ -423,6 +502,10 @@ def spin(nodes, stop: threading.Event | None = None) -> None:
     classes = [executor_class(node) for node in nodes]
     context = nodes[0].context
     executor = classes[0](context=context)
+    if classes[0].__name__ == "SingleThreadedExecutor":
+        for node in nodes:
+            if getattr(node, "mrta_clock_in_callbacks", False):
+                clock_in_callbacks(node)
     for node in nodes:
         executor.add_node(node)
     try:
