@@ -211,13 +211,14 @@ def _children(pid: int) -> list:
 
 def _watch_tree(pid: int, peaks: dict, cpu: dict, done: threading.Event) -> None:
     """Every 0.5 s until ``done``: the peak RSS [kB] (VmHWM) and CPU time [s] of each node
-    process below ``pid``, by node name."""
+    process below ``pid``, by node name, and of ``pid`` itself (``dispatcher``: its own CPU, not
+    its children's)."""
     while not done.wait(0.5):
         stack = [pid]
         while stack:
             p = stack.pop()
             stack += _children(p)
-            name = _node_name(p)
+            name = _node_name(p) or ("dispatcher" if p == pid else "")  # the root: mrta-dispatcher's own process
             if name:
                 peaks[name] = max(peaks.get(name, 0), _vm_hwm_kb(p))
                 cpu[name] = max(cpu.get(name, 0.0), _cpu_s(p))

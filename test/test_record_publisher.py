@@ -146,3 +146,72 @@ def test_drop_event_handlers_empties_the_wait_set_of_rclpys_own_handlers(ros_dom
     finally:
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
+
+
+@pytest.mark.ros
+def test_a_node_whose_clock_is_read_in_callbacks_is_not_woken_by_clock(ros_domain):
+    """``use_sim_time(node, wake=False)`` spun by ``common.spin`` (stock executor): rclpy's /clock
+    subscription is out of the wait set, so a /clock message alone runs nothing (the clock still
+    reads the time taken last, a second later); a callback made by ``common`` first takes the
+    waiting /clock, so it reads the latest time sent before its record (5 s, then 7 s).
+    ``use_sim_time`` reads true throughout; set false, the clock is system time again and the
+    callbacks go on (rclpy destroyed the subscription: ``sync_clock`` stops)."""
+    import threading
+
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.parameter import Parameter
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from rosgraph_msgs.msg import Clock
+    from std_msgs.msg import String
+
+    from mrta_msgs_py import convert
+    from mrta_msgs_py.qos import CLOCK
+    from mrta_ros.runtime.common import create_subscription, spin, use_sim_time
+
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=ros_domain)
+    sim = rclpy.create_node("fleet_sim", context=ctx)
+    node = rclpy.create_node("planner", context=ctx)
+    stop = threading.Event()
+    spinner = None
+    try:
+        qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        clock_pub = sim.create_publisher(Clock, "/clock", CLOCK)
+        rec_pub = sim.create_publisher(String, "/mrta_test/clock_probe", qos)
+        use_sim_time(node, wake=False)
+        seen = []
+        create_subscription(node, String, "/mrta_test/clock_probe",
+                            lambda m: seen.append(node.get_clock().now().nanoseconds), qos)
+        node.qos_watch._timer.cancel()  # its 2 s poll is a callback too: it would take the /clock
+        spinner = threading.Thread(target=spin, args=(node, stop), daemon=True)
+        spinner.start()
+        wait_for(lambda: clock_pub.get_subscription_count() >= 1 and rec_pub.get_subscription_count() >= 1,
+                 60, "the node's /clock and probe subscriptions to match")
+        assert node.mrta_clock_sub is not None  # spin took it out of the wait set
+        for k, stamp_s in enumerate((5.0, 7.0)):
+            clock_pub.publish(convert.clock(stamp_s))
+            time.sleep(1.0)
+            assert node.get_clock().now().nanoseconds == (0 if k == 0 else 5_000_000_000), \
+                "a /clock message alone ran a callback"
+            rec_pub.publish(String(data="probe"))
+            wait_for(lambda k=k: len(seen) > k, 30, "the probe record")
+            assert seen[k] == int(stamp_s * 1e9)
+        assert node.get_parameter("use_sim_time").value is True
+        stop.set()
+        spinner.join(10)
+        node.set_parameters([Parameter("use_sim_time", Parameter.Type.BOOL, False)])
+        stop.clear()
+        spinner = threading.Thread(target=spin, args=(node, stop), daemon=True)
+        spinner.start()
+        rec_pub.publish(String(data="probe"))
+        wait_for(lambda: len(seen) > 2, 30, "the probe record after use_sim_time false")
+        assert node.mrta_clock_sub is None
+        assert seen[2] > 1_000_000_000 * 1_000_000_000  # system time (ns since 1970), not 7 s
+    finally:
+        stop.set()
+        if spinner is not None:
+            spinner.join(10)
+        node.destroy_node()
+        sim.destroy_node()
+        rclpy.try_shutdown(context=ctx)

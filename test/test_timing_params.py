@@ -232,6 +232,59 @@ def test_retry_s_is_when_an_unanswered_request_is_repeated(ros_domain, retry_s):
 
 
 @pytest.mark.ros
+@pytest.mark.parametrize("lockstep", [True, False])
+def test_the_kick_timer_polls_at_kick_s_only_while_the_kick_may_have_work(ros_domain, tmp_path, lockstep):
+    """The task buffer's kick timer polls every KICK_S while its kick may have work within that
+    time: a reply still waiting for its subscribers (the sync request before fleet_sim matched),
+    task events held back, and always in real time (the env is polled). Otherwise, in lockstep,
+    its period is retry_s (the kick then only repeats an unanswered reply), restarted at each
+    reply, so the repeat is due retry_s after the reply. Never spun: the periods and the time to
+    the next call are read off the timer."""
+    import time
+
+    import rclpy
+    from std_msgs.msg import String
+
+    from mrta_msgs_py import topics
+    from mrta_ros.core.scenario import generate_scenario
+    from mrta_ros.nodes.task_buffer import KICK_S, TaskBufferNode
+
+    path = tmp_path / "s3.json"
+    generate_scenario(dist="gaussian", n_tasks=3, n_robots=2, seed=1).save(str(path))
+    retry_s = 1.5
+    ctx = _node_context(ros_domain, scenario=str(path), lockstep=lockstep, retry_s=retry_s)
+    buf = sim = None
+    fast, slow = int(KICK_S * 1e9), int(retry_s * 1e9)
+    try:
+        buf = TaskBufferNode(context=ctx)
+        pub = buf.pubs["step_done"]
+        assert pub.holding  # the sync request waits for fleet_sim
+        assert buf.kick_timer.timer_period_ns == fast
+        sim = rclpy.create_node("fleet_sim", context=ctx)  # the name the request waits for
+        sim.create_subscription(String, topics.STEP_DONE, lambda m: None, topics.TOPICS[topics.STEP_DONE].qos)
+        wait_for(lambda: pub.matched, 120, "the task buffer never matched fleet_sim's subscription")
+        pub._flush()  # what its own timer does once matched: the request goes out
+        assert not pub.holding
+        buf._arm_kick(replied=False)
+        assert buf.kick_timer.timer_period_ns == (slow if lockstep else fast)
+        buf.hold.held.append(("task_event", {}))  # an event held while an epoch is open
+        buf._arm_kick(replied=False)
+        assert buf.kick_timer.timer_period_ns == fast
+        buf.hold.release()
+        buf._arm_kick(replied=False)
+        assert buf.kick_timer.timer_period_ns == (slow if lockstep else fast)
+        if lockstep:
+            time.sleep(0.5)
+            buf._arm_kick(replied=True)  # a reply: the repeat is due retry_s from now
+            assert buf.kick_timer.time_until_next_call() > (retry_s - 0.25) * 1e9
+    finally:
+        for node in (sim, buf):
+            if node is not None:
+                node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+
+
+@pytest.mark.ros
 @pytest.mark.parametrize("period_s", [0.1, 2.5])
 def test_metrics_period_s_and_rate_hz_set_their_timers(ros_domain, period_s, tmp_path):
     """metrics_period_s is the task buffer's /mrta/metrics timer period; the markers node
