@@ -184,11 +184,16 @@ def test_a_node_whose_clock_is_read_in_callbacks_is_not_woken_by_clock(ros_domai
         create_subscription(node, String, "/mrta_test/clock_probe",
                             lambda m: seen.append(node.get_clock().now().nanoseconds), qos)
         node.qos_watch._timer.cancel()  # its 2 s poll is a callback too: it would take the /clock
+        waitables = len(list(node.waitables))  # the /clock subscription's two QoS event handlers among them
         spinner = threading.Thread(target=spin, args=(node, stop), daemon=True)
         spinner.start()
         wait_for(lambda: clock_pub.get_subscription_count() >= 1 and rec_pub.get_subscription_count() >= 1,
                  60, "the node's /clock and probe subscriptions to match")
         assert node.mrta_clock_sub is not None  # spin took it out of the wait set
+        # with its QoS event handlers: left in the wait set, an untaken /clock sample made every
+        # wait return at once (a busy loop)
+        assert list(node.mrta_clock_sub.event_handlers) == []
+        assert len(list(node.waitables)) == waitables - 2
         for k, stamp_s in enumerate((5.0, 7.0)):
             clock_pub.publish(convert.clock(stamp_s))
             time.sleep(1.0)

@@ -105,6 +105,10 @@ def clock_in_callbacks(node) -> bool:
             group = _NotWaited()
             group.add_entity(sub)
             sub.callback_group = group
+            # Its QoS event handlers go too: left in the wait set, they made Fast DDS's wait
+            # return at once for as long as a /clock sample waited untaken (the reader's status
+            # condition), a busy loop (seen: the dispatcher's monitor at 100% of a core).
+            _drop_handlers(node, sub)
             node.mrta_clock_sub = sub
             return True
     return False
@@ -179,15 +183,17 @@ def drop_event_handlers(node) -> int:
     with its defaults: the /parameter_events publisher every node has and the /clock
     subscription of ``use_sim_time`` (two each; ours are made without: :func:`create_publisher`,
     :func:`create_subscription`). :func:`run_nodes` calls it once the nodes are built."""
-    n = 0
-    for entity in (*node.publishers, *node.subscriptions):
-        handlers = list(entity.event_handlers)
-        entity.event_handlers.clear()  # so that destroy_publisher / destroy_subscription skip them
-        for handler in handlers:
-            node.remove_waitable(handler)
-            handler.destroy()
-            n += 1
-    return n
+    return sum(_drop_handlers(node, entity) for entity in (*node.publishers, *node.subscriptions))
+
+
+def _drop_handlers(node, entity) -> int:
+    """:func:`drop_event_handlers` for one publisher or subscription."""
+    handlers = list(entity.event_handlers)
+    entity.event_handlers.clear()  # so that destroy_publisher / destroy_subscription skip them
+    for handler in handlers:
+        node.remove_waitable(handler)
+        handler.destroy()
+    return len(handlers)
 
 
 #: [s wall] how often a :class:`QosWatch` lists the publishers of its node's topics
