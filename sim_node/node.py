@@ -77,7 +77,7 @@ class FleetSimNode(Node):
 
     def __init__(self):
         super().__init__("fleet_sim")
-        use_sim_time(self, wake=False)  # its clock is the /clock it publishes itself (which need not wake it)
+        use_sim_time(self)  # its clock is the /clock it publishes itself, as with any simulator
         self.params = declare_parameters(self, "fleet_sim")
         self.nav2 = None
         interface = self.params["interface"]
