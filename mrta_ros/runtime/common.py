@@ -13,6 +13,8 @@
 - :func:`load_policy`: ``make_policy`` with a logged fallback.
 - :func:`spin`: the executor loop (rclpy's stock executor, or its EventsExecutor if parameter
   ``executor`` says ``events``), until shutdown or a stop request.
+- :func:`use_sim_time` (``wake=False``), :func:`clock_in_callbacks`, :func:`sync_clock`: /clock
+  time for nodes that read their clock only in their own callbacks, without a wake-up per /clock.
 - :func:`run_node`: the Jazzy ``main()`` (plus ``gc.freeze()`` of the start-up heap, and
   ``process.die_with_parent``).
 """
@@ -494,7 +496,10 @@ def spin(nodes, stop: threading.Event | None = None) -> None:
     one the first node's ``executor`` parameter names, until the context shuts down or ``stop``
     is set.
 
-    ``single_threaded`` (the default): rclpy's stock ``SingleThreadedExecutor``.
+    ``single_threaded`` (the default): rclpy's stock ``SingleThreadedExecutor``. A node made with
+    ``use_sim_time(node, wake=False)`` has its /clock subscription taken out of the wait set
+    first (:func:`clock_in_callbacks`): every wake-up of the stock executor costs two wait-set
+    builds (rclpy triggers its guard condition after each callback), ~100 us of CPU.
 
     ``events`` (opt-in, experimental): rclpy's EventsExecutor (``rclpy.experimental``, C++).
     It takes each message from an event queue the middleware fills, where the stock executor
