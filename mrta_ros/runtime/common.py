@@ -65,7 +65,8 @@ def use_sim_time(node, *, wake: bool = True) -> None:
     subscription out of the wait set and each of those callbacks first takes the /clock waiting,
     if any (:func:`clock_in_callbacks`, :func:`sync_clock`). The clock then reads, in every such
     callback, the latest /clock the node has received, as it would with the subscription woken
-    (never older: the stock executor may run a record before a /clock that came with it)."""
+    (or fresher: a woken subscription's /clock that came after the wait had returned was taken
+    only at the next wake-up). Under the EventsExecutor nothing changes."""
     if not node.has_parameter("use_sim_time"):
         node.declare_parameter("use_sim_time", True)
     elif not node.get_parameter("use_sim_time").value:
@@ -98,7 +99,8 @@ def clock_in_callbacks(node) -> bool:
     Why: in lockstep every new sim time is one /clock message, and each woke every node with
     ``use_sim_time`` for a callback that only sets the clock, two rebuilds of the executor's wait
     set (rclpy triggers its guard condition after every callback) for a clock that the task
-    buffer, planner, executor and fleet_sim never read (their times are the records' stamps):
+    buffer, planner, executor and the dispatcher's monitor never read (their times are the
+    records' stamps):
     in a 1000-robot run 1352 of the planner's 2402 callbacks (docs/scale.md, session 11). If
     ``use_sim_time`` is set false, rclpy destroys the subscription (:func:`sync_clock` then
     stops); set true again, rclpy makes a new one, woken as usual."""
@@ -499,7 +501,8 @@ def spin(nodes, stop: threading.Event | None = None) -> None:
     ``single_threaded`` (the default): rclpy's stock ``SingleThreadedExecutor``. A node made with
     ``use_sim_time(node, wake=False)`` has its /clock subscription taken out of the wait set
     first (:func:`clock_in_callbacks`): every wake-up of the stock executor costs two wait-set
-    builds (rclpy triggers its guard condition after each callback), ~100 us of CPU.
+    builds (rclpy triggers its guard condition after each callback), ~100 us of CPU on the
+    project's machine (``bench/bench_wakeup.py``).
 
     ``events`` (opt-in, experimental): rclpy's EventsExecutor (``rclpy.experimental``, C++).
     It takes each message from an event queue the middleware fills, where the stock executor
