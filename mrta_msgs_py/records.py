@@ -285,17 +285,41 @@ def _leaf(ref_node: dict) -> dict:
 
 
 _NUMERIC_KEYS = {"type", "minimum", "maximum", "description"}
+_STR_ONLY = {str}
+
+
+def _number_fault_reference(values: list, allowed: set, lo, hi, row_check):
+    """A number column's first fault (``_column_checker``): the first value of a type not in
+    ``allowed``, else the first outside [``lo``, ``hi``] on a float array (an integer beyond a
+    float: by ``row_check``), else None. The reference the checker's min / max shortcut is held
+    to (``test_msgs.py``)."""
+    import numpy as np  # only when a record has columns
+
+    if not set(map(type, values)) <= allowed:
+        return next(i for i, v in enumerate(values) if type(v) not in allowed)
+    if lo is None and hi is None:
+        return None
+    try:
+        a = np.array(values, dtype=float)
+    except OverflowError:  # an integer beyond a float: the row check decides
+        return next((i for i, v in enumerate(values) if not row_check(v)), None)
+    bad = np.zeros(len(a), dtype=bool)
+    if lo is not None:
+        bad |= a < lo
+    if hi is not None:
+        bad |= a > hi
+    hit = np.flatnonzero(bad)
+    return int(hit[0]) if len(hit) else None
 
 
 @functools.lru_cache(maxsize=None)
 def _column_checker(kind: str, field: str):
     """``check(values) -> index of the first bad value or None`` for a ``robot_columns``
     column (``None`` entries already taken out), and the item's schema reference: the row
-    schema's ``robots.items.properties.<field>``. Numbers are checked with numpy (type of
-    every value, then the bounds on the array), booleans by their types, anything else by the
-    compiled row check on each distinct value."""
-    import numpy as np  # only when a record has columns
-
+    schema's ``robots.items.properties.<field>``. Numbers by the type of every value, then
+    their bounds by ``min`` / ``max`` (and, past a bound or with a NaN, on a numpy array:
+    :func:`_number_fault_reference`), booleans by their types, anything else by the compiled
+    row check on each distinct value (cached: the strings, and (type, value) pairs)."""
     ref = {"$ref": f"{kind}.json#/properties/robots/items/properties/{field}"}
     leaf = _leaf(ref)
     if leaf.get("type") in ("number", "integer") and set(leaf) <= _NUMERIC_KEYS and all(
@@ -305,20 +329,15 @@ def _column_checker(kind: str, field: str):
 
         def check(values):
             if not set(map(type, values)) <= allowed:
-                return next(i for i, v in enumerate(values) if type(v) not in allowed)
-            if lo is None and hi is None:
+                return _number_fault_reference(values, allowed, lo, hi, row_check)
+            if lo is None and hi is None or not values:
                 return None
-            try:
-                a = np.array(values, dtype=float)
-            except OverflowError:  # an integer beyond a float: the row check decides
-                return next((i for i, v in enumerate(values) if not row_check(v)), None)
-            bad = np.zeros(len(a), dtype=bool)
-            if lo is not None:
-                bad |= a < lo
-            if hi is not None:
-                bad |= a > hi
-            hit = np.flatnonzero(bad)
-            return int(hit[0]) if len(hit) else None
+            # every value within the bounds by Python's exact comparisons (a NaN that stops
+            # min / max only sends the column on to the array): the array's answer too, since
+            # rounding to a float is monotone and the bounds are floats exactly (< 2 ** 53)
+            if (lo is None or min(values) >= lo) and (hi is None or max(values) <= hi):
+                return None
+            return _number_fault_reference(values, allowed, lo, hi, row_check)
     elif set(leaf) <= {"type", "description"} and leaf.get("type") == "boolean":
         def check(values):
             if not set(map(type, values)) <= {bool}:
@@ -326,8 +345,18 @@ def _column_checker(kind: str, field: str):
             return None
     else:
         known_ok: set = set()  # (type, value) pairs already found valid: robot ids recur in every record
+        known_str: set = set()  # the same for str values: (str, v) is v itself
 
         def check(values):
+            if set(map(type, values)) == _STR_ONLY:  # ids, states: the set of the strings themselves
+                distinct = set(values) - known_str
+                if not distinct:
+                    return None
+                bad = {v for v in distinct if not row_check(v)}
+                if len(known_str) > 100_000:
+                    known_str.clear()
+                known_str.update(distinct - bad)
+                return next((i for i, v in enumerate(values) if v in bad), None) if bad else None
             try:  # by type and value: 1, 1.0 and True are one set element otherwise
                 distinct = set(zip(map(type, values), values, strict=True))
             except TypeError:  # lists (queued, pending): each
@@ -696,12 +725,67 @@ def _n_members(value: Any) -> int:
             return 0
     for item in items:
         t = type(item)
-        if t is dict or t is list:
+        if t is dict:
+            n += _n_members(item)
+        elif t is list and not _CONTAINERS.isdisjoint(set(map(type, item))):  # a flat list: 0, no call
             n += _n_members(item)
     return n
 
 
 _CONTAINERS = {dict, list}
+
+
+def _walk_members(value: Any) -> tuple:
+    """(members, objects) of every object in the parsed ``value`` (a dict or list), all of it."""
+    n = d = 0
+    if type(value) is dict:
+        n, d = len(value), 1
+        items = value.values()
+    else:
+        items = value
+        if _CONTAINERS.isdisjoint(set(map(type, value))):
+            return 0, 0
+    for item in items:
+        t = type(item)
+        if t is dict or t is list:
+            m, k = _walk_members(item)
+            n += m
+            d += k
+    return n, d
+
+
+def _n_members_known(value: Any, n_braces: int) -> int:
+    """:func:`_n_members`, reading the lists only while an object may still hide in one.
+    ``n_braces``: the ``{`` characters of the text ``value`` was parsed from, at least its
+    objects (each object has its own ``{`` outside any string). First the objects reachable
+    through objects; once the objects found are ``n_braces``, every object is found and no
+    list can hold another, so the rest (the columns: most of the values) is not read. Lists
+    are read shortest first (events, tasks before the columns)."""
+    n = d = 0
+    lists = []
+    stack = [value]
+    while stack:
+        v = stack.pop()
+        if type(v) is dict:
+            n += len(v)
+            d += 1
+            for item in v.values():
+                t = type(item)
+                if t is dict:
+                    stack.append(item)
+                elif t is list:
+                    lists.append(item)
+        else:
+            lists.append(v)
+    if d < n_braces:
+        lists.sort(key=len)
+        for lst in lists:
+            if d >= n_braces:
+                break
+            m, k = _walk_members(lst)
+            n += m
+            d += k
+    return n
 
 
 def _fast_parse(text: str) -> Any:
@@ -726,7 +810,7 @@ def _fast_parse(text: str) -> Any:
     t = type(obj)
     n_colons = text.count(":")
     if t is dict or t is list:
-        if _n_members(obj) != n_colons:
+        if _n_members_known(obj, text.count("{")) != n_colons:
             return _NOT_PARSED
     elif n_colons:
         return _NOT_PARSED
@@ -794,7 +878,7 @@ def decode(kind: str, text: str) -> dict:
         raise WireError(kind, "$", f"payload must be a str, got {type(text).__name__}")
     _check_size(kind, text)
     obj = _parse(kind, text)
-    if _SURROGATE_ESCAPE.search(text):
+    if "\\u" in text and _SURROGATE_ESCAPE.search(text):  # no escape at all: no regex over the text
         _check_utf8(kind, obj)
     _validate_parsed(kind, obj)
     return obj

@@ -1379,3 +1379,69 @@ def test_fast_codec_refusals_are_the_stdlib_ones():
     big = {"n": 2**70, "x": 1e-05}  # orjson refuses the integer: the stdlib text, byte for byte
     text = encode("summary", big)
     assert text == '{"n":1180591620717411303424,"x":1e-05}' and decode("summary", text) == big
+
+
+@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(value=_json_value, extra_braces=st.integers(0, 3))
+def test_property_member_count_reading_lists_only_while_needed_is_the_full_count(value, extra_braces):
+    """``_n_members_known`` (what ``_fast_parse`` compares with the text's colons) is the full
+    walk's ``_n_members`` for any JSON value, given the text's ``{`` count (objects plus any
+    ``{`` inside strings, here also more): it stops reading lists only once every object is
+    found."""
+    if not isinstance(value, (dict, list)):
+        value = [value]
+    n_braces = json.dumps(value).count("{") + extra_braces
+    assert records._n_members_known(value, n_braces) == records._n_members(value)
+
+
+def test_duplicate_key_in_an_object_behind_long_columns_is_refused():
+    """An object inside a list is still read when the columns are long and come first: the
+    duplicate key in it is refused, with the stdlib's reason."""
+    cols = {k: [0.5] * 300 for k in ("x", "y", "soc")}
+    text = json.dumps({"robot_columns": cols, "events": [{"a": 1}, {"b": 2}]})
+    assert records._fast_parse(text) == json.loads(text)
+    dup = text.replace('{"b": 2}', '{"b": 2, "b": 3}')
+    assert records._fast_parse(dup) is records._NOT_PARSED
+    with pytest.raises(WireError, match="duplicate key 'b'"):
+        decode("summary", dup)
+
+
+def _row_reference(kind, field, values):
+    """The first value of a column the row schema's compiled check refuses (the reference of
+    ``_column_checker``), or None."""
+    check = records._fastcheck.compile_schema(
+        {"$ref": f"{kind}.json#/properties/robots/items/properties/{field}"}, records._resolve, records._ecma_pattern)
+    return next((i for i, v in enumerate(values) if not check(v)), None)
+
+
+_column_number = st.one_of(st.floats(), st.floats(-0.01, 1.01), st.integers(-3, 3), st.integers(-(2**1100), 2**1100),
+                           st.sampled_from([0.0, -0.0, 1.0, 1, 0, -1e-300, 1 + 2**-52, float("nan"), float("inf"),
+                                            True, False, "1", 2**53 + 1, -(2**53) - 1]))
+
+
+@settings(max_examples=500, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(kind=st.sampled_from(records.COLUMN_KINDS), data=st.data())
+def test_property_column_checks_find_the_first_value_the_row_check_refuses(kind, data):
+    """Every robot column check names the value its reference does: for numbers (min / max,
+    then the array) the session-10 check (the first of a wrong type, else the first past a
+    bound: ``_number_fault_reference``), for the rest (strings by the set of the strings,
+    cached across calls; else by (type, value)) the first the row schema refuses; for columns
+    of numbers near and past their bounds, NaN, inf, -0.0,
+    huge integers, bools, strings and valid / invalid ids, checked twice (the caches)."""
+    item = records._registry().contents(records.SCHEMA_BASE_URI + kind + ".json")["properties"]["robots"]["items"]
+    field = data.draw(st.sampled_from(sorted(item["properties"])))
+    strings = st.sampled_from(["r0", "r1", "r_2", "", "r0\n", "0r", "idle", "charging", "nope", "t1", "a" * 300])
+    values = data.draw(st.lists(st.one_of(_column_number, strings, st.lists(strings, max_size=3)), max_size=40)
+                       | st.lists(_column_number, max_size=40) | st.lists(strings, max_size=40))
+    check, _ = records._column_checker(kind, field)
+    leaf = records._leaf({"$ref": f"{kind}.json#/properties/robots/items/properties/{field}"})
+    if leaf.get("type") in ("number", "integer"):  # types first, then the bounds on an array
+        row_check = records._fastcheck.compile_schema(
+            {"$ref": f"{kind}.json#/properties/robots/items/properties/{field}"}, records._resolve,
+            records._ecma_pattern)
+        ref = records._number_fault_reference(values, {int} if leaf["type"] == "integer" else {int, float},
+                                              leaf.get("minimum"), leaf.get("maximum"), row_check)
+    else:
+        ref = _row_reference(kind, field, values)
+    assert check(values) == ref
+    assert check(values) == ref

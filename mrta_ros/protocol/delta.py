@@ -31,6 +31,7 @@ Pure Python + numpy (no rclpy).
 """
 from __future__ import annotations
 
+import collections
 import itertools
 import operator
 import secrets
@@ -488,7 +489,7 @@ class FleetStateDecoder:
         delta_ids = delta.get("id", [])
         if partial:
             added = {p for p, rid in enumerate(delta_ids) if rid not in self._index}
-            short = next((k for k, rows in partial.items() if not added <= set(rows)), None)
+            short = next((k for k, rows in partial.items() if not added <= set(rows)), None) if added else None
             if short is not None:
                 return self._wait_for_keyframe(
                     f"fleet_state frame {rec.get('frame')}: column_rows.{short} leaves out a robot the "
@@ -498,23 +499,31 @@ class FleetStateDecoder:
         for k in delta:
             if k not in cols:
                 cols[k] = [None] * n_old
-        pos = []
-        for rid in delta_ids:
-            j = self._index.get(rid)
-            if j is None:
-                j = self._index[rid] = len(cols["id"])
-                for v in cols.values():
-                    v.append(None)
-            pos.append(j)
+        try:
+            pos = list(map(self._index.get, delta_ids))  # every robot known (the rule): one C pass
+        except TypeError:  # an unhashable id (decode() refuses it): the loop below fails as it did
+            pos = [None]
+        if None in pos:  # robots added: appended in the order the delta lists them
+            pos = []
+            for rid in delta_ids:
+                j = self._index.get(rid)
+                if j is None:
+                    j = self._index[rid] = len(cols["id"])
+                    for v in cols.values():
+                        v.append(None)
+                pos.append(j)
         for k, v in cols.items():
             vals = delta.get(k)
             targets = pos
             if vals is None:  # a column the delta leaves out: absent in its robots
                 vals = [None] * len(pos)
             elif k in partial:  # per-field: only the robots it lists; the others keep their value
-                targets = [pos[p] for p in partial[k]]
-            for j, x in zip(targets, vals, strict=True):
-                v[j] = x
+                targets = _pick(pos, partial[k])
+            if len(targets) == len(vals):  # v[j] = x for each pair, the loop in C
+                collections.deque(map(v.__setitem__, targets, vals), maxlen=0)
+            else:  # zip's own error (a record decode() refuses; a caller's bug otherwise)
+                for j, x in zip(targets, vals, strict=True):
+                    v[j] = x
         n = len(cols.get("id", []))
         if n != rec["n_robots"]:
             return self._wait_for_keyframe(

@@ -99,7 +99,7 @@ class RemoteFleet:
             robot's default, as an array) there. fleet_sim's ``removed`` is null for every robot
             not removed: at 1000 robots a per-robot default call cost ~1 ms per state."""
             v = cols.get(k)
-            if v is None:
+            if v is None or (len(v) == n and v.count(None) == n):  # no column, or every entry null
                 return np.asarray(defaults(), dtype=dtype).reshape(n)
             if None in v:
                 missing = np.fromiter(map(operator.is_, v, itertools.repeat(None)), dtype=bool, count=n)
