@@ -286,6 +286,7 @@ def _leaf(ref_node: dict) -> dict:
 
 _NUMERIC_KEYS = {"type", "minimum", "maximum", "description"}
 _STR_ONLY = {str}
+_INT_ONLY = {int}
 
 
 def _number_fault_reference(values: list, allowed: set, lo, hi, row_check):
@@ -410,6 +411,8 @@ def _check_robot_columns(kind: str, obj: dict) -> None:
                                             f"that column_rows.{k} lists)")
         elif len(values) != n:
             raise WireError(kind, path, f"{len(values)} values, expected {n} (one per robot, as id)")
+        if not values:  # nothing to check (a per-field delta's column no robot changed in): every check says None
+            continue
         check, ref = _column_checker(kind, k)
         if None in values:
             if k in required:
@@ -468,8 +471,14 @@ def _positions_fault(rows: list, n: int):
     ``i`` where ``rows[i] >= n`` or ``rows[i] <= rows[i - 1]`` (``rows[-1]`` read as -1) is
     the first the reference loop stops at, and the reason is the one it gives there (past
     ``n`` first). Lists the reference must read value by value go to it: a non-``int``
-    entry, or an integer beyond 64 bits."""
-    if len(rows) < 16 or not set(map(type, rows)) <= {int}:
+    entry, or an integer beyond 64 bits. First, in C: integers that are their own sorted set
+    (strictly increasing) from above -1 to below ``n`` have no fault (exactly when the
+    reference finds none)."""
+    if not set(map(type, rows)) <= _INT_ONLY:
+        return _positions_fault_reference(rows, n)
+    if not rows or (rows[0] > -1 and rows[-1] < n and rows == sorted(set(rows))):
+        return None
+    if len(rows) < 16:
         return _positions_fault_reference(rows, n)
     import numpy as np  # only when a record has per-field deltas
 

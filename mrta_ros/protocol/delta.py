@@ -119,6 +119,13 @@ class RobotTable:
 
     def set_columns(self, c: dict) -> None:
         """Overwrite (or append, for an id not seen before) the rows of these ``robot_columns``."""
+        try:  # each robot's row, None for one not seen before (one C pass)
+            got = list(map(self.index.get, c["id"]))
+        except TypeError:  # an unhashable id (decode() refuses it): fails below as it did
+            got = None
+        if got is not None and None not in got:  # no robot added: the rows as they are
+            self._set_rows(np.array(got, dtype=int), c)
+            return
         new = [rid for rid in c["id"] if rid not in self.index]
         if new:
             grow = len(new)
@@ -128,7 +135,9 @@ class RobotTable:
             for rid in new:
                 self.index[rid] = len(self.ids)
                 self.ids.append(rid)
-        rows = np.array([self.index[rid] for rid in c["id"]], dtype=int)
+        self._set_rows(np.array([self.index[rid] for rid in c["id"]], dtype=int), c)
+
+    def _set_rows(self, rows: np.ndarray, c: dict) -> None:
         n = len(rows)
         for k in LA_ROBOT_FIELDS:
             default = -1 if k == "n_pending" else (np.nan if k in ("v_max", "a_max") else None)
@@ -487,8 +496,15 @@ class FleetStateDecoder:
         delta = robot_columns(rec)
         partial = rec.get("column_rows") or {}
         delta_ids = delta.get("id", [])
+        try:  # each robot's row in the table held, None for a robot the delta adds (one C pass)
+            known = list(map(self._index.get, delta_ids))
+        except TypeError:  # an unhashable id (decode() refuses it): the loops below fail as they did
+            known = None
         if partial:
-            added = {p for p, rid in enumerate(delta_ids) if rid not in self._index}
+            if known is None:
+                added = {p for p, rid in enumerate(delta_ids) if rid not in self._index}
+            else:
+                added = {p for p, j in enumerate(known) if j is None} if None in known else set()
             short = next((k for k, rows in partial.items() if not added <= set(rows)), None) if added else None
             if short is not None:
                 return self._wait_for_keyframe(
@@ -499,11 +515,8 @@ class FleetStateDecoder:
         for k in delta:
             if k not in cols:
                 cols[k] = [None] * n_old
-        try:
-            pos = list(map(self._index.get, delta_ids))  # every robot known (the rule): one C pass
-        except TypeError:  # an unhashable id (decode() refuses it): the loop below fails as it did
-            pos = [None]
-        if None in pos:  # robots added: appended in the order the delta lists them
+        pos = known  # every robot known (the rule)
+        if pos is None or None in pos:  # robots added: appended in the order the delta lists them
             pos = []
             for rid in delta_ids:
                 j = self._index.get(rid)
