@@ -31,7 +31,6 @@ Pure Python + numpy (no rclpy).
 """
 from __future__ import annotations
 
-import collections
 import itertools
 import operator
 import secrets
@@ -532,11 +531,8 @@ class FleetStateDecoder:
                 vals = [None] * len(pos)
             elif k in partial:  # per-field: only the robots it lists; the others keep their value
                 targets = _pick(pos, partial[k])
-            if len(targets) == len(vals):  # v[j] = x for each pair, the loop in C
-                collections.deque(map(v.__setitem__, targets, vals), maxlen=0)
-            else:  # zip's own error (a record decode() refuses; a caller's bug otherwise)
-                for j, x in zip(targets, vals, strict=True):
-                    v[j] = x
+            for j, x in zip(targets, vals, strict=True):
+                v[j] = x
         n = len(cols.get("id", []))
         if n != rec["n_robots"]:
             return self._wait_for_keyframe(
