@@ -336,3 +336,43 @@ def test_latency_percentiles_exact():
     assert p50 == pytest.approx(50.5, abs=1e-9) and p99 == pytest.approx(99.01, abs=1e-9)
     assert _percentiles_ms([]) == (0.0, 0.0)
     assert _percentiles_ms([0.004]) == (pytest.approx(4.0), pytest.approx(4.0))
+
+
+_STATES = ("idle", "to_origin", "to_destination", "to_dock", "charging", "waiting_dock", "failed", "removed")
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_property_null_and_missing_columns_take_the_row_defaults(small, data):
+    """``RemoteFleet.update`` on columns where n_pending / failed / removed / idle are absent,
+    all null (fleet_sim's ``removed``), partly null or given: every robot whose value is left
+    out takes the default the row format has (``len(queued)``, state == failed / removed /
+    idle), the others their value, for any mix of states (none, some or all robots in each)."""
+    sim = SimFleet(small, ModelConfig())
+    rec = fleet_state_record(sim, robot_ids=small.robot_ids, task_ids=small.task_ids, stamp=0.0, seq=0, applied=-1)
+    cols = dict(rec["robot_columns"])
+    n = len(cols["id"])
+    cols["state"] = data.draw(st.lists(st.sampled_from(_STATES), min_size=n, max_size=n))
+    cols["queued"] = [[f"t{i}"] * data.draw(st.integers(0, 2)) for i in range(n)]
+    want = {"n_pending": [len(q) for q in cols["queued"]]}
+    for k in ("failed", "removed", "idle"):
+        want[k] = [s == k for s in cols["state"]]
+    for k, kind in (("n_pending", st.integers(0, 5)), ("failed", st.booleans()), ("removed", st.booleans()),
+                    ("idle", st.booleans())):
+        form = data.draw(st.sampled_from(["absent", "all null", "mixed", "given"]))
+        cols.pop(k, None)
+        if form == "all null":
+            cols[k] = [None] * n
+        elif form != "absent":
+            values = data.draw(st.lists(kind, min_size=n, max_size=n))
+            if form == "mixed":
+                values = [v if data.draw(st.booleans()) else None for v in values]
+            cols[k] = values
+            want[k] = [w if v is None else v for v, w in zip(values, want[k], strict=True)]
+    remote = RemoteFleet(small, ModelConfig())
+    remote.update(wire("fleet_state", dict(rec, robot_columns=cols)))
+    np.testing.assert_array_equal(remote.n_pending, np.array(want["n_pending"], dtype=int))
+    for k, attr in (("failed", "failed"), ("removed", "removed"), ("idle", "_idle")):
+        got = getattr(remote, attr)
+        assert got.dtype == bool
+        np.testing.assert_array_equal(got, np.array(want[k], dtype=bool), err_msg=k)

@@ -99,7 +99,7 @@ class RemoteFleet:
             robot's default, as an array) there. fleet_sim's ``removed`` is null for every robot
             not removed: at 1000 robots a per-robot default call cost ~1 ms per state."""
             v = cols.get(k)
-            if v is None or (len(v) == n and v.count(None) == n):  # no column, or every entry null
+            if v is None or (n and len(v) == n and v[0] is None and v.count(None) == n):  # no column, or all null
                 return np.asarray(defaults(), dtype=dtype).reshape(n)
             if None in v:
                 missing = np.fromiter(map(operator.is_, v, itertools.repeat(None)), dtype=bool, count=n)
@@ -113,6 +113,8 @@ class RemoteFleet:
         def state_is(name):
             def defaults():
                 nonlocal state_arr
+                if len(states) == n and name not in states:  # the same == per robot, in C: none in that state
+                    return np.zeros(n, dtype=bool)
                 if state_arr is None:
                     state_arr = np.array(states, dtype=object)
                 return state_arr == name
