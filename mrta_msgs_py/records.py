@@ -722,8 +722,9 @@ def _may_hold_big_integer(t: bytes) -> bool:
 
 
 def _n_members(value: Any) -> int:
-    """Members of every object in the parsed ``value`` (a dict or list): compared with the
-    text's colons by ``_fast_parse``. Flat lists (the columns) are skipped in one C pass."""
+    """Members of every object in the parsed ``value`` (a dict or list), reading all of it: the
+    reference :func:`_n_members_known` (what ``_fast_parse`` compares with the text's colons) is
+    held to (``test_msgs.py``). Flat lists (the columns) are skipped in one C pass each."""
     n = 0
     if type(value) is dict:
         n = len(value)
