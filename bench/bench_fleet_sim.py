@@ -8,7 +8,8 @@ process (``bench_scale.in_process_lockstep(capture=...)`` on ``bench_scale``'s s
 requests, assignments, fleet commands, in order), written once to ``<out>/inputs-*.pkl``.
 
 A round replays them on a fresh ``SimSession`` as fleet_sim does for each (``SimSession.on_*``,
-then ``FleetStateEncoder.encode``, then ``records.encode``) and reports this thread's CPU time
+then ``FleetStateEncoder.encode``, then ``records.encode``, or ``records.encode_built`` where the
+tree's node uses it) and reports this thread's CPU time
 (``time.thread_time``) per stage: ``session`` (physics, ``SimFleet.refresh`` and the state,
 of which ``refresh`` and ``state`` = ``fleet_state_record`` are also shown), ``delta`` and
 ``encode``, and a SHA-256 of every wire text in order (``boot`` and ``stream`` fixed, and
@@ -126,7 +127,9 @@ def replay(path: str, inputs: str, env_kind: str = "plain", profile_clock: str =
     """One replay (module docstring); run inside the tree's own process."""
     import numpy as np  # noqa: F401  (imported before the clock starts, as in the node)
 
-    from mrta_msgs_py.records import encode
+    from mrta_msgs_py import records
+
+    encode = getattr(records, "encode_built", records.encode)  # what this tree's fleet_sim node calls
     from mrta_ros.core.config import ModelConfig
     from mrta_ros.core.scenario import load_scenario
     from mrta_ros.protocol.delta import FleetStateEncoder
@@ -179,7 +182,8 @@ def replay(path: str, inputs: str, env_kind: str = "plain", profile_clock: str =
             continue
         if "sim_seconds" in out.get("extra", ()):
             out["extra"]["sim_seconds"] = 0.0  # the simulator's own wall time: the one varying field
-        d = enc.encode(out)
+        arrays = getattr(sim, "arrays_of", None)  # fleet_sim's own float columns (this tree's node passes them)
+        d = enc.encode(out, arrays=arrays(out)) if arrays is not None else enc.encode(out)
         c2 = clock()
         text = encode("fleet_state", d)
         c3 = clock()

@@ -74,7 +74,7 @@ def in_process_lockstep(path: str, policy: str, *, capture=None, max_records: in
     import copy
     from collections import defaultdict
 
-    from mrta_msgs_py.records import decode, encode
+    from mrta_msgs_py.records import decode, encode, encode_built
     from mrta_ros.core.config import ModelConfig
     from mrta_ros.core.env import DispatchEnv
     from mrta_ros.core.registry import make_policy
@@ -115,12 +115,12 @@ def in_process_lockstep(path: str, policy: str, *, capture=None, max_records: in
         if kind == "log":
             continue
         if kind == "fleet_state":
-            rec = timed("delta fleet_state", fs_enc.encode, rec)
+            rec = timed("delta fleet_state", lambda r: fs_enc.encode(r, arrays=sim.arrays_of(r)), rec)
         if capture is not None:
             capture.append((kind, rec))
             if max_records and len(capture) >= max_records:
                 break
-        text = timed(f"encode {kind}", encode, kind, rec)
+        text = timed(f"encode {kind}", encode_built if kind == "fleet_state" else encode, kind, rec)  # as the nodes
         rec = timed(f"decode {kind}", decode, kind, text)
         if kind == "fleet_state":
             rec = timed("delta fleet_state", fs_dec.apply, rec)

@@ -74,6 +74,7 @@ __all__ = [
     "SCHEMA_BASE_URI",
     "decode",
     "encode",
+    "encode_built",
     "validate",
     "same_bits",
     "schema",
@@ -921,6 +922,29 @@ def encode(kind: str, obj: dict) -> str:
     _check_kind(kind)
     plain = obj if _is_plain(obj) else _plain(kind, obj, "$")
     _validate_parsed(kind, plain)
+    return _dump_record(kind, plain)
+
+
+def encode_built(kind: str, obj: dict) -> str:
+    """:func:`encode` without the schema and semantic checks: the same text to the byte, for
+    a sender whose records are all made by one builder that tests hold to :func:`validate`.
+
+    Only fleet_sim uses it, for its /mrta/fleet_state (``sim_node.node``): every state there is
+    ``protocol.codec.fleet_state_record`` of the simulator's own arrays, through
+    ``protocol.delta.FleetStateEncoder``; ``test_delta.py`` validates every record that pair
+    makes over whole lockstep runs (keyframes, deltas, per-field deltas, faults, added and
+    removed robots), and the receiver (the task_buffer, the markers node) decodes and validates
+    every record as before, refusing a bad one with the reason. What is still checked here:
+    plain JSON types (anything else is converted or refused, with the path), every number
+    finite, the payload size; the sender-side schema check of its own ~100 kB state was ~0.5
+    ms of fleet_sim's CPU per state at 1000 robots (docs/scale.md, Session 11)."""
+    _check_kind(kind)
+    plain = obj if _is_plain(obj) else _plain(kind, obj, "$")
+    return _dump_record(kind, plain)
+
+
+def _dump_record(kind: str, plain: Any) -> str:
+    """The wire text of a plain record: compact, sorted keys (:func:`encode`)."""
     if _orjson is not None:
         data = _fast_dump(plain)
         if data is not None:

@@ -171,7 +171,13 @@ class SimFleet:
                 "sim_steps": int(d.steps), "sim_seconds": float(self.sim_wall_s)}
 
     def state_names(self) -> list:
-        return ["failed" if self.failed[j] else PHASE_NAMES[self.phase[j]] for j in range(len(self.phase))]
+        """Each robot's state name: ``"failed"``, else its phase's name (``PHASE_NAMES``); the
+        phases read once with ``tolist`` (not one numpy scalar per robot: ~0.2 ms per fleet state
+        at 1000 robots)."""
+        names = [PHASE_NAMES[p] for p in self.phase.tolist()]
+        for j in np.flatnonzero(self.failed[:len(names)]).tolist():
+            names[j] = "failed"
+        return names
 
     # --- faults, a changing fleet, cancellation (same contract as KinematicFleet) ---------
     def fail(self, j: int, t: float) -> list:

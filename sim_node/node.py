@@ -45,6 +45,7 @@ from rclpy.node import Node
 
 from mrta_msgs_py import topics
 from mrta_msgs_py.convert import battery_state, clock, odometry, poses_to_pose_array
+from mrta_msgs_py.records import encode_built
 from mrta_ros.core.config import load_model_config
 from mrta_ros.core.scenario import load_scenario
 from mrta_ros.protocol.delta import FleetStateEncoder
@@ -108,7 +109,9 @@ class FleetSimNode(Node):
         self.robot_ids = list(sc.robot_ids)
         self.errors = ErrorReporter(self, "fleet_sim")
         self.wait_for_recorder = bool(self.params["wait_for_recorder"])
-        self.state_pub = RecordPublisher(self, topics.FLEET_STATE,
+        # encode_built: the same text as records.encode without re-validating the states this
+        # node builds itself (its docstring: tests validate every one; the receivers do too)
+        self.state_pub = RecordPublisher(self, topics.FLEET_STATE, encoder=encode_built,
                                          wait_for=("task_buffer",) + (("recorder",) if self.wait_for_recorder else ()))
         msg = topics.msg_class
         spec = topics.TOPICS
@@ -177,7 +180,7 @@ class FleetSimNode(Node):
     def _publish(self, state) -> None:
         if state is None:
             return
-        self.state_pub.publish(self.fs_encoder.encode(state))
+        self.state_pub.publish(self.fs_encoder.encode(state, arrays=self.session.arrays_of(state)))
         self._last_state_wall = time.perf_counter()
         stamp = float(state["stamp"])
         if stamp != self._clock_s:  # /clock only when the time moved: a repeat says nothing new

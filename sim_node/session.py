@@ -36,6 +36,7 @@ class SimSession:
         self.last_request = 0
         self.done = False
         self.last_state = None
+        self._last_arrays = None
         self._ev = 0
         import os
         import time
@@ -49,9 +50,10 @@ class SimSession:
         events = f.events[self._ev:]
         self._ev = len(f.events)
         self.seq += 1
+        arrays: dict = {}
         rec = fleet_state_record(f, robot_ids=self.robot_ids, task_ids=self.task_ids,
                                  stamp=self.now, seq=self.seq, applied=self.applied,
-                                 done=self.done, events=events)
+                                 done=self.done, events=events, arrays=arrays)
         rec["boot"] = self.boot
         rec["request"] = int(self.last_request)
         if answer is not None:
@@ -59,7 +61,14 @@ class SimSession:
         if history:
             rec["events"], rec["history"] = self._history(), True
         self.last_state = rec
+        self._last_arrays = arrays
         return rec
+
+    def arrays_of(self, rec: dict):
+        """The float robot columns of ``rec`` as arrays (``codec.fleet_state_record``'s
+        ``arrays``) if ``rec`` is the last state this session made, else None: what
+        ``FleetStateEncoder.encode(rec, arrays=...)`` takes."""
+        return self._last_arrays if rec is self.last_state else None
 
     def _history(self) -> list:
         """Every task's realised events so far (started, picked_up, delivered), exact times."""

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from mrta_msgs_py.records import decode, encode
+from mrta_msgs_py.records import decode, encode, encode_built, robot_rows, same_bits, validate
 from mrta_ros.core.config import ModelConfig
 from mrta_ros.core.env import DispatchEnv, Observation
 from mrta_ros.core.evaluate import run_episode
@@ -18,6 +18,7 @@ from mrta_ros.core.scenario import generate_scenario, scenario_from_dict
 from mrta_ros.protocol.buffer_session import BufferSession
 from mrta_ros.protocol.codec import (
     fleet_state_record,
+    fleet_state_record_reference,
     lookahead_record,
     observation_from_lookahead,
     scenario_from_fleet_state,
@@ -41,6 +42,19 @@ def assert_same_obs(a: Observation, b: Observation):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
 
 
+def fleet_sim_sends(sim, enc, rec, twin) -> str:
+    """The wire text fleet_sim sends for its state ``rec`` (``sim_node.node``: the delta encoder
+    with the state's own float arrays, then ``records.encode_built``), checked: the delta is
+    what the encoder makes without the arrays (``twin``, the same stream, fed the same states),
+    it passes the validator, and its text is ``records.encode``'s to the byte."""
+    out = enc.encode(rec, arrays=sim.arrays_of(rec))
+    assert same_bits(out, twin.encode(rec))
+    validate("fleet_state", out)
+    text = encode_built("fleet_state", out)
+    assert text == encode("fleet_state", out)
+    return text
+
+
 def run_distributed(sc, policy_name, cfg, *, check_obs=None, fleet_keyframe_every=FLEET_KEYFRAME_EVERY):
     """The graph's loop in one process: BufferSession <-> SimSession, policy via lookahead."""
     import copy
@@ -52,13 +66,14 @@ def run_distributed(sc, policy_name, cfg, *, check_obs=None, fleet_keyframe_ever
     planner, executor = make_policy(policy_name), make_policy(policy_name)
     decoder = LookaheadDecoder()  # keyframes and deltas, as the planner and executor nodes decode them
     fs_enc, fs_dec = FleetStateEncoder(fleet_keyframe_every), FleetStateDecoder()  # as fleet_sim / task_buffer
+    fs_twin = FleetStateEncoder(fleet_keyframe_every, fs_enc.stream)  # the same stream, without the arrays
     queue = [("fleet_state", sim.state())]
     summary = None
     steps = 0
     while queue:
         kind, rec = queue.pop(0)
         if kind == "fleet_state":
-            rec = fs_dec.apply(wire(kind, fs_enc.encode(rec)))
+            rec = fs_dec.apply(decode(kind, fleet_sim_sends(sim, fs_enc, rec, fs_twin)))
             assert rec is not None, fs_dec.reason
         else:
             rec = wire(kind, rec)
@@ -336,3 +351,106 @@ def test_latency_percentiles_exact():
     assert p50 == pytest.approx(50.5, abs=1e-9) and p99 == pytest.approx(99.01, abs=1e-9)
     assert _percentiles_ms([]) == (0.0, 0.0)
     assert _percentiles_ms([0.004]) == (pytest.approx(4.0), pytest.approx(4.0))
+
+
+def _both_records(seen):
+    """A stand-in for ``sim_node.session.fleet_state_record``: the shipped fast path, held to
+    the value-by-value reference to the bit, its ``arrays`` to its columns."""
+    def both(fleet, **kw):
+        arrays = kw.pop("arrays", None)
+        got = fleet_state_record(fleet, arrays=arrays, **kw)
+        want = fleet_state_record_reference(fleet, **kw)
+        assert same_bits(got, want)
+        assert set(arrays) == {"x", "y", "vx", "vy", "soc", "free_time", "free_x", "free_y", "free_soc", "v_max",
+                               "a_max"}
+        for k, v in arrays.items():
+            assert v.dtype == np.float64
+            assert np.array_equal(v.view(np.int64), np.array(got["robot_columns"][k], dtype=float).view(np.int64)), k
+        seen.append(got)
+        return got
+    return both
+
+
+def test_fleet_state_record_is_the_reference_on_every_state_of_a_run(monkeypatch):
+    """Every state of a lockstep run with charging stops: the fast ``fleet_state_record``
+    equals the reference to the bit, and (``fleet_sim_sends``) every record fleet_sim sends
+    validates and encodes to ``records.encode``'s text."""
+    import sim_node.session as session_mod
+
+    seen = []
+    monkeypatch.setattr(session_mod, "fleet_state_record", _both_records(seen))
+    sc = generate_scenario(dist="gaussian", n_tasks=40, n_robots=6, seed=3)
+    sc.robot_soc = np.array([0.32, 0.9, 0.31, 0.5, 0.33, 0.8])
+    cfg = ModelConfig()
+    summary, _ = run_distributed(sc, "bfo", cfg, fleet_keyframe_every=7)
+    offline = run_episode(sc, make_policy("bfo"), cfg, motion="lqr_apf")
+    assert summary["cost"] == offline["cost"] and summary["charges"] == offline["charges"] >= 1
+    assert len(seen) > 50
+    assert any(q for rec in seen for q in rec["robot_columns"]["queued"])  # queued tasks were listed
+    assert any(d is not None for rec in seen for d in rec["robot_columns"]["dock"])
+
+
+def test_every_state_fleet_sim_builds_validates_through_faults_restore_and_resync(monkeypatch):
+    """What ``records.encode_built`` relies on (its docstring): the states of every SimSession
+    path (steps, assignments, charge orders, fail / recover / add / remove / withdraw, a
+    refused order, restore, resync with history, finish), as keyframes and deltas, pass the
+    validator and encode to the checked text; the fast record equals the reference."""
+    import sim_node.session as session_mod
+
+    seen = []
+    monkeypatch.setattr(session_mod, "fleet_state_record", _both_records(seen))
+    sc = generate_scenario(dist="gaussian", n_tasks=12, n_robots=4, seed=11)
+    cfg = ModelConfig()
+    sim = SimSession(SimFleet(sc, cfg), sc.robot_ids, sc.task_ids, lockstep=True)
+    enc = FleetStateEncoder(5)
+    twin = FleetStateEncoder(5, enc.stream)
+    sends = [fleet_sim_sends(sim, enc, sim.state(), twin)]
+    seq = iter(range(10_000))
+
+    def task(i):
+        return {"task_id": sc.task_ids[i], "origin": [float(v) for v in sc.task_origin[i]],
+                "destination": [float(v) for v in sc.task_dest[i]]}
+
+    epoch = iter(range(1, 10_000))
+    steps = [
+        lambda: sim.on_assignment({"seq": next(seq), "epoch": 1, "robot_id": "r0", "stamp": 0.0, "policy": "bfo",
+                                   **task(0)}),
+        lambda: sim.on_assignment({"seq": next(seq), "epoch": 2, "robot_id": "r0", "stamp": 0.0, "policy": "bfo",
+                                   **task(1)}),  # queued behind task 0
+        lambda: sim.on_assignment({"seq": next(seq), "epoch": 3, "robot_id": "r1", "stamp": 0.0, "policy": "bfo",
+                                   **task(2)}),
+        lambda: sim.on_command({"seq": next(seq), "command": "charge", "robot_id": "r2", "stamp": 0.0}),
+        lambda: sim.on_step({"epoch": next(epoch), "until": 6.0}),
+        lambda: sim.on_command({"seq": next(seq), "command": "fail", "robot_id": "r1", "stamp": 6.0}),
+        lambda: sim.on_step({"epoch": next(epoch), "until": 9.0}),
+        lambda: sim.on_command({"seq": next(seq), "command": "recover", "robot_id": "r1", "stamp": 9.0}),
+        lambda: sim.on_command({"seq": next(seq), "command": "add", "robot_id": "r9", "x": 5.0, "y": 5.0,
+                                "stamp": 9.0}),
+        lambda: sim.on_command({"seq": next(seq), "command": "withdraw", "robot_id": "r0",
+                                "task_id": sc.task_ids[1], "stamp": 9.0}),
+        lambda: sim.on_command({"seq": next(seq), "command": "fail", "robot_id": "nobody", "stamp": 9.0}),
+        lambda: sim.on_step({"epoch": next(epoch), "until": 15.0}),
+        lambda: sim.on_command({"seq": next(seq), "command": "remove", "robot_id": "r3", "stamp": 15.0}),
+        lambda: sim.on_step({"epoch": next(epoch), "until": 20.0}),
+        lambda: sim.on_step({"epoch": next(epoch), "resync": True}),
+        lambda: sim.on_step({"epoch": next(epoch), "until": 30.0}),
+    ]
+    for step in steps:
+        sends.append(fleet_sim_sends(sim, enc, step(), twin))
+    snap = decode("fleet_state", sends[-1])
+    restored = SimSession(SimFleet(sc, cfg), sc.robot_ids, sc.task_ids, lockstep=True)
+    enc2 = FleetStateEncoder(5)
+    twin2 = FleetStateEncoder(5, enc2.stream)
+    full = FleetStateDecoder()
+    for text in sends:
+        full_rec = full.apply(decode("fleet_state", text))
+    assert full_rec is not None
+    fleet_sim_sends(restored, enc2, restored.on_command(
+        {"seq": 0, "command": "restore", "snapshot": {"stamp": full_rec["stamp"], "robots": robot_rows(full_rec)}}),
+        twin2)
+    sends.append(fleet_sim_sends(sim, enc, sim.on_step({"epoch": next(epoch), "finish": True}), twin))
+    recs = [decode("fleet_state", t) for t in sends]
+    assert any("base" in r for r in recs) and any("column_rows" in r for r in recs)
+    assert any(r.get("history") for r in recs) and recs[-1]["done"]
+    assert any("answer" in r for r in recs) and len(seen) >= len(sends)
+    assert (snap["n_robots"] if "base" in snap else len(snap["robot_columns"]["id"])) == 5  # r9 added

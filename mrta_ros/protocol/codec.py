@@ -36,6 +36,8 @@ totals, extra          totals / extra (charges, distance, SimFleet.extra_summary
 """
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 
 from mrta_msgs_py.records import columns_to_rows, robot_columns, robot_rows
@@ -44,7 +46,8 @@ from mrta_ros.core.env import Observation, build_observation
 from mrta_ros.core.kinematics import nearest_dock_distance
 from mrta_ros.core.scenario import Scenario
 
-__all__ = ["fleet_state_record", "lookahead_record", "lookahead_columns", "robot_dicts", "robot_column_lists",
+__all__ = ["fleet_state_record", "fleet_state_record_reference",
+           "lookahead_record", "lookahead_columns", "robot_dicts", "robot_column_lists",
            "elig_bits", "elig_from_bits", "LA_ROBOT_FIELDS", "observation_from_lookahead", "plan_view_from_lookahead",
            "scenario_from_fleet_state", "nearest_dock_m", "TASK_EVENTS"]
 
@@ -58,8 +61,112 @@ def _f(x) -> float:
 
 
 def fleet_state_record(fleet, *, robot_ids, task_ids, stamp: float, seq: int, applied: int,
-                       done: bool = False, events=()) -> dict:
+                       done: bool = False, events=(), arrays: dict | None = None) -> dict:
     """The ``fleet_state`` record of a ``SimFleet`` (duck-typed) at ``stamp`` [s].
+
+    ``task_ids[i]`` names the fleet's task index i; ``events`` are SimFleet
+    ``(time, event, robot, task)`` tuples to forward (only task events are
+    kept). Free-state values are copied unrounded, so the receiver's
+    :class:`RemoteFleet` holds bit-identical floats.
+
+    ``arrays`` (a dict, filled here): the record's float robot columns
+    (``protocol.delta._FLEET_FLOATS``) as float64 arrays of their own (copies), each equal to
+    ``numpy.array(rec["robot_columns"][k], dtype=float)`` to the bit (``tolist`` gives the
+    array's own floats): what ``FleetStateEncoder.encode(rec, arrays=...)`` diffs without
+    converting the lists back.
+
+    The same record, to the bit, as :func:`fleet_state_record_reference` (the value-by-value
+    version); only the per-robot job lists are read differently: the robots with work are
+    found by ``len`` in C, and only they are visited (at 1000 robots the job-list loop was
+    ~1 ms of the ~1.2 ms per state).
+    """
+    idle = np.asarray(fleet.idle(stamp), dtype=bool).tolist()
+    names = fleet.state_names()
+    removed = getattr(fleet, "removed", None)
+    n = len(robot_ids)
+    pos = np.array(fleet.positions[:n], dtype=float)
+    vel = np.array(fleet.dyn.state[:n, 2:4], dtype=float)
+    f_arr = {"x": pos[:, 0].copy(), "y": pos[:, 1].copy(), "vx": vel[:, 0].copy(), "vy": vel[:, 1].copy(),
+             "soc": np.clip(np.asarray(fleet.soc[:n], dtype=float), 0.0, 1.0),
+             "free_time": np.array(fleet.free_time[:n], dtype=float),
+             "free_x": np.array(fleet.free_pos[:n, 0], dtype=float),
+             "free_y": np.array(fleet.free_pos[:n, 1], dtype=float),
+             "free_soc": np.array(fleet.free_soc[:n], dtype=float),
+             "v_max": np.array(fleet.v_max[:n], dtype=float), "a_max": np.array(fleet.a_max[:n], dtype=float)}
+    if arrays is not None:
+        arrays.clear()
+        arrays.update(f_arr)
+    lists = {k: v.tolist() for k, v in f_arr.items()}
+    pend = np.asarray(fleet.n_pending[:n]).astype(int).tolist()
+    failed = np.asarray(fleet.failed[:n], dtype=bool).tolist()
+    gone = np.asarray(removed[:n], dtype=bool).tolist() if removed is not None else [False] * n
+    # The robots as columns (``robot_columns``, docs/topics.md): no object per robot; only the
+    # plan heads and queues need the robots' job lists, and only those with work.
+    state, task_id, dock = list(names[:n]), [None] * n, [None] * n
+    queued = [[] for _ in range(n)]
+    jobs = fleet.jobs[:n]
+    lens = np.fromiter(map(len, jobs), dtype=np.intp, count=len(jobs))
+    for j in np.flatnonzero(lens).tolist():
+        q = jobs[j]
+        head = q[0]
+        kind = head.kind
+        if kind == "task":
+            task_id[j] = task_ids[head.task]
+        elif kind == "charge":
+            dock[j] = int(head.dock)
+        if len(q) > 1:
+            queued[j] = [task_ids[job.task] for job in itertools.islice(q, 1, None) if job.kind == "task"]
+    gone_col = [True if g else None for g in gone]
+    for j in np.flatnonzero(gone).tolist():
+        state[j] = "removed"
+    robots = {"id": list(robot_ids), "x": lists["x"], "y": lists["y"], "vx": lists["vx"], "vy": lists["vy"],
+              "soc": lists["soc"], "state": state, "queued": queued, "free_time": lists["free_time"],
+              "free_x": lists["free_x"], "free_y": lists["free_y"], "free_soc": lists["free_soc"], "n_pending": pend,
+              "idle": idle[:n], "failed": failed, "v_max": lists["v_max"], "a_max": lists["a_max"],
+              "removed": gone_col, "task_id": task_id, "dock": dock}
+    rec = {"stamp": _f(stamp), "seq": int(seq), "applied": int(applied), "done": bool(done),
+           "dt_s": _f(fleet.dt), "floor": [_f(v) for v in fleet.floor],
+           "docks": [[_f(x), _f(y)] for x, y in fleet.dock_xy],
+           "dock_free": [_f(v) for v in fleet.dock_free], "robot_columns": robots,
+           "totals": {"charges": int(fleet.charges),
+                      "distance_m": np.asarray(fleet.distance_m, dtype=float).tolist(),
+                      "empty_m": np.asarray(fleet.empty_m, dtype=float).tolist(),
+                      "task_time_s": np.asarray(fleet.task_time_s, dtype=float).tolist()},
+           "extra": fleet.extra_summary(), "events": _task_events(fleet, task_ids, robot_ids, events)}
+    nxt = fleet.next_event_after(stamp)
+    if np.isfinite(nxt):
+        rec["next_event"] = _f(nxt)
+    return rec
+
+
+def _task_events(fleet, task_ids, robot_ids, events) -> list:
+    """The record's ``events``: the task events of ``events`` whose time is still set."""
+    out_events = []
+    for _, event, j, task in events:
+        if event not in TASK_EVENTS or task < 0:
+            continue
+        t_ev = {"started": fleet.exec_start, "picked_up": fleet.pickup_time,
+                "delivered": fleet.delivery_time}[event][task]
+        if not np.isfinite(t_ev):
+            continue  # the task was given back (robot failed / cancelled) within this state's window
+        ev = {"event": event, "task_id": task_ids[task], "robot_id": robot_ids[j]}
+        if event == "started":
+            ev["stamp"] = _f(fleet.exec_start[task])
+            ev["start"] = [_f(fleet.start_pos[task, 0]), _f(fleet.start_pos[task, 1])]
+        elif event == "picked_up":
+            ev["stamp"] = _f(fleet.pickup_time[task])
+        else:
+            ev["stamp"] = _f(fleet.delivery_time[task])
+        out_events.append(ev)
+    return out_events
+
+
+def fleet_state_record_reference(fleet, *, robot_ids, task_ids, stamp: float, seq: int, applied: int,
+                                 done: bool = False, events=()) -> dict:
+    """:func:`fleet_state_record` as it was written first, value by value: the oracle the
+    fast path is held to (``test_remote_fleet.py``: equal to the bit on every state of runs).
+
+    The ``fleet_state`` record of a ``SimFleet`` (duck-typed) at ``stamp`` [s].
 
     ``task_ids[i]`` names the fleet's task index i; ``events`` are SimFleet
     ``(time, event, robot, task)`` tuples to forward (only task events are

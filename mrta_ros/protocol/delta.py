@@ -319,7 +319,14 @@ class FleetStateEncoder:
         self.keyframes = 0
         self.deltas = 0
 
-    def encode(self, rec: dict, *, keyframe: bool = False) -> dict:
+    def encode(self, rec: dict, *, keyframe: bool = False, arrays: Optional[dict] = None) -> dict:
+        """The next record of the stream for the fleet_state ``rec`` (class docstring).
+
+        ``arrays`` (optional): ``{column: float64 array}`` for float robot columns of ``rec``
+        (``_FLEET_FLOATS``), each equal to ``numpy.array(column, dtype=float)`` to the bit, as
+        ``codec.fleet_state_record(..., arrays=...)`` fills it: used in place of converting those
+        lists back to arrays (held as they are for the next diff: they must not change). The
+        output is the same with or without it (``test_delta.py``)."""
         cols = robot_columns(rec)
         ids = cols.get("id", [])
         held = self._cols
@@ -333,7 +340,8 @@ class FleetStateEncoder:
         if key:
             out = dict(base, robot_columns=cols, stream=self.stream, frame=self.frame)
             self._cols = {k: list(v) for k, v in cols.items()}
-            self._floats = {}
+            self._floats = ({k: v for k, v in arrays.items() if k in _FLEET_FLOATS and len(v) == len(ids)}
+                            if arrays else {})
             self._totals = ({k: np.array(totals[k], dtype=float) for k in _TOTAL_ARRAYS if k in totals}
                             if totals else None)
             self._since_key = 0
@@ -353,7 +361,13 @@ class FleetStateEncoder:
             if old is None:
                 old = held.get(k) or [None] * m
             new = cols.get(k) or [None] * n
-            arr = _float_array(new) if k in _FLEET_FLOATS else None
+            arr = None
+            if k in _FLEET_FLOATS:
+                arr = arrays.get(k) if arrays else None
+                if arr is None:
+                    arr = _float_array(new)
+                elif len(arr) != n:
+                    raise ValueError(f"arrays[{k!r}] has {len(arr)} values for {n} robots")
             if arr is not None and isinstance(old, np.ndarray):  # _differs' float case, on the whole column
                 d = old.view(np.int64) != arr[:m].view(np.int64)
             else:

@@ -170,8 +170,11 @@ class RecordPublisher:
     the record (a look-ahead that went out before the planner had subscribed was lost to
     it, and its repeats then made the executor answer one epoch twice)."""
 
-    def __init__(self, node, topic: str, *, wait_for=(), retry_s: float = 0.005, on_send=None):
+    def __init__(self, node, topic: str, *, wait_for=(), retry_s: float = 0.005, on_send=None, encoder=encode):
         spec = topics.TOPICS[topic]
+        #: ``encoder(kind, record) -> text``: ``records.encode`` (validates), or fleet_sim's
+        #: ``records.encode_built`` for the states it builds itself (the same text)
+        self.encode = encoder
         self.kind = spec.kind
         self.topic = topic
         self.node = node
@@ -210,14 +213,14 @@ class RecordPublisher:
 
     def publish(self, record: dict) -> None:
         if self.on_send is None:
-            record = encode(self.kind, record)  # checked now, by the sender
+            record = self.encode(self.kind, record)  # checked now, by the sender
         if self._queue or not self.matched:
             self._queue.append(record)
             return
         self._send(record)
 
     def _send(self, record) -> None:
-        text = record if self.on_send is None else encode(self.kind, self.on_send(record))
+        text = record if self.on_send is None else self.encode(self.kind, self.on_send(record))
         self.pub.publish(String(data=text))
 
     def _flush(self) -> None:
