@@ -41,7 +41,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from rclpy.node import Node
+from rclpy.node import Node, NodeNameNonExistentError
 
 from mrta_msgs_py import topics
 from mrta_msgs_py.convert import battery_state, clock, odometry, poses_to_pose_array
@@ -119,6 +119,7 @@ class FleetSimNode(Node):
         self.poses_pub = create_publisher(self, msg(spec[topics.POSES].msg_type), topics.POSES, spec[topics.POSES].qos)
         self.odom_pubs, self.battery_pubs = [], []
         self.ns_odom_pubs, self.ns_battery_pubs = [], []
+        self._odom_named, self._battery_named = [], []  # per robot [(publisher, topic name)]: _listened
         self._robot_publishers()
         self._last_pose_t = -np.inf
         #: [s sim] the last time sent on /clock. In lockstep half the states (the answers to
@@ -152,7 +153,8 @@ class FleetSimNode(Node):
         self.get_logger().info(f"fleet_sim: {len(self.robot_ids)} robots, {mode}")
 
     def _robot_publishers(self) -> None:
-        """Odometry and battery publishers for every robot (added robots get theirs here)."""
+        """Odometry and battery publishers for every robot (added robots get theirs here), and
+        per robot its ``[(publisher, resolved topic name)]`` for ``_listened``."""
         msg, spec = topics.msg_class, topics.TOPICS
         for rid in self.session.robot_ids[len(self.odom_pubs):]:
             self.odom_pubs.append(create_publisher(self, msg(spec[topics.ODOM_TEMPLATE].msg_type),
@@ -166,6 +168,12 @@ class FleetSimNode(Node):
                 self.ns_battery_pubs.append(create_publisher(
                     self, msg(ns[topics.NS_BATTERY_TEMPLATE].msg_type), topics.ns_battery_topic(rid),
                     ns[topics.NS_BATTERY_TEMPLATE].qos))
+        ns = self.robot_namespaces
+        for j in range(len(self._odom_named), len(self.odom_pubs)):
+            odom = (self.odom_pubs[j], self.ns_odom_pubs[j]) if ns else (self.odom_pubs[j],)
+            battery = (self.battery_pubs[j], self.ns_battery_pubs[j]) if ns else (self.battery_pubs[j],)
+            self._odom_named.append([(p, p.topic_name) for p in odom])
+            self._battery_named.append([(p, p.topic_name) for p in battery])
         self.robot_ids = list(self.session.robot_ids)
 
     def _apply_parameter(self, name: str, value) -> None:
@@ -193,21 +201,43 @@ class FleetSimNode(Node):
     def _listened(self) -> list:
         """``[(j, odom publishers, battery publishers)]`` of the robots someone listens to,
         asked of DDS at most every ``SUBSCRIBERS_RECHECK_S`` of wall time: at 1000 robots
-        asking each publisher at every pose publish cost ~2000 calls per state (~4 ms)."""
+        asking each publisher at every pose publish cost ~2000 calls per state (~4 ms).
+
+        A publisher counts as listened to when its writer has matched a subscription
+        (``get_subscription_count``, as before), asked only of the publishers whose topic some
+        node of the graph subscribes to (:meth:`_subscribed_topics`: one graph query per node,
+        ~0.2 ms, in place of 2005 matched-subscription counts of ~2 us each, none of which is
+        non-zero unless something records or shows the per-robot topics)."""
         wall = time.perf_counter()
         cache = self._listened_cache
         if cache is None or wall - cache[0] >= SUBSCRIBERS_RECHECK_S or cache[1] != len(self.robot_ids):
-            ns = self.robot_namespaces
+            subscribed = self._subscribed_topics()
             out = []
             for j in range(len(self.robot_ids)):
-                odom = [p for p in ((self.odom_pubs[j], self.ns_odom_pubs[j]) if ns else (self.odom_pubs[j],))
-                        if p.get_subscription_count()]
-                battery = [p for p in ((self.battery_pubs[j], self.ns_battery_pubs[j]) if ns
-                                       else (self.battery_pubs[j],)) if p.get_subscription_count()]
+                odom = [p for p, name in self._odom_named[j] if (subscribed is None or name in subscribed)
+                        and p.get_subscription_count()]
+                battery = [p for p, name in self._battery_named[j] if (subscribed is None or name in subscribed)
+                           and p.get_subscription_count()]
                 if odom or battery:
                     out.append((j, odom, battery))
             cache = self._listened_cache = (wall, len(self.robot_ids), out)
         return cache[2]
+
+    def _subscribed_topics(self):
+        """The topics any node of the graph subscribes to (``get_subscriber_names_and_types_by_node``
+        for each node listed, this one included), or None (then every publisher is asked, as
+        before) when the list cannot be trusted to be complete: two nodes of one name (the query
+        finds one of them), or a node gone between the listing and its query."""
+        nodes = self.get_node_names_and_namespaces()
+        if len(set(nodes)) != len(nodes):
+            return None
+        out = set()
+        for name, ns in nodes:
+            try:
+                out.update(t for t, _ in self.get_subscriber_names_and_types_by_node(name, ns))
+            except NodeNameNonExistentError:
+                return None
+        return out
 
     def _publish_poses(self, stamp: float) -> None:
         f = self.session.fleet
