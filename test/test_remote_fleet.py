@@ -361,11 +361,16 @@ def _both_records(seen):
         got = fleet_state_record(fleet, arrays=arrays, **kw)
         want = fleet_state_record_reference(fleet, **kw)
         assert same_bits(got, want)
-        assert set(arrays) == {"x", "y", "vx", "vy", "soc", "free_time", "free_x", "free_y", "free_soc", "v_max",
-                               "a_max"}
+        floats = {"x", "y", "vx", "vy", "soc", "free_time", "free_x", "free_y", "free_soc", "v_max", "a_max"}
+        assert set(arrays) == floats | {"idle", "failed", "n_pending"}
         for k, v in arrays.items():
-            assert v.dtype == np.float64
-            assert np.array_equal(v.view(np.int64), np.array(got["robot_columns"][k], dtype=float).view(np.int64)), k
+            col = got["robot_columns"][k]
+            if k in floats:
+                assert v.dtype == np.float64
+                assert np.array_equal(v.view(np.int64), np.array(col, dtype=float).view(np.int64)), k
+            else:
+                assert v.dtype == (np.int64 if k == "n_pending" else bool)
+                assert v.tolist() == col and [type(x) for x in v.tolist()] == [type(x) for x in col], k
         seen.append(got)
         return got
     return both

@@ -72,15 +72,17 @@ def fleet_state_record(fleet, *, robot_ids, task_ids, stamp: float, seq: int, ap
     ``arrays`` (a dict, filled here): the record's float robot columns
     (``protocol.delta._FLEET_FLOATS``) as float64 arrays of their own (copies), each equal to
     ``numpy.array(rec["robot_columns"][k], dtype=float)`` to the bit (``tolist`` gives the
-    array's own floats): what ``FleetStateEncoder.encode(rec, arrays=...)`` diffs without
-    converting the lists back.
+    array's own floats), and ``idle`` / ``failed`` (bool) and ``n_pending`` (int64) arrays
+    whose ``tolist()`` are those columns: what ``FleetStateEncoder.encode(rec, arrays=...)``
+    diffs without converting the lists back.
 
     The same record, to the bit, as :func:`fleet_state_record_reference` (the value-by-value
     version); only the per-robot job lists are read differently: the robots with work are
     found by ``len`` in C, and only they are visited (at 1000 robots the job-list loop was
     ~1 ms of the ~1.2 ms per state).
     """
-    idle = np.asarray(fleet.idle(stamp), dtype=bool).tolist()
+    idle_all = np.asarray(fleet.idle(stamp), dtype=bool)
+    idle = idle_all.tolist()
     names = fleet.state_names()
     removed = getattr(fleet, "removed", None)
     n = len(robot_ids)
@@ -93,12 +95,15 @@ def fleet_state_record(fleet, *, robot_ids, task_ids, stamp: float, seq: int, ap
              "free_y": np.array(fleet.free_pos[:n, 1], dtype=float),
              "free_soc": np.array(fleet.free_soc[:n], dtype=float),
              "v_max": np.array(fleet.v_max[:n], dtype=float), "a_max": np.array(fleet.a_max[:n], dtype=float)}
+    lists = {k: v.tolist() for k, v in f_arr.items()}
+    pend_arr = np.asarray(fleet.n_pending[:n]).astype(np.int64)
+    failed_arr = np.array(fleet.failed[:n], dtype=bool)
+    idle_arr = idle_all[:n].copy()
     if arrays is not None:
         arrays.clear()
-        arrays.update(f_arr)
-    lists = {k: v.tolist() for k, v in f_arr.items()}
-    pend = np.asarray(fleet.n_pending[:n]).astype(int).tolist()
-    failed = np.asarray(fleet.failed[:n], dtype=bool).tolist()
+        arrays.update(f_arr, n_pending=pend_arr, failed=failed_arr, idle=idle_arr)
+    pend = pend_arr.tolist()
+    failed = failed_arr.tolist()
     gone = np.asarray(removed[:n], dtype=bool).tolist() if removed is not None else [False] * n
     # The robots as columns (``robot_columns``, docs/topics.md): no object per robot; only the
     # plan heads and queues need the robots' job lists, and only those with work.

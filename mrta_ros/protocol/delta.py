@@ -242,6 +242,8 @@ _TOTAL_ARRAYS = ("distance_m", "empty_m", "task_time_s")
 
 #: fleet_state robot fields compared as 64-bit float patterns (the rest: by ``!=``).
 _FLEET_FLOATS = ("x", "y", "vx", "vy", "soc", "free_time", "free_x", "free_y", "free_soc", "v_max", "a_max")
+#: fleet_state robot fields a sender may give as bool / int arrays too (``encode``'s ``arrays``)
+_FLEET_TYPED = ("idle", "failed", "n_pending")
 
 
 def _differs(k: str, old, new: list) -> np.ndarray:
@@ -313,6 +315,7 @@ class FleetStateEncoder:
         self.frame = -1
         self._cols: Optional[dict] = None  # what a receiver in step holds (column lists)
         self._floats: dict = {}  # its float columns as arrays (no nulls)
+        self._typed: dict = {}  # its idle / failed / n_pending as arrays, when the sender gave them
         self._totals: Optional[dict] = None
         self._last_rec = None
         self._since_key = 0
@@ -322,11 +325,13 @@ class FleetStateEncoder:
     def encode(self, rec: dict, *, keyframe: bool = False, arrays: Optional[dict] = None) -> dict:
         """The next record of the stream for the fleet_state ``rec`` (class docstring).
 
-        ``arrays`` (optional): ``{column: float64 array}`` for float robot columns of ``rec``
-        (``_FLEET_FLOATS``), each equal to ``numpy.array(column, dtype=float)`` to the bit, as
-        ``codec.fleet_state_record(..., arrays=...)`` fills it: used in place of converting those
-        lists back to arrays (held as they are for the next diff: they must not change). The
-        output is the same with or without it (``test_delta.py``)."""
+        ``arrays`` (optional), as ``codec.fleet_state_record(..., arrays=...)`` fills it: float
+        robot columns of ``rec`` (``_FLEET_FLOATS``) as float64 arrays, each equal to
+        ``numpy.array(column, dtype=float)`` to the bit, and ``idle`` / ``failed`` (bool) and
+        ``n_pending`` (int64) arrays whose ``tolist()`` is the column (its values of exactly
+        those types); used in place of converting the lists back and comparing value by value
+        (held as they are for the next diff: they must not change). The output is the same with
+        or without it (``test_remote_fleet.py``: every state of the lockstep runs)."""
         cols = robot_columns(rec)
         ids = cols.get("id", [])
         held = self._cols
@@ -342,6 +347,8 @@ class FleetStateEncoder:
             self._cols = {k: list(v) for k, v in cols.items()}
             self._floats = ({k: v for k, v in arrays.items() if k in _FLEET_FLOATS and len(v) == len(ids)}
                             if arrays else {})
+            self._typed = ({k: v for k, v in arrays.items() if k in _FLEET_TYPED and len(v) == len(ids)}
+                           if arrays else {})
             self._totals = ({k: np.array(totals[k], dtype=float) for k in _TOTAL_ARRAYS if k in totals}
                             if totals else None)
             self._since_key = 0
@@ -353,10 +360,23 @@ class FleetStateEncoder:
         diff = np.zeros(n, dtype=bool)
         diff[m:] = True
         ft_diff = None
-        floats = self._floats
+        floats, typed = self._floats, self._typed
         changed = {}  # column -> which of the held robots it changed for (bitwise, free_time raw)
         new_floats = {}  # the new state's float columns without nulls, as arrays (each made once)
+        new_typed = {}  # the new state's bool / int columns given as arrays (``arrays``)
         for k in keys:
+            if k == "id":
+                continue  # ids[:m] are the held ids (else this is a keyframe): never a change
+            new_t = arrays.get(k) if arrays and k in _FLEET_TYPED else None
+            if new_t is not None:
+                if len(new_t) != n:
+                    raise ValueError(f"arrays[{k!r}] has {len(new_t)} values for {n} robots")
+                new_typed[k] = new_t
+                old_t = typed.get(k)
+                if old_t is not None:  # both sides of one type (bool or int): != is _differs'
+                    d = changed[k] = old_t != new_t[:m]
+                    diff[:m] |= d
+                    continue
             old = floats.get(k)
             if old is None:
                 old = held.get(k) or [None] * m
@@ -377,7 +397,7 @@ class FleetStateEncoder:
             changed[k] = d
             if k == "free_time":
                 ft_diff = d
-            elif k != "id":
+            else:
                 diff[:m] |= d
         ft_old = None
         if ft_diff is not None and m:
@@ -388,8 +408,12 @@ class FleetStateEncoder:
                 ft_old = np.array(held["free_time"], dtype=float)
             ft_new = new_floats["free_time"][:m] if "free_time" in new_floats else \
                 np.array(cols["free_time"][:m], dtype=float)
-            both_idle = (np.fromiter(map(operator.is_, idle_old, itertools.repeat(True)), dtype=bool, count=m)
-                         & np.fromiter(map(operator.is_, idle_new[:m], itertools.repeat(True)), dtype=bool, count=m))
+            if "idle" in typed and "idle" in new_typed:  # bool arrays: True exactly where the value is True
+                both_idle = typed["idle"] & new_typed["idle"][:m]
+            else:
+                both_idle = (np.fromiter(map(operator.is_, idle_old, itertools.repeat(True)), dtype=bool, count=m)
+                             & np.fromiter(map(operator.is_, idle_new[:m], itertools.repeat(True)), dtype=bool,
+                                           count=m))
             exempt = both_idle & (ft_old <= stamp) & (ft_new <= stamp)
             diff[:m] |= ft_diff & ~exempt
         rows = np.flatnonzero(diff)
@@ -398,30 +422,43 @@ class FleetStateEncoder:
         out_cols = {}
         column_rows = {}
         held_rows = rows[rows < m]  # the delta's robots the receiver has (added ones come after)
+        r = len(held_rows)
+        field_keys = [k for k in keys if k != "id"] if self.per_field else []
+        # per-field: which of the delta's held robots each column changed for, all columns at once
+        sel = np.stack([changed[k] for k in field_keys])[:, held_rows] if field_keys and r else None
+        full = sel.all(axis=1).tolist() if sel is not None else [True] * len(field_keys)
+        added = list(range(r, len(idx)))
+        i_field = 0
         for k in keys:
             col = cols.get(k) or nulls
             if k == "id" or not self.per_field:
                 out_cols[k] = _pick(col, idx)
                 continue
             # per-field: this column lists only the delta's robots it changed for (and added ones)
-            sel = np.ones(len(idx), dtype=bool)
-            sel[:len(held_rows)] = changed[k][held_rows]
-            if sel.all():
+            if full[i_field]:
                 out_cols[k] = _pick(col, idx)
             else:
-                pos = np.flatnonzero(sel)
-                column_rows[k] = pos.tolist()
+                pos = np.flatnonzero(sel[i_field]).tolist() + added
+                column_rows[k] = pos
                 out_cols[k] = _pick(col, rows[pos].tolist())
+            i_field += 1
         # the receiver's table after this delta: the new columns, but the exempt robots'
         # free_time as it was
         new_held = {k: list(cols.get(k) or nulls) for k in keys}
         exempt_rows = []
+        ft_held = None  # the held free_time array with the exempt robots' old values
         if ft_diff is not None and m:
-            ft, old_ft = new_held["free_time"], held["free_time"]
             exempt_rows = np.flatnonzero(ft_diff & ~diff[:m])  # the exempt robots
-            for j in exempt_rows.tolist():
-                ft[j] = old_ft[j]
+            if len(exempt_rows) and "free_time" in new_floats and "free_time" in floats:
+                ft_held = new_floats["free_time"].copy()
+                ft_held[exempt_rows] = floats["free_time"][exempt_rows]
+                new_held["free_time"] = ft_held.tolist()  # the same floats as patching the list
+            else:
+                ft, old_ft = new_held["free_time"], held["free_time"]
+                for j in exempt_rows.tolist():
+                    ft[j] = old_ft[j]
         self._cols = new_held
+        self._typed = new_typed
         self._floats = {}
         for k in _FLEET_FLOATS:  # the held float columns as arrays for the next diff
             v = new_held.get(k)
@@ -431,8 +468,11 @@ class FleetStateEncoder:
             if arr is None:
                 arr = np.array(v, dtype=float)
             elif k == "free_time" and len(exempt_rows):  # = np.array(v): v holds the old values there
-                arr = arr.copy()
-                arr[exempt_rows] = ft_old[exempt_rows]
+                if ft_held is not None:
+                    arr = ft_held
+                else:
+                    arr = arr.copy()
+                    arr[exempt_rows] = ft_old[exempt_rows]
             self._floats[k] = arr
         out = dict(base, robot_columns=out_cols, stream=self.stream, frame=self.frame, base=self.frame - 1,
                    n_robots=n)
