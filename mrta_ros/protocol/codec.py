@@ -108,7 +108,10 @@ def fleet_state_record(fleet, *, robot_ids, task_ids, stamp: float, seq: int, ap
     # The robots as columns (``robot_columns``, docs/topics.md): no object per robot; only the
     # plan heads and queues need the robots' job lists, and only those with work.
     state, task_id, dock = list(names[:n]), [None] * n, [None] * n
-    queued = [[] for _ in range(n)]
+    # Robots with nothing queued share one empty list (of this record; a record is read, never
+    # changed in place, by the delta encoder and the codec): 1000 fresh lists per state were
+    # most of the objects Python's cyclic collector had to track and scan at every state.
+    queued = [[]] * n
     jobs = fleet.jobs[:n]
     lens = np.fromiter(map(len, jobs), dtype=np.intp, count=len(jobs))
     for j in np.flatnonzero(lens).tolist():
