@@ -9,8 +9,8 @@ requests, assignments, fleet commands, in order), written once to ``<out>/inputs
 
 A round replays them on a fresh ``SimSession`` as fleet_sim does for each (``SimSession.on_*``,
 then ``FleetStateEncoder.encode``, then ``records.encode``, or ``records.encode_built`` where the
-tree's node uses it) and reports this thread's CPU time
-(``time.thread_time``) per stage: ``session`` (physics, ``SimFleet.refresh`` and the state,
+tree's node uses it) and reports this thread's CPU time (``time.thread_time``; after
+``gc.freeze()``, as the nodes) per stage: ``session`` (physics, ``SimFleet.refresh`` and the state,
 of which ``refresh`` and ``state`` = ``fleet_state_record`` are also shown), ``delta`` and
 ``encode``, and a SHA-256 of every wire text in order (``boot`` and ``stream`` fixed, and
 ``extra.sim_seconds``, the simulator's wall time, set to 0), so that two code trees' texts can
@@ -172,6 +172,10 @@ def replay(path: str, inputs: str, env_kind: str = "plain", profile_clock: str =
 
         prof = cProfile.Profile(time.thread_time) if profile_clock == "thread_time" else cProfile.Profile()
         prof.enable()
+    import gc
+
+    gc.collect()
+    gc.freeze()  # as runtime.common.run_nodes before spinning: the collector scans only what the run makes
     c_all = clock()
     for kind, rec in [(None, None)] + rows:
         c0 = clock()
