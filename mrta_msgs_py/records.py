@@ -931,13 +931,14 @@ def encode_built(kind: str, obj: dict) -> str:
 
     Only fleet_sim uses it, for its /mrta/fleet_state (``sim_node.node``): every state there is
     ``protocol.codec.fleet_state_record`` of the simulator's own arrays, through
-    ``protocol.delta.FleetStateEncoder``; ``test_delta.py`` validates every record that pair
-    makes over whole lockstep runs (keyframes, deltas, per-field deltas, faults, added and
-    removed robots), and the receiver (the task_buffer, the markers node) decodes and validates
+    ``protocol.delta.FleetStateEncoder``; ``test_remote_fleet.py`` (``fleet_sim_sends``)
+    validates every record that pair makes over whole lockstep runs and a session driven
+    through every order (keyframes, deltas, per-field deltas, charging, faults, an added and a
+    removed robot, restore, resync, finish), and the receiver (the task_buffer, the markers node) decodes and validates
     every record as before, refusing a bad one with the reason. What is still checked here:
     plain JSON types (anything else is converted or refused, with the path), every number
-    finite, the payload size; the sender-side schema check of its own ~100 kB state was ~0.5
-    ms of fleet_sim's CPU per state at 1000 robots (docs/scale.md, Session 11)."""
+    finite, the payload size. The sender-side schema check of its own state was ~0.4 ms of
+    fleet_sim's CPU per state at 1000 robots (docs/scale.md, Session 11, s11-scale)."""
     _check_kind(kind)
     plain = obj if _is_plain(obj) else _plain(kind, obj, "$")
     return _dump_record(kind, plain)
