@@ -268,6 +268,20 @@ def _differs(k: str, old, new: list) -> np.ndarray:
     return ne
 
 
+#: fleet_state robot fields whose values ``codec.fleet_state_record`` writes as str, lists of
+#: str, int (never bool), True or None: two such values of one column are equal only when their
+#: types are, so ``!=`` alone is ``_differs`` on them (``encode`` with ``arrays``)
+_FLEET_BUILT_LISTS = ("state", "queued", "task_id", "dock", "removed")
+
+
+def _ne_built(old: list, new: list) -> np.ndarray:
+    """Per row, ``old[j] != new[j]``, in C (``map``): ``_differs`` without its type check, for
+    the ``_FLEET_BUILT_LISTS`` columns of two states both from ``fleet_state_record``."""
+    if old == new:
+        return np.zeros(len(new), dtype=bool)
+    return np.fromiter(map(operator.ne, old, new), dtype=bool, count=len(new))
+
+
 def _float_array(values: list):
     """``values`` as a float array if it holds no null and numpy takes it (as ``_differs``
     converts a float column), else None."""
@@ -316,6 +330,7 @@ class FleetStateEncoder:
         self._cols: Optional[dict] = None  # what a receiver in step holds (column lists)
         self._floats: dict = {}  # its float columns as arrays (no nulls)
         self._typed: dict = {}  # its idle / failed / n_pending as arrays, when the sender gave them
+        self._built = False  # the held state came with arrays (from codec.fleet_state_record)
         self._totals: Optional[dict] = None
         self._last_rec = None
         self._since_key = 0
@@ -330,7 +345,9 @@ class FleetStateEncoder:
         ``numpy.array(column, dtype=float)`` to the bit, and ``idle`` / ``failed`` (bool) and
         ``n_pending`` (int64) arrays whose ``tolist()`` is the column (its values of exactly
         those types); used in place of converting the lists back and comparing value by value
-        (held as they are for the next diff: they must not change). The output is the same with
+        (held as they are for the next diff: they must not change). Given ``arrays``, the record
+        is taken to be ``fleet_state_record``'s: when the held state was too, its
+        ``_FLEET_BUILT_LISTS`` columns are compared by ``!=`` alone. The output is the same with
         or without it (``test_remote_fleet.py``: every state of the lockstep runs)."""
         cols = robot_columns(rec)
         ids = cols.get("id", [])
@@ -349,6 +366,7 @@ class FleetStateEncoder:
                             if arrays else {})
             self._typed = ({k: v for k, v in arrays.items() if k in _FLEET_TYPED and len(v) == len(ids)}
                            if arrays else {})
+            self._built = arrays is not None
             self._totals = ({k: np.array(totals[k], dtype=float) for k in _TOTAL_ARRAYS if k in totals}
                             if totals else None)
             self._since_key = 0
@@ -361,6 +379,7 @@ class FleetStateEncoder:
         diff[m:] = True
         ft_diff = None
         floats, typed = self._floats, self._typed
+        built = arrays is not None and self._built  # both states from fleet_state_record(arrays=)
         changed = {}  # column -> which of the held robots it changed for (bitwise, free_time raw)
         new_floats = {}  # the new state's float columns without nulls, as arrays (each made once)
         new_typed = {}  # the new state's bool / int columns given as arrays (``arrays``)
@@ -391,7 +410,7 @@ class FleetStateEncoder:
             if arr is not None and isinstance(old, np.ndarray):  # _differs' float case, on the whole column
                 d = old.view(np.int64) != arr[:m].view(np.int64)
             else:
-                d = _differs(k, old, new[:m])
+                d = _ne_built(old, new[:m]) if built and k in _FLEET_BUILT_LISTS else _differs(k, old, new[:m])
             if arr is not None:
                 new_floats[k] = arr
             changed[k] = d
@@ -459,6 +478,7 @@ class FleetStateEncoder:
                     ft[j] = old_ft[j]
         self._cols = new_held
         self._typed = new_typed
+        self._built = arrays is not None
         self._floats = {}
         for k in _FLEET_FLOATS:  # the held float columns as arrays for the next diff
             v = new_held.get(k)
