@@ -132,6 +132,13 @@ def fleet_state_record(fleet, *, robot_ids, task_ids, stamp: float, seq: int, ap
               "free_x": lists["free_x"], "free_y": lists["free_y"], "free_soc": lists["free_soc"], "n_pending": pend,
               "idle": idle[:n], "failed": failed, "v_max": lists["v_max"], "a_max": lists["a_max"],
               "removed": gone_col, "task_id": task_id, "dock": dock}
+    return _record(fleet, robots, stamp=stamp, seq=seq, applied=applied, done=done,
+                   events=_task_events(fleet, task_ids, robot_ids, events))
+
+
+def _record(fleet, robots: dict, *, stamp: float, seq: int, applied: int, done: bool, events: list) -> dict:
+    """The ``fleet_state`` record around its ``robot_columns`` ``robots``: the header, the
+    docks, the fleet's totals and extras, the task ``events`` and the next event's time."""
     rec = {"stamp": _f(stamp), "seq": int(seq), "applied": int(applied), "done": bool(done),
            "dt_s": _f(fleet.dt), "floor": [_f(v) for v in fleet.floor],
            "docks": [[_f(x), _f(y)] for x, y in fleet.dock_xy],
@@ -140,7 +147,7 @@ def fleet_state_record(fleet, *, robot_ids, task_ids, stamp: float, seq: int, ap
                       "distance_m": np.asarray(fleet.distance_m, dtype=float).tolist(),
                       "empty_m": np.asarray(fleet.empty_m, dtype=float).tolist(),
                       "task_time_s": np.asarray(fleet.task_time_s, dtype=float).tolist()},
-           "extra": fleet.extra_summary(), "events": _task_events(fleet, task_ids, robot_ids, events)}
+           "extra": fleet.extra_summary(), "events": events}
     nxt = fleet.next_event_after(stamp)
     if np.isfinite(nxt):
         rec["next_event"] = _f(nxt)
@@ -213,36 +220,10 @@ def fleet_state_record_reference(fleet, *, robot_ids, task_ids, stamp: float, se
               "queued": queued, "free_time": ft, "free_x": fx, "free_y": fy, "free_soc": fs, "n_pending": pend,
               "idle": idle[:n], "failed": failed, "v_max": vmax, "a_max": amax, "removed": gone_col,
               "task_id": task_id, "dock": dock}
-    out_events = []
-    for _, event, j, task in events:
-        if event not in TASK_EVENTS or task < 0:
-            continue
-        t_ev = {"started": fleet.exec_start, "picked_up": fleet.pickup_time,
-                "delivered": fleet.delivery_time}[event][task]
-        if not np.isfinite(t_ev):
-            continue  # the task was given back (robot failed / cancelled) within this state's window
-        ev = {"event": event, "task_id": task_ids[task], "robot_id": robot_ids[j]}
-        if event == "started":
-            ev["stamp"] = _f(fleet.exec_start[task])
-            ev["start"] = [_f(fleet.start_pos[task, 0]), _f(fleet.start_pos[task, 1])]
-        elif event == "picked_up":
-            ev["stamp"] = _f(fleet.pickup_time[task])
-        else:
-            ev["stamp"] = _f(fleet.delivery_time[task])
-        out_events.append(ev)
-    nxt = fleet.next_event_after(stamp)
-    rec = {"stamp": _f(stamp), "seq": int(seq), "applied": int(applied), "done": bool(done),
-           "dt_s": _f(fleet.dt), "floor": [_f(v) for v in fleet.floor],
-           "docks": [[_f(x), _f(y)] for x, y in fleet.dock_xy],
-           "dock_free": [_f(v) for v in fleet.dock_free], "robot_columns": robots,
-           "totals": {"charges": int(fleet.charges),
-                      "distance_m": np.asarray(fleet.distance_m, dtype=float).tolist(),
-                      "empty_m": np.asarray(fleet.empty_m, dtype=float).tolist(),
-                      "task_time_s": np.asarray(fleet.task_time_s, dtype=float).tolist()},
-           "extra": fleet.extra_summary(), "events": out_events}
-    if np.isfinite(nxt):
-        rec["next_event"] = _f(nxt)
-    return rec
+    # The record's envelope and its task events are the fast path's own (:func:`_record`,
+    # :func:`_task_events`): the fast path changed only how the robot columns are built.
+    return _record(fleet, robots, stamp=stamp, seq=seq, applied=applied, done=done,
+                   events=_task_events(fleet, task_ids, robot_ids, events))
 
 
 def scenario_from_fleet_state(rec: dict, *, name: str = "requests") -> Scenario:
