@@ -723,24 +723,10 @@ def _may_hold_big_integer(t: bytes) -> bool:
 
 
 def _n_members(value: Any) -> int:
-    """Members of every object in the parsed ``value`` (a dict or list), reading all of it: the
-    reference :func:`_n_members_known` (what ``_fast_parse`` compares with the text's colons) is
-    held to (``test_msgs.py``). Flat lists (the columns) are skipped in one C pass each."""
-    n = 0
-    if type(value) is dict:
-        n = len(value)
-        items = value.values()
-    else:
-        items = value
-        if _CONTAINERS.isdisjoint(set(map(type, value))):
-            return 0
-    for item in items:
-        t = type(item)
-        if t is dict:
-            n += _n_members(item)
-        elif t is list and not _CONTAINERS.isdisjoint(set(map(type, item))):  # a flat list: 0, no call
-            n += _n_members(item)
-    return n
+    """Members of every object in the parsed ``value`` (a dict or list), reading all of it
+    (:func:`_walk_members`): the reference :func:`_n_members_known` (what ``_fast_parse``
+    compares with the text's colons) is held to (``test_msgs.py``)."""
+    return _walk_members(value)[0]
 
 
 _CONTAINERS = {dict, list}
